@@ -42,7 +42,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cocoa_db.errors import InvalidInput
+from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.validate import check_array
 
 __all__ = [
@@ -126,9 +126,71 @@ class WheelBaseGeometry:
         collision geometry. ``robot`` is a :class:`cocoa_db.robot` model (``load_robot()``) or
         ``None`` for the built-in CoCoA.
         """
-        from cocoa_db.control import _base_model  # lazy: needs the robot package
+        return _geometry_from_robot(cls, robot, base_link, prefix)
 
-        return _base_model.geometry_from_robot(cls, robot, base_link=base_link, prefix=prefix)
+
+def _local_axis(joint) -> np.ndarray:
+    short = joint.shortname()
+    for suffix, axis in (("X", (1.0, 0.0, 0.0)), ("Y", (0.0, 1.0, 0.0)), ("Z", (0.0, 0.0, 1.0))):
+        if short.endswith(suffix) and short.startswith("JointModelR"):
+            return np.array(axis)
+    if "Unaligned" in short:
+        return np.array(joint.extract().axis, dtype=float)
+    raise RobotModelError(f"joint of type {short} is not a revolute joint")
+
+
+def _geometry_from_robot(cls, robot, base_link: str, prefix: str) -> "WheelBaseGeometry":
+    import re
+
+    if robot is None:
+        from cocoa_db.robot import load_robot
+
+        robot = load_robot()
+    model = robot.model
+    pat = re.compile(rf"^{re.escape(prefix)}(.+)_steer$")
+    names = [m.group(1) for n in model.names if (m := pat.match(n))]
+    if len(names) < 2:
+        raise RobotModelError(f"robot has fewer than 2 steering joints named '{prefix}<name>_steer': {names}")
+    q = np.zeros(robot.nv)  # every steering angle 0
+    frames = [base_link] + [f"{prefix}{n}_steer" for n in names]
+    import pinocchio as pin
+
+    pin.forwardKinematics(model, robot.data, robot.to_pinocchio(q))
+    if not model.existFrame(base_link):
+        raise RobotModelError(f"robot has no frame {base_link!r}")
+    pin.updateFramePlacements(model, robot.data)
+    T_root_base = robot.data.oMf[model.getFrameId(base_link)]
+    positions, radius, lo, hi = [], None, -math.inf, math.inf
+    for n in names:
+        sid = model.getJointId(f"{prefix}{n}_steer")
+        did = model.getJointId(f"{prefix}{n}_drive")
+        if did >= model.njoints:
+            raise RobotModelError(f"steering joint {prefix}{n}_steer has no drive joint {prefix}{n}_drive")
+        T_base_steer = T_root_base.actInv(robot.data.oMi[sid])
+        T_base_drive = T_root_base.actInv(robot.data.oMi[did])
+        z = T_base_steer.rotation @ _local_axis(model.joints[sid])
+        if abs(abs(z[2]) - 1.0) > 1e-6:
+            raise RobotModelError(f"steering axis of {prefix}{n}_steer is not vertical in {base_link}: {z.tolist()}")
+        roll = np.cross(T_base_drive.rotation @ _local_axis(model.joints[did]), z)
+        if np.linalg.norm(roll[:2] - np.array([1.0, 0.0])) > 1e-6:
+            raise RobotModelError(
+                f"wheel {prefix}{n}_drive does not roll along the base x axis at zero steering "
+                f"(rolling direction {roll.round(6).tolist()}); only that convention is supported"
+            )
+        positions.append(tuple(T_base_steer.translation[:2]))
+        iq = model.joints[sid].idx_q
+        lo = max(lo, float(model.lowerPositionLimit[iq]))
+        hi = min(hi, float(model.upperPositionLimit[iq]))
+        r = None
+        for go in robot.collision_model.geometryObjects:
+            if go.parentJoint == did and hasattr(go.geometry, "radius"):
+                r = float(go.geometry.radius)
+        if r is None:
+            raise RobotModelError(f"wheel of {prefix}{n}_drive has no cylinder collision geometry to read the radius from")
+        if radius is not None and abs(r - radius) > 1e-9:
+            raise RobotModelError(f"wheel radii differ ({radius:g} m and {r:g} m); one radius is supported")
+        radius = r
+    return cls(positions=tuple(positions), wheel_radius=radius, names=tuple(names), steer_lower=lo, steer_upper=hi)
 
 
 def _lsq_matrix(P: np.ndarray) -> np.ndarray:
