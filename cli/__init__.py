@@ -1,0 +1,1 @@
+"""cocoa_db.cli"""

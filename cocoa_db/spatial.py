@@ -1,0 +1,173 @@
+"""Batched spatial maths: transforms, pose rows, quaternions, uniform SO(3) grids.
+
+Conventions (DESIGN.md §4): a pose row is ``[x, y, z, qx, qy, qz, qw]`` (ROS / scipy order);
+transforms are ``(..., 4, 4)`` homogeneous matrices; leading batch dimensions are kept.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_array, check_quaternions, check_transforms
+
+
+def make_transforms(Rs: np.ndarray, ps: np.ndarray) -> np.ndarray:
+    """Stack rotations ``(..., 3, 3)`` and translations ``(..., 3)`` into ``(..., 4, 4)``."""
+    Rs = np.asarray(Rs, dtype=float)
+    ps = np.asarray(ps, dtype=float)
+    shape = np.broadcast_shapes(Rs.shape[:-2], ps.shape[:-1])
+    T = np.zeros(shape + (4, 4))
+    T[..., :3, :3] = Rs
+    T[..., :3, 3] = ps
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert_transforms(Ts: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``(..., 4, 4)`` (uses R^T, not a general inverse)."""
+    Ts = np.asarray(Ts, dtype=float)
+    R_T = np.swapaxes(Ts[..., :3, :3], -1, -2)
+    out = np.zeros_like(Ts)
+    out[..., :3, :3] = R_T
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R_T, Ts[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transforms_to_rows(Ts) -> np.ndarray:
+    """``(..., 4, 4)`` transforms -> ``(..., 7)`` rows ``[x y z qx qy qz qw]``.
+
+    The quaternion sign is fixed to ``qw >= 0`` so equal rotations give equal rows.
+    """
+    Ts = check_transforms("Ts", Ts)
+    batch = Ts.shape[:-2]
+    flat = Ts.reshape(-1, 4, 4)
+    q = Rotation.from_matrix(flat[:, :3, :3]).as_quat() if len(flat) else np.zeros((0, 4))
+    q = canonical_quaternions(q)
+    return np.concatenate([flat[:, :3, 3], q], axis=1).reshape(batch + (7,))
+
+
+def rows_to_transforms(rows) -> np.ndarray:
+    """``(..., 7)`` rows ``[x y z qx qy qz qw]`` -> ``(..., 4, 4)`` transforms."""
+    rows = check_array("rows", rows, (Ellipsis, 7))
+    check_quaternions("rows[..., 3:7]", rows[..., 3:7])
+    batch = rows.shape[:-1]
+    flat = rows.reshape(-1, 7)
+    R = Rotation.from_quat(flat[:, 3:7]).as_matrix() if len(flat) else np.zeros((0, 3, 3))
+    return make_transforms(R, flat[:, :3]).reshape(batch + (4, 4))
+
+
+def canonical_quaternions(qs: np.ndarray) -> np.ndarray:
+    """Flip ``[qx qy qz qw]`` quaternions ``(..., 4)`` to the hemisphere ``qw >= 0``."""
+    qs = np.array(qs, dtype=float, copy=True)
+    flip = qs[..., 3] < 0
+    qs[flip] *= -1.0
+    return qs
+
+
+def quaternion_distances(q1, q2) -> np.ndarray:
+    """Rotation angle (rad) between unit quaternions ``(..., 4)``; ``q`` and ``-q`` are equal."""
+    q1 = check_quaternions("q1", q1)
+    q2 = check_quaternions("q2", q2)
+    dot = np.abs(np.sum(q1 * q2, axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def rotation_distances(R1, R2) -> np.ndarray:
+    """Geodesic angle (rad) between rotation matrices ``(..., 3, 3)``."""
+    R1 = np.asarray(R1, dtype=float)
+    R2 = np.asarray(R2, dtype=float)
+    cos = (np.einsum("...ji,...ji->...", R1, R2) - 1.0) / 2.0
+    return np.arccos(np.clip(cos, -1.0, 1.0))
+
+
+def pose_errors(Ts_a, Ts_b) -> tuple[np.ndarray, np.ndarray]:
+    """Translation (m) and rotation (rad) error between transforms ``(..., 4, 4)``."""
+    Ts_a = np.asarray(Ts_a, dtype=float)
+    Ts_b = np.asarray(Ts_b, dtype=float)
+    dp = np.linalg.norm(Ts_a[..., :3, 3] - Ts_b[..., :3, 3], axis=-1)
+    return dp, rotation_distances(Ts_a[..., :3, :3], Ts_b[..., :3, :3])
+
+
+def axis_angle_rotations(axes, angles) -> np.ndarray:
+    """Rodrigues: unit axes ``(..., 3)`` and angles ``(...)`` -> rotations ``(..., 3, 3)``."""
+    axes = np.asarray(axes, dtype=float)
+    angles = np.asarray(angles, dtype=float)
+    x, y, z = axes[..., 0], axes[..., 1], axes[..., 2]
+    c, s = np.cos(angles), np.sin(angles)
+    C = 1.0 - c
+    shape = np.broadcast_shapes(axes.shape[:-1], angles.shape)
+    R = np.empty(shape + (3, 3))
+    R[..., 0, 0] = c + x * x * C
+    R[..., 0, 1] = x * y * C - z * s
+    R[..., 0, 2] = x * z * C + y * s
+    R[..., 1, 0] = y * x * C + z * s
+    R[..., 1, 1] = c + y * y * C
+    R[..., 1, 2] = y * z * C - x * s
+    R[..., 2, 0] = z * x * C - y * s
+    R[..., 2, 1] = z * y * C + x * s
+    R[..., 2, 2] = c + z * z * C
+    return R
+
+
+def _healpix_centres(nside: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (theta, phi) of the 12 * nside^2 HEALPix pixels, RING ordering."""
+    npix = 12 * nside * nside
+    ncap = 2 * nside * (nside - 1)
+    p = np.arange(npix)
+    theta = np.empty(npix)
+    phi = np.empty(npix)
+    north = p < ncap
+    south = p >= npix - ncap
+    equator = ~(north | south)
+    # north polar cap
+    pn = p[north]
+    ring = np.floor((1 + np.sqrt(1 + 2 * pn)) / 2).astype(int)
+    iphi = pn + 1 - 2 * ring * (ring - 1)
+    theta[north] = np.arccos(1 - ring**2 / (3.0 * nside**2))
+    phi[north] = (iphi - 0.5) * np.pi / (2 * ring)
+    # equatorial belt
+    pe = p[equator] - ncap
+    ring = pe // (4 * nside) + nside
+    iphi = pe % (4 * nside) + 1
+    fodd = 0.5 * (1 + ((ring + nside) % 2))
+    theta[equator] = np.arccos((2 * nside - ring) * 2.0 / (3 * nside))
+    phi[equator] = (iphi - fodd) * np.pi / (2 * nside)
+    # south polar cap
+    ps = npix - p[south]
+    ring = np.floor((1 + np.sqrt(2 * ps - 1)) / 2).astype(int)
+    iphi = 4 * ring + 1 - (ps - 2 * ring * (ring - 1))
+    theta[south] = np.arccos(-1 + ring**2 / (3.0 * nside**2))
+    phi[south] = (iphi - 0.5) * np.pi / (2 * ring)
+    return theta, phi
+
+
+def hopf_rotation_grid(level: int = 0) -> np.ndarray:
+    """Uniform SO(3) grid of Yershova et al. (2009): HEALPix sphere x circle (Hopf fibration).
+
+    ``72 * 8**level`` rotations: ``12 * 4**level`` sphere points times ``6 * 2**level``
+    circle points. Returns unit quaternions ``(M, 4)`` ``[qx qy qz qw]`` with ``qw >= 0``.
+    Level 0 is OpenRAVE's default (``quatdelta = 0.5``).
+    """
+    if not isinstance(level, (int, np.integer)) or isinstance(level, bool) or not 0 <= level <= 6:
+        raise InvalidInput(f"level must be an integer in [0, 6], got {level!r}")
+    nside = 2**level
+    theta, phi = _healpix_centres(nside)
+    n_psi = 6 * 2**level
+    psi = (np.arange(n_psi) + 0.5) * 2 * np.pi / n_psi
+    th = np.repeat(theta, n_psi)
+    ph = np.repeat(phi, n_psi)
+    ps = np.tile(psi, len(theta))
+    # Hopf coordinates -> quaternion (w, x, y, z) as in Yershova et al., eq. (4)
+    w = np.cos(th / 2) * np.cos(ps / 2)
+    x = np.cos(th / 2) * np.sin(ps / 2)
+    y = np.sin(th / 2) * np.cos(ph + ps / 2)
+    z = np.sin(th / 2) * np.sin(ph + ps / 2)
+    return canonical_quaternions(np.stack([x, y, z, w], axis=1))
+
+
+def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
+    """``n`` uniformly random rotation matrices ``(n, 3, 3)`` from a seeded generator."""
+    return Rotation.random(n, random_state=rng).as_matrix()

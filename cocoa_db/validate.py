@@ -1,0 +1,96 @@
+"""Explicit input validation that raises :class:`~cocoa_db.errors.InvalidInput`.
+
+Each ``check_*`` returns the validated value (as a float64 array where that applies) so a
+public function can start with ``Ts = check_transforms("Ts_base_tool", Ts_base_tool)``.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput
+
+
+def _shape_str(shape: Sequence[int | None]) -> str:
+    return "(" + ", ".join("..." if s is Ellipsis else ("N" if s is None else str(s)) for s in shape) + ")"
+
+
+def check_array(name: str, value, shape: Sequence | None = None, *, finite: bool = True) -> np.ndarray:
+    """Return ``value`` as a float64 array of the given shape.
+
+    ``shape`` entries: an int (that size), ``None`` (any size), and an optional leading
+    ``...`` (any number of leading batch dimensions); ``None`` means any shape and ``()`` a scalar.
+    """
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} must be numeric, got {type(value).__name__}: {exc}") from None
+    if shape is None:
+        shape, ok = (), True
+    elif len(shape) and shape[0] is Ellipsis:
+        tail = shape[1:]
+        ok = arr.ndim >= len(tail) and all(
+            want is None or got == want for got, want in zip(arr.shape[arr.ndim - len(tail):], tail)
+        )
+    else:
+        ok = arr.ndim == len(shape) and all(want is None or got == want for got, want in zip(arr.shape, shape))
+    if not ok:
+        raise InvalidInput(f"{name} must have shape {_shape_str(shape)}, got {arr.shape}")
+    if finite and not np.all(np.isfinite(arr)):
+        raise InvalidInput(f"{name} must be finite, got NaN or inf at {np.argwhere(~np.isfinite(arr))[:3].tolist()}")
+    return arr
+
+
+def check_transforms(name: str, value, *, tol: float = 1e-6) -> np.ndarray:
+    """Validate homogeneous transforms of shape ``(..., 4, 4)``: orthonormal rotation,
+    determinant +1, last row ``[0, 0, 0, 1]``."""
+    T = check_array(name, value, (Ellipsis, 4, 4))
+    R = T[..., :3, :3]
+    ortho_err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max(axis=(-2, -1))
+    bottom_err = np.abs(T[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
+    bad = (ortho_err > tol) | (np.linalg.det(R) < 0) | (bottom_err > tol)
+    if np.any(bad):
+        idx = tuple(np.argwhere(np.atleast_1d(bad))[0])
+        raise InvalidInput(
+            f"{name} must hold rigid transforms (orthonormal rotation with det +1, last row 0 0 0 1); "
+            f"entry {list(idx)} is not (|R^T R - I| = {np.atleast_1d(ortho_err)[idx]:.3g}, "
+            f"|last row - [0 0 0 1]| = {np.atleast_1d(bottom_err)[idx]:.3g})"
+        )
+    return T
+
+
+def check_quaternions(name: str, value, *, tol: float = 1e-6) -> np.ndarray:
+    """Validate unit quaternions ``(..., 4)`` in ``[qx, qy, qz, qw]`` order."""
+    q = check_array(name, value, (Ellipsis, 4))
+    norm = np.linalg.norm(q, axis=-1)
+    if np.any(np.abs(norm - 1.0) > tol):
+        raise InvalidInput(f"{name} must hold unit quaternions [qx qy qz qw]; norms range {norm.min():.6g}..{norm.max():.6g}")
+    return q
+
+
+def check_in_range(name: str, value, low: float, high: float) -> np.ndarray:
+    """Validate that every element lies in ``[low, high]`` (never clipped)."""
+    arr = check_array(name, value)
+    if np.any(arr < low) or np.any(arr > high):
+        bad = arr[(arr < low) | (arr > high)].ravel()[0]
+        raise InvalidInput(f"{name} must lie in [{low:g}, {high:g}], got {bad:g}")
+    return arr
+
+
+def check_positive(name: str, value, *, strict: bool = True) -> float:
+    """Validate a finite positive scalar and return it as a float."""
+    arr = check_array(name, value, ())
+    v = float(arr)
+    if (strict and v <= 0) or (not strict and v < 0):
+        raise InvalidInput(f"{name} must be {'> 0' if strict else '>= 0'}, got {v:g}")
+    return v
+
+
+def check_choice(name: str, value, allowed: Iterable[str]):
+    """Validate that ``value`` is one of ``allowed``."""
+    allowed = list(allowed)
+    if value not in allowed:
+        raise InvalidInput(f"{name} must be one of {allowed}, got {value!r}")
+    return value

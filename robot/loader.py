@@ -1,0 +1,513 @@
+"""Load a URDF + SRDF into a :class:`RobotModel`: pinocchio kinematics, coal collision
+geometry with the SRDF's disabled pairs removed, groups and named manipulators.
+
+Nothing here is specific to CoCoA: any URDF whose SRDF has groups (a ``chain`` or
+``joint`` list) and ``end_effector`` entries works.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.validate import check_array
+
+if TYPE_CHECKING:  # pragma: no cover
+    import pinocchio
+
+ROBOT_DIR = Path(__file__).resolve().parent
+DEFAULT_URDF = ROBOT_DIR / "cocoa.urdf"
+DEFAULT_SRDF = ROBOT_DIR / "cocoa.srdf"
+
+
+@dataclass(frozen=True)
+class EndEffector:
+    """An SRDF ``end_effector``: a gripper group attached to an arm group."""
+
+    name: str
+    parent_link: str
+    group: str
+    parent_group: str
+
+
+@dataclass(frozen=True)
+class Srdf:
+    """What cocoa-db reads of an SRDF."""
+
+    groups: dict          #: group name -> {"joints": [...], "chains": [(base, tip)], "links": [...]}
+    end_effectors: tuple  #: EndEffector entries
+    group_states: dict    #: (group, state) -> {joint name: value}
+    disabled_pairs: tuple  #: (link_a, link_b, reason)
+
+
+def parse_srdf(path: Path) -> Srdf:
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise RobotModelError(f"srdf {str(path)!r} is not valid XML: {exc}") from None
+    groups = {}
+    for g in root.findall("group"):
+        groups[g.get("name")] = {
+            "joints": [j.get("name") for j in g.findall("joint")],
+            "chains": [(c.get("base_link"), c.get("tip_link")) for c in g.findall("chain")],
+            "links": [lk.get("name") for lk in g.findall("link")],
+        }
+    ees = tuple(
+        EndEffector(e.get("name"), e.get("parent_link"), e.get("group"), e.get("parent_group"))
+        for e in root.findall("end_effector")
+    )
+    states = {}
+    for s in root.findall("group_state"):
+        states[(s.get("group"), s.get("name"))] = {j.get("name"): float(j.get("value")) for j in s.findall("joint")}
+    pairs = tuple((d.get("link1"), d.get("link2"), d.get("reason", "")) for d in root.findall("disable_collisions"))
+    return Srdf(groups, ees, states, pairs)
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A serial chain as numpy arrays, for vectorised FK and IK derivations.
+
+    ``T_parent_joint[i]`` places joint ``i`` in the frame of joint ``i-1`` (joint 0 in the
+    manipulator's base frame); ``axes[i]`` is the unit axis in joint ``i``'s own frame;
+    ``T_last_tool`` places the tool frame in the last joint's frame.
+    """
+
+    T_parent_joint: np.ndarray  #: (n, 4, 4)
+    axes: np.ndarray            #: (n, 3)
+    prismatic: np.ndarray       #: (n,) bool
+    T_last_tool: np.ndarray     #: (4, 4)
+
+    @property
+    def n(self) -> int:
+        return len(self.axes)
+
+    def joint_frames(self, qs: np.ndarray) -> np.ndarray:
+        """Frames of every joint after its motion, ``(..., n, 4, 4)`` in the base frame,
+        for configurations ``qs (..., n)``; the tool frame is ``frames[..., -1] @ T_last_tool``."""
+        from cocoa_db.spatial import axis_angle_rotations
+
+        qs = np.asarray(qs, dtype=float)
+        batch = qs.shape[:-1]
+        out = np.empty(batch + (self.n, 4, 4))
+        T = np.broadcast_to(np.eye(4), batch + (4, 4))
+        for i in range(self.n):
+            T = T @ self.T_parent_joint[i]
+            M = np.zeros(batch + (4, 4))
+            M[..., 3, 3] = 1.0
+            if self.prismatic[i]:
+                M[..., :3, :3] = np.eye(3)
+                M[..., :3, 3] = qs[..., i, None] * self.axes[i]
+            else:
+                M[..., :3, :3] = axis_angle_rotations(self.axes[i], qs[..., i])
+            T = T @ M
+            out[..., i, :, :] = T
+        return out
+
+    def fk(self, qs: np.ndarray) -> np.ndarray:
+        """Tool poses ``(..., 4, 4)`` in the base frame for ``qs (..., n)``."""
+        return self.joint_frames(qs)[..., -1, :, :] @ self.T_last_tool
+
+
+class Manipulator:
+    """An arm of a :class:`RobotModel`: a group with a chain from a base frame to a tool frame."""
+
+    def __init__(self, robot: "RobotModel", name: str, joint_names: tuple, base_frame: str, tool_frame: str,
+                 gripper: EndEffector | None):
+        self.robot = robot
+        self.name = name
+        self.joint_names = joint_names
+        self.base_frame = base_frame
+        self.tool_frame = tool_frame
+        self.gripper = gripper
+        self.indices = np.array([robot.active_joint_names.index(j) for j in joint_names])  #: into the active vector
+        self.lower = robot.lower[self.indices].copy()              #: (n,) rad or m
+        self.upper = robot.upper[self.indices].copy()              #: (n,)
+        self.velocity_limit = robot.velocity_limit[self.indices].copy()  #: (n,) rad/s or m/s
+        self.chain = self._extract_chain()
+
+    def __repr__(self) -> str:
+        return f"Manipulator({self.name!r}, {len(self.joint_names)} joints, {self.base_frame} -> {self.tool_frame})"
+
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def gripper_joint_names(self) -> tuple:
+        if self.gripper is None:
+            return ()
+        return tuple(j for j in self.robot.group_joint_names(self.gripper.group))
+
+    def _extract_chain(self) -> Chain:
+        import pinocchio as pin
+
+        model = self.robot.model
+        jids = [model.getJointId(j) for j in self.joint_names]
+        base_fid = model.getFrameId(self.base_frame)
+        tool_fid = model.getFrameId(self.tool_frame)
+        base_frame = model.frames[base_fid]
+        # each chain joint's parent must be the previous one (the base frame's joint for the first)
+        expected_parent = base_frame.parentJoint
+        T_list, axes, prism = [], [], []
+        for name, jid in zip(self.joint_names, jids):
+            if model.parents[jid] != expected_parent:
+                raise RobotModelError(
+                    f"manipulator {self.name!r}: joint {name!r} does not follow "
+                    f"{model.names[expected_parent]!r} in the kinematic tree"
+                )
+            expected_parent = jid
+        # placements relative to the previous joint (or the base frame)
+        T_prev = base_frame.placement  # base frame in its parent joint
+        for k, jid in enumerate(jids):
+            placement = model.jointPlacements[jid]
+            T_list.append((T_prev.inverse() * placement).homogeneous if k == 0 else placement.homogeneous)
+            shortname = model.joints[jid].shortname()
+            axis, is_prismatic = _joint_axis(model.joints[jid], shortname, name=self.joint_names[k])
+            axes.append(axis)
+            prism.append(is_prismatic)
+        tool_frame = model.frames[tool_fid]
+        if tool_frame.parentJoint != jids[-1]:
+            raise RobotModelError(
+                f"manipulator {self.name!r}: tool frame {self.tool_frame!r} is not attached to the last chain joint"
+            )
+        return Chain(np.array(T_list), np.array(axes), np.array(prism), tool_frame.placement.homogeneous.copy())
+
+    def fk(self, qs) -> np.ndarray:
+        """Tool poses ``Ts_base_tool (N, 4, 4)`` for joint values ``qs (N, n)`` (any leading dims)."""
+        qs = check_array("qs", qs, (Ellipsis, self.dof))
+        return self.chain.fk(qs)
+
+    def check_limits(self, qs, tol: float = 1e-9) -> np.ndarray:
+        """``(...)`` bool: each configuration ``qs (..., n)`` within joint limits."""
+        qs = np.asarray(qs, dtype=float)
+        return np.all((qs >= self.lower - tol) & (qs <= self.upper + tol), axis=-1)
+
+    def anchor_points(self) -> np.ndarray:
+        """Joint origins and the tool point at the zero configuration, ``(n + 1, 3)`` in the base frame."""
+        frames = self.chain.joint_frames(np.zeros(self.dof))
+        pts = list(frames[:, :3, 3]) + [(frames[-1] @ self.chain.T_last_tool)[:3, 3]]
+        return np.array(pts)
+
+    def shoulder_point(self) -> np.ndarray | None:
+        """The common point of the first three joint axes (base frame), or ``None`` if they do not meet."""
+        frames = self.chain.joint_frames(np.zeros(self.dof))
+        ps = frames[:3, :3, 3]
+        ds = np.einsum("kij,kj->ki", frames[:3, :3, :3], self.chain.axes[:3])
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for p, d in zip(ps, ds):
+            P = np.eye(3) - np.outer(d, d)  # projector orthogonal to the axis
+            A += P
+            b += P @ p
+        if np.linalg.matrix_rank(A, tol=1e-9) < 3:
+            return None
+        x = np.linalg.solve(A, b)
+        residual = max(np.linalg.norm((np.eye(3) - np.outer(d, d)) @ (x - p)) for p, d in zip(ps, ds))
+        return x if residual < 1e-9 else None
+
+    def chain_length(self) -> float:
+        """Sum of distances between consecutive joint anchors and the tool (m), from the first joint."""
+        pts = self.anchor_points()
+        return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+    def reach(self) -> float:
+        """Largest distance (m) from the shoulder point (or the first joint) that the tool can
+        reach: the chain's length after that point (exact for an arm that can straighten)."""
+        pts = self.anchor_points()
+        origin = self.shoulder_point()
+        if origin is None:
+            return self.chain_length()
+        after = pts[_last_at(pts, origin) + 1:]
+        path = np.vstack([origin, after])
+        return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+
+    def kinematics_hash(self) -> str:
+        """Hash of what IK and reachability depend on: the chain and the joint limits."""
+        h = hashlib.sha256()
+        for arr in (self.chain.T_parent_joint, self.chain.axes, self.chain.prismatic.astype(float),
+                    self.chain.T_last_tool, self.lower, self.upper):
+            h.update(np.round(np.asarray(arr, dtype=float), 9).tobytes())
+        return h.hexdigest()[:16]
+
+    def ik(self, kind: str = "auto", **options):
+        """An IK solver for this arm: analytic where the structure allows it, numeric otherwise.
+
+        ``kind``: ``"auto"``, ``"analytic"`` or ``"numeric"``.
+        """
+        from cocoa_db.ik import make_solver
+
+        return make_solver(self, kind=kind, **options)
+
+    def full_configuration(self, q_arm, q_rest=None) -> np.ndarray:
+        """The robot's active vector ``(..., 25)`` with this arm's joints set to ``q_arm (..., n)``."""
+        q_arm = check_array("q_arm", q_arm, (Ellipsis, self.dof))
+        base = self.robot.q_home if q_rest is None else check_array("q_rest", q_rest, (Ellipsis, self.robot.nv))
+        out = np.array(np.broadcast_to(base, q_arm.shape[:-1] + (self.robot.nv,)), dtype=float)
+        out[..., self.indices] = q_arm
+        return out
+
+
+def _last_at(pts: np.ndarray, origin: np.ndarray) -> int:
+    """Index of the last anchor that coincides with ``origin``, else -1."""
+    at = [i for i in range(len(pts)) if np.linalg.norm(pts[i] - origin) <= 1e-9]
+    return at[-1] if at else -1
+
+
+def _joint_axis(joint, shortname: str, name: str) -> tuple[np.ndarray, bool]:
+    for suffix, axis in (("X", (1.0, 0, 0)), ("Y", (0, 1.0, 0)), ("Z", (0, 0, 1.0))):
+        if shortname in (f"JointModelR{suffix}", f"JointModelRUB{suffix}"):
+            return np.array(axis), False
+        if shortname == f"JointModelP{suffix}":
+            return np.array(axis), True
+    if shortname in ("JointModelRevoluteUnaligned", "JointModelRevoluteUnboundedUnaligned"):
+        return np.array(joint.extract().axis, dtype=float), False
+    if shortname == "JointModelPrismaticUnaligned":
+        return np.array(joint.extract().axis, dtype=float), True
+    raise RobotModelError(f"joint {name!r} of type {shortname} is not a 1-DoF revolute or prismatic joint")
+
+
+class RobotModel:
+    """A loaded robot: pinocchio model, coal collision geometry, groups and manipulators.
+
+    The *active vector* is the robot's configuration with one value per actuated joint
+    (mimic joints excluded), in pinocchio's velocity order: ``nv`` values (25 for CoCoA).
+    Continuous joints hold an angle there; :meth:`to_pinocchio` makes pinocchio's ``q``.
+    """
+
+    def __init__(self, urdf: Path, srdf: Path):
+        import pinocchio as pin
+
+        self.urdf_path = urdf
+        self.srdf_path = srdf
+        try:
+            self.model = pin.buildModelFromUrdf(str(urdf), mimic=True)
+        except (RuntimeError, ValueError) as exc:
+            raise RobotModelError(f"urdf {str(urdf)!r} could not be loaded: {exc}") from None
+        self.data = self.model.createData()
+        self.srdf = parse_srdf(srdf)
+        try:
+            self.collision_model = pin.buildGeomFromUrdf(self.model, str(urdf), pin.COLLISION)
+        except (RuntimeError, ValueError) as exc:
+            raise RobotModelError(f"urdf {str(urdf)!r} collision geometry could not be loaded: {exc}") from None
+        self.collision_model.addAllCollisionPairs()
+        self._remove_disabled_pairs()
+        model = self.model
+        names, self._q_slices, self._v_index = [], [], []
+        for jid in range(1, model.njoints):
+            j = model.joints[jid]
+            if j.nv == 0:  # mimic joints follow their primary
+                continue
+            names.append(model.names[jid])
+            self._q_slices.append((j.idx_q, j.nq))
+            self._v_index.append(j.idx_v)
+        order = np.argsort(self._v_index)
+        self.active_joint_names = tuple(names[i] for i in order)  #: (nv,) joint names
+        self._q_slices = [self._q_slices[i] for i in order]
+        self.nv = len(self.active_joint_names)
+        lower, upper = np.empty(self.nv), np.empty(self.nv)
+        for k, (iq, nq) in enumerate(self._q_slices):
+            if nq == 1:
+                lower[k], upper[k] = model.lowerPositionLimit[iq], model.upperPositionLimit[iq]
+            else:  # continuous joint
+                lower[k], upper[k] = -np.inf, np.inf
+        self.lower = lower                                   #: (nv,) rad or m
+        self.upper = upper                                   #: (nv,)
+        self.velocity_limit = np.array(model.velocityLimit)  #: (nv,) rad/s or m/s
+        self.effort_limit = np.array(model.effortLimit)      #: (nv,) N m or N
+        self._manipulators: dict[str, Manipulator] = {}
+
+    def _remove_disabled_pairs(self) -> None:
+        import pinocchio as pin
+
+        gm = self.collision_model
+        link_of = [self.model.frames[g.parentFrame].name for g in gm.geometryObjects]
+        disabled = {frozenset((a, b)) for a, b, _ in self.srdf.disabled_pairs}
+        for k in reversed(range(len(gm.collisionPairs))):
+            cp = gm.collisionPairs[k]
+            a, b = link_of[cp.first], link_of[cp.second]
+            if a == b or frozenset((a, b)) in disabled:
+                gm.removeCollisionPair(pin.CollisionPair(cp.first, cp.second))
+
+    # ----- groups ------------------------------------------------------------------------
+    @property
+    def group_names(self) -> tuple:
+        return tuple(self.srdf.groups)
+
+    def group_joint_names(self, group: str) -> tuple:
+        """Active joints of an SRDF group, in kinematic order."""
+        if group not in self.srdf.groups:
+            raise InvalidInput(f"group must be one of {list(self.srdf.groups)}, got {group!r}")
+        g = self.srdf.groups[group]
+        joints = [j for j in g["joints"] if j in self.active_joint_names]
+        for base, tip in g["chains"]:
+            joints += [j for j in self._chain_joints(base, tip) if j not in joints]
+        return tuple(joints)
+
+    def _chain_joints(self, base_link: str, tip_link: str) -> list:
+        model = self.model
+        for frame in (base_link, tip_link):
+            if not model.existFrame(frame):
+                raise RobotModelError(f"srdf chain frame {frame!r} is not in the URDF")
+        stop = model.frames[model.getFrameId(base_link)].parentJoint
+        jid = model.frames[model.getFrameId(tip_link)].parentJoint
+        out = []
+        while jid != stop:
+            if jid == 0:
+                raise RobotModelError(f"srdf chain {base_link!r} -> {tip_link!r}: the base is not an ancestor of the tip")
+            if model.joints[jid].nv > 0:
+                out.append(model.names[jid])
+            jid = model.parents[jid]
+        return out[::-1]
+
+    @property
+    def manipulator_names(self) -> tuple:
+        """Groups that carry an end effector (or hold a chain)."""
+        names = [e.parent_group for e in self.srdf.end_effectors]
+        names += [g for g, v in self.srdf.groups.items() if v["chains"] and g not in names]
+        return tuple(dict.fromkeys(names))
+
+    def manipulator(self, name: str) -> Manipulator:
+        """The manipulator for an SRDF group, e.g. ``"left_arm"``."""
+        if name not in self.manipulator_names:
+            raise InvalidInput(f"manipulator must be one of {list(self.manipulator_names)}, got {name!r}")
+        if name not in self._manipulators:
+            g = self.srdf.groups[name]
+            ee = next((e for e in self.srdf.end_effectors if e.parent_group == name), None)
+            if g["chains"]:
+                base, tip = g["chains"][0]
+            else:
+                raise RobotModelError(f"group {name!r} needs a <chain base_link tip_link> to be a manipulator")
+            self._manipulators[name] = Manipulator(self, name, self.group_joint_names(name), base, tip, ee)
+        return self._manipulators[name]
+
+    def joint_kind(self, name: str) -> str:
+        """Actuation of a joint, by group: ``"wheel_steer"``, ``"wheel_drive"``, ``"torso"``,
+        ``"bowden"`` (an arm joint before the wrist: EPOS3 on EtherCAT), ``"servo"`` (wrist
+        and gripper: Dynamixel), or ``"other"``."""
+        if name not in self.active_joint_names:
+            raise InvalidInput(f"name must be an active joint {list(self.active_joint_names)}, got {name!r}")
+        groups = self.srdf.groups
+        if "base" in groups and name in self.group_joint_names("base"):
+            return "wheel_steer" if "steer" in name else "wheel_drive"
+        if "torso" in groups and name in self.group_joint_names("torso"):
+            return "torso"
+        for m in self.manipulator_names:
+            arm = self.group_joint_names(m)
+            if name in arm:
+                return "bowden" if arm.index(name) < len(arm) - 2 else "servo"
+        for e in self.srdf.end_effectors:
+            if name in self.group_joint_names(e.group):
+                return "servo"
+        return "other"
+
+    # ----- configurations ---------------------------------------------------------------
+    @cached_property
+    def q_home(self) -> np.ndarray:
+        """The home configuration ``(nv,)``: SRDF ``home``/``open`` states, else 0 (or the
+        middle of the limits where 0 is outside them)."""
+        inside = (self.lower <= 0) & (self.upper >= 0)
+        q = np.where(inside, 0.0, (np.where(inside, 0.0, self.lower) + np.where(inside, 0.0, self.upper)) / 2)
+        for (group, state), values in self.srdf.group_states.items():
+            if state in ("home", "open"):
+                for j, v in values.items():
+                    if j in self.active_joint_names:
+                        q[self.active_joint_names.index(j)] = v
+        q.setflags(write=False)
+        return q
+
+    def to_pinocchio(self, qs) -> np.ndarray:
+        """Active vectors ``(..., nv)`` -> pinocchio configurations ``(..., nq)``."""
+        qs = check_array("qs", qs, (Ellipsis, self.nv))
+        out = np.empty(qs.shape[:-1] + (self.model.nq,))
+        for k, (iq, nq) in enumerate(self._q_slices):
+            if nq == 1:
+                out[..., iq] = qs[..., k]
+            else:
+                out[..., iq] = np.cos(qs[..., k])
+                out[..., iq + 1] = np.sin(qs[..., k])
+        return out
+
+    def frame_poses(self, q, frames) -> np.ndarray:
+        """Poses ``(F, 4, 4)`` of named frames in the robot's root frame at one active vector ``q (nv,)``."""
+        import pinocchio as pin
+
+        q = check_array("q", q, (self.nv,))
+        pin.framesForwardKinematics(self.model, self.data, self.to_pinocchio(q))
+        out = []
+        for f in frames:
+            if not self.model.existFrame(f):
+                raise InvalidInput(f"frames: {f!r} is not a frame of the robot")
+            out.append(self.data.oMf[self.model.getFrameId(f)].homogeneous.copy())
+        return np.array(out)
+
+    def random_configurations(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``(n, nv)`` configurations uniform within limits (continuous joints in [-pi, pi])."""
+        lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
+        return rng.uniform(lo, hi, size=(n, self.nv))
+
+    def geometry_hash(self) -> str:
+        """Hash of the collision geometry and the enabled pairs (for collision-aware databases)."""
+        h = hashlib.sha256()
+        for g in self.collision_model.geometryObjects:
+            h.update(g.name.encode())
+            h.update(np.round(g.placement.homogeneous, 9).tobytes())
+            h.update(type(g.geometry).__name__.encode())
+        h.update(json.dumps([(p.first, p.second) for p in self.collision_model.collisionPairs]).encode())
+        return h.hexdigest()[:16]
+
+    def summary(self) -> dict:
+        """What `cocoa-db robot` and `make demo` print."""
+        out = {
+            "urdf": str(self.urdf_path),
+            "active_dof": self.nv,
+            "groups": {g: len(self.group_joint_names(g)) for g in self.group_names},
+            "collision_geometries": len(self.collision_model.geometryObjects),
+            "collision_pairs_checked": len(self.collision_model.collisionPairs),
+            "manipulators": {},
+        }
+        shoulders = []
+        for m in self.manipulator_names:
+            arm = self.manipulator(m)
+            sp = arm.shoulder_point()
+            out["manipulators"][m] = {
+                "joints": list(arm.joint_names),
+                "reach_from_shoulder_m": round(arm.reach(), 4),
+                "chain_length_from_first_joint_m": round(arm.chain_length(), 4),
+                "spherical_shoulder": sp is not None,
+                "base_frame": arm.base_frame,
+                "tool_frame": arm.tool_frame,
+            }
+            if sp is not None:
+                T = self.frame_poses(self.q_home, [arm.base_frame])[0]
+                shoulders.append(T[:3, :3] @ sp + T[:3, 3])
+        if len(shoulders) == 2:
+            out["shoulder_distance_m"] = round(float(np.linalg.norm(shoulders[0] - shoulders[1])), 4)
+        if "torso" in self.srdf.groups:
+            k = [self.active_joint_names.index(j) for j in self.group_joint_names("torso")]
+            out["torso_range_m"] = [float(self.lower[k[0]]), float(self.upper[k[0]])]
+            out["torso_stroke_m"] = round(float(self.upper[k[0]] - self.lower[k[0]]), 4)
+        return out
+
+
+def load_robot(urdf=None, srdf=None) -> RobotModel:
+    """Load a robot; with no arguments, the built-in CoCoA (``robot/cocoa.urdf`` + ``.srdf``)."""
+    urdf_path = Path(urdf) if urdf is not None else DEFAULT_URDF
+    if srdf is not None:
+        srdf_path = Path(srdf)
+    elif urdf is None:
+        srdf_path = DEFAULT_SRDF
+    else:
+        srdf_path = urdf_path.with_suffix(".srdf")
+    for arg, p in (("urdf", urdf_path), ("srdf", srdf_path)):
+        if not p.is_file():
+            raise RobotModelError(f"{arg}: file {str(p)!r} does not exist")
+    return RobotModel(urdf_path, srdf_path)

@@ -1,0 +1,74 @@
+"""Collision checking: the home pose, scenes, and coal against python-fcl (an independent library)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cocoa_db.collision import CollisionChecker, Obstacle
+from cocoa_db.errors import InvalidInput
+
+
+def test_home_pose_is_collision_free(robot):
+    checker = CollisionChecker(robot)
+    assert checker.colliding_pairs(robot.q_home) == []
+    assert not checker.in_collision(robot.q_home)
+
+
+def _fcl_object(shape, T):
+    import coal
+    import fcl
+
+    if isinstance(shape, coal.Box):
+        geom = fcl.Box(*(2 * np.asarray(shape.halfSide)))
+    elif isinstance(shape, coal.Cylinder):
+        geom = fcl.Cylinder(shape.radius, 2 * shape.halfLength)
+    elif isinstance(shape, coal.Sphere):
+        geom = fcl.Sphere(shape.radius)
+    else:  # pragma: no cover - the model uses primitives only
+        raise TypeError(type(shape))
+    return fcl.CollisionObject(geom, fcl.Transform(T[:3, :3], T[:3, 3]))
+
+
+def test_coal_agrees_with_python_fcl_on_random_configurations(robot):
+    import fcl
+
+    checker = CollisionChecker(robot)
+    pairs = [(cp.first, cp.second) for cp in robot.collision_model.collisionPairs]
+    rng = np.random.default_rng(7)
+    qs = robot.random_configurations(300, rng)
+    coal_verdicts = checker.self_collision(qs)
+    fcl_verdicts = []
+    for q in qs:
+        objs = [_fcl_object(shape, T) for _, shape, T in checker.geometry_placements(q)]
+        hit = False
+        for a, b in pairs:
+            if fcl.collide(objs[a], objs[b], fcl.CollisionRequest(), fcl.CollisionResult()):
+                hit = True
+                break
+        fcl_verdicts.append(hit)
+    fcl_verdicts = np.array(fcl_verdicts)
+    # both outcomes occur, so the comparison means something
+    assert 0 < coal_verdicts.sum() < len(qs)
+    np.testing.assert_array_equal(coal_verdicts, fcl_verdicts)
+
+
+def test_scene_obstacle_moves_with_the_base(robot):
+    T_world_box = np.eye(4)
+    T_world_box[:3, 3] = [2.0, 0.0, 0.5]
+    checker = CollisionChecker(robot, [Obstacle("box", "box", (0.4, 0.4, 1.0), T_world_box)])
+    T_world_base = np.eye(4)
+    assert not checker.in_collision(robot.q_home, T_world_base)
+    T_world_base[:3, 3] = [1.9, 0.0, 0.0]  # drive the base into the box
+    assert checker.in_collision(robot.q_home, T_world_base)
+    assert checker.scene_collision(robot.q_home, T_world_base)
+    assert not checker.self_collision(robot.q_home)
+    both = checker.in_collision(np.stack([robot.q_home] * 2), np.stack([np.eye(4), T_world_base]))
+    np.testing.assert_array_equal(both, [False, True])
+
+
+def test_obstacle_validation():
+    with pytest.raises(InvalidInput, match="size"):
+        Obstacle("b", "box", (1.0, -1.0, 1.0))
+    with pytest.raises(InvalidInput, match="kind"):
+        Obstacle("b", "cone", (1.0,))
