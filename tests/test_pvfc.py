@@ -73,8 +73,6 @@ def test_contour_error_converges_after_each_disturbance(thesis_run):
     i0, i1 = r.at(30.0), r.at(36.0)
     assert e[i0:i1].max() > 0.03
     # ... and after every window (and the initial offset) it decays to zero
-    for t_settled in (1.0 - 1e-9, 15.0, 30.0, 46.0):
-        pass
     assert e[r.at(15.0)] < 1e-5
     assert e[r.at(30.0)] < 1e-5
     assert e[-1] < 1e-5

@@ -8,9 +8,10 @@ Velocity field (eq. 3.10-3.11) around the contour point ``f(s*)`` tracked by
 :class:`~cocoa_db.control.contour.ClosestPointTracker`:
 
     V_xy    = v t(s*) - chi (r - f(s*))        t = f'/|f'| the unit tangent
-    V_theta = -chi_theta wrap(theta - theta_ref(s*))
+    V_theta = -chi_theta sin(theta - theta_ref(s*))
 
-with ``theta_ref`` the tangent heading (``heading="tangent"``) or a constant. The sign of the
+(smooth, periodic and bounded, so a large heading error cannot exhaust the field energy) with
+``theta_ref`` the tangent heading (``heading="tangent"``) or a constant. The sign of the
 normal term is written out: the thesis's ``chi (r - f)`` with ``chi < 0``. The flywheel
 velocity (eq. 3.16) ``V_F = sqrt(2 (E_bar - V^T M V / 2) / M_F)`` makes the augmented field's
 kinetic energy the constant ``E_bar`` (eq. 3.17-3.18).
@@ -63,10 +64,6 @@ __all__ = [
     "PVFCResult",
     "simulate",
 ]
-
-
-def _wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _finite(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
@@ -271,7 +268,8 @@ class PVFC:
             dphi = (ax * by - ay * bx) / L2
         else:
             phi, dphi = c.fixed_heading, 0.0
-        Vth = -c.heading_gain * _wrap_angle(th - phi)
+        sin_e, cos_e = math.sin(th - phi), math.cos(th - phi)
+        Vth = -c.heading_gain * sin_e  # smooth, periodic, bounded by chi_theta
         # flywheel, eq. 3.16
         KV = 0.5 * c.mass * (Vx * Vx + Vy * Vy) + 0.5 * c.yaw_inertia * Vth * Vth
         rem = c.energy - KV
@@ -287,7 +285,7 @@ class PVFC:
         tpy = (by - ty * (tx * bx + ty * by)) / L
         Vx_d = c.speed * tpx * s_dot - c.normal_gain * (xd - ax * s_dot)
         Vy_d = c.speed * tpy * s_dot - c.normal_gain * (yd - ay * s_dot)
-        Vth_d = -c.heading_gain * (thd - dphi * s_dot)
+        Vth_d = -c.heading_gain * cos_e * (thd - dphi * s_dot)
         VF_d = -(c.mass * (Vx * Vx_d + Vy * Vy_d) + c.yaw_inertia * Vth * Vth_d) / (c.flywheel_inertia * VF)
         return FieldState(
             V=np.array([Vx, Vy, Vth, VF]),
