@@ -198,9 +198,8 @@ def test_odometry_integrates_constant_twist_exactly():
     np.testing.assert_allclose(straight[-1], [1.0, 2.2, np.pi / 2], atol=1e-12)
 
 
-def test_geometry_from_robot_model():
-    pytest.importorskip("pinocchio")
-    g = WheelBaseGeometry.from_robot()
+def test_geometry_from_robot_model(robot):
+    g = WheelBaseGeometry.from_robot(robot)
     np.testing.assert_allclose(g.P, WheelBaseGeometry().P, atol=1e-12)
     assert g.wheel_radius == pytest.approx(0.075)
     assert g.names == ("fl", "fr", "rl", "rr")
