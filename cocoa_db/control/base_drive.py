@@ -1,0 +1,300 @@
+"""Drive the base's 8 axes (4 steering, 4 wheel) along a navigation trajectory and measure the
+odometry drift.
+
+1. :func:`plan_base_trajectory` turns base waypoints ``(K, 3)`` ``[x, y, theta]`` (e.g. a
+   navigation plan) into a 1 kHz joint trajectory: each segment is a straight line with a
+   synchronised rotation under a minimum-jerk time scaling (rest to rest, within speed and
+   acceleration limits); before each segment the base stands still while the steering turns
+   to the segment's start direction (smooth, rate-limited), so no steering target ever jumps;
+   the wheel kinematics (:mod:`cocoa_db.control.wheels`) give continuous steering angles and
+   wheel rates, integrated into wheel angles.
+2. :func:`odometry_from_joint_states` rebuilds the base pose from joint positions: the steering
+   angles and the wheel-angle increments per cycle give, by least squares, the body twist of
+   each cycle, integrated on SE(2).
+3. :func:`drive_through_fieldbus` streams the steering and wheel targets to simulated CiA 402
+   drives in Cyclic Synchronous Position mode, one set per 1 ms cycle, reads the drives'
+   position actual values back over the bus and reports the odometry drift against the plan.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cocoa_db.control.wheels import (
+    WheelBaseGeometry,
+    body_twists_from_world,
+    forward_kinematics,
+    integrate_odometry,
+    inverse_kinematics_trajectory,
+    raw_steering,
+)
+from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_array
+
+__all__ = [
+    "BaseMotionLimits",
+    "BaseTrajectory",
+    "plan_base_trajectory",
+    "odometry_from_joint_states",
+    "OdometryReport",
+    "odometry_report",
+]
+
+
+def _pos(name, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise InvalidInput(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class BaseMotionLimits:
+    """Limits of the base trajectory."""
+
+    #: peak translational speed, m/s (> 0)
+    max_speed: float = 0.5
+    #: peak translational acceleration, m/s^2 (> 0)
+    max_accel: float = 0.5
+    #: peak yaw rate, rad/s (> 0)
+    max_yaw_rate: float = 0.6
+    #: peak yaw acceleration, rad/s^2 (> 0)
+    max_yaw_accel: float = 0.8
+    #: peak steering rate while re-aligning at rest, rad/s (> 0; the URDF allows 4.5)
+    max_steer_rate: float = 1.5
+    #: peak steering acceleration while re-aligning, rad/s^2 (> 0)
+    max_steer_accel: float = 6.0
+    #: peak wheel rate, rad/s (> 0; checked, never clipped; the URDF allows 20)
+    max_wheel_rate: float = 20.0
+
+    def __post_init__(self):
+        for name in ("max_speed", "max_accel", "max_yaw_rate", "max_yaw_accel", "max_steer_rate",
+                     "max_steer_accel", "max_wheel_rate"):
+            _pos(name, getattr(self, name))
+
+
+# minimum-jerk time scaling sigma(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: peak sigma' = 15/8,
+# peak |sigma''| = 10 / sqrt(3)
+_MJ_V = 15.0 / 8.0
+_MJ_A = 10.0 / math.sqrt(3.0)
+
+
+def _mj(tau):
+    tau = np.clip(tau, 0.0, 1.0)
+    s = tau**3 * (10 - 15 * tau + 6 * tau**2)
+    ds = 30 * tau**2 * (1 - tau) ** 2
+    return s, ds
+
+
+def _mj_duration(dist: float, vmax: float, amax: float) -> float:
+    if dist <= 0:
+        return 0.0
+    return max(_MJ_V * dist / vmax, math.sqrt(_MJ_A * dist / amax))
+
+
+@dataclass
+class BaseTrajectory:
+    """A sampled base trajectory and its joint targets.
+
+    ``t`` (T,) s at the cycle time ``dt``; ``poses`` (T, 3) world ``[x, y, theta]``;
+    ``body_twists`` (T, 3) ``[vx, vy, omega]``; ``steer`` (T, N) rad; ``wheel_rate`` (T, N)
+    rad/s; ``wheel_angle`` (T, N) rad (integrated, starting at 0); ``phase`` (T,) 0 while the
+    steering re-aligns at rest, else the 1-based segment number.
+    """
+
+    t: np.ndarray
+    poses: np.ndarray
+    body_twists: np.ndarray
+    steer: np.ndarray
+    wheel_rate: np.ndarray
+    wheel_angle: np.ndarray
+    phase: np.ndarray
+    dt: float
+
+    @property
+    def path_length(self) -> float:
+        """Length of the translational path, m."""
+        return float(np.linalg.norm(np.diff(self.poses[:, :2], axis=0), axis=1).sum())
+
+
+def plan_base_trajectory(waypoints, geometry: WheelBaseGeometry = WheelBaseGeometry(),
+                         limits: BaseMotionLimits = BaseMotionLimits(), dt: float = 0.001,
+                         steer0=None) -> BaseTrajectory:
+    """Rest-to-rest segments through ``waypoints`` (K, 3) ``[x, y, theta]`` (K >= 2).
+
+    Waypoints with only ``(K, 2)`` columns: the base faces the direction of each segment and
+    turns in place at the corners. ``steer0`` (N,) initial steering angles (default 0).
+    """
+    wp = check_array("waypoints", waypoints, (None, None))
+    if wp.shape[1] not in (2, 3) or wp.shape[0] < 2:
+        raise InvalidInput(f"waypoints must have shape (K, 2) or (K, 3) with K >= 2, got {wp.shape}")
+    dt = _pos("dt", dt)
+    if wp.shape[1] == 2:
+        # face each segment: drive p_k -> p_k+1 at heading h_k, turn in place to h_k+1 at the corner
+        d = np.diff(wp, axis=0)
+        head = np.arctan2(d[:, 1], d[:, 0])
+        rows = [(wp[0, 0], wp[0, 1], head[0])]
+        for k in range(len(head)):
+            if k > 0:
+                rows.append((wp[k, 0], wp[k, 1], head[k]))
+            rows.append((wp[k + 1, 0], wp[k + 1, 1], head[k]))
+        wp = np.array(rows)
+    # unwrap headings so each segment turns the short way
+    th = wp[:, 2].copy()
+    for k in range(1, len(th)):
+        th[k] = th[k - 1] + (th[k] - th[k - 1] + math.pi) % (2 * math.pi) - math.pi
+    wp = np.column_stack([wp[:, :2], th])
+    n = geometry.n_modules
+    q = np.zeros(n) if steer0 is None else check_array("steer0", steer0, (n,)).copy()
+
+    t_parts, pose_parts, tw_parts, st_parts, rate_parts, ph_parts = [], [], [], [], [], []
+    t_now = 0.0
+    for k in range(len(wp) - 1):
+        p0, p1 = wp[k], wp[k + 1]
+        dxy = p1[:2] - p0[:2]
+        dth = p1[2] - p0[2]
+        dist = float(np.hypot(*dxy))
+        T = max(_mj_duration(dist, limits.max_speed, limits.max_accel),
+                _mj_duration(abs(dth), limits.max_yaw_rate, limits.max_yaw_accel))
+        if T == 0.0:
+            continue
+        # the segment, on the cycle grid
+        T = math.ceil(T / dt) * dt
+        ts = np.arange(1, int(round(T / dt)) + 1) * dt
+        sig, dsig = _mj(ts / T)
+        poses = p0 + sig[:, None] * (p1 - p0)
+        world = dsig[:, None] * (p1 - p0) / T
+        body = body_twists_from_world(poses[:, 2], world)
+        seg_steer, seg_rate = _segment_steering(geometry, body, q)
+        # re-align the steering at rest to the segment's start direction
+        q_target = seg_steer[0]
+        dq = float(np.abs(q_target - q).max())
+        Ts = _mj_duration(dq, limits.max_steer_rate, limits.max_steer_accel)
+        if Ts > 0:
+            Ts = math.ceil(Ts / dt) * dt
+            tsa = np.arange(1, int(round(Ts / dt)) + 1) * dt
+            sga, _ = _mj(tsa / Ts)
+            t_parts.append(t_now + tsa)
+            pose_parts.append(np.tile(p0, (tsa.size, 1)))
+            tw_parts.append(np.zeros((tsa.size, 3)))
+            st_parts.append(q + sga[:, None] * (q_target - q))
+            rate_parts.append(np.zeros((tsa.size, n)))
+            ph_parts.append(np.zeros(tsa.size, dtype=int))
+            t_now += Ts
+        q = seg_steer[-1]
+        t_parts.append(t_now + ts)
+        pose_parts.append(poses)
+        tw_parts.append(body)
+        st_parts.append(seg_steer)
+        rate_parts.append(seg_rate)
+        ph_parts.append(np.full(ts.size, k + 1, dtype=int))
+        t_now += T
+    if not t_parts:
+        raise InvalidInput("waypoints must not all coincide (nothing to drive)")
+    p_start = wp[0]
+    t = np.concatenate([[0.0]] + t_parts)
+    poses = np.vstack([p_start[None]] + pose_parts)
+    body = np.vstack([np.zeros((1, 3))] + tw_parts)
+    steer0_row = (np.zeros(n) if steer0 is None else np.asarray(steer0, dtype=float))[None]
+    steer = np.vstack([steer0_row] + st_parts)
+    rate = np.vstack([np.zeros((1, n))] + rate_parts)
+    phase = np.concatenate([[0]] + ph_parts)
+    peak = float(np.abs(rate).max())
+    if peak > limits.max_wheel_rate:
+        raise InvalidInput(
+            f"limits: the trajectory needs a wheel rate of {peak:.3g} rad/s > max_wheel_rate = "
+            f"{limits.max_wheel_rate:g} rad/s; lower max_speed or max_yaw_rate"
+        )
+    # wheel angles: trapezoid integration of the rates on the cycle grid
+    angle = np.concatenate([np.zeros((1, n)), np.cumsum(0.5 * dt * (rate[1:] + rate[:-1]), axis=0)])
+    return BaseTrajectory(t=t, poses=poses, body_twists=body, steer=steer, wheel_rate=rate,
+                          wheel_angle=angle, phase=phase, dt=dt)
+
+
+def _segment_steering(geometry: WheelBaseGeometry, body, q_now):
+    """Steering (T, N) and wheel rates (T, N) for one rest-to-rest segment.
+
+    The module headings, continuous modulo pi, are lifted once for the whole segment; the
+    branch ``+ k pi`` is chosen per module so that the segment fits inside the steering limits
+    (no rewind while moving) and, among those, nearest to ``q_now`` (the re-alignment at rest).
+    A module whose heading sweeps more than the steering span falls back to the per-sample
+    continuity of :func:`inverse_kinematics_trajectory`.
+    """
+    q_raw, rate_raw, _ = raw_steering(geometry, body)
+    n = geometry.n_modules
+    steer = np.empty_like(q_raw)
+    rate = np.empty_like(q_raw)
+    for i in range(n):
+        qi = q_raw[:, i]
+        ok = np.isfinite(qi)
+        if not ok.any():
+            steer[:, i], rate[:, i] = q_now[i], 0.0
+            continue
+        # hold the heading where it is undefined (module speed 0: segment ends, ICR passages)
+        idx = np.where(ok, np.arange(qi.size), 0)
+        idx = np.maximum.accumulate(idx)
+        first = int(np.argmax(ok))
+        idx[:first] = first
+        filled = qi[idx]
+        lifted = np.unwrap(filled, period=math.pi)
+        best = None
+        for kk in range(-4, 5):
+            cand = lifted + kk * math.pi
+            if cand.min() >= geometry.steer_lower - 1e-12 and cand.max() <= geometry.steer_upper + 1e-12:
+                cost = abs(cand[0] - q_now[i])
+                if best is None or cost < best[0]:
+                    best = (cost, cand)
+        if best is None:  # the heading sweeps more than the steering span: rewinds are unavoidable
+            cmd = inverse_kinematics_trajectory(geometry, body, q0=q_now)
+            steer[:, i], rate[:, i] = cmd.steer[:, i], cmd.wheel_rate[:, i]
+            continue
+        steer[:, i] = best[1]
+        sign = np.where(np.cos(best[1] - filled) >= 0, 1.0, -1.0)
+        rate[:, i] = np.where(ok, sign * rate_raw[:, i], 0.0)
+    return steer, rate
+
+
+def odometry_from_joint_states(geometry: WheelBaseGeometry, steer, wheel_angle, dt: float, pose0) -> np.ndarray:
+    """Base poses from joint positions sampled every ``dt``.
+
+    ``steer`` (T, N) and ``wheel_angle`` (T, N) rad; ``pose0`` (3,). Between samples ``k`` and
+    ``k + 1`` the wheel rate is the angle increment over ``dt`` and the steering the mean of the
+    two samples; the least-squares body twist of each cycle is integrated on SE(2).
+    Returns poses (T, 3).
+    """
+    q = check_array("steer", steer, (None, geometry.n_modules))
+    a = check_array("wheel_angle", wheel_angle, q.shape)
+    dt = _pos("dt", dt)
+    q_mid = 0.5 * (q[1:] + q[:-1])
+    rate = np.diff(a, axis=0) / dt
+    est = forward_kinematics(geometry, q_mid, rate)
+    return integrate_odometry(pose0, est.twist, dt)
+
+
+@dataclass
+class OdometryReport:
+    """Odometry against a reference: final and maximum position error (m), final heading error
+    (rad), path length (m) and the final position error per metre driven (-)."""
+
+    final_position_error: float
+    max_position_error: float
+    final_heading_error: float
+    path_length: float
+    drift_per_metre: float
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def odometry_report(odometry, reference) -> OdometryReport:
+    """Compare odometry poses (T, 3) with reference poses (T, 3)."""
+    o = check_array("odometry", odometry, (None, 3))
+    r = check_array("reference", reference, o.shape)
+    err = np.linalg.norm(o[:, :2] - r[:, :2], axis=1)
+    dth = (o[-1, 2] - r[-1, 2] + math.pi) % (2 * math.pi) - math.pi
+    length = float(np.linalg.norm(np.diff(r[:, :2], axis=0), axis=1).sum())
+    return OdometryReport(final_position_error=float(err[-1]), max_position_error=float(err.max()),
+                          final_heading_error=float(dth), path_length=length,
+                          drift_per_metre=float(err[-1] / length) if length > 0 else 0.0)
