@@ -56,7 +56,7 @@ def test_odometry_of_the_ideal_joint_states_reproduces_the_plan(plan):
 def test_odometry_drift_grows_with_a_wheel_radius_error(plan):
     # a 1% larger real wheel: the odometry under-reads the distance by 1%
     big = WheelBaseGeometry(wheel_radius=GEOM.wheel_radius * 1.01)
-    odo = odometry_from_joint_states(GEOM, plan.steer, plan.wheel_angle * 1.0, plan.dt, plan.poses[0])
+    odo = odometry_from_joint_states(GEOM, plan.steer, plan.wheel_angle, plan.dt, plan.poses[0])
     true = odometry_from_joint_states(big, plan.steer, plan.wheel_angle, plan.dt, plan.poses[0])
     rep = odometry_report(odo, true)
     assert 1e-3 < rep.max_position_error < 0.05
