@@ -243,11 +243,15 @@ def test_cli_pvfc_writes_the_figures(tmp_path):
 
     from cocoa_db.cli.base_cmds import pvfc
 
-    res = CliRunner().invoke(pvfc, ["--contour", "figure8", "-o", str(tmp_path), "--duration", "4",
+    ang = np.linspace(0, 2 * np.pi, 25)
+    csv = tmp_path / "loop.csv"
+    csv.write_text("\n".join(f"{1.5 * np.cos(a):.6f},{np.sin(a) + 0.2 * np.sin(3 * a):.6f}" for a in ang))
+    out_dir = tmp_path / "figs"
+    res = CliRunner().invoke(pvfc, ["--contour", str(csv), "-o", str(out_dir), "--duration", "4",
                                     "--dt", "0.02", "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output)
     assert out["undamped"]["passivity_error_relative"] < 1e-6
     for name in FIGURE_FILES.values():
-        p = tmp_path / name
+        p = out_dir / name
         assert p.is_file() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -41,6 +41,10 @@ __all__ = [
     "odometry_from_joint_states",
     "OdometryReport",
     "odometry_report",
+    "DEMO_WAYPOINTS",
+    "DriveResult",
+    "drive_through_fieldbus",
+    "benchmark_figures",
 ]
 
 
@@ -298,3 +302,103 @@ def odometry_report(odometry, reference) -> OdometryReport:
     return OdometryReport(final_position_error=float(err[-1]), max_position_error=float(err.max()),
                           final_heading_error=float(dth), path_length=length,
                           drift_per_metre=float(err[-1] / length) if length > 0 else 0.0)
+
+
+#: a navigation-like plan for the demonstration and the benchmark: drive 2 m, turn while
+#: driving, cross diagonally with a half turn, return home (x, y in m, theta in rad)
+DEMO_WAYPOINTS = ((0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (2.0, 1.5, math.pi / 2), (0.5, 2.0, math.pi), (0.0, 0.0, 0.0))
+
+
+@dataclass
+class DriveResult:
+    """The base driven through the simulated EtherCAT segment.
+
+    ``t`` (T,) s; ``plan`` (T, 3) planned poses; ``odometry`` (T, 3) poses from the joint
+    positions read back over the bus (motor encoders through the gears); ``wheel_truth`` (T, 3)
+    poses from the simulated load-side joint positions (what the wheels really did, the
+    ground truth of a no-slip floor); ``demand``, ``measured``, ``true`` (T, 8) joint positions
+    (4 steering then 4 wheel angles, rad); ``joint_names`` (8,);
+    ``odometry_vs_plan``, ``odometry_vs_truth``, ``truth_vs_plan``: :class:`OdometryReport`;
+    ``max_tracking_error`` (8,) max |demand - true| per joint, rad; ``wall_time`` s.
+    """
+
+    t: np.ndarray
+    plan: np.ndarray
+    odometry: np.ndarray
+    wheel_truth: np.ndarray
+    demand: np.ndarray
+    measured: np.ndarray
+    true: np.ndarray
+    joint_names: tuple
+    odometry_vs_plan: OdometryReport
+    odometry_vs_truth: OdometryReport
+    truth_vs_plan: OdometryReport
+    max_tracking_error: np.ndarray
+    wall_time: float
+
+    def summary(self) -> dict:
+        return {
+            "duration_s": float(self.t[-1]),
+            "cycles": int(self.t.size),
+            "path_length_m": self.odometry_vs_plan.path_length,
+            "odometry_vs_plan": self.odometry_vs_plan.as_dict(),
+            "odometry_vs_wheel_truth": self.odometry_vs_truth.as_dict(),
+            "wheel_truth_vs_plan": self.truth_vs_plan.as_dict(),
+            "max_tracking_error_rad": dict(zip(self.joint_names, map(float, self.max_tracking_error))),
+            "wall_time_s": self.wall_time,
+        }
+
+
+def drive_through_fieldbus(waypoints=DEMO_WAYPOINTS, robot=None, *, limits: BaseMotionLimits = BaseMotionLimits(),
+                           controller_config=None, geometry: WheelBaseGeometry | None = None) -> DriveResult:
+    """Plan ``waypoints`` (K, 3), stream the 8 base joint targets to simulated EPOS3 drives in
+    CSP mode at the controller's cycle (1 kHz), and measure the odometry drift.
+
+    ``robot``: a robot model (default the built-in CoCoA) giving the base joints (``wheel_*``)
+    and their drive mechanics; ``controller_config``: a
+    :class:`cocoa_db.control.controller.ControllerConfig` (mode is forced to ``"csp"``).
+    Raises :class:`~cocoa_db.fieldbus.faults.BusFault` if a drive faults.
+    """
+    import time
+
+    from cocoa_db.control.controller import Controller, ControllerConfig, JointTrajectory, joint_specs_from_robot
+
+    if robot is None:
+        from cocoa_db.robot import load_robot
+
+        robot = load_robot()
+    geometry = geometry or WheelBaseGeometry.from_robot(robot)
+    cfg = (controller_config or ControllerConfig()).replace(mode="csp")
+    plan = plan_base_trajectory(waypoints, geometry, limits, dt=cfg.cycle_time)
+    names = tuple(f"wheel_{n}_steer" for n in geometry.names) + tuple(f"wheel_{n}_drive" for n in geometry.names)
+    specs = {s.name: s for s in joint_specs_from_robot(robot)}
+    missing = [n for n in names if n not in specs]
+    if missing:
+        raise InvalidInput(f"robot has no base joints {missing}; the base needs wheel_<module>_steer and _drive joints")
+    t0 = time.perf_counter()
+    ctl = Controller([specs[n] for n in names], cfg)
+    try:
+        ctl.start()
+        log = ctl.execute(JointTrajectory(names, plan.t, np.hstack([plan.steer, plan.wheel_angle])))
+    finally:
+        ctl.close()
+    wall = time.perf_counter() - t0
+    cols = [log.column(n) for n in names]
+    n = len(geometry.names)
+    demand, measured, true = log.demand[:, cols], log.actual[:, cols], log.true[:, cols]
+    T = min(len(log.t), len(plan.t))
+    pose0 = plan.poses[0]
+    odo = odometry_from_joint_states(geometry, measured[:T, :n], measured[:T, n:], cfg.cycle_time, pose0)
+    truth = odometry_from_joint_states(geometry, true[:T, :n], true[:T, n:], cfg.cycle_time, pose0)
+    ref = plan.poses[:T]
+    return DriveResult(
+        t=log.t[:T], plan=ref, odometry=odo, wheel_truth=truth, demand=demand[:T], measured=measured[:T],
+        true=true[:T], joint_names=names, odometry_vs_plan=odometry_report(odo, ref),
+        odometry_vs_truth=odometry_report(odo, truth), truth_vs_plan=odometry_report(truth, ref),
+        max_tracking_error=np.abs(demand[:T] - true[:T]).max(axis=0), wall_time=wall,
+    )
+
+
+def benchmark_figures() -> dict:
+    """The odometry-drift figures of :data:`DEMO_WAYPOINTS` (used by benchmarks/pvfc.py)."""
+    return drive_through_fieldbus().summary()
