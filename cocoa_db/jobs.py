@@ -1,0 +1,392 @@
+"""The job engine: plan / work / merge on a serial, process-pool or Dask executor (DESIGN.md §6).
+
+A generator plans a deterministic list of :class:`Chunk` (each with its own seed), gives a pure,
+importable ``work(chunk) -> dict of arrays`` that runs in the workers, and a ``merge(chunk,
+arrays)`` that runs only in the driver, **in chunk order** whatever order the workers finish
+in. So a build writes the same datasets with 1 worker, N workers or a Dask cluster.
+
+Executors:
+
+- ``"serial"``: in the driver process;
+- ``"processes"`` (the default): a local pool of ``workers`` processes (default: all CPUs)
+  started with the ``forkserver`` method (``spawn`` where there is none), never ``fork``,
+  so threads in the driver (h5py, BLAS, Dask) cannot deadlock a worker. Workers ignore
+  SIGINT (the driver handles Ctrl-C) and exit when the driver dies;
+- ``"dask"``: ``distributed.Client(scheduler)`` for ``scheduler="tcp://HOST:PORT"`` (or a
+  ``Client`` object); without a scheduler a ``LocalCluster`` of ``workers`` processes.
+
+Progress goes to stderr: ``label: done/total chunks (pct) | rate | elapsed | ETA``. On a
+terminal it redraws one line; otherwise it prints a line at most every
+``COCOA_DB_PROGRESS_INTERVAL`` seconds (default 2). Ctrl-C stops the workers and re-raises
+:class:`KeyboardInterrupt` in the driver, leaving every merged chunk in the store.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+from cocoa_db.errors import InvalidInput, MissingDependency
+
+EXECUTORS = ("serial", "processes", "dask")
+
+
+@dataclass(frozen=True)
+class Chunk:
+    """One unit of work: picklable, deterministic given its fields."""
+
+    id: int                                     #: unique, >= 0; merge order is ascending id
+    seed: int                                   #: the chunk's own random seed
+    payload: dict = field(default_factory=dict)  #: picklable arguments of ``work``
+    weight: int = 1                             #: items in the chunk (e.g. poses), for progress rates
+
+    def __post_init__(self):
+        for name in ("id", "seed", "weight"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise InvalidInput(f"Chunk.{name} must be a non-negative int, got {v!r}")
+        if not isinstance(self.payload, dict):
+            raise InvalidInput(f"Chunk.payload must be a dict, got {type(self.payload).__name__}")
+
+
+@dataclass
+class JobReport:
+    """What :func:`run` did."""
+
+    executor: str          #: "serial" | "processes" | "dask"
+    workers: int           #: worker processes (or Dask worker threads) used
+    total: int             #: chunks planned
+    skipped: int           #: chunks already done (from a resumed store)
+    done: int              #: chunks worked and merged in this run
+    items: int             #: sum of the weights of the chunks done in this run
+    seconds: float         #: wall time of this run, s
+
+    @property
+    def items_per_second(self) -> float:
+        return self.items / self.seconds if self.seconds > 0 else float("inf")
+
+
+# ----------------------------------------------------------------------------------------
+# progress
+# ----------------------------------------------------------------------------------------
+def _fmt_time(s: float) -> str:
+    if s != s or s == float("inf"):
+        return "--:--"
+    s = int(round(s))
+    h, rem = divmod(s, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m:02d}:{sec:02d}"
+
+
+class Progress:
+    """done/total, rate and ETA on a stream (stderr by default)."""
+
+    def __init__(self, label: str, total: int, total_items: int, unit: str, skipped: int = 0,
+                 stream=None, enabled: bool = True):
+        self.label = label
+        self.total = total
+        self.total_items = total_items
+        self.unit = unit
+        self.done = skipped
+        self.items = 0
+        self.skipped = skipped
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        try:
+            self.interval = float(os.environ.get("COCOA_DB_PROGRESS_INTERVAL", "0.2" if self.tty else "2"))
+        except ValueError:
+            self.interval = 2.0
+        self.t0 = time.perf_counter()
+        self._last = -1e9
+
+    def line(self) -> str:
+        el = time.perf_counter() - self.t0
+        rate = self.items / el if el > 0 else 0.0
+        remaining_items = self.total_items - self.items
+        eta = remaining_items / rate if rate > 0 else float("nan")
+        pct = 100.0 * self.done / self.total if self.total else 100.0
+        return (f"{self.label}: {self.done}/{self.total} chunks ({pct:.0f}%) | {rate:,.0f} {self.unit}/s | "
+                f"elapsed {_fmt_time(el)} | ETA {_fmt_time(eta if self.done < self.total else 0.0)}")
+
+    def update(self, weight: int) -> None:
+        self.done += 1
+        self.items += weight
+        now = time.perf_counter()
+        if self.enabled and (now - self._last >= self.interval or self.done == self.total):
+            self._last = now
+            self._emit()
+
+    def _emit(self) -> None:
+        if self.tty:
+            self.stream.write("\r" + self.line() + "\x1b[K")
+        else:
+            self.stream.write(self.line() + "\n")
+        self.stream.flush()
+
+    def start(self) -> None:
+        self._last = time.perf_counter()
+        if self.enabled:
+            self._emit()
+
+    def finish(self) -> None:
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# ----------------------------------------------------------------------------------------
+# workers
+# ----------------------------------------------------------------------------------------
+def _watch_driver(driver_pid: int) -> None:  # pragma: no cover - runs in worker processes
+    while True:
+        time.sleep(1.0)
+        try:
+            os.kill(driver_pid, 0)
+        except ProcessLookupError:
+            os._exit(3)
+        except PermissionError:
+            pass
+        if os.getppid() == 1:
+            os._exit(3)
+
+
+def _worker_init(driver_pid: int) -> None:  # pragma: no cover - runs in worker processes
+    # Ctrl-C goes to the whole process group: let the driver decide, the workers just stop
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_driver, args=(driver_pid,), daemon=True).start()
+
+
+_SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+_FORKSERVER_CONFIGURED = False
+
+
+def _mp_context(preload: Iterable[str]):
+    global _FORKSERVER_CONFIGURED
+    methods = multiprocessing.get_all_start_methods()
+    if "forkserver" in methods:
+        ctx = multiprocessing.get_context("forkserver")
+        if not _FORKSERVER_CONFIGURED:
+            # modules imported once in the server, inherited by every worker it forks
+            ctx.set_forkserver_preload(["numpy", "cocoa_db.jobs", *preload])
+            _FORKSERVER_CONFIGURED = True
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def default_workers() -> int:
+    """Worker count of the default executor: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# ----------------------------------------------------------------------------------------
+# run
+# ----------------------------------------------------------------------------------------
+def _check_chunks(chunks) -> list:
+    chunks = list(chunks)
+    for c in chunks:
+        if not isinstance(c, Chunk):
+            raise InvalidInput(f"chunks must be jobs.Chunk objects, got {type(c).__name__}")
+    ids = [c.id for c in chunks]
+    if len(set(ids)) != len(ids):
+        raise InvalidInput("chunks: ids must be unique")
+    return sorted(chunks, key=lambda c: c.id)
+
+
+def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes", workers: int | None = None,
+        scheduler=None, skip: Iterable[int] = (), label: str = "job", unit: str = "items",
+        progress: bool = True, max_pending: int | None = None, preload: Iterable[str] = ()) -> JobReport:
+    """Run ``work`` on every chunk not in ``skip`` and ``merge`` the results in ascending chunk id.
+
+    ``work(chunk) -> dict`` runs in the workers (it must be importable by name for
+    ``processes`` and ``dask``); ``merge(chunk, result)`` runs in the driver. ``workers``
+    defaults to all CPUs; ``scheduler`` (``"tcp://HOST:PORT"`` or a ``distributed.Client``)
+    selects the cluster for ``executor="dask"``. ``max_pending`` bounds the chunks in flight
+    or waiting to be merged (default ``4 * workers``). ``preload``: modules the forkserver
+    imports once for all workers. An exception in ``work`` is re-raised once every chunk
+    before it is merged (so a resumed build continues right there); one in ``merge`` stops the
+    run at once.
+    """
+    if executor not in EXECUTORS:
+        raise InvalidInput(f"executor must be one of {list(EXECUTORS)}, got {executor!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise InvalidInput(f"workers must be a positive int or None (all CPUs), got {workers!r}")
+    if scheduler is not None and executor != "dask":
+        raise InvalidInput(f"scheduler={scheduler!r} needs executor='dask', got executor={executor!r}")
+    if not callable(work) or not callable(merge):
+        raise InvalidInput("work and merge must be callables")
+    all_chunks = _check_chunks(chunks)
+    skip = set(int(i) for i in skip)
+    todo = [c for c in all_chunks if c.id not in skip]
+    n_workers = workers or default_workers()
+    if max_pending is None:
+        max_pending = 4 * n_workers
+    if max_pending < 1:
+        raise InvalidInput(f"max_pending must be >= 1, got {max_pending}")
+    prog = Progress(label, len(all_chunks), sum(c.weight for c in todo), unit,
+                    skipped=len(all_chunks) - len(todo), enabled=progress)
+    t0 = time.perf_counter()
+    prog.start()
+    try:
+        if not todo:
+            pass
+        elif executor == "serial":
+            n_workers = 1
+            for c in todo:
+                merge(c, work(c))
+                prog.update(c.weight)
+        elif executor == "processes":
+            _run_processes(todo, work, merge, n_workers, max_pending, prog, preload)
+        else:
+            n_workers = _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label)
+    finally:
+        prog.finish()
+    return JobReport(executor=executor, workers=n_workers, total=len(all_chunks),
+                     skipped=len(all_chunks) - len(todo), done=len(todo),
+                     items=sum(c.weight for c in todo), seconds=time.perf_counter() - t0)
+
+
+class _Failed:
+    """A chunk whose work raised: re-raised when its turn to merge comes."""
+
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+def _merge_ready(todo, results, cursor, merge, prog) -> int:
+    """Merge the finished results that are next in chunk order; return the new cursor.
+
+    A failed chunk raises its exception here, after every chunk before it was merged.
+    """
+    while cursor < len(todo) and todo[cursor].id in results:
+        c = todo[cursor]
+        r = results.pop(c.id)
+        if isinstance(r, _Failed):
+            raise r.exc
+        merge(c, r)
+        prog.update(c.weight)
+        cursor += 1
+    return cursor
+
+
+def _run_processes(todo, work, merge, n_workers, max_pending, prog, preload) -> None:
+    preload = [m for m in preload] + ([work.__module__] if getattr(work, "__module__", "__main__") != "__main__" else [])
+    saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
+    os.environ.update({k: v for k, v in _SINGLE_THREAD_ENV.items() if saved[k] is None})
+    pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=_mp_context(preload),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+    clean = False
+    try:
+        pending = {}       # future -> chunk
+        results = {}       # chunk id -> result, waiting for its turn to merge
+        nxt = 0            # next chunk to submit
+        cursor = 0         # next chunk to merge
+        first = True
+        failed = False
+        while cursor < len(todo):
+            while not failed and nxt < len(todo) and nxt - cursor < max_pending:
+                pending[pool.submit(work, todo[nxt])] = todo[nxt]
+                nxt += 1
+            if first:  # the forkserver (and its environment) now exists: restore the driver's
+                _restore_env(saved)
+                first = False
+            done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            for fut in done:
+                c = pending.pop(fut)
+                exc = fut.exception()
+                if exc is not None:
+                    results[c.id] = _Failed(exc)
+                    failed = True
+                else:
+                    results[c.id] = fut.result()
+            cursor = _merge_ready(todo, results, cursor, merge, prog)
+        clean = True
+    finally:
+        _restore_env(saved)
+        if clean:
+            pool.shutdown(wait=True)
+        else:
+            # Ctrl-C or an error: drop what is queued and stop the workers now
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                if p.is_alive():
+                    p.terminate()
+            for p in procs:
+                p.join(timeout=5)
+
+
+def _restore_env(saved: dict) -> None:
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+def _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label) -> int:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:  # pragma: no cover - distributed is a dependency
+        raise MissingDependency("executor='dask' needs the distributed package: pip install distributed") from exc
+    own_client = own_cluster = None
+    if isinstance(scheduler, Client):
+        client = scheduler
+    elif scheduler is not None:
+        if not isinstance(scheduler, str) or "://" not in scheduler:
+            raise InvalidInput(f"scheduler must be an address like 'tcp://HOST:PORT' or a distributed.Client, got {scheduler!r}")
+        try:
+            client = own_client = Client(scheduler, timeout="30s")
+        except (OSError, TimeoutError) as exc:
+            raise InvalidInput(f"scheduler {scheduler!r} cannot be reached: {exc}") from None
+    else:
+        own_cluster = LocalCluster(n_workers=workers or default_workers(), threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+        client = own_client = Client(own_cluster)
+    try:
+        n_workers = max(1, sum(client.nthreads().values()))
+        token = f"{label}-{os.getpid()}-{time.time_ns()}"
+        outstanding = {}   # key -> (future, chunk)
+        results = {}
+        nxt = cursor = 0
+        ac = as_completed()
+        failed = False
+        try:
+            while cursor < len(todo):
+                while not failed and nxt < len(todo) and nxt - cursor < max_pending:
+                    c = todo[nxt]
+                    fut = client.submit(work, c, key=f"{token}-{c.id}", pure=False)
+                    outstanding[fut.key] = (fut, c)
+                    ac.add(fut)
+                    nxt += 1
+                fut = next(ac)
+                _, c = outstanding.pop(fut.key)
+                if fut.status == "error":
+                    results[c.id] = _Failed(fut.exception())
+                    failed = True
+                else:
+                    results[c.id] = fut.result()
+                fut.release()
+                cursor = _merge_ready(todo, results, cursor, merge, prog)
+        finally:
+            if outstanding:
+                client.cancel([f for f, _ in outstanding.values()])
+        return n_workers
+    finally:
+        if own_client is not None:
+            own_client.close()
+        if own_cluster is not None:
+            own_cluster.close()
+
+
+__all__ = ["Chunk", "JobReport", "Progress", "run", "default_workers", "EXECUTORS"]
