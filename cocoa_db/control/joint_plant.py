@@ -39,6 +39,7 @@ from typing import Sequence
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
+from cocoa_db.fieldbus._accel import njit
 
 #: End-effector stiffness of the Bowden-cable transmission (Section 2.1.4) [N/m].
 CABLE_STIFFNESS_AT_TOOL = 5000.0
@@ -202,15 +203,29 @@ class JointPlant:
         self.load = col("load_torque")
         self.cpu = self.N * col("encoder_cpr") / (2 * math.pi)
         self.jres = col("joint_sensor_resolution")
-        self._jres_safe = np.where(self.jres > 0, self.jres, 1.0)
+        self._inv_jres = np.where(self.jres > 0, 1.0 / np.where(self.jres > 0, self.jres, 1.0), 0.0)
         q0 = np.zeros(n) if q0 is None else np.asarray(q0, dtype=np.float64).reshape(n)
         # start with the static load taken by the spring, so the torso does not drop at t = 0
         pre = np.where(self.load != 0, self.load / self.K + np.sign(self.load) * self.half_backlash, 0.0)
-        self.q_joint = q0.copy()
-        self.q_motor = q0 + pre
-        self.w_motor = np.zeros(n)
-        self.w_joint = np.zeros(n)
+        #: state rows: q_motor, w_motor, q_joint, w_joint (joint side) ``(4, N)``
+        self.state = np.zeros((4, n))
+        self.state[0] = q0 + pre
+        self.state[2] = q0
         self.external_torque = np.zeros(n)  # extra joint-side load a test may apply [Nm]
+        self._h = -1.0
+        self._mc = np.zeros(n, dtype=np.int64)
+        self._jc = np.zeros(n, dtype=np.int64)
+        self._update_counts()
+        self.use_kernel = _plant_kernel is not None
+
+    q_motor = property(lambda self: self.state[0], lambda self, v: self.state.__setitem__(0, v), doc="motor position, joint side (N,) [u]")
+    w_motor = property(lambda self: self.state[1], lambda self, v: self.state.__setitem__(1, v), doc="motor velocity, joint side (N,) [u/s]")
+    q_joint = property(lambda self: self.state[2], lambda self, v: self.state.__setitem__(2, v), doc="joint position (N,) [u]")
+    w_joint = property(lambda self: self.state[3], lambda self, v: self.state.__setitem__(3, v), doc="joint velocity (N,) [u/s]")
+
+    def _update_counts(self) -> None:
+        self._mc[:] = np.floor(self.state[0] * self.cpu)
+        self._jc[:] = np.floor(self.state[2] * self._inv_jres)
 
     def transmission_torque(self) -> np.ndarray:
         delta = self.q_motor - self.q_joint
@@ -220,30 +235,74 @@ class JointPlant:
     def step(self, motor_torque: np.ndarray, dt: float) -> None:
         """Advance ``dt`` seconds under motor torques ``(N,)`` [Nm] held constant."""
         h = dt / self.substeps
-        tau = motor_torque * self.N
-        hm, hl = h / self.Jm, h / self.Jl
-        im, il = self.Fm * hm, self.Fl * hl
+        if h != self._h:
+            self._prepare(h)
+        if self.use_kernel:
+            _plant_kernel(self.state, self._params, motor_torque, self.external_torque, self._counts_scale, self._mc, self._jc,
+                          h, self.substeps)
+            return
+        hm, hl, im, il = self._hm, self._hl, self._im, self._il
+        K, c, hb, nhb = self.K, self.c, self.half_backlash, -self.half_backlash
+        drive = motor_torque * self.N
         ext = self.load + self.external_torque
-        qm, wm, ql, wl = self.q_motor, self.w_motor, self.q_joint, self.w_joint
+        qm, wm, ql, wl = self.state
+        mn, mx = np.minimum, np.maximum
         for _ in range(self.substeps):
             delta = qm - ql
-            dz = delta - np.clip(delta, -self.half_backlash, self.half_backlash)
-            ts = self.K * dz + np.where(dz != 0.0, self.c * (wm - wl), 0.0)
-            wm_free = wm + hm * (tau - ts - self.bm * wm)
-            wm = np.where(np.abs(wm_free) <= im, 0.0, wm_free - np.sign(wm_free) * im)
-            wl_free = wl + hl * (ts - self.bl * wl - ext)
-            wl = np.where(np.abs(wl_free) <= il, 0.0, wl_free - np.sign(wl_free) * il)
+            dz = delta - mn(mx(delta, nhb), hb)  # dead zone of the backlash
+            ts = K * dz + (dz != 0.0) * (c * (wm - wl))
+            wm = wm + hm * (drive - ts - self.bm * wm)
+            wm = wm - mn(mx(wm, -im), im)  # implicit Coulomb friction
+            wl = wl + hl * (ts - self.bl * wl - ext)
+            wl = wl - mn(mx(wl, -il), il)
             qm = qm + h * wm
             ql = ql + h * wl
-        self.q_motor, self.w_motor, self.q_joint, self.w_joint = qm, wm, ql, wl
+        self.state[0], self.state[1], self.state[2], self.state[3] = qm, wm, ql, wl
+        self._update_counts()
+
+    def _prepare(self, h: float) -> None:
+        self._h = h
+        self._hm, self._hl = h / self.Jm, h / self.Jl
+        self._im, self._il = self.Fm * self._hm, self.Fl * self._hl
+        self._params = np.ascontiguousarray(np.stack([self.K, self.c, self.half_backlash, self._hm, self._hl, self._im, self._il,
+                                                      self.bm, self.bl, self.N, self.load]))
+        self._counts_scale = np.ascontiguousarray(np.stack([self.cpu, self._inv_jres]))
 
     def motor_counts(self) -> np.ndarray:
-        """Quadrature motor-encoder counts ``(N,)`` (int64)."""
-        return np.floor(self.q_motor * self.cpu).astype(np.int64)
+        """Quadrature motor-encoder counts ``(N,)`` (int64), as of the last step (a buffer
+        the next step overwrites: copy it to keep it)."""
+        return self._mc
 
     def joint_counts(self) -> np.ndarray:
         """Joint-sensor counts ``(N,)`` (int64); 0 where an axis has none."""
-        return np.where(self.jres > 0, np.floor(self.q_joint / self._jres_safe), 0).astype(np.int64)
+        return self._jc
+
+
+def _plant_loop(state, params, motor_torque, external, scale, mc, jc, h, substeps):  # pragma: no cover - compiled
+    """Compiled form of :meth:`JointPlant.step` (same arithmetic, one axis at a time)."""
+    n = state.shape[1]
+    for i in range(n):
+        K, c, hb, hm, hl = params[0, i], params[1, i], params[2, i], params[3, i], params[4, i]
+        im, il, bm, bl, N, load = params[5, i], params[6, i], params[7, i], params[8, i], params[9, i], params[10, i]
+        qm, wm, ql, wl = state[0, i], state[1, i], state[2, i], state[3, i]
+        drive = motor_torque[i] * N
+        ext = load + external[i]
+        for _ in range(substeps):
+            delta = qm - ql
+            dz = delta - min(max(delta, -hb), hb)
+            ts = K * dz + (c * (wm - wl) if dz != 0.0 else 0.0)
+            wm = wm + hm * (drive - ts - bm * wm)
+            wm = wm - min(max(wm, -im), im)
+            wl = wl + hl * (ts - bl * wl - ext)
+            wl = wl - min(max(wl, -il), il)
+            qm = qm + h * wm
+            ql = ql + h * wl
+        state[0, i], state[1, i], state[2, i], state[3, i] = qm, wm, ql, wl
+        mc[i] = np.int64(np.floor(qm * scale[0, i]))
+        jc[i] = np.int64(np.floor(ql * scale[1, i]))
+
+
+_plant_kernel = njit(_plant_loop)
 
 
 __all__ = [

@@ -43,6 +43,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from cocoa_db.fieldbus._accel import njit
 from cocoa_db.fieldbus.coe import RO, RW, DataType, ObjectDictionary, ODEntry
 from cocoa_db.fieldbus.pdo import EPOS3_RXPDO_1604, EPOS3_TXPDO_1A04, SIM_TXPDO_1A05, PdoTables
 
@@ -157,6 +158,13 @@ _POWERED[[_S.OPERATION_ENABLED, _S.QUICK_STOP_ACTIVE, _S.FAULT_REACTION_ACTIVE]]
 
 GAIN_NAMES = ("kp", "ki", "kd", "kvff", "kaff")
 
+_SOD, _OE, _QSA, _FRA, _FAULT = (int(_S.SWITCH_ON_DISABLED), int(_S.OPERATION_ENABLED), int(_S.QUICK_STOP_ACTIVE),
+                                 int(_S.FAULT_REACTION_ACTIVE), int(_S.FAULT))
+_any = np.count_nonzero  # the cheapest "any" on small arrays
+_SW_CSP_ENABLED = int(STATUS_BITS[_OE]) | 0x1000  # operation enabled, drive follows the command value
+#: TxPDO objects that change only on a state or mode change
+_STATIC_TX = frozenset({"modes_of_operation_display", "digital_inputs", "epos_20c4_01", "error_code"})
+
 
 class Plant(Protocol):
     """What a drive bank needs from the mechanics it drives (``(N,)`` arrays)."""
@@ -216,10 +224,19 @@ class DriveBank:
         self.a: dict[str, np.ndarray] = {
             "controlword": i(), "statusword": i(), "modes_of_operation": i(1), "modes_of_operation_display": i(1),
             "target_position": i(), "target_velocity": i(), "profile_velocity": i(1000), "profile_acceleration": i(10000),
-            "profile_deceleration": i(10000), "position_actual": i(), "velocity_actual": i(), "torque_actual": i(),
-            "current_actual": i(), "following_error_actual": i(), "following_error_actual_i16": i(),
-            "digital_outputs": i(), "digital_inputs": i(), "epos_20c4_01": i(), "motor_encoder_position": i(),
-            "joint_sensor_position": i(), "position_demand": i(),
+            "profile_deceleration": i(10000), "digital_outputs": i(), "digital_inputs": i(), "epos_20c4_01": i(),
+        }
+        # actual values are computed from the drive's state when read (SDO) or mapped (PDO)
+        self.actuals = {
+            "position_actual": self._position_actual,
+            "position_demand": lambda: (self.p * self.cpu).astype(np.int64).astype(np.int32),
+            "velocity_actual": lambda: self.vel_motor * self.rpm_per_ups,
+            "current_actual": lambda: np.minimum(np.maximum(self.torque * self.ma_per_nm, -32768.0), 32767.0),
+            "torque_actual": lambda: np.minimum(np.maximum(self.torque * self.permille_per_nm, -32768.0), 32767.0),
+            "following_error_actual": lambda: np.minimum(np.maximum(self._fe_counts, -2147483648.0), 2147483647.0),
+            "following_error_actual_i16": lambda: np.minimum(np.maximum(self._fe_counts, -32768.0), 32767.0),
+            "motor_encoder_position": lambda: self._mc.astype(np.int32),
+            "joint_sensor_position": lambda: self._jc.astype(np.int32),
         }
         # --- parameters (bus units where they are objects) -----------------------------------
         self.following_error_window = i(2000)  # qc (0x6065)
@@ -256,10 +273,30 @@ class DriveBank:
         self.vel_motor = f()  # joint units/s from the motor encoder
         self.pos_motor = f()  # joint units from the motor encoder
         self.pos_joint = f()  # joint units from the joint sensor
-        self.prev_motor_counts = np.asarray(plant.motor_counts(), dtype=np.int64).copy()
+        self.prev_motor_counts = np.array(plant.motor_counts(), dtype=np.int64)
         self.torque = f()  # motor torque commanded [Nm]
         self.comm_ok = np.ones(n, dtype=bool)  # outputs valid (slave in OP)
         self.io: ProcessDataIO | None = None
+        self.inv_cpu = 1.0 / self.cpu
+        self.inv_gear = 1.0 / self.gear
+        self.ma_per_nm = 1000.0 / self.kt
+        self.permille_per_nm = 1000.0 / self.rated_torque
+        self._true = np.ones(n, dtype=bool)
+        self._false = np.zeros(n, dtype=bool)
+        self._ppm_mask, self._csp_mask = self._false, self._false
+        self._fe_counts = f()
+        self._gains_cache = None
+        self._dual_any = False
+        self._limits_any = False
+        self._lim_lo, self._lim_hi = f(-np.inf), f(np.inf)
+        self._all_csp = False  # fast path flag: every drive enabled in CSP
+        self._comm_all_ok = True
+        self._fe_any = False
+        self._static_dirty = True
+        self._dual_mask = self._false
+        self._jc_to_counts = self.joint_res * self.cpu
+        self._vel_dt = -1.0
+        self.use_kernel = _pid_kernel is not None
         self._sample()
         self.ods = [self._make_od(k) for k in range(n)]
         self.pdo = [
@@ -281,22 +318,24 @@ class DriveBank:
         od = ObjectDictionary(name=self.axes[k].name)
         a = self.a
 
-        def arr(index, sub, name, dtype, access, store, *, mappable="", check=None, to_bus=None, from_bus=None):
+        def arr(index, sub, name, dtype, access, store, *, mappable="", check=None, to_bus=None, from_bus=None, hook=None):
+            if isinstance(store, str):  # a computed actual value
+                fn = self.actuals[store]
+                od.add(ODEntry(index, sub, name, dtype, access, lambda: int(np.asarray(fn()[k]).astype(np.int64)), None, mappable, check))
+                return
             if to_bus is None:
                 get = lambda: int(store[k]) if dtype.is_integer else float(store[k])  # noqa: E731
             else:
                 get = lambda: to_bus(store[k])  # noqa: E731
             if access == RO:
                 setter = None
-            elif from_bus is None:
-                def setter(v):
-                    store[k] = v
             else:
                 def setter(v):
-                    store[k] = from_bus(v)
+                    store[k] = v if from_bus is None else from_bus(v)
+                    if hook is not None:
+                        hook()
             od.add(ODEntry(index, sub, name, dtype, access, get, setter, mappable, check))
 
-        not_enabled = lambda v: 0x08000022 if _POWERED[self.state[k]] else 0  # noqa: E731
         od.variable(0x1000, 0, "device type", U32, RO, 0x00020192)
         arr(0x1001, 0, "error register", U8, RO, self.error_code, to_bus=lambda e: 0x01 if e else 0)
         od.variable(0x1018, 1, "vendor id", U32, RO, self.vendor_id)
@@ -309,26 +348,26 @@ class DriveBank:
         arr(0x605A, 0, "quick stop option code", I16, RW, self.quick_stop_option, check=lambda v: 0 if v in (2, 6) else 0x06090030)
         arr(0x6060, 0, "modes of operation", I8, RW, a["modes_of_operation"], mappable="rx")
         arr(0x6061, 0, "modes of operation display", I8, RO, a["modes_of_operation_display"], mappable="tx")
-        arr(0x6062, 0, "position demand value", I32, RO, a["position_demand"], mappable="tx")
-        arr(0x6064, 0, "position actual value", I32, RO, a["position_actual"], mappable="tx")
+        arr(0x6062, 0, "position demand value", I32, RO, "position_demand", mappable="tx")
+        arr(0x6064, 0, "position actual value", I32, RO, "position_actual", mappable="tx")
         arr(0x6065, 0, "following error window", U32, RW, self.following_error_window)
         arr(0x6067, 0, "position window", U32, RW, self.position_window)
         arr(0x6068, 0, "position window time", U16, RW, self.position_window_time)
-        arr(0x606C, 0, "velocity actual value", I32, RO, a["velocity_actual"], mappable="tx")
+        arr(0x606C, 0, "velocity actual value", I32, RO, "velocity_actual", mappable="tx")
         od.variable(0x6076, 0, "motor rated torque (mNm)", U32, RO, int(round(self.rated_torque[k] * 1000)))
-        arr(0x6077, 0, "torque actual value", I16, RO, a["torque_actual"], mappable="tx")
-        arr(0x6078, 0, "current actual value", I16, RO, a["current_actual"], mappable="tx")
+        arr(0x6077, 0, "torque actual value", I16, RO, "torque_actual", mappable="tx")
+        arr(0x6078, 0, "current actual value", I16, RO, "current_actual", mappable="tx")
         arr(0x607A, 0, "target position", I32, RW, a["target_position"], mappable="rx")
-        arr(0x607D, 1, "min software position limit", I32, RW, self.sw_limit_min)
-        arr(0x607D, 2, "max software position limit", I32, RW, self.sw_limit_max)
+        arr(0x607D, 1, "min software position limit", I32, RW, self.sw_limit_min, hook=self._invalidate)
+        arr(0x607D, 2, "max software position limit", I32, RW, self.sw_limit_max, hook=self._invalidate)
         arr(0x607F, 0, "max profile velocity", U32, RW, self.max_profile_velocity)
         arr(0x6081, 0, "profile velocity", U32, RW, a["profile_velocity"], mappable="rx")
         arr(0x6083, 0, "profile acceleration", U32, RW, a["profile_acceleration"], mappable="rx", check=lambda v: 0 if v > 0 else 0x06090030)
         arr(0x6084, 0, "profile deceleration", U32, RW, a["profile_deceleration"], mappable="rx", check=lambda v: 0 if v > 0 else 0x06090030)
         arr(0x6085, 0, "quick stop deceleration", U32, RW, self.quick_stop_deceleration, check=lambda v: 0 if v > 0 else 0x06090030)
         od.variable(0x6086, 0, "motion profile type", I16, RW, 0, check=lambda v: 0 if v == 0 else 0x06090030)
-        arr(0x60F4, 0, "following error actual value", I32, RO, a["following_error_actual"], mappable="tx")
-        arr(0x20F4, 0, "following error actual value (i16)", I16, RO, a["following_error_actual_i16"], mappable="tx")
+        arr(0x60F4, 0, "following error actual value", I32, RO, "following_error_actual", mappable="tx")
+        arr(0x20F4, 0, "following error actual value (i16)", I16, RO, "following_error_actual_i16", mappable="tx")
         arr(0x60FF, 0, "target velocity", I32, RW, a["target_velocity"], mappable="rx")
         od.variable(0x6502, 0, "supported drive modes", U32, RO, (1 << 0) | (1 << 7))
         arr(0x2078, 1, "digital outputs", U16, RW, a["digital_outputs"], mappable="rx")
@@ -342,85 +381,176 @@ class DriveBank:
                 return 0x06090030
             return 0
 
-        arr(0x4000, 1, "control structure (1 single loop, 2 dual loop)", U8, RW, self.structure, check=check_structure)
+        arr(0x4000, 1, "control structure (1 single loop, 2 dual loop)", U8, RW, self.structure, check=check_structure,
+            hook=self._invalidate)
         for idx, struct_id in ((0x4001, 1), (0x4002, 2)):
             for sub, g in enumerate(GAIN_NAMES, start=1):
                 arr(idx, sub, f"{'single' if struct_id == 1 else 'dual'}-loop {g}", F32, RW, self.gains[struct_id][g],
-                    check=lambda v: 0 if math.isfinite(v) and v >= 0 else 0x06090030)
+                    check=lambda v: 0 if math.isfinite(v) and v >= 0 else 0x06090030, hook=self._invalidate)
         arr(0x4003, 1, "current limit (mA)", U32, RW, self.current_limit,
-            to_bus=lambda x: int(round(x * 1000)), from_bus=lambda v: v / 1000.0, check=lambda v: 0 if v > 0 else 0x06090030)
-        arr(0x4010, 1, "motor encoder position (qc)", I32, RO, a["motor_encoder_position"], mappable="tx")
-        arr(0x4010, 2, "joint sensor position (counts)", I32, RO, a["joint_sensor_position"], mappable="tx")
-        del not_enabled
+            to_bus=lambda x: int(round(x * 1000)), from_bus=lambda v: v / 1000.0, check=lambda v: 0 if v > 0 else 0x06090030,
+            hook=self._invalidate)
+        arr(0x4010, 1, "motor encoder position (qc)", I32, RO, "motor_encoder_position", mappable="tx")
+        arr(0x4010, 2, "joint sensor position (counts)", I32, RO, "joint_sensor_position", mappable="tx")
         return od
 
     # ------------------------------------------------------------------------------------
     # ESC side
     def comm_lost(self, k: int) -> None:
-        """The slave's ESC left OP (watchdog or master request): fault if not already."""
+        """The slave's ESC left OP (watchdog or master request): fault if switched on."""
         self.comm_ok[k] = False
-        if self.state[k] != State.FAULT and self.state[k] != State.FAULT_REACTION_ACTIVE and self.state[k] >= State.SWITCHED_ON:
+        self._comm_all_ok = False
+        self._all_csp = False
+        if self.state[k] in (_S.SWITCHED_ON, _OE, _QSA):
             self._enter_fault(np.array([k]), ERROR_COMMUNICATION)
 
     def comm_restored(self, k: int) -> None:
+        """The slave's ESC is in OP again: its outputs are valid."""
         self.comm_ok[k] = True
+        self._comm_all_ok = bool(self.comm_ok.all())
 
     # ------------------------------------------------------------------------------------
     def _sample(self) -> None:
-        """Read the sensors after a plant step; update the actual-value objects."""
-        mc = np.asarray(self.plant.motor_counts(), dtype=np.int64)
-        jc = np.asarray(self.plant.joint_counts(), dtype=np.int64)
-        self.pos_motor = mc / self.cpu
-        self.pos_joint = np.where(self.has_joint_sensor, jc * self.joint_res, self.pos_motor)
+        """Read the sensors after a plant step: feedback position (motor encoder, or joint
+        sensor where the loop is dual) in joint units and in bus counts."""
+        mc = self.plant.motor_counts()
+        jc = self.plant.joint_counts()
+        self.pos_motor = mc * self.inv_cpu
+        if self._dual_any:
+            dual = self._dual_mask
+            self.pos_joint = np.where(self.has_joint_sensor, jc * self.joint_res, self.pos_motor)
+            self._fb_now = np.where(dual, self.pos_joint, self.pos_motor)
+            self._pos_counts = np.where(dual, np.rint(jc * self._jc_to_counts).astype(np.int64), mc)
+        else:
+            self.pos_joint = self._fb_now = self.pos_motor
+            self._pos_counts = mc
         self._mc, self._jc = mc, jc
 
     def _velocity(self, dt: float) -> None:
-        raw = (self._mc - self.prev_motor_counts) / (self.cpu * dt)
-        self.prev_motor_counts = self._mc
-        w = self.velocity_filter
-        self.vel_motor = w * raw + (1.0 - w) * self.vel_motor
+        # first-order filtered difference of the motor encoder
+        if dt != self._vel_dt:
+            self._vel_gain = self.velocity_filter * self.inv_cpu / dt
+            self._vel_dt = dt
+        self.vel_motor = self.vel_motor * (1.0 - self.velocity_filter) + (self._mc - self.prev_motor_counts) * self._vel_gain
+        self.prev_motor_counts = self._mc.copy()  # the plant reuses its count buffer
 
     def _enter_fault(self, idx: np.ndarray, code: int) -> None:
         powered = _POWERED[self.state[idx]]
-        self.state[idx] = np.where(powered, State.FAULT_REACTION_ACTIVE, State.FAULT)
+        self.state[idx] = np.where(powered, _FRA, _FAULT)
         self.error_code[idx] = code
         # ramp down from where the motor actually is
         self.p[idx] = self._fb()[idx]
         self.v[idx] = self.vel_motor[idx]
         self.integral[idx] = 0.0
+        self._all_csp = False
 
     def _fb(self) -> np.ndarray:
-        return np.where(self.structure == 2, self.pos_joint, self.pos_motor)
+        return self._fb_now
+
+    def _gain_arrays(self) -> tuple[np.ndarray, ...]:
+        if self._gains_cache is None:
+            dual = self.structure == 2
+            g1, g2 = self.gains[1], self.gains[2]
+            kp, ki, kd, kvff, kaff = (np.where(dual, g2[g], g1[g]) for g in GAIN_NAMES)
+            tau_max = self.current_limit * self.kt
+            i_max = np.where(ki > 0, tau_max * self.gear / np.where(ki > 0, ki, 1.0), 0.0)
+            self._gains_cache = (kp, ki, kd, kd + kvff, kaff, tau_max, i_max)
+            self._gains_matrix = np.ascontiguousarray(np.stack(self._gains_cache))
+        return self._gains_cache
+
+    def _invalidate(self, *_):
+        self._gains_cache = None
+        self._dual_mask = self.structure == 2
+        self._dual_any = bool(_any(self._dual_mask))
+        if self.io is not None or hasattr(self, "_mc"):
+            self._sample()
+        lim_on = self.sw_limit_min < self.sw_limit_max
+        self._limits_any = bool(_any(lim_on))
+        self._lim_lo = np.where(lim_on, self.sw_limit_min * self.inv_cpu, -np.inf)
+        self._lim_hi = np.where(lim_on, self.sw_limit_max * self.inv_cpu, np.inf)
 
     def step(self, dt: float) -> None:
         """One SYNC0 period: latch outputs, run state machine, profile, control, plant."""
         a = self.a
         if self.io is not None:
-            self.io.latch_rx(a, self.comm_ok)
+            self.io.latch_rx(a, self.comm_ok, self._comm_all_ok)
         cw = a["controlword"]
         self._velocity(dt)
-        fb = self._fb()
+        # fast path: every drive enabled in CSP and neither the controlword nor the requested
+        # mode changed since last cycle, so no transition can happen
+        if self._all_csp and not _any(cw != self.prev_cw) and not _any(a["modes_of_operation"] != 8):
+            self._step_csp(dt)
+            self.plant.step(self.torque, dt)
+            self._sample()
+            if self._limits_any or self._fe_any:
+                self._publish()
+            else:
+                a["statusword"][:] = _SW_CSP_ENABLED
+        else:
+            cmd = _CMD_LUT[cw & 0xFF] if self._comm_all_ok else np.where(self.comm_ok, _CMD_LUT[cw & 0xFF], _NONE)
+            self._step_general(dt, cw, TRANSITIONS[self.state, cmd])
+            self.plant.step(self.torque, dt)
+            self.prev_cw = cw.copy()
+            self._sample()
+            self._publish()
+            self._static_dirty = True
+        if self.io is not None:
+            self.io.publish_tx(self.tx_value, self._static_dirty)
+            self._static_dirty = False
 
-        # -- state machine ------------------------------------------------------------------
-        state_before = self.state.copy()
-        reset = ((cw & 0x80) != 0) & ((self.prev_cw & 0x80) == 0) & (self.state == State.FAULT) & self.comm_ok
-        cmd = np.where(self.comm_ok, _CMD_LUT[cw & 0xFF], _NONE)
-        new_state = TRANSITIONS[self.state, cmd]
-        if reset.any():
-            new_state[reset] = State.SWITCH_ON_DISABLED
+    def _step_csp(self, dt: float) -> None:
+        """Fast path: every drive enabled in CSP, no state change, no mode change."""
+        fb = self._fb()
+        target = self.a["target_position"] * self.inv_cpu
+        if self._limits_any:
+            target, clipped = self._clip_limits(target)
+            self.limit_active = clipped
+        v_new = (target - self.csp_prev) * (1.0 / dt)
+        self.a_d = (v_new - self.v) * (1.0 / dt)
+        self.p = target
+        self.v = v_new
+        self.csp_prev = target
+        self._ppm_mask = self._false
+        self._csp_mask = self._true
+        self._check_following(fb, True)
+        self.torque = self._control(True if not self._fe_any else _POWERED[self.state], fb, dt)
+
+    def _clip_limits(self, target):
+        out = np.minimum(np.maximum(target, self._lim_lo), self._lim_hi)
+        return out, out != target
+
+    def _check_following(self, fb, active) -> None:
+        fe_counts = (self.p - fb) * self.cpu
+        self._fe_counts = fe_counts
+        fe = np.abs(fe_counts) > self.following_error_window
+        if active is not True:
+            fe &= active
+        if _any(fe):
+            self.fe_flag |= fe
+            self._fe_any = True
+            self._enter_fault(np.flatnonzero(fe), ERROR_FOLLOWING)
+
+    def _step_general(self, dt: float, cw: np.ndarray, new_state: np.ndarray) -> None:
+        a = self.a
+        fb = self._fb()
+        state_before = self.state
+        reset = ((cw & 0x80) != 0) & ((self.prev_cw & 0x80) == 0) & (state_before == _FAULT) & self.comm_ok
+        if _any(reset):
+            new_state = new_state.copy()
+            new_state[reset] = _SOD
             self.error_code[reset] = 0
             self.fe_flag[reset] = False
+            self._fe_any = bool(_any(self.fe_flag))
         self.state = new_state
-        entered_enabled = (self.state == State.OPERATION_ENABLED) & (state_before != State.OPERATION_ENABLED)
-        entered_stop = (self.state == State.QUICK_STOP_ACTIVE) & (state_before != State.QUICK_STOP_ACTIVE)
-        if entered_enabled.any() or entered_stop.any():
+        entered_enabled = (new_state == _OE) & (state_before != _OE)
+        entered_stop = (new_state == _QSA) & (state_before != _QSA)
+        if _any(entered_enabled) or _any(entered_stop):
             e = entered_enabled | entered_stop
             self.p[e] = fb[e]
             self.v[e] = np.where(entered_stop[e], self.vel_motor[e], 0.0)
             self.ppm_target[entered_enabled] = fb[entered_enabled]
             self.buf_full[entered_enabled] = False
             self.csp_prev[entered_enabled] = fb[entered_enabled]
-            self.csp_prev_v[entered_enabled] = 0.0
             self.integral[e] = 0.0
             self.win_cycles[entered_enabled] = 0
 
@@ -428,93 +558,69 @@ class DriveBank:
         mode_req = a["modes_of_operation"]
         ok_mode = (mode_req == Mode.PROFILE_POSITION) | (mode_req == Mode.CYCLIC_SYNC_POSITION)
         mode_changed = ok_mode & (mode_req != a["modes_of_operation_display"])
-        if mode_changed.any():
+        if _any(mode_changed):
             a["modes_of_operation_display"][mode_changed] = mode_req[mode_changed]
-            enabled = mode_changed & (self.state == State.OPERATION_ENABLED)
+            enabled = mode_changed & (self.state == _OE)
             self.p[enabled] = fb[enabled]
             self.v[enabled] = 0.0
             self.ppm_target[enabled] = fb[enabled]
             self.csp_prev[enabled] = fb[enabled]
-            self.csp_prev_v[enabled] = 0.0
         mode = a["modes_of_operation_display"]
-        enabled = self.state == State.OPERATION_ENABLED
+        enabled = self.state == _OE
         ppm = enabled & (mode == Mode.PROFILE_POSITION)
         csp = enabled & (mode == Mode.CYCLIC_SYNC_POSITION)
-        stopping = (self.state == State.QUICK_STOP_ACTIVE) | (self.state == State.FAULT_REACTION_ACTIVE)
+        stopping = (self.state == _QSA) | (self.state == _FRA)
 
-        target = a["target_position"] / self.cpu
-        lim_on = self.sw_limit_min < self.sw_limit_max
-        if lim_on.any():
-            lo, hi = self.sw_limit_min / self.cpu, self.sw_limit_max / self.cpu
-            clipped = lim_on & ((target < lo) | (target > hi))
-            target = np.where(lim_on, np.clip(target, lo, hi), target)
+        target = a["target_position"] * self.inv_cpu
+        if self._limits_any:
+            target, clipped = self._clip_limits(target)
         else:
             clipped = np.zeros(self.n, dtype=bool)
 
         p_old, v_old = self.p, self.v
         p_new, v_new = p_old.copy(), v_old.copy()
-
-        # -- profile position ------------------------------------------------------------------
-        if ppm.any():
-            self._ppm(ppm, cw, target, clipped, fb, dt, p_new, v_new)
-        # -- cyclic synchronous position -------------------------------------------------------
-        if csp.any():
+        if _any(ppm):
+            self._ppm(ppm, cw, target, clipped, dt, p_new, v_new)
+        if _any(csp):
             p_new[csp] = target[csp]
             vc = (target - self.csp_prev) / dt
             v_new[csp] = vc[csp]
-            self.csp_prev = np.where(csp, target, self.csp_prev)
             self.limit_active = np.where(csp, clipped, self.limit_active)
-        # -- quick stop / fault reaction ramps ------------------------------------------------
-        if stopping.any():
+        self.csp_prev = np.where(csp, target, fb)
+        if _any(stopping):
             dec = self.quick_stop_deceleration / self.rpm_per_ups
             vs = v_old - np.sign(v_old) * np.minimum(np.abs(v_old), dec * dt)
             p_new = np.where(stopping, p_old + 0.5 * (v_old + vs) * dt, p_new)
             v_new = np.where(stopping, vs, v_new)
             done = stopping & (vs == 0.0)
-            if done.any():
-                qs_done = done & (self.state == State.QUICK_STOP_ACTIVE) & (self.quick_stop_option == 2)
-                self.state[qs_done] = State.SWITCH_ON_DISABLED
-                self.state[done & (self.state == State.FAULT_REACTION_ACTIVE)] = State.FAULT
+            if _any(done):
+                qs_done = done & (self.state == _QSA) & (self.quick_stop_option == 2)
+                self.state[qs_done] = _SOD
+                self.state[done & (self.state == _FRA)] = _FAULT
 
         powered = _POWERED[self.state]
         self.a_d = np.where(powered, (v_new - v_old) / dt, 0.0)
         self.p = np.where(powered, p_new, fb)
         self.v = np.where(powered, v_new, 0.0)
+        self._ppm_mask, self._csp_mask = ppm, csp
+        self._check_following(fb, ppm | csp)
+        powered = _POWERED[self.state]
+        self.torque = self._control(powered, fb, dt)
+        self._all_csp = bool(not _any(self.state != _OE) and not _any(mode != Mode.CYCLIC_SYNC_POSITION)) and self._comm_all_ok
 
-        # -- following error ---------------------------------------------------------------------
-        fe_counts = np.rint((self.p - fb) * self.cpu).astype(np.int64)
-        fe_window_on = self.following_error_window < 0xFFFFFFFF
-        fe = (ppm | csp) & fe_window_on & (np.abs(fe_counts) > self.following_error_window)
-        if fe.any():
-            self.fe_flag |= fe
-            self._enter_fault(np.flatnonzero(fe), ERROR_FOLLOWING)
-            powered = _POWERED[self.state]
-
-        # -- position control (PID over an ideal current loop) -------------------------------
-        tau = self._control(powered, fb, dt)
-        self.torque = tau
-        self.plant.step(tau, dt)
-        self.prev_cw = cw.copy()
-
-        # -- actual values -------------------------------------------------------------------
-        self._sample()
-        self._publish(fe_counts, ppm, csp)
-        if self.io is not None:
-            self.io.publish_tx(a)
-
-    def _ppm(self, ppm, cw, target, clipped, fb, dt, p_new, v_new) -> None:
+    def _ppm(self, ppm, cw, target, clipped, dt, p_new, v_new) -> None:
         edge = ppm & ((cw & Cw.NEW_SET_POINT) != 0) & ((self.prev_cw & Cw.NEW_SET_POINT) == 0)
         done = (self.p == self.ppm_target) & (self.v == 0.0)
-        if edge.any():
+        if _any(edge):
             a = self.a
             vmax = np.minimum(a["profile_velocity"], self.max_profile_velocity) / self.rpm_per_ups
             acc = a["profile_acceleration"] / self.rpm_per_ups
             dec = a["profile_deceleration"] / self.rpm_per_ups
             relative = (cw & Cw.RELATIVE) != 0
             value = np.where(relative, self.ppm_target + target, target)
-            if relative.any() and (self.sw_limit_min < self.sw_limit_max).any():
-                lim = self.sw_limit_min < self.sw_limit_max
-                value = np.where(lim, np.clip(value, self.sw_limit_min / self.cpu, self.sw_limit_max / self.cpu), value)
+            if _any(relative) and self._limits_any:
+                value, rel_clipped = self._clip_limits(value)
+                clipped = np.where(relative, rel_clipped, clipped)
             now = edge & (((cw & Cw.CHANGE_IMMEDIATELY) != 0) | done)
             buffered = edge & ~now & ~self.buf_full
             for dst, src in ((self.ppm_target, value), (self.ppm_vmax, vmax), (self.ppm_acc, acc), (self.ppm_dec, dec)):
@@ -526,9 +632,9 @@ class DriveBank:
             self.limit_active = np.where(now, clipped, self.limit_active)
             self.win_cycles[now] = 0
         self.ack &= (cw & Cw.NEW_SET_POINT) != 0
-        # buffered set-point starts when the current one has finished
+        # a buffered set-point starts when the current one has finished
         start = ppm & done & self.buf_full
-        if start.any():
+        if _any(start):
             for dst, src in ((self.ppm_target, self.buf_target), (self.ppm_vmax, self.buf_vmax), (self.ppm_acc, self.buf_acc), (self.ppm_dec, self.buf_dec)):
                 dst[start] = src[start]
             self.buf_full[start] = False
@@ -537,56 +643,72 @@ class DriveBank:
         p_new[ppm] = pn[ppm]
         v_new[ppm] = vn[ppm]
 
-    def _control(self, powered: np.ndarray, fb: np.ndarray, dt: float) -> np.ndarray:
-        dual = self.structure == 2
-        g1, g2 = self.gains[1], self.gains[2]
-        kp = np.where(dual, g2["kp"], g1["kp"])
-        ki = np.where(dual, g2["ki"], g1["ki"])
-        kd = np.where(dual, g2["kd"], g1["kd"])
-        kvff = np.where(dual, g2["kvff"], g1["kvff"])
-        kaff = np.where(dual, g2["kaff"], g1["kaff"])
+    def _control(self, powered, fb: np.ndarray, dt: float) -> np.ndarray:
+        """PID + feed-forward -> motor torque [Nm]; ``powered`` is a mask or ``True``."""
+        kp, ki, kd, kdv, kaff, tau_max, i_max = self._gain_arrays()
+        if self.use_kernel:
+            tau = np.empty(self.n)
+            _pid_kernel(self.p, fb, self.v, self.vel_motor, self.a_d, self.integral, self._gains_matrix, self.inv_gear, dt,
+                        self._true if powered is True else powered, tau)
+            return tau
         e = self.p - fb
-        u = kp * e + ki * self.integral + kd * (self.v - self.vel_motor) + kvff * self.v + kaff * self.a_d
-        tau_max = self.current_limit * self.kt
-        tau = u / self.gear
-        saturated = np.abs(tau) >= tau_max
-        # conditional integration: no wind-up while the current is at its limit
-        self.integral = np.where(powered & ~(saturated & (np.sign(e) == np.sign(u))), self.integral + e * dt, self.integral)
-        self.integral = np.where(powered, self.integral, 0.0)
-        return np.where(powered, np.clip(tau, -tau_max, tau_max), 0.0)
+        # anti-windup: the integral is clamped to what alone would saturate the current
+        integral = np.minimum(np.maximum(self.integral + e * dt, -i_max), i_max)
+        u = kp * e + ki * integral + kdv * self.v - kd * self.vel_motor + kaff * self.a_d
+        tau = np.minimum(np.maximum(u * self.inv_gear, -tau_max), tau_max)
+        if powered is True:
+            self.integral = integral
+            return tau
+        self.integral = np.where(powered, integral, 0.0)
+        return np.where(powered, tau, 0.0)
 
-    def _publish(self, fe_counts, ppm, csp) -> None:
+    def _position_actual(self) -> np.ndarray:
+        return self._pos_counts
+
+    def tx_value(self, name: str) -> np.ndarray:
+        """Current value of a TxPDO-mappable object, ``(N,)``, by field name."""
+        if name in self.actuals:
+            return self.actuals[name]()
+        return self.a[name]
+
+    def _publish(self) -> None:
         a = self.a
-        fb = self._fb()
-        pos_counts = np.rint(fb * self.cpu).astype(np.int64)
-        a["position_actual"][:] = _wrap32(pos_counts)
-        a["position_demand"][:] = _wrap32(np.rint(self.p * self.cpu).astype(np.int64))
-        a["velocity_actual"][:] = np.rint(self.vel_motor * self.rpm_per_ups)
-        current = self.torque / self.kt
-        a["current_actual"][:] = np.clip(np.rint(current * 1000.0), -32768, 32767)
-        a["torque_actual"][:] = np.clip(np.rint(self.torque / self.rated_torque * 1000.0), -32768, 32767)
-        a["following_error_actual"][:] = np.clip(fe_counts, -(2**31), 2**31 - 1)
-        a["following_error_actual_i16"][:] = np.clip(fe_counts, -32768, 32767)
-        a["motor_encoder_position"][:] = _wrap32(self._mc)
-        a["joint_sensor_position"][:] = _wrap32(self._jc)
         sw = STATUS_BITS[self.state]
-        # PPM: target reached when the profile is done and the actual position has stayed in the
-        # window for the window time; halted drives report it once stopped.
-        inside = np.abs(self.ppm_target * self.cpu - pos_counts) <= self.position_window
-        done = (self.p == self.ppm_target) & (self.v == 0.0)
-        self.win_cycles = np.where(ppm & done & inside, self.win_cycles + 1, 0)
-        halted = ppm & ((a["controlword"] & Cw.HALT) != 0) & (self.v == 0.0)
-        reached = ppm & ((self.win_cycles >= np.maximum(self.position_window_time, 1)) | halted)
-        sw = sw | np.where(reached, Sw.TARGET_REACHED, 0)
-        sw = sw | np.where(ppm & self.ack, Sw.SET_POINT_ACK, 0) | np.where(csp, Sw.SET_POINT_ACK, 0)
-        sw = sw | np.where((ppm | csp) & self.limit_active, Sw.INTERNAL_LIMIT, 0)
-        sw = sw | np.where(self.fe_flag, Sw.FOLLOWING_ERROR, 0)
+        ppm = self._ppm_mask
+        if _any(ppm):
+            # PPM: target reached when the profile is done and the actual position has stayed
+            # in the window for the window time; a halted drive reports it once stopped.
+            pos_counts = self._position_actual()
+            inside = np.abs(self.ppm_target * self.cpu - pos_counts) <= self.position_window
+            done = (self.p == self.ppm_target) & (self.v == 0.0)
+            self.win_cycles = np.where(ppm & done & inside, self.win_cycles + 1, 0)
+            halted = ppm & ((a["controlword"] & Cw.HALT) != 0) & (self.v == 0.0)
+            reached = ppm & ((self.win_cycles >= np.maximum(self.position_window_time, 1)) | halted)
+            sw = sw | np.where(reached, Sw.TARGET_REACHED, 0) | np.where(ppm & self.ack, Sw.SET_POINT_ACK, 0)
+        sw = sw | np.where(self._csp_mask, Sw.SET_POINT_ACK, 0)
+        if self._limits_any:
+            sw = sw | np.where((ppm | self._csp_mask) & self.limit_active, Sw.INTERNAL_LIMIT, 0)
+        if _any(self.fe_flag):
+            sw = sw | np.where(self.fe_flag, Sw.FOLLOWING_ERROR, 0)
         a["statusword"][:] = sw
 
 
-def _wrap32(x: np.ndarray) -> np.ndarray:
-    """Two's-complement wrap to int32 range (positions roll over like on the bus)."""
-    return ((x + 2**31) % 2**32) - 2**31
+def _pid_loop(p, fb, v, vel, a, integral, G, inv_gear, dt, powered, tau):  # pragma: no cover - compiled
+    """Compiled form of the position loop of :meth:`DriveBank._control`."""
+    for i in range(p.shape[0]):
+        if not powered[i]:
+            integral[i] = 0.0
+            tau[i] = 0.0
+            continue
+        kp, ki, kd, kdv, kaff, tau_max, i_max = G[0, i], G[1, i], G[2, i], G[3, i], G[4, i], G[5, i], G[6, i]
+        e = p[i] - fb[i]
+        integ = min(max(integral[i] + e * dt, -i_max), i_max)
+        integral[i] = integ
+        u = kp * e + ki * integ + kdv * v[i] - kd * vel[i] + kaff * a[i]
+        tau[i] = min(max(u * inv_gear[i], -tau_max), tau_max)
+
+
+_pid_kernel = njit(_pid_loop)
 
 
 def trapezoid_step(p, v, target, vmax, acc, dec, dt, halt=None):
@@ -626,28 +748,43 @@ class ProcessDataIO:
     """
 
     def __init__(self, rx_groups, tx_groups):
-        self.rx_groups = [(np.asarray(i, dtype=np.int64), v, list(v.dtype.names)) for i, v in rx_groups]
-        self.tx_groups = [(np.asarray(i, dtype=np.int64), v, list(v.dtype.names)) for i, v in tx_groups]
-        self._rx_full = [len(i) == 0 or (np.array_equal(i, np.arange(i[0], i[0] + len(i)))) for i, _, _ in self.rx_groups]
+        contiguous = lambda i: len(i) > 0 and np.array_equal(i, np.arange(i[0], i[0] + len(i)))  # noqa: E731
+        self.rx_groups, self.tx_groups = [], []
+        for groups, out in ((rx_groups, self.rx_groups), (tx_groups, self.tx_groups)):
+            for idx, view in groups:
+                idx = np.asarray(idx, dtype=np.int64)
+                sel = slice(int(idx[0]), int(idx[0]) + len(idx)) if contiguous(idx) else idx
+                # field views are made once: assigning through them writes the frame bytes
+                out.append((idx, sel, [(name, view[name]) for name in view.dtype.names]))
 
-    def latch_rx(self, arrays: dict[str, np.ndarray], valid: np.ndarray) -> None:
-        for (idx, view, names) in self.rx_groups:
-            ok = valid[idx]
-            if ok.all():
-                for name in names:
-                    if name in arrays:
-                        arrays[name][idx] = view[name]
+    def latch_rx(self, arrays: dict[str, np.ndarray], valid: np.ndarray, all_valid: bool = False) -> None:
+        """Copy the mapped outputs of the slaves whose outputs are ``valid`` into ``arrays``."""
+        for idx, sel, fields_ in self.rx_groups:
+            ok = True if all_valid else valid[idx]
+            if ok is True or ok.all():
+                for name, fv in fields_:
+                    dst = arrays.get(name)
+                    if dst is not None:
+                        dst[sel] = fv
             elif ok.any():
-                sel = idx[ok]
-                for name in names:
-                    if name in arrays:
-                        arrays[name][sel] = view[name][ok]
+                rows = idx[ok]
+                for name, fv in fields_:
+                    dst = arrays.get(name)
+                    if dst is not None:
+                        dst[rows] = fv[ok]
 
-    def publish_tx(self, arrays: dict[str, np.ndarray]) -> None:
-        for (idx, view, names) in self.tx_groups:
-            for name in names:
-                if name in arrays:
-                    view[name] = arrays[name][idx]
+    def publish_tx(self, value, write_static: bool = True) -> None:
+        """Write every mapped object; ``value(name)`` gives its ``(N,)`` array. Objects that
+        change only with the drive state are skipped unless ``write_static``."""
+        cache = {}
+        for idx, sel, fields_ in self.tx_groups:
+            for name, fv in fields_:
+                if not write_static and name in _STATIC_TX:
+                    continue
+                v = cache.get(name)
+                if v is None:
+                    v = cache[name] = value(name)
+                fv[...] = v[sel]
 
 
 __all__ = [
