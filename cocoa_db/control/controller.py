@@ -360,6 +360,11 @@ class Controller:
         m.config_map()
         self.rx, self.tx = m.views(range(n))
         self.rx["controlword"] = 0
+        # mapped objects take their value from the process image, not from the SDO writes
+        acc = np.array([max(rpm(p, cfg.profile_acceleration), 1) for p in range(n)])
+        self.rx["profile_acceleration"] = acc
+        self.rx["profile_deceleration"] = acc
+        self.rx["profile_velocity"] = np.array([max(rpm(p, self.specs[self.ec_idx[p]].velocity_limit), 1) for p in range(n)])
         self.rx["modes_of_operation"] = Mode.CYCLIC_SYNC_POSITION if cfg.mode == "csp" else Mode.PROFILE_POSITION
         m.go_operational()
         self._enable_drives()
@@ -707,7 +712,58 @@ class Controller:
         self.close()
 
 
+def reference_input(kind: str, spec: JointSpec, *, q0: float | None = None, duration: float | None = None) -> JointTrajectory:
+    """The test inputs of Figs. 3.8-3.21 for one joint, as a :class:`JointTrajectory`.
+
+    ``kind``: ``"step"`` (hold 0.1 s, then a step of 1 rad, or 90 deg for a servo joint, as in
+    Fig. 3.19, shrunk to fit the limits), ``"ramp"`` (hold, then 0.5 rad/s for 1.5 s, then
+    hold) or ``"trajectory"`` (a smooth planner-like motion: quintic rest-to-rest segments
+    through four waypoints spanning 60 % of the range, 1 s each). ``q0``: start position
+    (default: the middle of the limits); ``duration``: total length [s].
+    """
+    lo, hi = spec.lower, spec.upper
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        lo, hi = -math.pi, math.pi
+    q0 = 0.5 * (lo + hi) if q0 is None else float(q0)
+    if not lo <= q0 <= hi:
+        raise InvalidInput(f"q0 = {q0} is outside the limits [{lo}, {hi}] of {spec.name!r}")
+    span = hi - lo
+    if kind == "step":
+        amp = (math.pi / 2 if spec.kind in SERVO_KINDS else 1.0)
+        amp = min(amp, 0.45 * span) if q0 + amp <= hi else -min(amp, 0.45 * span)
+        T = duration or 1.5
+        t = np.array([0.0, 0.1, 0.101, T])
+        q = np.array([q0, q0, q0 + amp, q0 + amp])
+    elif kind == "ramp":
+        rate = 0.5 if spec.kind != "torso" else 0.01
+        ramp_t = 1.5
+        d = rate * ramp_t
+        if q0 + d > hi:
+            d = -d
+        T = duration or 2.5
+        t = np.array([0.0, 0.2, 0.2 + ramp_t, T])
+        q = np.array([q0, q0, q0 + d, q0 + d])
+    elif kind == "trajectory":
+        way = q0 + 0.3 * span * np.array([0.0, 0.8, -0.4, 0.6, 0.0]) * (0.2 if spec.kind == "torso" else 1.0)
+        way = np.clip(way, lo, hi)
+        seg = 1.0 if spec.kind != "torso" else 2.0
+        n = 50
+        ts, qs = [0.0], [way[0]]
+        for i in range(len(way) - 1):
+            s = np.linspace(0.0, 1.0, n + 1)[1:]
+            blend = 10 * s**3 - 15 * s**4 + 6 * s**5
+            ts.extend(i * seg + s * seg)
+            qs.extend(way[i] + blend * (way[i + 1] - way[i]))
+        t, q = np.array(ts), np.array(qs)
+        if duration is not None and duration > t[-1]:
+            t, q = np.append(t, duration), np.append(q, q[-1])
+    else:
+        raise InvalidInput(f"kind must be 'step', 'ramp' or 'trajectory', got {kind!r}")
+    return JointTrajectory((spec.name,), t, q[:, None])
+
+
 __all__ = [
+    "reference_input",
     "ETHERCAT_KINDS",
     "SERVO_KINDS",
     "JointSpec",
