@@ -25,7 +25,8 @@ Parameters (Chapter 2 where it gives them; the rest are choices, see docs/contro
   K = k l^2 = 2080 Nm/rad. Backlash 1.0 deg (gearhead, no-load), cable damping ratio 0.1,
   joint-side Coulomb friction 0.2 Nm (cable in shield, bearings), motor-side 5 mNm.
 - Wheel steering: the same motor with 74:1 and a 7:3 belt (N = 172.7); wheel drive: 200 W EC
-  motor, 44:1 and a 40:3 belt (N = 586.7) (Section 2.3); belt stiffness chosen.
+  motor (EC-4pole 30 class: rotor 33.3 g cm^2, 25.5 mNm/A), 44:1 and a 40:3 belt (N = 586.7)
+  (Section 2.3), a quarter of an 80 kg base on a 75 mm wheel; belt stiffness chosen.
 - Torso: the same motor with 74:1 on a 10 mm-lead spindle (N = 74 * 2 pi / 0.01 rad/m),
   carrying 20 kg against gravity; no joint sensor.
 """
@@ -125,7 +126,7 @@ def default_plant_config(kind: str) -> JointPlantConfig:
         return JointPlantConfig(gear_ratio=74.0 * 7.0 / 3.0, load_inertia=0.05, stiffness=500.0, backlash=math.radians(0.5),
                                 joint_coulomb=2.0, joint_viscous=0.1, joint_sensor_resolution=0.0)
     if kind == "wheel_drive":
-        return JointPlantConfig(gear_ratio=44.0 * 40.0 / 3.0, rotor_inertia=2.09e-5, load_inertia=20.0 * 0.075**2,
+        return JointPlantConfig(gear_ratio=44.0 * 40.0 / 3.0, rotor_inertia=3.33e-6 + 0.1e-6, load_inertia=20.0 * 0.075**2,
                                 stiffness=1000.0, backlash=math.radians(0.5), joint_coulomb=1.0, joint_viscous=0.1,
                                 joint_sensor_resolution=0.0, torque_constant=0.0255, rated_torque=0.128)
     if kind == "torso":
