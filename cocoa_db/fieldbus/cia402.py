@@ -720,6 +720,7 @@ def trapezoid_step(p, v, target, vmax, acc, dec, dt, halt=None):
     """
     d = target - p
     dist = np.abs(d)
+    # the highest speed from which braking at dec in steps of dt stops on the target
     h = 0.5 * dec * dt
     v_brake = -h + np.sqrt(h * h + 2.0 * dec * dist)
     vt = np.sign(d) * np.minimum(vmax, v_brake)
@@ -729,7 +730,8 @@ def trapezoid_step(p, v, target, vmax, acc, dec, dt, halt=None):
     speeding_up = (vt * v >= 0.0) & (np.abs(vt) > np.abs(v))
     lim = np.where(speeding_up, acc, dec) * dt
     v_next = v + np.clip(dv, -lim, lim)
-    p_next = p + 0.5 * (v + v_next) * dt
+    # rectangle rule: with it the braking curve above decelerates by exactly dec*dt per step
+    p_next = p + v_next * dt
     d_next = target - p_next
     crossed = (d_next * d <= 0.0) | (np.abs(d_next) < 1e-12)
     snap = crossed & (np.abs(v_next) <= dec * dt * (1.0 + 1e-9) + 1e-12)
