@@ -275,7 +275,7 @@ class DriveBank:
         self.pos_joint = f()  # joint units from the joint sensor
         self.prev_motor_counts = np.array(plant.motor_counts(), dtype=np.int64)
         self.torque = f()  # motor torque commanded [Nm]
-        self.comm_ok = np.ones(n, dtype=bool)  # outputs valid (slave in OP)
+        self.comm_ok = np.zeros(n, dtype=bool)  # outputs valid: the slave's ESC is in OP
         self.io: ProcessDataIO | None = None
         self.inv_cpu = 1.0 / self.cpu
         self.inv_gear = 1.0 / self.gear
@@ -290,7 +290,7 @@ class DriveBank:
         self._limits_any = False
         self._lim_lo, self._lim_hi = f(-np.inf), f(np.inf)
         self._all_csp = False  # fast path flag: every drive enabled in CSP
-        self._comm_all_ok = True
+        self._comm_all_ok = False
         self._fe_any = False
         self._static_dirty = True
         self._dual_mask = self._false
