@@ -332,8 +332,9 @@ class ServoChain:
                 return k
         return None
 
-    def _reply(self, k: int, instruction: int, error: int, params: bytes = b"") -> bytes:
-        level = self.tables[k][ADDR["status_return_level"]]
+    def _reply(self, k: int, instruction: int, error: int, params: bytes = b"", level: int | None = None) -> bytes:
+        if level is None:
+            level = self.tables[k][ADDR["status_return_level"]]
         if instruction == PING or level == 2 or (level == 1 and instruction == READ):
             return status_packet(self.tables[k][ADDR["id"]], error, params)
         return b""
@@ -362,9 +363,10 @@ class ServoChain:
         targets = range(self.n) if broadcast else [k]
         replies = bytearray()
         for j in targets:
+            level = self.tables[j][ADDR["status_return_level"]]  # the level in force when the packet came
             err, data = self._execute(j, inst, params)
             if not broadcast:
-                replies += self._reply(j, inst, err, data)
+                replies += self._reply(j, inst, err, data, level)
         return bytes(replies)
 
     def _execute(self, k: int, inst: int, params: bytes) -> tuple[int, bytes]:
