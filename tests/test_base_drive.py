@@ -84,3 +84,35 @@ def test_plan_validation():
         plan_base_trajectory(WAYPOINTS, GEOM, BaseMotionLimits(max_speed=3.0, max_accel=5.0, max_wheel_rate=20.0))
     with pytest.raises(InvalidInput, match="max_speed"):
         BaseMotionLimits(max_speed=0.0)
+
+
+@pytest.fixture(scope="module")
+def driven(robot):
+    from cocoa_db.control.base_drive import drive_through_fieldbus
+
+    wp = ((0.0, 0.0, 0.0), (0.6, 0.0, 0.0), (0.6, 0.4, math.pi / 4))
+    return drive_through_fieldbus(wp, robot)
+
+
+def test_base_axes_follow_the_plan_through_the_ethercat_segment(driven):
+    r = driven
+    assert r.t.size == r.plan.shape[0] and r.t[-1] > 5.0
+    assert r.joint_names[:4] == ("wheel_fl_steer", "wheel_fr_steer", "wheel_rl_steer", "wheel_rr_steer")
+    # every axis tracked its CSP set-points well inside the following-error window (0.1 rad)
+    assert r.max_tracking_error.max() < 0.03
+    # the true joint positions end where the plan does (within the transmissions' backlash)
+    np.testing.assert_allclose(r.true[-1], r.demand[-1], atol=0.01)
+
+
+def test_odometry_drift_is_reported(driven):
+    r = driven
+    s = r.summary()
+    # odometry from the encoders read over the bus follows the plan to well under a millimetre
+    assert r.odometry_vs_plan.max_position_error < 1e-3
+    # against what the wheels really did (load side, behind belt compliance and backlash) it drifts
+    d = r.odometry_vs_truth
+    assert d.path_length == pytest.approx(r.odometry_vs_plan.path_length, rel=0.01)
+    assert 0 < d.final_position_error < 0.05 and np.isfinite(d.drift_per_metre)
+    assert s["odometry_vs_wheel_truth"]["final_position_error"] == d.final_position_error
+    # an independent check of the report: the distance between the two final poses
+    assert d.final_position_error == pytest.approx(float(np.hypot(*(r.odometry[-1, :2] - r.wheel_truth[-1, :2]))))

@@ -375,8 +375,16 @@ def drive_through_fieldbus(waypoints=DEMO_WAYPOINTS, robot=None, *, limits: Base
     missing = [n for n in names if n not in specs]
     if missing:
         raise InvalidInput(f"robot has no base joints {missing}; the base needs wheel_<module>_steer and _drive joints")
+    joint_specs = [specs[n] for n in names]
+    if not _empty_servo_chain_works():
+        # work-around: the controller's servo chain cannot step with zero servos (fieldbus
+        # issue reported); hold one of the robot's servo joints in place alongside the base
+        servos = [s for s in specs.values() if s.kind == "servo"]
+        if not servos:
+            raise InvalidInput("the controller needs at least one servo joint on this version; the robot has none")
+        joint_specs.append(servos[0])
     t0 = time.perf_counter()
-    ctl = Controller([specs[n] for n in names], cfg)
+    ctl = Controller(joint_specs, cfg)
     try:
         ctl.start()
         log = ctl.execute(JointTrajectory(names, plan.t, np.hstack([plan.steer, plan.wheel_angle])))
@@ -397,6 +405,16 @@ def drive_through_fieldbus(waypoints=DEMO_WAYPOINTS, robot=None, *, limits: Base
         odometry_vs_truth=odometry_report(odo, truth), truth_vs_plan=odometry_report(truth, ref),
         max_tracking_error=np.abs(demand[:T] - true[:T]).max(axis=0), wall_time=wall,
     )
+
+
+def _empty_servo_chain_works() -> bool:
+    from cocoa_db.fieldbus.dynamixel import ServoChain
+
+    try:
+        ServoChain([]).step(1e-3)
+    except AttributeError:
+        return False
+    return True
 
 
 def benchmark_figures() -> dict:
