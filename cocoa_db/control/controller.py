@@ -371,8 +371,10 @@ class Controller:
         self._start_servos()
         self.started = True
 
-    def _wait(self, predicate, cycles: int, what: str) -> None:
+    def _wait(self, predicate, cycles: int, what: str, *, follow: bool = False) -> None:
         for _ in range(cycles):
+            if follow:  # CSP: the target follows the axis until the drive is enabled
+                self.rx["target_position"] = self.tx["position_actual"]
             self._tick()
             if predicate():
                 return
@@ -391,7 +393,7 @@ class Controller:
                                       (Cw.ENABLE_OPERATION, 0x6F, 0x27, "enable operation")):
             rx["target_position"] = tx["position_actual"]
             rx["controlword"] = cw
-            self._wait(lambda: bool(np.all((self.tx["statusword"] & mask) == value)), 20, what)
+            self._wait(lambda: bool(np.all((self.tx["statusword"] & mask) == value)), 20, what, follow=True)
         rx["target_position"] = tx["position_actual"]
 
     def _start_servos(self) -> None:
@@ -690,7 +692,10 @@ class Controller:
                 self.rx["controlword"] = Cw.SHUTDOWN
                 for _ in range(3):
                     self._tick()
-                self.master.request_state(AlState.INIT)
+                try:
+                    self.master.request_state(AlState.INIT)
+                except BusFault:
+                    pass  # a slave that cannot be reached is left to its watchdog
             if self.servo_bus is not None:
                 try:
                     self.servo_bus.torque(False)

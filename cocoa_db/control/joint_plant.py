@@ -224,6 +224,14 @@ class JointPlant:
     q_joint = property(lambda self: self.state[2], lambda self, v: self.state.__setitem__(2, v), doc="joint position (N,) [u]")
     w_joint = property(lambda self: self.state[3], lambda self, v: self.state.__setitem__(3, v), doc="joint velocity (N,) [u/s]")
 
+    def set_joint_coulomb(self, index, value: float) -> None:
+        """Change the joint-side Coulomb friction of axes ``index`` [Nm]; a very large value
+        jams the joint (an obstacle), which fault tests use."""
+        if not value >= 0:
+            raise InvalidInput(f"joint Coulomb friction must be >= 0, got {value!r}")
+        self.Fl[index] = value
+        self._h = -1.0  # re-derive the per-step constants
+
     def _update_counts(self) -> None:
         self._mc[:] = np.floor(self.state[0] * self.cpu)
         self._jc[:] = np.floor(self.state[2] * self._inv_jres)
