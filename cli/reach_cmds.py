@@ -1,0 +1,272 @@
+"""``cocoa-db build reachability|inverse-reachability|all`` and ``cocoa-db plot reachability``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from cocoa_db.errors import InvalidInput
+
+
+def _executor(executor: str, workers, scheduler) -> tuple[str, int | None, str | None]:
+    if scheduler and workers:
+        raise InvalidInput(f"give --workers N or --scheduler ADDR, not both (got --workers {workers} --scheduler {scheduler})")
+    if scheduler:
+        if executor not in ("dask", "processes"):
+            raise InvalidInput(f"--scheduler needs --executor dask, got --executor {executor}")
+        return "dask", None, scheduler
+    return executor, workers, None
+
+
+def _interrupted(path: Path) -> None:
+    from cocoa_db.store import partial_path
+
+    click.echo(f"\ninterrupted: finished chunks are saved in {partial_path(path)}; run the same command with "
+               "--resume to continue", err=True)
+    sys.exit(130)
+
+
+def exec_options(f):
+    f = click.option("--quiet", is_flag=True, help="No progress lines on stderr.")(f)
+    f = click.option("--resume", is_flag=True, help="Continue an interrupted build (PATH.partial).")(f)
+    f = click.option("--scheduler", default=None, help="Dask scheduler tcp://HOST:PORT (implies --executor dask).")(f)
+    f = click.option("--workers", type=int, default=None, help="Worker processes (default: all CPUs).")(f)
+    f = click.option("--executor", type=click.Choice(["processes", "serial", "dask"]), default="processes",
+                     show_default=True)(f)
+    return f
+
+
+def robot_opts(f):
+    f = click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")(f)
+    f = click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")(f)
+    return f
+
+
+def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
+                      urdf, srdf, executor, workers, scheduler, resume, quiet):
+    from cocoa_db.generators import reachability as gen
+    from cocoa_db.robot import load_robot
+
+    ex, wk, sch = _executor(executor, workers, scheduler)
+    cfg = gen.ReachabilityConfig(manipulator=manipulator, xyz_delta=xyz_delta, rotation_level=rotation_level,
+                                 free_inc=free_inc, ik_kind=ik_kind, poses_per_chunk=poses_per_chunk)
+    robot = load_robot(urdf, srdf)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = gen.output_path(out, manipulator)
+    try:
+        rep = gen.build(cfg, path, robot=robot, urdf=urdf, srdf=srdf, executor=ex, workers=wk, scheduler=sch,
+                        resume=resume, progress=not quiet)
+    except KeyboardInterrupt:
+        _interrupted(path)
+    return rep
+
+
+@click.command("reachability")
+@click.option("--manipulator", default="left_arm", show_default=True, help="Arm (SRDF group).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Directory for reachability.<manip>.h5 (created if missing).")
+@click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Voxel size, m.")
+@click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level: 72 * 8**L rotations.")
+@click.option("--free-inc", default=0.1, show_default=True, type=float, help="IK free-joint step, rad.")
+@click.option("--ik-kind", type=click.Choice(["auto", "analytic", "numeric"]), default="auto", show_default=True)
+@click.option("--poses-per-chunk", default=20000, show_default=True, type=int, help="Poses per work chunk.")
+@robot_opts
+@exec_options
+@click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
+def build_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk, urdf, srdf,
+                       executor, workers, scheduler, resume, quiet, as_json):
+    """Kinematic reachability: IK solution counts over a voxel grid x a uniform rotation grid."""
+    rep = _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
+                            urdf, srdf, executor, workers, scheduler, resume, quiet)
+    summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "poses_in_sphere": rep.poses_total,
+               "poses_ik": rep.poses_ik, "poses_reachable": rep.poses_reachable,
+               "poses_per_second": round(rep.poses_per_second, 1), "executor": rep.job.executor,
+               "workers": rep.job.workers, "resumed_chunks": rep.job.skipped}
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        click.echo(f"{rep.path}: {rep.poses_reachable:,} reachable of {rep.poses_total:,} in-sphere poses "
+                   f"({rep.poses_ik:,} given to IK) in {rep.seconds:.1f} s ({rep.poses_per_second:,.0f} poses/s, "
+                   f"{rep.job.executor} x {rep.job.workers})")
+
+
+def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor, workers, scheduler,
+                 resume, quiet):
+    from cocoa_db.generators import inverse_reachability as gen
+    from cocoa_db.generators import reachability as rgen
+    from cocoa_db.robot import load_robot
+
+    ex, wk, sch = _executor(executor, workers, scheduler)
+    cfg = gen.InverseReachabilityConfig(manipulator=manipulator, height_step=height_step, tilt_step=tilt_step)
+    robot = load_robot(urdf, srdf)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    src = Path(reachability) if reachability else rgen.output_path(out, manipulator)
+    path = gen.output_path(out, manipulator)
+    try:
+        return gen.build(cfg, path, reachability=src, robot=robot, executor=ex, workers=wk, scheduler=sch,
+                         resume=resume, progress=not quiet)
+    except KeyboardInterrupt:
+        _interrupted(path)
+
+
+@click.command("inverse-reachability")
+@click.option("--manipulator", default="left_arm", show_default=True, help="Arm (SRDF group).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Directory for inverse_reachability.<manip>.h5.")
+@click.option("--reachability", type=click.Path(dir_okay=False), default=None,
+              help="Reachability store (default: OUT/reachability.<manip>.h5).")
+@click.option("--height-step", default=0.05, show_default=True, type=float, help="Class height bin, m.")
+@click.option("--tilt-step", default=0.15, show_default=True, type=float, help="Class tilt bin, rad.")
+@robot_opts
+@exec_options
+@click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
+def build_inverse_reachability(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor,
+                               workers, scheduler, resume, quiet, as_json):
+    """Inverse reachability: base poses (x, y, yaw, torso) per class of tool height and tilt."""
+    rep = _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor, workers,
+                       scheduler, resume, quiet)
+    summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "members": rep.members, "classes": rep.classes}
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        click.echo(f"{rep.path}: {rep.classes:,} classes, {rep.members:,} base offsets in {rep.seconds:.1f} s")
+
+
+def _invoke_other(ctx, module: str, attr: str, values: dict) -> bool:
+    """Invoke another engineer's build command with the arguments it takes; False if it is absent."""
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        return False
+    cmd = getattr(importlib.import_module(module), attr, None)
+    if cmd is None:
+        return False
+    names = {p.name for p in cmd.params}
+    kwargs = {k: v for k, v in values.items() if k in names}
+    missing = [p.name for p in cmd.params if p.required and p.name not in kwargs]
+    if missing:
+        click.echo(f"skipping {cmd.name}: it needs {missing}", err=True)
+        return False
+    ctx.invoke(cmd, **kwargs)
+    return True
+
+
+@click.command("all")
+@click.option("--manipulator", "manipulators", multiple=True, default=("left_arm",), show_default=True,
+              help="Arm(s); repeat the option for several.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Directory for the stores.")
+@click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Reachability voxel size, m.")
+@click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level.")
+@click.option("--skip", "skip", default="", help="Databases to leave out, comma separated: ik,reachability,inverse-reachability,grasp.")
+@robot_opts
+@exec_options
+@click.pass_context
+def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf, srdf, executor, workers, scheduler,
+              resume, quiet):
+    """Every database for the arm(s): IK, reachability, inverse reachability (and grasps, if available)."""
+    skipped = {s.strip() for s in skip.split(",") if s.strip()}
+    bad = skipped - {"ik", "reachability", "inverse-reachability", "grasp"}
+    if bad:
+        raise InvalidInput(f"--skip: unknown database(s) {sorted(bad)}; allowed: ik, reachability, inverse-reachability, grasp")
+    from cocoa_db.robot import load_robot
+
+    robot = load_robot(urdf, srdf)
+    for m in manipulators:
+        if m not in robot.manipulator_names:
+            raise InvalidInput(f"--manipulator must be one of {list(robot.manipulator_names)}, got {m!r}")
+    common = dict(out_dir=out_dir, urdf=urdf, srdf=srdf, executor=executor, workers=workers, scheduler=scheduler,
+                  resume=resume, quiet=quiet)
+    for m in manipulators:
+        if "ik" not in skipped and not _invoke_other(ctx, "cocoa_db.cli.ik_cmds", "build_ik", dict(common, manipulator=m)):
+            click.echo("ik: the IK database command is not installed; skipped", err=True)
+        if "reachability" not in skipped:
+            ctx.invoke(build_reachability, manipulator=m, xyz_delta=xyz_delta, rotation_level=rotation_level,
+                       **common)
+        if "inverse-reachability" not in skipped:
+            ctx.invoke(build_inverse_reachability, manipulator=m, **common)
+        if "grasp" not in skipped:
+            gripper = robot.manipulator(m).gripper
+            if gripper is not None:
+                _invoke_other(ctx, "cocoa_db.cli.grasp_cmds", "build_grasp",
+                              dict(common, object_spec="all", gripper=gripper.name))
+
+
+@click.command("reachability")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--z", "z", type=float, required=True, help="Height of the slice, m (in --frame).")
+@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option("--frame", type=click.Choice(["robot", "base"]), default="robot", show_default=True,
+              help="robot: z above the floor with the torso at --torso; base: the arm's mount frame.")
+@click.option("--torso", type=float, default=None, help="Torso joint value for --frame robot, m (default: lowest).")
+@click.option("--quantity", type=click.Choice(["reachability", "density", "manipulability"]), default="reachability",
+              show_default=True)
+@robot_opts
+def plot_reachability(file, z, output, frame, torso, quantity, urdf, srdf):
+    """A heat-map slice of a reachability database (like the thesis's Fig. 4.6)."""
+    from cocoa_db.query.reachability import ReachabilityMap
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    T_base_mount = np.eye(4)
+    note = "arm mount frame"
+    if frame == "robot":
+        from cocoa_db.generators.inverse_reachability import torso_model
+        from cocoa_db.robot import load_robot
+
+        robot = load_robot(urdf, srdf)
+        rm = ReachabilityMap.load(file)
+        if rm.attrs["manipulator"] not in robot.manipulator_names:
+            raise InvalidInput(f"{file} is for {rm.attrs['manipulator']!r}, not an arm of the loaded robot; use --frame base")
+        arm = robot.manipulator(rm.attrs["manipulator"])
+        rm = ReachabilityMap.load(file, arm=arm)
+        tm = torso_model(robot, arm, "torso_lift" if "torso_lift" in robot.active_joint_names else "")
+        t = tm.lo if torso is None else torso
+        if tm.joint and not tm.lo - 1e-9 <= t <= tm.hi + 1e-9:
+            raise InvalidInput(f"--torso must lie in [{tm.lo:g}, {tm.hi:g}] m, got {t:g}")
+        T_base_mount = tm.T_base_mount(t)
+        if np.abs(T_base_mount[:3, :3] - np.eye(3)).max() > 1e-9:
+            raise InvalidInput("--frame robot needs a mount frame parallel to the robot's; use --frame base")
+        note = f"robot frame, torso {t:.2f} m" if tm.joint else "robot frame"
+    else:
+        rm = ReachabilityMap.load(file)
+    grid = getattr(rm, quantity)
+    z_mount = z - T_base_mount[2, 3]
+    k = int(round((z_mount - rm.origin[2]) / rm.delta))
+    if not 0 <= k < rm.shape[2]:
+        lo = rm.origin[2] + T_base_mount[2, 3]
+        hi = lo + rm.delta * (rm.shape[2] - 1)
+        raise InvalidInput(f"--z must lie in [{lo:.3f}, {hi:.3f}] m for this database and frame, got {z:g}")
+    sl = grid[:, :, k].T
+    x0 = rm.origin[0] + T_base_mount[0, 3]
+    y0 = rm.origin[1] + T_base_mount[1, 3]
+    ext = [x0 - rm.delta / 2, x0 + rm.delta * (rm.shape[0] - 0.5), y0 - rm.delta / 2, y0 + rm.delta * (rm.shape[1] - 0.5)]
+    fig, ax = plt.subplots(figsize=(6.4, 5.4), dpi=120)
+    masked = np.ma.masked_where(sl <= 0, sl)
+    im = ax.imshow(masked, origin="lower", extent=ext, cmap="jet", interpolation="nearest",
+                   vmin=0, vmax=max(float(grid.max()), 1e-12) if quantity != "reachability" else 1.0)
+    label = {"reachability": f"reachability (fraction of {len(rm.rotations)} rotations)",
+             "density": "IK solutions per rotation", "manipulability": "manipulability sqrt(det(J J^T))"}[quantity]
+    fig.colorbar(im, ax=ax, label=label)
+    sh = np.array(rm.attrs.get("prune", {}).get("shoulder_m", [0, 0, 0]))
+    ax.plot(sh[0] + T_base_mount[0, 3], sh[1] + T_base_mount[1, 3], "k+", ms=12, label="shoulder")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_aspect("equal")
+    ax.set_title(f"{rm.attrs['manipulator']} {quantity} at z = {rm.origin[2] + k * rm.delta + T_base_mount[2, 3]:.3f} m "
+                 f"({note})", fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output)
+    plt.close(fig)
+    click.echo(f"{output}: {quantity} slice {k} of {rm.shape[2]} (max {float(sl.max()):.3g})")

@@ -1,0 +1,95 @@
+"""``cocoa-db info FILE`` and ``cocoa-db verify FILE``: what a store holds, and whether it is intact."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import json
+
+import click
+
+#: store format -> generator module that may define ``expected_robot_hash(robot, manipulator, config)``
+FORMAT_MODULES = {
+    "cocoa-db/reachability": "cocoa_db.generators.reachability",
+    "cocoa-db/inverse-reachability": "cocoa_db.generators.inverse_reachability",
+    "cocoa-db/ik": "cocoa_db.generators.ik",
+    "cocoa-db/grasp": "cocoa_db.generators.grasp",
+}
+
+
+def _fmt_bytes(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024.0
+    return f"{n} B"  # pragma: no cover
+
+
+@click.command("info")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def info(file, as_json):
+    """Print a store's attributes and datasets (shape, dtype, units, columns, size)."""
+    from cocoa_db import store
+
+    i = store.info(file)
+    if as_json:
+        click.echo(json.dumps(i, indent=2))
+        return
+    click.echo(f"{i['path']}: {i['format']} v{i['format_version']}, {_fmt_bytes(i['file_bytes'])}")
+    click.echo(f"  manipulator: {i['manipulator']}   robot hash: {i['robot_hash']}   "
+               f"generator: {i['generator_version']}   created: {i['created']}")
+    click.echo(f"  config: {json.dumps(i['config'], sort_keys=True)}")
+    if i["rebuild_command"]:
+        click.echo(f"  rebuild: {i['rebuild_command']}")
+    for k, v in sorted(i["attrs"].items()):
+        text = json.dumps(v, sort_keys=True)
+        click.echo(f"  {k}: {text if len(text) <= 160 else text[:157] + '...'}")
+    click.echo("  datasets:")
+    width = max((len(n) for n in i["datasets"]), default=0)
+    for name, d in sorted(i["datasets"].items()):
+        shape = "(" + ", ".join(str(s) for s in d["shape"]) + ")"
+        units = d["units"] if isinstance(d["units"], str) else ",".join(d["units"])
+        cols = f" [{' '.join(d['columns'])}]" if d["columns"] else ""
+        click.echo(f"    {name:<{width}}  {shape:<16} {d['dtype']:<8} {units or '-':<24} "
+                   f"{_fmt_bytes(d['stored_bytes']):>10}{cols}")
+
+
+@click.command("verify")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--robot/--no-robot", "check_robot", default=False,
+              help="Also check the robot hash against the robot model (--urdf/--srdf, default CoCoA).")
+@click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")
+@click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+def verify(file, check_robot, urdf, srdf, as_json):
+    """Check a store's integrity: structure, header checksum and every dataset's checksum.
+
+    Exit 0 when intact; a damaged or stale store prints `error: CorruptDatabase: ...` or
+    `error: StaleDatabase: ...` (with the rebuild command) and exits 2.
+    """
+    from cocoa_db import store
+
+    expected = None
+    note = "robot hash not checked"
+    if check_robot:
+        head = store.info(file)
+        module = FORMAT_MODULES.get(head["format"])
+        fn = None
+        if module and importlib.util.find_spec(module) is not None:
+            fn = getattr(importlib.import_module(module), "expected_robot_hash", None)
+        if fn is None:
+            note = f"robot hash not checked: no checker for {head['format']!r}"
+        else:
+            from cocoa_db.robot import load_robot
+
+            expected = fn(load_robot(urdf, srdf), head["manipulator"], head["config"])
+            note = "robot hash matches the robot model"
+    res = store.verify(file, robot_hash=expected)
+    res["robot_check"] = note
+    if as_json:
+        click.echo(json.dumps(res, indent=2))
+    else:
+        click.echo(f"OK {res['path']}: {res['format']} v{res['format_version']}, {res['datasets']} datasets, "
+                   f"{_fmt_bytes(res['bytes_checked'])} checked; {note}")
+

@@ -1,0 +1,386 @@
+"""Inverse reachability database ``inverse_reachability.<manip>.h5`` (thesis §4.4, OpenRAVE's
+``inversereachability``): from which base poses on the floor (x, y, yaw) and torso heights a
+tool pose is reachable.
+
+From the reachability database (tool poses ``T_mount_tool`` with IK solution counts), each
+reachable pose is put in the robot's root frame (``base_link``, on the floor) at the lowest
+torso position: ``T_base_tool = T_base_mount(torso_min) @ T_mount_tool``. The torso moves the
+mount along a fixed direction ``d`` (read from the model at two torso values), so at torso
+``t`` the tool is at ``p0 + (t - torso_min) d``: a target at height ``z`` is served by the
+torso ``t = torso_min + (z - z0) / d_z`` within the torso's limits, exactly.
+
+Equivalence classes (OpenRAVE's, modulo rotation about the vertical): the tool height ``z0``
+(at the lowest torso) in bins of ``height_step`` (0.05 m) times the *tilt* — the world's up
+direction in the tool frame, ``R_base_tool^T e_z``, which a yaw of the base does not change —
+in bins of about ``tilt_step`` (0.15 rad) on the sphere (rings of constant polar angle, each
+cut into equal arcs). Each class stores, per member, the base offset ``(x, y, yaw)`` of the
+robot relative to a tool at the origin whose rotation is the class's reference rotation
+``R_c`` (the rotation of its best member) turned about z to the member's, the member's
+``z0`` (which gives the torso for a target height), its weight and its rotation index.
+
+Weight: the member's IK solution count averaged over its 3 x 3 x 3 voxel neighbourhood and
+its neighbouring grid rotations (so poses deep inside the workspace, robust to the offset
+between a target and the nearest grid rotation, come first).
+
+Datasets: ``members`` (Nm, 5) ``[x y yaw z0 weight]`` sorted by class then weight (best
+first); ``member_rotation`` (Nm,) index into ``rotations``; ``class_offsets`` (C + 1,) member
+ranges; ``class_height_bin`` (C,), ``class_tilt_bin`` (C,), ``class_height`` (C,) bin centre m,
+``class_tilt`` (C, 3) mean tilt, ``class_rotation`` (C,) reference rotation index;
+``rotations`` (R, 4) tool rotations in the root frame ``[qx qy qz qw]``; ``tilt_ring_offsets``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db import jobs, store
+from cocoa_db.errors import InvalidInput, RobotModelError
+
+FORMAT = "cocoa-db/inverse-reachability"
+FORMAT_VERSION = 1
+GENERATOR_VERSION = "1"
+REACH_FORMAT = "cocoa-db/reachability"
+MEMBER_COLUMNS = ["x", "y", "yaw", "z0", "weight"]
+MEMBER_UNITS = ["m", "m", "rad", "m", "solutions"]
+
+
+@dataclass(frozen=True)
+class InverseReachabilityConfig:
+    """What an inverse reachability database is a function of (with the reachability store)."""
+
+    manipulator: str = "left_arm"   #: arm, default "left_arm"
+    height_step: float = 0.05       #: m, class height bin (OpenRAVE's heightthresh); default 0.05
+    tilt_step: float = 0.15         #: rad, class tilt bin (OpenRAVE's quatthresh); default 0.15
+    torso_joint: str = "torso_lift"  #: prismatic joint moving the arm's mount ("" for none); default "torso_lift"
+    rotations_per_chunk: int = 8    #: grid rotations per work chunk; default 8
+    smooth_voxels: int = 1          #: voxel radius of the weight's neighbourhood (0: none); default 1
+    smooth_rotation_factor: float = 1.2  #: neighbouring rotations: within this x the grid's mean neighbour angle; default 1.2
+
+    def __post_init__(self):
+        if not isinstance(self.manipulator, str) or not self.manipulator:
+            raise InvalidInput(f"manipulator must be a non-empty str, got {self.manipulator!r}")
+        for name, lo, hi in (("height_step", 0.005, 1.0), ("tilt_step", 0.01, 1.0), ("smooth_rotation_factor", 0.0, 3.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
+                raise InvalidInput(f"{name} must be a number in [{lo}, {hi}], got {v!r}")
+            object.__setattr__(self, name, float(v))
+        if not isinstance(self.torso_joint, str):
+            raise InvalidInput(f"torso_joint must be a joint name or '', got {self.torso_joint!r}")
+        for name, lo in (("rotations_per_chunk", 1), ("smooth_voxels", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise InvalidInput(f"{name} must be an int >= {lo}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class TorsoModel:
+    """How the arm's mount moves in the root frame: ``T_base_mount(t) = [R, p0 + (t - lo) d]``."""
+
+    joint: str           #: torso joint ("" if none)
+    lo: float            #: m, lowest torso value
+    hi: float            #: m, highest torso value
+    R: np.ndarray        #: (3, 3) mount rotation in the root frame
+    p0: np.ndarray       #: (3,) m, mount position at ``lo``
+    d: np.ndarray        #: (3,) mount displacement per metre of torso
+
+    def T_base_mount(self, t: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = self.R
+        T[:3, 3] = self.p0 + (t - self.lo) * self.d
+        return T
+
+    def summary(self) -> dict:
+        return {"joint": self.joint, "range_m": [self.lo, self.hi], "R_base_mount": self.R.tolist(),
+                "p_base_mount_at_lo_m": self.p0.tolist(), "direction": self.d.tolist()}
+
+
+def torso_model(robot, arm, torso_joint: str) -> TorsoModel:
+    """Read the torso's effect on the arm's mount from the model (two torso values, checked at a third)."""
+    q = np.array(robot.q_home, dtype=float)
+    if not torso_joint:
+        T = robot.frame_poses(q, [arm.base_frame])[0]
+        return TorsoModel("", 0.0, 0.0, T[:3, :3].copy(), T[:3, 3].copy(), np.zeros(3))
+    if torso_joint not in robot.active_joint_names:
+        raise InvalidInput(f"torso_joint {torso_joint!r} is not an active joint of the robot "
+                           f"(joints: {list(robot.active_joint_names)}); pass '' for a robot without one")
+    k = robot.active_joint_names.index(torso_joint)
+    if k in set(arm.indices.tolist()):
+        raise InvalidInput(f"torso_joint {torso_joint!r} is a joint of the arm {arm.name!r}")
+    lo, hi = float(robot.lower[k]), float(robot.upper[k])
+    poses = []
+    for t in (lo, hi, 0.5 * (lo + hi)):
+        q[k] = t
+        poses.append(robot.frame_poses(q, [arm.base_frame])[0])
+    A, B, C = poses
+    if hi <= lo:
+        raise RobotModelError(f"torso_joint {torso_joint!r} has no stroke ({lo}..{hi})")
+    if np.abs(A[:3, :3] - B[:3, :3]).max() > 1e-9:
+        raise RobotModelError(f"torso_joint {torso_joint!r} rotates the mount {arm.base_frame!r}; "
+                              "inverse reachability needs a torso that translates it")
+    d = (B[:3, 3] - A[:3, 3]) / (hi - lo)
+    if np.abs(C[:3, 3] - (A[:3, 3] + 0.5 * (hi - lo) * d)).max() > 1e-9:
+        raise RobotModelError(f"torso_joint {torso_joint!r} does not move the mount along a straight line")
+    if abs(d[2]) < 1e-6:
+        raise RobotModelError(f"torso_joint {torso_joint!r} does not change the mount's height")
+    return TorsoModel(torso_joint, lo, hi, A[:3, :3].copy(), A[:3, 3].copy(), d)
+
+
+# ----------------------------------------------------------------------------------------
+# tilt bins and yaw alignment
+# ----------------------------------------------------------------------------------------
+def tilt_rings(step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ring layout of the tilt bins: ``(n_phi (rings,), offsets (rings + 1,))``."""
+    n_theta = int(np.ceil(np.pi / step))
+    centres = (np.arange(n_theta) + 0.5) * np.pi / n_theta
+    n_phi = np.maximum(1, np.ceil(2 * np.pi * np.sin(centres) / step)).astype(np.int64)
+    return n_phi, np.concatenate([[0], np.cumsum(n_phi)])
+
+
+def tilt_bins(v: np.ndarray, step: float) -> np.ndarray:
+    """Bin ``(N,)`` of unit tilt vectors ``v (N, 3)``: rings of polar angle, equal arcs in azimuth."""
+    n_phi, offsets = tilt_rings(step)
+    n_theta = len(n_phi)
+    theta = np.arccos(np.clip(v[:, 2], -1.0, 1.0))
+    ring = np.minimum((theta / (np.pi / n_theta)).astype(np.int64), n_theta - 1)
+    phi = np.mod(np.arctan2(v[:, 1], v[:, 0]), 2 * np.pi)
+    j = np.minimum((phi / (2 * np.pi) * n_phi[ring]).astype(np.int64), n_phi[ring] - 1)
+    return offsets[ring] + j
+
+
+def tilts(Rs: np.ndarray) -> np.ndarray:
+    """World up in the tool frame, ``R^T e_z`` ``(..., 3)``: invariant under yaw of the base."""
+    return np.swapaxes(Rs, -1, -2)[..., :, 2]
+
+
+def yaw_to_align(R_from: np.ndarray, R_to: np.ndarray) -> np.ndarray:
+    """Yaw ``a (...)`` minimising the angle between ``Rz(a) @ R_from`` and ``R_to`` (closed form)."""
+    M = R_to @ np.swapaxes(R_from, -1, -2)        # Rz(a) ~ M: maximise trace(Rz(a)^T M)
+    return np.arctan2(M[..., 1, 0] - M[..., 0, 1], M[..., 0, 0] + M[..., 1, 1])
+
+
+def rz(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def rotation_neighbours(quats: np.ndarray, factor: float) -> list:
+    """For each grid rotation the indices of the rotations within ``factor`` x the mean
+    nearest-neighbour angle (itself included)."""
+    dots = np.abs(quats @ quats.T)
+    ang = 2 * np.arccos(np.clip(dots, 0.0, 1.0))
+    np.fill_diagonal(ang, np.inf)
+    nn = ang.min(axis=1).mean()
+    np.fill_diagonal(ang, 0.0)
+    return [np.flatnonzero(row <= factor * nn + 1e-12) for row in ang]
+
+
+# ----------------------------------------------------------------------------------------
+# plan / work / merge
+# ----------------------------------------------------------------------------------------
+def output_path(out_dir, manipulator: str) -> Path:
+    return Path(out_dir) / f"inverse_reachability.{manipulator}.h5"
+
+
+def robot_hash(arm, torso: TorsoModel) -> str:
+    """Kinematics of the arm plus where the torso puts its mount."""
+    import hashlib
+
+    h = hashlib.sha256(arm.kinematics_hash().encode())
+    for a in (torso.R, torso.p0, torso.d, np.array([torso.lo, torso.hi])):
+        h.update(np.round(np.asarray(a, dtype=float), 9).tobytes())
+    return h.hexdigest()[:16]
+
+
+def expected_robot_hash(robot, manipulator: str, config: dict) -> str:
+    """The robot hash a store of ``manipulator`` should have for ``robot`` (``cocoa-db verify --robot``)."""
+    if manipulator not in robot.manipulator_names:
+        raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
+    arm = robot.manipulator(manipulator)
+    return robot_hash(arm, torso_model(robot, arm, config.get("torso_joint", "torso_lift")))
+
+
+def rebuild_command(config: InverseReachabilityConfig, out_dir="DIR") -> str:
+    return f"cocoa-db build inverse-reachability --manipulator {config.manipulator} --out {out_dir}"
+
+
+_CACHE: dict = {}
+
+
+def _reach_data(path: str, sha: str) -> dict:
+    """The reachability arrays a worker needs (read once per process)."""
+    key = (path, sha)
+    if key not in _CACHE:
+        with store.open_store(path, format=REACH_FORMAT, verify=False) as s:
+            _CACHE.clear()
+            _CACHE[key] = {k: s[k] for k in ("voxel_index", "voxel_counts", "grid_origin", "grid_delta",
+                                               "grid_shape", "rotations")}
+    return _CACHE[key]
+
+
+def work(chunk: jobs.Chunk) -> dict:
+    """Members of the chunk's grid rotations: pose at the lowest torso, tilt bin, weight."""
+    from scipy.ndimage import uniform_filter
+    from scipy.spatial.transform import Rotation
+
+    pl = chunk.payload
+    data = _reach_data(pl["reach_path"], pl["reach_sha"])
+    vox, counts = data["voxel_index"], data["voxel_counts"]
+    K = int(data["grid_shape"][0])
+    origin, delta = data["grid_origin"], float(data["grid_delta"])
+    R_m, p0 = np.array(pl["R_base_mount"]), np.array(pl["p_base_mount"])
+    Rs_mount = Rotation.from_quat(data["rotations"]).as_matrix()
+    ijk = np.stack(np.unravel_index(vox, (K, K, K)), axis=1)
+    P_mount = origin + delta * ijk                          # (V, 3)
+    P_base = P_mount @ R_m.T + p0                           # at the lowest torso
+    rad = pl["smooth_voxels"]
+    out = {k: [] for k in ("rot", "row", "x", "y", "z0", "weight", "tilt_bin")}
+    for r in pl["rotations"]:
+        col = counts[:, r]
+        hit = np.flatnonzero(col)
+        if not len(hit):
+            continue
+        nb = pl["neighbours"][r]
+        w = counts[:, nb].astype(np.float64).mean(axis=1)   # over neighbouring rotations
+        if rad > 0:
+            g = np.zeros(K ** 3)
+            g[vox] = w
+            g = uniform_filter(g.reshape(K, K, K), size=2 * rad + 1, mode="constant", cval=0.0).ravel()
+            w = g[vox]
+        R_bt = R_m @ Rs_mount[r]
+        tb = tilt_bins(tilts(R_bt)[None], pl["tilt_step"])[0]
+        out["rot"].append(np.full(len(hit), r, dtype=np.int32))
+        out["row"].append(hit.astype(np.int64))
+        out["x"].append(P_base[hit, 0])
+        out["y"].append(P_base[hit, 1])
+        out["z0"].append(P_base[hit, 2])
+        out["weight"].append(w[hit])
+        out["tilt_bin"].append(np.full(len(hit), tb, dtype=np.int64))
+    return {k: (np.concatenate(v) if v else np.zeros(0, dtype=np.int32 if k == "rot" else
+                                                    np.int64 if k in ("row", "tilt_bin") else np.float64))
+            for k, v in out.items()}
+
+
+@dataclass
+class BuildReport:
+    path: Path           #: the committed store
+    seconds: float       #: wall time, s
+    members: int         #: (pose, class) members stored
+    classes: int         #: non-empty classes
+    job: jobs.JobReport
+
+
+def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, urdf=None, srdf=None,
+          executor: str = "processes", workers: int | None = None, scheduler=None, resume: bool = False,
+          progress: bool = True) -> BuildReport:
+    """Build ``out`` (a ``.h5`` path or a directory) from the reachability store ``reachability``.
+
+    The reachability store must be for the same arm kinematics (else :class:`StaleDatabase`)
+    and readable by the workers (for Dask: on a shared file system).
+    """
+    from scipy.spatial.transform import Rotation
+
+    from cocoa_db.generators import reachability as reach_gen
+    from cocoa_db.robot import load_robot
+
+    t0 = time.perf_counter()
+    if robot is None:
+        robot = load_robot(urdf, srdf)
+    if config.manipulator not in robot.manipulator_names:
+        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
+    arm = robot.manipulator(config.manipulator)
+    torso = torso_model(robot, arm, config.torso_joint)
+    reach_path = Path(reachability)
+    if reach_path.is_dir():
+        reach_path = reach_gen.output_path(reach_path, config.manipulator)
+    reach_cmd = f"cocoa-db build reachability --manipulator {config.manipulator} --out {reach_path.parent}"
+    with store.open_store(reach_path, format=REACH_FORMAT, format_version=reach_gen.FORMAT_VERSION,
+                          robot_hash=reach_gen.robot_hash(arm), rebuild_command=reach_cmd) as s:
+        if s.manipulator != config.manipulator:
+            raise InvalidInput(f"reachability store {reach_path} is for {s.manipulator!r}, not {config.manipulator!r}")
+        quats = s["rotations"]
+        reach_sha = s.attrs["checksum"]
+        reach_config = s.config
+    out = Path(out)
+    path = output_path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
+    path.parent.mkdir(parents=True, exist_ok=True)
+    neighbours = rotation_neighbours(quats, config.smooth_rotation_factor)
+    R_all = torso.R @ Rotation.from_quat(quats).as_matrix()     # tool rotations in the root frame
+    common = {"reach_path": str(reach_path.resolve()), "reach_sha": reach_sha, "R_base_mount": torso.R.tolist(),
+              "p_base_mount": torso.p0.tolist(), "smooth_voxels": config.smooth_voxels,
+              "tilt_step": config.tilt_step, "neighbours": [n.tolist() for n in neighbours]}
+    R = len(quats)
+    chunks = [jobs.Chunk(id=i, seed=i, payload=dict(common, rotations=list(range(s0, min(R, s0 + config.rotations_per_chunk)))),
+                         weight=min(R, s0 + config.rotations_per_chunk) - s0)
+              for i, s0 in enumerate(range(0, R, config.rotations_per_chunk))]
+    cfg = asdict(config)
+    cfg["reachability_checksum"] = reach_sha       # the database is a function of that store
+    w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=robot_hash(arm, torso),
+                     manipulator=config.manipulator, config=cfg, generator_version=GENERATOR_VERSION,
+                     rebuild_command=rebuild_command(config, path.parent), resume=resume)
+
+    def merge(chunk, a):
+        for k in ("rot", "row", "x", "y", "z0", "weight", "tilt_bin"):
+            w.append(f"scratch/{k}", a[k])
+        w.mark_done(chunk.id)
+
+    with w:
+        rep = jobs.run(chunks, work, merge, executor=executor, workers=workers, scheduler=scheduler,
+                       skip=w.done_chunks(), label=f"inverse reachability {config.manipulator}", unit="rotations",
+                       progress=progress, preload=["scipy.ndimage", "scipy.spatial.transform", "cocoa_db.store"])
+        names = set(w.names())
+        a = {k: (w.read(f"scratch/{k}") if f"scratch/{k}" in names else np.zeros(0))
+             for k in ("rot", "x", "y", "z0", "weight", "tilt_bin")}
+        for k in ("rot", "row", "x", "y", "z0", "weight", "tilt_bin"):
+            if f"scratch/{k}" in names:
+                w.delete(f"scratch/{k}")
+        rot = a["rot"].astype(np.int64)
+        hb = np.floor(a["z0"] / config.height_step).astype(np.int64)
+        n_tilt = int(tilt_rings(config.tilt_step)[1][-1])
+        key = hb * n_tilt + a["tilt_bin"].astype(np.int64)
+        # sort by class, then best weight first; ties by rotation and position (deterministic)
+        order = np.lexsort((a["y"], a["x"], rot, -a["weight"], key))
+        key, rot = key[order], rot[order]
+        x, y, z0, wt = a["x"][order], a["y"][order], a["z0"][order], a["weight"][order]
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, dtype=np.int64)
+        offsets = np.r_[starts, len(key)].astype(np.int64)
+        cls_key = key[starts]
+        cls_rot = rot[starts]                                  # the best member's rotation
+        cls_of = np.repeat(np.arange(len(starts)), np.diff(offsets))
+        # per member: yaw that turns its rotation onto the class reference, and the base offset
+        delta = yaw_to_align(R_all[rot], R_all[cls_rot[cls_of]]) if len(rot) else np.zeros(0)
+        c, s_ = np.cos(delta), np.sin(delta)
+        bx = -(c * x - s_ * y)
+        by = -(s_ * x + c * y)
+        members = np.stack([bx, by, delta, z0, wt], axis=1)
+        tv = tilts(R_all[rot]) if len(rot) else np.zeros((0, 3))
+        sums = np.add.reduceat(tv, starts, axis=0) if len(rot) else np.zeros((0, 3))
+        cls_tilt = sums / np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-12)
+        w.write("members", members, units=MEMBER_UNITS, columns=MEMBER_COLUMNS)
+        w.write("member_rotation", rot.astype(np.int32), units="1")
+        w.write("class_offsets", offsets, units="1")
+        w.write("class_height_bin", cls_key // n_tilt, units="1")
+        w.write("class_tilt_bin", cls_key % n_tilt, units="1")
+        w.write("class_height", (cls_key // n_tilt + 0.5) * config.height_step, units="m")
+        w.write("class_tilt", cls_tilt, units="1", columns=["x", "y", "z"])
+        w.write("class_rotation", cls_rot.astype(np.int32), units="1")
+        w.write("rotations", Rotation.from_matrix(R_all).as_quat(canonical=True) if R else np.zeros((0, 4)),
+                units="1", columns=["qx", "qy", "qz", "qw"])
+        w.write("tilt_ring_offsets", tilt_rings(config.tilt_step)[1], units="1")
+        w.set_attr("torso", torso.summary())
+        w.set_attr("frame", "robot root frame (RobotModel.frame_poses; CoCoA: base_link, on the floor)")
+        w.set_attr("reachability", {"path": str(reach_path), "checksum": reach_sha, "config": reach_config})
+        w.set_attr("counts", {"members": int(len(rot)), "classes": int(len(starts))})
+        final = w.commit()
+    return BuildReport(final, time.perf_counter() - t0, int(len(rot)), int(len(starts)), rep)
+
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "InverseReachabilityConfig", "TorsoModel", "torso_model", "tilt_bins",
+           "tilt_rings", "tilts", "yaw_to_align", "rz", "rotation_neighbours", "robot_hash", "output_path",
+           "build", "work", "BuildReport"]

@@ -1,0 +1,490 @@
+"""Kinematic reachability database ``reachability.<manip>.h5`` (thesis §4.4, OpenRAVE's
+``kinematicreachability``).
+
+Poses: voxel centres of a cubic grid of ``xyz_delta`` centred on the arm's first joint and
+inside OpenRAVE's radius (the chain length plus ``xyz_delta * sqrt(3) * 1.05``), times the
+Hopf-fibration SO(3) grid of ``72 * 8**rotation_level`` rotations. For every pose the number
+of IK solutions over the solver's free-joint grid (all of them) is counted with the real IK
+solver (``arm.ik()``). All poses are in the manipulator's base frame (``T_base_tool``).
+
+Before calling IK, poses that no configuration can reach are pruned by geometry that is exact
+for the model (never by guessing): a voxel farther from the shoulder point than
+``arm.reach()``, and, for an arm whose only joint that changes the shoulder-wrist distance is
+the elbow (an S-R-S arm like CoCoA's), a pose whose wrist centre ``T_base_tool @ w_tool`` is
+outside the range of distances the elbow's limits allow. Pruned poses count 0.
+
+Datasets (all in the base frame; K = grid points per axis):
+
+``reachability_stats`` (M, 8) ``[x y z qx qy qz qw count]``: every reachable pose;
+``reachability`` (K, K, K): fraction of rotations with >= 1 solution per voxel;
+``density`` (K, K, K): mean solution count per rotation; ``manipulability`` (K, K, K): mean over
+up to ``manipulability_rotations`` reachable rotations (evenly spread over the reachable ones)
+of the best Yoshikawa measure ``sqrt(det(J J^T))`` among the pose's first 16 solutions
+(J the 6 x n geometric Jacobian in the base frame);
+``grid_origin`` (3,) m (centre of voxel [0, 0, 0]); ``grid_delta`` () m; ``grid_shape`` (3,);
+``rotations`` (R, 4) ``[qx qy qz qw]``; ``voxel_index`` (V,) flat indices (C order) of the
+voxels given to IK, ascending; ``voxel_counts`` (V, R) solution counts per rotation;
+``voxel_manipulability`` (V,).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db import jobs, store
+from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.spatial import hopf_rotation_grid, make_transforms
+from cocoa_db.validate import check_choice
+
+FORMAT = "cocoa-db/reachability"
+FORMAT_VERSION = 1
+GENERATOR_VERSION = "1"
+STATS_COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "count"]
+STATS_UNITS = ["m", "m", "m", "1", "1", "1", "1", "1"]
+_COUNT_MAX = np.iinfo(np.uint16).max
+_MANIP_SOLUTIONS = 16   # solutions per pose whose manipulability is evaluated (the first ones)
+
+
+@dataclass(frozen=True)
+class ReachabilityConfig:
+    """What a reachability database is a function of (with the robot's kinematics)."""
+
+    manipulator: str = "left_arm"      #: arm (SRDF group), default "left_arm"
+    xyz_delta: float = 0.04            #: m, voxel size; default 0.04 (OpenRAVE's)
+    rotation_level: int = 0            #: Hopf grid level, 72 * 8**level rotations; default 0 (72)
+    ik_kind: str = "auto"              #: "auto" | "analytic" | "numeric"; default "auto"
+    free_inc: float = 0.1              #: rad, free-joint grid step of the IK solver; default 0.1
+    poses_per_chunk: int = 20000       #: poses per work chunk (about); default 20000
+    manipulability_rotations: int = 4  #: reachable rotations per voxel whose manipulability is averaged; default 4
+
+    def __post_init__(self):
+        if not isinstance(self.manipulator, str) or not self.manipulator:
+            raise InvalidInput(f"manipulator must be a non-empty str, got {self.manipulator!r}")
+        if not isinstance(self.xyz_delta, (int, float)) or not 0.005 <= self.xyz_delta <= 0.5:
+            raise InvalidInput(f"xyz_delta must be a number of metres in [0.005, 0.5], got {self.xyz_delta!r}")
+        if isinstance(self.rotation_level, bool) or not isinstance(self.rotation_level, int) or not 0 <= self.rotation_level <= 3:
+            raise InvalidInput(f"rotation_level must be an int in [0, 3] (72 to 36,864 rotations), got {self.rotation_level!r}")
+        check_choice("ik_kind", self.ik_kind, ("auto", "analytic", "numeric"))
+        if not isinstance(self.free_inc, (int, float)) or not 0.001 <= self.free_inc <= 1.0:
+            raise InvalidInput(f"free_inc must be in [0.001, 1.0] rad, got {self.free_inc!r}")
+        if isinstance(self.poses_per_chunk, bool) or not isinstance(self.poses_per_chunk, int) or self.poses_per_chunk < 100:
+            raise InvalidInput(f"poses_per_chunk must be an int >= 100, got {self.poses_per_chunk!r}")
+        if (isinstance(self.manipulability_rotations, bool) or not isinstance(self.manipulability_rotations, int)
+                or self.manipulability_rotations < 0):
+            raise InvalidInput(f"manipulability_rotations must be an int >= 0, got {self.manipulability_rotations!r}")
+        object.__setattr__(self, "xyz_delta", float(self.xyz_delta))
+        object.__setattr__(self, "free_inc", float(self.free_inc))
+
+    @property
+    def n_rotations(self) -> int:
+        return 72 * 8 ** self.rotation_level
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The position grid: voxel ``(i, j, k)`` has its centre at ``origin + delta * (i, j, k)``."""
+
+    origin: np.ndarray     #: (3,) m, centre of voxel (0, 0, 0), base frame
+    delta: float           #: m
+    K: int                 #: points per axis (odd: the first joint is the centre voxel)
+    centre: np.ndarray     #: (3,) m, the first joint's anchor
+    radius: float          #: m, OpenRAVE's radius: voxels with |p - centre| < radius are in the sphere
+
+    def centres(self, flat: np.ndarray) -> np.ndarray:
+        """Voxel centres ``(V, 3)`` of flat (C-order) indices ``(V,)``."""
+        ijk = np.stack(np.unravel_index(np.asarray(flat, dtype=np.int64), (self.K,) * 3), axis=-1)
+        return self.origin + self.delta * ijk
+
+    def index_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest voxel ``(..., 3)`` integer indices and a ``(...)`` mask of points inside the grid."""
+        ijk = np.rint((np.asarray(points, dtype=float) - self.origin) / self.delta).astype(np.int64)
+        inside = np.all((ijk >= 0) & (ijk < self.K), axis=-1)
+        return ijk, inside
+
+
+@dataclass(frozen=True)
+class PruneGeometry:
+    """Exact necessary conditions for a pose to be reachable (see the module docstring)."""
+
+    shoulder: np.ndarray             #: (3,) m, base frame
+    reach: float                     #: m, largest tool distance from the shoulder
+    wrist_in_tool: np.ndarray | None  #: (3,) m, wrist centre in the tool frame (None: no wrist test)
+    wrist_min: float                 #: m, smallest shoulder-wrist distance
+    wrist_max: float                 #: m, largest shoulder-wrist distance
+
+    def summary(self) -> dict:
+        return {"shoulder_m": self.shoulder.tolist(), "reach_m": self.reach,
+                "wrist_in_tool_m": None if self.wrist_in_tool is None else self.wrist_in_tool.tolist(),
+                "wrist_distance_range_m": [self.wrist_min, self.wrist_max]}
+
+
+# ----------------------------------------------------------------------------------------
+# geometry
+# ----------------------------------------------------------------------------------------
+def make_grid(arm, xyz_delta: float) -> Grid:
+    """OpenRAVE's grid: cube of ``xyz_delta`` around the first joint, radius chain length + margin."""
+    centre = arm.anchor_points()[0]
+    radius = arm.chain_length() + xyz_delta * np.sqrt(3.0) * 1.05
+    n = int(np.floor(radius / xyz_delta))
+    return Grid(origin=centre - n * xyz_delta, delta=float(xyz_delta), K=2 * n + 1, centre=centre, radius=float(radius))
+
+
+def _common_point(points, dirs):
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for p, d in zip(points, dirs):
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ p
+    if np.linalg.svd(A, compute_uv=False)[-1] < 1e-9:
+        return None
+    x = np.linalg.solve(A, b)
+    res = max(np.linalg.norm((np.eye(3) - np.outer(d, d)) @ (x - p)) for p, d in zip(points, dirs))
+    return x if res < 1e-9 else None
+
+
+def prune_geometry(arm) -> PruneGeometry:
+    """The shoulder point, the reach, and (where it is exact) the shoulder-wrist distance range."""
+    chain = arm.chain
+    n = chain.n
+    shoulder = arm.shoulder_point()
+    if shoulder is None:
+        shoulder = arm.anchor_points()[0]
+    reach = float(arm.reach())
+    none = PruneGeometry(shoulder, reach, None, 0.0, np.inf)
+    if n < 5 or np.any(chain.prismatic):
+        return none
+    frames = chain.joint_frames(np.zeros(n))
+    omega = np.einsum("kij,kj->ki", frames[:, :3, :3], chain.axes)
+    pts = frames[:, :3, 3]
+    wrist = _common_point(pts[n - 3:], omega[n - 3:])
+    if wrist is None:
+        return none
+
+    def on_axis(x, j):
+        r = x - pts[j]
+        return np.linalg.norm(r - np.dot(r, omega[j]) * omega[j]) < 1e-9
+
+    # |W - S| depends on the elbow alone when the joints before it turn about axes through S
+    # (so S stays put) and the joints after it about axes through W (so W stays put in the
+    # elbow's link): then it is a function of q_elbow, sampled finely over its limits
+    b = 0
+    while b < n and on_axis(shoulder, b):
+        b += 1
+    a = n
+    while a > 0 and on_axis(wrist, a - 1):
+        a -= 1
+    if a - b != 1:
+        return none
+    e = b
+    M = chain.fk(np.zeros(n))
+    wrist_in_last = np.linalg.solve(frames[-1], np.append(wrist, 1.0))
+    wrist_in_tool = np.linalg.solve(M, np.append(wrist, 1.0))[:3]
+    lo = max(arm.lower[e], -np.pi) if np.isfinite(arm.lower[e]) else -np.pi
+    hi = min(arm.upper[e], np.pi) if np.isfinite(arm.upper[e]) else np.pi
+    qs = np.zeros((20001, n))
+    qs[:, e] = np.linspace(lo, hi, len(qs))
+    W = (chain.joint_frames(qs)[:, -1] @ wrist_in_last)[:, :3]
+    d = np.linalg.norm(W - shoulder, axis=1)
+    # d(q_e) is smooth (a sqrt of A cos + B sin + C): the sampled extremes are within ~1e-8 m
+    return PruneGeometry(shoulder, reach, wrist_in_tool, float(max(0.0, d.min() - 1e-6)), float(d.max() + 1e-6))
+
+
+def ik_voxels(grid: Grid, prune: PruneGeometry) -> np.ndarray:
+    """Flat indices (ascending) of voxels inside the sphere and within reach of the shoulder."""
+    ax = np.arange(grid.K)
+    I, J, K = np.meshgrid(ax, ax, ax, indexing="ij")
+    P = grid.origin + grid.delta * np.stack([I.ravel(), J.ravel(), K.ravel()], axis=1)
+    inside = np.linalg.norm(P - grid.centre, axis=1) < grid.radius
+    near = np.linalg.norm(P - prune.shoulder, axis=1) <= prune.reach + 1e-9
+    return np.flatnonzero(inside & near).astype(np.int64)
+
+
+def in_sphere_count(grid: Grid) -> int:
+    ax = grid.origin[0] + grid.delta * np.arange(grid.K) - grid.centre[0]
+    ay = grid.origin[1] + grid.delta * np.arange(grid.K) - grid.centre[1]
+    az = grid.origin[2] + grid.delta * np.arange(grid.K) - grid.centre[2]
+    r2 = ax[:, None, None] ** 2 + ay[None, :, None] ** 2 + az[None, None, :] ** 2
+    return int(np.count_nonzero(r2 < grid.radius ** 2))
+
+
+def manipulability(chain, qs: np.ndarray) -> np.ndarray:
+    """Yoshikawa's measure ``sqrt(det(J J^T))`` ``(N,)`` of the 6 x n geometric Jacobian at ``qs (N, n)``."""
+    qs = np.asarray(qs, dtype=float)
+    if len(qs) == 0:
+        return np.zeros(0)
+    F = chain.joint_frames(qs)                                   # (N, n, 4, 4)
+    p_tool = (F[:, -1] @ chain.T_last_tool)[:, :3, 3]            # (N, 3)
+    w = np.einsum("nkij,kj->nki", F[:, :, :3, :3], chain.axes)  # (N, n, 3) world axes
+    p = F[:, :, :3, 3]
+    J = np.empty((len(qs), 6, chain.n))
+    lin = np.where(chain.prismatic[None, :, None], w, np.cross(w, p_tool[:, None, :] - p))
+    J[:, :3, :] = np.swapaxes(lin, 1, 2)
+    J[:, 3:, :] = np.where(chain.prismatic[None, None, :], 0.0, np.swapaxes(w, 1, 2))
+    det = np.linalg.det(J @ np.swapaxes(J, 1, 2))
+    return np.sqrt(np.maximum(det, 0.0))
+
+
+# ----------------------------------------------------------------------------------------
+# plan / work / merge
+# ----------------------------------------------------------------------------------------
+def robot_hash(arm) -> str:
+    """What the database depends on besides its config: the chain's kinematics and limits."""
+    return arm.kinematics_hash()
+
+
+def expected_robot_hash(robot, manipulator: str, config: dict) -> str:
+    """The robot hash a store of ``manipulator`` should have for ``robot`` (``cocoa-db verify --robot``)."""
+    if manipulator not in robot.manipulator_names:
+        raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
+    return robot_hash(robot.manipulator(manipulator))
+
+
+def output_path(out_dir, manipulator: str) -> Path:
+    return Path(out_dir) / f"reachability.{manipulator}.h5"
+
+
+def rebuild_command(config: ReachabilityConfig, out_dir="DIR") -> str:
+    return (f"cocoa-db build reachability --manipulator {config.manipulator} --out {out_dir} "
+            f"--xyz-delta {config.xyz_delta:g} --rotation-level {config.rotation_level}")
+
+
+def plan(arm, config: ReachabilityConfig, *, urdf=None, srdf=None, solver_factory: str | None = None,
+         ik_batch: int = 4096) -> list:
+    """Chunks of consecutive IK voxels, about ``config.poses_per_chunk`` poses each."""
+    grid = make_grid(arm, config.xyz_delta)
+    prune = prune_geometry(arm)
+    voxels = ik_voxels(grid, prune)
+    per = max(1, config.poses_per_chunk // config.n_rotations)
+    common = {
+        "urdf": None if urdf is None else str(urdf), "srdf": None if srdf is None else str(srdf),
+        "manipulator": config.manipulator, "rotation_level": config.rotation_level,
+        "ik_kind": config.ik_kind, "free_inc": config.free_inc, "solver_factory": solver_factory,
+        "grid": {"origin": grid.origin.tolist(), "delta": grid.delta, "K": grid.K,
+                 "centre": grid.centre.tolist(), "radius": grid.radius},
+        "manipulability_rotations": config.manipulability_rotations, "ik_batch": int(ik_batch),
+    }
+    chunks = []
+    for cid, start in enumerate(range(0, len(voxels), per)):
+        v = voxels[start:start + per]
+        chunks.append(jobs.Chunk(id=cid, seed=cid, payload=dict(common, voxels=v), weight=len(v) * config.n_rotations))
+    return chunks
+
+
+_CONTEXT: dict = {}
+
+
+def _load_factory(spec: str):
+    import importlib
+
+    module, _, attr = spec.partition(":")
+    if not module or not attr:
+        raise InvalidInput(f"solver_factory must be 'module:function', got {spec!r}")
+    return getattr(importlib.import_module(module), attr)
+
+
+def make_solver(arm, kind: str, free_inc: float, solver_factory: str | None = None):
+    """The IK solver a build uses: ``arm.ik(kind, free_inc=...)`` or a test stand-in."""
+    if solver_factory:
+        return _load_factory(solver_factory)(arm, kind=kind, free_inc=free_inc)
+    return arm.ik(kind=kind, free_inc=free_inc)
+
+
+def count_solutions(solver, Ts: np.ndarray) -> np.ndarray:
+    """``(N,)`` number of IK solutions of ``Ts (N, 4, 4)`` over the free-joint grid."""
+    fn = getattr(solver, "count_solutions", None)
+    if fn is not None:
+        return np.asarray(fn(Ts))
+    return np.asarray(solver.solve(Ts).valid.sum(axis=-1))
+
+
+def _context(payload: dict) -> dict:
+    key = (payload["urdf"], payload["srdf"], payload["manipulator"], payload["ik_kind"], payload["free_inc"],
+           payload["solver_factory"], payload["rotation_level"])
+    ctx = _CONTEXT.get(key)
+    if ctx is None:
+        from cocoa_db.robot import load_robot
+
+        robot = load_robot(payload["urdf"], payload["srdf"])
+        arm = robot.manipulator(payload["manipulator"])
+        quats = hopf_rotation_grid(payload["rotation_level"])
+        from scipy.spatial.transform import Rotation
+
+        ctx = {"arm": arm, "solver": make_solver(arm, payload["ik_kind"], payload["free_inc"], payload["solver_factory"]),
+               "quats": quats, "Rs": Rotation.from_quat(quats).as_matrix(), "prune": prune_geometry(arm)}
+        _CONTEXT.clear()
+        _CONTEXT[key] = ctx
+    return ctx
+
+
+def _grid_from(payload) -> Grid:
+    g = payload["grid"]
+    return Grid(np.array(g["origin"]), g["delta"], g["K"], np.array(g["centre"]), g["radius"])
+
+
+def work(chunk: jobs.Chunk) -> dict:
+    """Count IK solutions for every pose of the chunk's voxels (runs in the workers)."""
+    pl = chunk.payload
+    ctx = _context(pl)
+    arm, solver, quats, Rs, prune = ctx["arm"], ctx["solver"], ctx["quats"], ctx["Rs"], ctx["prune"]
+    grid = _grid_from(pl)
+    vox = np.asarray(pl["voxels"], dtype=np.int64)
+    P = grid.centres(vox)                                       # (V, 3)
+    V, R = len(vox), len(quats)
+    # exact necessary conditions; everything else goes to IK
+    if prune.wrist_in_tool is not None:
+        W = P[:, None, :] + np.einsum("rij,j->ri", Rs, prune.wrist_in_tool)[None]   # (V, R, 3)
+        d = np.linalg.norm(W - prune.shoulder, axis=-1)
+        keep = (d >= prune.wrist_min) & (d <= prune.wrist_max)
+    else:
+        keep = np.ones((V, R), dtype=bool)
+    counts = np.zeros((V, R), dtype=np.int64)
+    vi, ri = np.nonzero(keep)
+    batch = pl["ik_batch"]
+    for s in range(0, len(vi), batch):
+        v, r = vi[s:s + batch], ri[s:s + batch]
+        Ts = make_transforms(Rs[r], P[v])
+        counts[v, r] = count_solutions(solver, Ts)
+    counts = np.minimum(counts, _COUNT_MAX).astype(np.uint16)
+    # manipulability: up to m reachable rotations per voxel, evenly spread over the reachable ones
+    m = pl["manipulability_rotations"]
+    manip = np.zeros(V)
+    if m > 0 and hasattr(solver, "solve"):
+        sel_v, sel_r = [], []
+        for k in range(V):
+            rr = np.flatnonzero(counts[k])
+            if len(rr):
+                pick = rr[np.unique(np.linspace(0, len(rr) - 1, min(m, len(rr))).round().astype(int))]
+                sel_v.append(np.full(len(pick), k))
+                sel_r.append(pick)
+        if sel_v:
+            sv, sr = np.concatenate(sel_v), np.concatenate(sel_r)
+            best = np.zeros(len(sv))
+            for s in range(0, len(sv), 512):
+                res = solver.solve(make_transforms(Rs[sr[s:s + 512]], P[sv[s:s + 512]]))
+                valid = res.valid & (np.cumsum(res.valid, axis=1) <= _MANIP_SOLUTIONS)
+                pose, sol = np.nonzero(valid)
+                if len(pose):
+                    w = manipulability(arm.chain, res.q[pose, sol])
+                    b = np.zeros(len(res.valid))
+                    np.maximum.at(b, pose, w)
+                    best[s:s + 512] = b
+            sums = np.bincount(sv, weights=best, minlength=V)
+            ns = np.bincount(sv, minlength=V)
+            manip = np.where(ns > 0, sums / np.maximum(ns, 1), 0.0)
+    # the reachable poses, voxel-major then rotation order
+    rv, rr = np.nonzero(counts)
+    stats = np.empty((len(rv), 8))
+    stats[:, :3] = P[rv]
+    stats[:, 3:7] = quats[rr]
+    stats[:, 7] = counts[rv, rr]
+    return {"voxels": vox, "counts": counts, "manipulability": manip, "stats": stats,
+            "n_ik": int(len(vi))}
+
+
+def merge_into(w: store.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotations: int) -> None:
+    w.append("voxel_index", arrays["voxels"], units="1")
+    w.append("voxel_counts", arrays["counts"], units="1", columns=[f"r{i}" for i in range(n_rotations)]
+             if n_rotations <= 64 else None)
+    w.append("voxel_manipulability", arrays["manipulability"], units="m^3 (Yoshikawa, mixed)")
+    w.append("reachability_stats", arrays["stats"], units=STATS_UNITS, columns=STATS_COLUMNS)
+    w.append("_ik_poses", np.array([arrays["n_ik"]], dtype=np.int64), units="1")
+    w.mark_done(chunk.id)
+
+
+# ----------------------------------------------------------------------------------------
+# build
+# ----------------------------------------------------------------------------------------
+@dataclass
+class BuildReport:
+    """What :func:`build` did."""
+
+    path: Path              #: the committed store
+    seconds: float          #: wall time of this run, s
+    poses_total: int        #: in-sphere voxels x rotations
+    poses_ik: int           #: poses given to IK (after pruning)
+    poses_reachable: int    #: rows of reachability_stats
+    job: jobs.JobReport     #: the job engine's report
+
+    @property
+    def poses_per_second(self) -> float:
+        return self.poses_total / self.seconds if self.seconds > 0 else float("inf")
+
+
+def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, executor: str = "processes",
+          workers: int | None = None, scheduler=None, resume: bool = False, progress: bool = True,
+          solver_factory: str | None = None, ik_batch: int = 4096) -> BuildReport:
+    """Build ``out`` (a ``.h5`` path, or a directory for ``reachability.<manip>.h5``).
+
+    ``robot`` (a loaded RobotModel) or ``urdf``/``srdf`` (default: the built-in CoCoA); the
+    workers load the robot from ``urdf``/``srdf``, so pass those for a custom robot.
+    ``solver_factory``: ``"module:function(arm, kind=, free_inc=)"`` returning a solver (tests).
+    """
+    from cocoa_db.robot import load_robot
+
+    t0 = time.perf_counter()
+    if robot is None:
+        robot = load_robot(urdf, srdf)
+    elif urdf is None:
+        urdf, srdf = getattr(robot, "urdf_path", None), getattr(robot, "srdf_path", None)
+    if config.manipulator not in robot.manipulator_names:
+        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
+    arm = robot.manipulator(config.manipulator)
+    out = Path(out)
+    path = output_path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
+    path.parent.mkdir(parents=True, exist_ok=True)
+    grid = make_grid(arm, config.xyz_delta)
+    prune = prune_geometry(arm)
+    # fail early, in the driver, if the solver cannot be made for this arm
+    solver = make_solver(arm, config.ik_kind, config.free_inc, solver_factory)
+    chunks = plan(arm, config, urdf=urdf, srdf=srdf, solver_factory=solver_factory, ik_batch=ik_batch)
+    R = config.n_rotations
+    w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=robot_hash(arm),
+                     manipulator=config.manipulator, config=asdict(config), generator_version=GENERATOR_VERSION,
+                     rebuild_command=rebuild_command(config, path.parent), resume=resume)
+    with w:
+        rep = jobs.run(chunks, work, lambda c, a: merge_into(w, c, a, R), executor=executor, workers=workers,
+                       scheduler=scheduler, skip=w.done_chunks(), label=f"reachability {config.manipulator}",
+                       unit="poses", progress=progress, preload=["cocoa_db.robot", "scipy.spatial.transform"])
+        vox = w.read("voxel_index") if chunks else np.zeros(0, dtype=np.int64)
+        counts = w.read("voxel_counts").astype(np.float64) if chunks else np.zeros((0, R))
+        man = w.read("voxel_manipulability") if chunks else np.zeros(0)
+        n_ik = int(w.read("_ik_poses").sum()) if chunks else 0
+        n_reach = int(np.count_nonzero(counts))
+        w.delete("_ik_poses")
+        K = grid.K
+        reach = np.zeros(K ** 3)
+        dens = np.zeros(K ** 3)
+        mani = np.zeros(K ** 3)
+        reach[vox] = (counts > 0).mean(axis=1) if len(vox) else 0
+        dens[vox] = counts.mean(axis=1) if len(vox) else 0
+        mani[vox] = man
+        w.write("reachability", reach.reshape(K, K, K), units="1")
+        w.write("density", dens.reshape(K, K, K), units="solutions per rotation")
+        w.write("manipulability", mani.reshape(K, K, K), units="m^3 (Yoshikawa, mixed)")
+        w.write("grid_origin", grid.origin, units="m", columns=None)
+        w.write("grid_delta", np.float64(grid.delta), units="m")
+        w.write("grid_shape", np.array([K, K, K], dtype=np.int64), units="1")
+        w.write("rotations", hopf_rotation_grid(config.rotation_level), units="1", columns=["qx", "qy", "qz", "qw"])
+        w.set_attr("frame", arm.base_frame)
+        w.set_attr("tool_frame", arm.tool_frame)
+        w.set_attr("grid", {"centre_m": grid.centre.tolist(), "radius_m": grid.radius, "K": K,
+                            "in_sphere_voxels": in_sphere_count(grid), "ik_voxels": int(len(vox))})
+        w.set_attr("prune", prune.summary())
+        w.set_attr("solver", {"kind": config.ik_kind, "class": type(solver).__name__,
+                              "module": type(solver).__module__, "factory": solver_factory})
+        poses_total = in_sphere_count(grid) * R
+        w.set_attr("poses", {"in_sphere": poses_total, "ik": n_ik, "reachable": n_reach})
+        w.set_attr("build", {"executor": executor, "workers": rep.workers, "seconds_this_run": time.perf_counter() - t0,
+                             "resumed_chunks": rep.skipped})
+        final = w.commit()
+    return BuildReport(final, time.perf_counter() - t0, poses_total, n_ik, n_reach, rep)
+
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "GENERATOR_VERSION", "ReachabilityConfig", "Grid", "PruneGeometry",
+           "make_grid", "prune_geometry", "ik_voxels", "manipulability", "robot_hash", "output_path",
+           "rebuild_command", "plan", "work", "build", "BuildReport", "count_solutions", "make_solver"]

@@ -1,0 +1,403 @@
+"""Run-time queries on the reachability and inverse reachability databases.
+
+:class:`ReachabilityMap` (``reachability.<manip>.h5``; poses in the arm's base frame,
+``T_base_tool``): the reachability index at points, whether poses are reachable, the
+nearest reachable stored poses (a KD-tree in which ``q`` and ``-q`` are the same rotation).
+
+:class:`InverseReachabilityMap` (``inverse_reachability.<manip>.h5``): for a target
+``T_world_tool``, weighted base poses ``(x, y, yaw, torso)`` of the robot on the floor, best
+first. Candidates still need the caller's collision and IK checks (as in OpenRAVE).
+
+Both open their store read-only and check format, version and (when given the robot or the
+arm) the robot hash: a stale store raises :class:`~cocoa_db.errors.StaleDatabase` with the
+rebuild command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db import store
+from cocoa_db.errors import InvalidInput, PlanningFailed
+from cocoa_db.spatial import canonical_quaternions, invert_transforms, make_transforms
+from cocoa_db.validate import check_array, check_positive, check_transforms
+
+REACH_FORMAT, REACH_VERSION = "cocoa-db/reachability", 1
+INVERSE_FORMAT, INVERSE_VERSION = "cocoa-db/inverse-reachability", 1
+
+
+def _as_transforms(name: str, poses) -> tuple[np.ndarray, tuple]:
+    """``(..., 4, 4)`` transforms or ``(..., 7)`` pose rows -> flat ``(N, 4, 4)`` and the batch shape."""
+    arr = check_array(name, poses, None)
+    if arr.ndim >= 2 and arr.shape[-2:] == (4, 4):
+        T = check_transforms(name, arr)
+    elif arr.ndim >= 1 and arr.shape[-1] == 7:
+        from cocoa_db.spatial import rows_to_transforms
+
+        T = rows_to_transforms(arr)
+    else:
+        raise InvalidInput(f"{name} must be transforms (..., 4, 4) or pose rows (..., 7) [x y z qx qy qz qw], got {arr.shape}")
+    batch = T.shape[:-2]
+    return T.reshape(-1, 4, 4), batch
+
+
+def _quats(Rs: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    if len(Rs) == 0:
+        return np.zeros((0, 4))
+    return canonical_quaternions(Rotation.from_matrix(Rs).as_quat())
+
+
+@dataclass
+class NearestPoses:
+    """The ``k`` nearest reachable stored poses of each query, nearest first."""
+
+    rows: np.ndarray            #: (..., k, 8) ``[x y z qx qy qz qw count]`` in the arm's base frame
+    index: np.ndarray           #: (..., k) row in ``reachability_stats``
+    distance: np.ndarray        #: (..., k) the KD-tree metric, m
+    position_error: np.ndarray  #: (..., k) m
+    rotation_error: np.ndarray  #: (..., k) rad
+
+
+class ReachabilityMap:
+    """A reachability database loaded for queries (see the module docstring).
+
+    ``ReachabilityMap.load(path, arm=arm)`` checks the store against ``arm``'s kinematics.
+    """
+
+    def __init__(self, s: store.Store):
+        self.path = s.path
+        self.attrs = s.attrs
+        self.config = s.config
+        self.frame = s.attrs.get("frame", "")           #: the arm's base frame (poses are in it)
+        self.origin = s["grid_origin"]                  #: (3,) m, centre of voxel (0, 0, 0)
+        self.delta = float(s["grid_delta"])             #: m
+        self.shape = tuple(int(k) for k in s["grid_shape"])
+        self.reachability = s["reachability"]           #: (K, K, K) fraction of rotations reachable
+        self.density = s["density"]                     #: (K, K, K) mean solutions per rotation
+        self.manipulability = s["manipulability"]       #: (K, K, K)
+        self.rotations = s["rotations"]                 #: (R, 4) [qx qy qz qw]
+        self.voxel_index = s["voxel_index"]             #: (V,) ascending flat indices
+        self.voxel_counts = s["voxel_counts"]           #: (V, R) solution counts
+        self.stats = s["reachability_stats"]            #: (M, 8) reachable poses
+        self._rot_tree = None
+        self._trees: dict = {}
+
+    @classmethod
+    def load(cls, path, *, arm=None, verify: bool = True) -> "ReachabilityMap":
+        """Open ``path`` read-only; with ``arm`` refuse a store built for other kinematics."""
+        from cocoa_db.generators.reachability import robot_hash
+
+        with store.open_store(path, format=REACH_FORMAT, format_version=REACH_VERSION,
+                              robot_hash=None if arm is None else robot_hash(arm), verify=verify) as s:
+            if arm is not None and s.manipulator != arm.name:
+                raise InvalidInput(f"{path} is the reachability of {s.manipulator!r}, not of {arm.name!r}")
+            return cls(s)
+
+    # --- voxels ----------------------------------------------------------------------------
+    def _voxels(self, points) -> tuple[np.ndarray, np.ndarray]:
+        P = check_array("points", points, (Ellipsis, 3))
+        ijk = np.rint((P - self.origin) / self.delta).astype(np.int64)
+        inside = np.all((ijk >= 0) & (ijk < np.array(self.shape)), axis=-1)
+        flat = np.where(inside, np.ravel_multi_index(tuple(np.moveaxis(np.clip(ijk, 0, np.array(self.shape) - 1), -1, 0)),
+                                                     self.shape), 0)
+        return flat, inside
+
+    def _grid_value(self, grid: np.ndarray, points) -> np.ndarray:
+        flat, inside = self._voxels(points)
+        return np.where(inside, grid.ravel()[flat], 0.0)
+
+    def reachability_at(self, points) -> np.ndarray:
+        """Reachability index ``(...)`` (fraction of rotations reachable) of the voxel nearest to
+        each point ``(..., 3)`` (base frame, m); 0 outside the grid."""
+        return self._grid_value(self.reachability, points)
+
+    def density_at(self, points) -> np.ndarray:
+        """Mean IK solutions per rotation ``(...)`` at points ``(..., 3)``."""
+        return self._grid_value(self.density, points)
+
+    def manipulability_at(self, points) -> np.ndarray:
+        """Manipulability measure ``(...)`` at points ``(..., 3)``."""
+        return self._grid_value(self.manipulability, points)
+
+    # --- poses ------------------------------------------------------------------------------
+    def nearest_rotation(self, quats) -> tuple[np.ndarray, np.ndarray]:
+        """Index ``(N,)`` of the nearest grid rotation and the angle ``(N,)`` rad, for ``(N, 4)``."""
+        from scipy.spatial import cKDTree
+
+        q = np.asarray(quats, dtype=float).reshape(-1, 4)
+        if self._rot_tree is None:
+            self._rot_tree = cKDTree(np.vstack([self.rotations, -self.rotations]))
+        _, i = self._rot_tree.query(q)
+        i = np.asarray(i) % len(self.rotations)
+        dot = np.abs(np.sum(self.rotations[i] * q, axis=1))
+        return i, 2 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+    def solution_counts(self, Ts_base_tool) -> np.ndarray:
+        """IK solution count ``(...)`` stored for the grid pose nearest to each pose
+        (``(..., 4, 4)`` or rows ``(..., 7)``): nearest voxel, nearest grid rotation."""
+        T, batch = _as_transforms("Ts_base_tool", Ts_base_tool)
+        flat, inside = self._voxels(T[:, :3, 3])
+        r, _ = self.nearest_rotation(_quats(T[:, :3, :3]))
+        pos = np.searchsorted(self.voxel_index, flat)
+        pos_c = np.minimum(pos, max(len(self.voxel_index) - 1, 0))
+        found = inside & (len(self.voxel_index) > 0)
+        if len(self.voxel_index):
+            found &= self.voxel_index[pos_c] == flat
+        out = np.zeros(len(T), dtype=np.int64)
+        out[found] = self.voxel_counts[pos_c[found], r[found]]
+        return out.reshape(batch)
+
+    def is_reachable(self, Ts_base_tool) -> np.ndarray:
+        """``(...)`` bool: the nearest grid pose of each pose has at least one IK solution."""
+        return self.solution_counts(Ts_base_tool) > 0
+
+    def nearest_reachable(self, Ts_base_tool, k: int = 1, *, metres_per_radian: float = 0.25) -> NearestPoses:
+        """The ``k`` reachable stored poses nearest to each pose (``(..., 4, 4)`` or ``(..., 7)``).
+
+        Metric: ``sqrt(|dp|^2 + (2 m_r |q - s|)^2)`` with ``|q - s|`` the smaller of the
+        quaternion chords to ``s`` and ``-s`` (about ``angle / 2``), so a rotation of ``a``
+        rad weighs like ``m_r * a`` metres (``metres_per_radian``, default 0.25).
+        """
+        from scipy.spatial import cKDTree
+
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+            raise InvalidInput(f"k must be a positive int, got {k!r}")
+        check_positive("metres_per_radian", metres_per_radian)
+        if len(self.stats) == 0:
+            raise PlanningFailed(f"{self.path} holds no reachable pose", reason="empty_database")
+        k = int(min(k, len(self.stats)))
+        T, batch = _as_transforms("Ts_base_tool", Ts_base_tool)
+        rho = 2.0 * float(metres_per_radian)
+        tree = self._trees.get(rho)
+        if tree is None:
+            pts = np.hstack([self.stats[:, :3], rho * self.stats[:, 3:7]])
+            tree = self._trees[rho] = cKDTree(pts)
+        q = _quats(T[:, :3, :3])
+        cands_d, cands_i = [], []
+        for sign in (1.0, -1.0):   # q and -q are one rotation: query both, keep the nearer
+            d, i = tree.query(np.hstack([T[:, :3, 3], sign * rho * q]), k=k)
+            cands_d.append(np.asarray(d).reshape(len(T), k))
+            cands_i.append(np.asarray(i).reshape(len(T), k))
+        D = np.concatenate(cands_d, axis=1)
+        I = np.concatenate(cands_i, axis=1)
+        order = np.argsort(D, axis=1, kind="stable")
+        D = np.take_along_axis(D, order, axis=1)
+        I = np.take_along_axis(I, order, axis=1)
+        # drop the second copy of an index found by both queries
+        out_i = np.empty((len(T), k), dtype=np.int64)
+        out_d = np.empty((len(T), k))
+        for n in range(len(T)):
+            _, first = np.unique(I[n], return_index=True)
+            keep = np.sort(first)[:k]
+            out_i[n], out_d[n] = I[n, keep], D[n, keep]
+        rows = self.stats[out_i]
+        dp = np.linalg.norm(rows[..., :3] - T[:, None, :3, 3], axis=-1)
+        dot = np.abs(np.einsum("nkj,nj->nk", rows[..., 3:7], q))
+        ang = 2 * np.arccos(np.clip(dot, 0.0, 1.0))
+        return NearestPoses(rows.reshape(batch + (k, 8)), out_i.reshape(batch + (k,)), out_d.reshape(batch + (k,)),
+                            dp.reshape(batch + (k,)), ang.reshape(batch + (k,)))
+
+
+# ----------------------------------------------------------------------------------------
+# inverse reachability
+# ----------------------------------------------------------------------------------------
+@dataclass
+class BasePoses:
+    """Weighted base poses for one target, best first."""
+
+    poses: np.ndarray           #: (n, 4) ``[x, y, yaw, torso]``: base on the floor (m, m, rad) and torso joint (m)
+    weights: np.ndarray         #: (n,) normalised to sum 1, descending
+    scores: np.ndarray          #: (n,) unnormalised: member weight x exp(-(rotation_error / sigma)^2 / 2)
+    rotation_error: np.ndarray  #: (n,) rad: tool rotation from the stored pose vs. the target
+    candidates: int             #: candidates scored before keeping the best n
+
+    @property
+    def best(self) -> np.ndarray:
+        """``(4,)`` the best ``[x, y, yaw, torso]``."""
+        return self.poses[0]
+
+    @property
+    def T_world_base(self) -> np.ndarray:
+        """``(n, 4, 4)`` base poses on the floor."""
+        from cocoa_db.generators.inverse_reachability import rz
+
+        return make_transforms(rz(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+
+class InverseReachabilityMap:
+    """An inverse reachability database loaded for queries (see the module docstring).
+
+    ``InverseReachabilityMap.load(path, robot=robot)`` checks the store against the robot.
+    """
+
+    def __init__(self, s: store.Store):
+        from scipy.spatial.transform import Rotation
+
+        from cocoa_db.generators.inverse_reachability import TorsoModel, tilts
+
+        self.path = s.path
+        self.attrs = s.attrs
+        self.config = s.config
+        t = s.attrs["torso"]
+        self.torso = TorsoModel(t["joint"], float(t["range_m"][0]), float(t["range_m"][1]),
+                                np.array(t["R_base_mount"]), np.array(t["p_base_mount_at_lo_m"]), np.array(t["direction"]))
+        self.members = s["members"]                      #: (Nm, 5) [x y yaw z0 weight]
+        self.member_rotation = s["member_rotation"].astype(np.int64)
+        self.offsets = s["class_offsets"]
+        self.class_height_bin = s["class_height_bin"]
+        self.class_tilt_bin = s["class_tilt_bin"]
+        self.class_rotation = s["class_rotation"].astype(np.int64)
+        self.rotations = s["rotations"]                  #: (R, 4) tool rotations in the root frame
+        self.height_step = float(self.config["height_step"])
+        self.tilt_step = float(self.config["tilt_step"])
+        from cocoa_db.generators.inverse_reachability import tilt_rings
+
+        self.n_tilt = int(tilt_rings(self.tilt_step)[1][-1])
+        self.class_key = self.class_height_bin * self.n_tilt + self.class_tilt_bin
+        self.R = Rotation.from_quat(self.rotations).as_matrix() if len(self.rotations) else np.zeros((0, 3, 3))
+        self.tilt = tilts(self.R) if len(self.R) else np.zeros((0, 3))
+        from cocoa_db.generators.inverse_reachability import tilt_bins
+
+        self.rotation_tilt_bin = tilt_bins(self.tilt, self.tilt_step) if len(self.R) else np.zeros(0, dtype=np.int64)
+        reach_cfg = s.attrs.get("reachability", {}).get("config", {})
+        self.xyz_delta = float(reach_cfg.get("xyz_delta", self.height_step))
+
+    @classmethod
+    def load(cls, path, *, robot=None, manipulator: str | None = None, verify: bool = True) -> "InverseReachabilityMap":
+        """Open ``path`` read-only; with ``robot`` refuse a store built for another robot."""
+        expected = None
+        if robot is not None:
+            from cocoa_db.generators.inverse_reachability import robot_hash, torso_model
+
+            with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, verify=False) as s0:
+                name = manipulator or s0.manipulator
+                torso_joint = s0.config.get("torso_joint", "torso_lift")
+            if name not in robot.manipulator_names:
+                raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {name!r}")
+            arm = robot.manipulator(name)
+            expected = robot_hash(arm, torso_model(robot, arm, torso_joint))
+        with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, robot_hash=expected,
+                              verify=verify) as s:
+            if manipulator is not None and s.manipulator != manipulator:
+                raise InvalidInput(f"{path} is the inverse reachability of {s.manipulator!r}, not of {manipulator!r}")
+            return cls(s)
+
+    def base_poses(self, T_world_tool, n: int = 50, *, sigma: float | None = None,
+                   max_rotation_error: float | None = None) -> BasePoses:
+        """Base poses ``(x, y, yaw, torso)`` from which the tool can be at ``T_world_tool (4, 4)``, best first.
+
+        Candidates: members of the classes of the target's height (over the torso's stroke)
+        whose grid rotation's tilt is within ``tilt_step`` of the best available tilt (and
+        within ``max_rotation_error`` after the yaw is aligned, if given). Each is placed so
+        the tool point lands exactly on the target, with the torso giving the exact height.
+        ``n``: how many to return (at most). ``sigma`` (rad, default ``tilt_step``): the
+        score's rotation-error scale. Raises :class:`PlanningFailed` when there is none.
+        """
+        from cocoa_db.generators.inverse_reachability import rz, yaw_to_align
+
+        T = check_transforms("T_world_tool", T_world_tool)
+        if T.shape != (4, 4):
+            raise InvalidInput(f"T_world_tool must have shape (4, 4), got {T.shape}")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise InvalidInput(f"n must be a positive int, got {n!r}")
+        sigma = self.tilt_step if sigma is None else float(check_positive("sigma", sigma))
+        if max_rotation_error is not None:
+            check_positive("max_rotation_error", max_rotation_error)
+        Rt, pt = T[:3, :3], T[:3, 3]
+        if len(self.R) == 0 or len(self.members) == 0:
+            raise PlanningFailed(f"{self.path} holds no base pose", reason="empty_database")
+        # rotations whose tilt is near the target's (yaw is free: the base turns)
+        vt = Rt.T[:, 2]
+        tilt_err = np.arccos(np.clip(self.tilt @ vt, -1.0, 1.0))
+        sel = tilt_err <= tilt_err.min() + self.tilt_step
+        if max_rotation_error is not None:
+            sel &= tilt_err <= max_rotation_error
+        if not sel.any():
+            raise PlanningFailed(f"no stored tool rotation has a tilt within {max_rotation_error} rad of the target",
+                                 reason="unreachable")
+        # heights: z0 (tool height at the lowest torso) over the torso's stroke
+        tor = self.torso
+        dz = tor.d[2]
+        if tor.joint:
+            z_lo, z_hi = sorted((pt[2] - (tor.hi - tor.lo) * dz, pt[2]))
+        else:
+            z_lo, z_hi = pt[2] - 0.5 * self.xyz_delta, pt[2] + 0.5 * self.xyz_delta
+        hbins = np.arange(int(np.floor(z_lo / self.height_step)), int(np.floor(z_hi / self.height_step)) + 1)
+        tbins = np.unique(self.rotation_tilt_bin[sel])
+        keys = (hbins[:, None] * self.n_tilt + tbins[None, :]).ravel()
+        ci = np.searchsorted(self.class_key, keys)
+        ci = ci[(ci < len(self.class_key))]
+        ci = ci[np.isin(self.class_key[ci], keys)]
+        if len(ci) == 0:
+            raise PlanningFailed("the target is out of reach of every base pose (height or tilt not in the database)",
+                                 reason="unreachable")
+        starts, stops = self.offsets[ci], self.offsets[ci + 1]
+        lens = stops - starts
+        idx = np.repeat(starts - np.r_[0, np.cumsum(lens)[:-1]], lens) + np.arange(lens.sum())
+        cls = np.repeat(ci, lens)
+        rot = self.member_rotation[idx]
+        ok = sel[rot]
+        m = self.members[idx]
+        if tor.joint:
+            torso = tor.lo + (pt[2] - m[:, 3]) / dz
+            ok &= (torso >= tor.lo - 1e-9) & (torso <= tor.hi + 1e-9)
+            torso = np.clip(torso, tor.lo, tor.hi)
+        else:
+            torso = np.zeros(len(m))
+        idx, cls, rot, m, torso = idx[ok], cls[ok], rot[ok], m[ok], torso[ok]
+        if len(idx) == 0:
+            raise PlanningFailed("no stored pose reaches the target's height within the torso's stroke",
+                                 reason="unreachable")
+        # turn each class's reference rotation onto the target, then place the base
+        beta_c = yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])
+        beta = beta_c[np.searchsorted(ci, cls)]          # ci ascends (keys ascend, like the classes)
+        yaw = beta + m[:, 2]
+        c, s_ = np.cos(beta), np.sin(beta)
+        x = pt[0] + c * m[:, 0] - s_ * m[:, 1]
+        y = pt[1] + s_ * m[:, 0] + c * m[:, 1]
+        if tor.joint and np.any(tor.d[:2] != 0):       # a torso that also moves the mount sideways
+            shift = (torso - tor.lo)[:, None] * tor.d[None, :2]
+            cy, sy = np.cos(yaw), np.sin(yaw)
+            x -= cy * shift[:, 0] - sy * shift[:, 1]
+            y -= sy * shift[:, 0] + cy * shift[:, 1]
+        # tool rotation reached: Rz(yaw) R_member; its error to the target
+        R_reached = rz(yaw) @ self.R[rot]
+        cos = (np.einsum("nij,ij->n", R_reached, Rt) - 1.0) / 2.0
+        err = np.arccos(np.clip(cos, -1.0, 1.0))
+        if max_rotation_error is not None:
+            keep = err <= max_rotation_error
+            if not keep.any():
+                raise PlanningFailed(f"no base pose reaches the target within {max_rotation_error} rad", reason="unreachable")
+            x, y, yaw, torso, err, m, idx = x[keep], y[keep], yaw[keep], torso[keep], err[keep], m[keep], idx[keep]
+        score = m[:, 4] * np.exp(-0.5 * (err / sigma) ** 2)
+        k = int(min(n, len(score)))
+        top = np.argpartition(-score, k - 1)[:k] if k < len(score) else np.arange(len(score))
+        top = top[np.lexsort((idx[top], -score[top]))]        # best first; ties by storage order
+        yaw_w = np.mod(yaw[top] + np.pi, 2 * np.pi) - np.pi
+        poses = np.stack([x[top], y[top], yaw_w, torso[top]], axis=1)
+        sc = score[top]
+        total = sc.sum()
+        weights = sc / total if total > 0 else np.full(k, 1.0 / k)
+        return BasePoses(poses, weights, sc, err[top], int(len(score)))
+
+    def T_mount_tool(self, T_world_tool, pose) -> np.ndarray:
+        """The tool pose in the arm's mount frame ``(4, 4)`` for a base pose ``[x, y, yaw, torso]``
+        (what to hand to the arm's IK)."""
+        from cocoa_db.generators.inverse_reachability import rz
+
+        T = check_transforms("T_world_tool", T_world_tool)
+        p = check_array("pose", pose, (4,))
+        T_world_base = make_transforms(rz(p[2]), np.array([p[0], p[1], 0.0]))
+        T_world_mount = T_world_base @ self.torso.T_base_mount(p[3] if self.torso.joint else self.torso.lo)
+        return invert_transforms(T_world_mount) @ T
+
+
+__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses"]

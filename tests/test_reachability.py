@@ -1,0 +1,363 @@
+"""Kinematic reachability: grid, pruning, counts re-checked by FK and numeric IK, executors
+byte for byte, SIGKILL + resume, the query API, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cocoa_db import store
+from cocoa_db.errors import CorruptDatabase, InvalidInput, StaleDatabase
+from cocoa_db.generators import reachability as gen
+from cocoa_db.query.reachability import ReachabilityMap
+from cocoa_db.spatial import make_transforms, pose_errors, rows_to_transforms
+
+COARSE = dict(xyz_delta=0.25, poses_per_chunk=3000)   # ~30k poses: a second to build
+MEDIUM = dict(xyz_delta=0.15)
+
+
+def _datasets(path):
+    with store.open_store(path) as s:
+        return {n: s[n] for n in s.names()}
+
+
+def _same(a, b):
+    assert a.keys() == b.keys()
+    for n in a:
+        assert a[n].dtype == b[n].dtype and a[n].shape == b[n].shape and a[n].tobytes() == b[n].tobytes(), n
+
+
+@pytest.fixture(scope="module")
+def coarse(tmp_path_factory, robot):
+    path = tmp_path_factory.mktemp("reach") / "coarse.h5"
+    gen.build(gen.ReachabilityConfig(**COARSE), path, robot=robot, executor="serial", progress=False)
+    return path
+
+
+def shared_medium(tmp_path_factory, robot) -> Path:
+    """The 0.15 m database, built once per session (tests/test_inverse_reachability.py uses it too)."""
+    path = tmp_path_factory.getbasetemp() / "shared-reachability-0.15" / "reachability.left_arm.h5"
+    if not path.exists():
+        path.parent.mkdir(exist_ok=True)
+        gen.build(gen.ReachabilityConfig(**MEDIUM), path, robot=robot, executor="processes", workers=2, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def medium(tmp_path_factory, robot):
+    path = shared_medium(tmp_path_factory, robot)
+    with store.open_store(path) as s:
+        assert s.attrs["poses"]["reachable"] > 1000
+    return path
+
+
+@pytest.fixture(scope="module")
+def rmap(medium, left_arm):
+    return ReachabilityMap.load(medium, arm=left_arm)
+
+
+# --- geometry -----------------------------------------------------------------------------
+def test_grid_is_openrave_s(left_arm):
+    g = gen.make_grid(left_arm, 0.04)
+    assert g.K % 2 == 1
+    np.testing.assert_allclose(g.origin + g.delta * (g.K // 2), left_arm.anchor_points()[0])
+    assert g.radius == pytest.approx(left_arm.chain_length() + 0.04 * np.sqrt(3) * 1.05)
+    assert g.K == 2 * int(np.floor(g.radius / 0.04)) + 1
+
+
+def test_pruning_is_a_necessary_condition(left_arm):
+    """Every configuration's tool pose passes both prune tests, and the bounds are tight."""
+    p = gen.prune_geometry(left_arm)
+    assert p.wrist_in_tool is not None
+    rng = np.random.default_rng(3)
+    qs = rng.uniform(left_arm.lower, left_arm.upper, size=(20000, left_arm.dof))
+    T = left_arm.fk(qs)
+    d_tool = np.linalg.norm(T[:, :3, 3] - p.shoulder, axis=1)
+    W = T[:, :3, 3] + np.einsum("nij,j->ni", T[:, :3, :3], p.wrist_in_tool)
+    d_wrist = np.linalg.norm(W - p.shoulder, axis=1)
+    assert d_tool.max() <= p.reach + 1e-9
+    assert d_wrist.min() >= p.wrist_min and d_wrist.max() <= p.wrist_max
+    # tight: straight arm and the elbow at its limit
+    q = np.zeros(left_arm.dof)
+    T0 = left_arm.fk(q)
+    assert np.linalg.norm(T0[:3, 3] - p.shoulder) == pytest.approx(p.reach, abs=1e-9)
+    e = 3                                  # the elbow (CoCoA joint 4): bent to its limit
+    q[e] = left_arm.lower[e]
+    Te = left_arm.fk(q)
+    We = Te[:3, 3] + Te[:3, :3] @ p.wrist_in_tool
+    assert np.linalg.norm(We - p.shoulder) == pytest.approx(p.wrist_min, abs=1e-5)
+
+
+def test_no_wrist_pruning_without_a_spherical_wrist(small_robot):
+    name = small_robot.manipulator_names[0]
+    p = gen.prune_geometry(small_robot.manipulator(name))
+    assert p.wrist_in_tool is None and p.wrist_max == np.inf
+
+
+def test_manipulability_matches_pinocchio(robot, left_arm):
+    import pinocchio as pin
+
+    rng = np.random.default_rng(0)
+    qs = rng.uniform(left_arm.lower, left_arm.upper, size=(5, left_arm.dof))
+    ours = gen.manipulability(left_arm.chain, qs)
+    fid = robot.model.getFrameId(left_arm.tool_frame)
+    bid = robot.model.getFrameId(left_arm.base_frame)
+    for q_arm, w in zip(qs, ours):
+        q = robot.to_pinocchio(left_arm.full_configuration(q_arm))
+        pin.computeJointJacobians(robot.model, robot.data, q)
+        pin.framesForwardKinematics(robot.model, robot.data, q)
+        J = pin.getFrameJacobian(robot.model, robot.data, fid, pin.LOCAL_WORLD_ALIGNED)
+        cols = [robot.model.joints[robot.model.getJointId(j)].idx_v for j in left_arm.joint_names]
+        R_base = robot.data.oMf[bid].rotation
+        Jb = np.vstack([R_base.T @ J[:3, cols], R_base.T @ J[3:, cols]])
+        assert w == pytest.approx(np.sqrt(np.linalg.det(Jb @ Jb.T)), rel=1e-8, abs=1e-12)
+
+
+# --- the database -------------------------------------------------------------------------
+def test_datasets_are_consistent(medium, left_arm):
+    d = _datasets(medium)
+    K = int(d["grid_shape"][0])
+    R = len(d["rotations"])
+    assert R == 72 and d["reachability"].shape == (K, K, K) == d["density"].shape == d["manipulability"].shape
+    counts = d["voxel_counts"].astype(float)
+    vox = d["voxel_index"]
+    assert np.all(np.diff(vox) > 0)
+    np.testing.assert_allclose(d["reachability"].ravel()[vox], (counts > 0).mean(axis=1))
+    np.testing.assert_allclose(d["density"].ravel()[vox], counts.mean(axis=1))
+    others = np.setdiff1d(np.arange(K ** 3), vox)
+    assert not d["reachability"].ravel()[others].any()
+    stats = d["reachability_stats"]
+    assert stats.shape == (np.count_nonzero(counts), 8)
+    np.testing.assert_array_equal(np.sort(stats[:, 7]), np.sort(counts[counts > 0]))
+    P = stats[:, :3]
+    p = gen.prune_geometry(left_arm)
+    assert np.linalg.norm(P - p.shoulder, axis=1).max() <= p.reach + 1e-9
+    np.testing.assert_allclose(np.linalg.norm(stats[:, 3:7], axis=1), 1.0, atol=1e-12)
+    assert (d["manipulability"].ravel()[vox][counts.max(axis=1) > 0] > 0).all()
+    with store.open_store(medium) as s:
+        assert s.dataset_attrs("reachability_stats")["columns"] == gen.STATS_COLUMNS
+        assert s.attrs["frame"] == "left_arm_mount"
+
+
+def test_stored_counts_are_real_ik_solutions(medium, left_arm):
+    """Re-solve a sample of stored poses: every solution checked by FK and limits, same count."""
+    stats = _datasets(medium)["reachability_stats"]
+    rng = np.random.default_rng(1)
+    rows = stats[rng.choice(len(stats), 60, replace=False)]
+    Ts = rows_to_transforms(rows[:, :7])
+    res = left_arm.ik().solve(Ts)
+    for i, T in enumerate(Ts):
+        q = res.solutions(i)
+        assert len(q) == rows[i, 7]
+        dp, dr = pose_errors(left_arm.fk(q), T)
+        assert dp.max() < 1e-6 and dr.max() < 1e-6 and left_arm.check_limits(q).all()
+
+
+def test_independent_numeric_ik_agrees(rmap, left_arm):
+    rng = np.random.default_rng(2)
+    num = left_arm.ik(kind="numeric", seeds=20, max_rounds=10)
+    stored = rmap.stats[rng.choice(len(rmap.stats), 40, replace=False)]
+    assert num.solve(rows_to_transforms(stored[:, :7])).found.all()
+    # in-sphere grid poses that are not stored (pruned ones included)
+    K = rmap.shape[0]
+    flat = rng.integers(0, K ** 3, 4000)
+    ijk = np.stack(np.unravel_index(flat, (K,) * 3), axis=1)
+    P = rmap.origin + rmap.delta * ijk
+    g = gen.make_grid(left_arm, rmap.delta)
+    P = P[np.linalg.norm(P - g.centre, axis=1) < g.radius]
+    r = rng.integers(0, len(rmap.rotations), len(P))
+    from scipy.spatial.transform import Rotation
+
+    Ts = make_transforms(Rotation.from_quat(rmap.rotations[r]).as_matrix(), P)
+    Ts = Ts[rmap.solution_counts(Ts) == 0][:60]
+    assert len(Ts) == 60
+    assert num.solve(Ts).found.sum() <= 1
+
+
+@pytest.fixture(scope="module")
+def coarse_reference(coarse):
+    return _datasets(coarse)
+
+
+@pytest.mark.parametrize("executor,workers", [("processes", 1), ("processes", 2)])
+def test_processes_write_the_same_datasets(tmp_path, robot, coarse_reference, executor, workers):
+    path = tmp_path / "p.h5"
+    gen.build(gen.ReachabilityConfig(**COARSE), path, robot=robot, executor=executor, workers=workers, progress=False)
+    _same(_datasets(path), coarse_reference)
+
+
+def test_dask_writes_the_same_datasets(tmp_path, robot, coarse_reference):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as cl, \
+            distributed.Client(cl) as client:
+        path = tmp_path / "d.h5"
+        rep = gen.build(gen.ReachabilityConfig(**COARSE), path, robot=robot, executor="dask", scheduler=client,
+                        progress=False)
+        assert rep.job.executor == "dask"
+    _same(_datasets(path), coarse_reference)
+
+
+def test_chunking_does_not_change_the_datasets(tmp_path, robot, coarse_reference):
+    path = tmp_path / "c.h5"
+    gen.build(gen.ReachabilityConfig(**dict(COARSE, poses_per_chunk=20000)), path, robot=robot, executor="serial",
+              progress=False)
+    _same(_datasets(path), coarse_reference)
+
+
+def test_sigkill_halfway_and_resume_from_the_cli(tmp_path, coarse_reference):
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cocoa_db.cli.main", "build", "reachability", "--out", str(out),
+           "--xyz-delta", str(COARSE["xyz_delta"]), "--poses-per-chunk", str(COARSE["poses_per_chunk"]),
+           "--workers", "2"]
+    env = dict(os.environ, COCOA_DB_PROGRESS_INTERVAL="0")
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
+    total = None
+    for line in proc.stderr:
+        if line.startswith("reachability left_arm:"):
+            done, total = (int(x) for x in line.split()[2].split("/"))
+            if done >= total // 2 and done > 0:
+                break
+    proc.kill()
+    proc.wait(timeout=10)
+    proc.stderr.close()
+    path = gen.output_path(out, "left_arm")
+    assert total and total >= 6
+    assert not path.exists() and store.partial_path(path).exists()
+    res = subprocess.run(cmd + ["--resume", "--json"], capture_output=True, text=True, env=env, timeout=120)
+    assert res.returncode == 0, res.stderr
+    summary = json.loads(res.stdout)
+    assert 0 < summary["resumed_chunks"] < total
+    _same(_datasets(path), coarse_reference)
+
+
+# --- queries ------------------------------------------------------------------------------
+def test_reachability_at_points_batched(rmap):
+    K = rmap.shape[0]
+    rng = np.random.default_rng(4)
+    ijk = rng.integers(0, K, size=(2, 3, 3))
+    P = rmap.origin + rmap.delta * ijk + rng.uniform(-0.4, 0.4, size=ijk.shape) * rmap.delta
+    got = rmap.reachability_at(P)
+    assert got.shape == (2, 3)
+    for idx in np.ndindex(2, 3):
+        assert got[idx] == rmap.reachability[tuple(ijk[idx])]
+        assert rmap.reachability_at(P[idx]) == got[idx]
+    assert rmap.reachability_at([10.0, 0, 0]) == 0.0
+    assert rmap.density_at(P).shape == (2, 3) and rmap.manipulability_at(P).shape == (2, 3)
+    assert rmap.reachability_at(np.zeros((0, 3))).shape == (0,)
+
+
+def test_is_reachable_and_counts_of_stored_poses(rmap, left_arm):
+    rng = np.random.default_rng(5)
+    rows = rmap.stats[rng.choice(len(rmap.stats), 200, replace=False)]
+    np.testing.assert_array_equal(rmap.solution_counts(rows[:, :7]), rows[:, 7])
+    assert rmap.is_reachable(rows_to_transforms(rows[:, :7])).all()
+    flipped = rows[:, :7].copy()
+    flipped[:, 3:] *= -1                                   # -q is the same rotation
+    np.testing.assert_array_equal(rmap.solution_counts(flipped), rows[:, 7])
+    assert rmap.is_reachable(rows[:, :7].reshape(10, 20, 7)).shape == (10, 20)
+    far = rows[:5, :7].copy()
+    far[:, 0] += 5.0
+    assert not rmap.is_reachable(far).any()
+
+
+def test_nearest_reachable_against_brute_force(rmap):
+    rng = np.random.default_rng(6)
+    rows = rmap.stats[rng.choice(len(rmap.stats), 20, replace=False)]
+    near = rmap.nearest_reachable(rows[:, :7], k=1)
+    np.testing.assert_array_equal(near.rows[:, 0], rows)
+    assert np.allclose(near.distance[:, 0], 0.0)
+    # perturbed queries, with the quaternion sign flipped for half of them
+    q = rows[:, :7].copy()
+    q[:, :3] += rng.normal(scale=0.05, size=(20, 3))
+    from scipy.spatial.transform import Rotation
+
+    q[:, 3:] = (Rotation.from_rotvec(rng.normal(scale=0.3, size=(20, 3))) * Rotation.from_quat(q[:, 3:])).as_quat()
+    q[::2, 3:] *= -1
+    got = rmap.nearest_reachable(q, k=3, metres_per_radian=0.25)
+    S = rmap.stats
+    for i in range(20):
+        chord = np.minimum(np.linalg.norm(S[:, 3:7] - q[i, 3:], axis=1), np.linalg.norm(S[:, 3:7] + q[i, 3:], axis=1))
+        d = np.sqrt(np.sum((S[:, :3] - q[i, :3]) ** 2, axis=1) + (0.5 * chord) ** 2)
+        np.testing.assert_allclose(got.distance[i], np.sort(d)[:3], atol=1e-12)
+        assert set(got.index[i]) == set(np.argsort(d)[:3]) or np.allclose(np.sort(d)[:3], got.distance[i])
+    assert got.rows.shape == (20, 3, 8) and got.rotation_error.shape == (20, 3)
+    assert np.all(np.diff(got.distance, axis=1) >= 0)
+
+
+def test_query_input_errors(rmap):
+    with pytest.raises(InvalidInput, match="points"):
+        rmap.reachability_at(np.zeros((3, 2)))
+    with pytest.raises(InvalidInput, match="Ts_base_tool"):
+        rmap.is_reachable(np.zeros((3, 5)))
+    bad = np.eye(4)
+    bad[0, 0] = 2.0
+    with pytest.raises(InvalidInput, match="rigid"):
+        rmap.is_reachable(bad)
+    with pytest.raises(InvalidInput, match="k must"):
+        rmap.nearest_reachable(np.eye(4), k=0)
+
+
+def test_stale_and_wrong_format(medium, small_robot, robot, tmp_path):
+    other = small_robot.manipulator(small_robot.manipulator_names[0])
+    with pytest.raises(StaleDatabase, match="cocoa-db build reachability --manipulator left_arm"):
+        ReachabilityMap.load(medium, arm=other)
+    with pytest.raises(InvalidInput, match="right_arm"):
+        ReachabilityMap.load(medium, arm=robot.manipulator("right_arm"))   # same kinematics, other arm
+    fake = tmp_path / "fake.h5"
+    w = store.create(fake, format="cocoa-db/ik", format_version=1, robot_hash="x", manipulator="left_arm",
+                     config={}, generator_version="1")
+    w.commit()
+    with pytest.raises(StaleDatabase, match="expected 'cocoa-db/reachability'"):
+        ReachabilityMap.load(fake)
+
+
+def test_config_validation():
+    with pytest.raises(InvalidInput, match="xyz_delta"):
+        gen.ReachabilityConfig(xyz_delta=0)
+    with pytest.raises(InvalidInput, match="rotation_level"):
+        gen.ReachabilityConfig(rotation_level=7)
+    with pytest.raises(InvalidInput, match="ik_kind"):
+        gen.ReachabilityConfig(ik_kind="fast")
+
+
+# --- CLI ----------------------------------------------------------------------------------
+def test_cli_build_info_verify_plot(tmp_path):
+    from cocoa_db.cli.main import cli
+
+    r = CliRunner()
+    out = tmp_path / "db"
+    res = r.invoke(cli, ["build", "reachability", "--out", str(out), "--xyz-delta", "0.3", "--executor", "serial",
+                         "--quiet", "--json"])
+    assert res.exit_code == 0, res.output
+    path = Path(json.loads(res.output)["path"])
+    res = r.invoke(cli, ["info", str(path), "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["format"] == "cocoa-db/reachability"
+    res = r.invoke(cli, ["info", str(path)])
+    assert "reachability_stats" in res.output and "[x y z qx qy qz qw count]" in res.output
+    res = r.invoke(cli, ["verify", "--robot", str(path)])
+    assert res.exit_code == 0 and "robot hash matches" in res.output
+    png = tmp_path / "slice.png"
+    res = r.invoke(cli, ["plot", "reachability", str(path), "--z", "1.0", "-o", str(png)])
+    assert res.exit_code == 0, res.output
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    res = r.invoke(cli, ["plot", "reachability", str(path), "--z", "9.0", "-o", str(png)])
+    assert res.exit_code == 2 and "--z must lie in" in res.output
+    # a flipped byte in the stats is reported, with exit code 2
+    with __import__("h5py").File(path, "r") as f:
+        info = f["reachability_stats"].id.get_chunk_info(0)
+    with open(path, "r+b") as fh:
+        fh.seek(info.byte_offset + info.size // 2)
+        b = fh.read(1)
+        fh.seek(info.byte_offset + info.size // 2)
+        fh.write(bytes([b[0] ^ 0xFF]))
+    res = r.invoke(cli, ["verify", str(path)])
+    assert res.exit_code == 2 and "CorruptDatabase" in res.output
