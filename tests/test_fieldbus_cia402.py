@@ -277,3 +277,34 @@ def test_dual_loop_holds_the_joint_against_a_load():
     assert out[False] > 0.8 * deflection  # the cable stretch and backlash stay in the error
     assert out[True] < 0.3 * out[False]
     assert out[True] < 2 * math.radians(0.07)  # within a couple of joint-sensor counts
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(
+    target=st.floats(-1.0, 1.0),
+    v0=st.floats(-1.0, 1.0),
+    vmax=st.floats(0.5, 3.0),
+    acc=st.floats(2.0, 50.0),
+    dec=st.floats(2.0, 50.0),
+)
+def test_trapezoid_property_lands_and_respects_limits(target, v0, vmax, acc, dec):
+    """From any start velocity the generator ends on the target at rest, never faster than
+    max(vmax, |v0|), changing speed by at most max(acc, dec) per step (twice that on the
+    final step onto the target)."""
+    dt = 1e-3
+    p, v = np.zeros(1), np.array([v0])
+    t_, vm, a_, d_ = (np.array([x]) for x in (target, vmax, acc, dec))
+    prev = v.copy()
+    for _ in range(6000):
+        p, v = trapezoid_step(p, v, t_, vm, a_, d_, dt)
+        assert abs(v[0]) <= max(vmax, abs(v0)) + 1e-9
+        last = p[0] == target and v[0] == 0.0
+        assert abs(v[0] - prev[0]) <= (2 if last else 1) * max(acc, dec) * dt * (1 + 1e-9) + 1e-12
+        prev = v.copy()
+        if p[0] == target and v[0] == 0.0:
+            break
+    assert p[0] == target and v[0] == 0.0

@@ -34,7 +34,8 @@ from cocoa_db.fieldbus.faults import ServoFault  # noqa: E402
 def pty_bus():
     chain = ServoChain([1, 2, 3])
     bus = PtyServoBus(chain)
-    port = sdk.PortHandler(bus.port_name)
+    port = bus.port_handler()  # dynamixel_sdk.PortHandler on the pty path, reply timeout + margin
+    assert isinstance(port, sdk.PortHandler)
     assert port.openPort() and port.setBaudRate(1_000_000)
     ph = sdk.PacketHandler(1.0)
     yield chain, bus, port, ph
@@ -183,5 +184,5 @@ def test_pty_round_trip_is_fast_enough_for_the_sdk_timeout(pty_bus):
     for _ in range(20):
         assert ph.read2ByteTxRx(port, 1, ADDR["present_position"])[1] == sdk.COMM_SUCCESS
     per = (time.perf_counter() - t0) / 20
-    assert per < 0.034  # the SDK gives up after ~34 ms
+    assert per < 0.034  # on average well inside the SDK's own ~34 ms reply timeout
     assert math.isclose(RAD_PER_UNIT * 1023, math.radians(300))

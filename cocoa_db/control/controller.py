@@ -402,9 +402,7 @@ class Controller:
         cfg = self.config
         if cfg.servo_transport == "pty":
             self.pty = PtyServoBus(self.chain)
-            from dynamixel_sdk import PortHandler
-
-            port = PortHandler(self.pty.port_name)
+            port = self.pty.port_handler()
             settle = self.pty.settle
         else:
             port = LoopbackPort(self.chain)

@@ -417,10 +417,10 @@ class DriveBank:
         jc = self.plant.joint_counts()
         self.pos_motor = mc * self.inv_cpu
         if self._dual_any:
-            dual = self._dual_mask
-            self.pos_joint = np.where(self.has_joint_sensor, jc * self.joint_res, self.pos_motor)
+            dual = self._dual_mask  # only axes with a joint sensor can be dual
+            self.pos_joint = jc * self.joint_res
             self._fb_now = np.where(dual, self.pos_joint, self.pos_motor)
-            self._pos_counts = np.where(dual, np.rint(jc * self._jc_to_counts).astype(np.int64), mc)
+            self._pos_counts = np.where(dual, np.rint(jc * self._jc_to_counts), mc).astype(np.int64)
         else:
             self.pos_joint = self._fb_now = self.pos_motor
             self._pos_counts = mc
@@ -742,6 +742,9 @@ def trapezoid_step(p, v, target, vmax, acc, dec, dt, halt=None):
     return p_next, v_next
 
 
+_ALL = slice(None)
+
+
 class ProcessDataIO:
     """Numpy views of a bank's slaves' sync-manager memory.
 
@@ -749,7 +752,7 @@ class ProcessDataIO:
     structured array over the ESC memory of those slaves (identically mapped, back to back).
     """
 
-    def __init__(self, rx_groups, tx_groups):
+    def __init__(self, rx_groups, tx_groups, n_total: int | None = None):
         contiguous = lambda i: len(i) > 0 and np.array_equal(i, np.arange(i[0], i[0] + len(i)))  # noqa: E731
         self.rx_groups, self.tx_groups = [], []
         for groups, out in ((rx_groups, self.rx_groups), (tx_groups, self.tx_groups)):
@@ -757,6 +760,8 @@ class ProcessDataIO:
                 idx = np.asarray(idx, dtype=np.int64)
                 sel = slice(int(idx[0]), int(idx[0]) + len(idx)) if contiguous(idx) else idx
                 # field views are made once: assigning through them writes the frame bytes
+                if isinstance(sel, slice) and sel.start == 0 and sel.stop == n_total:
+                    sel = _ALL
                 out.append((idx, sel, [(name, view[name]) for name in view.dtype.names]))
 
     def latch_rx(self, arrays: dict[str, np.ndarray], valid: np.ndarray, all_valid: bool = False) -> None:
@@ -786,7 +791,7 @@ class ProcessDataIO:
                 v = cache.get(name)
                 if v is None:
                     v = cache[name] = value(name)
-                fv[...] = v[sel]
+                fv[...] = v if sel is _ALL else v[sel]
 
 
 __all__ = [

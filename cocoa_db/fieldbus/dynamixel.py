@@ -190,6 +190,7 @@ class ServoChain:
         self.torque = np.zeros(n)  # motor torque at the output [Nm]
         self.external_torque = np.zeros(n)  # load a test may apply [Nm]
         self.registered: list[bytes | None] = [None] * n
+        self._ids: dict[int, int] = {}
         self.use_kernel = True
         self.lock = threading.Lock()
         self._rx = bytearray()
@@ -298,6 +299,10 @@ class ServoChain:
     def process(self, data: bytes) -> bytes:
         """Feed bus bytes; return the status packets the servos send back."""
         with self.lock:
+            if not self._rx and len(data) >= 6 and data[0] == 0xFF and data[1] == 0xFF and data[2] != 0xFF \
+                    and data[3] >= 2 and data[3] + 4 == len(data):
+                self.packets_seen += 1  # the usual case: exactly one whole packet
+                return self._handle(bytes(data))
             self._rx.extend(data)
             out = bytearray()
             while True:
@@ -327,10 +332,14 @@ class ServoChain:
             return bytes(out)
 
     def _index(self, servo_id: int) -> int | None:
-        for k in range(self.n):
-            if self.tables[k][ADDR["id"]] == servo_id:
-                return k
-        return None
+        k = self._ids.get(servo_id)
+        if k is not None and self.tables[k][ADDR["id"]] == servo_id:
+            return k
+        # the id table may have changed (a WRITE to address 3, or a test poking the table)
+        self._ids = {}
+        for j in range(self.n):
+            self._ids.setdefault(self.tables[j][ADDR["id"]], j)
+        return self._ids.get(servo_id)
 
     def _reply(self, k: int, instruction: int, error: int, params: bytes = b"", level: int | None = None) -> bytes:
         if level is None:
@@ -553,6 +562,20 @@ class PtyServoBus:
             if reply:
                 os.write(self.master_fd, reply)
             self._busy.clear()
+
+    def port_handler(self, *, timeout_margin_ms: float = 250.0):
+        """A ``dynamixel_sdk.PortHandler`` on this pty whose reply timeout is the SDK's own
+        (~34 ms at 1 Mbps) plus ``timeout_margin_ms``: the servo here is a thread on a shared
+        host, not a chip, and may be scheduled late."""
+        base = _sdk().PortHandler
+        margin = float(timeout_margin_ms)
+
+        class _PtyPort(base):
+            def setPacketTimeout(self, packet_length):
+                super().setPacketTimeout(packet_length)
+                self.packet_timeout += margin
+
+        return _PtyPort(self.port_name)
 
     def settle(self, timeout: float = 0.5) -> None:
         """Wait until every byte written to the port has been processed by the servos."""

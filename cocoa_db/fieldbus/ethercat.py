@@ -282,7 +282,7 @@ class Segment:
                     (g["idx"], np.ndarray((len(g["idx"]),), dtype=g["layout"].numpy_dtype, buffer=self._image, offset=g["off"]))
                     for g in gl
                 ]
-            bank.io = ProcessDataIO(groups["rx"], groups["tx"])
+            bank.io = ProcessDataIO(groups["rx"], groups["tx"], n_total=bank.n)
             bank._static_dirty = True
         self._dirty = False
         self._fast = bool(np.all(self._state == AlState.OP)) and self._cut_after is None
