@@ -149,8 +149,9 @@ def test_following_error_quick_stops_everything_and_recovers(specs):
     assert isinstance(err, FieldbusFault)
     assert err.axis == "left_shoulder_pitch" and err.cause == "following_error" and err.error_code == 0x8611
     assert len(err.log.t) > 0 and np.all(np.isfinite(err.log.true[:, p]))
-    # every axis was stopped: no drive left enabled, every motor at rest
+    # every axis was stopped: no drive left enabled, every motor at rest (as the bus reports)
     assert not np.any(ctl.bank.state == State.OPERATION_ENABLED)
+    assert np.all(ctl.tx["velocity_actual"] == 0)
     ctl.plant.set_joint_coulomb(k, 0.2)  # obstacle removed
     for _ in range(500):
         ctl._tick()
@@ -201,6 +202,8 @@ def test_servo_failure_is_a_servo_fault_and_stops_the_drives(specs):
         ctl.hold(0.2)
     assert exc.value.axis == ctl.names[ctl.servo_idx[2]] and exc.value.cause == "communication"
     assert not np.any(ctl.bank.state == State.OPERATION_ENABLED)
+    others = [0, 1, 3, 4, 5]  # the servos that still answer hold where they are
+    assert np.all(np.abs(ctl.chain.goal[others] - ctl.chain.present_position[others]) <= 2)
     ctl.close()
 
 

@@ -626,31 +626,39 @@ class Controller:
                          axis=name, cause=cause, error_code=code)
 
     def quick_stop(self, *, max_cycles: int = 2000) -> None:
-        """Quick-stop every drive (controlword 0x02) and hold every servo where it is;
-        cycle until no drive is moving (or ``max_cycles``)."""
+        """Quick-stop every drive (controlword 0x02) and hold every servo where it is; cycle
+        until every drive reports (over the bus) that it is stopped and no longer enabled, or
+        for ``max_cycles`` (with a dead bus the drives' watchdogs stop them meanwhile)."""
         if self.servo_bus is not None:
             try:
-                self.servo_bus.write_goals(self.chain.present_position)
+                present = self.servo_bus.read_positions()
+            except ServoFault:  # a servo does not answer: hold the others where last seen
+                present = units_of_angle(self._servo_actual)
+            try:
+                self.servo_bus.write_goals(present)
             except ServoFault:
-                self.chain.goal = self.chain.present_position.astype(float)  # bus dead: nothing more to do
+                pass  # the servo bus itself failed: nothing more can be sent on it
         if self.rx is None:
             return
         self.rx["controlword"] = Cw.QUICK_STOP
         for _ in range(max_cycles):
-            self._tick()
-            states = self.bank.state
-            if not np.any((states == 4) | (states == 5) | (states == 6)) and not np.any(np.abs(self.plant.w_motor) > 1e-6):
-                break
-            if not np.any((states == 4) | (states == 6)) and not np.any(np.abs(self.plant.w_joint) > 1e-3):
+            r = self._tick()
+            if not r.ok:
+                continue
+            sw = self.tx["statusword"]
+            enabled_or_reacting = ((sw & 0x6F) == 0x27) | ((sw & 0x4F) == 0x0F)
+            moving = self.tx["velocity_actual"] != 0
+            if not np.any(enabled_or_reacting) and not np.any(moving):
                 break
 
     def recover(self) -> None:
         """After a fault: acknowledge slave errors, return to OP, fault-reset and re-enable."""
         m = self.master
-        for p in range(len(m.names)):
-            status, _code = self.segment.al_status(p)
-            if status & 0x10 or (status & 0x0F) != AlState.OP:
-                m.request_state(AlState.SAFE_OP, ack=True, positions=[p])
+        for d in m.diagnose():
+            if not d.responding:
+                raise BusFault(f"cannot recover: {d.text}", axis=d.name, cause="link")
+            if d.al_state & 0x10 or (d.al_state & 0x0F) != AlState.OP:
+                m.request_state(AlState.SAFE_OP, ack=True, positions=[d.position])
         self.rx["controlword"] = 0
         self.rx["target_position"] = self.tx["position_actual"]
         m.go_operational()
