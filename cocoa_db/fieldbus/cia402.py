@@ -231,12 +231,13 @@ class DriveBank:
             "position_actual": self._position_actual,
             "position_demand": lambda: (self.p * self.cpu).astype(np.int64).astype(np.int32),
             "velocity_actual": lambda: self.vel_motor * self.rpm_per_ups,
-            "current_actual": lambda: np.minimum(np.maximum(self.torque * self.ma_per_nm, -32768.0), 32767.0),
+            # |torque| <= current limit * kt and the limit is at most 32.767 A: no clipping needed
+            "current_actual": lambda: self.torque * self.ma_per_nm,
             "torque_actual": lambda: np.minimum(np.maximum(self.torque * self.permille_per_nm, -32768.0), 32767.0),
             "following_error_actual": lambda: np.minimum(np.maximum(self._fe_counts, -2147483648.0), 2147483647.0),
             "following_error_actual_i16": lambda: np.minimum(np.maximum(self._fe_counts, -32768.0), 32767.0),
-            "motor_encoder_position": lambda: self._mc.astype(np.int32),
-            "joint_sensor_position": lambda: self._jc.astype(np.int32),
+            "motor_encoder_position": lambda: self._mc,  # wraps to int32 on assignment, like the counter
+            "joint_sensor_position": lambda: self._jc,
         }
         # --- parameters (bus units where they are objects) -----------------------------------
         self.following_error_window = i(2000)  # qc (0x6065)
@@ -321,7 +322,12 @@ class DriveBank:
         def arr(index, sub, name, dtype, access, store, *, mappable="", check=None, to_bus=None, from_bus=None, hook=None):
             if isinstance(store, str):  # a computed actual value
                 fn = self.actuals[store]
-                od.add(ODEntry(index, sub, name, dtype, access, lambda: int(np.asarray(fn()[k]).astype(np.int64)), None, mappable, check))
+                half = 2 ** (dtype.bits - 1)
+
+                def get_actual(fn=fn, half=half):  # two's-complement wrap, as the PDO assignment does
+                    return (int(np.asarray(fn()[k]).astype(np.int64)) + half) % (2 * half) - half
+
+                od.add(ODEntry(index, sub, name, dtype, access, get_actual, None, mappable, check))
                 return
             if to_bus is None:
                 get = lambda: int(store[k]) if dtype.is_integer else float(store[k])  # noqa: E731
@@ -388,7 +394,8 @@ class DriveBank:
                 arr(idx, sub, f"{'single' if struct_id == 1 else 'dual'}-loop {g}", F32, RW, self.gains[struct_id][g],
                     check=lambda v: 0 if math.isfinite(v) and v >= 0 else 0x06090030, hook=self._invalidate)
         arr(0x4003, 1, "current limit (mA)", U32, RW, self.current_limit,
-            to_bus=lambda x: int(round(x * 1000)), from_bus=lambda v: v / 1000.0, check=lambda v: 0 if v > 0 else 0x06090030,
+            to_bus=lambda x: int(round(x * 1000)), from_bus=lambda v: v / 1000.0,
+            check=lambda v: 0 if 0 < v <= 32767 else 0x06090030,
             hook=self._invalidate)
         arr(0x4010, 1, "motor encoder position (qc)", I32, RO, "motor_encoder_position", mappable="tx")
         arr(0x4010, 2, "joint sensor position (counts)", I32, RO, "joint_sensor_position", mappable="tx")
@@ -663,7 +670,7 @@ class DriveBank:
         return np.where(powered, tau, 0.0)
 
     def _position_actual(self) -> np.ndarray:
-        return self._pos_counts
+        return self._pos_counts  # int64; wraps to int32 on assignment
 
     def tx_value(self, name: str) -> np.ndarray:
         """Current value of a TxPDO-mappable object, ``(N,)``, by field name."""
