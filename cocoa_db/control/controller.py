@@ -508,7 +508,8 @@ class Controller:
 
     def _run_ppm(self, traj: JointTrajectory, t: np.ndarray, q: np.ndarray) -> ExecutionLog:
         """One PPM set-point per trajectory segment: at each sample time the drives get the
-        next sample as target, with the profile velocity that covers it in the segment's time."""
+        next sample as target, with the profile velocity that covers the distance from where
+        the axis is (position actual) to that target in the segment's time."""
         ec, sv = self.ec_idx, self.servo_idx
         dt = self.config.cycle_time
         starts = np.rint(traj.times / dt).astype(np.int64)
@@ -520,16 +521,18 @@ class Controller:
         plan = {}
         for i in range(len(starts) - 1):
             seg_t = traj.times[i + 1] - traj.times[i]
-            dq = np.abs(full[i + 1, ec] - full[i, ec])
-            vel = np.maximum(np.rint(dq / seg_t * rpm_per_ups * 1.05), 1).astype(np.int64)
-            plan[int(starts[i])] = (np.rint(full[i + 1, ec] * self.cpu).astype(np.int32), vel)
+            plan[int(starts[i])] = (np.rint(full[i + 1, ec] * self.cpu).astype(np.int32), seg_t)
+        rpm_per_count_s = rpm_per_ups / self.cpu  # motor rpm per (qc / s)
+        vmax = np.array([self.master.sdo_read(p, 0x607F) for p in range(len(ec))])
         units = units_of_angle(q[:, sv]) if len(sv) else None
         rx = self.rx
         state = {"release": -1}
 
         def write(k):
             if k in plan:
-                target, vel = plan[k]
+                target, seg_t = plan[k]
+                dist = np.abs(target.astype(np.int64) - self.tx["position_actual"])
+                vel = np.clip(np.rint(dist / seg_t * rpm_per_count_s * 1.05), 1, vmax).astype(np.int64)
                 rx["target_position"] = target
                 rx["profile_velocity"] = vel
                 rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT | Cw.CHANGE_IMMEDIATELY

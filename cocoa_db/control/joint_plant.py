@@ -208,10 +208,10 @@ class JointPlant:
         q0 = np.zeros(n) if q0 is None else np.asarray(q0, dtype=np.float64).reshape(n)
         # start with the static load taken by the spring, so the torso does not drop at t = 0
         pre = np.where(self.load != 0, self.load / self.K + np.sign(self.load) * self.half_backlash, 0.0)
-        #: state rows: q_motor, w_motor, q_joint, w_joint (joint side) ``(4, N)``
+        #: state rows: q_motor, q_joint, w_motor, w_joint (joint side) ``(4, N)``
         self.state = np.zeros((4, n))
         self.state[0] = q0 + pre
-        self.state[2] = q0
+        self.state[1] = q0
         self.external_torque = np.zeros(n)  # extra joint-side load a test may apply [Nm]
         self._h = -1.0
         self._mc = np.zeros(n, dtype=np.int64)
@@ -220,8 +220,8 @@ class JointPlant:
         self.use_kernel = _plant_kernel is not None
 
     q_motor = property(lambda self: self.state[0], lambda self, v: self.state.__setitem__(0, v), doc="motor position, joint side (N,) [u]")
-    w_motor = property(lambda self: self.state[1], lambda self, v: self.state.__setitem__(1, v), doc="motor velocity, joint side (N,) [u/s]")
-    q_joint = property(lambda self: self.state[2], lambda self, v: self.state.__setitem__(2, v), doc="joint position (N,) [u]")
+    q_joint = property(lambda self: self.state[1], lambda self, v: self.state.__setitem__(1, v), doc="joint position (N,) [u]")
+    w_motor = property(lambda self: self.state[2], lambda self, v: self.state.__setitem__(2, v), doc="motor velocity, joint side (N,) [u/s]")
     w_joint = property(lambda self: self.state[3], lambda self, v: self.state.__setitem__(3, v), doc="joint velocity (N,) [u/s]")
 
     def set_joint_coulomb(self, index, value: float) -> None:
@@ -234,7 +234,7 @@ class JointPlant:
 
     def _update_counts(self) -> None:
         self._mc[:] = np.floor(self.state[0] * self.cpu)
-        self._jc[:] = np.floor(self.state[2] * self._inv_jres)
+        self._jc[:] = np.floor(self.state[1] * self._inv_jres)
 
     def transmission_torque(self) -> np.ndarray:
         delta = self.q_motor - self.q_joint
@@ -250,31 +250,47 @@ class JointPlant:
             _plant_kernel(self.state, self._params, motor_torque, self.external_torque, self._counts_scale, self._mc, self._jc,
                           h, self.substeps)
             return
-        hm, hl, im, il = self._hm, self._hl, self._im, self._il
-        K, c, hb, nhb = self.K, self.c, self.half_backlash, -self.half_backlash
+        # numpy reference: motor and joint rows are updated together as (2, N) blocks
+        Q, W = self.state[0:2], self.state[2:4]
+        F, T2, t1, t2, dz, ts = self._F, self._T2, self._t1, self._t2, self._dz, self._ts
         drive = motor_torque * self.N
         ext = self.load + self.external_torque
-        qm, wm, ql, wl = self.state
-        mn, mx = np.minimum, np.maximum
         for _ in range(self.substeps):
-            delta = qm - ql
-            dz = delta - mn(mx(delta, nhb), hb)  # dead zone of the backlash
-            ts = K * dz + (dz != 0.0) * (c * (wm - wl))
-            wm = wm + hm * (drive - ts - self.bm * wm)
-            wm = wm - mn(mx(wm, -im), im)  # implicit Coulomb friction
-            wl = wl + hl * (ts - self.bl * wl - ext)
-            wl = wl - mn(mx(wl, -il), il)
-            qm = qm + h * wm
-            ql = ql + h * wl
-        self.state[0], self.state[1], self.state[2], self.state[3] = qm, wm, ql, wl
+            np.subtract(Q[0], Q[1], out=t1)  # cable stretch q_m - q_l
+            np.maximum(t1, self._nhb, out=t2)
+            np.minimum(t2, self.half_backlash, out=t2)
+            np.subtract(t1, t2, out=dz)  # dead zone of the backlash
+            np.subtract(W[0], W[1], out=t1)
+            np.multiply(t1, self.c, out=t1)
+            np.multiply(t1, dz != 0.0, out=t1)  # damping only while the backlash is taken up
+            np.multiply(self.K, dz, out=ts)
+            np.add(ts, t1, out=ts)
+            np.subtract(drive, ts, out=F[0])
+            np.subtract(ts, ext, out=F[1])
+            np.multiply(W, self._A, out=W)  # viscous friction: w (1 - h b / J)
+            np.multiply(F, self._H, out=F)
+            np.add(W, F, out=W)
+            np.maximum(W, self._nI, out=T2)  # implicit Coulomb friction: w - clip(w, -I, I)
+            np.minimum(T2, self._I, out=T2)
+            np.subtract(W, T2, out=W)
+            np.multiply(W, h, out=T2)
+            np.add(Q, T2, out=Q)
         self._update_counts()
 
     def _prepare(self, h: float) -> None:
+        n = self.n
         self._h = h
         self._hm, self._hl = h / self.Jm, h / self.Jl
         self._im, self._il = self.Fm * self._hm, self.Fl * self._hl
+        self._H = np.stack([self._hm, self._hl])
+        self._A = np.stack([1.0 - self._hm * self.bm, 1.0 - self._hl * self.bl])
+        self._I = np.stack([self._im, self._il])
+        self._nI = -self._I
+        self._nhb = -self.half_backlash
+        self._F, self._T2 = np.empty((2, n)), np.empty((2, n))
+        self._t1, self._t2, self._dz, self._ts = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         self._params = np.ascontiguousarray(np.stack([self.K, self.c, self.half_backlash, self._hm, self._hl, self._im, self._il,
-                                                      self.bm, self.bl, self.N, self.load]))
+                                                      self._A[0], self._A[1], self.N, self.load]))
         self._counts_scale = np.ascontiguousarray(np.stack([self.cpu, self._inv_jres]))
 
     def motor_counts(self) -> np.ndarray:
@@ -292,21 +308,21 @@ def _plant_loop(state, params, motor_torque, external, scale, mc, jc, h, substep
     n = state.shape[1]
     for i in range(n):
         K, c, hb, hm, hl = params[0, i], params[1, i], params[2, i], params[3, i], params[4, i]
-        im, il, bm, bl, N, load = params[5, i], params[6, i], params[7, i], params[8, i], params[9, i], params[10, i]
-        qm, wm, ql, wl = state[0, i], state[1, i], state[2, i], state[3, i]
+        im, il, am, al, N, load = params[5, i], params[6, i], params[7, i], params[8, i], params[9, i], params[10, i]
+        qm, ql, wm, wl = state[0, i], state[1, i], state[2, i], state[3, i]
         drive = motor_torque[i] * N
         ext = load + external[i]
         for _ in range(substeps):
             delta = qm - ql
             dz = delta - min(max(delta, -hb), hb)
-            ts = K * dz + (c * (wm - wl) if dz != 0.0 else 0.0)
-            wm = wm + hm * (drive - ts - bm * wm)
+            ts = K * dz + ((wm - wl) * c if dz != 0.0 else 0.0)
+            wm = wm * am + (drive - ts) * hm
             wm = wm - min(max(wm, -im), im)
-            wl = wl + hl * (ts - bl * wl - ext)
+            wl = wl * al + (ts - ext) * hl
             wl = wl - min(max(wl, -il), il)
-            qm = qm + h * wm
-            ql = ql + h * wl
-        state[0, i], state[1, i], state[2, i], state[3, i] = qm, wm, ql, wl
+            qm = qm + wm * h
+            ql = ql + wl * h
+        state[0, i], state[1, i], state[2, i], state[3, i] = qm, ql, wm, wl
         mc[i] = np.int64(np.floor(qm * scale[0, i]))
         jc[i] = np.int64(np.floor(ql * scale[1, i]))
 

@@ -231,8 +231,11 @@ class ServoChain:
         # derived once per write, not per step
         self._slope_cw_eff = slope_level(self.slope_cw)
         self._slope_ccw_eff = slope_level(self.slope_ccw)
+        self._inv_slope_cw, self._inv_slope_ccw = 1.0 / self._slope_cw_eff, 1.0 / self._slope_ccw_eff
         self._lim = self.torque_limit / 1023.0
         self._pun = np.minimum(self.punch / 1023.0, self._lim)
+        self._dlim = self._lim - self._pun
+        self._inv_w0 = 1.0 / self.w0
         self._drive_gain = self.stall * self.torque_enable  # stall torque where torque is enabled
         self._symmetric = bool(np.array_equal(self.margin_cw, self.margin_ccw) and np.array_equal(self._slope_cw_eff, self._slope_ccw_eff))
         self._rate_dt = None
@@ -262,33 +265,39 @@ class ServoChain:
                 self._rate = np.where(self.moving_speed > 0, self.moving_speed * (RADS_PER_SPEED_UNIT / RAD_PER_UNIT) * dt, np.inf)
                 self._hJ = dt / self.J
                 self._imp = self.coulomb * self._hJ
+                self._damp = 1.0 - self._hJ * self.viscous
+                self._no_ramp = bool(np.all(self.moving_speed == 0))
                 self._rate_dt = dt
                 self._kparams = None
             if _servo_kernel is not None and self.use_kernel:
                 if self._kparams is None:
                     self._kparams = np.ascontiguousarray(np.stack([
-                        self._rate, self.margin_cw, self.margin_ccw, self._slope_cw_eff, self._slope_ccw_eff, self._pun, self._lim,
-                        self._drive_gain, self.w0, self._hJ, self._imp, self.viscous]))
+                        self._rate, self.margin_cw, self.margin_ccw, self._inv_slope_cw, self._inv_slope_ccw, self._pun, self._dlim,
+                        self._drive_gain, self._inv_w0, self._hJ, self._imp, self._damp]))
                 _servo_kernel(self.q, self.w, self.setpoint, self.torque, self.goal, self.external_torque, self._kparams, dt)
                 return
-            rate = self._rate
-            self.setpoint = self.setpoint + mn(mx(self.goal - self.setpoint, -rate), rate)
+            # numpy reference (the compiled loop does the same arithmetic per servo)
+            if self._no_ramp:
+                self.setpoint[:] = self.goal
+            else:
+                rate = self._rate
+                self.setpoint[:] = self.setpoint + mn(mx(self.goal - self.setpoint, -rate), rate)
             e = self.setpoint - (self.q * (1.0 / RAD_PER_UNIT) + CENTER)
             if self._symmetric:
-                margin, slope = self.margin_cw, self._slope_cw_eff
+                margin, inv_slope = self.margin_cw, self._inv_slope_cw
             else:
                 ccw = e > 0.0
                 margin = np.where(ccw, self.margin_ccw, self.margin_cw)
-                slope = np.where(ccw, self._slope_ccw_eff, self._slope_cw_eff)
+                inv_slope = np.where(ccw, self._inv_slope_ccw, self._inv_slope_cw)
             mag = np.abs(e)
-            frac = mn(mx((mag - margin) / slope, 0.0), 1.0)
-            duty = (mag > margin) * (self._pun + (self._lim - self._pun) * frac) * np.sign(e)
+            frac = mn(mx((mag - margin) * inv_slope, 0.0), 1.0)
+            duty = (mag > margin) * (self._pun + self._dlim * frac) * np.sign(e)
             # DC motor: torque = stall * (duty - w / w0), back-EMF only while driven
-            tau = self._drive_gain * (duty - self.w / self.w0)
+            tau = self._drive_gain * (duty - self.w * self._inv_w0)
             self.torque[:] = tau
-            w = self.w + self._hJ * (tau - self.viscous * self.w - self.external_torque)
+            w = self.w * self._damp + (tau - self.external_torque) * self._hJ
             self.w[:] = w - mn(mx(w, -self._imp), self._imp)
-            self.q[:] = self.q + dt * self.w
+            self.q[:] = self.q + self.w * dt
 
     @property
     def present_position(self) -> np.ndarray:
@@ -456,26 +465,29 @@ class ServoChain:
 def _servo_loop(q, w, setpoint, torque, goal, external, P, dt):  # pragma: no cover - compiled
     """Compiled form of :meth:`ServoChain.step` (same arithmetic, one servo at a time)."""
     for i in range(q.shape[0]):
-        rate, m_cw, m_ccw, s_cw, s_ccw, pun, lim = P[0, i], P[1, i], P[2, i], P[3, i], P[4, i], P[5, i], P[6, i]
-        gain, w0, hJ, imp, visc = P[7, i], P[8, i], P[9, i], P[10, i], P[11, i]
-        sp = setpoint[i] + min(max(goal[i] - setpoint[i], -rate), rate)
+        rate, m_cw, m_ccw, is_cw, is_ccw, pun, dlim = P[0, i], P[1, i], P[2, i], P[3, i], P[4, i], P[5, i], P[6, i]
+        gain, inv_w0, hJ, imp, damp = P[7, i], P[8, i], P[9, i], P[10, i], P[11, i]
+        if rate == np.inf:
+            sp = goal[i]
+        else:
+            sp = setpoint[i] + min(max(goal[i] - setpoint[i], -rate), rate)
         setpoint[i] = sp
         e = sp - (q[i] * (1.0 / RAD_PER_UNIT) + CENTER)
         margin = m_ccw if e > 0.0 else m_cw
-        slope = s_ccw if e > 0.0 else s_cw
+        inv_slope = is_ccw if e > 0.0 else is_cw
         mag = abs(e)
-        frac = min(max((mag - margin) / slope, 0.0), 1.0)
-        duty = (pun + (lim - pun) * frac) if mag > margin else 0.0
+        frac = min(max((mag - margin) * inv_slope, 0.0), 1.0)
+        duty = (pun + dlim * frac) if mag > margin else 0.0
         if e < 0.0:
             duty = -duty
         elif e == 0.0:
             duty = 0.0
-        tau = gain * (duty - w[i] / w0)
+        tau = gain * (duty - w[i] * inv_w0)
         torque[i] = tau
-        wn = w[i] + hJ * (tau - visc * w[i] - external[i])
+        wn = w[i] * damp + (tau - external[i]) * hJ
         wn = wn - min(max(wn, -imp), imp)
         w[i] = wn
-        q[i] = q[i] + dt * wn
+        q[i] = q[i] + wn * dt
 
 
 _servo_kernel = njit(_servo_loop)
