@@ -250,3 +250,20 @@ def test_inputs_are_validated(specs):
         ctl.execute(JointTrajectory(("left_elbow",), [0.0, 1.0], [[0.0], [0.0]]))
     with pytest.raises(InvalidInput, match="step"):
         reference_input("impulse", specs[1])
+
+
+def test_executes_a_time_parameterised_planner_path(specs):
+    """The query layer's trajectories (cocoa_db.trajectory.Trajectory) run as they are."""
+    from cocoa_db.trajectory import BlendedPath, time_parameterize
+
+    names = ("left_shoulder_yaw", "left_shoulder_pitch", "left_elbow", "left_wrist_pitch")
+    ctl = started(specs, q0={"left_elbow": -0.5})
+    here = ctl.current_positions()[[ctl.names.index(n) for n in names]]
+    way = np.vstack([here, here + [0.4, 0.3, -0.5, 0.5], here + [-0.2, 0.5, -0.2, -0.3], here])
+    traj = time_parameterize(BlendedPath(way, max_deviation=0.05), [1.5] * 4, [3.0] * 4, names=names)
+    log = ctl.execute(traj)
+    ctl.close()
+    assert log.t[-1] == pytest.approx(traj.duration, abs=1e-3)
+    for n in names[:3]:
+        assert log.rms_error(n) < 0.01, n
+    assert log.rms_error("left_wrist_pitch") < 0.08

@@ -194,14 +194,23 @@ class JointTrajectory:
         object.__setattr__(self, "positions", q)
 
     @classmethod
-    def of(cls, traj) -> "JointTrajectory":
-        """Accept any object with ``joint_names``, ``times`` and ``positions`` (e.g. a query result)."""
+    def of(cls, traj, *, rate: float = 1000.0) -> "JointTrajectory":
+        """Accept a :class:`JointTrajectory`, anything with ``joint_names``, ``times`` and
+        ``positions``, or a :class:`cocoa_db.trajectory.Trajectory` (``names``, ``t``, ``q``;
+        sampled exactly at ``rate`` [Hz] with its ``at_rate``)."""
         if isinstance(traj, cls):
             return traj
-        try:
+        if all(hasattr(traj, a) for a in ("joint_names", "times", "positions")):
             return cls(tuple(traj.joint_names), traj.times, traj.positions)
-        except AttributeError:
-            raise InvalidInput(f"trajectory must have joint_names, times and positions, got {type(traj).__name__}") from None
+        if all(hasattr(traj, a) for a in ("names", "t", "q")):
+            names = tuple(traj.names)
+            if not names:
+                raise InvalidInput("a cocoa_db.trajectory.Trajectory needs joint names (names=...) to be executed")
+            if hasattr(traj, "at_rate"):
+                pts = traj.at_rate(rate)
+                return cls(names, pts.t, pts.q)
+            return cls(names, traj.t, traj.q)
+        raise InvalidInput(f"trajectory must have joint_names, times and positions (or names, t, q), got {type(traj).__name__}")
 
 
 @dataclass
@@ -472,7 +481,7 @@ class Controller:
         anything if a sample is outside the joint limits, BusFault on a fault."""
         if not self.started:
             raise InvalidInput("Controller.start() must be called before execute()")
-        traj = JointTrajectory.of(trajectory)
+        traj = JointTrajectory.of(trajectory, rate=1.0 / self.config.cycle_time)
         unknown = [n for n in traj.joint_names if n not in self.names]
         if unknown:
             raise InvalidInput(f"trajectory names unknown joints {unknown}; joints are {self.names}")
