@@ -1,0 +1,475 @@
+"""Collision-free arm motions in joint space with OMPL and coal (thesis Sections 4.5, 5.1).
+
+The arm moves, everything else (base pose, torso, the other arm, the grippers) stays where
+the rest configuration puts it. :class:`ArmCollisionModel` is the robot's pinocchio/coal
+geometry plus the scene, keeping only the pairs that can change while this arm moves: its
+links (and its gripper's) against every other robot link and against the obstacles within its
+reach. The pairs between parts that do not move are checked once, for the start.
+
+Pipeline of :func:`plan_arm_motion`: the start checked (the whole robot); a joint goal, or
+the collision-free IK solutions of a tool-pose goal as OMPL goal states (the closest first);
+OMPL (RRTConnect by default) on the arm's joint box with every motion checked every
+``resolution`` rad (Euclidean in joint space, so no joint moves more between checks); shortcut
+smoothing (OMPL's vertex reduction and partial shortcuts, then a greedy string-pulling pass);
+corner blending (circular arcs within ``max_deviation`` rad, the whole blended path
+re-checked every ``resolution`` rad, the blends shrunk where it touches); a rest-to-rest
+trajectory within the joint velocity limits (2 rad/s for CoCoA, times ``velocity_scale``) and
+acceleration limits (default 3 rad/s^2).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput, PlanningFailed
+from cocoa_db.trajectory import DEFAULT_ARM_ACCELERATION, BlendedPath, Trajectory, time_parameterize
+from cocoa_db.validate import check_array, check_choice, check_positive, check_transforms
+
+__all__ = ["ArmMotionConfig", "ArmPlan", "ArmCollisionModel", "plan_arm_motion", "PLANNERS"]
+
+PLANNERS = ("rrtconnect", "rrt", "rrtstar", "informedrrtstar", "bitstar", "prm", "kpiece", "bkpiece")
+
+
+@dataclass(frozen=True)
+class ArmMotionConfig:
+    """Settings of :func:`plan_arm_motion`."""
+
+    #: OMPL planner: one of PLANNERS (default "rrtconnect")
+    planner: str = "rrtconnect"
+    #: time budget of the planner, s (default 2.0); no path by then raises PlanningFailed("timeout")
+    time_budget: float = 2.0
+    #: RRT*-family: stop once the path is shorter than this factor x the start-goal distance (default 1.2)
+    cost_factor: float = 1.2
+    #: spacing of the collision checks along the returned path, rad (Euclidean in joint space; default 0.01)
+    resolution: float = 0.01
+    #: spacing of the checks while planning and shortcutting, rad (default 0.03); the result is
+    #: re-checked at ``resolution`` and re-planned at ``resolution`` if that finds a contact
+    planning_resolution: float = 0.03
+    #: largest distance between a corner of the simplified path and its blend, rad (default 0.1)
+    max_deviation: float = 0.1
+    #: fraction of the URDF joint velocity limits to use (default 1.0: 2 rad/s on CoCoA)
+    velocity_scale: float = 1.0
+    #: joint acceleration limit, rad/s^2 (default 3.0: the thesis' 4 m/s^2 tool acceleration at 1.2 m)
+    acceleration_limit: float = DEFAULT_ARM_ACCELERATION
+    #: how many collision-free IK solutions of a tool-pose goal become goal states (default 16)
+    max_goal_solutions: int = 16
+    #: OMPL's extension range, rad (None = OMPL's default)
+    range: float | None = None
+    #: shortcut-smooth the planner's path (default True)
+    simplify: bool = True
+
+    def __post_init__(self):
+        check_choice("ArmMotionConfig.planner", self.planner, PLANNERS)
+        check_positive("ArmMotionConfig.time_budget", self.time_budget)
+        if not self.cost_factor >= 1.0:
+            raise InvalidInput(f"ArmMotionConfig.cost_factor must be >= 1, got {self.cost_factor}")
+        check_positive("ArmMotionConfig.resolution", self.resolution)
+        check_positive("ArmMotionConfig.planning_resolution", self.planning_resolution)
+        check_positive("ArmMotionConfig.max_deviation", self.max_deviation, strict=False)
+        v = check_positive("ArmMotionConfig.velocity_scale", self.velocity_scale)
+        if v > 1.0:
+            raise InvalidInput(f"ArmMotionConfig.velocity_scale must lie in (0, 1], got {v}")
+        check_positive("ArmMotionConfig.acceleration_limit", self.acceleration_limit)
+        if not isinstance(self.max_goal_solutions, (int, np.integer)) or self.max_goal_solutions < 1:
+            raise InvalidInput(f"ArmMotionConfig.max_goal_solutions must be a positive integer, got {self.max_goal_solutions!r}")
+        if self.range is not None:
+            check_positive("ArmMotionConfig.range", self.range)
+
+
+@dataclass
+class ArmPlan:
+    """A collision-free motion of one arm.
+
+    ``q_start``, ``q_goal`` ``(n,)`` arm joints (rad); ``waypoints (M, n)`` the simplified
+    path; ``path`` those with blended corners; ``trajectory`` rest to rest over the arm's
+    ``joint_names``; ``q_rest (nv,)`` the rest of the robot during the motion; ``T_world_base``
+    where the robot stood.
+    """
+
+    arm: str
+    joint_names: tuple
+    q_start: np.ndarray
+    q_goal: np.ndarray
+    waypoints: np.ndarray
+    path: BlendedPath = field(repr=False)
+    trajectory: Trajectory = field(repr=False)
+    q_rest: np.ndarray = field(repr=False)
+    T_world_base: np.ndarray = field(repr=False)
+    arm_indices: np.ndarray = field(repr=False)
+    planner: str = "rrtconnect"
+    seed: int = 0
+    duration: float = 0.0             #: s
+    length: float = 0.0               #: joint-space length of the blended path, rad
+    planning_time: float = 0.0        #: OMPL solve, s
+    simplification_time: float = 0.0  #: shortcutting, blending, dense re-check, time parameterisation, s
+    total_time: float = 0.0           #: the whole query, s
+    blend_deviation: float = 0.0      #: rad
+
+    def full_configurations(self, q_arm) -> np.ndarray:
+        """Whole-robot configurations ``(K, nv)`` for arm configurations ``q_arm (K, n)``."""
+        q_arm = check_array("q_arm", q_arm, (None, len(self.joint_names)))
+        out = np.repeat(self.q_rest[None], len(q_arm), axis=0)
+        out[:, self.arm_indices] = q_arm
+        return out
+
+    @property
+    def q_goal_full(self) -> np.ndarray:
+        """``(nv,)`` the whole robot at the goal."""
+        return self.full_configurations(self.q_goal[None])[0]
+
+    def summary(self) -> dict:
+        return {
+            "arm": self.arm, "planner": self.planner, "seed": self.seed,
+            "q_start": self.q_start.round(4).tolist(), "q_goal": self.q_goal.round(4).tolist(),
+            "waypoints": len(self.waypoints), "length_rad": round(self.length, 4), "duration_s": round(self.duration, 3),
+            "planning_time_s": round(self.planning_time, 4), "simplification_time_s": round(self.simplification_time, 4),
+            "total_time_s": round(self.total_time, 4),
+        }
+
+
+class ArmCollisionModel:
+    """Collision checks of one arm's configurations ``(n,)`` with the rest of the robot fixed.
+
+    ``robot``: a RobotModel; ``arm``: its Manipulator; ``obstacles``: scene
+    :class:`~cocoa_db.collision.Obstacle` objects; ``q_rest (nv,)``; ``T_world_base (4, 4)``.
+    Only the pairs that involve a geometry moved by the arm's joints are kept, and (with
+    ``reach_filter``) only the obstacles within ``reach + margin`` of the arm's first joint.
+    ``allowed_contacts``: ``(link name, obstacle name)`` pairs that are not checked (the
+    gripper's links against the object it grasps). :meth:`set_placement` moves the robot
+    (base pose and rest configuration) without rebuilding.
+    """
+
+    def __init__(self, robot, arm, obstacles, q_rest, T_world_base, margin: float = 0.1,
+                 allowed_contacts=(), reach_filter: bool = True):
+        import pinocchio as pin
+
+        from cocoa_db.collision import make_geometry_data
+        from cocoa_db.scene import obstacle_aabb
+        from cocoa_db.spatial import invert_transforms
+
+        self.robot = robot
+        self.arm = arm
+        self.q_rest = check_array("q_rest", q_rest, (robot.nv,)).copy()
+        self.T_world_base = check_transforms("T_world_base", T_world_base)
+        model = robot.model
+        self.model = model
+        self.data = model.createData()
+        gm = robot.collision_model.copy()
+        n_robot = len(gm.geometryObjects)
+        # joints moved by the arm: the arm's joints and everything below them
+        arm_joints = {model.getJointId(j) for j in arm.joint_names}
+        moving_joints = set()
+        for jid in range(1, model.njoints):
+            k = jid
+            while k > 0:
+                if k in arm_joints:
+                    moving_joints.add(jid)
+                    break
+                k = model.parents[k]
+        moving = np.array([g.parentJoint in moving_joints for g in gm.geometryObjects])
+        self.moving_geometries = tuple(g.name for g, m in zip(gm.geometryObjects, moving) if m)
+        # keep the self pairs with at least one moving member
+        for k in reversed(range(len(gm.collisionPairs))):
+            cp = gm.collisionPairs[k]
+            if not (moving[cp.first] or moving[cp.second]):
+                gm.removeCollisionPair(pin.CollisionPair(cp.first, cp.second))
+        self.n_self_pairs = len(gm.collisionPairs)
+        # obstacles near the arm, placed in the robot's root frame
+        T_base_world = invert_transforms(self.T_world_base)
+        q_pin = robot.to_pinocchio(self.q_rest)
+        pin.framesForwardKinematics(model, self.data, q_pin)
+        T_base_mount = self.data.oMf[model.getFrameId(arm.base_frame)].homogeneous
+        anchor = (self.T_world_base @ T_base_mount)[:3, 3]
+        reach = arm.chain_length() + 0.3  # tool and gripper beyond the last anchor
+        allowed = {}
+        for link, obstacle in allowed_contacts:
+            allowed.setdefault(obstacle, set()).add(link)
+        link_of = [model.frames[g.parentFrame].name for g in gm.geometryObjects]
+        self.obstacles = []
+        self._obstacle_ids = []
+        for o in obstacles:
+            lo, hi = obstacle_aabb(o)
+            if reach_filter and np.linalg.norm(np.maximum(np.maximum(lo - anchor, anchor - hi), 0.0)) > reach + margin:
+                continue
+            gobj = pin.GeometryObject(f"obstacle:{o.name}", 0, 0, pin.SE3(T_base_world @ o.T_world_obstacle), o.coal_shape())
+            gid = gm.addGeometryObject(gobj)
+            skip = allowed.get(o.name, set())
+            for rid in np.flatnonzero(moving):
+                if link_of[rid] not in skip:
+                    gm.addCollisionPair(pin.CollisionPair(int(rid), gid))
+            self.obstacles.append(o)
+            self._obstacle_ids.append(gid)
+        self.allowed_contacts = tuple(allowed_contacts)
+        self.geom_model = gm
+        self.geom_data = make_geometry_data(gm)
+        self.n_pairs = len(gm.collisionPairs)
+        # a dynamic AABB tree culls the far pairs (same verdicts as the pairwise loop, ~4x faster)
+        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(model, gm, self.geom_data)
+        self._q_pin = q_pin.copy()
+        self._slots = []
+        for j in arm.joint_names:
+            jm = model.joints[model.getJointId(j)]
+            self._slots.append((jm.idx_q, jm.nq))
+        self._simple = all(nq == 1 for _, nq in self._slots)
+        self._idx = np.array([iq for iq, _ in self._slots])
+        self.n_checks = 0
+        self._pin = pin
+
+    def set_placement(self, T_world_base=None, q_rest=None) -> None:
+        """Move the robot: a new base pose ``(4, 4)`` and/or rest configuration ``(nv,)``
+        (the arm's own joints in it are ignored). Build with ``reach_filter=False`` when the
+        base moves far, or the obstacles near the new pose may be missing."""
+        pin = self._pin
+        from cocoa_db.spatial import invert_transforms
+
+        if q_rest is not None:
+            self.q_rest = check_array("q_rest", q_rest, (self.robot.nv,)).copy()
+            self._q_pin = self.robot.to_pinocchio(self.q_rest)
+        if T_world_base is not None:
+            self.T_world_base = check_transforms("T_world_base", T_world_base)
+            T_base_world = invert_transforms(self.T_world_base)
+            for o, gid in zip(self.obstacles, self._obstacle_ids):
+                self.geom_model.geometryObjects[gid].placement = pin.SE3(T_base_world @ o.T_world_obstacle)
+
+    def _q(self, q_arm) -> np.ndarray:
+        q = self._q_pin.copy()
+        if self._simple:
+            q[self._idx] = q_arm
+        else:
+            for (iq, nq), v in zip(self._slots, q_arm):
+                if nq == 1:
+                    q[iq] = v
+                else:
+                    q[iq], q[iq + 1] = math.cos(v), math.sin(v)
+        return q
+
+    def in_collision(self, q_arm) -> bool:
+        """Whether arm configuration ``q_arm (n,)`` touches the robot or the scene."""
+        self.n_checks += 1
+        return bool(self._pin.computeCollisions(self.model, self.data, self._broadphase, self._q(q_arm), True))
+
+    def in_collision_batch(self, qs_arm) -> np.ndarray:
+        """``(K,)`` bool for arm configurations ``qs_arm (K, n)``."""
+        return np.array([self.in_collision(q) for q in np.asarray(qs_arm, dtype=float)], dtype=bool)
+
+    def first_collision(self, qs_arm) -> int:
+        """Index of the first colliding configuration of ``qs_arm (K, n)``, or -1."""
+        for i, q in enumerate(np.asarray(qs_arm, dtype=float)):
+            if self.in_collision(q):
+                return i
+        return -1
+
+    def valid(self, q_arm) -> bool:
+        q_arm = np.asarray(q_arm, dtype=float)
+        return bool(np.all(q_arm >= self.arm.lower) and np.all(q_arm <= self.arm.upper)) and not self.in_collision(q_arm)
+
+    def segment_valid(self, qa, qb, resolution: float) -> bool:
+        """The straight joint-space motion ``qa -> qb`` is clear at every ``resolution`` rad
+        (checked middle first, then the halves)."""
+        qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
+        n = max(1, int(math.ceil(np.linalg.norm(qb - qa) / resolution)))
+        # bisection order: coarse samples first, so a blocked motion fails early
+        order = _bisection_order(n)
+        for i in order:
+            if self.in_collision(qa + (qb - qa) * (i / n)):
+                return False
+        return True
+
+    def colliding_pairs(self, q_arm) -> list[tuple[str, str]]:
+        """Names of the colliding pairs at ``q_arm (n,)`` (for messages)."""
+        pin = self._pin
+        pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, self._q(q_arm), False)
+        out = []
+        g = self.geom_model.geometryObjects
+        for k, cp in enumerate(self.geom_model.collisionPairs):
+            if self.geom_data.collisionResults[k].isCollision():
+                out.append((g[cp.first].name, g[cp.second].name))
+        return out
+
+
+def _bisection_order(n: int) -> list[int]:
+    """Indices 1..n in the order middle, quarters, eighths... (n last is included)."""
+    seen, out = set(), []
+    out.append(n)
+    seen.add(n)
+    step = n
+    while step > 1:
+        step = max(1, step // 2)
+        for i in range(step, n, step):
+            if i not in seen:
+                seen.add(i)
+                out.append(i)
+    for i in range(1, n):
+        if i not in seen:
+            out.append(i)
+    return out
+
+
+def plan_arm_motion(checker: ArmCollisionModel, q_start, goals, config: ArmMotionConfig = ArmMotionConfig(),
+                    seed: int = 0, full_checker=None) -> ArmPlan:
+    """A collision-free motion of ``checker.arm`` from ``q_start (n,)`` to one of ``goals (G, n)``
+    (joint goals; the first reachable one is taken, OMPL connects to any).
+
+    ``full_checker``: an optional :class:`~cocoa_db.collision.CollisionChecker` of the whole
+    robot and scene, used to name what the start touches. Raises
+    :class:`~cocoa_db.errors.PlanningFailed` with reason ``"start_in_collision"``,
+    ``"goal_in_collision"`` or ``"timeout"``, and :class:`~cocoa_db.errors.InvalidInput` for
+    configurations outside the joint limits.
+    """
+    t_begin = time.perf_counter()
+    arm = checker.arm
+    n = arm.dof
+    q_start = check_array("q_start", q_start, (n,))
+    goals = np.atleast_2d(check_array("goals", goals, None))
+    if goals.ndim != 2 or goals.shape[1] != n or len(goals) == 0:
+        raise InvalidInput(f"goals must have shape (G, {n}) with G >= 1, got {np.shape(goals)}")
+    for name, q in [("q_start", q_start)] + [(f"goal {i}", g) for i, g in enumerate(goals)]:
+        bad = np.flatnonzero((q < arm.lower - 1e-9) | (q > arm.upper + 1e-9))
+        if len(bad):
+            j = bad[0]
+            raise InvalidInput(f"{name}: joint {arm.joint_names[j]!r} = {q[j]:.4f} rad is outside its limits "
+                               f"[{arm.lower[j]:.4f}, {arm.upper[j]:.4f}]")
+    q_start = np.clip(q_start, arm.lower, arm.upper)
+    goals = np.clip(goals, arm.lower, arm.upper)
+    if checker.in_collision(q_start):
+        pairs = checker.colliding_pairs(q_start)
+        raise PlanningFailed(f"the start configuration of {arm.name} is in collision: {pairs[:4]}", reason="start_in_collision")
+    free = [g for g in goals if not checker.in_collision(g)]
+    if not free:
+        pairs = checker.colliding_pairs(goals[0])
+        raise PlanningFailed(f"every goal configuration of {arm.name} ({len(goals)}) is in collision, e.g. {pairs[:4]}",
+                             reason="goal_in_collision")
+    res = config.resolution
+    vmax = np.asarray(arm.velocity_limit, dtype=float) * config.velocity_scale
+    amax = np.full(n, float(config.acceleration_limit))
+
+    # already there, or a straight line: no planner needed
+    for g in free:
+        if checker.segment_valid(q_start, g, res):
+            W = np.array([q_start, g])
+            return _finish(checker, W, config, vmax, amax, seed, 0.0, t_begin, arm, "direct")
+    free = sorted(free, key=lambda g: float(np.linalg.norm(g - q_start)))[: config.max_goal_solutions]
+    planning_time = 0.0
+    for res_plan in dict.fromkeys((max(config.planning_resolution, res), res)):
+        W, dt = _plan_once(checker, q_start, free, config, res_plan, seed)
+        planning_time += dt
+        if checker.first_collision(BlendedPath(W, 0.0).dense_points(res)) < 0:
+            return _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, config.planner)
+    raise PlanningFailed(f"the path of {arm.name} failed its dense re-check at {res} rad", reason="verification_failed")  # pragma: no cover
+
+
+def _plan_once(checker: ArmCollisionModel, q_start, free, config: ArmMotionConfig, res: float, seed: int):
+    """One OMPL query at check spacing ``res``: the simplified waypoints ``(M, n)`` and the solve time."""
+    from cocoa_db.query.navigation import _ompl as nav_ompl, seed_ompl
+
+    arm = checker.arm
+    n = arm.dof
+    ob, og, ou = nav_ompl()
+    if ou.getLogLevel() != ou.LogLevel.LOG_NONE:
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    seed_ompl(seed)
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i in range(n):
+        bounds.setLow(i, float(arm.lower[i]))
+        bounds.setHigh(i, float(arm.upper[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    si = ss.getSpaceInformation()
+    idx = range(n)
+    ss.setStateValidityChecker(lambda s: not checker.in_collision([s[i] for i in idx]))
+
+    class _Discrete(ob.MotionValidator):
+        def checkMotion(self, s1, s2, *rest):
+            return checker.segment_valid([s1[i] for i in idx], [s2[i] for i in idx], res)
+
+    mv = _Discrete(si)
+    si.setMotionValidator(mv)
+    st = space.allocState()
+    for i in idx:
+        st[i] = float(q_start[i])
+    ss.setStartState(st)
+    if len(free) == 1:
+        gs = space.allocState()
+        for i in idx:
+            gs[i] = float(free[0][i])
+        ss.setGoalState(gs)
+    else:
+        goal = ob.GoalStates(si)
+        for g in free:
+            gs = space.allocState()
+            for i in idx:
+                gs[i] = float(g[i])
+            goal.addState(gs)
+        ss.setGoal(goal)
+    planner = _make(config.planner, si, og)
+    if config.range is not None and hasattr(planner, "setRange"):
+        planner.setRange(float(config.range))
+    ss.setPlanner(planner)
+    if config.planner in ("rrtstar", "informedrrtstar", "bitstar", "prm"):
+        obj = ob.PathLengthOptimizationObjective(si)
+        obj.setCostThreshold(ob.Cost(config.cost_factor * float(np.linalg.norm(free[0] - q_start))))
+        ss.setOptimizationObjective(obj)
+    ss.setup()
+    t0 = time.perf_counter()
+    status = ss.solve(float(config.time_budget))
+    planning_time = time.perf_counter() - t0
+    if not ss.haveExactSolutionPath():
+        raise PlanningFailed(f"{config.planner} found no collision-free motion of {arm.name} within the time budget "
+                             f"of {config.time_budget:g} s (status: {status})", reason="timeout")
+    path = ss.getSolutionPath()
+    if config.simplify:
+        ps = og.PathSimplifier(si)
+        ps.reduceVertices(path)
+        ps.partialShortcutPath(path)
+        ps.reduceVertices(path)
+        W = np.array([[s[i] for i in idx] for s in path.getStates()])
+        W = _string_pull(checker, W, res)
+    else:
+        W = np.array([[s[i] for i in idx] for s in path.getStates()])
+    del mv
+    return W, planning_time
+
+
+def _make(name, si, og):
+    cls = {"rrtconnect": og.RRTConnect, "rrt": og.RRT, "rrtstar": og.RRTstar, "informedrrtstar": og.InformedRRTstar,
+           "bitstar": og.BITstar, "prm": og.PRM, "kpiece": og.KPIECE1, "bkpiece": og.BKPIECE1}[name]
+    return cls(si)
+
+
+def _string_pull(checker: ArmCollisionModel, W: np.ndarray, res: float) -> np.ndarray:
+    out = [W[0]]
+    i, n = 0, len(W)
+    while i < n - 1:
+        j = n - 1
+        while j > i + 1 and not checker.segment_valid(W[i], W[j], res):
+            j -= 1
+        out.append(W[j])
+        i = j
+    return np.array(out)
+
+
+def _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, planner_name) -> ArmPlan:
+    t1 = time.perf_counter()
+    res = config.resolution
+    dev = config.max_deviation
+    while True:
+        blended = BlendedPath(W, dev)
+        pts = blended.dense_points(res)
+        if checker.first_collision(pts) < 0 or dev == 0.0:
+            break
+        dev = dev / 2 if dev > 0.005 else 0.0
+    if dev == 0.0 and checker.first_collision(blended.dense_points(res)) >= 0:  # pragma: no cover
+        raise PlanningFailed(f"the simplified path of {arm.name} failed its dense re-check", reason="verification_failed")
+    traj = time_parameterize(blended, vmax, amax, grid=min(0.02, res * 2), names=arm.joint_names)
+    return ArmPlan(
+        arm=arm.name, joint_names=tuple(arm.joint_names), q_start=W[0].copy(), q_goal=W[-1].copy(), waypoints=W,
+        path=blended, trajectory=traj, q_rest=checker.q_rest.copy(), T_world_base=checker.T_world_base.copy(),
+        arm_indices=np.asarray(arm.indices), planner=planner_name, seed=int(seed), duration=traj.duration,
+        length=float(blended.length), planning_time=planning_time, simplification_time=time.perf_counter() - t1,
+        total_time=time.perf_counter() - t_begin, blend_deviation=dev,
+    )

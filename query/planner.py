@@ -1,0 +1,451 @@
+"""The query facade: one object that holds the robot, the scene and the databases, and answers
+grasp, base-placement, navigation and arm-motion queries.
+
+>>> from cocoa_db.query import Planner
+>>> planner = Planner(robot, "db/", "apartment")          # robot: RobotModel or None (CoCoA)
+>>> places = planner.base_poses("knife")                   # verified base placements, best first
+>>> nav = planner.navigate(None, places.best.base_pose)    # from the current base pose
+>>> planner.set_state(base_pose=nav.goal)
+>>> grasp = planner.grasps("knife").best                   # valid grasps at the new base pose
+>>> reach = planner.arm_motion("left_arm", None, grasp.q_pregrasp_arm)
+
+State: ``planner.q (nv,)`` is the robot's configuration (default: the navigation configuration,
+arms tucked, torso down) and ``planner.base_pose`` its ``(x, y, yaw)`` on the floor (default:
+the scene's). Queries read them and never change them: call :meth:`set_state` (and the scene
+edits :meth:`move_object`, :meth:`remove_object`, :meth:`add_object`) as the plans are
+executed.
+
+Databases in ``db_dir`` (opened read-only, on first use, once): ``grasp.<gripper>.<object>.h5``
+for :meth:`grasps` and :meth:`base_poses` with an object, ``inverse_reachability.<arm>.h5`` for
+:meth:`base_poses`, and optionally ``ik.<arm>.h5`` (the IK solver's settings). Navigation and
+joint-goal arm motions need no database. A missing database raises
+:class:`~cocoa_db.errors.DatabaseError` with the command that builds it; a failed query raises
+:class:`~cocoa_db.errors.PlanningFailed` with a ``reason``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db.errors import DatabaseError, InvalidInput, PlanningFailed
+from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPlan, plan_arm_motion
+from cocoa_db.query.base_poses import (
+    BasePlacementResult, BasePoseConfig, raise_if_empty, uniform_candidates, verify_placements,
+)
+from cocoa_db.query.grasps import GraspQueryConfig, GraspResult, GraspTable, find_grasp_store, find_grasps
+from cocoa_db.query.navigation import (
+    FloorMap, Footprint, FootprintChecker, NavigationConfig, NavigationPlan, navigation_configuration, plan_navigation,
+)
+from cocoa_db.scene import Scene, load_scene, yaw_transform
+from cocoa_db.spatial import invert_transforms
+from cocoa_db.validate import check_array, check_choice, check_transforms
+
+__all__ = ["Planner"]
+
+
+@dataclass
+class _PlacementContext:
+    robot: object
+    arm: object
+    ik: object
+    torso_index: int | None
+    q_rest: np.ndarray
+    q_ref: np.ndarray
+    footprint: FootprintChecker
+    arm_checker: ArmCollisionModel
+    full_checker: object
+    max_approach_joint_step: float
+    resolution: float
+    floor_map: FloorMap
+    floor_component: int
+
+    def T_base_mount(self, q_rest) -> np.ndarray:
+        return self.robot.frame_poses(q_rest, [self.arm.base_frame])[0]
+
+
+class Planner:
+    """Grasp, base-placement, navigation and arm-motion queries in one scene (module docstring).
+
+    ``robot``: a :class:`~cocoa_db.robot.RobotModel` (None: the built-in CoCoA); ``db_dir``:
+    the folder of the databases (None: only navigation and joint-goal motions); ``scene``: a
+    built-in scene name, a YAML path or a :class:`~cocoa_db.scene.Scene`. ``q (nv,)`` and
+    ``base_pose (x, y, yaw)`` set the initial state. The configs set the defaults of each
+    query; every query also takes a ``config`` for one call.
+    """
+
+    def __init__(self, robot=None, db_dir=None, scene="apartment", *, q=None, base_pose=None,
+                 navigation: NavigationConfig = NavigationConfig(), arm_motion: ArmMotionConfig = ArmMotionConfig(),
+                 grasp: GraspQueryConfig = GraspQueryConfig(), base: BasePoseConfig = BasePoseConfig()):
+        if robot is None:
+            from cocoa_db.robot import load_robot
+
+            robot = load_robot()
+        self.robot = robot
+        self.db_dir = None if db_dir is None else Path(db_dir)
+        if self.db_dir is not None and not self.db_dir.is_dir():
+            raise InvalidInput(f"db_dir must be an existing folder of databases, got {str(db_dir)!r}")
+        for name, cfg, cls in (("navigation", navigation, NavigationConfig), ("arm_motion", arm_motion, ArmMotionConfig),
+                               ("grasp", grasp, GraspQueryConfig), ("base", base, BasePoseConfig)):
+            if not isinstance(cfg, cls):
+                raise InvalidInput(f"{name} must be a {cls.__name__}, got {type(cfg).__name__}")
+        self.navigation_config = navigation
+        self.arm_motion_config = arm_motion
+        self.grasp_config = grasp
+        self.base_config = base
+        self.q_navigation = navigation_configuration(robot)   #: (nv,) arms tucked, torso down
+        self._scene: Scene = load_scene(scene)
+        self._scene_version = 0
+        self.q = self.q_navigation.copy() if q is None else check_array("q", q, (robot.nv,)).copy()
+        self.base_pose = tuple(float(v) for v in (self._scene.base_pose if base_pose is None else
+                                                  check_array("base_pose", base_pose, (3,))))
+        self._footprint = Footprint.from_robot(robot, self.q_navigation)
+        self._nav = None          # (version, clearance) -> (FootprintChecker, FloorMap)
+        self._arm_checkers: OrderedDict = OrderedDict()
+        self._full_checkers: dict = {}
+        self._grasp_tables: dict = {}
+        self._irm: dict = {}
+        self._ik: dict = {}
+
+    # ----- state -----------------------------------------------------------------------------
+    @property
+    def scene(self) -> Scene:
+        return self._scene
+
+    @property
+    def T_world_base(self) -> np.ndarray:
+        """``(4, 4)`` the robot's current base pose."""
+        return yaw_transform(*self.base_pose)
+
+    @property
+    def arm_names(self) -> tuple:
+        return tuple(self.robot.manipulator_names)
+
+    def set_state(self, q=None, base_pose=None) -> None:
+        """Set the robot's configuration ``q (nv,)`` and/or base pose ``(x, y, yaw)``."""
+        if q is not None:
+            self.q = check_array("q", q, (self.robot.nv,)).copy()
+        if base_pose is not None:
+            self.base_pose = tuple(float(v) for v in check_array("base_pose", base_pose, (3,)))
+
+    def set_scene(self, scene) -> None:
+        """Replace the scene (a name, a path or a Scene)."""
+        self._scene = load_scene(scene)
+        self._changed()
+
+    def move_object(self, name: str, T_world_object) -> None:
+        """Put object ``name`` at ``T_world_object (4, 4)`` (e.g. where it was placed)."""
+        self._scene = self._scene.with_object_pose(name, check_transforms("T_world_object", T_world_object))
+        self._changed()
+
+    def remove_object(self, name: str) -> None:
+        """Take object ``name`` out of the scene (e.g. while it is in the gripper)."""
+        self._scene = self._scene.without_object(name)
+        self._changed()
+
+    def add_object(self, name: str, kind: str, T_world_object) -> None:
+        self._scene = self._scene.with_object(name, kind, check_transforms("T_world_object", T_world_object))
+        self._changed()
+
+    def _changed(self) -> None:
+        self._scene_version += 1
+        self._nav = None
+        self._arm_checkers.clear()
+        self._full_checkers.clear()
+
+    # ----- helpers ---------------------------------------------------------------------------
+    def _arm(self, arm):
+        if arm is None:
+            arm = self.robot.manipulator_names[0]
+        if isinstance(arm, str):
+            return self.robot.manipulator(arm)
+        return arm
+
+    def _T_base(self, T_world_base) -> np.ndarray:
+        if T_world_base is None:
+            return self.T_world_base
+        T = np.asarray(T_world_base, dtype=float)
+        if T.shape == (3,):
+            return yaw_transform(*T)
+        return check_transforms("T_world_base", T)
+
+    def _ik_solver(self, arm):
+        if arm.name not in self._ik:
+            solver = None
+            if self.db_dir is not None and (self.db_dir / f"ik.{arm.name}.h5").is_file():
+                from cocoa_db import store
+                from cocoa_db.ik import make_solver
+
+                with store.open_store(self.db_dir / f"ik.{arm.name}.h5", format="cocoa-db/ik", format_version=1,
+                                      robot_hash=arm.kinematics_hash()) as s:
+                    cfg, kind = dict(s.config), s.attrs.get("solver", "auto")
+                opts = {k: cfg[k] for k in ("ik_type", "free_inc") if k in cfg}
+                if kind == "analytic" and "free_index" in cfg:
+                    opts["free_index"] = cfg["free_index"]
+                solver = make_solver(arm, kind=kind, **opts)
+            self._ik[arm.name] = solver or arm.ik()
+        return self._ik[arm.name]
+
+    def _need_db(self, what: str):
+        if self.db_dir is None:
+            raise DatabaseError(f"{what} needs databases: create the Planner with db_dir=FOLDER "
+                                f"(build them with `cocoa-db build all --out FOLDER`)")
+        return self.db_dir
+
+    def _grasp_table(self, arm, kind: str) -> GraspTable:
+        db = self._need_db("a grasp query")
+        gripper = arm.gripper.name if arm.gripper is not None else arm.name
+        others = [e.name for e in self.robot.srdf.end_effectors if e.name != gripper]
+        path = find_grasp_store(db, gripper, kind, others)
+        if path not in self._grasp_tables:
+            self._grasp_tables[path] = GraspTable.load(path)
+        return self._grasp_tables[path]
+
+    def _inverse_reachability(self, arm):
+        if arm.name not in self._irm:
+            db = self._need_db("a base placement query")
+            path = db / f"inverse_reachability.{arm.name}.h5"
+            if not path.is_file():
+                raise DatabaseError(f"no inverse reachability database for {arm.name} in {str(db)!r} (expected "
+                                    f"{path.name}); build it with `cocoa-db build all --manipulator {arm.name} --out {db}`")
+            from cocoa_db.query.reachability import InverseReachabilityMap
+
+            self._irm[arm.name] = InverseReachabilityMap.load(path, robot=self.robot, manipulator=arm.name)
+        return self._irm[arm.name]
+
+    def _gripper_index(self, arm):
+        names = getattr(arm, "gripper_joint_names", ())
+        return [self.robot.active_joint_names.index(j) for j in names]
+
+    def _torso_index(self):
+        if "torso" in self.robot.srdf.groups:
+            joints = self.robot.group_joint_names("torso")
+            if joints:
+                return self.robot.active_joint_names.index(joints[0])
+        return None
+
+    def arm_checker(self, arm, q_rest=None, T_world_base=None, *, ignore=(), touching=None,
+                    reach_filter: bool = True) -> ArmCollisionModel:
+        """The (cached) collision model of ``arm`` moving with the rest of the robot at
+        ``q_rest`` and the base at ``T_world_base``; ``ignore``: objects left out; ``touching``:
+        an object the gripper's links may touch."""
+        from cocoa_db.query.grasps import _gripper_links
+
+        arm = self._arm(arm)
+        q_rest = self.q if q_rest is None else np.asarray(q_rest, dtype=float)
+        T = self._T_base(T_world_base)
+        ignore = tuple(sorted([ignore] if isinstance(ignore, str) else ignore))
+        key = (arm.name, q_rest.tobytes(), T.tobytes(), ignore, touching, reach_filter, self._scene_version)
+        if key in self._arm_checkers:
+            self._arm_checkers.move_to_end(key)
+            return self._arm_checkers[key]
+        allowed = [(link, touching) for link in _gripper_links(self.robot, arm)] if touching else []
+        ch = ArmCollisionModel(self.robot, arm, self._scene.collision_obstacles(exclude=ignore), q_rest, T,
+                               allowed_contacts=allowed, reach_filter=reach_filter)
+        self._arm_checkers[key] = ch
+        while len(self._arm_checkers) > 16:
+            self._arm_checkers.popitem(last=False)
+        return ch
+
+    def gripper_checker(self, arm, preshape: float, target: str | None):
+        """The (cached) gripper-only checker of ``arm``'s gripper at opening ``preshape`` against
+        the scene without ``target``."""
+        from cocoa_db.query.grasps import GripperChecker
+
+        arm = self._arm(arm)
+        key = ("gripper", arm.name, float(preshape), target, self._scene_version)
+        if key not in self._full_checkers:
+            self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape),
+                                                      self._scene.collision_obstacles(exclude=() if target is None else (target,)))
+        return self._full_checkers[key]
+
+    def full_checker(self, ignore=()):
+        """A (cached) :class:`~cocoa_db.collision.CollisionChecker` of the whole robot and the scene
+        without the objects in ``ignore``."""
+        from cocoa_db.collision import CollisionChecker
+
+        ignore = tuple(sorted([ignore] if isinstance(ignore, str) else ignore))
+        if ignore not in self._full_checkers:
+            self._full_checkers[ignore] = CollisionChecker(self.robot, self._scene.collision_obstacles(exclude=ignore))
+        return self._full_checkers[ignore]
+
+    def footprint_checker(self, clearance: float | None = None) -> tuple[FootprintChecker, FloorMap]:
+        """The navigation footprint's checker and floor map for the current scene (cached)."""
+        c = self.navigation_config.clearance if clearance is None else float(clearance)
+        if self._nav is None or self._nav[0] != c:
+            ch = FootprintChecker(self._footprint, self._scene.collision_obstacles(), self._scene.bounds, clearance=c)
+            self._nav = (c, ch, FloorMap(ch, self.navigation_config.flood_cell))
+        return self._nav[1], self._nav[2]
+
+    # ----- queries ---------------------------------------------------------------------------
+    def navigate(self, start, goal, *, seed: int = 0, planner: str | None = None,
+                 config: NavigationConfig | None = None) -> NavigationPlan:
+        """A collision-free base motion from ``start`` to ``goal`` (each ``(x, y, yaw)`` or a
+        named pose of the scene; ``start=None``: the current base pose) with the robot in its
+        navigation configuration (:mod:`cocoa_db.query.navigation`). ``planner`` overrides the
+        config's (``"rrtconnect"``, ``"rrtstar"``, ...); ``seed`` seeds OMPL."""
+        cfg = config or self.navigation_config
+        if planner is not None:
+            from dataclasses import replace
+
+            cfg = replace(cfg, planner=planner)
+        start = self.base_pose if start is None else start
+        start = self._scene.poses[start] if isinstance(start, str) and start in self._scene.poses else start
+        goal = self._scene.poses[goal] if isinstance(goal, str) and goal in self._scene.poses else goal
+        for name, p in (("start", start), ("goal", goal)):
+            if isinstance(p, str):
+                raise InvalidInput(f"{name} must be (x, y, yaw) or a named pose of scene {self._scene.name!r} "
+                                   f"{sorted(self._scene.poses)}, got {p!r}")
+        checker, floor = self.footprint_checker(cfg.clearance)
+        return plan_navigation(checker, start, goal, cfg, seed=seed, floor_map=floor)
+
+    def arm_motion(self, arm, q_start, goal, *, seed: int = 0, T_world_base=None, q=None, ignore=(),
+                   touching: str | None = None, config: ArmMotionConfig | None = None) -> ArmPlan:
+        """A collision-free motion of ``arm`` from ``q_start (n,)`` (None: its joints in ``q``)
+        to ``goal``: a joint goal ``(n,)`` or a tool pose ``T_world_tool (4, 4)`` (solved by
+        IK; every collision-free solution is a goal state, the closest first). The rest of the
+        robot stays at ``q`` (default: the planner's state), the base at ``T_world_base``.
+        ``ignore``: objects left out of the checks (e.g. the one in the gripper); ``touching``:
+        an object the gripper's links may touch (the one being grasped)."""
+        cfg = config or self.arm_motion_config
+        arm = self._arm(arm)
+        q_rest = self.q if q is None else check_array("q", q, (self.robot.nv,))
+        idx = list(arm.indices)
+        q_start = q_rest[idx].copy() if q_start is None else check_array("q_start", q_start, (arm.dof,))
+        q_rest = q_rest.copy()
+        q_rest[idx] = q_start
+        T = self._T_base(T_world_base)
+        checker = self.arm_checker(arm, q_rest, T, ignore=ignore, touching=touching)
+        goal = np.asarray(goal, dtype=float)
+        if goal.shape == (4, 4):
+            goals = self._ik_goals(arm, check_transforms("goal", goal), q_rest, T, checker, q_start, cfg)
+        elif goal.shape == (arm.dof,):
+            goals = check_array("goal", goal, (arm.dof,))[None]
+        else:
+            raise InvalidInput(f"goal must be joint values ({arm.dof},) or a tool pose T_world_tool (4, 4), got shape {goal.shape}")
+        # the parts that do not move are checked once, here
+        ignore_all = tuple([ignore] if isinstance(ignore, str) else ignore) + ((touching,) if touching else ())
+        full = self.full_checker(ignore_all)
+        if full.in_collision(q_rest, T):
+            pairs = full.colliding_pairs(q_rest, T)
+            raise PlanningFailed(f"the robot's start configuration is in collision: {pairs[:4]}", reason="start_in_collision")
+        return plan_arm_motion(checker, q_start, goals, cfg, seed=seed)
+
+    def _ik_goals(self, arm, T_world_tool, q_rest, T_world_base, checker, q_ref, cfg) -> np.ndarray:
+        T_world_mount = T_world_base @ self.robot.frame_poses(q_rest, [arm.base_frame])[0]
+        sols = self._ik_solver(arm).solve((invert_transforms(T_world_mount) @ T_world_tool)[None]).solutions(0)
+        if len(sols) == 0:
+            raise PlanningFailed(f"the tool pose is out of reach of {arm.name} from this base pose and torso height "
+                                 f"(no IK solution)", reason="no_ik")
+        sols = sols[np.argsort(np.linalg.norm(sols - q_ref, axis=1))]
+        free = [q for q in sols if not checker.in_collision(q)]
+        if not free:
+            raise PlanningFailed(f"all {len(sols)} IK solutions of {arm.name} for the tool pose are in collision",
+                                 reason="goal_in_collision")
+        return np.array(free[: cfg.max_goal_solutions])
+
+    def grasps(self, obj: str, T_world_base=None, arm=None, *, q=None, config: GraspQueryConfig | None = None) -> GraspResult:
+        """The valid grasps of object ``obj`` (a name in the scene), best first, each with its IK
+        solutions (:mod:`cocoa_db.query.grasps`), the base at ``T_world_base`` ((4, 4),
+        ``(x, y, yaw)``, or None: the current pose) and the rest of the robot at ``q``."""
+        cfg = config or self.grasp_config
+        arm = self._arm(arm)
+        o = self._scene.object(obj)
+        table = self._grasp_table(arm, o.kind)
+        q_rest = self.q if q is None else check_array("q", q, (self.robot.nv,))
+        T = self._T_base(T_world_base)
+        grip = self._gripper_index(arm)
+
+        def checker_for(preshape):
+            qr = q_rest.copy()
+            qr[grip] = preshape
+            return self.arm_checker(arm, qr, T, touching=o.name)
+
+        return find_grasps(self.robot, arm, table, o.name, o.T_world_object, T, q_rest, checker_for, cfg,
+                           q_ref=self.q_navigation[list(arm.indices)], ik=self._ik_solver(arm),
+                           gripper_for=lambda preshape: self.gripper_checker(arm, preshape, o.name))
+
+    def base_poses(self, target, arm=None, *, method: str = "inverse_reachability", seed: int = 0,
+                   config: BasePoseConfig | None = None) -> BasePlacementResult:
+        """Verified base placements ``(x, y, yaw, torso)`` from which ``arm`` reaches ``target``:
+        an object name (its best grasps are the targets) or a tool pose ``T_world_tool (4, 4)``
+        (:mod:`cocoa_db.query.base_poses`). ``method="uniform"`` samples OpenRAVE's uniform
+        baseline instead of the database (seeded by ``seed``)."""
+        check_choice("method", method, ("inverse_reachability", "uniform"))
+        cfg = config or self.base_config
+        arm = self._arm(arm)
+        t0 = time.perf_counter()
+        targets, name, touching = self._placement_targets(arm, target, cfg)
+        ctx = self._placement_context(arm, touching)
+        if method == "inverse_reachability":
+            irm = self._inverse_reachability(arm)
+            cands = self._irm_candidates(irm, targets, cfg)
+        else:
+            lo, hi = (0.0, 0.0)
+            if ctx.torso_index is not None:
+                lo, hi = float(self.robot.lower[ctx.torso_index]), float(self.robot.upper[ctx.torso_index])
+            cands = self._uniform_candidates(targets, np.random.default_rng(seed), (lo, hi), cfg)
+        return raise_if_empty(verify_placements(ctx, cands, cfg, t0, method, name))
+
+    def _placement_targets(self, arm, target, cfg):
+        """``[(T_world_tool, grasp_index, T_world_pregrasp), ...]`` best first, a name, the touched object."""
+        if isinstance(target, str):
+            o = self._scene.object(target)
+            table = self._grasp_table(arm, o.kind)
+            if len(table) == 0:
+                raise PlanningFailed(f"the grasp database {table.path.name} holds no grasp of {o.kind!r}", reason="no_grasp")
+            d = self.grasp_config.approach_distance
+            back = np.eye(4)
+            back[:3, 3] = -d * table.approach_axis_tool / np.linalg.norm(table.approach_axis_tool)
+            out = []
+            for i in range(len(table)):  # the best grasps whose gripper and approach are clear of the scene
+                T = o.T_world_object @ table.Ts_object_tool[i]
+                if self.gripper_checker(arm, float(table.preshape[i]), o.name).approach_clear(T, table.approach_axis_tool, d):
+                    out.append((T, i, T @ back if d > 0 else None))
+                    if len(out) >= cfg.max_grasps:
+                        break
+            if not out:
+                raise PlanningFailed(f"every stored grasp of {o.name!r} puts the gripper into the scene", reason="no_grasp")
+            return out, o.name, o.name
+        T = check_transforms("target", target)
+        if T.shape != (4, 4):
+            raise InvalidInput(f"target must be an object name or a tool pose T_world_tool (4, 4), got shape {T.shape}")
+        return [(T, None, None)], "pose", None
+
+    def _placement_context(self, arm, touching) -> _PlacementContext:
+        tor = self._torso_index()
+        q_rest = self.q_navigation.copy()
+        grip = self._gripper_index(arm)
+        if touching is not None and grip:
+            q_rest[grip] = self.q[grip]  # the gripper as it is now (open)
+        footprint, floor = self.footprint_checker()
+        ch = self.arm_checker(arm, q_rest, np.eye(4), touching=touching, reach_filter=False)
+        full = self.full_checker(ignore=() if touching is None else (touching,))
+        here = floor.component(self.base_pose[0], self.base_pose[1])
+        return _PlacementContext(self.robot, arm, self._ik_solver(arm), tor, q_rest, q_rest[list(arm.indices)].copy(),
+                                 footprint, ch, full, self.grasp_config.max_approach_joint_step,
+                                 self.grasp_config.resolution, floor, here if here > 0 else None)
+
+    def _irm_candidates(self, irm, targets, cfg):
+        from cocoa_db.query.base_poses import spread
+
+        for T_tool, g, T_pre in targets:
+            try:
+                bp = irm.base_poses(T_tool, n=max(cfg.pool, cfg.candidates_per_target))
+            except PlanningFailed:
+                continue
+            keep = spread(bp.poses, bp.scores, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw)
+            for i in keep:
+                yield bp.poses[i], float(bp.scores[i]), (T_tool, g, T_pre)
+
+    def _uniform_candidates(self, targets, rng, torso_range, cfg):
+        k = 0
+        while True:
+            T_tool, g, T_pre = targets[k % len(targets)]
+            yield uniform_candidates(T_tool, rng, 1, torso_range)[0], 0.0, (T_tool, g, T_pre)
+            k += 1
