@@ -489,8 +489,10 @@ class DriveBank:
             self._step_csp(dt)
             self.plant.step(self.torque, dt)
             self._sample()
-            if self._limits_any or self._fe_any:
+            if self._fe_any:
                 self._publish()
+            elif self._limits_any:  # every drive enabled in CSP: only bit 11 can differ
+                a["statusword"][:] = _SW_CSP_ENABLED | (self.limit_active * Sw.INTERNAL_LIMIT)
             else:
                 a["statusword"][:] = _SW_CSP_ENABLED
         else:
