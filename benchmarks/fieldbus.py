@@ -7,7 +7,8 @@ against single loop on a Bowden-cable joint with elasticity and backlash on.
    reference input of each joint, repeated) in CSP at 1 kHz: 19 EPOS3-like drives on the
    EtherCAT segment, 6 AX-18A servos with goal SYNC_WRITEs and present-position reads through
    dynamixel-sdk every 10 ms. The ratio is simulated time / wall time (median of the repeats),
-   with the servos on the in-process port and, once, on a pseudo-terminal.
+   with the servos on the in-process port and, once, on a pseudo-terminal; also simulated time
+   per CPU second of the process, which other processes on a shared machine disturb less.
 2. left_elbow, smooth trajectory, cable elasticity and backlash on: RMS of (demand - true
    joint position) in single and in dual loop.
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 
@@ -40,18 +42,20 @@ def speed(seconds: float, repeats: int, transport: str) -> dict:
     from cocoa_db.robot import load_robot
 
     robot = load_robot()
-    ratios = []
+    ratios, cpu_ratios = [], []
     for _ in range(repeats):
         ctl = Controller(robot, ControllerConfig(servo_transport=transport))
         ctl.start()
         traj = all_joint_trajectory(ctl, seconds)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         log = ctl.execute(traj)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         ctl.close()
         ratios.append(log.t[-1] / wall)
+        cpu_ratios.append(log.t[-1] / cpu)
     return {"axes": len(ctl.names), "ethercat_axes": int(len(ctl.ec_idx)), "servo_axes": int(len(ctl.servo_idx)),
-            "simulated_s": float(log.t[-1]), "ratio_median": statistics.median(ratios), "ratios": ratios}
+            "simulated_s": float(log.t[-1]), "ratio_median": statistics.median(ratios), "ratios": ratios,
+            "cpu_ratio_median": statistics.median(cpu_ratios), "load_average": os.getloadavg()[0]}
 
 
 def dual_vs_single() -> dict:
@@ -93,8 +97,10 @@ def main() -> None:
     s, p, d = figures["speed_loopback"], figures["speed_pty"], figures["left_elbow_smooth_trajectory"]
     print(f"kernels: {'numba' if figures['numba_kernels'] else 'numpy'}")
     print(f"{s['axes']} axes ({s['ethercat_axes']} EtherCAT, {s['servo_axes']} Dynamixel) at 1 kHz, servos on the in-process port: "
-          f"{s['ratio_median']:.1f}x real time (median of {len(s['ratios'])}: {', '.join(f'{r:.1f}' for r in s['ratios'])})")
-    print(f"same, servos on a pseudo-terminal through dynamixel-sdk: {p['ratio_median']:.1f}x real time")
+          f"{s['ratio_median']:.1f}x real time (wall clock, median of {len(s['ratios'])}: {', '.join(f'{r:.1f}' for r in s['ratios'])}); "
+          f"{s['cpu_ratio_median']:.1f}x per CPU second; load average {s['load_average']:.2f} on {os.cpu_count()} CPUs")
+    print(f"same, servos on a pseudo-terminal through dynamixel-sdk: {p['ratio_median']:.1f}x real time "
+          f"({p['cpu_ratio_median']:.1f}x per CPU second of this process; the servo thread is included)")
     print(f"left_elbow smooth trajectory, elasticity + backlash on: single loop RMS {d['single_rms_rad']:.5f} rad "
           f"({d['single_rms_percent']:.3f} %), dual loop RMS {d['dual_rms_rad']:.5f} rad ({d['dual_rms_percent']:.3f} %), "
           f"dual/single = {d['dual_rms_rad'] / d['single_rms_rad']:.2f}")
