@@ -1,0 +1,219 @@
+"""IK benchmark (issue 3): analytic, numeric and pinocchio's documented CLIK loop on the same
+reachable poses (FK of random configurations within the joint limits).
+
+    .venv/bin/python benchmarks/ik.py                 # 10,000 poses (the peer takes minutes)
+    .venv/bin/python benchmarks/ik.py --poses 500     # a quick run
+    .venv/bin/python benchmarks/ik.py --throughput-only
+
+Per method: success (>= 1 returned solution within the joint limits whose FK is within 1e-6 m
+and rad of the target), wrong (a returned solution off by more), microseconds per pose,
+solutions per pose; then the ratios. Also the batched Transform6D throughput in pose x
+free-value evaluations per second (all solutions, limits checked), ``count_solutions``
+throughput, and ``solve_one`` over all free values. The machine is shared: quote medians and
+the load average printed at the start and the end.
+
+The peer is the example of pinocchio's documentation ("inverse kinematics", CLIK): from the
+neutral configuration, ``err = log(oMi.actInv(oMdes))``, ``J = -Jlog6(iMd.inverse()) J``,
+``v = -J^T (J J^T + damp I)^-1 err``, ``q = integrate(q, v * DT)``, eps 1e-4, 1000 iterations,
+DT 0.1, damp 1e-12, on the arm's joints (the rest of the robot locked at home). It succeeds
+when it converges (its own eps) with the result inside the joint limits; ``success@1e-6`` also
+asks our FK tolerance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import time
+
+import numpy as np
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def errors(arm, q, T):
+    from cocoa_db.generators.ik import target_errors
+
+    return target_errors("Transform6D", arm.fk(q), T)
+
+
+def score(arm, res, T, tol=1e-6):
+    """success, wrong, solutions per pose of an IKResult (checked by the manipulator's FK)."""
+    si, sj = np.nonzero(res.valid)
+    q = res.q[si, sj]
+    err = errors(arm, q, T[si])
+    inside = arm.check_limits(q)
+    good = (err <= tol) & inside
+    N = len(T)
+    success = np.bincount(si[good], minlength=N) > 0
+    wrong = np.bincount(si[err > tol], minlength=N) > 0
+    return float(success.mean()), float(wrong.mean()), float(res.valid.sum() / N)
+
+
+def timed(fn, repeat=3):
+    ts, out = [], None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts), out
+
+
+def pinocchio_clik(arm, T_base_tool, it_max=1000, eps=1e-4, dt=1e-1, damp=1e-12):
+    """The documented CLIK loop, one seed (the arm at zero), per pose, on the robot's model with
+    only the arm's joints moving (pinocchio's reduced model does not take CoCoA's mimic joints).
+    Returns q (N, n), converged (N,)."""
+    import pinocchio as pin
+
+    robot = arm.robot
+    model = robot.model
+    data = model.createData()
+    jid = model.getJointId(arm.joint_names[-1])
+    fid = model.getFrameId(arm.tool_frame)
+    T_world_base = robot.frame_poses(robot.q_home, [arm.base_frame])[0]
+    tool_in_joint = model.frames[fid].placement
+    iq = [model.joints[model.getJointId(j)].idx_q for j in arm.joint_names]
+    iv = [model.joints[model.getJointId(j)].idx_v for j in arm.joint_names]
+    q_start = robot.to_pinocchio(robot.q_home)   # the rest of the robot stays at home
+    q_start[iq] = 0.0                            # the arm starts at its neutral (zero) configuration
+    out_q = np.zeros((len(T_base_tool), arm.dof))
+    conv = np.zeros(len(T_base_tool), dtype=bool)
+    for k, T in enumerate(T_base_tool):
+        oMdes = pin.SE3(T_world_base @ T) * tool_in_joint.inverse()
+        q = q_start.copy()
+        i = 0
+        while True:
+            pin.forwardKinematics(model, data, q)
+            iMd = data.oMi[jid].actInv(oMdes)
+            err = pin.log(iMd).vector
+            if np.linalg.norm(err) < eps:
+                conv[k] = True
+                break
+            if i >= it_max:
+                break
+            J = pin.computeJointJacobian(model, data, q, jid)[:, iv]   # the arm's columns
+            J = -np.dot(pin.Jlog6(iMd.inverse()), J)
+            v_arm = -J.T.dot(np.linalg.solve(J.dot(J.T) + damp * np.eye(6), err))
+            v = np.zeros(model.nv)
+            v[iv] = v_arm
+            q = pin.integrate(model, q, v * dt)
+            i += 1
+        out_q[k] = q[iq]
+    return out_q, conv
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--poses", type=int, default=10_000, help="benchmark poses (FK of random configurations)")
+    ap.add_argument("--peer-poses", type=int, default=None, help="poses for the pinocchio CLIK peer (default: all)")
+    ap.add_argument("--manipulator", default="left_arm")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--throughput-only", action="store_true")
+    ap.add_argument("--json", action="store_true", help="print the figures as JSON at the end")
+    args = ap.parse_args(argv)
+
+    from cocoa_db.robot import load_robot
+    from cocoa_db.spatial import random_rotations
+
+    print(f"load average at start: {load()}")
+    robot = load_robot()
+    arm = robot.manipulator(args.manipulator)
+    rng = np.random.default_rng(args.seed)
+    q_true = rng.uniform(arm.lower, arm.upper, size=(args.poses, arm.dof))
+    T = arm.fk(q_true)
+    ana = arm.ik()
+    num = arm.ik(kind="numeric")
+    out = {"poses": args.poses, "manipulator": arm.name, "analytic_solver": ana.kind}
+
+    # ---- throughput of the batched analytic solver -------------------------------------
+    if ana.kind == "analytic":
+        F = len(ana.free_grid())
+        n_tp = max(2000, min(16000, args.poses * 2))
+        q_tp = rng.uniform(arm.lower, arm.upper, size=(n_tp, arm.dof))
+        T_tp = arm.fk(q_tp)
+        p = rng.uniform(-1.3, 1.3, size=(n_tp, 3))
+        T_rand = np.zeros((n_tp, 4, 4))
+        T_rand[:, :3, :3] = random_rotations(n_tp, rng)
+        T_rand[:, :3, 3] = p
+        T_rand[:, 3, 3] = 1.0
+        ana.solve(T_tp[:100])
+        t_solve, _ = timed(lambda: ana.solve(T_tp))
+        t_count, _ = timed(lambda: ana.count_solutions(T_tp))
+        t_count_r, _ = timed(lambda: ana.count_solutions(T_rand))
+        one = [timed(lambda: ana.solve_one(T_tp[i]), repeat=1)[0] for i in range(200)]
+        out["throughput"] = {
+            "free_values": F,
+            "solve_evals_per_s_reachable": n_tp * F / t_solve,
+            "count_evals_per_s_reachable": n_tp * F / t_count,
+            "count_evals_per_s_random_poses": n_tp * F / t_count_r,
+            "solve_one_ms_median": 1e3 * statistics.median(one),
+            "solve_one_ms_p95": 1e3 * float(np.percentile(one, 95)),
+        }
+        tp = out["throughput"]
+        print(f"batched Transform6D, {n_tp} poses x {F} free values, all solutions, limits checked:")
+        print(f"  solve            {tp['solve_evals_per_s_reachable'] / 1e6:.2f} M pose x free-value evaluations/s "
+              f"(poses from FK: every wrist centre reachable)")
+        print(f"  count_solutions  {tp['count_evals_per_s_reachable'] / 1e6:.2f} M/s (same poses), "
+              f"{tp['count_evals_per_s_random_poses'] / 1e6:.2f} M/s (random poses in a 2.6 m cube)")
+        print(f"  solve_one over all {F} free values: median {tp['solve_one_ms_median']:.3f} ms, "
+              f"p95 {tp['solve_one_ms_p95']:.3f} ms")
+    if args.throughput_only:
+        print(f"load average at end: {load()}")
+        if args.json:
+            print(json.dumps(out, indent=2))
+        return out
+
+    rows = {}
+    if ana.kind == "analytic":
+        t, res = timed(lambda: ana.solve(T), repeat=1)
+        s, w, n = score(arm, res, T)
+        rows["analytic (free grid)"] = {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T), "solutions_per_pose": n}
+        t, res = timed(lambda: ana.solve(T, free_values=q_true[:, [ana.free_index]]), repeat=1)
+        s, w, n = score(arm, res, T)
+        rows["analytic (free joint given)"] = {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T),
+                                               "solutions_per_pose": n}
+    t, res = timed(lambda: num.solve(T), repeat=1)
+    s, w, n = score(arm, res, T)
+    rows["numeric (DLS, multi-seed)"] = {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T), "solutions_per_pose": n}
+    n_peer = len(T) if args.peer_poses is None else min(args.peer_poses, len(T))
+    print(f"pinocchio CLIK on {n_peer} poses (up to 1000 iterations each) ...", flush=True)
+    t0 = time.perf_counter()
+    q_peer, conv = pinocchio_clik(arm, T[:n_peer])
+    t_peer = time.perf_counter() - t0
+    inside = arm.check_limits(q_peer)
+    err = errors(arm, q_peer, T[:n_peer])
+    rows["pinocchio CLIK (documented example)"] = {
+        "success": float(np.mean(conv & inside)), "success@1e-6": float(np.mean(conv & inside & (err <= 1e-6))),
+        "wrong": float(np.mean(conv & (err > 1e-6))), "converged": float(np.mean(conv)),
+        "us_per_pose": 1e6 * t_peer / n_peer, "solutions_per_pose": float(np.mean(conv)), "poses": n_peer}
+    out["methods"] = rows
+    print(f"\n{len(T)} reachable poses of {arm.name} (FK of random configurations within the limits)")
+    print(f"{'method':<38}{'success':>10}{'wrong':>9}{'us/pose':>12}{'sol/pose':>10}")
+    for name, r in rows.items():
+        print(f"{name:<38}{100 * r['success']:>9.2f}%{100 * r['wrong']:>8.2f}%{r['us_per_pose']:>12.1f}"
+              f"{r['solutions_per_pose']:>10.2f}")
+    peer = rows["pinocchio CLIK (documented example)"]
+    print(f"  (pinocchio CLIK: converged {100 * peer['converged']:.2f}%, within limits and 1e-6: "
+          f"{100 * peer['success@1e-6']:.2f}%)")
+    ratios = {}
+    for name, r in rows.items():
+        if name.startswith("pinocchio"):
+            continue
+        ratios[name] = {"speedup_vs_peer": peer["us_per_pose"] / r["us_per_pose"],
+                        "success_vs_peer": r["success"] / max(peer["success"], 1e-12)}
+        print(f"ratio {name}: {ratios[name]['speedup_vs_peer']:.1f}x faster per pose, "
+              f"{ratios[name]['success_vs_peer']:.2f}x the success rate of the peer")
+    out["ratios"] = ratios
+    print(f"load average at end: {load()}")
+    if args.json:
+        print(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,620 @@
+"""Closed-form, all-solutions IK for S-R-S arms (spherical shoulder pair, elbow, spherical
+wrist), derived from the robot model and vectorised over (pose, free value, branch).
+
+The decomposition, in product-of-exponentials form with the zero-configuration axes
+``omega[i]`` of :mod:`cocoa_db.ik.structure` (``e_i`` = the rigid motion of joint ``i``):
+
+1. The wrist centre ``W`` of the target is fixed by the pose: ``W = T_base_tool @ r`` with
+   ``r`` the wrist point in the tool frame (the wrist joints do not move it).
+2. With the free joint fixed, the shoulder pair rotates about ``N`` and so keeps ``|W - N|``;
+   only the elbow changes it: ``A cos q_e + B sin q_e = K(|W - N|)`` gives 0, 1 or 2 elbow
+   angles (law of cosines; Paden-Kahan subproblem 3).
+3. The shoulder pair moves the elbow-rotated wrist centre onto ``W``: two rotations about
+   intersecting axes (Paden-Kahan subproblem 2), 0, 1 or 2 solutions.
+4. The wrist rotation ``Q = (R_0 ... R_e)^T R_target M^T`` is split into three rotations
+   about axes through ``R``: subproblem 2 on the last axis, then subproblem 1: 2 solutions.
+
+So up to 2 x 2 x 2 = 8 solutions per free value. Every step is written on scalar products
+with the model's constant axes, so it runs as a few hundred numpy element-wise operations
+over flat arrays of candidates, pruned after each step (unreachable wrist centres, joint
+limits), with no Python loop over poses.
+
+Degenerate configurations return what exists: a double root gives one solution; where the
+model has a self-motion (two joint axes aligned: straight elbow, wrist axes in line, wrist
+centre on a shoulder axis) one representative is returned, flagged ``singular``; no NaN
+leaves the solver.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.ik import _vec as V
+from cocoa_db.ik.result import IK_TYPES, IKResult, check_targets, pack_solutions, wrap_angles
+from cocoa_db.ik.structure import ArmStructure, analyse_structure
+from cocoa_db.validate import check_array, check_choice, check_positive
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class AnalyticConfig:
+    """Options of :class:`AnalyticIK` (all serialised into ``ik.<manip>.h5``)."""
+
+    free_index: int | None = 0      #: 0-based free joint: 0 (the first, default, as in the thesis) or 2; None for 6 joints
+    free_inc: float = 0.1           #: rad, spacing of the default free-joint grid (OpenRAVE's default)
+    ik_type: str = "Transform6D"    #: "Transform6D", "Translation3D" (tool position) or "Rotation3D" (tool orientation)
+    check_limits: bool = True       #: drop solutions outside the joint limits (IKTest sets False)
+    limit_tol: float = 1e-9         #: rad, slack on the limits; accepted values are clipped onto them
+    chunk_poses: int = 4096         #: poses per vectorised chunk (memory vs. overhead)
+    structure_tol: float = 1e-9     #: m, largest offset accepted as zero when reading the structure
+
+    def __post_init__(self):
+        check_choice("ik_type", self.ik_type, IK_TYPES)
+        check_positive("free_inc", self.free_inc)
+        check_positive("limit_tol", self.limit_tol, strict=False)
+        check_positive("structure_tol", self.structure_tol)
+        if not isinstance(self.chunk_poses, (int, np.integer)) or self.chunk_poses < 1:
+            raise InvalidInput(f"chunk_poses must be a positive integer, got {self.chunk_poses!r}")
+        if self.free_index is not None and not isinstance(self.free_index, (int, np.integer)):
+            raise InvalidInput(f"free_index must be an integer joint index or None, got {self.free_index!r}")
+        if not isinstance(self.check_limits, (bool, np.bool_)):
+            raise InvalidInput(f"check_limits must be True or False, got {self.check_limits!r}")
+
+
+def _sp2_constants(w1: np.ndarray, w2: np.ndarray) -> dict:
+    """Constants of subproblem 2 for unit axes ``w1``, ``w2`` through a common point."""
+    n = np.cross(w1, w2)
+    w12 = float(np.dot(w1, w2))
+    return {"w1": w1, "w2": w2, "w12": w12, "D": w12 * w12 - 1.0, "n": n, "nn": float(np.dot(n, n)),
+            "m1": np.cross(w1, n), "m2": np.cross(n, w2)}
+
+
+def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, force=None):
+    """Subproblem 2: ``Rot(w1, t1) Rot(w2, t2) p = q`` (``|p| = |q|``) from scalar products
+    (``P1 = w1.p, P2 = w2.p, Pn = n.p, Pm2 = m2.p``; ``Q1 = w1.q`` ...; ``qperp2 = |q - Q1 w1|^2``
+    summed component-wise; ``scale = |q|^2``).
+
+    ``c = alpha w1 + beta w2 + gamma n`` with ``gamma^2 nn = qperp2 - (P2 - w12 Q1)^2 / nn``
+    (the component of ``c`` along ``n``; written so that a small ``gamma`` keeps its digits).
+    Returns ``ok`` (a solution exists), ``dup`` (the branches coincide) and the atan2 arguments
+    ``(y2, x2)`` of ``t2`` and ``(y1, x1)`` of ``t1``, each ``(2, M)`` for ``gamma = +-|gamma|``.
+    """
+    w12, D, nn = k["w12"], k["D"], k["nn"]
+    if w12 == 0.0:
+        alpha, beta = Q1, P2
+        e2 = P2
+    else:
+        alpha = (w12 * P2 - Q1) / D
+        beta = (w12 * Q1 - P2) / D
+        e2 = P2 - w12 * Q1
+    g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
+    scale = scale if np.ndim(scale) else np.full(np.shape(g2), scale)
+    # near tangency the error of gamma := 0 is sqrt(-g2): accept only rounding (1e-7 |q|)
+    ok = g2 >= -1e-14 * scale
+    gamma = np.sqrt(np.maximum(g2, 0.0))
+    dup = gamma <= snap * np.sqrt(scale)
+    if force is not None:      # p or q on an axis: c = p (or q) exactly, gamma = 0
+        dup = dup | force
+    gamma = np.where(dup, 0.0, gamma)
+    G = np.stack([gamma, -gamma])
+    # t2 = SP1(w2, p -> c)
+    y2 = alpha * Pn + G * Pm2
+    x2 = alpha * P1 + beta * P2 - P2 * P2 + G * Pn
+    # t1 = SP1(w1, c -> q)
+    y1 = beta * Qn + G * Qm1
+    x1 = alpha * Q1 + beta * Q2 - Q1 * Q1 + G * Qn
+    return ok, dup, (np.broadcast_to(y2, G.shape), np.broadcast_to(x2, G.shape)), (y1, x1)
+
+
+class AnalyticIK:
+    """All-solutions closed-form IK of an S-R-S manipulator (see the module docstring).
+
+    ``solve(Ts_base_tool (N, 4, 4)) -> IKResult`` with ``q (N, S, n)``; ``solve_one(T) -> (k, n)``;
+    ``count_solutions(Ts) -> (N,)``, equal to ``solve(Ts).valid.sum(-1)``.
+    """
+
+    kind = "analytic"
+
+    def __init__(self, manipulator, config: AnalyticConfig | None = None, structure: ArmStructure | None = None):
+        self.manipulator = manipulator
+        self.config = config or AnalyticConfig()
+        cfg = self.config
+        chain = manipulator.chain
+        self.structure = structure or analyse_structure(
+            chain, cfg.free_index if chain.n == 7 else None, cfg.structure_tol, getattr(manipulator, "name", "manipulator"))
+        st = self.structure
+        self.n = st.n
+        self.free_index = st.free_index
+        if not st.elbow_per_pose:
+            raise RobotModelError(
+                f"analytic IK for {getattr(manipulator, 'name', 'manipulator')!r} with free joint {st.free_index} is not "
+                f"supported: the free joint's axis must pass through the shoulder point (use kind='numeric')")
+        self.lower = np.asarray(manipulator.lower, dtype=float)
+        self.upper = np.asarray(manipulator.upper, dtype=float)
+        self._prepare()
+
+    # ----- constants -----------------------------------------------------------------------
+    def _prepare(self) -> None:
+        st = self.structure
+        om, pts = st.omega, st.points
+        a, b = st.pair
+        e = st.elbow
+        w0, w1, w2 = st.wrist
+        self._N = st.shoulder_point
+        self._R = st.wrist_point
+        # elbow: x_e(q_e) = X0 + Xc cos + Xs sin for the wrist centre
+        pe, we = pts[e], om[e]
+        u = self._R - pe
+        self._elbow = (pe, we)
+        self._Xe = (pe + np.dot(we, u) * we, u - np.dot(we, u) * we, np.cross(we, u))
+        self._sh = _sp2_constants(om[a], om[b])
+        self._wr = _sp2_constants(om[w0], om[w1])
+        pw = om[w2]
+        kw = self._wr
+        self._wrP = (float(np.dot(kw["w1"], pw)), float(np.dot(kw["w2"], pw)), float(np.dot(kw["n"], pw)),
+                     float(np.dot(kw["m2"], pw)))
+        al = V.axis_aligned(pw)
+        if al is not None:
+            vref = np.zeros(3)
+            vref[(al[0] + 1) % 3] = 1.0
+        else:
+            j = int(np.argmin(np.abs(pw)))
+            ej = np.zeros(3)
+            ej[j] = 1.0
+            vref = ej - np.dot(ej, pw) * pw
+            vref /= np.linalg.norm(vref)
+        self._vref = vref
+        self._vref_perp = np.cross(pw, vref)
+        MR = st.M[:3, :3]
+        self._MRt_pw = MR.T @ pw     # Rt' k = R_target (M_R^T k)
+        self._MRt_v = MR.T @ vref
+        self._T0 = st.M[:3, 3]
+        # limits
+        lo, hi = self.lower, self.upper
+        self._wide = (lo < -math.pi - 1e-12) | (hi > math.pi + 1e-12)
+        self._mid = np.where(np.isfinite(lo) & np.isfinite(hi), (lo + hi) / 2, 0.0)
+        self._canon = np.where((lo <= 0.0) & (hi >= 0.0), 0.0, self._mid)
+
+    # ----- public API ----------------------------------------------------------------------
+    @property
+    def ik_type(self) -> str:
+        return self.config.ik_type
+
+    def free_grid(self, free_inc: float | None = None) -> np.ndarray:
+        """The default free-joint values ``(F,)``: from the lower limit up in steps of
+        ``free_inc``, without repeating an angle modulo 2 pi; ``(1,)`` zeros if no free joint."""
+        if self.free_index is None:
+            return np.zeros(1)
+        inc = self.config.free_inc if free_inc is None else check_positive("free_inc", free_inc)
+        f = self.free_index
+        lo, hi = self.lower[f], self.upper[f]
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            lo, hi = -math.pi, math.pi
+        k = int(math.floor((hi - lo) / inc + 1e-9)) + 1
+        grid = lo + inc * np.arange(k)
+        if hi - lo >= TWO_PI - 1e-9:
+            grid = grid[grid < lo + TWO_PI - 1e-9]
+        return grid
+
+    def solve(self, Ts_base_tool, free_values=None, q_ref=None) -> IKResult:
+        """All solutions for a batch of targets.
+
+        ``Ts_base_tool``: ``(N, 4, 4)`` tool poses in the manipulator's base frame (for
+        Translation3D also ``(N, 3)`` positions, for Rotation3D ``(N, 3, 3)`` rotations).
+        ``free_values``: None (the :meth:`free_grid`), ``(F,)`` for every pose, or ``(N, F)``
+        per pose. ``q_ref``: ``(n,)`` or ``(N, n)``; for Translation3D the wrist joints, for
+        Rotation3D the joints before the wrist, are taken from it (default zeros).
+        Returns an :class:`IKResult` with ``q (N, S, n)``, ``valid (N, S)``.
+        """
+        T, fv, qr = self._inputs(Ts_base_tool, free_values, q_ref)
+        parts = [self._run(T[s], fv[s] if fv.ndim == 2 else fv, None if qr is None else qr[s], True)
+                 for s in self._chunks(len(T))]
+        pose = np.concatenate([p[0] + s.start for p, s in zip(parts, self._chunks(len(T)))]) if parts else np.zeros(0, int)
+        q = np.concatenate([p[1] for p in parts]) if parts else np.zeros((0, self.n))
+        fvals = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)
+        sing = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0, bool)
+        Q, Vd, Fv, Sg = pack_solutions(len(T), pose, q, fvals, sing, self.n)
+        return IKResult(Q, Vd, Fv, Sg, self.free_index, fv, self.ik_type, self.kind)
+
+    def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None) -> np.ndarray:
+        """``(N,)`` int: the number of valid solutions of each target summed over the free
+        values, exactly ``solve(...).valid.sum(-1)`` but without assembling the joint vectors
+        (the reachability database's fast path)."""
+        T, fv, qr = self._inputs(Ts_base_tool, free_values, q_ref)
+        out = np.zeros(len(T), dtype=np.int64)
+        for s in self._chunks(len(T)):
+            out[s] = self._run(T[s], fv[s] if fv.ndim == 2 else fv, None if qr is None else qr[s], False)
+        return out
+
+    def solve_one(self, T_base_tool, free_values=None, q_ref=None) -> np.ndarray:
+        """All valid solutions ``(k, n)`` of one target ``(4, 4)`` over the free values."""
+        T = check_array("T_base_tool", T_base_tool, None)
+        if T.ndim not in (1, 2) or (T.ndim == 1 and self.ik_type != "Translation3D"):
+            raise InvalidInput(f"T_base_tool must be one target (4, 4), got shape {T.shape}")
+        fv = None if free_values is None else np.atleast_1d(check_array("free_values", free_values, None))
+        qr = None if q_ref is None else check_array("q_ref", q_ref, (self.n,))
+        res = self.solve(T[None], fv, qr)
+        return res.solutions(0)
+
+    # ----- validation and chunking ---------------------------------------------------------
+    def _chunks(self, n: int):
+        c = int(self.config.chunk_poses)
+        return [slice(i, min(i + c, n)) for i in range(0, n, c)]
+
+    def _inputs(self, Ts, free_values, q_ref):
+        T = check_targets(self.ik_type, Ts)
+        N = len(T)
+        if free_values is None:
+            fv = self.free_grid()
+        else:
+            fv = check_array("free_values", free_values, None)
+            if fv.ndim == 0:
+                fv = fv[None]
+            if fv.ndim == 2 and fv.shape[0] != N:
+                raise InvalidInput(f"free_values must have shape (F,) or (N={N}, F), got {fv.shape}")
+            if fv.ndim not in (1, 2) or fv.shape[-1] == 0:
+                raise InvalidInput(f"free_values must have shape (F,) or (N, F) with F >= 1, got {fv.shape}")
+            if self.free_index is None and not np.all(fv == 0):
+                raise InvalidInput("free_values must be None: this arm has no free joint")
+        qr = None
+        if q_ref is not None:
+            qr = check_array("q_ref", q_ref, (Ellipsis, self.n))
+            if qr.ndim == 1:
+                qr = np.broadcast_to(qr, (N, self.n))
+            elif qr.shape != (N, self.n):
+                raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
+        return T, fv, qr
+
+    # ----- angle bookkeeping ---------------------------------------------------------------
+    def _fit(self, j: int, theta: np.ndarray):
+        """Bring angles of joint ``j`` to the representative nearest its range middle and
+        test the limits; returns ``(theta, ok)`` (``ok`` None when limits are not checked)."""
+        if self._wide[j]:
+            theta = theta + TWO_PI * np.round((self._mid[j] - theta) / TWO_PI)
+        if not self.config.check_limits:
+            return theta, None
+        tol = self.config.limit_tol
+        lo, hi = self.lower[j], self.upper[j]
+        ok = (theta >= lo - tol) & (theta <= hi + tol)
+        return theta, ok
+
+    def _clip(self, j, theta):
+        if self.config.check_limits:
+            return np.clip(theta, self.lower[j], self.upper[j])
+        return theta
+
+    @staticmethod
+    def _angle(y, x, degenerate, canon):
+        """atan2; where ``degenerate`` (any angle works) the canonical value ``canon``."""
+        th = np.arctan2(y, x)
+        if degenerate is not None and np.any(degenerate):
+            th = np.where(degenerate, canon, th)
+        return th
+
+    @staticmethod
+    def _cos_sin(y, x, degenerate, canon):
+        """Cosine and sine of ``atan2(y, x)`` (``canon`` where ``degenerate``) without trigonometry."""
+        h = np.hypot(x, y)
+        if degenerate is not None and np.any(degenerate):
+            h = np.where(degenerate, 1.0, h)
+            c = np.where(degenerate, math.cos(canon), x / h)
+            s = np.where(degenerate, math.sin(canon), y / h)
+            return c, s
+        h = np.where(h > 0.0, h, 1.0)
+        return x / h, y / h
+
+    # ----- the pipeline --------------------------------------------------------------------
+    def _run(self, T: np.ndarray, fv: np.ndarray, qr, want: bool):
+        """Solve one chunk. ``fv``: ``(F,)`` shared or ``(n, F)`` per pose.
+        Returns ``(pose_idx, q (M, n), free (M,), singular (M,))`` or counts ``(n,)``."""
+        typ = self.ik_type
+        n_p = len(T)
+        if typ == "Rotation3D":
+            return self._run_rotation(T, fv, qr, want)
+        st = self.structure
+        f = self.free_index
+        a, b = st.pair
+        e = st.elbow
+        cl = self.config.check_limits
+        F = fv.shape[-1]
+        shared = fv.ndim == 1
+        # free joint cos/sin, limits
+        fvf = fv.reshape(-1)
+        cf, sf = np.cos(fvf), np.sin(fvf)
+        free_ok = None
+        if f is not None and cl:
+            free_ok = (fvf >= self.lower[f] - self.config.limit_tol) & (fvf <= self.upper[f] + self.config.limit_tol)
+        Rt = T[:, :3, :3]
+        pt = T[:, :3, 3]
+        # the point the position stage places: the wrist centre (6D) or the tool origin (3D)
+        if typ == "Transform6D":
+            Wv = pt + Rt @ st.wrist_in_tool
+            u_pt = None  # constant: the wrist point R
+        else:
+            Wv = pt
+            w0, w1, w2 = st.wrist
+            qw = np.zeros((n_p, 3)) if qr is None else qr[:, [w0, w1, w2]]
+            off = np.broadcast_to(self._T0 - self._R, (n_p, 3))
+            vec = tuple(np.ascontiguousarray(off[:, i]) for i in range(3))
+            for j, col in ((w2, 2), (w1, 1), (w0, 0)):
+                vec = V.rotate(st.omega[j], np.cos(qw[:, col]), np.sin(qw[:, col]), vec)
+            u_pt = np.stack([self._R[i] + vec[i] for i in range(3)], axis=1)  # (n_p, 3) per pose
+        W = tuple(np.ascontiguousarray(Wv[:, i]) for i in range(3))
+        N = self._N
+        pe, we = self._elbow
+        # ---- elbow (per pose: the free joint's axis passes through N) ----------------------
+        dW = (W[0] - N[0], W[1] - N[1], W[2] - N[2])
+        d2 = V.norm2(dW)
+        v = N - pe
+        if u_pt is None:
+            X0, Xc, Xs = self._Xe
+            uu = float(np.dot(self._R - pe, self._R - pe))
+            uw = float(np.dot(we, self._R - pe))
+            A = float(np.dot(Xc, v))
+            B = float(np.dot(Xs, v))
+        else:
+            U = u_pt - pe
+            uw = U @ we
+            uu = np.einsum("ij,ij->i", U, U)
+            Xc_arr = U - uw[:, None] * we
+            Xs_arr = np.cross(we, U)
+            X0_arr = pe + uw[:, None] * we
+            A = Xc_arr @ v
+            B = Xs_arr @ v
+        K = 0.5 * (uu + float(np.dot(v, v)) - d2) - uw * float(np.dot(we, v))
+        rho = np.hypot(A, B)
+        phi = np.arctan2(B, A)
+        xr = K / rho
+        reach = np.abs(xr) <= 1.0 + 1e-12
+        acs = np.arccos(np.clip(xr, -1.0, 1.0))
+        snap = 1e-7
+        lowdup = acs < snap
+        highdup = acs > math.pi - snap
+        acs = np.where(lowdup, 0.0, np.where(highdup, math.pi, acs))
+        dup_e = lowdup | highdup
+        th_e = np.stack([wrap_angles(phi + acs), wrap_angles(phi - acs)])  # (2, n_p)
+        ok_e = np.stack([reach, reach & ~dup_e])
+        th_e, lim = self._fit(e, th_e)
+        if lim is not None:
+            ok_e &= lim
+        ei_pose, ei_branch = np.nonzero(ok_e.T)
+        the = th_e[ei_branch, ei_pose]
+        ce, se = np.cos(the), np.sin(the)
+        E = len(the)
+        if E == 0:
+            return self._empty(n_p, want)
+        # wrist centre (or tool point) after the elbow: x_e = X0 + Xc c + Xs s
+        if u_pt is None:
+            xe = tuple(X0[i] + Xc[i] * ce + Xs[i] * se for i in range(3))
+        else:
+            xe = tuple(X0_arr[ei_pose, i] + Xc_arr[ei_pose, i] * ce + Xs_arr[ei_pose, i] * se for i in range(3))
+        # ---- candidates (elbow solution x free value) -------------------------------------
+        c_e = np.repeat(np.arange(E), F)
+        c_pose = ei_pose[c_e]
+        c_free = np.tile(np.arange(F), E)
+        c_key = c_free if shared else c_pose * F + c_free
+        if free_ok is not None:
+            keep = free_ok[c_key]
+            if not keep.all():
+                c_e, c_pose, c_free, c_key = c_e[keep], c_pose[keep], c_free[keep], c_key[keep]
+        C = len(c_e)
+        if C == 0:
+            return self._empty(n_p, want)
+        sh = self._sh
+        Np = N
+        if f == 2 or (f is not None and f > b):
+            # p = e_f(x_e) - N per candidate, q = W - N per pose
+            pf, wf = st.points[f], st.omega[f]
+            xr_ = (xe[0][c_e] - pf[0], xe[1][c_e] - pf[1], xe[2][c_e] - pf[2])
+            xr_ = V.rotate(wf, cf[c_key], sf[c_key], xr_)
+            p = (xr_[0] + (pf[0] - Np[0]), xr_[1] + (pf[1] - Np[1]), xr_[2] + (pf[2] - Np[2]))
+            qv = V.take(dW, c_pose)
+        else:
+            pE = (xe[0] - Np[0], xe[1] - Np[1], xe[2] - Np[2])
+            p = V.take(pE, c_e)
+            if f is None:
+                qv = V.take(dW, c_pose)
+            else:
+                # q = e_f^-1 W - N = R_f^T (W - p_f) + p_f - N
+                pf, wf = st.points[f], st.omega[f]
+                y = (W[0][c_pose] - pf[0], W[1][c_pose] - pf[1], W[2][c_pose] - pf[2])
+                y = V.rotate(wf, cf[c_key], sf[c_key], y, inverse=True)
+                qv = (y[0] + (pf[0] - Np[0]), y[1] + (pf[1] - Np[1]), y[2] + (pf[2] - Np[2]))
+        P1, P2, Pn, Pm2 = V.dot(sh["w1"], p), V.dot(sh["w2"], p), V.dot(sh["n"], p), V.dot(sh["m2"], p)
+        pp = V.norm2(p)
+        Q1, Q2, Qn, Qm1 = V.dot(sh["w1"], qv), V.dot(sh["w2"], qv), V.dot(sh["n"], qv), V.dot(sh["m1"], qv)
+        qq = V.norm2(qv)
+        q_perp = V.perp2(sh["w1"], qv, Q1)
+        deg_b = V.perp2(sh["w2"], p, P2) <= 1e-16 * pp   # p along axis b: q_b is arbitrary
+        deg_a = q_perp <= 1e-16 * qq                      # q along axis a: q_a is arbitrary
+        ok, dup, (y2, x2), (y1, x1) = _sp2(sh, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, qq, 1e-8,
+                                           force=deg_a | deg_b)
+        okb = np.stack([ok, ok & ~dup])
+        th_b = self._angle(y2, x2, np.broadcast_to(deg_b, y2.shape), self._canon[b])
+        th_a = self._angle(y1, x1, np.broadcast_to(deg_a, y1.shape), self._canon[a])
+        th_a, lim_a = self._fit(a, th_a)
+        th_b, lim_b = self._fit(b, th_b)
+        if lim_a is not None:
+            okb &= lim_a & lim_b
+        ci, br = np.nonzero(okb.T)   # candidate-major: keeps the pose order
+        if len(ci) == 0:
+            return self._empty(n_p, want)
+        s_pose = c_pose[ci]
+        s_key = c_key[ci]
+        s_e = c_e[ci]
+        da, db = deg_a[ci], deg_b[ci]
+        th_a, th_b = th_a[br, ci], th_b[br, ci]
+        ca, sa = self._cos_sin(y1[br, ci], x1[br, ci], da, self._canon[a])
+        cb, sb = self._cos_sin(y2[br, ci], x2[br, ci], db, self._canon[b])
+        sing = da | db
+        rots = {a: (ca, sa), b: (cb, sb), e: (ce[s_e], se[s_e])}
+        if f is not None:
+            rots[f] = (cf[s_key], sf[s_key])
+        if typ == "Translation3D":
+            w0, w1, w2 = st.wrist
+            qw = np.zeros((n_p, 3)) if qr is None else qr[:, [w0, w1, w2]]
+            cols = {a: th_a, b: th_b, e: the[s_e], w0: qw[s_pose, 0], w1: qw[s_pose, 1], w2: qw[s_pose, 2]}
+            okw = np.ones(len(s_pose), dtype=bool)
+            if cl:
+                for j in (w0, w1, w2):
+                    _, lim = self._fit(j, cols[j])
+                    okw &= lim
+            return self._finish(n_p, s_pose, s_key, fvf, cols, sing, okw, want)
+        return self._wrist(T, n_p, s_pose, s_key, fvf, rots, {a: th_a, b: th_b, e: the[s_e]}, sing, want, deg_b=db)
+
+    def _run_rotation(self, T, fv, qr, want):
+        """Rotation3D: the joints before the wrist from ``q_ref``, the free joint on the grid."""
+        st = self.structure
+        f = self.free_index
+        a, b = st.pair
+        e = st.elbow
+        n_p = len(T)
+        F = fv.shape[-1]
+        shared = fv.ndim == 1
+        fvf = fv.reshape(-1)
+        cf, sf = np.cos(fvf), np.sin(fvf)
+        c_pose = np.repeat(np.arange(n_p), F)
+        c_free = np.tile(np.arange(F), n_p)
+        c_key = c_free if shared else c_pose * F + c_free
+        qr = np.zeros((n_p, self.n)) if qr is None else qr
+        keep = np.ones(len(c_pose), dtype=bool)
+        if self.config.check_limits:
+            if f is not None:
+                keep &= (fvf[c_key] >= self.lower[f] - self.config.limit_tol) & (fvf[c_key] <= self.upper[f] + self.config.limit_tol)
+            for j in (a, b, e):
+                _, lim = self._fit(j, qr[:, j])
+                keep &= lim[c_pose]
+        c_pose, c_key = c_pose[keep], c_key[keep]
+        rots, cols = {}, {}
+        for j in (a, b, e):
+            th = qr[c_pose, j]
+            rots[j] = (np.cos(th), np.sin(th))
+            cols[j] = th
+        if f is not None:
+            rots[f] = (cf[c_key], sf[c_key])
+        sing = np.zeros(len(c_pose), dtype=bool)
+        return self._wrist(T, n_p, c_pose, c_key, fvf, rots, cols, sing, want)
+
+    def _margin(self, j, th):
+        lo, hi = self.lower[j], self.upper[j]
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            return np.full(np.shape(th), np.inf)
+        return np.minimum(th - lo, hi - th)
+
+    def _split(self, ja, jb, tha, thb, sigma):
+        """On a self-motion ``th_a + sigma th_b = const`` (joints ``ja``, ``jb`` in line) pick
+        the representative farthest inside both joints' limits (three candidates: ``jb``
+        mid-range, ``ja`` mid-range, halfway)."""
+        C = tha + sigma * thb
+        cands = []
+        for tb in (np.full_like(thb, self._mid[jb]),
+                   np.clip(wrap_angles(sigma * (C - self._mid[ja])), self.lower[jb], self.upper[jb])):
+            cands.append(tb)
+        cands.append(0.5 * (cands[0] + cands[1]))
+        best_a, best_b, best_m = tha, thb, np.minimum(self._margin(ja, tha), self._margin(jb, thb))
+        for tb in cands:
+            ta = wrap_angles(C - sigma * tb)
+            ta = ta + TWO_PI * np.round((self._mid[ja] - ta) / TWO_PI) if self._wide[ja] else ta
+            m = np.minimum(self._margin(ja, ta), self._margin(jb, tb))
+            better = m > best_m
+            best_a, best_b, best_m = np.where(better, ta, best_a), np.where(better, tb, best_b), np.maximum(m, best_m)
+        return best_a, best_b
+
+    def _wrist(self, T, n_p, s_pose, s_key, fvf, rots, cols, sing, want, deg_b=None):
+        """The spherical wrist for each shoulder solution: 2 branches. ``deg_b``: the
+        shoulder's second joint is in line with the first wrist joint (straight elbow)."""
+        st = self.structure
+        w0, w1, w2 = st.wrist
+        kw = self._wr
+        Rt = T[:, :3, :3]
+        g = Rt @ self._MRt_pw   # (n_p, 3): R_target M^T omega_w2
+        h = Rt @ self._MRt_v
+        gq = tuple(g[s_pose, i] for i in range(3))
+        hq = tuple(h[s_pose, i] for i in range(3))
+        # Q k = R_{n-4}^T ... R_0^T (Rt' k): back through the joints before the wrist, in order
+        for j in range(st.wrist[0]):
+            c, s = rots[j]
+            gq = V.rotate(st.omega[j], c, s, gq, inverse=True)
+            hq = V.rotate(st.omega[j], c, s, hq, inverse=True)
+        P1, P2, Pn, Pm2 = self._wrP
+        Q1, Q2, Qn, Qm1 = V.dot(kw["w1"], gq), V.dot(kw["w2"], gq), V.dot(kw["n"], gq), V.dot(kw["m1"], gq)
+        q_perp = V.perp2(kw["w1"], gq, Q1)
+        deg0 = q_perp <= 1e-16   # last axis in line with the first wrist axis
+        ok, dup, (y2, x2), (y1, x1) = _sp2(kw, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, 1.0, 1e-8, force=deg0)
+        okw = np.stack([ok, ok & ~dup])
+        th1 = self._angle(y2, x2, None, 0.0)
+        th0 = self._angle(y1, x1, np.broadcast_to(deg0, y1.shape), self._canon[w0])
+        th0, l0 = self._fit(w0, th0)
+        th1, l1 = self._fit(w1, th1)
+        movable = deg0 if deg_b is None else (deg0 | deg_b)   # th0 can still be shifted below
+        if l0 is not None:
+            okw &= l0 | np.broadcast_to(movable, l0.shape)
+            okw &= l1
+        si, br = np.nonzero(okw.T)
+        if len(si) == 0:
+            return self._empty(n_p, want)
+        d0 = deg0[si]
+        th0, th1 = th0[br, si], th1[br, si]
+        c0, s0 = self._cos_sin(y1[br, si], x1[br, si], d0, self._canon[w0])
+        c1, s1 = self._cos_sin(y2[br, si], x2[br, si], None, 0.0)
+        # last wrist angle: Rot(w2) vref = R_w1^T R_w0^T (Q vref)
+        r = V.take(hq, si)
+        r = V.rotate(st.omega[w0], c0, s0, r, inverse=True)
+        r = V.rotate(st.omega[w1], c1, s1, r, inverse=True)
+        th2 = np.arctan2(V.dot(self._vref_perp, r), V.dot(self._vref, r))
+        sg = sing[si] | d0
+        pose = s_pose[si]
+        key = s_key[si]
+        out = {j: col[si] for j, col in cols.items()}
+        if np.any(d0):
+            # wrist axes w0 and w2 in line: th0 + sigma th2 = const
+            k = np.flatnonzero(d0)
+            a_, b_ = self._split(w0, w2, th0[k], th2[k], np.sign(Q1[si[k]]))
+            th0, th2 = th0.copy(), th2.copy()
+            th0[k], th2[k] = a_, b_
+        if deg_b is not None and np.any(deg_b[si]):
+            # straight elbow: shoulder joint b and wrist joint w0 in line
+            b = st.pair[1]
+            k = np.flatnonzero(deg_b[si])
+            ce, se = rots[st.elbow]
+            axis = V.rotate(st.omega[st.elbow], ce[si[k]], se[si[k]],
+                            tuple(np.full(len(k), st.omega[w0][i]) for i in range(3)))
+            sigma = np.sign(V.dot(st.omega[b], axis))
+            a_, b_ = self._split(b, w0, out[b][k], th0[k], sigma)
+            out[b] = out[b].copy()
+            th0 = th0.copy()
+            out[b][k], th0[k] = a_, b_
+        th0, l0 = self._fit(w0, th0)
+        th2, l2 = self._fit(w2, th2)
+        keep = None if l2 is None else (l0 & l2)
+        if keep is not None and deg_b is not None:
+            keep &= self._fit(st.pair[1], out[st.pair[1]])[1]
+        out[w0], out[w1], out[w2] = th0, th1, th2
+        return self._finish(n_p, pose, key, fvf, out, sg, keep, want)
+
+    def _finish(self, n_p, pose, key, fvf, cols, sing, keep, want):
+        if keep is not None and not keep.all():
+            pose, key, sing = pose[keep], key[keep], sing[keep]
+            cols = {j: c[keep] for j, c in cols.items()}
+        if not want:
+            return np.bincount(pose, minlength=n_p)
+        f = self.free_index
+        M = len(pose)
+        q = np.empty((M, self.n))
+        for j, col in cols.items():
+            q[:, j] = self._clip(j, col)
+        fv = np.zeros(M)
+        if f is not None:
+            q[:, f] = fvf[key]
+            fv = q[:, f].copy()
+        return pose, q, fv, sing
+
+    def _empty(self, n_p, want):
+        if not want:
+            return np.zeros(n_p, dtype=np.int64)
+        return np.zeros(0, dtype=np.int64), np.zeros((0, self.n)), np.zeros(0), np.zeros(0, dtype=bool)

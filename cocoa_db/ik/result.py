@@ -1,0 +1,104 @@
+"""The result type shared by every IK solver, and the input validation they share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_array, check_choice, check_transforms
+
+IK_TYPES = ("Transform6D", "Translation3D", "Rotation3D")
+
+
+@dataclass
+class IKResult:
+    """Solutions of a batch of ``N`` IK queries, packed to the front.
+
+    ``S`` is the largest number of solutions any pose got. Entries where ``valid`` is False
+    hold zeros (never NaN). Within a pose the order of the solutions is unspecified.
+    """
+
+    q: np.ndarray            #: (N, S, n) joint values, rad
+    valid: np.ndarray        #: (N, S) bool
+    free_values: np.ndarray  #: (N, S) value of the free joint for each solution (rad; 0 if none)
+    singular: np.ndarray     #: (N, S) bool: on a self-motion (aligned axes); the solver chose one representative
+    free_index: int | None   #: the free joint, or None
+    free_grid: np.ndarray    #: (F,) or (N, F): the free-joint values that were tried
+    ik_type: str             #: "Transform6D", "Translation3D" or "Rotation3D"
+    solver: str              #: "analytic" or "numeric"
+
+    @property
+    def num_solutions(self) -> np.ndarray:
+        """``(N,)`` number of valid solutions per pose."""
+        return self.valid.sum(axis=-1)
+
+    @property
+    def found(self) -> np.ndarray:
+        """``(N,)`` bool: at least one solution."""
+        return self.valid.any(axis=-1)
+
+    def solutions(self, i: int) -> np.ndarray:
+        """The valid solutions ``(k, n)`` of pose ``i``."""
+        return self.q[i][self.valid[i]]
+
+    def first(self) -> np.ndarray:
+        """``(N, n)`` the first solution of each pose (zeros where none; see :attr:`found`)."""
+        out = np.zeros((self.q.shape[0], self.q.shape[2]))
+        if self.q.shape[1]:
+            has = self.valid[:, 0]
+            out[has] = self.q[has, 0]
+        return out
+
+
+def pack_solutions(n_poses: int, pose_idx: np.ndarray, q: np.ndarray, free_vals: np.ndarray,
+                   singular: np.ndarray, dof: int) -> tuple:
+    """Pack flat solutions (``pose_idx`` sorted ascending) into ``(N, S, n)`` arrays."""
+    counts = np.bincount(pose_idx, minlength=n_poses)
+    S = int(counts.max()) if n_poses and len(pose_idx) else 0
+    Q = np.zeros((n_poses, S, dof))
+    V = np.zeros((n_poses, S), dtype=bool)
+    Fv = np.zeros((n_poses, S))
+    Sg = np.zeros((n_poses, S), dtype=bool)
+    if len(pose_idx):
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rank = np.arange(len(pose_idx)) - starts[pose_idx]
+        Q[pose_idx, rank] = q
+        V[pose_idx, rank] = True
+        Fv[pose_idx, rank] = free_vals
+        Sg[pose_idx, rank] = singular
+    return Q, V, Fv, Sg
+
+
+def check_targets(ik_type: str, targets, name: str = "Ts_base_tool") -> np.ndarray:
+    """Validate IK targets and return ``(N, 4, 4)`` transforms.
+
+    Transform6D: ``(N, 4, 4)`` (or one ``(4, 4)``). Translation3D: ``(N, 4, 4)`` or
+    positions ``(N, 3)``. Rotation3D: ``(N, 4, 4)`` or rotations ``(N, 3, 3)``.
+    """
+    check_choice("ik_type", ik_type, IK_TYPES)
+    arr = check_array(name, targets, None)
+    if arr.ndim >= 2 and arr.shape[-2:] == (4, 4):
+        T = check_transforms(name, arr)
+    elif ik_type == "Translation3D" and arr.ndim >= 1 and arr.shape[-1] == 3 and arr.ndim <= 2:
+        T = np.broadcast_to(np.eye(4), arr.shape[:-1] + (4, 4)).copy()
+        T[..., :3, 3] = arr
+    elif ik_type == "Rotation3D" and arr.ndim >= 2 and arr.shape[-2:] == (3, 3) and arr.ndim <= 3:
+        T3 = np.broadcast_to(np.eye(4), arr.shape[:-2] + (4, 4)).copy()
+        T3[..., :3, :3] = arr
+        T = check_transforms(name, T3)
+    else:
+        want = {"Transform6D": "(N, 4, 4)", "Translation3D": "(N, 4, 4) or (N, 3)",
+                "Rotation3D": "(N, 4, 4) or (N, 3, 3)"}[ik_type]
+        raise InvalidInput(f"{name} must have shape {want} for {ik_type}, got {arr.shape}")
+    if T.ndim == 2:
+        T = T[None]
+    if T.ndim != 3:
+        raise InvalidInput(f"{name} must be one pose or a flat batch (N, 4, 4), got {np.shape(targets)}")
+    return T
+
+
+def wrap_angles(a: np.ndarray) -> np.ndarray:
+    """Angles to ``(-pi, pi]``."""
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
