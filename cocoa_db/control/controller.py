@@ -27,7 +27,7 @@ real time (see benchmarks/fieldbus.py).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -36,7 +36,6 @@ from cocoa_db.control.joint_plant import JointPlant, JointPlantConfig, default_p
 from cocoa_db.errors import InvalidInput
 from cocoa_db.fieldbus.cia402 import ERROR_COMMUNICATION, ERROR_FOLLOWING, ERROR_TEXT, GAIN_NAMES, Cw, DriveAxis, DriveBank, Mode
 from cocoa_db.fieldbus.dynamixel import (
-    ADDR,
     DynamixelBus,
     LoopbackPort,
     PtyServoBus,
@@ -45,7 +44,7 @@ from cocoa_db.fieldbus.dynamixel import (
     angle_of_units,
     units_of_angle,
 )
-from cocoa_db.fieldbus.ethercat import AlState, Master, Segment
+from cocoa_db.fieldbus.ethercat import AlState, CycleResult, Master, Segment
 from cocoa_db.fieldbus.faults import BusFault, DriveFault, ServoFault
 
 ETHERCAT_KINDS = ("bowden", "torso", "wheel_steer", "wheel_drive")
@@ -431,7 +430,7 @@ class Controller:
         bus.torque(True)
         self._servo_actual = angle_of_units(present)
 
-    def _tick(self) -> "CycleResult":  # noqa: F821
+    def _tick(self) -> CycleResult:
         r = self.master.cycle()
         self.chain.step(self.config.cycle_time)
         return r

@@ -43,6 +43,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from cocoa_db.errors import InvalidInput
 from cocoa_db.fieldbus._accel import njit
 from cocoa_db.fieldbus.coe import RO, RW, DataType, ObjectDictionary, ODEntry
 from cocoa_db.fieldbus.pdo import EPOS3_RXPDO_1604, EPOS3_TXPDO_1A04, SIM_TXPDO_1A05, PdoTables
@@ -178,20 +179,29 @@ class Plant(Protocol):
 
 @dataclass(frozen=True)
 class DriveAxis:
-    """Static data of one drive's axis.
+    """Static data of one drive's axis ("u" = the joint unit: rad, or m for a linear axis)."""
 
-    ``name``: axis name; ``gear_ratio``: motor rad per joint unit (rad or m) [-] or [rad/m];
-    ``encoder_cpr``: motor encoder counts per motor turn (quadrature) [-];
-    ``joint_sensor_resolution``: joint units per joint-sensor count, 0 for none [rad];
-    ``torque_constant`` [Nm/A]; ``rated_torque`` motor torque for 0x6077's per mille [Nm].
-    """
-
+    #: axis (joint) name
     name: str
+    #: motor rad per joint unit (gearhead x belt or spindle) [rad/u]
     gear_ratio: float
+    #: motor encoder counts per motor turn, quadrature [-]
     encoder_cpr: int
+    #: joint units per joint-sensor count, 0 for no joint sensor [u]
     joint_sensor_resolution: float
+    #: motor torque constant [Nm/A]
     torque_constant: float
+    #: motor rated torque, the 1000 per mille of object 0x6077 [Nm]
     rated_torque: float
+
+    def __post_init__(self):
+        for name in ("gear_ratio", "encoder_cpr", "torque_constant", "rated_torque"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise InvalidInput(f"DriveAxis {self.name!r}: {name} must be a finite number > 0, got {v!r}")
+        v = self.joint_sensor_resolution
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise InvalidInput(f"DriveAxis {self.name!r}: joint_sensor_resolution must be >= 0, got {v!r}")
 
 
 class DriveBank:

@@ -358,7 +358,7 @@ class ServoChain:
         return b""
 
     def _handle(self, packet: bytes) -> bytes:
-        sid, length, inst = packet[2], packet[3], packet[4]
+        sid, inst = packet[2], packet[4]
         params = packet[5:-1]
         broadcast = sid == BROADCAST_ID
         k = None if broadcast else self._index(sid)
@@ -416,13 +416,11 @@ class ServoChain:
             reg, self.registered[k] = self.registered[k], None
             return self._write(k, reg[0], reg[1:]), b""
         if inst == RESET:
-            sid = self.tables[k][ADDR["id"]]
             for addr, (name, size, _w, default, _r) in CONTROL_TABLE.items():
                 if name not in ("present_position", "present_speed", "present_load"):
                     self.tables[k][addr:addr + size] = int(default).to_bytes(size, "little")
             self.tables[k][ADDR["id"]] = 1
             self._decode(k)
-            del sid
             return 0, b""
         return ERR_INSTRUCTION, b""
 
