@@ -218,16 +218,22 @@ def test_ppm_set_point_per_segment_tracks(specs):
 
 
 def test_servos_over_a_pty_with_the_sdk(specs):
-    ctl = started(specs, ControllerConfig(servo_transport="pty"))
-    try:
-        assert ctl.pty is not None and ctl.servo_bus.port.getPortName().startswith("/dev/")
-        log = ctl.move_to({"left_wrist_pitch": 0.6, "right_gripper": -0.4}, 1.0)
-        log2 = ctl.hold(0.5)
-        assert abs(log2.actual[-1, log.column("left_wrist_pitch")] - 0.6) < 0.02
-        assert abs(log2.actual[-1, log.column("right_gripper")] + 0.4) < 0.02
-    finally:
-        ctl.close()
-    assert ctl.pty is None
+    runs = []
+    for transport in ("pty", "pty", "loopback"):
+        ctl = started(specs, ControllerConfig(servo_transport=transport))
+        try:
+            if transport == "pty":
+                assert ctl.pty is not None and ctl.servo_bus.port.getPortName().startswith("/dev/")
+            log = ctl.move_to({"left_wrist_pitch": 0.6, "right_gripper": -0.4}, 1.0)
+            log2 = ctl.hold(0.5)
+            assert abs(log2.actual[-1, log.column("left_wrist_pitch")] - 0.6) < 0.02
+            assert abs(log2.actual[-1, log.column("right_gripper")] + 0.4) < 0.02
+            runs.append(log.true)
+        finally:
+            ctl.close()
+        assert ctl.pty is None
+    # the same bytes, whatever carries them: deterministic over the pty too
+    assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
 
 
 def test_inputs_are_validated(specs):
