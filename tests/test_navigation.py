@@ -159,3 +159,22 @@ def test_timeout_reason(robot):
     with pytest.raises(PlanningFailed) as e:
         p2.navigate((0.6, 1.0, 0.0), (3.4, 1.0, 0.0))
     assert e.value.reason == "goal_unreachable"
+
+
+def test_cli_navigate(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from cocoa_db.cli.main import cli
+
+    png = tmp_path / "path.png"
+    args = ["navigate", "--scene", "apartment", "--start", "1.2", "2.2", "0", "--goal", "6.0", "0.95", "-1.5708",
+            "-o", str(png)]
+    r = CliRunner().invoke(cli, args + ["--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["goal"][:2] == [6.0, 0.95] and d["length_m"] > 4.8   # at least the straight-line distance
+    assert png.stat().st_size > 10_000
+    r = CliRunner().invoke(cli, ["navigate", "--scene", "apartment", "--start", "1.2", "2.2", "0", "--goal", "1.6", "5.45", "0"])
+    assert r.exit_code == 2 and "PlanningFailed" in r.output and "sofa" in r.output

@@ -15,7 +15,7 @@ objects:
   - {name: mug_2, object: mug, surface: table, xy: [1.00, 0.15], yaw: 2.0}
   - {name: mug_3, object: mug, surface: table, xy: [0.80, -0.30], yaw: -1.0}
   - {name: mug_4, object: mug, surface: table, xy: [0.72, -0.68], yaw: 3.0}
-  - {name: mug_5, object: mug, surface: table, xy: [1.05, -0.55], yaw: 1.2}
+  - {name: mug_5, object: mug, surface: table, xy: [0.95, -0.50], yaw: 1.2}
 targets:
   - {name: mug_1, surface: table, xy: [0.62, 0.50], yaw: 3.14159}
   - {name: mug_2, surface: table, xy: [0.62, 0.32], yaw: 3.14159}

@@ -1,0 +1,111 @@
+"""Arm motions: re-checked densely (0.01 rad) with the whole robot, within the joint limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cocoa_db.errors import InvalidInput, PlanningFailed
+from cocoa_db.query import ArmMotionConfig, Planner
+
+
+@pytest.fixture(scope="module")
+def planner(robot):
+    return Planner(robot, None, "table_mugs")
+
+
+@pytest.fixture(scope="module")
+def exact(robot, planner):
+    from cocoa_db.collision import CollisionChecker
+
+    return CollisionChecker(robot, planner.scene.collision_obstacles())
+
+
+def assert_motion_ok(plan, robot, exact, arm_name, resolution=0.01):
+    arm = robot.manipulator(arm_name)
+    q = plan.path.dense_points(resolution)
+    assert np.abs(np.diff(q, axis=0)).max() <= resolution * (1 + 1e-9)
+    full = plan.full_configurations(q)
+    hits = exact.in_collision(full, plan.T_world_base)
+    assert not hits.any(), exact.colliding_pairs(full[np.argmax(hits)], plan.T_world_base)
+    assert np.all(q >= arm.lower - 1e-9) and np.all(q <= arm.upper + 1e-9)
+    pts = plan.trajectory.at_rate(1000.0)
+    assert np.abs(plan.path.positions(pts.u) - pts.q).max() < 1e-9       # the trajectory follows the path
+    assert np.all(np.abs(pts.qd) <= arm.velocity_limit)                   # 2 rad/s
+    assert np.all(np.abs(pts.qdd) <= 3.0)                                 # the default acceleration limit
+    assert np.allclose(pts.qd[[0, -1]], 0.0)
+    assert plan.trajectory.names == arm.joint_names
+
+
+def _free_goal(planner, robot, arm_name, rng, tries=200):
+    arm = robot.manipulator(arm_name)
+    ch = planner.arm_checker(arm)
+    for _ in range(tries):
+        g = rng.uniform(arm.lower, arm.upper)
+        # somewhere above the table, reached around it
+        if not ch.in_collision(g) and robot.frame_poses(arm.full_configuration(g, planner.q), [arm.tool_frame])[0][2, 3] > 0.85:
+            return g
+    raise AssertionError("no free goal found")
+
+
+@pytest.mark.parametrize("arm_name, seed", [("left_arm", 0), ("right_arm", 1), ("left_arm", 2)])
+def test_joint_goal(planner, robot, exact, arm_name, seed):
+    goal = _free_goal(planner, robot, arm_name, np.random.default_rng(seed))
+    plan = planner.arm_motion(arm_name, None, goal, seed=seed)
+    assert np.allclose(plan.q_start, planner.q[list(robot.manipulator(arm_name).indices)])
+    assert np.allclose(plan.q_goal, goal)
+    assert_motion_ok(plan, robot, exact, arm_name)
+
+
+def test_tool_pose_goal(planner, robot, exact):
+    arm = robot.manipulator("left_arm")
+    T = np.eye(4)
+    T[:3, 3] = (0.95, 0.27, 0.95)          # 20 cm above the table, reaching forward
+    plan = planner.arm_motion("left_arm", None, T, seed=0)
+    assert_motion_ok(plan, robot, exact, "left_arm")
+    T_reached = planner.T_world_base @ robot.frame_poses(plan.q_goal_full, [arm.tool_frame])[0]
+    assert np.abs(T_reached - T).max() < 1e-6
+
+
+def test_seeded_and_selectable(planner, robot, exact):
+    goal = _free_goal(planner, robot, "left_arm", np.random.default_rng(5))
+    a = planner.arm_motion("left_arm", None, goal, seed=4)
+    b = planner.arm_motion("left_arm", None, goal, seed=4)
+    assert np.array_equal(a.waypoints, b.waypoints)
+    c = planner.arm_motion("left_arm", None, goal, seed=4, config=ArmMotionConfig(planner="rrt", time_budget=5.0))
+    assert c.planner in ("rrt", "direct")
+    assert_motion_ok(c, robot, exact, "left_arm")
+
+
+def test_failures(planner, robot):
+    arm = robot.manipulator("left_arm")
+    q0 = planner.q[list(arm.indices)]
+    # the tool inside the table top
+    inside = np.eye(4)
+    inside[:3, 3] = (0.7, 0.0, 0.735)
+    with pytest.raises(PlanningFailed) as e:
+        planner.arm_motion("left_arm", None, inside)
+    assert e.value.reason == "goal_in_collision"
+    far = np.eye(4)
+    far[:3, 3] = (3.0, 0.0, 1.0)
+    with pytest.raises(PlanningFailed) as e:
+        planner.arm_motion("left_arm", None, far)
+    assert e.value.reason == "no_ik"
+    with pytest.raises(InvalidInput, match="outside its limits"):
+        planner.arm_motion("left_arm", None, q0 + np.r_[0, 0, 0, 3.0, 0, 0, 0])
+    with pytest.raises(InvalidInput, match="goal must be"):
+        planner.arm_motion("left_arm", None, np.zeros(6))
+    # a start inside the table: the arm stretched down through it
+    bad = q0.copy()
+    bad[:] = 0.0
+    bad[1] = 0.6
+    with pytest.raises(PlanningFailed) as e:
+        planner.arm_motion("left_arm", bad, q0)
+    assert e.value.reason == "start_in_collision"
+
+
+def test_config_validation():
+    with pytest.raises(InvalidInput, match="velocity_scale"):
+        ArmMotionConfig(velocity_scale=1.5)
+    with pytest.raises(InvalidInput, match="planner"):
+        ArmMotionConfig(planner="chomp")

@@ -1,0 +1,117 @@
+"""Grasp queries: every returned grasp is re-verified by FK and by an independent collision check."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cocoa_db.errors import DatabaseError, PlanningFailed
+from cocoa_db.query import GraspQueryConfig, Planner
+
+# coarse grasp databases: a 0.04 m ray grid, no robustness samples, one standoff
+COARSE = dict(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,))
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory, robot):
+    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.objects import load_object
+
+    out = tmp_path_factory.mktemp("grasp_db")
+    for name in ("mug", "can"):
+        build_grasp_database(load_object(name), GraspConfig(**COARSE), out, robot=robot, executor="serial", progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def mugs(db, robot):
+    return Planner(robot, db, "table_mugs")
+
+
+def verify_grasp(planner, robot, g):
+    """FK of the IK solutions equals the grasp and pregrasp poses; the robot is collision-free
+    with the scene (the object's own contact with the gripper allowed, nothing else); the
+    approach is clear at 0.01 rad."""
+    from cocoa_db.collision import CollisionChecker
+    from cocoa_db.query.grasps import _gripper_links
+
+    arm = robot.manipulator(g.arm)
+    o = planner.scene.object(g.object)
+    assert np.allclose(g.T_world_tool, o.T_world_object @ g.T_object_tool)
+    for q, T in ((g.q, g.T_world_tool), (g.q_pregrasp, g.T_world_pregrasp)):
+        T_fk = g.T_world_base @ robot.frame_poses(q, [arm.tool_frame])[0]
+        assert np.abs(T_fk - T).max() < 1e-6
+    assert np.allclose(g.q[list(arm.indices)], g.q_arm)
+    grip = [robot.active_joint_names.index(j) for j in arm.gripper_joint_names]
+    assert np.allclose(g.q[grip], g.preshape)
+    others = CollisionChecker(robot, planner.scene.collision_obstacles(exclude=[g.object]))
+    steps = int(np.ceil(np.abs(g.q_pregrasp_arm - g.q_arm).max() / 0.01)) + 1
+    approach = np.linspace(g.q_pregrasp, g.q, steps)
+    assert not others.in_collision(approach, g.T_world_base).any()
+    target = CollisionChecker(robot, [planner.scene.object_obstacle(g.object)])
+    links = set(_gripper_links(robot, arm))
+    link_of = {geom.name: robot.model.frames[geom.parentFrame].name for geom in robot.collision_model.geometryObjects}
+    for q in approach:
+        for a, b in target.colliding_pairs(q, g.T_world_base):
+            robot_geom = a if not a.startswith("obstacle:") else b
+            if robot_geom in link_of:   # a robot-robot pair would be a self collision
+                assert link_of[robot_geom] in links, (a, b)
+
+
+@pytest.mark.parametrize("mug, arm", [("mug_1", "left_arm"), ("mug_3", "left_arm"), ("mug_5", "right_arm")])
+def test_valid_grasps_verified(mugs, robot, mug, arm):
+    res = mugs.grasps(mug, arm=arm)
+    assert 1 <= len(res) <= mugs.grasp_config.max_grasps
+    assert [g.index for g in res] == sorted(g.index for g in res)   # best first, as stored
+    for g in res:
+        verify_grasp(mugs, robot, g)
+    assert res.tested <= res.stored
+    assert sum(res.rejected.values()) <= res.tested
+
+
+def test_left_arm_cannot_reach_far_right_mug(mugs):
+    with pytest.raises(PlanningFailed) as e:
+        mugs.grasps("mug_5", arm="left_arm")
+    assert e.value.reason == "no_ik"
+
+
+def test_base_pose_argument(mugs, robot):
+    # moving the base back by 0.6 m takes every mug out of reach
+    with pytest.raises(PlanningFailed) as e:
+        mugs.grasps("mug_1", T_world_base=(-0.6, 0.0, 0.0))
+    assert e.value.reason == "no_ik"
+    res = mugs.grasps("mug_1", T_world_base=(0.05, 0.0, 0.0), config=GraspQueryConfig(max_grasps=2))
+    assert len(res) == 2
+    for g in res:
+        verify_grasp(mugs, robot, g)
+
+
+def test_shelf_can(db, robot):
+    p = Planner(robot, db, "shelf")
+    res = p.grasps("can")
+    for g in res:
+        verify_grasp(p, robot, g)
+
+
+def test_cli_query_grasp(db):
+    from click.testing import CliRunner
+
+    from cocoa_db.cli.main import cli
+
+    r = CliRunner().invoke(cli, ["query", "grasp", "--scene", "shelf", "--object", "can", "--db", str(db), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["object"] == "can" and d["valid"] == len(d["grasps"]) >= 1
+    assert len(d["grasps"][0]["q_arm"]) == 7
+    r = CliRunner().invoke(cli, ["query", "grasp", "--scene", "shelf", "--object", "can", "--db", str(db)])
+    assert r.exit_code == 0 and "valid grasps of 'can'" in r.output
+
+
+def test_missing_database(tmp_path, robot):
+    p = Planner(robot, tmp_path, "table_mugs")
+    with pytest.raises(DatabaseError, match="cocoa-db build grasp --object mug"):
+        p.grasps("mug_1")
+    with pytest.raises(DatabaseError, match="db_dir"):
+        Planner(robot, None, "table_mugs").grasps("mug_1")
