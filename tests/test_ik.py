@@ -76,7 +76,9 @@ def test_structure_is_read_from_the_model(ik):
 def test_free_grid(ik, left_arm):
     g = ik.free_grid()
     assert len(g) == 63 and np.all(np.diff(g) == pytest.approx(0.1))
-    assert g[0] == pytest.approx(left_arm.lower[0]) and g[-1] <= left_arm.upper[0]
+    assert np.any(g == 0.0)                                   # the home value is on the grid
+    assert g[0] >= left_arm.lower[0] and g[-1] <= left_arm.upper[0]
+    assert g[0] - left_arm.lower[0] < 0.1 and left_arm.upper[0] - g[-1] < 0.1
     d = np.abs(wrapped(g[:, None] - g[None]))
     assert np.all(d[~np.eye(len(g), dtype=bool)] > 0.05)   # no angle twice modulo 2 pi
 

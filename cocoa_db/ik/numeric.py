@@ -29,7 +29,7 @@ class NumericConfig:
     seeds: int = 4                  #: random seeds per target in the first round
     max_rounds: int = 10            #: rounds of fresh seeds (doubling, up to 16 x seeds) for targets still unsolved
     max_iterations: int = 50        #: iterations per round
-    tol: float = 1e-10              #: m and rad: convergence (well below IKTest's 1e-6)
+    tol: float = 1e-9               #: m and rad: convergence (well below IKTest's 1e-6)
     damping: float = 0.05           #: weight of |e|^2 in the damping term (1/m^2)
     min_damping: float = 1e-9       #: damping floor
     max_step: float = 0.4           #: rad (or m), largest joint change per iteration
@@ -167,15 +167,12 @@ class NumericIK:
 
     def free_grid(self, free_inc: float | None = None) -> np.ndarray:
         """Free-joint values ``(F,)`` as :meth:`AnalyticIK.free_grid` (needs ``free_index``)."""
+        from cocoa_db.ik.analytic import centred_grid
+
         if self.free_index is None:
             raise InvalidInput("free_grid needs free_index (this numeric solver has no free joint)")
         inc = self.config.free_inc if free_inc is None else check_positive("free_inc", free_inc)
-        lo, hi = self._lo[self.free_index], self._hi[self.free_index]
-        k = int(math.floor((hi - lo) / inc + 1e-9)) + 1
-        grid = lo + inc * np.arange(k)
-        if hi - lo >= 2 * math.pi - 1e-9:
-            grid = grid[grid < lo + 2 * math.pi - 1e-9]
-        return grid
+        return centred_grid(self.lower[self.free_index], self.upper[self.free_index], inc)
 
     # ----- public API ------------------------------------------------------------------------
     def solve(self, Ts_base_tool, free_values=None, q_ref=None) -> IKResult:
