@@ -121,7 +121,7 @@ def test_dropped_frames_show_in_the_same_cycle():
     diag = m.diagnose()
     assert [d.responding for d in diag] == [True, True, False, False]
     assert "not responding" in diag[2].text
-    m.cycle()
+    assert m.cycle().wkc == 6  # the second cut frame
     assert m.cycle().ok
 
 

@@ -305,10 +305,6 @@ class Segment:
             frame[out:self._total] = self._image[out:self._total]
             self._wd_left[:] = self._wd_timeout
             return 3 * len(self.slaves)
-        if self._cut_cycles and self._cut_after is not None:
-            self._cut_cycles -= 1
-            if self._cut_cycles == 0:
-                self._cut_after = None
         wkc = 0
         image = self._image
         for s in self.slaves:
@@ -328,6 +324,10 @@ class Segment:
                     a, b = s.in_off, s.in_off + s.in_len
                     frame[a:b] = image[a:b]
                     wkc += 1
+        if self._cut_cycles and self._cut_after is not None:
+            self._cut_cycles -= 1  # this frame was cut; the link comes back after the last one
+            if self._cut_cycles == 0:
+                self._cut_after = None
         self._fast = bool(np.all(self._state == AlState.OP)) and self._cut_after is None and not any(s.missed_frames for s in self.slaves)
         return wkc
 
