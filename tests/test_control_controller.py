@@ -273,3 +273,21 @@ def test_executes_a_time_parameterised_planner_path(specs):
     for n in names[:3]:
         assert log.rms_error(n) < 0.01, n
     assert log.rms_error("left_wrist_pitch") < 0.08
+
+
+def test_servo_only_and_other_robots(specs, small_robot):
+    servos = [s for s in specs if s.kind == "servo"]
+    ctl = started(servos)
+    log = ctl.move_to({"left_wrist_pitch": 0.3}, 0.5)
+    ctl.close()
+    assert log.demand.shape[1] == 6 and abs(log.true[-1, 0] - 0.3) < 0.03
+    # a URDF arm that is not CoCoA: its joints are "other" drives on the EtherCAT segment
+    ctl = Controller(small_robot)
+    ctl.start()
+    name = ctl.names[1]
+    j = 1
+    target = float(np.clip(ctl.current_positions()[j] + 0.3, ctl.lower[j], ctl.upper[j]))
+    log = ctl.move_to({name: target}, 1.0)
+    log = ctl.hold(0.3)
+    ctl.close()
+    assert abs(log.true[-1, j] - target) < 0.01

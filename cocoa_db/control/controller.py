@@ -47,7 +47,7 @@ from cocoa_db.fieldbus.dynamixel import (
 from cocoa_db.fieldbus.ethercat import AlState, CycleResult, Master, Segment
 from cocoa_db.fieldbus.faults import BusFault, DriveFault, ServoFault
 
-ETHERCAT_KINDS = ("bowden", "torso", "wheel_steer", "wheel_drive")
+ETHERCAT_KINDS = ("bowden", "torso", "wheel_steer", "wheel_drive", "other")
 SERVO_KINDS = ("servo",)
 
 
@@ -57,7 +57,8 @@ class JointSpec:
 
     #: joint name
     name: str
-    #: "bowden", "servo", "torso", "wheel_steer" or "wheel_drive"
+    #: "bowden", "servo", "torso", "wheel_steer", "wheel_drive", or "other" (any other
+    #: joint of a URDF: an EtherCAT drive with a geared motor, no cable, no joint sensor)
     kind: str
     #: lower position limit [rad] or [m] (-inf for a continuous joint)
     lower: float
@@ -334,6 +335,16 @@ class Controller:
         """Bring the segment to OP, enable every drive, ping and enable the servos."""
         cfg = self.config
         m = self.master
+        if not len(self.ec_idx):  # servos only: an empty segment, empty process image
+            from cocoa_db.fieldbus.pdo import EPOS3_RXPDO_1604, EPOS3_TXPDO_1A04, SIM_TXPDO_1A05, layout_from_entries
+
+            od = self.bank.ods[0] if self.bank.n else DriveBank(
+                [DriveAxis("layout", 74.0, 2000, 0.0, 0.0302, 0.19)], JointPlant([JointPlantConfig()])).ods[0]
+            self.rx = np.zeros(0, layout_from_entries(od, EPOS3_RXPDO_1604).numpy_dtype)
+            self.tx = np.zeros(0, layout_from_entries(od, EPOS3_TXPDO_1A04 + SIM_TXPDO_1A05).numpy_dtype)
+            self._start_servos()
+            self.started = True
+            return
         n = m.scan()
         if n != len(self.ec_idx):
             raise BusFault(f"found {n} EtherCAT slaves, expected {len(self.ec_idx)}", axis=None, cause="topology")

@@ -119,7 +119,8 @@ class JointPlantConfig:
 
 
 def default_plant_config(kind: str) -> JointPlantConfig:
-    """The built-in mechanics for a joint kind: ``bowden``, ``wheel_steer``, ``wheel_drive``, ``torso``."""
+    """The built-in mechanics for a joint kind: ``bowden``, ``wheel_steer``, ``wheel_drive``,
+    ``torso``, or ``other`` (a geared motor driving the link directly, for joints of other robots)."""
     if kind == "bowden":
         return JointPlantConfig()
     if kind == "wheel_steer":
@@ -132,7 +133,9 @@ def default_plant_config(kind: str) -> JointPlantConfig:
     if kind == "torso":
         return JointPlantConfig(gear_ratio=74.0 * 2 * math.pi / 0.01, load_inertia=20.0, stiffness=2.0e6, backlash=5e-5,
                                 joint_coulomb=20.0, joint_viscous=50.0, load_torque=20.0 * 9.81, joint_sensor_resolution=0.0)
-    raise InvalidInput(f"kind must be one of 'bowden', 'wheel_steer', 'wheel_drive', 'torso', got {kind!r}")
+    if kind == "other":  # any other joint: the same motor and gearhead driving the link directly
+        return JointPlantConfig(stiffness=5000.0, backlash=math.radians(0.2), joint_sensor_resolution=0.0)
+    raise InvalidInput(f"kind must be one of 'bowden', 'wheel_steer', 'wheel_drive', 'torso', 'other', got {kind!r}")
 
 
 @dataclass(frozen=True)
