@@ -318,9 +318,14 @@ class StoreWriter:
         units = _units_value(name, units)
         columns = _columns_value(name, columns, arr.shape)
         if name in self._f:
-            if _appendable(self._f[name]):
+            if _appendable(self._f[name]) and name not in self._deleted():
                 raise InvalidInput(f"dataset {name!r} is appended chunk by chunk; it cannot also be written whole")
             del self._f[name]
+            state = self._state()
+            if name in state.get("deleted", []):
+                state["deleted"] = [n for n in state["deleted"] if n != name]
+                state["lengths"].pop(name, None)
+                self._set_state(state)
         self._create(name, arr, units, columns, appendable=False, text=text)
 
     def append(self, name: str, array, *, units=None, columns=None) -> None:
@@ -372,32 +377,38 @@ class StoreWriter:
             done.resize(k + 1, axis=0)
         done[k] = int(chunk_id)
         # one attribute write makes the chunk count and the lengths consistent together
-        self._set_state({"n_done": k + 1, "lengths": lengths})
+        self._set_state(dict(state, n_done=k + 1, lengths=lengths))
         self._f.flush()
+
+    def _deleted(self) -> set:
+        return set(self._state().get("deleted", []))
 
     def read(self, name: str) -> np.ndarray:
         """Read back a dataset of the partial (e.g. to derive final datasets at the end)."""
         self._require_open()
-        if name not in self._f:
-            raise InvalidInput(f"dataset {name!r} is not in {self.partial_path}; it has {_walk_datasets(self._f)}")
+        if name not in self._f or name in self._deleted():
+            raise InvalidInput(f"dataset {name!r} is not in {self.partial_path}; it has {self.names()}")
         return self._f[name][()]
 
     def delete(self, name: str) -> None:
-        """Remove a dataset (a build's scratch data); the file is compacted at commit."""
+        """Leave the dataset ``name`` (a build's scratch data) out of the committed store.
+
+        The partial keeps it until :meth:`commit` (which copies the rest into a fresh file), so a
+        build killed after ``delete`` still resumes with its data; resuming forgets the deletion.
+        """
         self._require_open()
         name = _check_name(name)
-        if name not in self._f:
+        if name not in self._f or name in self._deleted():
             raise InvalidInput(f"dataset {name!r} is not in {self.partial_path}")
-        del self._f[name]
         state = self._state()
-        state["lengths"].pop(name, None)
-        state["deleted"] = True
+        state["deleted"] = sorted(set(state.get("deleted", [])) | {name})
         self._set_state(state)
 
     def names(self) -> list:
-        """Datasets written so far."""
+        """Datasets written so far (and not deleted)."""
         self._require_open()
-        return _walk_datasets(self._f)
+        gone = self._deleted()
+        return [n for n in _walk_datasets(self._f) if n not in gone]
 
     def set_attr(self, key: str, value) -> None:
         """Set a root attribute ``key`` to a JSON-able value (readable as ``Store.attrs[key]``)."""
@@ -411,12 +422,30 @@ class StoreWriter:
 
     # --- finish --------------------------------------------------------------------------
     def commit(self) -> Path:
-        """Checksum every dataset, drop the bookkeeping, and rename ``PATH.partial`` to ``PATH``."""
+        """Checksum every dataset, drop the bookkeeping, and rename ``PATH.partial`` to ``PATH``.
+
+        With deleted datasets the others are first copied into a fresh file (the partial stays
+        intact until the final rename).
+        """
         self._require_open()
         h5py = _h5py()
-        f = self._f
-        deleted = bool(self._state().get("deleted"))
-        del f[_INTERNAL]
+        deleted = self._deleted()
+        if deleted:
+            target = self.partial_path.with_name(self.partial_path.name + ".compact")
+            f = h5py.File(target, "w")
+            src = self._f
+            for k, v in src.attrs.items():
+                f.attrs[k] = v
+            keep = [n for n in _walk_datasets(src) if n not in deleted]
+            for name in keep:
+                parent = name.rsplit("/", 1)[0] if "/" in name else ""
+                if parent:
+                    f.require_group(parent)
+                src.copy(src[name], f[parent] if parent else f, name=name.rsplit("/", 1)[-1])
+            src.close()
+        else:
+            target = self.partial_path
+            f = self._f
         names = _walk_datasets(f)
         manifest = {}
         for name in names:
@@ -428,18 +457,14 @@ class StoreWriter:
         f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
         root = {k: v for k, v in _decode_root(f.attrs).items() if k != "checksum"}
         f.attrs["checksum"] = _root_checksum(root, manifest)
+        if _INTERNAL in f:
+            del f[_INTERNAL]          # last: until here a kill leaves a resumable partial
         f.flush()
         f.close()
         self._closed = True
-        if deleted:  # copy into a fresh file so deleted datasets' space is not shipped
-            tmp = self.partial_path.with_name(self.partial_path.name + ".compact")
-            with h5py.File(self.partial_path, "r") as src, h5py.File(tmp, "w") as dst:
-                for k, v in src.attrs.items():
-                    dst.attrs[k] = v
-                for key in src.keys():
-                    src.copy(src[key], dst, name=key)
-            os.replace(tmp, self.partial_path)
-        os.replace(self.partial_path, self.path)
+        os.replace(target, self.path)
+        if deleted:
+            self.partial_path.unlink(missing_ok=True)
         return self.path
 
     def close(self) -> None:
@@ -510,6 +535,10 @@ def create(path, *, format: str, format_version: int, robot_hash: str, manipulat
                         f"({'; '.join(f'{k}: {got[k]!r} != {header[k]!r}' for k in diff)}); "
                         "run the build without --resume to start over"
                     )
+                # a final phase that was cut short runs again: forget its deletions
+                if state.get("deleted"):
+                    state["deleted"] = []
+                    f[_INTERNAL].attrs["state"] = _canonical_json(state)
                 # rows appended after the last finished chunk are discarded
                 for name in _walk_datasets(f):
                     ds = f[name]

@@ -19,12 +19,12 @@ Datasets (all in the base frame; K = grid points per axis):
 ``reachability`` (K, K, K): fraction of rotations with >= 1 solution per voxel;
 ``density`` (K, K, K): mean solution count per rotation; ``manipulability`` (K, K, K): mean over
 up to ``manipulability_rotations`` reachable rotations (evenly spread over the reachable ones)
-of the best Yoshikawa measure ``sqrt(det(J J^T))`` among the pose's first 16 solutions
+of the best Yoshikawa measure ``sqrt(det(J J^T))`` among 8 of the pose's solutions (evenly spread)
 (J the 6 x n geometric Jacobian in the base frame);
 ``grid_origin`` (3,) m (centre of voxel [0, 0, 0]); ``grid_delta`` () m; ``grid_shape`` (3,);
 ``rotations`` (R, 4) ``[qx qy qz qw]``; ``voxel_index`` (V,) flat indices (C order) of the
 voxels given to IK, ascending; ``voxel_counts`` (V, R) solution counts per rotation;
-``voxel_manipulability`` (V,).
+``voxel_manipulability`` (V,); ``voxel_ik_rotations`` (V,) rotations given to IK (the others pruned).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ GENERATOR_VERSION = "1"
 STATS_COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "count"]
 STATS_UNITS = ["m", "m", "m", "1", "1", "1", "1", "1"]
 _COUNT_MAX = np.iinfo(np.uint16).max
-_MANIP_SOLUTIONS = 16   # solutions per pose whose manipulability is evaluated (the first ones)
+_MANIP_SOLUTIONS = 8    # solutions per pose whose manipulability is evaluated (evenly spread)
 
 
 @dataclass(frozen=True)
@@ -59,7 +59,7 @@ class ReachabilityConfig:
     ik_kind: str = "auto"              #: "auto" | "analytic" | "numeric"; default "auto"
     free_inc: float = 0.1              #: rad, free-joint grid step of the IK solver; default 0.1
     poses_per_chunk: int = 20000       #: poses per work chunk (about); default 20000
-    manipulability_rotations: int = 4  #: reachable rotations per voxel whose manipulability is averaged; default 4
+    manipulability_rotations: int = 2  #: reachable rotations per voxel whose manipulability is averaged; default 2
 
     def __post_init__(self):
         if not isinstance(self.manipulator, str) or not self.manipulator:
@@ -366,7 +366,11 @@ def work(chunk: jobs.Chunk) -> dict:
             best = np.zeros(len(sv))
             for s in range(0, len(sv), 512):
                 res = solver.solve(make_transforms(Rs[sr[s:s + 512]], P[sv[s:s + 512]]))
-                valid = res.valid & (np.cumsum(res.valid, axis=1) <= _MANIP_SOLUTIONS)
+                # up to _MANIP_SOLUTIONS solutions per pose, evenly spread over its valid ones
+                n_valid = res.valid.sum(axis=1, keepdims=True)
+                rank = np.cumsum(res.valid, axis=1) - 1
+                step = np.maximum(1, -(-n_valid // _MANIP_SOLUTIONS))
+                valid = res.valid & (rank % step == 0)
                 pose, sol = np.nonzero(valid)
                 if len(pose):
                     w = manipulability(arm.chain, res.q[pose, sol])
@@ -383,7 +387,7 @@ def work(chunk: jobs.Chunk) -> dict:
     stats[:, 3:7] = quats[rr]
     stats[:, 7] = counts[rv, rr]
     return {"voxels": vox, "counts": counts, "manipulability": manip, "stats": stats,
-            "n_ik": int(len(vi))}
+            "ik_rotations": keep.sum(axis=1).astype(np.uint16), "n_ik": int(len(vi))}
 
 
 def merge_into(w: store.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotations: int) -> None:
@@ -392,7 +396,7 @@ def merge_into(w: store.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotation
              if n_rotations <= 64 else None)
     w.append("voxel_manipulability", arrays["manipulability"], units="m^3 (Yoshikawa, mixed)")
     w.append("reachability_stats", arrays["stats"], units=STATS_UNITS, columns=STATS_COLUMNS)
-    w.append("_ik_poses", np.array([arrays["n_ik"]], dtype=np.int64), units="1")
+    w.append("voxel_ik_rotations", arrays["ik_rotations"], units="1")
     w.mark_done(chunk.id)
 
 
@@ -453,9 +457,8 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
         vox = w.read("voxel_index") if chunks else np.zeros(0, dtype=np.int64)
         counts = w.read("voxel_counts").astype(np.float64) if chunks else np.zeros((0, R))
         man = w.read("voxel_manipulability") if chunks else np.zeros(0)
-        n_ik = int(w.read("_ik_poses").sum()) if chunks else 0
+        n_ik = int(w.read("voxel_ik_rotations").sum(dtype=np.int64)) if chunks else 0
         n_reach = int(np.count_nonzero(counts))
-        w.delete("_ik_poses")
         K = grid.K
         reach = np.zeros(K ** 3)
         dens = np.zeros(K ** 3)

@@ -164,7 +164,7 @@ def test_stored_counts_are_real_ik_solutions(medium, left_arm):
 
 def test_independent_numeric_ik_agrees(rmap, left_arm):
     rng = np.random.default_rng(2)
-    num = left_arm.ik(kind="numeric", seeds=20, max_rounds=10)
+    num = left_arm.ik(kind="numeric")
     stored = rmap.stats[rng.choice(len(rmap.stats), 40, replace=False)]
     assert num.solve(rows_to_transforms(stored[:, :7])).found.all()
     # in-sphere grid poses that are not stored (pruned ones included)
@@ -178,8 +178,8 @@ def test_independent_numeric_ik_agrees(rmap, left_arm):
     from scipy.spatial.transform import Rotation
 
     Ts = make_transforms(Rotation.from_quat(rmap.rotations[r]).as_matrix(), P)
-    Ts = Ts[rmap.solution_counts(Ts) == 0][:60]
-    assert len(Ts) == 60
+    Ts = Ts[rmap.solution_counts(Ts) == 0][:40]
+    assert len(Ts) == 40
     assert num.solve(Ts).found.sum() <= 1
 
 

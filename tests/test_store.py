@@ -243,6 +243,27 @@ def test_delete_scratch_and_compact(tmp_path):
     assert os.path.getsize(path) < 100_000
 
 
+def test_a_kill_after_delete_still_resumes_with_the_data(tmp_path):
+    path = tmp_path / "d.h5"
+    w = store.create(path, **HEADER)
+    w.append("scratch", np.arange(10.0))
+    w.mark_done(0)
+    w.write("final", np.ones(3))
+    w.delete("scratch")
+    assert w.names() == ["final"]
+    with pytest.raises(InvalidInput):
+        w.read("scratch")
+    w.close()                                     # killed before commit
+    w = store.create(path, resume=True, **HEADER)
+    assert w.done_chunks() == {0}
+    np.testing.assert_array_equal(w.read("scratch"), np.arange(10.0))
+    w.delete("scratch")
+    w.commit()
+    assert not store.partial_path(path).exists()
+    with store.open_store(path) as s:
+        assert s.names() == ["final"]
+
+
 def test_info_and_verify(built):
     i = store.info(built)
     assert i["format"] == "cocoa-db/test" and i["datasets"]["stats"]["shape"] == [153, 8]
