@@ -34,7 +34,7 @@ def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transpo
     if mode == "auto":
         mode = "ppm" if input_kind == "step" else "csp"
     cfg = ControllerConfig(mode=mode, dual_loop=dual_loop, backlash=not no_backlash, elasticity=not rigid,
-                           servo_transport=transport, following_error_window=2.0 if mode == "ppm" else 0.1)
+                           servo_transport=transport)
     mid = 0.5 * (spec.lower + spec.upper) if spec.lower > -1e9 else 0.0
     traj = reference_input(input_kind, spec, q0=mid)
     ctl = Controller(robot, cfg, q0={joint: mid})

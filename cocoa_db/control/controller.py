@@ -749,9 +749,10 @@ def reference_input(kind: str, spec: JointSpec, *, q0: float | None = None, dura
     """The test inputs of Figs. 3.8-3.21 for one joint, as a :class:`JointTrajectory`.
 
     ``kind``: ``"step"`` (hold 0.1 s, then a step of 1 rad, or 90 deg for a servo joint, as in
-    Fig. 3.19, shrunk to fit the limits), ``"ramp"`` (hold, then 0.5 rad/s for 1.5 s, then
-    hold) or ``"trajectory"`` (a smooth planner-like motion: quintic rest-to-rest segments
-    through four waypoints spanning 60 % of the range, 1 s each). ``q0``: start position
+    Fig. 3.19, shrunk to fit the limits), ``"ramp"`` (hold, then 0.5 rad/s, or half the
+    velocity limit if lower, for 1.5 s, then hold) or ``"trajectory"`` (a smooth planner-like
+    motion: quintic rest-to-rest segments through four waypoints spanning 60 % of the range,
+    1 s each or longer to stay within 80 % of the velocity limit). ``q0``: start position
     (default: the middle of the limits); ``duration``: total length [s].
     """
     lo, hi = spec.lower, spec.upper
@@ -763,12 +764,12 @@ def reference_input(kind: str, spec: JointSpec, *, q0: float | None = None, dura
     span = hi - lo
     if kind == "step":
         amp = (math.pi / 2 if spec.kind in SERVO_KINDS else 1.0)
-        amp = min(amp, 0.45 * span) if q0 + amp <= hi else -min(amp, 0.45 * span)
-        T = duration or 1.5
+        amp = min(amp, 0.45 * span) if q0 + min(amp, 0.45 * span) <= hi else -min(amp, 0.45 * span)
+        T = duration or max(1.5, 0.6 + 1.5 * abs(amp) / spec.velocity_limit)
         t = np.array([0.0, 0.1, 0.101, T])
         q = np.array([q0, q0, q0 + amp, q0 + amp])
     elif kind == "ramp":
-        rate = 0.5 if spec.kind != "torso" else 0.01
+        rate = min(0.5, 0.5 * spec.velocity_limit)
         ramp_t = 1.5
         d = rate * ramp_t
         if q0 + d > hi:
@@ -779,7 +780,8 @@ def reference_input(kind: str, spec: JointSpec, *, q0: float | None = None, dura
     elif kind == "trajectory":
         way = q0 + 0.3 * span * np.array([0.0, 0.8, -0.4, 0.6, 0.0]) * (0.2 if spec.kind == "torso" else 1.0)
         way = np.clip(way, lo, hi)
-        seg = 1.0 if spec.kind != "torso" else 2.0
+        # 1 s per segment, longer where the quintic's peak speed 1.875 d / T would pass 80 % of the limit
+        seg = max(1.0, 1.875 * float(np.abs(np.diff(way)).max()) / (0.8 * spec.velocity_limit))
         n = 50
         ts, qs = [0.0], [way[0]]
         for i in range(len(way) - 1):
