@@ -114,22 +114,35 @@ def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, 
         beta = (w12 * Q1 - P2) / D
         e2 = P2 - w12 * Q1
     g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
-    scale = scale if np.ndim(scale) else np.full(np.shape(g2), scale)
     # near tangency the error of gamma := 0 is sqrt(-g2): accept only rounding (1e-7 |q|)
     ok = g2 >= -1e-14 * scale
-    gamma = np.sqrt(np.maximum(g2, 0.0))
-    dup = gamma <= snap * np.sqrt(scale)
+    dup = g2 <= (snap * snap) * scale          # gamma <= snap |q|: one (double) root
     if force is not None:      # p or q on an axis: c = p (or q) exactly, gamma = 0
         dup = dup | force
-    gamma = np.where(dup, 0.0, gamma)
+    gamma = np.sqrt(np.where(dup, 0.0, np.maximum(g2, 0.0)))
     G = np.stack([gamma, -gamma])
-    # t2 = SP1(w2, p -> c)
-    y2 = alpha * Pn + G * Pm2
-    x2 = alpha * P1 + beta * P2 - P2 * P2 + G * Pn
-    # t1 = SP1(w1, c -> q)
-    y1 = beta * Qn + G * Qm1
-    x1 = alpha * Q1 + beta * Q2 - Q1 * Q1 + G * Qn
-    return ok, dup, (np.broadcast_to(y2, G.shape), np.broadcast_to(x2, G.shape)), (y1, x1)
+
+    def comb(*terms):
+        """Sum of products, skipping factors that are the float 0 (a constant of the model)."""
+        out = None
+        for t in terms:
+            if any(isinstance(f, float) and f == 0.0 for f in t):
+                continue
+            v = t[0]
+            for f in t[1:]:
+                v = v if (isinstance(f, float) and f == 1.0) else v * f
+            out = v if out is None else out + v
+        return 0.0 if out is None else out
+
+    # t2 = SP1(w2, p -> c); with w12 = 0, beta = P2 and beta P2 - P2^2 vanishes exactly
+    y2 = comb((alpha, Pn), (G, Pm2))
+    x2 = comb((alpha, P1), (G, Pn)) if w12 == 0.0 else comb((alpha, P1), (beta, P2), (-1.0, P2, P2), (G, Pn))
+    # t1 = SP1(w1, c -> q); with w12 = 0, alpha = Q1 and alpha Q1 - Q1^2 vanishes exactly
+    y1 = comb((beta, Qn), (G, Qm1))
+    x1 = comb((beta, Q2), (G, Qn)) if w12 == 0.0 else comb((alpha, Q1), (beta, Q2), (-1.0, Q1, Q1), (G, Qn))
+    shape = G.shape
+    y2, x2, y1, x1 = (np.broadcast_to(v, shape) for v in (y2, x2, y1, x1))
+    return ok, dup, (y2, x2), (y1, x1)
 
 
 class AnalyticIK:
@@ -303,6 +316,42 @@ class AnalyticIK:
             return np.clip(theta, self.lower[j], self.upper[j])
         return theta
 
+    def _inside(self, j: int, y, x):
+        """Limit test of the angle ``atan2(y, x)`` of joint ``j`` without computing it:
+        ``cos(theta - mid) >= cos(half + tol)``; None when every angle is allowed (or the
+        limits are not checked). The same test decides in :meth:`solve` and :meth:`count_solutions`."""
+        if not self.config.check_limits:
+            return None
+        lo, hi = self.lower[j], self.upper[j]
+        tol = self.config.limit_tol
+        if not (np.isfinite(lo) and np.isfinite(hi)) or hi - lo + 2 * tol >= TWO_PI:
+            return None
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) + tol
+        if half >= math.pi:
+            return None
+        xr = x if mid == 0.0 else x * math.cos(mid) + y * math.sin(mid)
+        ch = math.cos(half)
+        lim = (x * x + y * y) * (ch * ch)          # (h cos(half))^2, no square root
+        if ch >= 0.0:
+            return (xr >= 0.0) & (xr * xr >= lim)
+        return (xr >= 0.0) | (xr * xr <= lim)
+
+    def _canon_ok(self, j: int) -> bool:
+        if not self.config.check_limits:
+            return True
+        c, tol = self._canon[j], self.config.limit_tol
+        return bool(self.lower[j] - tol <= c <= self.upper[j] + tol)
+
+    def _output_angle(self, j, y, x, degenerate=None):
+        """Angles of survivors: atan2, the canonical value where degenerate, the representative
+        nearest the range middle for joints wider than 2 pi."""
+        th = np.arctan2(y, x)
+        if degenerate is not None and np.any(degenerate):
+            th = np.where(degenerate, self._canon[j], th)
+        if self._wide[j]:
+            th = th + TWO_PI * np.round((self._mid[j] - th) / TWO_PI)
+        return th
+
     @staticmethod
     def _angle(y, x, degenerate, canon):
         """atan2; where ``degenerate`` (any angle works) the canonical value ``canon``."""
@@ -450,12 +499,10 @@ class AnalyticIK:
         ok, dup, (y2, x2), (y1, x1) = _sp2(sh, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, qq, 1e-8,
                                            force=deg_a | deg_b)
         okb = np.stack([ok, ok & ~dup])
-        th_b = self._angle(y2, x2, np.broadcast_to(deg_b, y2.shape), self._canon[b])
-        th_a = self._angle(y1, x1, np.broadcast_to(deg_a, y1.shape), self._canon[a])
-        th_a, lim_a = self._fit(a, th_a)
-        th_b, lim_b = self._fit(b, th_b)
-        if lim_a is not None:
-            okb &= lim_a & lim_b
+        for j, (y_, x_), dg in ((a, (y1, x1), deg_a), (b, (y2, x2), deg_b)):
+            ins = self._inside(j, y_, x_)
+            if ins is not None:
+                okb &= (ins | dg) if self._canon_ok(j) else (ins & ~dg)
         ci, br = np.nonzero(okb.T)   # candidate-major: keeps the pose order
         if len(ci) == 0:
             return self._empty(n_p, want)
@@ -463,9 +510,14 @@ class AnalyticIK:
         s_key = c_key[ci]
         s_e = c_e[ci]
         da, db = deg_a[ci], deg_b[ci]
-        th_a, th_b = th_a[br, ci], th_b[br, ci]
-        ca, sa = self._cos_sin(y1[br, ci], x1[br, ci], da, self._canon[a])
-        cb, sb = self._cos_sin(y2[br, ci], x2[br, ci], db, self._canon[b])
+        y1, x1, y2, x2 = y1[br, ci], x1[br, ci], y2[br, ci], x2[br, ci]
+        ca, sa = self._cos_sin(y1, x1, da, self._canon[a])
+        cb, sb = self._cos_sin(y2, x2, db, self._canon[b])
+        if want:
+            th_a, th_b = self._output_angle(a, y1, x1, da), self._output_angle(b, y2, x2, db)
+        else:   # counting: only the straight-elbow representatives need the angle (see _wrist)
+            th_a = np.zeros(len(ci))
+            th_b = np.where(db, self._output_angle(b, np.zeros(1), np.ones(1), np.ones(1, dtype=bool))[0], 0.0)
         sing = da | db
         rots = {a: (ca, sa), b: (cb, sb), e: (ce[s_e], se[s_e])}
         if f is not None:
@@ -562,54 +614,74 @@ class AnalyticIK:
         deg0 = q_perp <= 1e-16   # last axis in line with the first wrist axis
         ok, dup, (y2, x2), (y1, x1) = _sp2(kw, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, 1.0, 1e-8, force=deg0)
         okw = np.stack([ok, ok & ~dup])
-        th1 = self._angle(y2, x2, None, 0.0)
-        th0 = self._angle(y1, x1, np.broadcast_to(deg0, y1.shape), self._canon[w0])
-        th0, l0 = self._fit(w0, th0)
-        th1, l1 = self._fit(w1, th1)
         movable = deg0 if deg_b is None else (deg0 | deg_b)   # th0 can still be shifted below
-        if l0 is not None:
-            okw &= l0 | np.broadcast_to(movable, l0.shape)
-            okw &= l1
+        ins0 = self._inside(w0, y1, x1)
+        if ins0 is not None:
+            okw &= ins0 | movable
+        ins1 = self._inside(w1, y2, x2)
+        if ins1 is not None:
+            okw &= ins1
         si, br = np.nonzero(okw.T)
         if len(si) == 0:
             return self._empty(n_p, want)
         d0 = deg0[si]
-        th0, th1 = th0[br, si], th1[br, si]
-        c0, s0 = self._cos_sin(y1[br, si], x1[br, si], d0, self._canon[w0])
-        c1, s1 = self._cos_sin(y2[br, si], x2[br, si], None, 0.0)
+        y1, x1, y2, x2 = y1[br, si], x1[br, si], y2[br, si], x2[br, si]
+        c0, s0 = self._cos_sin(y1, x1, d0, self._canon[w0])
+        c1, s1 = self._cos_sin(y2, x2, None, 0.0)
         # last wrist angle: Rot(w2) vref = R_w1^T R_w0^T (Q vref)
         r = V.take(hq, si)
         r = V.rotate(st.omega[w0], c0, s0, r, inverse=True)
         r = V.rotate(st.omega[w1], c1, s1, r, inverse=True)
-        th2 = np.arctan2(V.dot(self._vref_perp, r), V.dot(self._vref, r))
+        y6, x6 = V.dot(self._vref_perp, r), V.dot(self._vref, r)
+        keep = self._inside(w2, y6, x6)
+        mv = movable[si]
         sg = sing[si] | d0
         pose = s_pose[si]
         key = s_key[si]
         out = {j: col[si] for j, col in cols.items()}
-        if np.any(d0):
-            # wrist axes w0 and w2 in line: th0 + sigma th2 = const
-            k = np.flatnonzero(d0)
-            a_, b_ = self._split(w0, w2, th0[k], th2[k], np.sign(Q1[si[k]]))
-            th0, th2 = th0.copy(), th2.copy()
-            th0[k], th2[k] = a_, b_
-        if deg_b is not None and np.any(deg_b[si]):
-            # straight elbow: shoulder joint b and wrist joint w0 in line
-            b = st.pair[1]
-            k = np.flatnonzero(deg_b[si])
-            ce, se = rots[st.elbow]
-            axis = V.rotate(st.omega[st.elbow], ce[si[k]], se[si[k]],
-                            tuple(np.full(len(k), st.omega[w0][i]) for i in range(3)))
-            sigma = np.sign(V.dot(st.omega[b], axis))
-            a_, b_ = self._split(b, w0, out[b][k], th0[k], sigma)
-            out[b] = out[b].copy()
-            th0 = th0.copy()
-            out[b][k], th0[k] = a_, b_
-        th0, l0 = self._fit(w0, th0)
-        th2, l2 = self._fit(w2, th2)
-        keep = None if l2 is None else (l0 & l2)
-        if keep is not None and deg_b is not None:
-            keep &= self._fit(st.pair[1], out[st.pair[1]])[1]
-        out[w0], out[w1], out[w2] = th0, th1, th2
+        th0 = th1 = th2 = None
+        if want:
+            th0 = self._output_angle(w0, y1, x1, d0)
+            th1 = self._output_angle(w1, y2, x2)
+            th2 = self._output_angle(w2, y6, x6)
+        if np.any(mv):
+            # self-motions: move along them to the representative farthest inside the limits,
+            # then test those limits on the angles (in both solve and count)
+            k = np.flatnonzero(mv)
+            t0 = self._output_angle(w0, y1[k], x1[k], d0[k])
+            t2 = self._output_angle(w2, y6[k], x6[k])
+            dk = d0[k]
+            if np.any(dk):   # wrist axes w0 and w2 in line: th0 + sigma th2 = const
+                kk = np.flatnonzero(dk)
+                t0[kk], t2[kk] = self._split(w0, w2, t0[kk], t2[kk], np.sign(Q1[si[k[kk]]]))
+            bcol = None
+            if deg_b is not None and np.any(deg_b[si[k]]):
+                # straight elbow: shoulder joint b and wrist joint w0 in line
+                b = st.pair[1]
+                kk = np.flatnonzero(deg_b[si[k]])
+                ce, se = rots[st.elbow]
+                axis = V.rotate(st.omega[st.elbow], ce[si[k[kk]]], se[si[k[kk]]],
+                                tuple(np.full(len(kk), st.omega[w0][i]) for i in range(3)))
+                sigma = np.sign(V.dot(st.omega[b], axis))
+                bcol = out[b][k].copy()
+                bcol[kk], t0[kk] = self._split(b, w0, bcol[kk], t0[kk], sigma)
+            ok_m = np.ones(len(k), dtype=bool)
+            if self.config.check_limits:
+                ok_m = self._fit(w0, t0)[1] & self._fit(w2, t2)[1]
+                if bcol is not None:
+                    ok_m &= self._fit(st.pair[1], bcol)[1]
+            if keep is None:
+                keep = np.ones(len(si), dtype=bool)
+            keep = keep.copy()
+            keep[k] = ok_m
+            if want:
+                th0, th2 = th0.copy(), th2.copy()
+                th0[k], th2[k] = t0, t2
+                if bcol is not None:
+                    out[st.pair[1]] = out[st.pair[1]].copy()
+                    out[st.pair[1]][k] = bcol
+        if want:
+            out[w0], out[w1], out[w2] = th0, th1, th2
         return self._finish(n_p, pose, key, fvf, out, sg, keep, want)
 
     def _finish(self, n_p, pose, key, fvf, cols, sing, keep, want):

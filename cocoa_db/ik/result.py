@@ -63,11 +63,11 @@ def pack_solutions(n_poses: int, pose_idx: np.ndarray, q: np.ndarray, free_vals:
     Sg = np.zeros((n_poses, S), dtype=bool)
     if len(pose_idx):
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        rank = np.arange(len(pose_idx)) - starts[pose_idx]
-        Q[pose_idx, rank] = q
-        V[pose_idx, rank] = True
-        Fv[pose_idx, rank] = free_vals
-        Sg[pose_idx, rank] = singular
+        flat = np.arange(len(pose_idx)) - starts[pose_idx] + pose_idx * S   # slot pose * S + rank
+        Q.reshape(-1, dof)[flat] = q
+        V.reshape(-1)[flat] = True
+        Fv.reshape(-1)[flat] = free_vals
+        Sg.reshape(-1)[flat] = singular
     return Q, V, Fv, Sg
 
 
