@@ -47,8 +47,9 @@ def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transpo
         ctl.close()
     j = log.column(joint)
     loop = "servo" if spec.kind == "servo" else ("dual loop" if dual_loop and spec.kind == "bowden" else "single loop")
+    how = "goal SYNC_WRITE every 10 ms" if spec.kind == "servo" else mode.upper()
     rms = log.rms_error(joint)
-    click.echo(f"{joint} ({spec.kind}, {loop}, {mode.upper()}), {input_kind}: RMS tracking error {rms:.6g} "
+    click.echo(f"{joint} ({spec.kind}, {loop}, {how}), {input_kind}: RMS tracking error {rms:.6g} "
                f"({log.rms_percent(joint):.4f} % of the demand range), measured over the bus "
                f"{log.rms_error(joint, truth=False):.6g}; max |error| {abs(log.error(joint)).max():.6g}")
     if output:
@@ -65,7 +66,7 @@ def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transpo
         if spec.kind != "servo":
             ax1.plot(log.t, log.motor[:, j], label="motor side", lw=0.8, ls=":")
         ax1.set_ylabel(f"position [{unit}]")
-        ax1.set_title(f"{joint}: {input_kind} response ({loop}, {mode.upper()})")
+        ax1.set_title(f"{joint}: {input_kind} response ({loop}, {how})")
         ax1.legend(loc="best")
         ax2.plot(log.t, log.error(joint), color="C3")
         ax2.set_ylabel(f"error [{unit}]")
