@@ -4,6 +4,7 @@ reachable poses (FK of random configurations within the joint limits).
     .venv/bin/python benchmarks/ik.py                 # 10,000 poses (the peer takes minutes)
     .venv/bin/python benchmarks/ik.py --poses 500     # a quick run
     .venv/bin/python benchmarks/ik.py --throughput-only
+    .venv/bin/python benchmarks/ik.py --urdf tests/data/small_arm.urdf --manipulator arm   # numeric only
 
 Per method: success (>= 1 returned solution within the joint limits whose FK is within 1e-6 m
 and rad of the target), wrong (a returned solution off by more), microseconds per pose,
@@ -112,6 +113,8 @@ def main(argv=None):
     ap.add_argument("--poses", type=int, default=10_000, help="benchmark poses (FK of random configurations)")
     ap.add_argument("--peer-poses", type=int, default=None, help="poses for the pinocchio CLIK peer (default: all)")
     ap.add_argument("--manipulator", default="left_arm")
+    ap.add_argument("--urdf", default=None, help="another robot (default: CoCoA)")
+    ap.add_argument("--srdf", default=None)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--throughput-only", action="store_true")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON at the end")
@@ -121,7 +124,7 @@ def main(argv=None):
     from cocoa_db.spatial import random_rotations
 
     print(f"load average at start: {load()}")
-    robot = load_robot()
+    robot = load_robot(args.urdf, args.srdf)
     arm = robot.manipulator(args.manipulator)
     rng = np.random.default_rng(args.seed)
     q_true = rng.uniform(arm.lower, arm.upper, size=(args.poses, arm.dof))
