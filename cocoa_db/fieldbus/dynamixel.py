@@ -241,19 +241,27 @@ class ServoChain:
         self._rate_dt = None
         self._kparams = None
 
-    def _encode_present(self, ks: Sequence[int] | None = None) -> None:
+    def _encode_present(self, ks: Sequence[int] | None = None, addr: int = 36, n: int = 11) -> None:
+        """Write the present values of servos ``ks`` into their tables (only the fields that
+        overlap addresses ``addr .. addr + n - 1``)."""
+        end = addr + n
         for k in (range(self.n) if ks is None else ks):
             t = self.tables[k]
-            q, w, tau = float(self.q[k]), float(self.w[k]), float(self.torque[k])
-            pos = int(round(min(max(q / RAD_PER_UNIT + CENTER, 0.0), 1023.0)))
-            spd = min(int(round(abs(w) / RADS_PER_SPEED_UNIT)), 1023) | (1024 if w < 0 else 0)
-            load = min(int(round(abs(tau) / float(self.stall[k]) * 1023)), 1023) | (1024 if tau < 0 else 0)
-            moving = abs(float(self.setpoint[k]) - float(self.goal[k])) > 1e-9 or abs(w) > RADS_PER_SPEED_UNIT
-            t[36], t[37] = pos & 0xFF, pos >> 8
-            t[38], t[39] = spd & 0xFF, spd >> 8
-            t[40], t[41] = load & 0xFF, load >> 8
-            t[44] = 1 if self.registered[k] is not None else 0
-            t[46] = 1 if moving else 0
+            if addr < 38 and end > 36:
+                pos = int(round(min(max(float(self.q[k]) / RAD_PER_UNIT + CENTER, 0.0), 1023.0)))
+                t[36], t[37] = pos & 0xFF, pos >> 8
+            if addr < 40 and end > 38:
+                w = float(self.w[k])
+                spd = min(int(round(abs(w) / RADS_PER_SPEED_UNIT)), 1023) | (1024 if w < 0 else 0)
+                t[38], t[39] = spd & 0xFF, spd >> 8
+            if addr < 42 and end > 40:
+                tau = float(self.torque[k])
+                load = min(int(round(abs(tau) / float(self.stall[k]) * 1023)), 1023) | (1024 if tau < 0 else 0)
+                t[40], t[41] = load & 0xFF, load >> 8
+            if addr < 47 and end > 44:
+                t[44] = 1 if self.registered[k] is not None else 0
+                moving = abs(float(self.setpoint[k]) - float(self.goal[k])) > 1e-9 or abs(float(self.w[k])) > RADS_PER_SPEED_UNIT
+                t[46] = 1 if moving else 0
 
     # -- mechanics ------------------------------------------------------------------------
     def step(self, dt: float) -> None:
@@ -396,7 +404,7 @@ class ServoChain:
             addr, n = params
             if addr + n > TABLE_SIZE or n == 0:
                 return ERR_RANGE, b""
-            self._encode_present([k])
+            self._encode_present([k], addr, n)
             return 0, bytes(self.tables[k][addr: addr + n])
         if inst == WRITE:
             if len(params) < 2:
@@ -450,6 +458,17 @@ class ServoChain:
         return 0
 
     def _write(self, k: int, addr: int, data: bytes) -> int:
+        if addr == 30 and len(data) == 2:  # the usual case: a new goal position
+            t = self.tables[k]
+            goal = data[0] | (data[1] << 8)
+            cw, ccw = t[6] | (t[7] << 8), t[8] | (t[9] << 8)
+            if goal > 1023:
+                return ERR_RANGE
+            if (cw or ccw) and not cw <= goal <= ccw:
+                return ERR_ANGLE
+            t[30], t[31] = data[0], data[1]
+            self.goal[k] = goal
+            return 0
         err = self._check_write(k, addr, data)
         if err:
             return err
@@ -701,11 +720,16 @@ class DynamixelBus:
 
     def write_goals(self, units: Sequence[int]) -> None:
         """One SYNC_WRITE of goal positions (units) to every servo."""
-        self.sync_goal.clearParam()
+        group = self.sync_goal
+        fresh = not group.data_dict
         for sid, u in zip(self.ids, units):
             u = int(u)
-            self.sync_goal.addParam(sid, [u & 0xFF, (u >> 8) & 0xFF])
-        result = self.sync_goal.txPacket()
+            data = [u & 0xFF, (u >> 8) & 0xFF]
+            if fresh:
+                group.addParam(sid, data)
+            else:
+                group.changeParam(sid, data)
+        result = group.txPacket()
         if result != self.sdk.COMM_SUCCESS:
             raise ServoFault(f"SYNC_WRITE of goal positions failed: {self.ph.getTxRxResult(result)}", axis=None,
                              cause="communication", comm_result=result)
