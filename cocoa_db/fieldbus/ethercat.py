@@ -51,6 +51,7 @@ class AlState(enum.IntEnum):
 
 
 AL_ERROR_FLAG = 0x10
+_OP = int(AlState.OP)
 
 #: AL status codes (ETG.1000.6) the simulated ESC reports.
 AL_STATUS_CODES = {
@@ -328,13 +329,13 @@ class Segment:
             self._cut_cycles -= 1  # this frame was cut; the link comes back after the last one
             if self._cut_cycles == 0:
                 self._cut_after = None
-        self._fast = bool(np.all(self._state == AlState.OP)) and self._cut_after is None and not any(s.missed_frames for s in self.slaves)
+        self._fast = bool(np.all(self._state == _OP)) and self._cut_after is None and not any(s.missed_frames for s in self.slaves)
         return wkc
 
     def sync(self, dt: float) -> None:
         """SYNC0: watchdogs count down, then every bank runs one control period."""
         self._wd_left -= dt
-        expired = (self._state == AlState.OP) & (self._wd_left <= 1e-12)
+        expired = (self._state == _OP) & (self._wd_left <= 1e-12)
         if np.count_nonzero(expired):
             for pos in np.flatnonzero(expired):
                 s = self.slaves[pos]
