@@ -139,12 +139,14 @@ class ArmCollisionModel:
     Only the pairs that involve a geometry moved by the arm's joints are kept, and (with
     ``reach_filter``) only the obstacles within ``reach + margin`` of the arm's first joint.
     ``allowed_contacts``: ``(link name, obstacle name)`` pairs that are not checked (the
-    gripper's links against the object it grasps). :meth:`set_placement` moves the robot
-    (base pose and rest configuration) without rebuilding.
+    gripper's links against the object it grasps). ``held``: ``(kind, T_tool_object (4, 4))``
+    an object-library object carried in the gripper: it moves with the tool and is checked
+    against the scene and the robot (not against the gripper holding it).
+    :meth:`set_placement` moves the robot (base pose and rest configuration) without rebuilding.
     """
 
     def __init__(self, robot, arm, obstacles, q_rest, T_world_base, margin: float = 0.1,
-                 allowed_contacts=(), reach_filter: bool = True):
+                 allowed_contacts=(), reach_filter: bool = True, held=None):
         import pinocchio as pin
 
         from cocoa_db.collision import make_geometry_data
@@ -204,6 +206,9 @@ class ArmCollisionModel:
             self.obstacles.append(o)
             self._obstacle_ids.append(gid)
         self.allowed_contacts = tuple(allowed_contacts)
+        self.held = None
+        if held is not None:
+            self._attach(pin, gm, model, arm, held, link_of, robot)
         self.geom_model = gm
         self.geom_data = make_geometry_data(gm)
         self.n_pairs = len(gm.collisionPairs)
@@ -218,6 +223,29 @@ class ArmCollisionModel:
         self._idx = np.array([iq for iq, _ in self._slots])
         self.n_checks = 0
         self._pin = pin
+
+    def _attach(self, pin, gm, model, arm, held, link_of, robot) -> None:
+        """Add the held object as a geometry of the tool's parent joint, paired with every
+        obstacle and every robot geometry except the gripper's."""
+        from cocoa_db.collision import Obstacle
+        from cocoa_db.query.grasps import _gripper_links
+        from cocoa_db.scene import object_mesh
+
+        kind, T_tool_object = held
+        T_tool_object = check_transforms("held T_tool_object", T_tool_object)
+        fr = model.frames[model.getFrameId(arm.tool_frame)]
+        T_joint_object = fr.placement.homogeneous @ T_tool_object
+        shape = Obstacle(f"held:{kind}", "mesh", (), np.eye(4), mesh=object_mesh(kind)).coal_shape()
+        gid = gm.addGeometryObject(pin.GeometryObject(f"held:{kind}", fr.parentJoint, model.getFrameId(arm.tool_frame),
+                                                      pin.SE3(T_joint_object), shape))
+        grip = set(_gripper_links(robot, arm))
+        n_robot = len(link_of)
+        for rid in range(n_robot):
+            if link_of[rid] not in grip:
+                gm.addCollisionPair(pin.CollisionPair(rid, gid))
+        for oid in self._obstacle_ids:
+            gm.addCollisionPair(pin.CollisionPair(gid, oid))
+        self.held = (kind, T_tool_object)
 
     def set_placement(self, T_world_base=None, q_rest=None) -> None:
         """Move the robot: a new base pose ``(4, 4)`` and/or rest configuration ``(nv,)``

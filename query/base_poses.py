@@ -46,8 +46,9 @@ class BasePoseConfig:
     n: int = 5
     #: inverse-reachability candidates drawn per target tool pose (default 50)
     candidates_per_target: int = 50
-    #: best-scored inverse-reachability poses the candidates are picked from (default 1000)
-    pool: int = 1000
+    #: best-scored inverse-reachability poses the candidates are picked from (default 100000:
+    #: in effect all of them; the database answers that in a few ms)
+    pool: int = 100000
     #: candidates picked from the pool (in score order) lie at least this far apart in x-y, m
     #: or in yaw (default 0.15 m, 0.5 rad), so a blocked spot is not tried twice (0: no spreading)
     spread_xy: float = 0.15
@@ -285,7 +286,8 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
     return BasePlacementResult(
         target=target, arm=arm.name, method=method, placements=placements, candidates_tried=tried,
         tried_to_first=tried_to_first, time_to_first=time_to_first, time=time.perf_counter() - t0, rejected=rejected,
-        distribution=np.array(proposed).reshape(-1, 4), weights=np.array(weights, dtype=float), discarded=discarded)
+        distribution=np.array(proposed).reshape(-1, 4), weights=np.array(weights, dtype=float),
+        discarded=discarded + int(getattr(ctx, "discarded", 0)))
 
 
 def raise_if_empty(result: BasePlacementResult) -> BasePlacementResult:

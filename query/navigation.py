@@ -252,7 +252,8 @@ class FootprintChecker:
     free-space steps). Counts checks in ``n_checks``.
     """
 
-    def __init__(self, footprint: Footprint, obstacles, bounds, clearance: float = 0.03, cap: float = 0.5):
+    def __init__(self, footprint: Footprint, obstacles, bounds, clearance: float = 0.05, cap: float = 0.5,
+                 resolution: float = 0.01):
         import coal
 
         from cocoa_db.scene import obstacle_aabb
@@ -260,6 +261,7 @@ class FootprintChecker:
         self.footprint = footprint
         self.clearance = float(clearance)
         self.cap = float(cap)
+        self.resolution = float(resolution)  #: smallest step of the motion checks, m of robot-point travel
         self.bounds = np.asarray(bounds, dtype=float)
         self.obstacles = tuple(obstacles)
         self._shapes = [o.coal_shape() for o in self.obstacles]
@@ -280,6 +282,28 @@ class FootprintChecker:
             for lo, hi in footprint.boxes
         ]
         self._relevant = np.unique(np.concatenate(self._pairs)) if self._pairs else np.zeros(0, dtype=int)
+        in_band = {int(k): tuple(bool(np.isin(k, idx)) for idx in self._pairs) for k in self._relevant}
+        # per cell of a coarse grid, the obstacles that can lie within ``cap`` of the footprint
+        # anywhere in the cell, with their planar boxes and height bands (plain Python: the
+        # lists are short and numpy's per-call overhead would dominate)
+        self._cell = 0.25
+        reach = footprint.radius + self.cap
+        lo_xy = self.bounds[:, 0] - reach
+        n = np.ceil((self.bounds[:, 1] - self.bounds[:, 0] + 2 * reach) / self._cell).astype(int) + 1
+        self._grid_origin, self._grid_n = lo_xy, n
+        self._cells = {}
+        a = self._aabbs
+        rel = self._relevant
+        for i in range(n[0]):
+            cx0 = lo_xy[0] + i * self._cell
+            gx = np.maximum(np.maximum(a[rel, 0, 0] - (cx0 + self._cell), cx0 - a[rel, 1, 0]), 0.0)
+            for j in range(n[1]):
+                cy0 = lo_xy[1] + j * self._cell
+                gy = np.maximum(np.maximum(a[rel, 0, 1] - (cy0 + self._cell), cy0 - a[rel, 1, 1]), 0.0)
+                near = rel[np.hypot(gx, gy) < reach]
+                if len(near):
+                    self._cells[(i, j)] = tuple((int(k), float(a[k, 0, 0]), float(a[k, 1, 0]), float(a[k, 0, 1]),
+                                                 float(a[k, 1, 1]), in_band[int(k)]) for k in near)
         self._req = coal.DistanceRequest()
         self._res = coal.DistanceResult()
         self._tf = coal.Transform3s()
@@ -295,31 +319,38 @@ class FootprintChecker:
         """Signed distance (m) between the footprint at ``(x, y, yaw)`` and the nearest obstacle,
         capped at ``cap`` (negative: penetration depth)."""
         self.n_checks += 1
-        R = self.footprint.radius
-        a = self._aabbs
-        if len(self._relevant) == 0:
+        near = self._cells.get((int((x - self._grid_origin[0]) // self._cell), int((y - self._grid_origin[1]) // self._cell)))
+        if not near:
             return self.cap
-        # planar distance from the base origin to each obstacle's box: a lower bound is that minus R
-        dx = np.maximum(np.maximum(a[:, 0, 0] - x, x - a[:, 1, 0]), 0.0)
-        dy = np.maximum(np.maximum(a[:, 0, 1] - y, y - a[:, 1, 1]), 0.0)
-        lower = np.hypot(dx, dy) - R
+        R = self.footprint.radius
         best = self.cap
+        # a lower bound per obstacle: planar distance from the base origin to its box, minus R
+        cand = []
+        for k, x0, x1, y0, y1, bands in near:
+            dx = x0 - x if x < x0 else (x - x1 if x > x1 else 0.0)
+            dy = y0 - y if y < y0 else (y - y1 if y > y1 else 0.0)
+            lb = math.hypot(dx, dy) - R
+            if lb < best:
+                cand.append((lb, k, bands))
+        if not cand:
+            return best
+        cand.sort()
         c, s = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         tf = self._tf
-        tf.setRotation(Rz)
-        for (box, centre), idx in zip(self._boxes, self._pairs):
-            if len(idx) == 0:
-                continue
-            near = idx[lower[idx] < best]
-            if len(near) == 0:
-                continue
-            tf.setTranslation(np.array([x + c * centre[0] - s * centre[1], y + s * centre[0] + c * centre[1], centre[2]]))
-            for k in near[np.argsort(lower[near])]:
-                if lower[k] >= best:
+        tf.setRotation(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]))
+        dist = self._coal.distance
+        for b, (box, centre) in enumerate(self._boxes):
+            placed = False
+            for lb, k, bands in cand:
+                if lb >= best:
                     break
+                if not bands[b]:
+                    continue
+                if not placed:
+                    tf.setTranslation(np.array([x + c * centre[0] - s * centre[1], y + s * centre[0] + c * centre[1], centre[2]]))
+                    placed = True
                 self._res.clear()
-                d = self._coal.distance(box, tf, self._shapes[k], self._tfs[k], self._req, self._res)
+                d = dist(box, tf, self._shapes[k], self._tfs[k], self._req, self._res)
                 if d < best:
                     best = d
         return best
@@ -352,9 +383,9 @@ class FootprintChecker:
         x0, y0, t0 = p0
         x1, y1, t1 = p1
         dt = math.atan2(math.sin(t1 - t0), math.cos(t1 - t0))
-        return self._line_valid(x0, y0, t0, x1 - x0, y1 - y0, dt)
+        return self._line_valid(x0, y0, t0, x1 - x0, y1 - y0, dt, self.resolution)
 
-    def _line_valid(self, x0, y0, t0, dx, dy, dt, resolution: float = 0.01) -> bool:
+    def _line_valid(self, x0, y0, t0, dx, dy, dt, resolution: float) -> bool:
         R = self.footprint.radius
         span = math.hypot(dx, dy) + R * abs(dt)  # largest robot-point travel over the segment
         if not (self.in_bounds(x0, y0) and self.in_bounds(x0 + dx, y0 + dy)):
@@ -368,12 +399,13 @@ class FootprintChecker:
                 return False
             if tau >= 1.0:
                 return True
-            tau = min(1.0, tau + max(d, resolution * 0.5) / span)
+            tau = min(1.0, tau + max(d, resolution) / span)
 
-    def path_clearance(self, path: BlendedPath, rho: float, resolution: float = 0.01) -> float:
+    def path_clearance(self, path: BlendedPath, rho: float, resolution: float | None = None) -> float:
         """Smallest clearance (m, capped) along a blended base path in (x, y, rho yaw), certified
         the same way; ``-inf`` at the first state closer than ``clearance``."""
         R = self.footprint.radius
+        resolution = self.resolution if resolution is None else resolution
         rate = 1.0 + R / rho  # robot-point travel per unit of path length u
         u = 0.0
         L = path.length
@@ -389,7 +421,7 @@ class FootprintChecker:
                 return -math.inf
             if u >= L:
                 return worst
-            u = min(L, u + max(d - self.clearance, resolution * 0.5) / rate)
+            u = min(L, u + max(d - self.clearance, resolution) / rate)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -428,6 +460,17 @@ class FloorMap:
                 if d is not None:
                     blocked |= d < r
         self.blocked = blocked
+        # cells where the whole footprint, at any yaw, keeps the clearance to every obstacle that
+        # shares its heights (obstacles other than upright boxes and cylinders by their bounding boxes)
+        near = np.full((nx, ny), np.inf)
+        for k in checker._relevant:
+            o = checker.obstacles[k]
+            d = _upright_distance(o, X, Y)
+            if d is None:
+                lo, hi = checker._aabbs[k]
+                d = np.hypot(np.maximum(np.maximum(lo[0] - X, X - hi[0]), 0.0), np.maximum(np.maximum(lo[1] - Y, Y - hi[1]), 0.0))
+            near = np.minimum(near, d)
+        self.clear = (near - half_diag > fp.radius + checker.clearance) & ~blocked
         self.labels, self.n_components = ndimage.label(~blocked, structure=np.ones((3, 3), dtype=int))
 
     def free(self, x, y, component: int | None = None) -> np.ndarray:
@@ -443,6 +486,16 @@ class FloorMap:
         if component is not None:
             ok &= lab == component
         return ok
+
+    def surely_clear(self, x, y) -> np.ndarray:
+        """``(...)`` bool: at points ``x``, ``y`` the footprint keeps its clearance at every yaw."""
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        i = ((x - self.origin[0]) // self.cell).astype(int)
+        j = ((y - self.origin[1]) // self.cell).astype(int)
+        inside = (i >= 0) & (j >= 0) & (i < self.clear.shape[0]) & (j < self.clear.shape[1])
+        out = np.zeros(np.shape(x), dtype=bool)
+        out[inside] = self.clear[i[inside], j[inside]]
+        return out
 
     def component(self, x: float, y: float) -> int:
         i = int(np.clip((x - self.origin[0]) // self.cell, 0, self.labels.shape[0] - 1))
@@ -500,7 +553,8 @@ def _make_planner(name: str, si, og, rng_range):
 
 def _pose_arg(name: str, value) -> np.ndarray:
     p = check_array(name, value, (3,))
-    return np.array([p[0], p[1], math.atan2(math.sin(p[2]), math.cos(p[2]))])
+    yaw = (float(p[2]) + math.pi) % (2 * math.pi) - math.pi  # OMPL's SO(2) holds [-pi, pi)
+    return np.array([p[0], p[1], yaw if yaw < math.pi else -math.pi])
 
 
 def plan_navigation(checker: FootprintChecker, start, goal, config: NavigationConfig = NavigationConfig(),

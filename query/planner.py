@@ -64,6 +64,7 @@ class _PlacementContext:
     resolution: float
     floor_map: FloorMap
     floor_component: int
+    discarded: int = 0       # candidates ruled out by the floor map before they were proposed
 
     def T_base_mount(self, q_rest) -> np.ndarray:
         return self.robot.frame_poses(q_rest, [self.arm.base_frame])[0]
@@ -230,23 +231,24 @@ class Planner:
         return None
 
     def arm_checker(self, arm, q_rest=None, T_world_base=None, *, ignore=(), touching=None,
-                    reach_filter: bool = True) -> ArmCollisionModel:
+                    reach_filter: bool = True, held=None) -> ArmCollisionModel:
         """The (cached) collision model of ``arm`` moving with the rest of the robot at
         ``q_rest`` and the base at ``T_world_base``; ``ignore``: objects left out; ``touching``:
-        an object the gripper's links may touch."""
+        an object the gripper's links may touch; ``held``: ``(kind, T_tool_object)`` carried."""
         from cocoa_db.query.grasps import _gripper_links
 
         arm = self._arm(arm)
         q_rest = self.q if q_rest is None else np.asarray(q_rest, dtype=float)
         T = self._T_base(T_world_base)
         ignore = tuple(sorted([ignore] if isinstance(ignore, str) else ignore))
-        key = (arm.name, q_rest.tobytes(), T.tobytes(), ignore, touching, reach_filter, self._scene_version)
+        held_key = None if held is None else (held[0], np.asarray(held[1], dtype=float).tobytes())
+        key = (arm.name, q_rest.tobytes(), T.tobytes(), ignore, touching, reach_filter, held_key, self._scene_version)
         if key in self._arm_checkers:
             self._arm_checkers.move_to_end(key)
             return self._arm_checkers[key]
         allowed = [(link, touching) for link in _gripper_links(self.robot, arm)] if touching else []
         ch = ArmCollisionModel(self.robot, arm, self._scene.collision_obstacles(exclude=ignore), q_rest, T,
-                               allowed_contacts=allowed, reach_filter=reach_filter)
+                               allowed_contacts=allowed, reach_filter=reach_filter, held=held)
         self._arm_checkers[key] = ch
         while len(self._arm_checkers) > 16:
             self._arm_checkers.popitem(last=False)
@@ -278,7 +280,8 @@ class Planner:
         """The navigation footprint's checker and floor map for the current scene (cached)."""
         c = self.navigation_config.clearance if clearance is None else float(clearance)
         if self._nav is None or self._nav[0] != c:
-            ch = FootprintChecker(self._footprint, self._scene.collision_obstacles(), self._scene.bounds, clearance=c)
+            ch = FootprintChecker(self._footprint, self._scene.collision_obstacles(), self._scene.bounds, clearance=c,
+                                  resolution=self.navigation_config.resolution)
             self._nav = (c, ch, FloorMap(ch, self.navigation_config.flood_cell))
         return self._nav[1], self._nav[2]
 
@@ -305,13 +308,16 @@ class Planner:
         return plan_navigation(checker, start, goal, cfg, seed=seed, floor_map=floor)
 
     def arm_motion(self, arm, q_start, goal, *, seed: int = 0, T_world_base=None, q=None, ignore=(),
-                   touching: str | None = None, config: ArmMotionConfig | None = None) -> ArmPlan:
+                   touching: str | None = None, held=None, config: ArmMotionConfig | None = None) -> ArmPlan:
         """A collision-free motion of ``arm`` from ``q_start (n,)`` (None: its joints in ``q``)
         to ``goal``: a joint goal ``(n,)`` or a tool pose ``T_world_tool (4, 4)`` (solved by
         IK; every collision-free solution is a goal state, the closest first). The rest of the
         robot stays at ``q`` (default: the planner's state), the base at ``T_world_base``.
-        ``ignore``: objects left out of the checks (e.g. the one in the gripper); ``touching``:
-        an object the gripper's links may touch (the one being grasped)."""
+        ``ignore``: objects left out of the checks; ``touching``: an object the gripper's links
+        may touch (the one being grasped); ``held``: ``(kind, T_tool_object (4, 4))`` an object
+        carried in the gripper (take it out of the scene first, :meth:`remove_object`; for a
+        :class:`~cocoa_db.query.grasps.Grasp` ``g``: ``(kind, inv(g.T_object_tool))``), checked
+        against the scene and the robot while it moves."""
         cfg = config or self.arm_motion_config
         arm = self._arm(arm)
         q_rest = self.q if q is None else check_array("q", q, (self.robot.nv,))
@@ -320,7 +326,7 @@ class Planner:
         q_rest = q_rest.copy()
         q_rest[idx] = q_start
         T = self._T_base(T_world_base)
-        checker = self.arm_checker(arm, q_rest, T, ignore=ignore, touching=touching)
+        checker = self.arm_checker(arm, q_rest, T, ignore=ignore, touching=touching, held=held)
         goal = np.asarray(goal, dtype=float)
         if goal.shape == (4, 4):
             goals = self._ik_goals(arm, check_transforms("goal", goal), q_rest, T, checker, q_start, cfg)
@@ -384,7 +390,7 @@ class Planner:
         ctx = self._placement_context(arm, touching)
         if method == "inverse_reachability":
             irm = self._inverse_reachability(arm)
-            cands = self._irm_candidates(irm, targets, cfg)
+            cands = self._irm_candidates(irm, targets, cfg, ctx)
         else:
             lo, hi = (0.0, 0.0)
             if ctx.torso_index is not None:
@@ -431,17 +437,44 @@ class Planner:
                                  footprint, ch, full, self.grasp_config.max_approach_joint_step,
                                  self.grasp_config.resolution, floor, here if here > 0 else None)
 
-    def _irm_candidates(self, irm, targets, cfg):
+    def _irm_candidates(self, irm, targets, cfg, ctx):
+        """The database's base poses for the targets (best grasp first), best score first, spread
+        apart. With the floor map: the poses on unusable floor are dropped (counted as discarded),
+        and a first pass over the targets offers only the poses where the map proves the
+        footprint clear at any yaw, a second pass the rest."""
         from cocoa_db.query.base_poses import spread
 
-        for T_tool, g, T_pre in targets:
-            try:
-                bp = irm.base_poses(T_tool, n=max(cfg.pool, cfg.candidates_per_target))
-            except PlanningFailed:
-                continue
-            keep = spread(bp.poses, bp.scores, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw)
-            for i in keep:
-                yield bp.poses[i], float(bp.scores[i]), (T_tool, g, T_pre)
+        cache = {}
+
+        def poses_of(k):
+            if k not in cache:
+                T_tool = targets[k][0]
+                try:
+                    bp = irm.base_poses(T_tool, n=max(cfg.pool, cfg.candidates_per_target))
+                except PlanningFailed:
+                    cache[k] = (np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=bool))
+                    return cache[k]
+                poses, scores = bp.poses, bp.scores
+                if cfg.use_floor_map:
+                    ok = ctx.floor_map.free(poses[:, 0], poses[:, 1], ctx.floor_component)
+                    ctx.discarded += int((~ok).sum())
+                    poses, scores = poses[ok], scores[ok]
+                    sure = ctx.floor_map.surely_clear(poses[:, 0], poses[:, 1])
+                else:
+                    sure = np.zeros(len(poses), dtype=bool)
+                cache[k] = (poses, scores, sure)
+            return cache[k]
+
+        passes = (True, False) if cfg.use_floor_map else (False,)
+        for first in passes:
+            for k in range(len(targets)):
+                poses, scores, sure = poses_of(k)
+                sel = sure if first else ~sure
+                if not cfg.use_floor_map:
+                    sel = np.ones(len(poses), dtype=bool)
+                P, S = poses[sel], scores[sel]
+                for i in spread(P, S, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw):
+                    yield P[i], float(S[i]), targets[k]
 
     def _uniform_candidates(self, targets, rng, torso_range, cfg):
         k = 0

@@ -109,3 +109,25 @@ def test_config_validation():
         ArmMotionConfig(velocity_scale=1.5)
     with pytest.raises(InvalidInput, match="planner"):
         ArmMotionConfig(planner="chomp")
+
+
+def test_held_object_is_checked(planner, robot):
+    """A can held 0.3 m out along the tool's z axis: the same goal that is free with an empty
+    gripper puts the can into the table."""
+    arm = robot.manipulator("left_arm")
+    T = np.eye(4)
+    T[:3, 3] = (0.95, 0.27, 0.95)
+    free = planner.arm_motion("left_arm", None, T, seed=0)
+    T_tool_object = np.eye(4)
+    T_tool_object[:3, 3] = (0.0, 0.0, -0.25)    # below the tool: into the table top
+    checker = planner.arm_checker("left_arm", held=("can", T_tool_object))
+    import pinocchio as pin
+
+    pin.updateGeometryPlacements(checker.model, checker.data, checker.geom_model, checker.geom_data, checker._q(free.q_goal))
+    gid = checker.geom_model.getGeometryId("held:can")
+    T_base_tool = robot.frame_poses(free.q_goal_full, [arm.tool_frame])[0]
+    assert np.abs(checker.geom_data.oMg[gid].homogeneous - T_base_tool @ T_tool_object).max() < 1e-9
+    assert checker.in_collision(free.q_goal)
+    assert not planner.arm_checker("left_arm").in_collision(free.q_goal)
+    with pytest.raises(PlanningFailed):
+        planner.arm_motion("left_arm", None, free.q_goal, held=("can", T_tool_object))

@@ -40,7 +40,7 @@ obstacles:
   - {name: fridge, box: [0.7, 0.7, 1.8], xy: [7.65, 0.35]}
   - {name: bin, cylinder: [0.15, 0.6], xy: [4.45, 5.7]}
 objects:
-  - {name: knife, object: knife, surface: knife_shelf/board_3, xy: [5.9, 0.25], yaw: 0.0}
+  - {name: knife, object: knife, surface: knife_shelf/board_3, xy: [5.9, 0.36], yaw: -1.5707963267948966}
   - {name: bowl, object: bowl, surface: counter, xy: [7.7, 4.2]}
   - {name: mug, object: mug, surface: coffee_table, xy: [1.4, 4.1]}
 targets:

@@ -1,0 +1,256 @@
+"""Latency of the run-time queries on the built-in scenes, and base placement from the inverse
+reachability database against OpenRAVE's uniform base sampler.
+
+    .venv/bin/python benchmarks/queries.py --db DIR [--build] [--runs 50] [--json out.json]
+
+``--build`` first builds whatever database is missing in DIR at benchmark settings
+(reachability 0.08 m / 72 rotations for the left arm and its inverse; grasps of the mug,
+knife, bowl and can on a 0.02 m ray grid without robustness samples), serially.
+
+Figures (median and 95th percentile, wall-clock, this process, warm caches unless noted):
+
+- navigate(): apartment, start -> at_shelf and four more start/goal pairs, RRTConnect, ``--runs``
+  seeds each: success rate, total query time (pre-checks, OMPL, simplification, blending,
+  verification, time parameterisation); RRT* on the main pair with its cost threshold.
+- grasps(): a mug on the table (table_mugs, mug_1 and mug_3, left arm, base fixed) - the first
+  (cold) call and the warm ones.
+- base_poses(): knife on the shelf, mug on the coffee table, bowl on the counter (apartment,
+  left arm): candidates tried until the first verified placement and the time to it, for the
+  inverse reachability database and for the uniform sampler (random yaw, +-1 m; 20 seeds),
+  each with and without the floor map; the ratios.
+- arm_motion(): table_mugs, left arm, from the tucked arm to free goals above the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def stats(xs) -> dict:
+    xs = np.asarray(xs, dtype=float)
+    if len(xs) == 0:
+        return {"n": 0}
+    return {"n": int(len(xs)), "median": float(np.median(xs)), "p95": float(np.percentile(xs, 95)),
+            "mean": float(xs.mean()), "min": float(xs.min()), "max": float(xs.max())}
+
+
+def ms(d: dict) -> str:
+    if not d.get("n"):
+        return "n/a"
+    return f"median {1e3 * d['median']:.1f} ms, p95 {1e3 * d['p95']:.1f} ms (n={d['n']})"
+
+
+def uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    except OSError:  # pragma: no cover
+        return "uptime unavailable"
+
+
+def build_missing(db: Path, robot) -> None:
+    from cocoa_db.generators import inverse_reachability as irm
+    from cocoa_db.generators import reachability as reach
+    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.objects import load_object
+
+    db.mkdir(parents=True, exist_ok=True)
+    if not (db / "inverse_reachability.left_arm.h5").is_file():
+        t = time.perf_counter()
+        rp = db / "reachability.left_arm.h5"
+        if not rp.is_file():
+            rp = reach.build(reach.ReachabilityConfig(manipulator="left_arm", xyz_delta=0.08), db, robot=robot,
+                             executor="serial", progress=True).path
+        irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), db, reachability=rp, robot=robot,
+                  executor="serial", progress=True)
+        print(f"built the reachability and inverse reachability of left_arm in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    for name in ("mug", "knife", "bowl", "can"):
+        if not (db / f"grasp.left_gripper.{name}.h5").is_file():
+            t = time.perf_counter()
+            build_grasp_database(load_object(name), GraspConfig(robust_samples=0), db, robot=robot, executor="serial",
+                                 progress=True)
+            print(f"built the grasps of {name} in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+
+
+def bench_navigation(robot, runs: int) -> dict:
+    from cocoa_db.errors import PlanningFailed
+    from cocoa_db.query import Planner
+
+    p = Planner(robot, None, "apartment")
+    p.navigate("start", "at_shelf", seed=10_000)  # warm: imports, floor map
+    pairs = [("start", "at_shelf"), ("start", "at_table"), ("living_room", "kitchen"), ("at_shelf", "at_table"),
+             ("kitchen", "living_room")]
+    out = {}
+    for a, b in pairs:
+        times, fails, lengths = [], 0, []
+        for seed in range(runs):
+            t = time.perf_counter()
+            try:
+                plan = p.navigate(a, b, seed=seed)
+                lengths.append(plan.length)
+            except PlanningFailed:
+                fails += 1
+                continue
+            finally:
+                times.append(time.perf_counter() - t)
+        out[f"{a}->{b}"] = {"time": stats(times), "success": (runs - fails) / runs, "length_m": stats(lengths)}
+    cfg = replace(p.navigation_config, planner="rrtstar", time_budget=1.0)
+    times, lengths = [], []
+    for seed in range(min(runs, 10)):
+        t = time.perf_counter()
+        plan = p.navigate("start", "at_shelf", seed=seed, config=cfg)
+        times.append(time.perf_counter() - t)
+        lengths.append(plan.length)
+    out["rrtstar start->at_shelf"] = {"time": stats(times), "success": 1.0, "length_m": stats(lengths)}
+    # the failure cases answer at once
+    for name, goal in (("goal in the sofa", (1.6, 5.45, 0.0)), ("goal in the closet", "closet")):
+        t = time.perf_counter()
+        try:
+            p.navigate("start", goal)
+            reason = "planned?!"
+        except PlanningFailed as e:
+            reason = e.reason
+        out[name] = {"reason": reason, "time_s": time.perf_counter() - t}
+    return out
+
+
+def bench_grasps(robot, db, runs: int) -> dict:
+    from cocoa_db.query import Planner
+
+    out = {}
+    for mug in ("mug_1", "mug_3"):
+        p = Planner(robot, db, "table_mugs")
+        t = time.perf_counter()
+        r = p.grasps(mug)
+        cold = time.perf_counter() - t
+        times = []
+        for _ in range(runs):
+            t = time.perf_counter()
+            r = p.grasps(mug)
+            times.append(time.perf_counter() - t)
+        out[mug] = {"cold_s": cold, "warm": stats(times), "valid": len(r), "tested": r.tested, "stored": r.stored}
+    return out
+
+
+def bench_base_poses(robot, db, seeds: int) -> dict:
+    from cocoa_db.query import Planner
+
+    p = Planner(robot, db, "apartment")
+    out = {}
+    base = replace(p.base_config, first_only=True)
+    for obj in ("knife", "mug", "bowl"):
+        row = {}
+        for label, method, use_map in (("inverse_reachability", "inverse_reachability", True),
+                                       ("inverse_reachability_no_map", "inverse_reachability", False),
+                                       ("uniform", "uniform", False), ("uniform_with_map", "uniform", True)):
+            cfg = replace(base, use_floor_map=use_map, max_candidates=2000)
+            tried, t_first, ok = [], [], 0
+            n = 5 if method == "inverse_reachability" else seeds
+            p.base_poses(obj, method=method, seed=10_000, config=cfg) if method == "inverse_reachability" else None
+            for seed in range(n):
+                try:
+                    r = p.base_poses(obj, method=method, seed=seed, config=cfg)
+                    tried.append(r.tried_to_first)
+                    t_first.append(r.time_to_first)
+                    ok += 1
+                except Exception as e:  # noqa: BLE001 - reported, not hidden
+                    row.setdefault("errors", []).append(f"{type(e).__name__}: {e}")
+            row[label] = {"tried_to_first": stats(tried), "time_to_first": stats(t_first), "success": ok / n}
+        a = row["inverse_reachability"]["tried_to_first"]
+        u = row["uniform"]["tried_to_first"]
+        if a.get("n") and u.get("n"):
+            row["ratio_uniform_over_irm_mean_tried"] = u["mean"] / a["mean"]
+        out[obj] = row
+    return out
+
+
+def bench_arm_motion(robot, runs: int) -> dict:
+    from cocoa_db.query import Planner
+
+    p = Planner(robot, None, "table_mugs")
+    arm = robot.manipulator("left_arm")
+    ch = p.arm_checker(arm)
+    rng = np.random.default_rng(0)
+    goals = []
+    while len(goals) < runs:
+        g = rng.uniform(arm.lower, arm.upper)
+        if not ch.in_collision(g) and robot.frame_poses(arm.full_configuration(g, p.q), [arm.tool_frame])[0][2, 3] > 0.85:
+            goals.append(g)
+    times, durations, fails = [], [], 0
+    for k, g in enumerate(goals):
+        t = time.perf_counter()
+        try:
+            plan = p.arm_motion("left_arm", None, g, seed=k)
+            durations.append(plan.duration)
+        except Exception:  # noqa: BLE001 - counted
+            fails += 1
+        times.append(time.perf_counter() - t)
+    return {"time": stats(times), "trajectory_duration_s": stats(durations), "success": (runs - fails) / runs}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--db", default=os.environ.get("COCOA_DB_DIR", "db"), help="database folder")
+    ap.add_argument("--build", action="store_true", help="build the missing databases first")
+    ap.add_argument("--runs", type=int, default=50, help="seeds per navigation pair, repetitions per grasp query")
+    ap.add_argument("--seeds", type=int, default=20, help="seeds of the uniform base sampler")
+    ap.add_argument("--json", default=None, help="write the figures as JSON here")
+    ap.add_argument("--only", default=None, help="comma list of navigation,grasps,base_poses,arm_motion")
+    args = ap.parse_args(argv)
+
+    from cocoa_db.robot import load_robot
+
+    robot = load_robot()
+    db = Path(args.db)
+    if args.build:
+        build_missing(db, robot)
+    only = set(args.only.split(",")) if args.only else {"navigation", "grasps", "base_poses", "arm_motion"}
+    report = {"uptime_start": uptime(), "cpus": os.cpu_count()}
+    print(f"load at start: {report['uptime_start']}")
+    if "navigation" in only:
+        nav = report["navigation"] = bench_navigation(robot, args.runs)
+        print("\nnavigate() in apartment (RRTConnect unless noted; total query time):")
+        for k, v in nav.items():
+            if "time" in v:
+                print(f"  {k:28s} success {100 * v['success']:.0f}%  {ms(v['time'])}  length median {v['length_m'].get('median', float('nan')):.2f} m")
+            else:
+                print(f"  {k:28s} -> PlanningFailed({v['reason']}) in {1e3 * v['time_s']:.1f} ms")
+    if "grasps" in only:
+        gr = report["grasps"] = bench_grasps(robot, db, args.runs)
+        print("\ngrasps() on table_mugs, left arm, base fixed:")
+        for k, v in gr.items():
+            print(f"  {k}: cold {1e3 * v['cold_s']:.1f} ms; warm {ms(v['warm'])}; {v['valid']} valid of {v['tested']} tested ({v['stored']} stored)")
+    if "base_poses" in only:
+        bp = report["base_poses"] = bench_base_poses(robot, db, args.seeds)
+        print("\nbase_poses() in apartment, left arm: candidates tried to the first verified placement, time to it")
+        for obj, row in bp.items():
+            for label, v in row.items():
+                if isinstance(v, dict):
+                    t = v["tried_to_first"]
+                    print(f"  {obj:6s} {label:28s} tried mean {t.get('mean', float('nan')):6.1f} median {t.get('median', float('nan')):5.1f}"
+                          f"  time {ms(v['time_to_first'])}  success {100 * v['success']:.0f}%")
+            if "ratio_uniform_over_irm_mean_tried" in row:
+                print(f"  {obj:6s} uniform / inverse reachability (mean candidates tried): {row['ratio_uniform_over_irm_mean_tried']:.1f}x")
+            for e in row.get("errors", [])[:3]:
+                print(f"  {obj:6s} error: {e}")
+    if "arm_motion" in only:
+        am = report["arm_motion"] = bench_arm_motion(robot, min(args.runs, 20))
+        print(f"\narm_motion() on table_mugs, left arm: {ms(am['time'])}, success {100 * am['success']:.0f}%, "
+              f"trajectory duration median {am['trajectory_duration_s'].get('median', float('nan')):.2f} s")
+    report["uptime_end"] = uptime()
+    print(f"\nload at end: {report['uptime_end']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
