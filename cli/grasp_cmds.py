@@ -1,0 +1,215 @@
+"""``cocoa-db build grasp`` and ``cocoa-db plot grasps``: the grasp database (thesis Section 4.3)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import click
+
+from cocoa_db.errors import InvalidInput
+
+
+def _numbers(name: str, text: str, scale: float = 1.0) -> tuple:
+    try:
+        return tuple(float(x) * scale for x in text.split(",") if x.strip())
+    except ValueError:
+        raise InvalidInput(f"{name} must be numbers separated by commas, got {text!r}") from None
+
+
+@click.command("grasp")
+@click.option("--object", "object_spec", required=True,
+              help="Object name from the library, several separated by commas, or 'all'.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+              help="Directory for the stores grasp.<gripper>.<object>.h5 (created if missing).")
+@click.option("--library", type=click.Path(), default=None, help="Object library YAML (default: the built-in one).")
+@click.option("--gripper", default="left_gripper", show_default=True, help="SRDF end effector (or its arm).")
+@click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")
+@click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")
+@click.option("--grid-spacing", default=0.02, show_default=True, type=float, help="Approach-ray grid spacing, m.")
+@click.option("--box-padding", default=0.01, show_default=True, type=float, help="Bounding box growth, m.")
+@click.option("--rolls-deg", default="0,90,180,270", show_default=True, help="Rolls about the approach, degrees.")
+@click.option("--standoffs", default="0,0.025", show_default=True, help="Standoffs, m.")
+@click.option("--preshapes-deg", default="", help="Finger opening(s) to start from, degrees (default: the SRDF 'open' state).")
+@click.option("--friction", type=float, default=None, help="Friction coefficient (default: the object's).")
+@click.option("--contact-model", type=click.Choice(["hard", "soft"]), default="hard", show_default=True)
+@click.option("--robust-samples", default=25, show_default=True, type=int,
+              help="Perturbed re-simulations per force-closure grasp (0: no robustness).")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--executor", type=click.Choice(["processes", "serial", "dask"]), default="processes", show_default=True)
+@click.option("--workers", type=int, default=None, help="Worker processes (default: all CPUs).")
+@click.option("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (with --executor dask).")
+@click.option("--resume", is_flag=True, help="Continue an interrupted build (PATH.partial).")
+@click.option("--quiet", is_flag=True, help="No progress lines.")
+@click.option("--json", "as_json", is_flag=True, help="Print the build summaries as JSON.")
+def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing, box_padding, rolls_deg, standoffs,
+                preshapes_deg, friction, contact_model, robust_samples, seed, executor, workers, scheduler, resume,
+                quiet, as_json):
+    """Compute force-closure grasps of library objects and store them best first.
+
+    OpenRAVE's sampling (approach rays from a grid on the grown bounding box, along the
+    negative surface normal, 4 rolls, 2 standoffs), the fingers closed until they touch,
+    force closure and epsilon with torque scaling, robustness under pose and friction noise.
+    """
+    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.objects import ObjectLibrary
+    from cocoa_db.robot import load_robot
+
+    lib = ObjectLibrary(library)
+    names = lib.resolve(object_spec)
+    cfg = GraspConfig(gripper=gripper, grid_spacing=grid_spacing, box_padding=box_padding,
+                      rolls=_numbers("--rolls-deg", rolls_deg, math.pi / 180), standoffs=_numbers("--standoffs", standoffs),
+                      preshapes=_numbers("--preshapes-deg", preshapes_deg, math.pi / 180), friction=friction,
+                      contact_model=contact_model, robust_samples=robust_samples, seed=seed)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = load_robot(urdf, srdf)
+    extra = "".join(f" --{k} {v}" for k, v in (("library", library), ("urdf", urdf), ("srdf", srdf)) if v)
+    results = []
+    for name in names:
+        obj = lib.load(name)
+        cmd = f"cocoa-db build grasp --object {name} --out {out_dir}{extra}"
+        res = build_grasp_database(obj, cfg, out, robot=robot, executor=executor, workers=workers, scheduler=scheduler,
+                                   resume=resume, progress=not quiet, rebuild_command=cmd)
+        results.append(res)
+        if not as_json:
+            click.echo(res.summary_line())
+        if res.n_force_closure == 0:
+            click.echo(f"warning: no force-closure grasp found for {name!r} ({res.n_tested} grasps tested, "
+                       f"{res.n_rays} approach rays): the object may not fit the gripper's opening; "
+                       f"the store holds 0 grasps", err=True)
+    if as_json:
+        click.echo(json.dumps([{"object": r.object, "path": str(r.path), "rays": r.n_rays, "tested": r.n_tested,
+                                "valid": r.n_valid, "force_closure": r.n_force_closure, "seconds": round(r.seconds, 3),
+                                "tested_per_second": round(r.tested_per_second, 2), "workers": r.workers} for r in results],
+                              indent=2))
+
+
+# ----------------------------------------------------------------------------------------
+# plot
+def _distinct(gs, count: int, min_angle_deg: float = 25.0, min_dist: float = 0.02) -> list:
+    """Indices of up to ``count`` grasps, best first, skipping near-duplicates of one already chosen."""
+    import numpy as np
+
+    chosen = []
+    cos_a = math.cos(math.radians(min_angle_deg))
+    for i in range(len(gs)):
+        d, p = gs.approach_direction[i], gs.approach_point[i]
+        if all(float(d @ gs.approach_direction[j]) < cos_a or np.linalg.norm(p - gs.approach_point[j]) > min_dist
+               for j in chosen):
+            chosen.append(i)
+        if len(chosen) == count:
+            break
+    return chosen
+
+
+def _box_faces(half, T):
+    import numpy as np
+
+    s = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    c = (s * half) @ T[:3, :3].T + T[:3, 3]
+    quads = [(0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)]
+    return [c[list(q)] for q in quads]
+
+
+def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
+    """Draw the object with its ``count`` best distinct grasps, one panel each (like Fig. 4.5),
+    plus a panel of every stored grasp's approach (coloured by epsilon). Returns the PNG path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    from cocoa_db.spatial import rows_to_transforms
+
+    V, Fc = gs.object_vertices, gs.object_faces
+    picks = _distinct(gs, count) if len(gs) else []
+    n_panels = 1 + max(1, len(picks))
+    cols = min(4, n_panels)
+    rows = int(math.ceil(n_panels / cols))
+    fig = plt.figure(figsize=(4.2 * cols, 4.2 * rows))
+    name = gs.object.get("name", "object")
+    fig.suptitle(title or f"{name}: {len(gs)} force-closure grasps ({gs.gripper.get('name', 'gripper')}), best first",
+                 fontsize=12)
+    lo, hi = V.min(0), V.max(0)
+
+    def setup(ax, extra=None):
+        pts = V if extra is None else np.vstack([V, extra])
+        a, b = pts.min(0), pts.max(0)
+        c, r = (a + b) / 2, max(float(np.max(b - a)) / 2, 1e-3)
+        ax.set_xlim(c[0] - r, c[0] + r)
+        ax.set_ylim(c[1] - r, c[1] + r)
+        ax.set_zlim(c[2] - r, c[2] + r)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_xlabel("x (m)", fontsize=7)
+        ax.set_ylabel("y (m)", fontsize=7)
+        ax.set_zlabel("z (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.view_init(elev=25, azim=-60)
+
+    def draw_object(ax, alpha=0.35):
+        ax.add_collection3d(Poly3DCollection(V[Fc], facecolor=(0.75, 0.75, 0.8, alpha), edgecolor=(0.4, 0.4, 0.5, 0.15),
+                                             linewidths=0.2))
+
+    # panel 1: every grasp's approach point and direction
+    ax = fig.add_subplot(rows, cols, 1, projection="3d")
+    draw_object(ax, 0.25)
+    if len(gs):
+        eps = gs.epsilon
+        sc = ax.scatter(*gs.approach_point.T, c=eps, cmap="viridis", s=8, depthshade=False)
+        L = 0.3 * float(np.max(hi - lo))
+        tails = gs.approach_point - L * gs.approach_direction
+        for p, t in zip(gs.approach_point[:400], tails[:400]):
+            ax.plot(*np.c_[t, p], color="tab:red", lw=0.4, alpha=0.4)
+        fig.colorbar(sc, ax=ax, shrink=0.6, label="epsilon")
+    else:
+        ax.text2D(0.1, 0.5, "no force-closure grasp", transform=ax.transAxes, color="tab:red")
+    ax.set_title("approach directions", fontsize=9)
+    setup(ax)
+    if picks:
+        gripper = gs.gripper_model()
+        Ts = rows_to_transforms(gs.T_object_gripper[picks])
+        colours = {}
+        for k, (i, T) in enumerate(zip(picks, Ts)):
+            ax = fig.add_subplot(rows, cols, k + 2, projection="3d")
+            draw_object(ax)
+            corners = []
+            for s, Ts_shape in zip(gripper.shapes, T @ gripper.shape_poses(gs.finger_values[i])):
+                col = colours.setdefault(s.link, ("tab:blue", "tab:orange", "tab:green", "tab:purple")[len(colours) % 4])
+                faces = _box_faces(s.half_extents, Ts_shape)
+                corners.append(np.vstack(faces))
+                ax.add_collection3d(Poly3DCollection(faces, facecolor=matplotlib.colors.to_rgba(col, 0.45),
+                                                     edgecolor=matplotlib.colors.to_rgba(col, 0.9), linewidths=0.6))
+            c = gs.contacts[i][np.all(np.isfinite(gs.contacts[i]), axis=1)]
+            n = gs.contact_normals[i][np.all(np.isfinite(gs.contacts[i]), axis=1)]
+            if len(c):
+                ax.scatter(*c.T, color="red", s=10, depthshade=False)
+                q = 0.02
+                for p, d in zip(c, n):
+                    ax.plot(*np.c_[p - q * d, p], color="red", lw=0.8)
+            ax.set_title(f"#{i + 1}: eps {gs.epsilon[i]:.3f}, robust {gs.robustness[i]:.2f}\n"
+                         f"roll {math.degrees(gs.roll[i]):.0f} deg, standoff {gs.standoff[i] * 1000:.0f} mm", fontsize=8)
+            setup(ax, np.vstack(corners))
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+@click.command("grasps")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option("--count", default=7, show_default=True, type=int, help="Best distinct grasps to draw.")
+def plot_grasps(file, output, count):
+    """Draw the object of a grasp store with its best grasps (like the thesis' Fig. 4.5)."""
+    from cocoa_db.generators.grasp import load_grasps
+
+    if count < 1:
+        raise InvalidInput(f"--count must be >= 1, got {count}")
+    gs = load_grasps(file)
+    out = render_grasps(gs, output, count=count)
+    click.echo(f"{gs.object.get('name', file)}: {len(gs)} grasps, drew the best {min(count, len(gs))} distinct -> {out}")

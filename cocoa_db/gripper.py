@@ -1,0 +1,783 @@
+"""A gripper built from the robot model, and the simulation of a grasp with it.
+
+:class:`Gripper` reads an SRDF ``end_effector`` (its group's joints and links) and the URDF:
+the static links (the palm) and the finger links, each finger turning about its joint
+(the gripper joint or a mimic of it), with the links' collision primitives. Everything is
+expressed in the arm's tool frame (``left_tool`` for CoCoA: between the fingertips, 0.14 m
+from the palm along the palm's x axis); the approach direction is the tool's +x.
+
+:class:`GraspSimulator` plays OpenRAVE's grasper against one object with coal:
+
+1. place the open gripper (the *preshape*) far back along an approach direction, with a roll
+   about it, and move it along the approach until it first touches the object (conservative
+   advancement with coal's signed distances: a translation by the current distance cannot
+   penetrate);
+2. back off by the *standoff*;
+3. close each finger (independently) until it touches the object or reaches its closed limit
+   (conservative advancement in the joint angle: no point of the finger moves faster than
+   its farthest point from the axis);
+4. collect the contacts: for box primitives the whole contact patch (the part of the object's
+   surface within ``contact_margin`` of the box, clipped triangle by triangle, reduced to its
+   extreme points), each with its inward normal; other primitives give coal's nearest point.
+
+>>> gripper = Gripper.from_robot(robot, "left_gripper")
+>>> sim = GraspSimulator(gripper, load_object("mug"))
+>>> g = sim.simulate(point, direction, roll=0.0, standoff=0.0, preshape=gripper.open_value)
+>>> g.contacts.points, g.contacts.normals        # (C, 3), (C, 3) in the object frame
+"""
+
+from __future__ import annotations
+
+import hashlib
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.validate import check_array, check_transforms
+
+APPROACH_AXIS_TOOL = np.array([1.0, 0.0, 0.0])  #: the approach direction in the tool frame
+
+
+# ----------------------------------------------------------------------------------------
+# small rotation helpers
+def _rot(axis, angle) -> np.ndarray:
+    """Rotation ``(3, 3)`` about a unit ``axis (3,)`` by ``angle`` rad (Rodrigues)."""
+    a = np.asarray(axis, dtype=float)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def rotation_between(a, b) -> np.ndarray:
+    """The smallest rotation ``(3, 3)`` taking unit vector ``a (3,)`` to unit vector ``b (3,)``
+    (for opposite vectors: a half turn about a fixed axis perpendicular to ``a``)."""
+    a = np.asarray(a, dtype=float) / np.linalg.norm(a)
+    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
+    c = float(a @ b)
+    v = np.cross(a, b)
+    s = np.linalg.norm(v)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [0.0, 0.0, 1.0])
+        if np.linalg.norm(perp) < 1e-6:
+            perp = np.cross(a, [0.0, 1.0, 0.0])
+        return _rot(perp / np.linalg.norm(perp), np.pi)
+    return _rot(v / s, np.arctan2(s, c))
+
+
+def approach_rotation(direction, roll: float, approach_axis=APPROACH_AXIS_TOOL) -> np.ndarray:
+    """``R_object_tool (3, 3)``: the tool's approach axis along ``direction (3,)`` (object frame),
+    then turned by ``roll`` rad about it."""
+    d = np.asarray(direction, dtype=float)
+    d = d / np.linalg.norm(d)
+    return _rot(d, roll) @ rotation_between(approach_axis, d)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis (broadcast), without np.cross's overhead on small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _coal_tf(T: np.ndarray):
+    import coal
+
+    return coal.Transform3s(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+
+
+# ----------------------------------------------------------------------------------------
+# the gripper
+@dataclass(frozen=True, eq=False)
+class GripperShape:
+    """One collision primitive of a gripper link."""
+
+    name: str                 #: geometry object name in the robot's collision model
+    link: str                 #: link it belongs to
+    kind: str                 #: "box" or "other" (coal shape of another kind)
+    half_extents: np.ndarray  #: (3,) m for boxes, else zeros
+    shape: object             #: the coal geometry
+    T_frame_shape: np.ndarray  #: (4, 4) in the tool frame (static) or in its finger joint's frame
+    finger: int               #: index into Gripper.fingers, or -1 for a static (palm) shape
+    reach: float              #: m, finger shapes: largest distance of the shape from the finger axis
+
+
+@dataclass(frozen=True, eq=False)
+class Finger:
+    """A finger: a link turning about its joint, the joint angle ``multiplier * g + offset``
+    for the gripper value ``g``."""
+
+    link: str                 #: the finger link
+    joint: str                #: its joint (the gripper joint or a mimic of it)
+    T_tool_joint: np.ndarray  #: (4, 4) the joint frame at angle 0, in the tool frame
+    axis: np.ndarray          #: (3,) unit axis in the joint frame
+    multiplier: float         #: joint angle per unit gripper value
+    offset: float             #: rad
+
+
+class Gripper:
+    """A one-DoF gripper extracted from a robot's URDF + SRDF (see the module docstring)."""
+
+    def __init__(self, name: str, manipulator: str, tool_frame: str, joint: str, lower: float, upper: float,
+                 open_value: float, fingers: tuple, shapes: tuple, close_toward: str = "lower",
+                 approach_axis=APPROACH_AXIS_TOOL):
+        self.name = name                  #: end effector name (SRDF)
+        self.manipulator = manipulator    #: the arm group it is attached to
+        self.tool_frame = tool_frame      #: the frame grasp poses are given in
+        self.joint = joint                #: the gripper's actuated joint
+        self.lower = float(lower)         #: rad
+        self.upper = float(upper)         #: rad
+        self.open_value = float(open_value)  #: rad, the preshape by default (SRDF "open" state)
+        self.fingers = tuple(fingers)
+        self.shapes = tuple(shapes)
+        if close_toward not in ("lower", "upper"):
+            raise InvalidInput(f"close_toward must be one of ['lower', 'upper'], got {close_toward!r}")
+        self.close_toward = close_toward
+        self.closed_value = self.lower if close_toward == "lower" else self.upper  #: rad, fully closed
+        self.close_sign = -1.0 if close_toward == "lower" else 1.0
+        self.approach_axis = np.asarray(approach_axis, dtype=float) / np.linalg.norm(approach_axis)
+
+    def __repr__(self) -> str:
+        return (f"Gripper({self.name!r}, joint {self.joint!r} [{self.lower:.3f}, {self.upper:.3f}] rad, "
+                f"open {self.open_value:.3f}, {len(self.fingers)} fingers, {len(self.shapes)} shapes, tool {self.tool_frame!r})")
+
+    @property
+    def link_names(self) -> tuple:
+        return tuple(dict.fromkeys(s.link for s in self.shapes))
+
+    @classmethod
+    def from_robot(cls, robot, name: str | None = None, close_toward: str = "lower") -> "Gripper":
+        """The gripper of an SRDF ``end_effector`` called ``name`` (or of the manipulator called
+        ``name``; default: the first end effector)."""
+        import pinocchio as pin
+
+        ees = robot.srdf.end_effectors
+        if not ees:
+            raise RobotModelError("the SRDF has no end_effector: no gripper to build")
+        if name is None:
+            ee = ees[0]
+        else:
+            ee = next((e for e in ees if e.name == name or e.parent_group == name), None)
+            if ee is None:
+                raise InvalidInput(f"gripper must be one of the SRDF end effectors {[e.name for e in ees]} "
+                                   f"(or their arms {[e.parent_group for e in ees]}), got {name!r}")
+        arm = robot.manipulator(ee.parent_group)
+        model = robot.model
+        joints = robot.group_joint_names(ee.group)
+        if len(joints) != 1:
+            raise RobotModelError(f"gripper {ee.name!r}: group {ee.group!r} must have exactly one actuated joint, got {list(joints)}")
+        joint = joints[0]
+        jid = model.getJointId(joint)
+        tool_fid = model.getFrameId(arm.tool_frame)
+        tool_frame = model.frames[tool_fid]
+        T_parent_tool = tool_frame.placement.homogeneous
+        T_tool_parent = np.linalg.inv(T_parent_tool)
+        parent_joint = tool_frame.parentJoint
+        urdf = _urdf_joints(robot.urdf_path)
+        # the actuated joint and the mimics that follow it (same configuration index)
+        moving = [model.names[k] for k in range(1, model.njoints)
+                  if model.joints[k].idx_q == model.joints[jid].idx_q
+                  and (k == jid or model.joints[k].shortname() == "JointModelMimic")]
+        links = list(robot.srdf.groups[ee.group]["links"])
+        if ee.parent_link not in links:
+            links.insert(0, ee.parent_link)
+        fingers, shapes = [], []
+        gm = robot.collision_model
+        for jname in moving:
+            k = model.getJointId(jname)
+            if model.parents[k] != parent_joint:
+                raise RobotModelError(f"gripper {ee.name!r}: finger joint {jname!r} must hang from the tool frame's "
+                                      f"link chain ({model.names[parent_joint]!r}), it hangs from {model.names[model.parents[k]]!r}")
+            info = urdf.get(jname)
+            if info is None or info["type"] not in ("revolute", "continuous"):
+                raise RobotModelError(f"gripper {ee.name!r}: finger joint {jname!r} must be revolute")
+            mult, off = 1.0, 0.0
+            if jname != joint:
+                mimic = info.get("mimic")
+                if mimic is None or mimic[0] != joint:
+                    raise RobotModelError(f"gripper {ee.name!r}: joint {jname!r} must mimic {joint!r}")
+                mult, off = mimic[1], mimic[2]
+            finger_links = [model.frames[g.parentFrame].name for g in gm.geometryObjects if g.parentJoint == k]
+            link = finger_links[0] if finger_links else jname
+            fingers.append(Finger(link, jname, T_tool_parent @ model.jointPlacements[k].homogeneous,
+                                  np.asarray(info["axis"], dtype=float), mult, off))
+        for gi, g in enumerate(gm.geometryObjects):
+            link = model.frames[g.parentFrame].name
+            if link not in links:
+                continue
+            geom = g.geometry
+            kind = "box" if type(geom).__name__ == "Box" else "other"
+            half = np.array(geom.halfSide, dtype=float) if kind == "box" else np.zeros(3)
+            if g.parentJoint == parent_joint:
+                shapes.append(GripperShape(g.name, link, kind, half, geom, T_tool_parent @ g.placement.homogeneous, -1, 0.0))
+                continue
+            fi = next((i for i, f in enumerate(fingers) if model.getJointId(f.joint) == g.parentJoint), None)
+            if fi is None:
+                raise RobotModelError(f"gripper {ee.name!r}: link {link!r} moves with joint {model.names[g.parentJoint]!r}, "
+                                      f"which is neither static nor a finger joint")
+            T = g.placement.homogeneous
+            reach = _shape_reach(geom, kind, half, T, fingers[fi].axis)
+            shapes.append(GripperShape(g.name, link, kind, half, geom, T, fi, reach))
+        if not fingers or not any(s.finger >= 0 for s in shapes):
+            raise RobotModelError(f"gripper {ee.name!r}: no finger link with collision geometry")
+        idx = robot.active_joint_names.index(joint)
+        lower, upper = float(robot.lower[idx]), float(robot.upper[idx])
+        state = robot.srdf.group_states.get((ee.group, "open"), {})
+        open_value = float(state.get(joint, upper if close_toward == "lower" else lower))
+        return cls(ee.name, ee.parent_group, arm.tool_frame, joint, lower, upper, open_value,
+                   tuple(fingers), tuple(shapes), close_toward=close_toward)
+
+    # -- kinematics ------------------------------------------------------------------------
+    def finger_angles(self, values) -> np.ndarray:
+        """Joint angles ``(..., F)`` of the fingers for per-finger gripper values ``(..., F)``."""
+        v = np.asarray(values, dtype=float)
+        m = np.array([f.multiplier for f in self.fingers])
+        o = np.array([f.offset for f in self.fingers])
+        return m * v + o
+
+    def finger_transform(self, finger: int, value: float) -> np.ndarray:
+        """``T_tool_joint (4, 4)`` of finger ``finger`` at gripper value ``value`` (rad)."""
+        f = self.fingers[finger]
+        if not hasattr(self, "_rodrigues"):
+            Ks = []
+            for fi in self.fingers:
+                a = fi.axis
+                K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+                Ks.append((K, K @ K))
+            self._rodrigues = Ks
+        K, K2 = self._rodrigues[finger]
+        angle = f.multiplier * value + f.offset
+        M = np.eye(4)
+        M[:3, :3] += np.sin(angle) * K + (1.0 - np.cos(angle)) * K2
+        return f.T_tool_joint @ M
+
+    def shape_poses(self, finger_values) -> np.ndarray:
+        """``Ts_tool_shape (S, 4, 4)`` for per-finger gripper values ``(F,)`` (rad)."""
+        fv = check_array("finger_values", finger_values, (len(self.fingers),))
+        Tf = [self.finger_transform(i, fv[i]) for i in range(len(self.fingers))]
+        return np.array([s.T_frame_shape if s.finger < 0 else Tf[s.finger] @ s.T_frame_shape for s in self.shapes])
+
+    def geometry_hash(self) -> str:
+        """Hash of what a grasp database depends on: shapes, finger kinematics, limits, preshape."""
+        h = hashlib.sha256()
+        for s in self.shapes:
+            h.update(s.name.encode() + s.kind.encode())
+            h.update(np.round(np.concatenate([s.half_extents, s.T_frame_shape.ravel()]), 9).tobytes())
+        for f in self.fingers:
+            h.update(np.round(np.concatenate([f.T_tool_joint.ravel(), f.axis, [f.multiplier, f.offset]]), 9).tobytes())
+        h.update(np.round([self.lower, self.upper, self.open_value, self.close_sign], 9).tobytes())
+        h.update(np.round(self.approach_axis, 9).tobytes())
+        return h.hexdigest()[:16]
+
+    def summary(self) -> dict:
+        """JSON-able description, complete enough for :meth:`from_summary` (box shapes)."""
+        return {
+            "name": self.name, "manipulator": self.manipulator, "tool_frame": self.tool_frame, "joint": self.joint,
+            "limits_rad": [self.lower, self.upper], "open_rad": self.open_value, "closes_toward": self.close_toward,
+            "approach_axis_tool": self.approach_axis.tolist(),
+            "fingers": [{"link": f.link, "joint": f.joint, "multiplier": f.multiplier, "offset": f.offset,
+                         "axis": f.axis.tolist(), "T_tool_joint": f.T_tool_joint.tolist()} for f in self.fingers],
+            "shapes": [{"name": s.name, "link": s.link, "kind": s.kind, "size_m": (2 * s.half_extents).tolist(),
+                        "finger": s.finger, "reach_m": s.reach, "T_frame_shape": s.T_frame_shape.tolist()}
+                       for s in self.shapes],
+            "geometry_hash": self.geometry_hash(),
+        }
+
+    @classmethod
+    def from_summary(cls, summary: dict) -> "Gripper":
+        """A gripper from :meth:`summary` (e.g. a grasp store's ``gripper`` attribute), without
+        the robot model. Only box shapes are supported."""
+        import coal
+
+        try:
+            fingers = tuple(Finger(f["link"], f["joint"], np.array(f["T_tool_joint"], dtype=float),
+                                   np.array(f["axis"], dtype=float), float(f["multiplier"]), float(f["offset"]))
+                            for f in summary["fingers"])
+            shapes = []
+            for s in summary["shapes"]:
+                if s["kind"] != "box":
+                    raise InvalidInput(f"gripper summary: shape {s['name']!r} of kind {s['kind']!r} cannot be rebuilt (boxes only)")
+                half = np.array(s["size_m"], dtype=float) / 2
+                shapes.append(GripperShape(s["name"], s["link"], "box", half, coal.Box(*(2 * half)),
+                                           np.array(s["T_frame_shape"], dtype=float), int(s["finger"]), float(s["reach_m"])))
+            lower, upper = summary["limits_rad"]
+            return cls(summary["name"], summary["manipulator"], summary["tool_frame"], summary["joint"], lower, upper,
+                       summary["open_rad"], fingers, tuple(shapes), close_toward=summary["closes_toward"],
+                       approach_axis=summary["approach_axis_tool"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidInput(f"summary is not a Gripper.summary() dict: {exc!r}") from None
+
+
+def _urdf_joints(path) -> dict:
+    """URDF joints: name -> {"type", "axis", "mimic": (joint, multiplier, offset) | None}."""
+    try:
+        root = ET.parse(str(path)).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise RobotModelError(f"urdf {str(path)!r} could not be read: {exc}") from None
+    out = {}
+    for j in root.findall("joint"):
+        ax = j.find("axis")
+        axis = [float(x) for x in ax.get("xyz").split()] if ax is not None else [1.0, 0.0, 0.0]
+        mim = j.find("mimic")
+        mimic = None
+        if mim is not None:
+            mimic = (mim.get("joint"), float(mim.get("multiplier", 1.0)), float(mim.get("offset", 0.0)))
+        n = np.linalg.norm(axis)
+        out[j.get("name")] = {"type": j.get("type"), "axis": [a / n for a in axis], "mimic": mimic}
+    return out
+
+
+_BOX_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+_BOX_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
+                       if np.sum(_BOX_SIGNS[i] != _BOX_SIGNS[j]) == 1])  # (12, 2)
+
+
+def _shape_reach(geom, kind: str, half: np.ndarray, T_joint_shape: np.ndarray, axis: np.ndarray) -> float:
+    """Largest distance (m) of a shape from the joint axis through the joint origin."""
+    if kind == "box":
+        pts = (_BOX_SIGNS * half) @ T_joint_shape[:3, :3].T + T_joint_shape[:3, 3]
+    else:
+        geom.computeLocalAABB()
+        lo, hi = np.array(geom.aabb_local.min_), np.array(geom.aabb_local.max_)
+        pts = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        pts = pts @ T_joint_shape[:3, :3].T + T_joint_shape[:3, 3]
+    radial = pts - np.outer(pts @ axis, axis)
+    return float(np.max(np.linalg.norm(radial, axis=1)))
+
+
+# ----------------------------------------------------------------------------------------
+# the object as the simulator needs it
+class ObjectGeometry:
+    """An object mesh prepared for grasp simulation: coal BVH, triangle arrays and their boxes."""
+
+    def __init__(self, mesh):
+        import coal
+
+        self.vertices = np.asarray(mesh.vertices, dtype=float)    #: (V, 3) m
+        self.faces = np.asarray(mesh.faces, dtype=np.int64)       #: (F, 3)
+        self.triangles = self.vertices[self.faces]                #: (F, 3, 3)
+        self.normals = np.asarray(mesh.face_normals, dtype=float)  #: (F, 3) outward unit
+        self.tri_lo = self.triangles.min(axis=1)                  #: (F, 3)
+        self.tri_hi = self.triangles.max(axis=1)                  #: (F, 3)
+        self.center = 0.5 * (self.vertices.min(0) + self.vertices.max(0))
+        self.radius = float(np.max(np.linalg.norm(self.vertices - self.center, axis=1)))
+        bvh = coal.BVHModelOBBRSS()
+        bvh.beginModel(len(self.faces), len(self.vertices))
+        bvh.addVertices(self.vertices)
+        bvh.addTriangles(self.faces)
+        bvh.endModel()
+        self.bvh = bvh
+        self.identity = coal.Transform3s()
+
+
+@dataclass
+class Contacts:
+    """Contacts of a grasp, in the object frame."""
+
+    points: np.ndarray   #: (C, 3) m
+    normals: np.ndarray  #: (C, 3) unit, pointing into the object (the direction the gripper pushes)
+    shapes: np.ndarray   #: (C,) int, index into Gripper.shapes
+
+    @classmethod
+    def empty(cls) -> "Contacts":
+        return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=int))
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+@dataclass
+class GraspSimulation:
+    """The outcome of one simulated grasp."""
+
+    T_object_tool: np.ndarray     #: (4, 4) the tool frame at the closed grasp, in the object frame
+    preshape: float               #: rad, gripper value the fingers started from
+    finger_values: np.ndarray     #: (F,) rad, gripper value at which each finger stopped
+    finger_touching: np.ndarray   #: (F,) bool: stopped on the object (False: reached the closed limit)
+    travel: float                 #: m moved along the approach before the first contact
+    contacts: Contacts            #: contacts after closing
+    valid: bool                   #: False if the approach never touched or the fingers collide with each other
+    reason: str = ""              #: why not valid
+    iterations: int = 0           #: distance queries used
+
+
+class GraspSimulator:
+    """Simulates grasps of one object with one gripper (see the module docstring).
+
+    ``tolerance`` (m): a shape closer than this is touching (approach and closing stop);
+    ``contact_margin`` (m): object surface within this of a shape is in its contact patch;
+    ``max_contacts_per_group``: extreme points kept per contact patch of one normal direction.
+    """
+
+    def __init__(self, gripper: Gripper, obj, tolerance: float = 1e-4, contact_margin: float = 2e-4,
+                 max_contacts_per_group: int = 4, max_iterations: int = 400):
+        import coal
+
+        if not (tolerance > 0 and contact_margin >= tolerance):
+            raise InvalidInput(f"tolerance must be > 0 and contact_margin >= tolerance, got {tolerance!r}, {contact_margin!r}")
+        self.gripper = gripper
+        mesh = getattr(obj, "mesh", obj)
+        self.geometry = ObjectGeometry(mesh)
+        self.tolerance = float(tolerance)
+        self.contact_margin = float(contact_margin)
+        self.max_contacts_per_group = int(max_contacts_per_group)
+        self.max_iterations = int(max_iterations)
+        self._dreq = coal.DistanceRequest()
+        self._dres = coal.DistanceResult()
+        self._static = [i for i, s in enumerate(gripper.shapes) if s.finger < 0]
+        self._finger_shapes = [[i for i, s in enumerate(gripper.shapes) if s.finger == f] for f in range(len(gripper.fingers))]
+        # the gripper's extent about the tool point, to start the approach out of contact
+        pts = []
+        for fv in (gripper.lower, gripper.upper, gripper.open_value):
+            for T, s in zip(gripper.shape_poses(np.full(len(gripper.fingers), fv)), gripper.shapes):
+                half = s.half_extents if s.kind == "box" else np.full(3, 0.1)
+                pts.append((_BOX_SIGNS * half) @ T[:3, :3].T + T[:3, 3])
+        self._gripper_radius = float(np.max(np.linalg.norm(np.vstack(pts), axis=1)))
+        boxes = [s.half_extents for s in gripper.shapes if s.kind == "box"]
+        #: m, the most a step may go beyond the safe one: a quarter of the thinnest shape
+        self.step_cap = 0.5 * float(np.min(boxes)) if boxes else 0.0
+        self.queries = 0
+
+    # -- geometry queries --------------------------------------------------------------------
+    def shape_distance(self, index: int, T_object_shape: np.ndarray) -> float:
+        """Signed distance (m, negative in penetration) between gripper shape ``index`` at
+        ``T_object_shape (4, 4)`` and the object."""
+        import coal
+
+        self._dres.clear()
+        self.queries += 1
+        return float(coal.distance(self.gripper.shapes[index].shape, _coal_tf(T_object_shape),
+                                   self.geometry.bvh, self.geometry.identity, self._dreq, self._dres))
+
+    def _shapes_distance(self, idx, Ts_object_shape) -> float:
+        return min(self.shape_distance(i, Ts_object_shape[i]) for i in idx)
+
+    # -- the three phases ---------------------------------------------------------------------
+    def _first_contact(self, shape_dist, idx, s_max: float, check_start: bool = False) -> tuple[float, float, bool, int]:
+        """First contact along a motion parameterised by ``s`` (m): no point of the moving shapes
+        ``idx`` moves farther than ``s``, so the signed distance ``f(s) = min_i shape_dist(i, s)``
+        changes by at most ``|ds|``.
+
+        Conservative advancement (a step of ``f(s)`` cannot reach the object), sped up by a
+        secant step on ``f`` (an extra of at most ``self.step_cap`` beyond the safe step, less
+        than a quarter of any shape's thickness, so no thin feature can be jumped over) and a
+        bisection when that overshoots. Each shape keeps its last distance as a Lipschitz lower
+        bound and is queried only when it could be the nearest. ``check_start``: a contact at
+        ``s = 0`` counts only if moving on pushes into the object (not a touch on the back).
+        Returns ``(s, f(s), touching, queries)``.
+        """
+        tol, cap = self.tolerance, self.step_cap
+        cache: dict = {}
+        count = [0]
+
+        def f(s):
+            bounds = sorted((cache[i][1] - abs(s - cache[i][0]) if i in cache else -np.inf, i) for i in idx)
+            best = np.inf
+            for lb, i in bounds:
+                if lb >= best:
+                    break
+                d = shape_dist(i, s)
+                count[0] += 1
+                cache[i] = (s, d)
+                best = min(best, d)
+            return best
+
+        s, d = 0.0, f(0.0)
+        if check_start and d < tol:
+            if s_max <= 0:
+                return 0.0, d, True, count[0]
+            sp = min(tol, s_max)
+            dp = f(sp)
+            if dp <= d or dp < 0:  # moving on pushes into the object
+                return 0.0, d, True, count[0]
+            s, d = sp, dp          # a touch on the back: it comes free
+        ps = pd = None
+        while count[0] < self.max_iterations:
+            if d < tol:
+                return s, d, True, count[0]
+            if s >= s_max:
+                return s_max, d, False, count[0]
+            guess = d
+            if pd is not None and pd - d > 1e-15:
+                guess = max(d, d * (s - ps) / (pd - d))  # secant estimate of the distance to contact
+            s_new = min(s + min(guess, d + cap) - 0.5 * tol, s_max)
+            d_new = f(s_new)
+            if d_new >= 0:
+                ps, pd, s, d = s, d, s_new, d_new
+                continue
+            # overshoot: the first contact lies in (s, s_new), where f changes sign once
+            a, fa, b = s, d, s_new
+            while count[0] < self.max_iterations and fa >= tol and b - a > 0.25 * tol:
+                m = a + max(fa - 0.5 * tol, 0.5 * (b - a))
+                if m >= b:
+                    m = 0.5 * (a + b)
+                fm = f(m)
+                if fm >= 0:
+                    a, fa = m, fm
+                else:
+                    b = m
+            return a, fa, True, count[0]
+        return s, d, d < tol, count[0]
+
+    def approach(self, T_object_tool_start: np.ndarray, finger_values: np.ndarray) -> tuple[float | None, int]:
+        """Travel (m) along the tool's approach axis from ``T_object_tool_start (4, 4)`` until the
+        gripper (fingers at ``finger_values (F,)``) first touches the object; ``None`` if it never
+        does. Returns ``(travel, distance queries)``."""
+        T_tool_shapes = self.gripper.shape_poses(finger_values)
+        T0 = T_object_tool_start
+        d_obj = T0[:3, :3] @ self.gripper.approach_axis
+        max_travel = 2 * (self._gripper_radius + self.geometry.radius) + np.linalg.norm(T0[:3, 3] - self.geometry.center)
+        Ts0 = T0 @ T_tool_shapes
+
+        def shape_dist(i, s):
+            T = Ts0[i].copy()
+            T[:3, 3] += s * d_obj
+            return self.shape_distance(i, T)
+
+        travel, _, touching, n = self._first_contact(shape_dist, range(len(self.gripper.shapes)), max_travel)
+        return (travel if touching else None), n
+
+    def close_finger(self, finger: int, T_object_tool: np.ndarray, start: float) -> tuple[float, bool, int]:
+        """Close finger ``finger`` from gripper value ``start`` toward the closed limit until it
+        touches the object. Returns ``(value, touching, queries)``."""
+        g = self.gripper
+        idx = self._finger_shapes[finger]
+        reach = max(g.shapes[i].reach for i in idx) * abs(g.fingers[finger].multiplier)
+        span = g.close_sign * (g.closed_value - start)
+        if reach <= 0 or span <= 0:
+            return start, False, 0
+
+        def shape_dist(i, s):  # s: arc length of the finger's farthest point
+            Tf = T_object_tool @ g.finger_transform(finger, start + g.close_sign * s / reach)
+            return self.shape_distance(i, Tf @ g.shapes[i].T_frame_shape)
+
+        s, _, touching, n = self._first_contact(shape_dist, idx, reach * span, check_start=True)
+        value = g.closed_value if (not touching and s >= reach * span) else start + g.close_sign * s / reach
+        return value, touching, n
+
+    def contacts(self, T_object_tool: np.ndarray, finger_values: np.ndarray) -> Contacts:
+        """Contacts of the gripper at ``T_object_tool (4, 4)`` with fingers at ``finger_values (F,)``."""
+        Ts = T_object_tool @ self.gripper.shape_poses(finger_values)
+        pts, nrm, who = [], [], []
+        for i, s in enumerate(self.gripper.shapes):
+            d = self.shape_distance(i, Ts[i])
+            if d > self.contact_margin:
+                continue
+            if s.kind == "box":
+                p, n = box_contact_patch(s.half_extents, Ts[i], self.geometry, self.contact_margin)
+            else:
+                p = np.array([self._dres.getNearestPoint2()])
+                n = np.array([-np.asarray(self._dres.normal, dtype=float)])
+                n = -n if d < 0 else n
+            if len(p):
+                p, n = reduce_contacts(p, n, self.max_contacts_per_group)
+                pts.append(p)
+                nrm.append(n)
+                who.append(np.full(len(p), i))
+        if not pts:
+            return Contacts.empty()
+        return Contacts(np.vstack(pts), np.vstack(nrm), np.concatenate(who))
+
+    def fingers_collide(self, T_object_tool: np.ndarray, finger_values: np.ndarray) -> bool:
+        """Whether shapes of different fingers overlap (fingers crossed without an object between)."""
+        import coal
+
+        Ts = self.gripper.shape_poses(finger_values)
+        req, res = coal.CollisionRequest(), coal.CollisionResult()
+        for a in range(len(self.gripper.shapes)):
+            for b in range(a + 1, len(self.gripper.shapes)):
+                sa, sb = self.gripper.shapes[a], self.gripper.shapes[b]
+                if sa.finger < 0 or sb.finger < 0 or sa.finger == sb.finger:
+                    continue
+                res.clear()
+                if coal.collide(sa.shape, _coal_tf(Ts[a]), sb.shape, _coal_tf(Ts[b]), req, res):
+                    return True
+        return False
+
+    # -- a whole grasp ------------------------------------------------------------------------
+    def start_pose(self, point, direction, roll: float) -> np.ndarray:
+        """``T_object_tool (4, 4)`` far back along ``direction`` from ``point``, out of contact."""
+        R = approach_rotation(direction, roll, self.gripper.approach_axis)
+        d = R @ self.gripper.approach_axis
+        back = self._gripper_radius + self.geometry.radius + np.linalg.norm(np.asarray(point) - self.geometry.center) + 0.01
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = np.asarray(point, dtype=float) - back * d
+        return T
+
+    def simulate(self, point, direction, roll: float, standoff: float, preshape: float,
+                 perturbation: np.ndarray | None = None) -> GraspSimulation:
+        """Simulate the grasp approaching ``point (3,)`` along ``direction (3,)`` (object frame)
+        with ``roll`` (rad), ``standoff`` (m) and the fingers open at ``preshape`` (rad).
+        ``perturbation (4, 4)``, if given, moves the approach (rotation about ``point``, then
+        translation) before the simulation: a pose error of the executed grasp."""
+        point = np.asarray(point, dtype=float)
+        T_start = self.start_pose(point, direction, roll)
+        if perturbation is not None:
+            P = check_transforms("perturbation", perturbation)
+            T_point = np.eye(4)
+            T_point[:3, 3] = point
+            T_start = T_point @ P @ np.linalg.inv(T_point) @ T_start
+        return self.simulate_from(T_start, standoff, preshape)
+
+    def simulate_from(self, T_object_tool_start: np.ndarray, standoff: float, preshape: float) -> GraspSimulation:
+        """Simulate a grasp that approaches along the tool axis from ``T_object_tool_start (4, 4)``."""
+        g = self.gripper
+        F = len(g.fingers)
+        lo, hi = min(g.lower, g.upper), max(g.lower, g.upper)
+        if not (lo <= preshape <= hi):
+            raise InvalidInput(f"preshape must lie in the gripper's limits [{lo:g}, {hi:g}] rad, got {preshape!r}")
+        if not (np.isfinite(standoff) and standoff >= 0):
+            raise InvalidInput(f"standoff must be a finite distance >= 0 m, got {standoff!r}")
+        q0 = self.queries
+        open_values = np.full(F, float(preshape))
+        travel, _ = self.approach(T_object_tool_start, open_values)
+        if travel is None:
+            return GraspSimulation(T_object_tool_start, preshape, open_values, np.zeros(F, bool), np.inf,
+                                   Contacts.empty(), False, "approach never touches the object", self.queries - q0)
+        d_obj = T_object_tool_start[:3, :3] @ g.approach_axis
+        T = T_object_tool_start.copy()
+        T[:3, 3] += (travel - standoff) * d_obj
+        values = np.empty(F)
+        touching = np.zeros(F, bool)
+        for f in range(F):
+            values[f], touching[f], _ = self.close_finger(f, T, float(preshape))
+        if self.fingers_collide(T, values):
+            return GraspSimulation(T, preshape, values, touching, travel, Contacts.empty(), False,
+                                   "the fingers close onto each other", self.queries - q0)
+        contacts = self.contacts(T, values)
+        return GraspSimulation(T, preshape, values, touching, travel, contacts, True, "", self.queries - q0)
+
+
+# ----------------------------------------------------------------------------------------
+# contact patches
+def box_contact_patch(half_extents, T_object_box, geometry: ObjectGeometry, margin: float,
+                      snap_angle: float = np.radians(15.0)) -> tuple[np.ndarray, np.ndarray]:
+    """The contact patch between a box (``half_extents (3,)`` at ``T_object_box (4, 4)``) and an
+    object: the vertices of the object's surface clipped to the box grown by ``margin``.
+
+    Returns ``points (K, 3)`` and inward unit ``normals (K, 3)`` in the object frame: where the
+    object's surface runs along a box face (normals within ``snap_angle`` rad) the object's
+    normal if that surface is flat, the face's if it is curved; a box face on an object edge or
+    vertex pushes along the face normal, a box edge or corner on an object face along the
+    object's normal.
+    """
+    half = np.asarray(half_extents, dtype=float)
+    He = half + margin
+    R, t = T_object_box[:3, :3], T_object_box[:3, 3]
+    corners = (_BOX_SIGNS * He) @ R.T + t
+    lo, hi = corners.min(0), corners.max(0)
+    cand = np.nonzero(np.all(geometry.tri_hi >= lo, axis=1) & np.all(geometry.tri_lo <= hi, axis=1))[0]
+    if len(cand) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    P = (geometry.triangles[cand] - t) @ R  # (K, 3, 3) in the box frame
+    keep = np.all(P.max(axis=1) >= -He, axis=1) & np.all(P.min(axis=1) <= He, axis=1)
+    if not keep.any():
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    cand, P = cand[keep], P[keep]
+    K = len(cand)
+    slack = 1e-12 + 1e-9 * float(np.max(He))
+    pts, tri = [], []
+    # (a) object vertices inside the grown box
+    V = P.reshape(-1, 3)
+    inside = np.all(np.abs(V) <= He + slack, axis=1)
+    pts.append(V[inside])
+    tri.append(np.repeat(np.arange(K), 3)[inside])
+    # (b) object triangle edges crossing the grown box's faces: edges (K, 3, 1, 3) x planes (6,)
+    Dfull = np.roll(P, -1, axis=1) - P
+    A, D = P[:, :, None, :], Dfull[:, :, None, :]
+    axes = np.array([0, 0, 1, 1, 2, 2])
+    levels = np.array([-He[0], He[0], -He[1], He[1], -He[2], He[2]])
+    Ak, Dk = P[:, :, axes], Dfull[:, :, axes]  # (K, 3, 6): the coordinate each plane cuts
+    nz = np.abs(Dk) > 1e-15
+    tt = (levels - Ak) / np.where(nz, Dk, 1.0)
+    ok = nz & (tt >= 0) & (tt <= 1)
+    Qb = A + tt[..., None] * D  # (K, 3, 6, 3)
+    inside_b = np.abs(Qb) <= He + slack
+    inside_b[..., np.arange(6), axes] = True  # the plane's own coordinate is on the face
+    ok &= inside_b.all(axis=-1)
+    ti, _, _ = np.nonzero(ok)
+    pts.append(Qb[ok])
+    tri.append(ti)
+    # (c) the grown box's edges piercing object triangles (Moller-Trumbore on segments)
+    C = _BOX_SIGNS * He
+    E0, E1 = C[_BOX_EDGES[:, 0]], C[_BOX_EDGES[:, 1]]  # (12, 3)
+    dvec = (E1 - E0)[:, None, :]
+    v0, e1, e2 = P[None, :, 0], (P[:, 1] - P[:, 0])[None], (P[:, 2] - P[:, 0])[None]
+    pvec = _cross(dvec, e2)
+    det = np.sum(e1 * pvec, axis=-1)
+    okd = np.abs(det) > 1e-18
+    inv = np.where(okd, 1.0 / np.where(okd, det, 1.0), 0.0)
+    tvec = E0[:, None, :] - v0
+    u = np.sum(tvec * pvec, axis=-1) * inv
+    qvec = _cross(tvec, e1)
+    v = np.sum(dvec * qvec, axis=-1) * inv
+    tt = np.sum(e2 * qvec, axis=-1) * inv
+    hit = okd & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt >= 0) & (tt <= 1)
+    ei, ti = np.nonzero(hit)
+    pts.append(E0[ei] + tt[ei, ti][:, None] * (E1 - E0)[ei])
+    tri.append(ti)
+    Q = np.vstack(pts)
+    ti = np.concatenate(tri)
+    if len(Q) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    near = np.abs(Q) >= half - margin  # (M, 3): within the margin of a face plane
+    signs = np.where(Q >= 0, 1.0, -1.0)
+    n_near = near.sum(axis=1)
+    tri_normal = -geometry.normals[cand[ti]]          # into the object
+    align = np.where(near, (tri_normal @ R) * signs, -np.inf)  # cos(triangle normal, near face's outward normal)
+    face_axis = np.argmax(align, axis=1)
+    rows = np.arange(len(Q))
+    best = align[rows, face_axis]
+    face_normal = R[:, face_axis].T * signs[rows, face_axis][:, None]  # outward from the box = into the object
+    one = n_near == 1
+    within = best >= np.cos(snap_angle)               # the object surface lies along a box face here
+    # Along a face: a flat object surface (its triangles agree) pushes along its own normal (a
+    # face on a face, or a box edge on a slightly tilted face); a curved one (a cylinder on a
+    # finger) along the box face's normal. Across: a box face on an object edge or vertex pushes
+    # along the face normal; a box edge or corner on an object face along the object's normal;
+    # an object triangle that does not face the box (a side face meeting the contact at its edge)
+    # is no contact.
+    flat = False
+    if within.any():
+        tn = tri_normal[within]
+        flat = bool(np.min(tn @ (tn.mean(axis=0) / np.linalg.norm(tn.mean(axis=0)))) > np.cos(np.radians(1.0)))
+    along = face_normal if not flat else tri_normal
+    normals = np.where(within[:, None], along, np.where(one[:, None], face_normal, tri_normal))
+    keep = (n_near == 0) | within | one | (best > 0.5)
+    Q, normals = Q[keep], normals[keep]
+    return Q @ R.T + t, normals
+
+
+def reduce_contacts(points, normals, max_per_group: int = 4, angle: float = np.radians(20.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Reduce a contact patch ``points, normals (K, 3)`` to its extreme points: points are
+    grouped by normal direction (within ``angle``), and each group keeps at most
+    ``max_per_group`` points by farthest-point selection (the patch's corners first)."""
+    if len(points) == 0:
+        return points, normals
+    P, N = np.asarray(points, dtype=float), np.asarray(normals, dtype=float)
+    cos_a = np.cos(angle)
+    free = np.ones(len(P), bool)
+    keep = []
+    while free.any():
+        i = int(np.flatnonzero(free)[0])
+        members = np.flatnonzero(free & (N @ N[i] >= cos_a))
+        free[members] = False
+        G = P[members]
+        chosen = [int(np.argmax(np.linalg.norm(G - G.mean(0), axis=1)))]
+        dmin = np.linalg.norm(G - G[chosen[0]], axis=1)
+        while len(chosen) < max_per_group:
+            j = int(np.argmax(dmin))
+            if dmin[j] <= 1e-9:
+                break
+            chosen.append(j)
+            dmin = np.minimum(dmin, np.linalg.norm(G - G[j], axis=1))
+        keep.extend(members[chosen].tolist())
+    keep = np.array(sorted(keep))
+    return P[keep], N[keep]
+
+
+__all__ = ["Gripper", "GripperShape", "Finger", "GraspSimulator", "GraspSimulation", "Contacts", "ObjectGeometry",
+           "approach_rotation", "rotation_between", "box_contact_patch", "reduce_contacts", "APPROACH_AXIS_TOOL"]

@@ -1,0 +1,351 @@
+"""The object library: meshes with their physical properties, for grasping.
+
+An object is a watertight mesh (in its object frame: z up, origin on the face it rests on)
+with a mass, a Coulomb friction coefficient and a symmetry, read from a YAML library file
+(``data/objects/objects.yaml`` by default; see the comments there for the fields). Adding an
+object is dropping a mesh in the library's folder and adding one YAML entry.
+
+>>> from cocoa_db.objects import load_object, object_names
+>>> mug = load_object("mug")
+>>> mug.mesh.is_watertight, mug.friction, mug.characteristic_length   # (True, 0.4, ~0.06 m)
+>>> [load_object(n) for n in object_names()]                          # the whole library
+
+Bad input gets a typed error: :class:`UnknownObject` for a name not in the library,
+:class:`InvalidMesh` for an empty, unreadable or non-watertight mesh, and
+:class:`~cocoa_db.errors.InvalidInput` for a bad property. Both subclass ``InvalidInput``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput
+
+DEFAULT_LIBRARY = Path(__file__).resolve().parent.parent / "data" / "objects" / "objects.yaml"
+
+
+def _default_library() -> Path:
+    """The installed library (``cocoa_db.data``'s ``objects/objects.yaml``)."""
+    try:
+        import cocoa_db.data as data_pkg
+
+        path = Path(data_pkg.__file__).resolve().parent / "objects" / "objects.yaml"
+        if path.exists():
+            return path
+    except ImportError:  # pragma: no cover - the data package is part of the install
+        pass
+    return DEFAULT_LIBRARY
+
+
+class UnknownObject(InvalidInput):
+    """An object name that is not in the library."""
+
+
+class InvalidMesh(InvalidInput):
+    """An object mesh that is missing, unreadable, empty or not watertight."""
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """The object's rotational symmetry: it looks the same after turning by ``2 pi / order``
+    about ``axis`` through the object frame's origin (``order`` 0: any angle; 1: none)."""
+
+    axis: tuple = (0.0, 0.0, 1.0)  #: unit axis in the object frame
+    order: int = 1                 #: 1 = no symmetry, 0 = continuous (body of revolution), N = N-fold
+
+    def __post_init__(self):
+        axis = np.asarray(self.axis, dtype=float)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+            raise InvalidInput(f"symmetry.axis must be a non-zero 3-vector, got {self.axis!r}")
+        if not isinstance(self.order, (int, np.integer)) or isinstance(self.order, bool) or self.order < 0:
+            raise InvalidInput(f"symmetry.order must be an integer >= 0 (0 = continuous), got {self.order!r}")
+        object.__setattr__(self, "axis", tuple(float(a) for a in axis / np.linalg.norm(axis)))
+        object.__setattr__(self, "order", int(self.order))
+
+    @property
+    def kind(self) -> str:
+        return "none" if self.order == 1 else ("continuous" if self.order == 0 else f"{self.order}-fold")
+
+    def to_dict(self) -> dict:
+        return {"axis": list(self.axis), "order": self.order}
+
+    @classmethod
+    def parse(cls, value, *, name: str = "symmetry") -> "Symmetry":
+        """From YAML: ``none`` / ``null`` or ``{axis: [x, y, z], order: N}``."""
+        if value is None or value == "none":
+            return cls()
+        if isinstance(value, Symmetry):
+            return value
+        if not isinstance(value, dict) or set(value) - {"axis", "order"} or "order" not in value:
+            raise InvalidInput(f"{name} must be 'none' or {{axis: [x, y, z], order: N}}, got {value!r}")
+        return cls(tuple(value.get("axis", (0.0, 0.0, 1.0))), value["order"])
+
+
+@dataclass(frozen=True, eq=False)
+class GraspObject:
+    """An object to grasp: a watertight mesh in its object frame with physical properties."""
+
+    name: str                          #: library name
+    mesh: object                       #: trimesh.Trimesh, in metres, object frame
+    mass: float                        #: kg
+    friction: float                    #: Coulomb coefficient between fingers and object
+    symmetry: Symmetry = field(default_factory=Symmetry)  #: rotational symmetry
+    description: str = ""              #: free text
+    source: str = ""                   #: mesh file it was read from ("" if built in memory)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name or any(c in self.name for c in "/\\ ."):
+            raise InvalidInput(f"object name must be a non-empty string without '/', '\\', '.' or spaces, got {self.name!r}")
+        check_mesh(self.name, self.mesh)
+        for key, low in (("mass", 0.0), ("friction", None)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v):
+                raise InvalidInput(f"object {self.name!r}: {key} must be a finite number, got {v!r}")
+            object.__setattr__(self, key, float(v))
+        if self.mass <= 0:
+            raise InvalidInput(f"object {self.name!r}: mass must be > 0 kg, got {self.mass:g}")
+        if self.friction < 0:
+            raise InvalidInput(f"object {self.name!r}: friction must be >= 0, got {self.friction:g}")
+        if not isinstance(self.symmetry, Symmetry):
+            object.__setattr__(self, "symmetry", Symmetry.parse(self.symmetry, name=f"object {self.name!r}: symmetry"))
+
+    def __repr__(self) -> str:
+        return (f"GraspObject({self.name!r}, {len(self.mesh.faces)} faces, mass {self.mass:g} kg, "
+                f"friction {self.friction:g}, symmetry {self.symmetry.kind})")
+
+    @cached_property
+    def center_of_mass(self) -> np.ndarray:
+        """``(3,)`` m in the object frame, for a uniform density (the torque reference point)."""
+        return np.asarray(self.mesh.center_mass, dtype=float)
+
+    @cached_property
+    def characteristic_length(self) -> float:
+        """m: the largest distance from the centre of mass to the mesh (Dex-Net's torque
+        scaling): torques divided by it are forces, so grasp quality does not depend on units."""
+        return float(np.max(np.linalg.norm(self.mesh.vertices - self.center_of_mass, axis=1)))
+
+    @cached_property
+    def extents(self) -> np.ndarray:
+        """``(3,)`` m: the size of the axis-aligned bounding box in the object frame."""
+        lo, hi = self.mesh.bounds
+        return hi - lo
+
+    @cached_property
+    def mesh_hash(self) -> str:
+        """Hash of the geometry and properties a grasp database depends on."""
+        h = hashlib.sha256()
+        h.update(np.round(np.asarray(self.mesh.vertices, dtype=float), 9).tobytes())
+        h.update(np.asarray(self.mesh.faces, dtype=np.int64).tobytes())
+        h.update(repr((self.mass, self.friction, self.symmetry.to_dict())).encode())
+        return h.hexdigest()[:16]
+
+    def properties(self) -> dict:
+        """JSON-able summary (for store attributes)."""
+        return {
+            "name": self.name,
+            "mass_kg": self.mass,
+            "friction": self.friction,
+            "symmetry": self.symmetry.to_dict(),
+            "faces": int(len(self.mesh.faces)),
+            "extents_m": [float(x) for x in self.extents],
+            "center_of_mass_m": [float(x) for x in self.center_of_mass],
+            "characteristic_length_m": self.characteristic_length,
+            "mesh_hash": self.mesh_hash,
+            "source": self.source,
+            "description": self.description,
+        }
+
+    def scaled(self, factor: float, name: str | None = None) -> "GraspObject":
+        """The same object with its mesh scaled by ``factor`` (e.g. 1000 for millimetres)."""
+        factor = float(factor)
+        if not np.isfinite(factor) or factor <= 0:
+            raise InvalidInput(f"factor must be a finite number > 0, got {factor!r}")
+        mesh = self.mesh.copy()
+        mesh.apply_scale(factor)
+        return GraspObject(name or self.name, mesh, self.mass, self.friction, self.symmetry, self.description, self.source)
+
+
+@dataclass
+class RayHits:
+    """First intersections of rays with a mesh."""
+
+    hit: np.ndarray        #: (R,) bool
+    distance: np.ndarray   #: (R,) along each ray, in units of its direction's length (inf if no hit)
+    points: np.ndarray     #: (R, 3) hit points (NaN if no hit)
+    normals: np.ndarray    #: (R, 3) unit outward face normals at the hits (NaN if no hit)
+    faces: np.ndarray      #: (R,) hit face index (-1 if no hit)
+
+
+def ray_hits(mesh, origins, directions, *, block: int = 64) -> RayHits:
+    """First hits of rays ``origins + s * directions`` (``(R, 3)`` each, ``s >= 0``) with a
+    mesh's triangles (Moller-Trumbore in numpy, ``block`` rays at a time; no rtree/embree needed)."""
+    O = np.asarray(origins, dtype=float).reshape(-1, 3)
+    D = np.asarray(directions, dtype=float).reshape(-1, 3)
+    if O.shape != D.shape:
+        raise InvalidInput(f"origins and directions must have the same shape (R, 3), got {O.shape} and {D.shape}")
+    tris = np.asarray(mesh.vertices, dtype=float)[np.asarray(mesh.faces)]
+    fn = np.asarray(mesh.face_normals, dtype=float)
+    v0, e1, e2 = tris[:, 0], tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    R = len(O)
+    dist = np.full(R, np.inf)
+    face = np.full(R, -1, dtype=np.int64)
+    for s in range(0, R, block):
+        o, d = O[s:s + block, None, :], D[s:s + block, None, :]
+        pvec = np.cross(d, e2[None])
+        det = np.sum(e1[None] * pvec, axis=-1)
+        ok = np.abs(det) > 1e-15
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tvec = o - v0[None]
+        u = np.sum(tvec * pvec, axis=-1) * inv
+        qvec = np.cross(tvec, e1[None])
+        v = np.sum(d * qvec, axis=-1) * inv
+        t = np.sum(e2[None] * qvec, axis=-1) * inv
+        good = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0)
+        t = np.where(good, t, np.inf)
+        k = np.argmin(t, axis=1)
+        tk = t[np.arange(len(k)), k]
+        dist[s:s + block] = tk
+        face[s:s + block] = np.where(np.isfinite(tk), k, -1)
+    hit = np.isfinite(dist)
+    pts = np.full((R, 3), np.nan)
+    nrm = np.full((R, 3), np.nan)
+    pts[hit] = O[hit] + dist[hit, None] * D[hit]
+    nrm[hit] = fn[face[hit]]
+    return RayHits(hit, dist, pts, nrm, face)
+
+
+def check_mesh(name: str, mesh) -> None:
+    """Raise :class:`InvalidMesh` unless ``mesh`` is a non-empty, watertight, consistently
+    wound trimesh with a positive volume."""
+    import trimesh
+
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise InvalidMesh(f"object {name!r}: mesh must be a trimesh.Trimesh, got {type(mesh).__name__}")
+    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
+        raise InvalidMesh(f"object {name!r}: mesh is empty (0 faces); an object needs a closed surface")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise InvalidMesh(f"object {name!r}: mesh has non-finite vertices")
+    if not mesh.is_watertight:
+        edges = mesh.edges_sorted
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        open_edges = int(np.sum(counts != 2))
+        raise InvalidMesh(
+            f"object {name!r}: mesh is not watertight ({open_edges} edges not shared by exactly two faces); "
+            f"grasping needs a closed surface (repair it, e.g. trimesh.repair.fill_holes)"
+        )
+    if not mesh.is_winding_consistent or not mesh.volume > 0:
+        raise InvalidMesh(f"object {name!r}: mesh faces are not consistently wound outward (volume {mesh.volume:g})")
+
+
+class ObjectLibrary:
+    """A YAML object library and the meshes beside it.
+
+    >>> lib = ObjectLibrary()              # the built-in one
+    >>> lib.names                          # ('mug', 'knife', 'can', 'box', 'bowl')
+    >>> lib.load("mug")
+    """
+
+    def __init__(self, path: str | Path | None = None):
+        import yaml
+
+        self.path = Path(path) if path is not None else _default_library()
+        if self.path.is_dir():
+            self.path = self.path / "objects.yaml"
+        if not self.path.is_file():
+            raise InvalidInput(f"library must be an object library YAML file, got {str(self.path)!r} (not found)")
+        try:
+            doc = yaml.safe_load(self.path.read_text())
+        except yaml.YAMLError as exc:
+            raise InvalidInput(f"library {str(self.path)!r} is not valid YAML: {exc}") from None
+        if not isinstance(doc, dict) or not isinstance(doc.get("objects"), dict) or not doc["objects"]:
+            raise InvalidInput(f"library {str(self.path)!r} must have a non-empty mapping 'objects: {{name: {{...}}}}'")
+        self._entries = doc["objects"]
+        self._cache: dict[str, GraspObject] = {}
+
+    def __repr__(self) -> str:
+        return f"ObjectLibrary({str(self.path)!r}, {list(self.names)})"
+
+    @property
+    def names(self) -> tuple:
+        return tuple(self._entries)
+
+    def resolve(self, spec: str) -> tuple:
+        """Names for a CLI argument: ``"all"``, one name, or names separated by commas."""
+        if spec == "all":
+            return self.names
+        names = tuple(s.strip() for s in str(spec).split(",") if s.strip())
+        if not names:
+            raise UnknownObject(f"object must be 'all' or names from {list(self.names)}, got {spec!r}")
+        for n in names:
+            self._entry(n)
+        return names
+
+    def _entry(self, name: str) -> dict:
+        if name not in self._entries:
+            raise UnknownObject(f"object must be one of {list(self.names)} (library {str(self.path)!r}), got {name!r}")
+        entry = self._entries[name]
+        if not isinstance(entry, dict):
+            raise InvalidInput(f"library {str(self.path)!r}: entry {name!r} must be a mapping, got {entry!r}")
+        allowed = {"mesh", "mass", "friction", "symmetry", "scale", "description"}
+        extra = set(entry) - allowed
+        if extra:
+            raise InvalidInput(f"library entry {name!r}: unknown fields {sorted(extra)}; allowed {sorted(allowed)}")
+        for key in ("mesh", "mass", "friction"):
+            if key not in entry:
+                raise InvalidInput(f"library entry {name!r} needs a {key!r} field")
+        return entry
+
+    def load(self, name: str) -> GraspObject:
+        """The object ``name`` (cached)."""
+        if name in self._cache:
+            return self._cache[name]
+        import trimesh
+
+        entry = self._entry(name)
+        mesh_path = self.path.parent / str(entry["mesh"])
+        if not mesh_path.is_file():
+            raise InvalidMesh(f"object {name!r}: mesh file {str(mesh_path)!r} not found")
+        try:
+            mesh = trimesh.load(mesh_path, force="mesh", process=True)
+        except Exception as exc:  # trimesh raises many kinds for unreadable files
+            raise InvalidMesh(f"object {name!r}: mesh file {str(mesh_path)!r} could not be read: {exc}") from None
+        if not isinstance(mesh, trimesh.Trimesh):  # an empty scene comes back as a Scene or list
+            raise InvalidMesh(f"object {name!r}: mesh file {str(mesh_path)!r} holds no triangles (empty)")
+        scale = entry.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
+            raise InvalidInput(f"library entry {name!r}: scale must be a number > 0 (metres per mesh unit), got {scale!r}")
+        if scale != 1.0:
+            mesh.apply_scale(float(scale))
+        obj = GraspObject(
+            name=name,
+            mesh=mesh,
+            mass=entry["mass"],
+            friction=entry["friction"],
+            symmetry=Symmetry.parse(entry.get("symmetry"), name=f"library entry {name!r}: symmetry"),
+            description=str(entry.get("description", "")),
+            source=str(mesh_path),
+        )
+        self._cache[name] = obj
+        return obj
+
+    def load_all(self) -> list:
+        return [self.load(n) for n in self.names]
+
+
+def load_object(name: str, library: str | Path | None = None) -> GraspObject:
+    """One object of a library (default: the built-in one)."""
+    return ObjectLibrary(library).load(name)
+
+
+def object_names(library: str | Path | None = None) -> tuple:
+    """The names in a library (default: the built-in one)."""
+    return ObjectLibrary(library).names
+
+
+__all__ = ["GraspObject", "ObjectLibrary", "Symmetry", "UnknownObject", "InvalidMesh", "check_mesh", "RayHits", "ray_hits",
+           "load_object", "object_names", "DEFAULT_LIBRARY"]
