@@ -56,7 +56,7 @@ def score(arm, res, T, tol=1e-6):
     return float(success.mean()), float(wrong.mean()), float(res.valid.sum() / N)
 
 
-def timed(fn, repeat=3):
+def timed(fn, repeat=5):
     ts, out = [], None
     for _ in range(repeat):
         t = time.perf_counter()
