@@ -150,6 +150,19 @@ class GraspTable:
     volume: np.ndarray
     standoff: np.ndarray
     approach_axis_tool: np.ndarray  #: (3,) the tool-frame axis the gripper approaches along
+    mesh_hash: str = ""         #: the object's mesh hash the grasps were computed for
+
+    def check_object(self, obj) -> None:
+        """Raise :class:`~cocoa_db.errors.StaleDatabase` when the library object ``obj``
+        (a :class:`~cocoa_db.objects.GraspObject`) is not the one these grasps were computed for."""
+        from cocoa_db.errors import StaleDatabase
+
+        now = getattr(obj, "mesh_hash", "")
+        name = getattr(obj, "name", self.kind)
+        if (self.mesh_hash and now and self.mesh_hash != now) or name != self.kind:
+            raise StaleDatabase(f"{self.path} holds grasps of {self.kind!r} computed for another mesh than the object "
+                                f"library's {name!r} (mesh hash {self.mesh_hash}, the library's is {now}); rebuild it with "
+                                f"`cocoa-db build grasp --object {name} --out {self.path.parent}`")
 
     def __len__(self) -> int:
         return len(self.epsilon)
@@ -174,6 +187,7 @@ class GraspTable:
                 preshape=get("preshape", (G,)), finger_values=get("finger_values", (G, 0)), epsilon=get("epsilon", (G,)),
                 robustness=get("robustness", (G,)), volume=get("volume", (G,)), standoff=get("standoff", (G,)),
                 approach_axis_tool=np.asarray(a.get("approach_axis_tool", [1.0, 0.0, 0.0]), dtype=float),
+                mesh_hash=str(obj.get("mesh_hash", "")),
             )
 
 

@@ -204,7 +204,19 @@ class Planner:
         others = [e.name for e in self.robot.srdf.end_effectors if e.name != gripper]
         path = find_grasp_store(db, gripper, kind, others)
         if path not in self._grasp_tables:
-            self._grasp_tables[path] = GraspTable.load(path)
+            table = GraspTable.load(path)
+            try:
+                from cocoa_db.objects import load_object
+            except ImportError:  # pragma: no cover - the library is part of the package
+                load_object = None
+            if load_object is not None:
+                try:
+                    obj = load_object(kind)
+                except InvalidInput:
+                    obj = None
+                if obj is not None:
+                    table.check_object(obj)
+            self._grasp_tables[path] = table
         return self._grasp_tables[path]
 
     def _inverse_reachability(self, arm):

@@ -115,3 +115,14 @@ def test_missing_database(tmp_path, robot):
         p.grasps("mug_1")
     with pytest.raises(DatabaseError, match="db_dir"):
         Planner(robot, None, "table_mugs").grasps("mug_1")
+
+
+def test_stale_grasp_database(db, tmp_path, robot):
+    """Grasps computed for another mesh (here: the mug's, filed as the can's) are refused."""
+    import shutil
+
+    from cocoa_db.errors import StaleDatabase
+
+    shutil.copy(db / "grasp.left_gripper.mug.h5", tmp_path / "grasp.left_gripper.can.h5")
+    with pytest.raises(StaleDatabase, match="cocoa-db build grasp --object can"):
+        Planner(robot, tmp_path, "shelf").grasps("can")
