@@ -11,7 +11,14 @@ import importlib.util
 import json
 import sys
 
-import click
+# Batches here are many small matrix products: BLAS threads only oversubscribe the cores that
+# the job engine's worker processes already use. A user's own setting wins.
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import click  # noqa: E402
 
 from cocoa_db.errors import CocoaError
 

@@ -76,11 +76,17 @@ def quaternion_distances(q1, q2) -> np.ndarray:
 
 
 def rotation_distances(R1, R2) -> np.ndarray:
-    """Geodesic angle (rad) between rotation matrices ``(..., 3, 3)``."""
+    """Geodesic angle (rad) between rotation matrices ``(..., 3, 3)``.
+
+    atan2 of the relative rotation's sine (its skew part) and cosine (its trace): accurate
+    near 0 and near pi, where the arccos of the trace alone loses about 1e-8 rad.
+    """
     R1 = np.asarray(R1, dtype=float)
     R2 = np.asarray(R2, dtype=float)
-    cos = (np.einsum("...ji,...ji->...", R1, R2) - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    R = np.einsum("...ji,...jk->...ik", R1, R2)  # R1^T R2
+    sin2 = np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], axis=-1)
+    cos2 = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1.0
+    return np.arctan2(np.linalg.norm(sin2, axis=-1), cos2)
 
 
 def pose_errors(Ts_a, Ts_b) -> tuple[np.ndarray, np.ndarray]:
