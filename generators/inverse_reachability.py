@@ -26,7 +26,8 @@ Datasets: ``members`` (Nm, 5) ``[x y yaw z0 weight]`` sorted by class then weigh
 first); ``member_rotation`` (Nm,) index into ``rotations``; ``class_offsets`` (C + 1,) member
 ranges; ``class_height_bin`` (C,), ``class_tilt_bin`` (C,), ``class_height`` (C,) bin centre m,
 ``class_tilt`` (C, 3) mean tilt, ``class_rotation`` (C,) reference rotation index;
-``rotations`` (R, 4) tool rotations in the root frame ``[qx qy qz qw]``; ``tilt_ring_offsets``.
+``rotations`` (R, 4) tool rotations in the root frame ``[qx qy qz qw]``; ``rotation_tilt_bin``
+(R,) the tilt bin of each; ``tilt_ring_offsets`` (rings + 1,) first bin of each ring.
 """
 
 from __future__ import annotations
@@ -373,6 +374,8 @@ def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, u
         w.write("rotations", Rotation.from_matrix(R_all).as_quat(canonical=True) if R else np.zeros((0, 4)),
                 units="1", columns=["qx", "qy", "qz", "qw"])
         w.write("tilt_ring_offsets", tilt_rings(config.tilt_step)[1], units="1")
+        w.write("rotation_tilt_bin", tilt_bins(tilts(R_all), config.tilt_step) if R else np.zeros(0, dtype=np.int64),
+                units="1")
         w.set_attr("torso", torso.summary())
         w.set_attr("frame", "robot root frame (RobotModel.frame_poses; CoCoA: base_link, on the floor)")
         w.set_attr("reachability", {"path": str(reach_path), "checksum": reach_sha, "config": reach_config})

@@ -90,10 +90,8 @@ class ReachabilityMap:
     @classmethod
     def load(cls, path, *, arm=None, verify: bool = True) -> "ReachabilityMap":
         """Open ``path`` read-only; with ``arm`` refuse a store built for other kinematics."""
-        from cocoa_db.generators.reachability import robot_hash
-
         with store.open_store(path, format=REACH_FORMAT, format_version=REACH_VERSION,
-                              robot_hash=None if arm is None else robot_hash(arm), verify=verify) as s:
+                              robot_hash=None if arm is None else arm.kinematics_hash(), verify=verify) as s:
             if arm is not None and s.manipulator != arm.name:
                 raise InvalidInput(f"{path} is the reachability of {s.manipulator!r}, not of {arm.name!r}")
             return cls(s)
@@ -206,6 +204,73 @@ class ReachabilityMap:
 # ----------------------------------------------------------------------------------------
 # inverse reachability
 # ----------------------------------------------------------------------------------------
+# The query side does not import the generators (DESIGN.md §2): the few pieces of geometry it
+# shares with generators/inverse_reachability.py are repeated here, and tests check they agree.
+def _rz(a) -> np.ndarray:
+    """Rotations about z ``(..., 3, 3)`` by angles ``a (...)``."""
+    a = np.asarray(a, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def _yaw_to_align(R_from: np.ndarray, R_to: np.ndarray) -> np.ndarray:
+    """Yaw ``a (...)`` minimising the angle between ``Rz(a) @ R_from`` and ``R_to``."""
+    M = R_to @ np.swapaxes(R_from, -1, -2)
+    return np.arctan2(M[..., 1, 0] - M[..., 0, 1], M[..., 0, 0] + M[..., 1, 1])
+
+
+@dataclass(frozen=True)
+class Torso:
+    """How the arm's mount moves in the root frame: ``T_base_mount(t) = [R, p0 + (t - lo) d]``."""
+
+    joint: str           #: torso joint ("" if none)
+    lo: float            #: m, lowest torso value
+    hi: float            #: m, highest torso value
+    R: np.ndarray        #: (3, 3) mount rotation in the root frame
+    p0: np.ndarray       #: (3,) m, mount position at ``lo``
+    d: np.ndarray        #: (3,) mount displacement per metre of torso
+
+    def T_base_mount(self, t: float) -> np.ndarray:
+        """``(4, 4)`` the mount in the root frame at torso ``t``."""
+        T = np.eye(4)
+        T[:3, :3] = self.R
+        T[:3, 3] = self.p0 + (t - self.lo) * self.d
+        return T
+
+
+def torso_from_robot(robot, arm, torso_joint: str) -> Torso:
+    """The torso's effect on ``arm``'s mount, read from the model (as the generator does)."""
+    from cocoa_db.errors import RobotModelError
+
+    q = np.array(robot.q_home, dtype=float)
+    if not torso_joint:
+        T = robot.frame_poses(q, [arm.base_frame])[0]
+        return Torso("", 0.0, 0.0, T[:3, :3].copy(), T[:3, 3].copy(), np.zeros(3))
+    if torso_joint not in robot.active_joint_names:
+        raise InvalidInput(f"torso_joint {torso_joint!r} is not an active joint of the robot")
+    k = robot.active_joint_names.index(torso_joint)
+    lo, hi = float(robot.lower[k]), float(robot.upper[k])
+    if hi <= lo:
+        raise RobotModelError(f"torso_joint {torso_joint!r} has no stroke ({lo}..{hi})")
+    q[k] = lo
+    A = robot.frame_poses(q, [arm.base_frame])[0]
+    q[k] = hi
+    B = robot.frame_poses(q, [arm.base_frame])[0]
+    return Torso(torso_joint, lo, hi, A[:3, :3].copy(), A[:3, 3].copy(), (B[:3, 3] - A[:3, 3]) / (hi - lo))
+
+
+def inverse_robot_hash(arm, torso: Torso) -> str:
+    """The robot hash of an inverse reachability store: the arm's kinematics and the torso."""
+    import hashlib
+
+    h = hashlib.sha256(arm.kinematics_hash().encode())
+    for a in (torso.R, torso.p0, torso.d, np.array([torso.lo, torso.hi])):
+        h.update(np.round(np.asarray(a, dtype=float), 9).tobytes())
+    return h.hexdigest()[:16]
+
+
 @dataclass
 class BasePoses:
     """Weighted base poses for one target, best first."""
@@ -224,9 +289,7 @@ class BasePoses:
     @property
     def T_world_base(self) -> np.ndarray:
         """``(n, 4, 4)`` base poses on the floor."""
-        from cocoa_db.generators.inverse_reachability import rz
-
-        return make_transforms(rz(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
+        return make_transforms(_rz(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -241,15 +304,14 @@ class InverseReachabilityMap:
     def __init__(self, s: store.Store):
         from scipy.spatial.transform import Rotation
 
-        from cocoa_db.generators.inverse_reachability import TorsoModel, tilts
-
         self.path = s.path
         self.attrs = s.attrs
         self.config = s.config
         t = s.attrs["torso"]
-        self.torso = TorsoModel(t["joint"], float(t["range_m"][0]), float(t["range_m"][1]),
-                                np.array(t["R_base_mount"]), np.array(t["p_base_mount_at_lo_m"]), np.array(t["direction"]))
+        self.torso = Torso(t["joint"], float(t["range_m"][0]), float(t["range_m"][1]),
+                           np.array(t["R_base_mount"]), np.array(t["p_base_mount_at_lo_m"]), np.array(t["direction"]))
         self.members = s["members"]                      #: (Nm, 5) [x y yaw z0 weight]
+        self._x, self._y, self._delta, self._z0, self._weight = (np.ascontiguousarray(self.members[:, j]) for j in range(5))
         self.member_rotation = s["member_rotation"].astype(np.int64)
         self.offsets = s["class_offsets"]
         self.class_height_bin = s["class_height_bin"]
@@ -258,15 +320,11 @@ class InverseReachabilityMap:
         self.rotations = s["rotations"]                  #: (R, 4) tool rotations in the root frame
         self.height_step = float(self.config["height_step"])
         self.tilt_step = float(self.config["tilt_step"])
-        from cocoa_db.generators.inverse_reachability import tilt_rings
-
-        self.n_tilt = int(tilt_rings(self.tilt_step)[1][-1])
+        self.n_tilt = int(s["tilt_ring_offsets"][-1])
         self.class_key = self.class_height_bin * self.n_tilt + self.class_tilt_bin
         self.R = Rotation.from_quat(self.rotations).as_matrix() if len(self.rotations) else np.zeros((0, 3, 3))
-        self.tilt = tilts(self.R) if len(self.R) else np.zeros((0, 3))
-        from cocoa_db.generators.inverse_reachability import tilt_bins
-
-        self.rotation_tilt_bin = tilt_bins(self.tilt, self.tilt_step) if len(self.R) else np.zeros(0, dtype=np.int64)
+        self.tilt = np.swapaxes(self.R, -1, -2)[:, :, 2]        # world up in the tool frame (yaw-invariant)
+        self.rotation_tilt_bin = s["rotation_tilt_bin"].astype(np.int64)
         reach_cfg = s.attrs.get("reachability", {}).get("config", {})
         self.xyz_delta = float(reach_cfg.get("xyz_delta", self.height_step))
 
@@ -275,15 +333,13 @@ class InverseReachabilityMap:
         """Open ``path`` read-only; with ``robot`` refuse a store built for another robot."""
         expected = None
         if robot is not None:
-            from cocoa_db.generators.inverse_reachability import robot_hash, torso_model
-
             with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, verify=False) as s0:
                 name = manipulator or s0.manipulator
                 torso_joint = s0.config.get("torso_joint", "torso_lift")
             if name not in robot.manipulator_names:
                 raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {name!r}")
             arm = robot.manipulator(name)
-            expected = robot_hash(arm, torso_model(robot, arm, torso_joint))
+            expected = inverse_robot_hash(arm, torso_from_robot(robot, arm, torso_joint))
         with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, robot_hash=expected,
                               verify=verify) as s:
             if manipulator is not None and s.manipulator != manipulator:
@@ -301,8 +357,6 @@ class InverseReachabilityMap:
         ``n``: how many to return (at most). ``sigma`` (rad, default ``tilt_step``): the
         score's rotation-error scale. Raises :class:`PlanningFailed` when there is none.
         """
-        from cocoa_db.generators.inverse_reachability import rz, yaw_to_align
-
         T = check_transforms("T_world_tool", T_world_tool)
         if T.shape != (4, 4):
             raise InvalidInput(f"T_world_tool must have shape (4, 4), got {T.shape}")
@@ -342,47 +396,51 @@ class InverseReachabilityMap:
         starts, stops = self.offsets[ci], self.offsets[ci + 1]
         lens = stops - starts
         idx = np.repeat(starts - np.r_[0, np.cumsum(lens)[:-1]], lens) + np.arange(lens.sum())
-        cls = np.repeat(ci, lens)
+        pos = np.repeat(np.arange(len(ci)), lens)          # which selected class
         rot = self.member_rotation[idx]
         ok = sel[rot]
-        m = self.members[idx]
+        idx, pos, rot = idx[ok], pos[ok], rot[ok]
+        z0 = self._z0[idx]
         if tor.joint:
-            torso = tor.lo + (pt[2] - m[:, 3]) / dz
-            ok &= (torso >= tor.lo - 1e-9) & (torso <= tor.hi + 1e-9)
-            torso = np.clip(torso, tor.lo, tor.hi)
+            torso = tor.lo + (pt[2] - z0) / dz
+            ok = (torso >= tor.lo - 1e-9) & (torso <= tor.hi + 1e-9)
+            idx, pos, rot, torso = idx[ok], pos[ok], rot[ok], np.clip(torso[ok], tor.lo, tor.hi)
         else:
-            torso = np.zeros(len(m))
-        idx, cls, rot, m, torso = idx[ok], cls[ok], rot[ok], m[ok], torso[ok]
+            torso = np.zeros(len(idx))
         if len(idx) == 0:
             raise PlanningFailed("no stored pose reaches the target's height within the torso's stroke",
                                  reason="unreachable")
-        # turn each class's reference rotation onto the target, then place the base
-        beta_c = yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])
-        beta = beta_c[np.searchsorted(ci, cls)]          # ci ascends (keys ascend, like the classes)
-        yaw = beta + m[:, 2]
-        c, s_ = np.cos(beta), np.sin(beta)
-        x = pt[0] + c * m[:, 0] - s_ * m[:, 1]
-        y = pt[1] + s_ * m[:, 0] + c * m[:, 1]
-        if tor.joint and np.any(tor.d[:2] != 0):       # a torso that also moves the mount sideways
-            shift = (torso - tor.lo)[:, None] * tor.d[None, :2]
-            cy, sy = np.cos(yaw), np.sin(yaw)
-            x -= cy * shift[:, 0] - sy * shift[:, 1]
-            y -= sy * shift[:, 0] + cy * shift[:, 1]
-        # tool rotation reached: Rz(yaw) R_member; its error to the target
-        R_reached = rz(yaw) @ self.R[rot]
-        cos = (np.einsum("nij,ij->n", R_reached, Rt) - 1.0) / 2.0
+        # turn each class's reference rotation onto the target (best yaw, closed form)
+        beta_c = _yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])
+        beta = beta_c[pos]
+        yaw = beta + self._delta[idx]
+        # tool rotation reached, Rz(yaw) R_r, against the target: trace(Rz(yaw) R_r R_t^T)
+        # = cos(yaw) (M00 + M11) + sin(yaw) (M01 - M10) + M22 with M = R_r R_t^T per rotation
+        M = self.R @ Rt.T
+        A, B, C = M[:, 0, 0] + M[:, 1, 1], M[:, 0, 1] - M[:, 1, 0], M[:, 2, 2]
+        cos = (np.cos(yaw) * A[rot] + np.sin(yaw) * B[rot] + C[rot] - 1.0) / 2.0
         err = np.arccos(np.clip(cos, -1.0, 1.0))
         if max_rotation_error is not None:
             keep = err <= max_rotation_error
             if not keep.any():
                 raise PlanningFailed(f"no base pose reaches the target within {max_rotation_error} rad", reason="unreachable")
-            x, y, yaw, torso, err, m, idx = x[keep], y[keep], yaw[keep], torso[keep], err[keep], m[keep], idx[keep]
-        score = m[:, 4] * np.exp(-0.5 * (err / sigma) ** 2)
+            idx, beta, yaw, torso, err = idx[keep], beta[keep], yaw[keep], torso[keep], err[keep]
+        score = self._weight[idx] * np.exp(-0.5 * (err / sigma) ** 2)
         k = int(min(n, len(score)))
         top = np.argpartition(-score, k - 1)[:k] if k < len(score) else np.arange(len(score))
         top = top[np.lexsort((idx[top], -score[top]))]        # best first; ties by storage order
-        yaw_w = np.mod(yaw[top] + np.pi, 2 * np.pi) - np.pi
-        poses = np.stack([x[top], y[top], yaw_w, torso[top]], axis=1)
+        # place the base so that the tool point lands on the target: p_t + Rz(beta) (x, y)
+        i, b, yw, tt = idx[top], beta[top], yaw[top], torso[top]
+        c, s_ = np.cos(b), np.sin(b)
+        x = pt[0] + c * self._x[i] - s_ * self._y[i]
+        y = pt[1] + s_ * self._x[i] + c * self._y[i]
+        if tor.joint and np.any(tor.d[:2] != 0):       # a torso that also moves the mount sideways
+            shift = (tt - tor.lo)[:, None] * tor.d[None, :2]
+            cy, sy = np.cos(yw), np.sin(yw)
+            x -= cy * shift[:, 0] - sy * shift[:, 1]
+            y -= sy * shift[:, 0] + cy * shift[:, 1]
+        yaw_w = np.mod(yw + np.pi, 2 * np.pi) - np.pi
+        poses = np.stack([x, y, yaw_w, tt], axis=1)
         sc = score[top]
         total = sc.sum()
         weights = sc / total if total > 0 else np.full(k, 1.0 / k)
@@ -391,13 +449,12 @@ class InverseReachabilityMap:
     def T_mount_tool(self, T_world_tool, pose) -> np.ndarray:
         """The tool pose in the arm's mount frame ``(4, 4)`` for a base pose ``[x, y, yaw, torso]``
         (what to hand to the arm's IK)."""
-        from cocoa_db.generators.inverse_reachability import rz
-
         T = check_transforms("T_world_tool", T_world_tool)
         p = check_array("pose", pose, (4,))
-        T_world_base = make_transforms(rz(p[2]), np.array([p[0], p[1], 0.0]))
+        T_world_base = make_transforms(_rz(p[2]), np.array([p[0], p[1], 0.0]))
         T_world_mount = T_world_base @ self.torso.T_base_mount(p[3] if self.torso.joint else self.torso.lo)
         return invert_transforms(T_world_mount) @ T
 
 
-__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses"]
+__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses", "Torso", "torso_from_robot",
+           "inverse_robot_hash"]

@@ -71,6 +71,23 @@ def test_torso_model_from_the_robot(robot, left_arm):
         gen.torso_model(robot, left_arm, "left_elbow")
 
 
+def test_query_side_geometry_agrees_with_the_generator(robot, left_arm, irmap):
+    """query/ repeats a little geometry so that it does not import generators/: the same numbers."""
+    from cocoa_db.query import reachability as q
+
+    for joint in ("torso_lift", ""):
+        a, b = gen.torso_model(robot, left_arm, joint), q.torso_from_robot(robot, left_arm, joint)
+        for f in ("lo", "hi", "R", "p0", "d"):
+            np.testing.assert_allclose(getattr(a, f), getattr(b, f), atol=0)
+        assert gen.robot_hash(left_arm, a) == q.inverse_robot_hash(left_arm, b)
+    assert rgen.robot_hash(left_arm) == left_arm.kinematics_hash()
+    ang = np.linspace(-4, 4, 9)
+    np.testing.assert_array_equal(gen.rz(ang), q._rz(ang))
+    R = Rotation.random(20, random_state=0).as_matrix()
+    np.testing.assert_array_equal(gen.yaw_to_align(R, R[::-1]), q._yaw_to_align(R, R[::-1]))
+    np.testing.assert_array_equal(irmap.rotation_tilt_bin, gen.tilt_bins(gen.tilts(irmap.R), irmap.tilt_step))
+
+
 def test_tilt_bins_cover_the_sphere_and_ignore_yaw():
     rng = np.random.default_rng(0)
     Rs = Rotation.random(5000, random_state=1).as_matrix()
