@@ -34,7 +34,7 @@ def _numbers(name: str, text: str, scale: float = 1.0) -> tuple:
 @click.option("--preshapes-deg", default="", help="Finger opening(s) to start from, degrees (default: the SRDF 'open' state).")
 @click.option("--friction", type=float, default=None, help="Friction coefficient (default: the object's).")
 @click.option("--contact-model", type=click.Choice(["hard", "soft"]), default="hard", show_default=True)
-@click.option("--robust-samples", default=25, show_default=True, type=int,
+@click.option("--robust-samples", default=10, show_default=True, type=int,
               help="Perturbed re-simulations per force-closure grasp (0: no robustness).")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--executor", type=click.Choice(["processes", "serial", "dask"]), default="processes", show_default=True)
@@ -71,7 +71,8 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
         obj = lib.load(name)
         cmd = f"cocoa-db build grasp --object {name} --out {out_dir}{extra}"
         res = build_grasp_database(obj, cfg, out, robot=robot, executor=executor, workers=workers, scheduler=scheduler,
-                                   resume=resume, progress=not quiet, rebuild_command=cmd)
+                                   resume=resume, progress=not quiet, rebuild_command=cmd,
+                                   library=None if library is None else str(Path(library).resolve()))
         results.append(res)
         if not as_json:
             click.echo(res.summary_line())

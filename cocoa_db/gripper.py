@@ -557,20 +557,20 @@ class GraspSimulator:
         value = g.closed_value if (not touching and s >= reach * span) else start + g.close_sign * s / reach
         return value, touching, n
 
-    def contacts(self, T_object_tool: np.ndarray, finger_values: np.ndarray) -> Contacts:
-        """Contacts of the gripper at ``T_object_tool (4, 4)`` with fingers at ``finger_values (F,)``."""
+    def contacts(self, T_object_tool: np.ndarray, finger_values: np.ndarray, touching=None) -> Contacts:
+        """Contacts of the gripper at ``T_object_tool (4, 4)`` with fingers at ``finger_values (F,)``;
+        ``touching (F,)`` bool, if known, marks the fingers known to touch (their distance query is skipped)."""
         Ts = T_object_tool @ self.gripper.shape_poses(finger_values)
         pts, nrm, who = [], [], []
         for i, s in enumerate(self.gripper.shapes):
-            d = self.shape_distance(i, Ts[i])
-            if d > self.contact_margin:
+            known = touching is not None and s.finger >= 0 and bool(touching[s.finger]) and s.kind == "box"
+            if not known and self.shape_distance(i, Ts[i]) > self.contact_margin:
                 continue
             if s.kind == "box":
                 p, n = box_contact_patch(s.half_extents, Ts[i], self.geometry, self.contact_margin)
-            else:
-                p = np.array([self._dres.getNearestPoint2()])
-                n = np.array([-np.asarray(self._dres.normal, dtype=float)])
-                n = -n if d < 0 else n
+            else:  # coal's witness point on the object; its normal points from the shape to the object
+                p = np.array([self._dres.getNearestPoint2()], dtype=float)
+                n = np.array([self._dres.normal], dtype=float)
             if len(p):
                 p, n = reduce_contacts(p, n, self.max_contacts_per_group)
                 pts.append(p)
@@ -647,7 +647,7 @@ class GraspSimulator:
         if self.fingers_collide(T, values):
             return GraspSimulation(T, preshape, values, touching, travel, Contacts.empty(), False,
                                    "the fingers close onto each other", self.queries - q0)
-        contacts = self.contacts(T, values)
+        contacts = self.contacts(T, values, touching)
         return GraspSimulation(T, preshape, values, touching, travel, contacts, True, "", self.queries - q0)
 
 

@@ -13,7 +13,7 @@ OpenRAVE's grasper, with Dex-Net's torque scaling and robustness:
   torques scaled by the object's characteristic length, qhull), with their **epsilon** and
   **hull volume**, and their **robustness**: the fraction of ``robust_samples`` re-simulated
   grasps with Gaussian pose noise (about the approach point) and friction noise that stay in
-  force closure (Dex-Net: 25 samples, 5 mm, friction 0.1);
+  force closure (10 samples by default; Dex-Net: 25 samples, 5 mm, friction 0.1);
 - store them **best first** (robustness, then epsilon) in ``grasp.<gripper>.<object>.h5``.
 
 The work runs in parallel over approach rays with :mod:`cocoa_db.jobs` (chunks of
@@ -82,8 +82,9 @@ class GraspConfig:
     contact_model: str = "hard"
     #: m, soft contacts: torsional friction = friction * torsion_radius * normal force (0.005)
     torsion_radius: float = 0.005
-    #: perturbed re-simulations per force-closure grasp for its robustness (Dex-Net 25); 0 = none
-    robust_samples: int = 25
+    #: perturbed re-simulations per force-closure grasp for its robustness (10; Dex-Net uses 25,
+    #: which takes the mug past 60 s on a shared 2-core machine); 0 = none
+    robust_samples: int = 10
     #: m, standard deviation of the grasp position noise, per axis (Dex-Net 0.005)
     robust_translation_sigma: float = 0.005
     #: rad, standard deviation of the grasp rotation noise about each axis (0.05)
@@ -96,8 +97,8 @@ class GraspConfig:
     contact_margin: float = 2e-4
     #: contacts stored per grasp (the width C of the contact datasets; more are dropped) (16)
     max_contacts: int = 16
-    #: approach rays per job chunk (8)
-    rays_per_chunk: int = 8
+    #: approach rays per job chunk (4)
+    rays_per_chunk: int = 4
     #: base random seed (0)
     seed: int = 0
 
@@ -386,10 +387,27 @@ def plan(obj, config: GraspConfig, robot, rays: ApproachRays | None = None) -> l
     return chunks
 
 
-def build_grasp_database(obj, config: GraspConfig | None = None, out_dir="." , *, robot=None,
+def expected_robot_hash(robot, manipulator: str, config: dict) -> str:
+    """The ``robot_hash`` a grasp store should have for this robot and the library's current
+    object (what ``cocoa-db verify --robot`` checks); ``config`` is the store's config."""
+    from cocoa_db.gripper import Gripper
+    from cocoa_db.objects import ObjectLibrary
+
+    if "object" not in config:
+        raise InvalidInput("config must name the store's 'object' (a grasp store's config does)")
+    obj = ObjectLibrary(config.get("library")).load(config["object"])
+    return grasp_hash(Gripper.from_robot(robot, config.get("gripper")), obj)
+
+
+def build_grasp_database(obj, config: GraspConfig | None = None, out_dir=".", *, robot=None,
                          executor: str = "processes", workers: int | None = None, scheduler=None,
-                         resume: bool = False, progress: bool = True, rebuild_command: str | None = None) -> GraspBuildResult:
-    """Build ``grasp.<gripper>.<object>.h5`` in ``out_dir`` for a :class:`~cocoa_db.objects.GraspObject`."""
+                         resume: bool = False, progress: bool = True, rebuild_command: str | None = None,
+                         library: str | None = None) -> GraspBuildResult:
+    """Build ``grasp.<gripper>.<object>.h5`` in ``out_dir`` for a :class:`~cocoa_db.objects.GraspObject`.
+
+    ``library``: the object library file the object came from (None: the built-in one), recorded
+    in the store's config with the object's name so that ``cocoa-db verify --robot`` can check it.
+    """
     from cocoa_db import jobs, store
     from cocoa_db.gripper import Gripper
     from cocoa_db.robot import load_robot
@@ -410,7 +428,9 @@ def build_grasp_database(obj, config: GraspConfig | None = None, out_dir="." , *
     desc = _describe(gripper, C)
     cmd = rebuild_command or f"cocoa-db build grasp --object {obj.name} --out {out_dir}"
     w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=grasp_hash(gripper, obj),
-                     manipulator=gripper.manipulator, config=asdict(config), generator_version=GENERATOR_VERSION,
+                     manipulator=gripper.manipulator,
+                     config=dict(asdict(config), object=obj.name, library=None if library is None else str(library)),
+                     generator_version=GENERATOR_VERSION,
                      rebuild_command=cmd, resume=resume)
     with w:
         def merge(chunk, arrays):
@@ -487,7 +507,10 @@ class GraspSet:
     contact_links: np.ndarray     #: (G, C) index into attrs["contact_link_names"], -1 padded
     epsilon: np.ndarray           #: (G,)
     volume: np.ndarray            #: (G,)
-    robustness: np.ndarray        #: (G,)
+    robustness: np.ndarray        #: (G,) fraction of perturbed re-simulations in force closure
+    finger_touching: np.ndarray   #: (G, F) bool: the finger stopped on the object (not at its limit)
+    n_contacts: np.ndarray        #: (G,) contacts stored per grasp
+    ray_index: np.ndarray         #: (G,) the approach ray each grasp came from
     object_vertices: np.ndarray   #: (V, 3) m, the object's mesh
     object_faces: np.ndarray      #: (F, 3)
     attrs: dict = field(default_factory=dict)
@@ -524,9 +547,11 @@ def load_grasps(path, *, robot_hash: str | None = None) -> GraspSet:
         return GraspSet(Path(path), a.get("object", {}), a.get("gripper", {}),
                         *(s[k] for k in ("T_object_gripper", "approach_direction", "approach_point", "roll", "standoff",
                                           "preshape", "finger_values", "contacts", "contact_normals", "contact_links",
-                                          "epsilon", "volume", "robustness", "object_vertices", "object_faces")),
+                                          "epsilon", "volume", "robustness", "finger_touching", "n_contacts",
+                                          "ray_index", "object_vertices", "object_faces")),
                         attrs=dict(a))
 
 
 __all__ = ["GraspConfig", "ApproachRays", "approach_rays", "plan", "work", "build_grasp_database", "GraspBuildResult",
+           "expected_robot_hash",
            "GraspSet", "load_grasps", "grasp_hash", "grasp_store_name", "FORMAT", "FORMAT_VERSION"]

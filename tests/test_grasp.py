@@ -225,3 +225,11 @@ def test_a_sphere_larger_than_the_opening_gets_no_grasp_and_the_build_says_so(tm
     gs = load_grasps(out / "grasp.left_gripper.big_sphere.h5")
     assert len(gs) == 0 and gs.T_object_gripper.shape == (0, 7)
     assert "no force-closure grasp" in gs.attrs["warning"] and gs.attrs["counts"]["tested"] > 0
+
+
+def test_cli_info_and_verify_know_grasp_stores(can_store):
+    r = _cli(["verify", str(can_store.path), "--robot"])
+    assert r.exit_code == 0, r.output
+    assert "robot hash matches the robot model" in r.output
+    r = _cli(["info", str(can_store.path)])
+    assert r.exit_code == 0 and "cocoa-db/grasp" in r.output and "T_object_gripper" in r.output
