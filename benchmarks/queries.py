@@ -14,8 +14,9 @@ Figures (median and 95th percentile, wall-clock, this process, warm caches unles
   verification, time parameterisation); RRT* on the main pair with its cost threshold.
 - grasps(): a mug on the table (table_mugs, mug_1 and mug_3, left arm, base fixed) - the first
   (cold) call and the warm ones.
-- base_poses(): knife on the shelf, mug on the coffee table, bowl on the counter (apartment,
-  left arm): candidates tried until the first verified placement and the time to it, for the
+- base_poses(): knife on the shelf, mug on the coffee table, bowl on the counter, and tool poses
+  (pointing down) over the dining table, the counter and the coffee table (apartment, left
+  arm): candidates tried until the first verified placement and the time to it, for the
   inverse reachability database and for the uniform sampler (random yaw, +-1 m; 20 seeds),
   each with and without the floor map; the ratios.
 - arm_motion(): table_mugs, left arm, from the tucked arm to free goals above the table.
@@ -140,35 +141,57 @@ def bench_grasps(robot, db, runs: int) -> dict:
     return out
 
 
+def _targets() -> dict:
+    """Objects of the apartment, and tool poses (tool pointing down) over its furniture."""
+    def down(x, y, z):
+        T = np.eye(4)
+        T[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]   # the tool's x (approach) along -z
+        T[:3, 3] = (x, y, z)
+        return T
+
+    return {"knife": "knife", "mug": "mug", "bowl": "bowl", "over_dining_table": down(5.8, 3.35, 0.95),
+            "over_counter": down(7.5, 3.8, 1.05), "over_coffee_table": down(1.5, 3.9, 0.65)}
+
+
 def bench_base_poses(robot, db, seeds: int) -> dict:
     from cocoa_db.query import Planner
 
     p = Planner(robot, db, "apartment")
     out = {}
     base = replace(p.base_config, first_only=True)
-    for obj in ("knife", "mug", "bowl"):
+    for obj, target in _targets().items():
         row = {}
         for label, method, use_map in (("inverse_reachability", "inverse_reachability", True),
                                        ("inverse_reachability_no_map", "inverse_reachability", False),
                                        ("uniform", "uniform", False), ("uniform_with_map", "uniform", True)):
-            cfg = replace(base, use_floor_map=use_map, max_candidates=2000)
+            cfg = replace(base, use_floor_map=use_map, max_candidates=3000)
             tried, t_first, ok = [], [], 0
             n = 5 if method == "inverse_reachability" else seeds
-            p.base_poses(obj, method=method, seed=10_000, config=cfg) if method == "inverse_reachability" else None
+            if method == "inverse_reachability":  # warm the caches (checkers, the database's arrays)
+                try:
+                    p.base_poses(target, method=method, seed=10_000, config=cfg)
+                except Exception:  # noqa: BLE001 - the timed runs below report it
+                    pass
             for seed in range(n):
                 try:
-                    r = p.base_poses(obj, method=method, seed=seed, config=cfg)
+                    r = p.base_poses(target, method=method, seed=seed, config=cfg)
                     tried.append(r.tried_to_first)
                     t_first.append(r.time_to_first)
                     ok += 1
                 except Exception as e:  # noqa: BLE001 - reported, not hidden
-                    row.setdefault("errors", []).append(f"{type(e).__name__}: {e}")
+                    row.setdefault("errors", []).append(f"{label}: {type(e).__name__}: {e}")
             row[label] = {"tried_to_first": stats(tried), "time_to_first": stats(t_first), "success": ok / n}
         a = row["inverse_reachability"]["tried_to_first"]
         u = row["uniform"]["tried_to_first"]
         if a.get("n") and u.get("n"):
             row["ratio_uniform_over_irm_mean_tried"] = u["mean"] / a["mean"]
         out[obj] = row
+    irm = [r["inverse_reachability"]["tried_to_first"].get("mean") for r in out.values()]
+    uni = [r["uniform"]["tried_to_first"].get("mean") for r in out.values()]
+    if all(v is not None for v in irm + uni):
+        out["all_targets"] = {"irm_mean_tried": float(np.mean(irm)), "uniform_mean_tried": float(np.mean(uni)),
+                              "ratio_of_means": float(np.mean(uni) / np.mean(irm)),
+                              "median_of_ratios": float(np.median(np.array(uni) / np.array(irm)))}
     return out
 
 
@@ -232,6 +255,11 @@ def main(argv=None) -> int:
         bp = report["base_poses"] = bench_base_poses(robot, db, args.seeds)
         print("\nbase_poses() in apartment, left arm: candidates tried to the first verified placement, time to it")
         for obj, row in bp.items():
+            if obj == "all_targets":
+                print(f"  all targets: mean candidates tried {row['irm_mean_tried']:.1f} (inverse reachability) vs "
+                      f"{row['uniform_mean_tried']:.1f} (uniform): {row['ratio_of_means']:.1f}x fewer; median of the "
+                      f"per-target ratios {row['median_of_ratios']:.1f}x")
+                continue
             for label, v in row.items():
                 if isinstance(v, dict):
                     t = v["tried_to_first"]
@@ -240,7 +268,7 @@ def main(argv=None) -> int:
             if "ratio_uniform_over_irm_mean_tried" in row:
                 print(f"  {obj:6s} uniform / inverse reachability (mean candidates tried): {row['ratio_uniform_over_irm_mean_tried']:.1f}x")
             for e in row.get("errors", [])[:3]:
-                print(f"  {obj:6s} error: {e}")
+                print(f"  {obj:6s} error: {e[:160]}")
     if "arm_motion" in only:
         am = report["arm_motion"] = bench_arm_motion(robot, min(args.runs, 20))
         print(f"\narm_motion() on table_mugs, left arm: {ms(am['time'])}, success {100 * am['success']:.0f}%, "

@@ -10,7 +10,7 @@ candidate is verified, cheapest test first:
    - else ``"base_in_collision"``;
 2. the arm's IK has a solution for the target from the base pose at that torso height - else
    ``"no_ik"``;
-3. one of those solutions (the closest to the arm's tucked configuration first) is free of
+3. one of those solutions (the closest to the arm's home posture first) is free of
    collisions with the scene and the robot itself (the gripper's links may touch the object
    being grasped) - else ``"in_collision"``; for an object, the grasp's approach is clear as in
    :mod:`cocoa_db.query.grasps` - else ``"approach_blocked"``;
@@ -57,8 +57,8 @@ class BasePoseConfig:
     max_grasps: int = 10
     #: candidates verified at most in one query (default 400)
     max_candidates: int = 400
-    #: IK solutions tried per candidate, closest to the tucked arm first (default 8)
-    max_solutions: int = 8
+    #: IK solutions tried per candidate, closest to the arm's home posture first (default 16)
+    max_solutions: int = 16
     #: candidates whose IK is solved in one batch (default 16)
     batch: int = 16
     #: stop after the first verified placement (default False: collect n)

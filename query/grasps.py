@@ -5,7 +5,8 @@ first) become tool poses in the world (``T_world_tool = T_world_object @ T_objec
 then in the arm's mount frame at the robot's base pose and torso height; the analytic IK solves
 a chunk of them at once (all solutions over the free joint), and each grasp is kept when
 
-1. one of its IK solutions (the closest to the reference arm configuration first) is free of
+1. one of its IK solutions (the closest to the reference arm configuration, by default the
+   arm's home posture, first) is free of
    collisions with the scene and the robot itself, the gripper open at the grasp's preshape;
    the gripper's links may touch the object being grasped (the grasp database simulated that
    contact), the arm's other links may not;
@@ -45,8 +46,8 @@ class GraspQueryConfig:
     max_tested: int | None = None
     #: distance of the pregrasp behind the grasp along the tool's approach axis, m (default 0.08)
     approach_distance: float = 0.08
-    #: IK solutions tried per grasp, closest to the reference configuration first (default 8)
-    max_solutions: int = 8
+    #: IK solutions tried per grasp, closest to the reference configuration first (default 16)
+    max_solutions: int = 16
     #: largest joint change between the pregrasp and the grasp solutions, rad (default 0.6)
     max_approach_joint_step: float = 0.6
     #: spacing of the approach motion's collision checks, rad (default 0.01)

@@ -127,6 +127,20 @@ class Planner:
     def arm_names(self) -> tuple:
         return tuple(self.robot.manipulator_names)
 
+    @property
+    def footprint(self) -> Footprint:
+        """The navigation footprint (boxes bounding the robot in its navigation configuration)."""
+        return self._footprint
+
+    @property
+    def torso_index(self) -> int | None:
+        """Index of the torso joint in the active vector (None without a torso group)."""
+        return self._torso_index()
+
+    def ik_solver(self, arm=None):
+        """The (cached) IK solver of ``arm``: the ``ik.<arm>.h5`` settings when present, else ``arm.ik()``."""
+        return self._ik_solver(self._arm(arm))
+
     def set_state(self, q=None, base_pose=None) -> None:
         """Set the robot's configuration ``q (nv,)`` and/or base pose ``(x, y, yaw)``."""
         if q is not None:
@@ -385,7 +399,7 @@ class Planner:
             return self.arm_checker(arm, qr, T, touching=o.name)
 
         return find_grasps(self.robot, arm, table, o.name, o.T_world_object, T, q_rest, checker_for, cfg,
-                           q_ref=self.q_navigation[list(arm.indices)], ik=self._ik_solver(arm),
+                           q_ref=np.asarray(self.robot.q_home)[list(arm.indices)], ik=self._ik_solver(arm),
                            gripper_for=lambda preshape: self.gripper_checker(arm, preshape, o.name))
 
     def base_poses(self, target, arm=None, *, method: str = "inverse_reachability", seed: int = 0,
@@ -445,7 +459,8 @@ class Planner:
         ch = self.arm_checker(arm, q_rest, np.eye(4), touching=touching, reach_filter=False)
         full = self.full_checker(ignore=() if touching is None else (touching,))
         here = floor.component(self.base_pose[0], self.base_pose[1])
-        return _PlacementContext(self.robot, arm, self._ik_solver(arm), tor, q_rest, q_rest[list(arm.indices)].copy(),
+        q_ref = np.asarray(self.robot.q_home)[list(arm.indices)]  # the working posture, not the folded tuck
+        return _PlacementContext(self.robot, arm, self._ik_solver(arm), tor, q_rest, q_ref,
                                  footprint, ch, full, self.grasp_config.max_approach_joint_step,
                                  self.grasp_config.resolution, floor, here if here > 0 else None)
 
