@@ -15,7 +15,6 @@ The machine is shared: the load (``uptime``) is printed before and after.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import subprocess
 import sys
@@ -94,12 +93,18 @@ def main(argv=None) -> int:
     ok &= res.n_force_closure == 0
     if args.scaling:
         mug = lib.load("mug")
-        one = build_grasp_database(mug, cfg, out / "w1" if (out / "w1").mkdir(exist_ok=True) is None else out,
-                                   robot=robot, workers=1, progress=False)
-        base = next((r for r in rows if r.object == "mug"), None) or build_grasp_database(mug, cfg, out, robot=robot,
-                                                                                          progress=False)
+        w1 = out / "one-worker"
+        w1.mkdir(exist_ok=True)
+        one = build_grasp_database(mug, cfg, w1, robot=robot, workers=1, progress=False)
+        base = next((r for r in rows if r.object == "mug"), None)
+        if base is None:
+            base = build_grasp_database(mug, cfg, out, robot=robot, workers=args.workers, progress=False)
+        same = all(np.array_equal(a, b) for a, b in zip(
+            (load_grasps(one.path).epsilon, load_grasps(one.path).T_object_gripper),
+            (load_grasps(base.path).epsilon, load_grasps(base.path).T_object_gripper)))
         print(f"mug: 1 worker {one.seconds:.1f} s, {base.workers} workers {base.seconds:.1f} s: "
-              f"speed-up {one.seconds / base.seconds:.2f}x")
+              f"speed-up {one.seconds / base.seconds:.2f}x; same datasets: {same}")
+        ok &= same
     print(f"after: {load()}")
     print(f"stores in {out}")
     print("all bars met" if ok else "SOME BARS FAILED")

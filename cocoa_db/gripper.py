@@ -15,7 +15,8 @@ from the palm along the palm's x axis); the approach direction is the tool's +x.
 2. back off by the *standoff*;
 3. close each finger (independently) until it touches the object or reaches its closed limit
    (conservative advancement in the joint angle: no point of the finger moves faster than
-   its farthest point from the axis);
+   its farthest point from the axis); fingers that end up crossing each other make the grasp
+   invalid (the real ones would have stopped on each other);
 4. collect the contacts: for box primitives the whole contact patch (the part of the object's
    surface within ``contact_margin`` of the box, clipped triangle by triangle, reduced to its
    extreme points), each with its inward normal; other primitives give coal's nearest point.
@@ -30,7 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -151,8 +152,6 @@ class Gripper:
     def from_robot(cls, robot, name: str | None = None, close_toward: str = "lower") -> "Gripper":
         """The gripper of an SRDF ``end_effector`` called ``name`` (or of the manipulator called
         ``name``; default: the first end effector)."""
-        import pinocchio as pin
-
         ees = robot.srdf.end_effectors
         if not ees:
             raise RobotModelError("the SRDF has no end_effector: no gripper to build")
@@ -426,7 +425,6 @@ class GraspSimulator:
         self.max_iterations = int(max_iterations)
         self._dreq = coal.DistanceRequest()
         self._dres = coal.DistanceResult()
-        self._static = [i for i, s in enumerate(gripper.shapes) if s.finger < 0]
         self._finger_shapes = [[i for i, s in enumerate(gripper.shapes) if s.finger == f] for f in range(len(gripper.fingers))]
         # the gripper's extent about the tool point, to start the approach out of contact
         pts = []
@@ -450,9 +448,6 @@ class GraspSimulator:
         self.queries += 1
         return float(coal.distance(self.gripper.shapes[index].shape, _coal_tf(T_object_shape),
                                    self.geometry.bvh, self.geometry.identity, self._dreq, self._dres))
-
-    def _shapes_distance(self, idx, Ts_object_shape) -> float:
-        return min(self.shape_distance(i, Ts_object_shape[i]) for i in idx)
 
     # -- the three phases ---------------------------------------------------------------------
     def _first_contact(self, shape_dist, idx, s_max: float, check_start: bool = False) -> tuple[float, float, bool, int]:

@@ -28,7 +28,6 @@ The grasp pose stored is ``T_object_gripper``: the pose of the gripper's **tool 
 from __future__ import annotations
 
 import hashlib
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -403,7 +402,8 @@ def build_grasp_database(obj, config: GraspConfig | None = None, out_dir=".", *,
                          executor: str = "processes", workers: int | None = None, scheduler=None,
                          resume: bool = False, progress: bool = True, rebuild_command: str | None = None,
                          library: str | None = None) -> GraspBuildResult:
-    """Build ``grasp.<gripper>.<object>.h5`` in ``out_dir`` for a :class:`~cocoa_db.objects.GraspObject`.
+    """Build ``grasp.<gripper>.<object>.h5`` in ``out_dir`` for a :class:`~cocoa_db.objects.GraspObject`
+    (or the name of one in ``library``).
 
     ``library``: the object library file the object came from (None: the built-in one), recorded
     in the store's config with the object's name so that ``cocoa-db verify --robot`` can check it.
@@ -412,9 +412,15 @@ def build_grasp_database(obj, config: GraspConfig | None = None, out_dir=".", *,
     from cocoa_db.gripper import Gripper
     from cocoa_db.robot import load_robot
 
+    from cocoa_db.objects import GraspObject, ObjectLibrary
+
     config = config or GraspConfig()
     if not isinstance(config, GraspConfig):
         raise InvalidInput(f"config must be a GraspConfig, got {type(config).__name__}")
+    if isinstance(obj, str):
+        obj = ObjectLibrary(library).load(obj)
+    if not isinstance(obj, GraspObject):
+        raise InvalidInput(f"obj must be a GraspObject or an object name, got {type(obj).__name__}")
     robot = robot or load_robot()
     gripper = Gripper.from_robot(robot, config.gripper)
     out_dir = Path(out_dir)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -233,3 +232,11 @@ def test_cli_info_and_verify_know_grasp_stores(can_store):
     assert "robot hash matches the robot model" in r.output
     r = _cli(["info", str(can_store.path)])
     assert r.exit_code == 0 and "cocoa-db/grasp" in r.output and "T_object_gripper" in r.output
+
+
+def test_build_takes_an_object_name_and_rejects_anything_else(robot, tmp_path):
+    cfg = GraspConfig(grid_spacing=0.06, rolls=(0.0,), standoffs=(0.0,), robust_samples=0)
+    res = build_grasp_database("box", cfg, tmp_path, robot=robot, executor="serial", progress=False)
+    assert res.object == "box" and res.path.exists()
+    with pytest.raises(InvalidInput, match="obj must be a GraspObject"):
+        build_grasp_database(42, cfg, tmp_path, robot=robot, executor="serial", progress=False)
