@@ -649,7 +649,7 @@ class GraspSimulator:
 # ----------------------------------------------------------------------------------------
 # contact patches
 def box_contact_patch(half_extents, T_object_box, geometry: ObjectGeometry, margin: float,
-                      snap_angle: float = np.radians(15.0)) -> tuple[np.ndarray, np.ndarray]:
+                      snap_angle: float = np.radians(25.0)) -> tuple[np.ndarray, np.ndarray]:
     """The contact patch between a box (``half_extents (3,)`` at ``T_object_box (4, 4)``) and an
     object: the vertices of the object's surface clipped to the box grown by ``margin``.
 

@@ -91,7 +91,7 @@ def make_mug() -> trimesh.Trimesh:
     side = [[x_out, 0, z] for z in np.linspace(z_top - rc, z_low + rc, 5)[1:]]
     bend2 = [[x_out - rc + rc * np.cos(t), 0, z_low + rc - rc * np.sin(t)] for t in a[1:]]
     low = [[x, 0, z_low] for x in np.linspace(x_out - rc, 0.036, 5)[1:]]
-    handle = sweep_circle(np.array(top + bend1 + side + bend2 + low), radius=0.006, segments=12)
+    handle = sweep_circle(np.array(top + bend1 + side + bend2 + low), radius=0.006, segments=24)
     return trimesh.util.concatenate([body, handle])
 
 
