@@ -65,6 +65,10 @@ ARM_LIMITS = {  # (lower, upper) in degrees, eq. 2.1 and 2.3
 }
 HOME = {"shoulder_yaw": 0.0, "shoulder_pitch": 1.0, "shoulder_roll": 0.0, "elbow": -1.0,
         "forearm_roll": 0.0, "wrist_pitch": 0.0, "wrist_yaw": 0.0, "gripper": 0.3}
+# Navigation pose: both arms folded inside the base's 0.70 m footprint (found by the query
+# engineer's search; the right arm mirrors the left about the x-z plane).
+TUCK_LEFT = (-3.10, 1.16, -2.85, -1.67, -0.80, -1.52, 0.79)
+TUCK_MIRROR = (-1, 1, -1, 1, -1, 1, -1)
 
 
 def fmt(*xs: float) -> str:
@@ -241,6 +245,10 @@ def srdf_groups() -> str:
     for side in ("left", "right"):
         out += f'  <group_state name="home" group="{side}_arm">\n'
         out += "".join(f'    <joint name="{side}_{j}" value="{HOME[j]:.6g}"/>\n' for j in ARM_JOINTS)
+        out += "  </group_state>\n"
+        tuck = [v * (1 if side == "left" else m) for v, m in zip(TUCK_LEFT, TUCK_MIRROR)]
+        out += f'  <group_state name="tuck" group="{side}_arm">\n'
+        out += "".join(f'    <joint name="{side}_{j}" value="{v:.6g}"/>\n' for j, v in zip(ARM_JOINTS, tuck))
         out += "  </group_state>\n"
         out += f'  <group_state name="open" group="{side}_gripper">\n    <joint name="{side}_gripper" value="{HOME["gripper"]:.6g}"/>\n  </group_state>\n'
     out += f'  <group_state name="home" group="torso">\n    <joint name="torso_lift" value="{TORSO_MIN:.6g}"/>\n  </group_state>\n'

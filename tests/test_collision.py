@@ -72,3 +72,16 @@ def test_obstacle_validation():
         Obstacle("b", "box", (1.0, -1.0, 1.0))
     with pytest.raises(InvalidInput, match="kind"):
         Obstacle("b", "cone", (1.0,))
+
+
+def test_tuck_pose_is_collision_free_and_inside_the_footprint(robot):
+    from cocoa_db.render import primitive_points
+
+    q = robot.q_home.copy()
+    for side in ("left", "right"):
+        for joint, value in robot.srdf.group_states[(f"{side}_arm", "tuck")].items():
+            q[robot.active_joint_names.index(joint)] = value
+    checker = CollisionChecker(robot)
+    assert checker.colliding_pairs(q) == []
+    outline = np.vstack([primitive_points(shape, T) for _, shape, T in checker.geometry_placements(q)])
+    assert np.abs(outline[:, :2]).max() <= 0.35 + 1e-9  # the base is 0.70 m square
