@@ -112,10 +112,18 @@ def test_dask_local_cluster_writes_the_same_datasets(tmp_path, reference, dask_c
     rep = build(path, "dask", scheduler=dask_client, sleep=0.01)
     assert rep.executor == "dask" and rep.workers == 2
     assert_same(datasets(path), reference)
-    # and through the scheduler address, as `--scheduler tcp://HOST:PORT` does
-    path2 = tmp_path / "d2.h5"
-    build(path2, "dask", scheduler=dask_client.scheduler.address)
-    assert_same(datasets(path2), reference)
+
+
+def test_dask_through_a_tcp_scheduler_address(tmp_path, reference):
+    """As `--scheduler tcp://HOST:PORT` does: the engine connects its own client to the address."""
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        path = tmp_path / "tcp.h5"
+        rep = build(path, "dask", scheduler=cluster.scheduler_address)
+        assert rep.executor == "dask" and rep.workers == 2
+    assert_same(datasets(path), reference)
 
 
 def test_skip_and_report():

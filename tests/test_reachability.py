@@ -239,6 +239,40 @@ def test_sigkill_halfway_and_resume_from_the_cli(tmp_path, coarse_reference):
     _same(_datasets(path), coarse_reference)
 
 
+def test_ctrl_c_from_the_cli_leaves_a_partial_and_says_how_to_resume(tmp_path):
+    out = tmp_path / "out"
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from cocoa_db.cli.main import cli; sys.argv[0] = 'cocoa-db'; cli()")
+    cmd = [sys.executable, "-c", code, "build", "reachability", "--out", str(out), "--xyz-delta",
+           str(COARSE["xyz_delta"]), "--poses-per-chunk", str(COARSE["poses_per_chunk"]), "--workers", "2"]
+    env = dict(os.environ, COCOA_DB_PROGRESS_INTERVAL="0")
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env,
+                            start_new_session=True)
+    for line in proc.stderr:
+        if line.startswith("reachability left_arm:") and int(line.split()[2].split("/")[0]) >= 2:
+            break
+    os.killpg(proc.pid, signal.SIGINT)          # Ctrl-C reaches the driver and its workers
+    err = proc.stderr.read()
+    proc.wait(timeout=30)
+    assert proc.returncode == 130, err
+    assert "--resume" in err and "interrupted" in err
+    path = gen.output_path(out, "left_arm")
+    assert store.partial_path(path).exists() and not path.exists()
+    hdr = _partial_header(path)
+    w = store.create(path, resume=True, format=gen.FORMAT, format_version=gen.FORMAT_VERSION,
+                     robot_hash=hdr["robot_hash"], manipulator="left_arm", config=hdr["config"],
+                     generator_version=gen.GENERATOR_VERSION)
+    assert len(w.done_chunks()) >= 2
+    w.close()
+
+
+def _partial_header(path):
+    import h5py
+
+    with h5py.File(store.partial_path(path), "r") as f:
+        return {"robot_hash": str(f.attrs["robot_hash"]), "config": json.loads(f.attrs["config"])}
+
+
 # --- queries ------------------------------------------------------------------------------
 def test_reachability_at_points_batched(rmap):
     K = rmap.shape[0]
