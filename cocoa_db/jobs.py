@@ -10,8 +10,10 @@ Executors:
 - ``"serial"``: in the driver process;
 - ``"processes"`` (the default): a local pool of ``workers`` processes (default: all CPUs)
   started with the ``forkserver`` method (``spawn`` where there is none), never ``fork``,
-  so threads in the driver (h5py, BLAS, Dask) cannot deadlock a worker. Workers ignore
-  SIGINT (the driver handles Ctrl-C) and exit when the driver dies;
+  so threads in the driver (h5py, BLAS, Dask) cannot deadlock a worker. Each worker has its
+  own pipe (no shared queue, no helper thread), so stopping the pool at any moment never
+  hangs. Workers ignore SIGINT (the driver handles Ctrl-C) and exit when the driver dies; a
+  worker that dies (e.g. killed for memory) stops the run with a clear error;
 - ``"dask"``: ``distributed.Client(scheduler)`` for ``scheduler="tcp://HOST:PORT"`` (or a
   ``Client`` object); without a scheduler a ``LocalCluster`` of ``workers`` processes.
 
@@ -29,7 +31,6 @@ import signal
 import sys
 import threading
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
@@ -279,51 +280,122 @@ def _merge_ready(todo, results, cursor, merge, prog) -> int:
     return cursor
 
 
+def _pool_worker(conn, work, driver_pid: int) -> None:  # pragma: no cover - runs in worker processes
+    """A worker: receive a chunk, send ``(id, ok, result or (exception, traceback))``; ``None`` stops."""
+    import pickle
+    import traceback
+
+    _worker_init(driver_pid)
+    while True:
+        try:
+            chunk = conn.recv()
+        except (EOFError, OSError):
+            return                              # the driver is gone
+        if chunk is None:
+            return
+        try:
+            reply = (chunk.id, True, work(chunk))
+            data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:                # noqa: BLE001 - handed to the driver, re-raised there
+            tb = traceback.format_exc()
+            try:
+                data = pickle.dumps((chunk.id, False, (exc, tb)), protocol=pickle.HIGHEST_PROTOCOL)
+            except Exception:                   # noqa: BLE001 - an exception that does not pickle
+                data = pickle.dumps((chunk.id, False, (RuntimeError(f"{type(exc).__name__}: {exc}"), tb)))
+        try:
+            conn.send_bytes(data)
+        except (BrokenPipeError, OSError):
+            return
+
+
 def _run_processes(todo, work, merge, n_workers, max_pending, prog, preload) -> None:
-    preload = [m for m in preload] + ([work.__module__] if getattr(work, "__module__", "__main__") != "__main__" else [])
+    """A pool of forkserver processes, one pipe each (no shared queues, no helper threads), so
+    stopping it at any moment — Ctrl-C, an error, a worker killed by the OOM killer — never hangs."""
+    import pickle
+    from multiprocessing.connection import wait as mp_wait
+
+    from cocoa_db.errors import CocoaError
+
+    preload = list(preload) + ([work.__module__] if getattr(work, "__module__", "__main__") != "__main__" else [])
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
     os.environ.update({k: v for k, v in _SINGLE_THREAD_ENV.items() if saved[k] is None})
-    pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=_mp_context(preload),
-                               initializer=_worker_init, initargs=(os.getpid(),))
+    ctx = _mp_context(preload)
+    procs, conns = [], []
     clean = False
     try:
-        pending = {}       # future -> chunk
-        results = {}       # chunk id -> result, waiting for its turn to merge
-        nxt = 0            # next chunk to submit
-        cursor = 0         # next chunk to merge
-        first = True
+        for _ in range(min(n_workers, len(todo))):
+            parent, child = ctx.Pipe(duplex=True)
+            p = ctx.Process(target=_pool_worker, args=(child, work, os.getpid()), daemon=True)
+            p.start()
+            child.close()
+            procs.append(p)
+            conns.append(parent)
+        _restore_env(saved)            # the workers (and the fork server) have their environment
+        idle = list(range(len(procs)))[::-1]
+        busy = {}                      # worker -> chunk
+        results = {}                   # chunk id -> result, waiting for its turn to merge
+        nxt = cursor = 0
         failed = False
         while cursor < len(todo):
-            while not failed and nxt < len(todo) and nxt - cursor < max_pending:
-                pending[pool.submit(work, todo[nxt])] = todo[nxt]
+            while idle and not failed and nxt < len(todo) and nxt - cursor < max_pending:
+                w = idle.pop()
+                conns[w].send(todo[nxt])
+                busy[w] = todo[nxt]
                 nxt += 1
-            if first:  # the forkserver (and its environment) now exists: restore the driver's
-                _restore_env(saved)
-                first = False
-            done, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-            for fut in done:
-                c = pending.pop(fut)
-                exc = fut.exception()
-                if exc is not None:
-                    results[c.id] = _Failed(exc)
+            if not busy:
+                cursor = _merge_ready(todo, results, cursor, merge, prog)   # raises at a failed chunk
+                if cursor < len(todo):
+                    raise CocoaError("job engine: no chunk in flight and none ready to merge (internal error)")
+                break
+            ready = set(mp_wait([conns[w] for w in busy] + [procs[w].sentinel for w in busy]))
+            for w in list(busy):
+                c = busy[w]
+                died = None
+                if conns[w] in ready or (procs[w].sentinel in ready and conns[w].poll()):
+                    try:
+                        cid, ok, payload = pickle.loads(conns[w].recv_bytes())
+                    except (EOFError, OSError):
+                        died = w
+                    else:
+                        if ok:
+                            results[cid] = payload
+                        else:
+                            exc, tb = payload
+                            if hasattr(exc, "add_note"):
+                                exc.add_note(f"in the worker process, on chunk {cid}:\n{tb}")
+                            results[cid] = _Failed(exc)
+                            failed = True
+                        del busy[w]
+                        idle.append(w)
+                elif procs[w].sentinel in ready:
+                    died = w
+                if died is not None:      # this chunk fails; the chunks before it still merge
+                    procs[w].join(timeout=1)
+                    results[c.id] = _Failed(CocoaError(
+                        f"worker process {procs[w].pid} died (exit code {procs[w].exitcode}) while working on "
+                        f"chunk {c.id}; if it was killed for memory, use fewer --workers"))
                     failed = True
-                else:
-                    results[c.id] = fut.result()
+                    del busy[w]
             cursor = _merge_ready(todo, results, cursor, merge, prog)
         clean = True
     finally:
         _restore_env(saved)
         if clean:
-            pool.shutdown(wait=True)
-        else:
-            # Ctrl-C or an error: drop what is queued and stop the workers now
-            procs = list((getattr(pool, "_processes", None) or {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for p in procs:
-                if p.is_alive():
-                    p.terminate()
+            for c in conns:
+                try:
+                    c.send(None)
+                except OSError:
+                    pass
             for p in procs:
                 p.join(timeout=5)
+        # Ctrl-C, an error, or stragglers: stop the workers now
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
+        for c in conns:
+            c.close()
 
 
 def _restore_env(saved: dict) -> None:

@@ -43,6 +43,12 @@ def failing_work(chunk):
     return work(chunk)
 
 
+def dying_work(chunk):
+    if chunk.id == 2:
+        os.kill(os.getpid(), signal.SIGKILL)    # as the OOM killer would
+    return work(chunk)
+
+
 def build(path, executor="serial", workers=None, scheduler=None, resume=False, sleep=0.0, n_chunks=12):
     w = store.create(path, resume=resume, **HEADER)
     chunks = [jobs.Chunk(c.id, c.seed, dict(c.payload, sleep=sleep), c.weight) for c in plan(n_chunks)]
@@ -118,7 +124,7 @@ def test_dask_through_a_tcp_scheduler_address(tmp_path, reference):
     """As `--scheduler tcp://HOST:PORT` does: the engine connects its own client to the address."""
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp://",
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
+                                  host="127.0.0.1", dashboard_address=":0") as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         path = tmp_path / "tcp.h5"
         rep = build(path, "dask", scheduler=cluster.scheduler_address)
@@ -145,6 +151,17 @@ def test_worker_error_propagates_after_the_chunks_before_it(executor, request):
     with pytest.raises(InvalidInput, match="chunk 3 is bad"):
         jobs.run(plan(8), failing_work, lambda c, r: merged.append(c.id), executor=executor, progress=False, **kw)
     assert merged == [0, 1, 2]
+
+
+def test_a_worker_killed_mid_chunk_is_reported(tmp_path):
+    from cocoa_db.errors import CocoaError
+
+    merged = []
+    t0 = time.time()
+    with pytest.raises(CocoaError, match="died .* chunk 2"):
+        jobs.run(plan(6), dying_work, lambda c, r: merged.append(c.id), executor="processes", workers=2, progress=False)
+    assert time.time() - t0 < 30
+    assert merged[:2] == [0, 1] and 2 not in merged
 
 
 def test_progress_on_stderr(capsys, monkeypatch):
