@@ -138,7 +138,8 @@ def _jsonable(x):
 # snapshots
 # --------------------------------------------------------------------------------------------
 def snapshot(path, title: str, robot, checker, q, T_world_base, obstacles, objects: dict, *, goals: dict | None = None,
-             path_xy=None, view_box=None, focus=None, depth: float = 1.2, highlight: str | None = None) -> Path:
+             path_xy=None, view_box=None, focus=None, depth: float = 1.2, highlight: str | None = None,
+             labels: dict | None = None) -> Path:
     """Write a PNG with a top-down and a side view.
 
     ``checker``: a :class:`~cocoa_db.collision.CollisionChecker` of the robot (for its geometry);
@@ -148,7 +149,8 @@ def snapshot(path, title: str, robot, checker, q, T_world_base, obstacles, objec
     a base path; ``view_box`` ``[[x0, x1], [y0, y1]]`` of the top view (default: the obstacles'
     extent). The side view looks across the line from the base to ``focus (2,)`` (default: 1 m
     ahead of the base): along +y (world x-z plane) or along -x (y-z plane), whichever shows that
-    line longer, with the obstacles within ``depth`` m of the base across it.
+    line longer, with the obstacles within ``depth`` m of the base across it. ``labels``:
+    ``{object name: text}`` written beside the objects in the top view.
     """
     import matplotlib
 
@@ -189,6 +191,11 @@ def snapshot(path, title: str, robot, checker, q, T_world_base, obstacles, objec
             draw_points_hull(ax, pts, view, facecolor=color, edgecolor="k", alpha=0.9, lw=0.5)
     for ax, view in ((ax_top, "top"), (ax_side, side)):
         draw_robot(ax, checker, q, T_world_base, view, color="tab:blue", alpha=0.45)
+    for name, text in (labels or {}).items():
+        if name in objects:
+            p = np.asarray(objects[name][1])[:3, 3]
+            ax_top.annotate(text, (p[0], p[1]), xytext=(6, 4), textcoords="offset points", fontsize=7,
+                            color="k", bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="0.5", alpha=0.8))
     if path_xy is not None and len(path_xy):
         p = np.asarray(path_xy, dtype=float)
         ax_top.plot(p[:, 0], p[:, 1], "-", color="tab:purple", lw=1.5, label="base path")

@@ -221,7 +221,7 @@ class _Run:
         self.log.add("check", name, 0.0, ok=ok, **detail)
         return ok
 
-    def snap(self, title: str, focus=None, highlight=None) -> None:
+    def snap(self, title: str, focus=None, highlight=None, labels=None) -> None:
         if not (self.config.snapshots and self.out_dir is not None):
             return
         t = time.perf_counter()
@@ -236,7 +236,7 @@ class _Run:
                     [b[1, 0] - 0.2, b[1, 1] + 0.2]]
         snapshot(path, f"{self.name} {k}: {title}", self.robot, self.draw_checker, self.sim.q_true,
                  self.sim.T_world_base(), sc.obstacles, objects, goals=self.goals, path_xy=self.base_path,
-                 view_box=view_box, focus=focus, highlight=highlight)
+                 view_box=view_box, focus=focus, highlight=highlight, labels=labels)
         self.snapshots.append(str(path))
         self.log.add("snapshot", path.name, time.perf_counter() - t, title=title)
 
@@ -627,7 +627,9 @@ def run_mugs(db_dir, out_dir=None, config: ScenarioConfig = ScenarioConfig(), *,
     try:
         run.snap("five mugs placed at random; goals dashed", focus=(0.85, 0.0))
         feas = _mug_precheck(run, order, goals, arms)
-        run.snap("pre-check: which arm can take which mug", focus=(0.85, 0.0))
+        run.snap("pre-check: which arm can take which mug to its goal (L: left, R: right, -: neither)",
+                 focus=(0.85, 0.0), labels={m: "+".join(a[0].upper() for a, v in d.items() if v["direct"]) or "-"
+                                            for m, d in feas.items()})
         pending = list(order)
         for arm in arms:
             _rest_others(run, arm)
