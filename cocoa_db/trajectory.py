@@ -353,8 +353,13 @@ def _max_velocity_curve(xb, lo0, hi0, sl) -> np.ndarray:
     return np.maximum(np.minimum(xb, _ACC_MVC_DERATE * xacc), 0.0)
 
 
+# A rest-to-rest motion needs interior grid points: with only its two ends (both at rest) one
+# interval of constant path acceleration cannot move at all. Short paths get a finer grid.
+MIN_GRID_INTERVALS = 8
+
+
 def _integrate(path: BlendedPath, rows_fn, grid_step: float, names=()) -> Trajectory:
-    u = path.grid(grid_step)
+    u = path.grid(min(grid_step, path.length / MIN_GRID_INTERVALS) if path.length > 0 else grid_step)
     K = len(u)
     if path.length <= 0 or K < 2:
         q = path.positions(np.array([0.0]))

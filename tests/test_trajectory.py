@@ -137,3 +137,15 @@ def test_bad_paths_and_limits():
         BaseLimits(max_speed=0.0)
     with pytest.raises(InvalidInput, match="3 coordinates"):
         time_parameterize_base(BlendedPath([[0.0, 0.0], [1.0, 1.0]]))
+
+
+def test_a_path_shorter_than_the_grid_still_moves():
+    # 0.015 rad against a 0.02 grid: rest to rest needs interior grid points
+    from cocoa_db.trajectory import BlendedPath, time_parameterize
+
+    path = BlendedPath(np.array([np.zeros(7), np.r_[0.015, np.zeros(6)]]), 0.1)
+    traj = time_parameterize(path, [2.0] * 7, [3.0] * 7, grid=0.02)
+    np.testing.assert_allclose(traj.q[-1], np.r_[0.015, np.zeros(6)], atol=1e-12)
+    assert np.abs(traj.qd).max() <= 2.0 + 1e-9 and np.abs(traj.qdd).max() <= 3.0 + 1e-9
+    bang_bang = 2 * np.sqrt(0.015 / 3.0)  # the time-optimal rest-to-rest motion
+    assert bang_bang - 1e-9 <= traj.t[-1] <= 1.1 * bang_bang
