@@ -291,3 +291,22 @@ def test_servo_only_and_other_robots(specs, small_robot):
     log = ctl.hold(0.3)
     ctl.close()
     assert abs(log.true[-1, j] - target) < 0.01
+
+
+def test_a_joint_read_just_past_its_limit_is_held_at_the_limit(specs, monkeypatch):
+    # the torso rests at its lower limit and its sensor reads 0.1 mm below it: a trajectory of
+    # other joints must still run (the torso is held at the limit), not be refused
+    ctl = started(specs, q0={"torso_lift": 0.53})
+    k = ctl.names.index("torso_lift")
+    measured = ctl.current_positions()
+    measured[k] = 0.53 - 1e-4
+    monkeypatch.setattr(ctl, "current_positions", lambda: measured.copy())
+    j = ctl.names.index("left_elbow")
+    traj = JointTrajectory(("left_elbow",), np.array([0.0, 0.5]), np.array([[measured[j]], [measured[j]]]))
+    t, q = ctl.resample(traj)
+    assert np.all(q[:, k] == 0.53)
+    ctl.check_limits(ctl.names, q)  # nothing outside the limits reaches the bus
+    # but a reading far past the limit is not hidden
+    measured[k] = 0.50
+    with pytest.raises(InvalidInput):
+        ctl.check_limits(ctl.names, ctl.resample(traj)[1])

@@ -468,6 +468,19 @@ class Controller:
             q[self.servo_idx] = self._servo_actual
         return q
 
+    def _hold_positions(self) -> np.ndarray:
+        """Where joints that a trajectory does not command are held: where they are measured, except
+        that a joint resting at a limit and read just past it (by less than its start tolerance:
+        sensor resolution, cable stretch) is held at the limit, not refused."""
+        q = self.current_positions()
+        for i, s in enumerate(self.specs):
+            tol = self._start_tolerance(i)
+            if s.lower - tol <= q[i] < s.lower:
+                q[i] = s.lower
+            elif s.upper < q[i] <= s.upper + tol:
+                q[i] = s.upper
+        return q
+
     def _ec_measured(self) -> np.ndarray:
         motor = self.tx["motor_encoder_position"] / self.cpu
         joint = self.tx["joint_sensor_position"] * self.jres
@@ -479,7 +492,7 @@ class Controller:
         dt = self.config.cycle_time
         k = int(math.floor(traj.times[-1] / dt + 1e-9)) + 1
         t = np.arange(k) * dt
-        q = np.tile(self.current_positions(), (k, 1))
+        q = np.tile(self._hold_positions(), (k, 1))
         for j, name in enumerate(traj.joint_names):
             col = self.names.index(name)
             q[:, col] = np.interp(t, traj.times, traj.positions[:, j])
