@@ -105,7 +105,7 @@ def _prepare_array(name: str, array) -> np.ndarray:
     """Arrays a store holds: numbers, bools and byte strings; unicode is stored as UTF-8 bytes."""
     arr = np.asarray(array)
     if arr.dtype.kind == "U":
-        arr = np.char.encode(arr, "utf-8").astype(f"S{max(1, np.char.str_len(np.char.encode(arr, 'utf-8')).max(initial=1))}")
+        arr = np.char.encode(arr, "utf-8")      # fixed-width bytes, as wide as the longest string
     if arr.dtype.kind not in "biufS":
         raise InvalidInput(
             f"dataset {name!r}: dtype {arr.dtype} cannot be stored (allowed: bool, integers, floats, strings); "
