@@ -22,6 +22,7 @@ import numpy as np
 
 from cocoa_db import store
 from cocoa_db.errors import InvalidInput, PlanningFailed
+from cocoa_db.reach_geometry import TorsoModel, robot_hash, rz, torso_model, yaw_to_align
 from cocoa_db.spatial import canonical_quaternions, invert_transforms, make_transforms
 from cocoa_db.validate import check_array, check_positive, check_transforms
 
@@ -204,71 +205,7 @@ class ReachabilityMap:
 # ----------------------------------------------------------------------------------------
 # inverse reachability
 # ----------------------------------------------------------------------------------------
-# The query side does not import the generators (DESIGN.md §2): the few pieces of geometry it
-# shares with generators/inverse_reachability.py are repeated here, and tests check they agree.
-def _rz(a) -> np.ndarray:
-    """Rotations about z ``(..., 3, 3)`` by angles ``a (...)``."""
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
-    return R
-
-
-def _yaw_to_align(R_from: np.ndarray, R_to: np.ndarray) -> np.ndarray:
-    """Yaw ``a (...)`` minimising the angle between ``Rz(a) @ R_from`` and ``R_to``."""
-    M = R_to @ np.swapaxes(R_from, -1, -2)
-    return np.arctan2(M[..., 1, 0] - M[..., 0, 1], M[..., 0, 0] + M[..., 1, 1])
-
-
-@dataclass(frozen=True)
-class Torso:
-    """How the arm's mount moves in the root frame: ``T_base_mount(t) = [R, p0 + (t - lo) d]``."""
-
-    joint: str           #: torso joint ("" if none)
-    lo: float            #: m, lowest torso value
-    hi: float            #: m, highest torso value
-    R: np.ndarray        #: (3, 3) mount rotation in the root frame
-    p0: np.ndarray       #: (3,) m, mount position at ``lo``
-    d: np.ndarray        #: (3,) mount displacement per metre of torso
-
-    def T_base_mount(self, t: float) -> np.ndarray:
-        """``(4, 4)`` the mount in the root frame at torso ``t``."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.p0 + (t - self.lo) * self.d
-        return T
-
-
-def torso_from_robot(robot, arm, torso_joint: str) -> Torso:
-    """The torso's effect on ``arm``'s mount, read from the model (as the generator does)."""
-    from cocoa_db.errors import RobotModelError
-
-    q = np.array(robot.q_home, dtype=float)
-    if not torso_joint:
-        T = robot.frame_poses(q, [arm.base_frame])[0]
-        return Torso("", 0.0, 0.0, T[:3, :3].copy(), T[:3, 3].copy(), np.zeros(3))
-    if torso_joint not in robot.active_joint_names:
-        raise InvalidInput(f"torso_joint {torso_joint!r} is not an active joint of the robot")
-    k = robot.active_joint_names.index(torso_joint)
-    lo, hi = float(robot.lower[k]), float(robot.upper[k])
-    if hi <= lo:
-        raise RobotModelError(f"torso_joint {torso_joint!r} has no stroke ({lo}..{hi})")
-    q[k] = lo
-    A = robot.frame_poses(q, [arm.base_frame])[0]
-    q[k] = hi
-    B = robot.frame_poses(q, [arm.base_frame])[0]
-    return Torso(torso_joint, lo, hi, A[:3, :3].copy(), A[:3, 3].copy(), (B[:3, 3] - A[:3, 3]) / (hi - lo))
-
-
-def inverse_robot_hash(arm, torso: Torso) -> str:
-    """The robot hash of an inverse reachability store: the arm's kinematics and the torso."""
-    import hashlib
-
-    h = hashlib.sha256(arm.kinematics_hash().encode())
-    for a in (torso.R, torso.p0, torso.d, np.array([torso.lo, torso.hi])):
-        h.update(np.round(np.asarray(a, dtype=float), 9).tobytes())
-    return h.hexdigest()[:16]
+# The geometry shared with generators/inverse_reachability.py lives in cocoa_db.reach_geometry.
 
 
 @dataclass
@@ -289,7 +226,7 @@ class BasePoses:
     @property
     def T_world_base(self) -> np.ndarray:
         """``(n, 4, 4)`` base poses on the floor."""
-        return make_transforms(_rz(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
+        return make_transforms(rz(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -308,7 +245,7 @@ class InverseReachabilityMap:
         self.attrs = s.attrs
         self.config = s.config
         t = s.attrs["torso"]
-        self.torso = Torso(t["joint"], float(t["range_m"][0]), float(t["range_m"][1]),
+        self.torso = TorsoModel(t["joint"], float(t["range_m"][0]), float(t["range_m"][1]),
                            np.array(t["R_base_mount"]), np.array(t["p_base_mount_at_lo_m"]), np.array(t["direction"]))
         self.members = s["members"]                      #: (Nm, 5) [x y yaw z0 weight]
         self._x, self._y, self._delta, self._z0, self._weight = (np.ascontiguousarray(self.members[:, j]) for j in range(5))
@@ -339,7 +276,7 @@ class InverseReachabilityMap:
             if name not in robot.manipulator_names:
                 raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {name!r}")
             arm = robot.manipulator(name)
-            expected = inverse_robot_hash(arm, torso_from_robot(robot, arm, torso_joint))
+            expected = robot_hash(arm, torso_model(robot, arm, torso_joint))
         with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, robot_hash=expected,
                               verify=verify) as s:
             if manipulator is not None and s.manipulator != manipulator:
@@ -411,7 +348,7 @@ class InverseReachabilityMap:
             raise PlanningFailed("no stored pose reaches the target's height within the torso's stroke",
                                  reason="unreachable")
         # turn each class's reference rotation onto the target (best yaw, closed form)
-        beta_c = _yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])
+        beta_c = yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])
         beta = beta_c[pos]
         yaw = beta + self._delta[idx]
         # tool rotation reached, Rz(yaw) R_r, against the target: trace(Rz(yaw) R_r R_t^T)
@@ -451,10 +388,10 @@ class InverseReachabilityMap:
         (what to hand to the arm's IK)."""
         T = check_transforms("T_world_tool", T_world_tool)
         p = check_array("pose", pose, (4,))
-        T_world_base = make_transforms(_rz(p[2]), np.array([p[0], p[1], 0.0]))
+        T_world_base = make_transforms(rz(p[2]), np.array([p[0], p[1], 0.0]))
         T_world_mount = T_world_base @ self.torso.T_base_mount(p[3] if self.torso.joint else self.torso.lo)
         return invert_transforms(T_world_mount) @ T
 
 
-__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses", "Torso", "torso_from_robot",
+__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses", "TorsoModel", "torso_from_robot",
            "inverse_robot_hash"]

@@ -71,21 +71,20 @@ def test_torso_model_from_the_robot(robot, left_arm):
         gen.torso_model(robot, left_arm, "left_elbow")
 
 
-def test_query_side_geometry_agrees_with_the_generator(robot, left_arm, irmap):
-    """query/ repeats a little geometry so that it does not import generators/: the same numbers."""
-    from cocoa_db.query import reachability as q
+def test_shared_reach_geometry(robot, left_arm, irmap):
+    """cocoa_db.reach_geometry, which the generator and the query both use."""
+    from cocoa_db import reach_geometry as rg
 
-    for joint in ("torso_lift", ""):
-        a, b = gen.torso_model(robot, left_arm, joint), q.torso_from_robot(robot, left_arm, joint)
-        for f in ("lo", "hi", "R", "p0", "d"):
-            np.testing.assert_allclose(getattr(a, f), getattr(b, f), atol=0)
-        assert gen.robot_hash(left_arm, a) == q.inverse_robot_hash(left_arm, b)
     assert rgen.robot_hash(left_arm) == left_arm.kinematics_hash()
     ang = np.linspace(-4, 4, 9)
-    np.testing.assert_array_equal(gen.rz(ang), q._rz(ang))
+    np.testing.assert_allclose(rg.rz(ang), Rotation.from_euler("z", ang[:, None]).as_matrix(), atol=1e-15)
     R = Rotation.random(20, random_state=0).as_matrix()
-    np.testing.assert_array_equal(gen.yaw_to_align(R, R[::-1]), q._yaw_to_align(R, R[::-1]))
+    yaw = np.linspace(-3, 3, 20)
+    np.testing.assert_allclose(rg.yaw_to_align(R, rg.rz(yaw) @ R), yaw, atol=1e-12)  # recovers a pure yaw
     np.testing.assert_array_equal(irmap.rotation_tilt_bin, gen.tilt_bins(gen.tilts(irmap.R), irmap.tilt_step))
+    # another torso gives another store hash
+    other = rg.TorsoModel("torso_lift", 0.5, 0.9, np.eye(3), np.zeros(3), np.array([0, 0, 1.0]))
+    assert rg.robot_hash(left_arm, other) != rg.robot_hash(left_arm, rg.torso_model(robot, left_arm, "torso_lift"))
 
 
 def test_tilt_bins_cover_the_sphere_and_ignore_yaw():
