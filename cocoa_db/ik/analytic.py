@@ -34,7 +34,7 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.ik import _vec as V
-from cocoa_db.ik.result import IK_TYPES, IKResult, check_targets, pack_solutions, wrap_angles
+from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import ArmStructure, analyse_structure
 from cocoa_db.validate import check_array, check_choice, check_positive
 
@@ -145,7 +145,7 @@ def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, 
     return ok, dup, (y2, x2), (y1, x1)
 
 
-class AnalyticIK:
+class AnalyticIK(SolverBase):
     """All-solutions closed-form IK of an S-R-S manipulator (see the module docstring).
 
     ``solve(Ts_base_tool (N, 4, 4)) -> IKResult`` with ``q (N, S, n)``; ``solve_one(T) -> (k, n)``;
@@ -259,17 +259,6 @@ class AnalyticIK:
             out[s] = self._run(T[s], fv[s] if fv.ndim == 2 else fv, None if qr is None else qr[s], False)
         return out
 
-    def solve_one(self, T_base_tool, free_values=None, q_ref=None) -> np.ndarray:
-        """All valid solutions ``(k, n)`` of one target ``(4, 4)`` over the free values."""
-        T = check_array("T_base_tool", T_base_tool, None)
-        if T.ndim not in (1, 2) or (T.ndim == 1 and self.ik_type != "Translation3D"):
-            raise InvalidInput(f"T_base_tool must be one target (4, 4), got shape {T.shape}")
-        fv = None if free_values is None else np.atleast_1d(check_array("free_values", free_values, None))
-        qr = None if q_ref is None else check_array("q_ref", q_ref, (self.n,))
-        res = self.solve(T[None], fv, qr)
-        return res.solutions(0)
-
-    # ----- validation and chunking ---------------------------------------------------------
     def _chunks(self, n: int):
         c = int(self.config.chunk_poses)
         return [slice(i, min(i + c, n)) for i in range(0, n, c)]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.ik.result import IK_TYPES, IKResult, check_targets, pack_solutions
+from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions
 from cocoa_db.validate import check_array, check_choice, check_positive
 
 
@@ -135,7 +135,7 @@ class ChainKinematics:
         return R_tool, p_tool, J
 
 
-class NumericIK:
+class NumericIK(SolverBase):
     """Batched multi-seed damped-least-squares IK for any chain (see the module docstring).
 
     Same interface as :class:`~cocoa_db.ik.analytic.AnalyticIK`: ``solve``, ``solve_one``,
@@ -221,15 +221,6 @@ class NumericIK:
         Q, Vd, Fv, Sg = pack_solutions(N, pose, q, fvals, np.zeros(len(pose), bool), self.n)
         grid = np.zeros((N, 0)) if fv is None else fv
         return IKResult(Q, Vd, Fv, Sg, None if fv is None else self.free_index, grid, self.ik_type, self.kind)
-
-    def solve_one(self, T_base_tool, free_values=None, q_ref=None) -> np.ndarray:
-        """Valid solutions ``(k, n)`` of one target."""
-        T = check_array("T_base_tool", T_base_tool, None)
-        if T.ndim not in (1, 2) or (T.ndim == 1 and self.ik_type != "Translation3D"):
-            raise InvalidInput(f"T_base_tool must be one target (4, 4), got shape {T.shape}")
-        fv = None if free_values is None else np.atleast_1d(check_array("free_values", free_values, None))
-        qr = None if q_ref is None else check_array("q_ref", q_ref, (self.n,))
-        return self.solve(T[None], fv, qr).solutions(0)
 
     def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None) -> np.ndarray:
         """``(N,)`` number of solutions found, ``solve(...).valid.sum(-1)``."""

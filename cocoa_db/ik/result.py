@@ -102,3 +102,21 @@ def check_targets(ik_type: str, targets, name: str = "Ts_base_tool") -> np.ndarr
 def wrap_angles(a: np.ndarray) -> np.ndarray:
     """Angles to ``(-pi, pi]``."""
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
+class SolverBase:
+    """What every IK solver shares: :meth:`solve_one` on top of the batched ``solve``.
+
+    A subclass provides ``solve(Ts_base_tool, free_values, q_ref) -> IKResult``, ``n`` (joints)
+    and ``ik_type``.
+    """
+
+    def solve_one(self, T_base_tool, free_values=None, q_ref=None) -> np.ndarray:
+        """All valid solutions ``(k, n)`` of one target (``(4, 4)``; ``(3,)`` for Translation3D)
+        over the free values."""
+        T = check_array("T_base_tool", T_base_tool, None)
+        if T.ndim not in (1, 2) or (T.ndim == 1 and self.ik_type != "Translation3D"):
+            raise InvalidInput(f"T_base_tool must be one target (4, 4), got shape {T.shape}")
+        fv = None if free_values is None else np.atleast_1d(check_array("free_values", free_values, None))
+        qr = None if q_ref is None else check_array("q_ref", q_ref, (self.n,))
+        return self.solve(T[None], fv, qr).solutions(0)
