@@ -111,6 +111,15 @@ class _Abort(Exception):
         self.reason = reason
 
 
+def _as_abort(exc: Exception) -> _Abort:
+    """The reason a scenario ends on ``exc``: a planner's own reason, else the error's class."""
+    if isinstance(exc, _Abort):
+        return exc
+    if isinstance(exc, PlanningFailed):
+        return _Abort(exc.reason, str(exc))
+    return _Abort(type(exc).__name__, str(exc))
+
+
 # ------------------------------------------------------------------------------------------------
 # one run: planner + simulation + log + snapshots
 # ------------------------------------------------------------------------------------------------
@@ -549,12 +558,8 @@ def run_shelf(db_dir, out_dir=None, config: ScenarioConfig = ScenarioConfig(), *
             raise _Abort("no_reach", f"no valid grasp of the {obj} has a plannable reach: abort manipulation")
         run.pick(arm, obj, chosen, f"the {obj}", reach=reach)
         run.snap(f"the {obj} grasped and lifted", focus=T_start[:2, 3], highlight=obj)
-    except _Abort as exc:
-        failure = exc
-    except PlanningFailed as exc:
-        failure = _Abort(exc.reason, str(exc))
-    except CocoaError as exc:
-        failure = _Abort(type(exc).__name__, str(exc))
+    except (_Abort, CocoaError) as exc:
+        failure = _as_abort(exc)
     finally:
         run.close()
     extra = {"grasp": None if chosen is None else chosen.summary()}
@@ -663,12 +668,8 @@ def run_mugs(db_dir, out_dir=None, config: ScenarioConfig = ScenarioConfig(), *,
         for a in arms:
             run.tuck(a, f"{a}: back to its rest configuration")
         run.snap("all mugs at their goals", focus=(0.85, 0.0))
-    except _Abort as exc:
-        failure = exc
-    except PlanningFailed as exc:
-        failure = _Abort(exc.reason, str(exc))
-    except CocoaError as exc:
-        failure = _Abort(type(exc).__name__, str(exc))
+    except (_Abort, CocoaError) as exc:
+        failure = _as_abort(exc)
     finally:
         run.close()
     extra = {"order": order, "moves": moves,
@@ -898,12 +899,8 @@ def run_mobile(db_dir, out_dir=None, config: ScenarioConfig = ScenarioConfig(), 
         run.snap(f"the {obj} placed on the table", focus=T_goal[:2, 3], highlight=obj)
         run.tuck(arm, f"{arm}: tuck")
         run.snap("done: the table is set", focus=T_goal[:2, 3], highlight=obj)
-    except _Abort as exc:
-        failure = exc
-    except PlanningFailed as exc:
-        failure = _Abort(exc.reason, str(exc))
-    except CocoaError as exc:
-        failure = _Abort(type(exc).__name__, str(exc))
+    except (_Abort, CocoaError) as exc:
+        failure = _as_abort(exc)
     finally:
         run.close()
     return _finish(run, {o.name: T_goal}, failure, extra)
