@@ -46,13 +46,14 @@ def robot_opts(f):
 
 
 def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
-                      urdf, srdf, executor, workers, scheduler, resume, quiet):
+                      urdf, srdf, executor, workers, scheduler, resume, quiet, self_collision=True):
     from cocoa_db.generators import reachability as gen
     from cocoa_db.robot import load_robot
 
     ex, wk, sch = _executor(executor, workers, scheduler)
     cfg = gen.ReachabilityConfig(manipulator=manipulator, xyz_delta=xyz_delta, rotation_level=rotation_level,
-                                 free_inc=free_inc, ik_kind=ik_kind, poses_per_chunk=poses_per_chunk)
+                                 free_inc=free_inc, ik_kind=ik_kind, poses_per_chunk=poses_per_chunk,
+                                 self_collision=self_collision)
     robot = load_robot(urdf, srdf)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,14 +75,16 @@ def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc,
 @click.option("--free-inc", default=0.1, show_default=True, type=float, help="IK free-joint step, rad.")
 @click.option("--ik-kind", type=click.Choice(["auto", "analytic", "numeric"]), default="auto", show_default=True)
 @click.option("--poses-per-chunk", default=20000, show_default=True, type=int, help="Poses per work chunk.")
+@click.option("--self-collision/--no-self-collision", default=True, show_default=True,
+              help="Count only IK solutions free of the arm's own collisions (tabulated pairs of one or two joints).")
 @robot_opts
 @exec_options
 @click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
-def build_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk, urdf, srdf,
-                       executor, workers, scheduler, resume, quiet, as_json):
+def build_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
+                       self_collision, urdf, srdf, executor, workers, scheduler, resume, quiet, as_json):
     """Kinematic reachability: IK solution counts over a voxel grid x a uniform rotation grid."""
     rep = _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
-                            urdf, srdf, executor, workers, scheduler, resume, quiet)
+                            urdf, srdf, executor, workers, scheduler, resume, quiet, self_collision)
     summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "poses_in_sphere": rep.poses_total,
                "poses_ik": rep.poses_ik, "poses_reachable": rep.poses_reachable,
                "poses_per_second": round(rep.poses_per_second, 1), "executor": rep.job.executor,

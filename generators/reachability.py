@@ -5,7 +5,13 @@ Poses: voxel centres of a cubic grid of ``xyz_delta`` centred on the arm's first
 inside OpenRAVE's radius (the chain length plus ``xyz_delta * sqrt(3) * 1.05``), times the
 Hopf-fibration SO(3) grid of ``72 * 8**rotation_level`` rotations. For every pose the number
 of IK solutions over the solver's free-joint grid (all of them) is counted with the real IK
-solver (``arm.ik()``). All poses are in the manipulator's base frame (``T_base_tool``).
+solver (``arm.ik()``), and by default only the solutions free of the arm's own collisions: the
+pairs of the collision model that depend on one or two arm joints only (CoCoA: the forearm
+against the upper arm, the upper arm against the shoulder) are tabulated once over those
+joints (:mod:`cocoa_db.self_collision`, attribute ``self_collision``) and each solution is
+looked up. Without that, the densest poses are ones where the elbow folds the forearm into the
+upper arm, and the inverse reachability map sends the base where the arm cannot work.
+All poses are in the manipulator's base frame (``T_base_tool``).
 
 Before calling IK, poses that no configuration can reach are pruned by geometry that is exact
 for the model (never by guessing): a voxel farther from the shoulder point than
@@ -29,6 +35,7 @@ voxels given to IK, ascending; ``voxel_counts`` (V, R) solution counts per rotat
 
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -37,12 +44,13 @@ import numpy as np
 
 from cocoa_db import jobs, store
 from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.self_collision import arm_self_collision
 from cocoa_db.spatial import hopf_rotation_grid, make_transforms
 from cocoa_db.validate import check_choice
 
 FORMAT = "cocoa-db/reachability"
 FORMAT_VERSION = 1
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 STATS_COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "count"]
 STATS_UNITS = ["m", "m", "m", "1", "1", "1", "1", "1"]
 _COUNT_MAX = np.iinfo(np.uint16).max
@@ -60,6 +68,10 @@ class ReachabilityConfig:
     free_inc: float = 0.1              #: rad, free-joint grid step of the IK solver; default 0.1
     poses_per_chunk: int = 20000       #: poses per work chunk (about); default 20000
     manipulability_rotations: int = 2  #: reachable rotations per voxel whose manipulability is averaged; default 2
+    #: count only solutions free of the arm's own collisions in the pairs that depend on at most
+    #: two arm joints (:mod:`cocoa_db.self_collision`); default True
+    self_collision: bool = True
+    self_collision_step: float = 0.02  #: rad, grid step of those tables; default 0.02
 
     def __post_init__(self):
         if not isinstance(self.manipulator, str) or not self.manipulator:
@@ -76,6 +88,12 @@ class ReachabilityConfig:
         if (isinstance(self.manipulability_rotations, bool) or not isinstance(self.manipulability_rotations, int)
                 or self.manipulability_rotations < 0):
             raise InvalidInput(f"manipulability_rotations must be an int >= 0, got {self.manipulability_rotations!r}")
+        if not isinstance(self.self_collision, bool):
+            raise InvalidInput(f"self_collision must be True or False, got {self.self_collision!r}")
+        if (isinstance(self.self_collision_step, bool) or not isinstance(self.self_collision_step, (int, float))
+                or not 0.001 <= self.self_collision_step <= 0.5):
+            raise InvalidInput(f"self_collision_step must be in [0.001, 0.5] rad, got {self.self_collision_step!r}")
+        object.__setattr__(self, "self_collision_step", float(self.self_collision_step))
         object.__setattr__(self, "xyz_delta", float(self.xyz_delta))
         object.__setattr__(self, "free_inc", float(self.free_inc))
 
@@ -267,6 +285,7 @@ def plan(arm, config: ReachabilityConfig, *, urdf=None, srdf=None, solver_factor
         "grid": {"origin": grid.origin.tolist(), "delta": grid.delta, "K": grid.K,
                  "centre": grid.centre.tolist(), "radius": grid.radius},
         "manipulability_rotations": config.manipulability_rotations, "ik_batch": int(ik_batch),
+        "self_collision_step": config.self_collision_step if config.self_collision else None,
     }
     chunks = []
     for cid, start in enumerate(range(0, len(voxels), per)):
@@ -294,17 +313,31 @@ def make_solver(arm, kind: str, free_inc: float, solver_factory: str | None = No
     return arm.ik(kind=kind, free_inc=free_inc)
 
 
-def count_solutions(solver, Ts: np.ndarray) -> np.ndarray:
-    """``(N,)`` number of IK solutions of ``Ts (N, 4, 4)`` over the free-joint grid."""
+def count_solutions(solver, Ts: np.ndarray, accept=None) -> np.ndarray:
+    """``(N,)`` number of IK solutions of ``Ts (N, 4, 4)`` over the free-joint grid (only those
+    ``accept(q (M, n)) -> (M,) bool`` accepts, if given)."""
     fn = getattr(solver, "count_solutions", None)
-    if fn is not None:
+    if fn is not None and accept is None:
         return np.asarray(fn(Ts))
-    return np.asarray(solver.solve(Ts).valid.sum(axis=-1))
+    if fn is not None and "accept" in inspect.signature(fn).parameters:
+        return np.asarray(fn(Ts, accept=accept))
+    res = solver.solve(Ts)
+    return np.asarray(_accepted(res, accept).sum(axis=-1))
+
+
+def _accepted(res, accept) -> np.ndarray:
+    """``(N, S)`` the valid solutions of an IK result that ``accept`` (None: all) accepts."""
+    if accept is None:
+        return res.valid
+    pose, sol = np.nonzero(res.valid)
+    ok = np.zeros_like(res.valid)
+    ok[pose, sol] = np.asarray(accept(res.q[pose, sol]), dtype=bool)
+    return ok
 
 
 def _context(payload: dict) -> dict:
     key = (payload["urdf"], payload["srdf"], payload["manipulator"], payload["ik_kind"], payload["free_inc"],
-           payload["solver_factory"], payload["rotation_level"])
+           payload["solver_factory"], payload["rotation_level"], payload["self_collision_step"])
     ctx = _CONTEXT.get(key)
     if ctx is None:
         from cocoa_db.robot import load_robot
@@ -314,8 +347,10 @@ def _context(payload: dict) -> dict:
         quats = hopf_rotation_grid(payload["rotation_level"])
         from scipy.spatial.transform import Rotation
 
+        step = payload["self_collision_step"]
         ctx = {"arm": arm, "solver": make_solver(arm, payload["ik_kind"], payload["free_inc"], payload["solver_factory"]),
-               "quats": quats, "Rs": Rotation.from_quat(quats).as_matrix(), "prune": prune_geometry(arm)}
+               "quats": quats, "Rs": Rotation.from_quat(quats).as_matrix(), "prune": prune_geometry(arm),
+               "accept": None if step is None else arm_self_collision(robot, arm, step).free}
         _CONTEXT.clear()
         _CONTEXT[key] = ctx
     return ctx
@@ -348,7 +383,7 @@ def work(chunk: jobs.Chunk) -> dict:
     for s in range(0, len(vi), batch):
         v, r = vi[s:s + batch], ri[s:s + batch]
         Ts = make_transforms(Rs[r], P[v])
-        counts[v, r] = count_solutions(solver, Ts)
+        counts[v, r] = count_solutions(solver, Ts, ctx["accept"])
     counts = np.minimum(counts, _COUNT_MAX).astype(np.uint16)
     # manipulability: up to m reachable rotations per voxel, evenly spread over the reachable ones
     m = pl["manipulability_rotations"]
@@ -367,10 +402,11 @@ def work(chunk: jobs.Chunk) -> dict:
             for s in range(0, len(sv), 512):
                 res = solver.solve(make_transforms(Rs[sr[s:s + 512]], P[sv[s:s + 512]]))
                 # up to _MANIP_SOLUTIONS solutions per pose, evenly spread over its valid ones
-                n_valid = res.valid.sum(axis=1, keepdims=True)
-                rank = np.cumsum(res.valid, axis=1) - 1
+                ok = _accepted(res, ctx["accept"])
+                n_valid = ok.sum(axis=1, keepdims=True)
+                rank = np.cumsum(ok, axis=1) - 1
                 step = np.maximum(1, -(-n_valid // _MANIP_SOLUTIONS))
-                valid = res.valid & (rank % step == 0)
+                valid = ok & (rank % step == 0)
                 pose, sol = np.nonzero(valid)
                 if len(pose):
                     w = manipulability(arm.chain, res.q[pose, sol])
@@ -478,6 +514,8 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
         w.set_attr("grid", {"centre_m": grid.centre.tolist(), "radius_m": grid.radius, "K": K,
                             "in_sphere_voxels": in_sphere_count(grid), "ik_voxels": int(len(vox))})
         w.set_attr("prune", prune.summary())
+        if config.self_collision:
+            w.set_attr("self_collision", arm_self_collision(robot, arm, config.self_collision_step).summary())
         w.set_attr("solver", {"kind": config.ik_kind, "class": type(solver).__name__,
                               "module": type(solver).__module__, "factory": solver_factory})
         poses_total = in_sphere_count(grid) * R

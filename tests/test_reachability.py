@@ -148,18 +148,47 @@ def test_datasets_are_consistent(medium, left_arm):
         assert s.attrs["frame"] == "left_arm_mount"
 
 
-def test_stored_counts_are_real_ik_solutions(medium, left_arm):
-    """Re-solve a sample of stored poses: every solution checked by FK and limits, same count."""
+def test_stored_counts_are_real_ik_solutions(medium, robot, left_arm):
+    """Re-solve a sample of stored poses: every solution checked by FK and limits; the count is
+    that of the solutions free of the arm's own collisions, which coal confirms."""
+    from cocoa_db.collision import CollisionChecker
+    from cocoa_db.self_collision import arm_self_collision
+
     stats = _datasets(medium)["reachability_stats"]
+    with store.open_store(medium) as s:
+        summary = s.attrs["self_collision"]
+    table = arm_self_collision(robot, left_arm, summary["step_rad"])
+    assert summary["digest"] == table.digest()
     rng = np.random.default_rng(1)
     rows = stats[rng.choice(len(stats), 60, replace=False)]
     Ts = rows_to_transforms(rows[:, :7])
     res = left_arm.ik().solve(Ts)
+    checker = CollisionChecker(robot)
+    folded = 0
     for i, T in enumerate(Ts):
         q = res.solutions(i)
-        assert len(q) == rows[i, 7]
         dp, dr = pose_errors(left_arm.fk(q), T)
         assert dp.max() < 1e-6 and dr.max() < 1e-6 and left_arm.check_limits(q).all()
+        free = q[table.free(q)]
+        assert len(free) == rows[i, 7]
+        folded += len(q) - len(free)
+        # the counted solutions do not collide in the tabulated pairs (coal, whole model)
+        for qf in free[:3]:
+            hit = set(checker.colliding_pairs(left_arm.full_configuration(qf, robot.q_home)))
+            assert not hit & {t.geometries for t in table.tables}
+    assert folded > 0     # the filter did remove solutions
+
+
+def test_without_self_collision_every_solution_counts(coarse, robot, left_arm, tmp_path):
+    path = tmp_path / "all.h5"
+    gen.build(gen.ReachabilityConfig(**COARSE, self_collision=False), path, robot=robot, executor="serial",
+              progress=False)
+    every, free = _datasets(path)["voxel_counts"], _datasets(coarse)["voxel_counts"]
+    assert (every >= free).all() and (every > free).any()
+    with store.open_store(path) as s:
+        assert "self_collision" not in s.attrs
+    rows = _datasets(path)["reachability_stats"][:50]
+    np.testing.assert_array_equal(left_arm.ik().count_solutions(rows_to_transforms(rows[:, :7])), rows[:, 7])
 
 
 def test_independent_numeric_ik_agrees(rmap, left_arm):
@@ -180,7 +209,11 @@ def test_independent_numeric_ik_agrees(rmap, left_arm):
     Ts = make_transforms(Rotation.from_quat(rmap.rotations[r]).as_matrix(), P)
     Ts = Ts[rmap.solution_counts(Ts) == 0][:40]
     assert len(Ts) == 40
-    assert num.solve(Ts).found.sum() <= 1
+    # a solution the numeric IK finds there must fold the arm (the database counts only free ones)
+    from cocoa_db.self_collision import arm_self_collision
+
+    free = arm_self_collision(left_arm.robot, left_arm).free
+    assert (num.count_solutions(Ts, accept=free) > 0).sum() <= 1
 
 
 @pytest.fixture(scope="module")

@@ -249,14 +249,20 @@ class AnalyticIK(SolverBase):
         Q, Vd, Fv, Sg = pack_solutions(len(T), pose, q, fvals, sing, self.n)
         return IKResult(Q, Vd, Fv, Sg, self.free_index, fv, self.ik_type, self.kind)
 
-    def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None) -> np.ndarray:
+    def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None, accept=None) -> np.ndarray:
         """``(N,)`` int: the number of valid solutions of each target summed over the free
         values, exactly ``solve(...).valid.sum(-1)`` but without assembling the joint vectors
-        (the reachability database's fast path)."""
+        (the reachability database's fast path). ``accept``: a function ``q (M, n) -> (M,)
+        bool``; only the solutions it accepts are counted (then the joint vectors are made)."""
         T, fv, qr = self._inputs(Ts_base_tool, free_values, q_ref)
         out = np.zeros(len(T), dtype=np.int64)
         for s in self._chunks(len(T)):
-            out[s] = self._run(T[s], fv[s] if fv.ndim == 2 else fv, None if qr is None else qr[s], False)
+            args = (T[s], fv[s] if fv.ndim == 2 else fv, None if qr is None else qr[s])
+            if accept is None:
+                out[s] = self._run(*args, False)
+            else:
+                pose, q = self._run(*args, True)[:2]
+                out[s] = np.bincount(pose[np.asarray(accept(q), dtype=bool)], minlength=s.stop - s.start)
         return out
 
     def _chunks(self, n: int):

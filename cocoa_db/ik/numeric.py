@@ -222,9 +222,15 @@ class NumericIK(SolverBase):
         grid = np.zeros((N, 0)) if fv is None else fv
         return IKResult(Q, Vd, Fv, Sg, None if fv is None else self.free_index, grid, self.ik_type, self.kind)
 
-    def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None) -> np.ndarray:
-        """``(N,)`` number of solutions found, ``solve(...).valid.sum(-1)``."""
-        return self.solve(Ts_base_tool, free_values, q_ref).valid.sum(-1)
+    def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None, accept=None) -> np.ndarray:
+        """``(N,)`` number of solutions found, ``solve(...).valid.sum(-1)``; with ``accept``
+        (``q (M, n) -> (M,) bool``) only those it accepts."""
+        res = self.solve(Ts_base_tool, free_values, q_ref)
+        if accept is None:
+            return res.valid.sum(-1)
+        pose, sol = np.nonzero(res.valid)
+        ok = np.asarray(accept(res.q[pose, sol]), dtype=bool)
+        return np.bincount(pose[ok], minlength=len(res.valid))
 
     # ----- the batch iteration ---------------------------------------------------------------
     def _errors(self, R, p, Rt, pt):
