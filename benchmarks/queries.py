@@ -17,7 +17,7 @@ Figures (median and 95th percentile, wall-clock, this process, warm caches unles
 - base_poses(): knife on the shelf, mug on the coffee table, bowl on the counter, and tool poses
   (pointing down) over the dining table, the counter and the coffee table (apartment, left
   arm): candidates tried until the first verified placement and the time to it, for the
-  inverse reachability database and for the uniform sampler (random yaw, +-1 m; 20 seeds),
+  inverse reachability database and for the uniform sampler (random yaw, +-1 m; --seeds, 50),
   each with and without the floor map; the ratios.
 - arm_motion(): table_mugs, left arm, from the tucked arm to free goals above the table.
 """
@@ -224,7 +224,7 @@ def main(argv=None) -> int:
     ap.add_argument("--db", default=os.environ.get("COCOA_DB_DIR", "db"), help="database folder")
     ap.add_argument("--build", action="store_true", help="build the missing databases first")
     ap.add_argument("--runs", type=int, default=50, help="seeds per navigation pair, repetitions per grasp query")
-    ap.add_argument("--seeds", type=int, default=20, help="seeds of the uniform base sampler")
+    ap.add_argument("--seeds", type=int, default=50, help="seeds of the uniform base sampler")
     ap.add_argument("--json", default=None, help="write the figures as JSON here")
     ap.add_argument("--only", default=None, help="comma list of navigation,grasps,base_poses,arm_motion")
     args = ap.parse_args(argv)

@@ -131,7 +131,7 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0):
         Ts = make_transforms(ctx["Rs"][ri], P[vi])
         t = time.process_time()
         for s0 in range(0, len(Ts), 4096):
-            gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096])
+            gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], ctx["accept"])
         ik += time.process_time() - t
         n_ik += a["n_ik"]
     scale = len(chunks) / len(sample)
@@ -152,12 +152,15 @@ def agreement(robot, path, n, seed=0):
 
     from cocoa_db.generators import reachability as gen
     from cocoa_db.query.reachability import ReachabilityMap
+    from cocoa_db.self_collision import arm_self_collision
     from cocoa_db.spatial import make_transforms, pose_errors, rows_to_transforms
 
     arm = robot.manipulator("left_arm")
     rm = ReachabilityMap.load(path, arm=arm)
     rng = np.random.default_rng(seed)
     num = arm.ik(kind="numeric")
+    # the database counts only solutions free of the arm's own collisions: so does the check
+    free = arm_self_collision(robot, arm).free if rm.attrs.get("self_collision") else (lambda q: np.ones(len(q), bool))
     rows = rm.stats[rng.choice(len(rm.stats), n, replace=False)]
     Ts = rows_to_transforms(rows[:, :7])
     t0 = time.perf_counter()
@@ -168,7 +171,7 @@ def agreement(robot, path, n, seed=0):
         q = res.solutions(i)
         if len(q):
             dp, dr = pose_errors(arm.fk(q), Ts[i])
-            ok[i] = bool(((dp < 1e-6) & (dr < 1e-6) & arm.check_limits(q)).any())
+            ok[i] = bool(((dp < 1e-6) & (dr < 1e-6) & arm.check_limits(q) & free(q)).any())
     missed = np.flatnonzero(~ok)
     fk_confirmed = 0
     if len(missed):         # are the analytic solutions of the misses real?
@@ -176,7 +179,7 @@ def agreement(robot, path, n, seed=0):
         for j, i in enumerate(missed):
             q = ares.solutions(j)
             dp, dr = pose_errors(arm.fk(q), Ts[i])
-            fk_confirmed += bool(len(q) and (dp < 1e-6).all() and (dr < 1e-6).all())
+            fk_confirmed += bool(len(q) and (dp < 1e-6).all() and (dr < 1e-6).all() and free(q).any())
     # in-sphere grid poses with no stored solution (pruned ones included)
     g = gen.make_grid(arm, rm.delta)
     K = rm.shape[0]
@@ -197,9 +200,10 @@ def agreement(robot, path, n, seed=0):
         q = res_out.solutions(i)
         if len(q):
             dp, dr = pose_errors(arm.fk(q), T_out[i])
-            found_out += bool(((dp < 1e-6) & (dr < 1e-6) & arm.check_limits(q)).any())
+            found_out += bool(((dp < 1e-6) & (dr < 1e-6) & arm.check_limits(q) & free(q)).any())
     return {
-        "database": str(path), "checker": "numeric IK (arm.ik(kind='numeric'), default options), solutions checked by FK",
+        "database": str(path), "checker": "numeric IK (arm.ik(kind='numeric'), default options), solutions checked by FK "
+                   "and the self-collision tables",
         "stored_poses": n, "stored_with_numeric_solution": int(ok.sum()),
         "stored_missed_by_numeric_but_analytic_fk_exact": int(fk_confirmed),
         "not_stored_poses": n, "not_stored_with_numeric_solution": int(found_out),

@@ -91,7 +91,7 @@ class BasePlacement:
     q_arm: np.ndarray
     grasp_index: int | None = None      #: the grasp (row of the grasp database) for object targets
     q_pregrasp_arm: np.ndarray | None = None
-    candidate: int = 0                  #: its position among the candidates tried (0-based)
+    candidate: int = 0                  #: its position in the order the candidates were proposed and tried (0-based)
 
     @property
     def base_pose(self) -> tuple:
@@ -118,7 +118,7 @@ class BasePlacementResult:
     method: str                      #: "inverse_reachability" or "uniform"
     placements: list
     candidates_tried: int            #: candidates verified in all
-    tried_to_first: int              #: candidates verified up to and including the first verified one (0: none)
+    tried_to_first: int              #: candidates up to and including the first verified one, in the order proposed (0: none)
     time_to_first: float             #: s from the query's start to the first verified placement (inf: none)
     time: float                      #: s, the whole query
     rejected: dict                   #: reason -> count
@@ -205,7 +205,7 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
         nonlocal tried, tried_to_first, time_to_first
         # IK for the whole batch at once: each candidate's target in its mount frame
         Ts, pre = [], []
-        for pose, score, (T_tool, g, T_pre), q_rest, T_wb in batch:
+        for pose, score, (T_tool, g, T_pre), q_rest, T_wb, _ in batch:
             T_world_mount = T_wb @ ctx.T_base_mount(q_rest)
             T_mount_world = invert_transforms(T_world_mount)
             Ts.append(T_mount_world @ T_tool)
@@ -214,7 +214,7 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
         has_pre = [p is not None for p in pre]
         res_pre = ik.solve(np.array([p for p in pre if p is not None])) if any(has_pre) else None
         pre_row = np.cumsum(has_pre) - 1
-        for i, (pose, score, (T_tool, g, T_pre), q_rest, T_wb) in enumerate(batch):
+        for i, (pose, score, (T_tool, g, T_pre), q_rest, T_wb, ordinal) in enumerate(batch):
             if config.first_only and placements:
                 return True
             if len(placements) >= config.n:
@@ -249,15 +249,18 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
                 continue
             placements.append(BasePlacement(
                 pose=np.asarray(pose, dtype=float).copy(), score=float(score), T_world_base=T_wb, T_world_tool=T_tool,
-                q=q_full, q_arm=q_g.copy(), grasp_index=g, q_pregrasp_arm=q_p, candidate=tried - 1))
+                q=q_full, q_arm=q_g.copy(), grasp_index=g, q_pregrasp_arm=q_p, candidate=ordinal))
             if len(placements) == 1:
-                tried_to_first = tried
+                # footprint rejections are counted as they happen and IK waits for a full batch,
+                # so the running count overstates it: the candidate's own position is the figure
+                tried_to_first = ordinal + 1
                 time_to_first = time.perf_counter() - t0
         return len(placements) >= config.n or (config.first_only and bool(placements))
 
     done = False
     proposed, weights = [], []
     discarded = 0
+    seen = 0          # candidates given a check, in order
     floor = ctx.floor_map if config.use_floor_map else None
     for pose, score, tgt in candidates:
         if tried + len(batch) >= config.max_candidates or discarded > 50 * config.max_candidates:
@@ -268,6 +271,8 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
         if floor is not None and not floor.free(x, y, ctx.floor_component):
             discarded += 1
             continue
+        ordinal = seen
+        seen += 1
         if not ctx.footprint.valid(x, y, yaw):
             tried += 1
             rejected["base_in_collision"] += 1
@@ -275,7 +280,7 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
         q_rest = ctx.q_rest.copy()
         if ctx.torso_index is not None:
             q_rest[ctx.torso_index] = torso
-        batch.append((np.array([x, y, yaw, torso]), score, tgt, q_rest, _T_world_base(x, y, yaw)))
+        batch.append((np.array([x, y, yaw, torso]), score, tgt, q_rest, _T_world_base(x, y, yaw), ordinal))
         if len(batch) >= config.batch:
             done = flush(batch)
             batch = []

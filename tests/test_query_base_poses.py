@@ -62,6 +62,10 @@ def test_knife_placements(planner, robot):
     assert res.method == "inverse_reachability"
     assert 1 <= len(res) <= planner.base_config.n
     assert 1 <= res.tried_to_first <= res.candidates_tried
+    # the count to the first is its position in the order tried: every one before was rejected
+    assert res.tried_to_first == res.placements[0].candidate + 1
+    assert [p.candidate for p in res] == sorted(p.candidate for p in res)
+    assert sum(res.rejected.values()) >= res.tried_to_first - 1
     assert res.time_to_first <= res.time
     for p in res:
         verify_placement(planner, robot, p, "knife")
