@@ -54,8 +54,8 @@ _ACC_MVC_DERATE = 0.9
 
 @dataclass(frozen=True)
 class BaseLimits:
-    """Limits of a base trajectory (motorised-wheelchair indoor speeds; the defaults are those of
-    :class:`cocoa_db.control.base_drive.BaseMotionLimits`, which executes them)."""
+    """Limits of a base trajectory (motorised-wheelchair indoor speeds). The drive's
+    :class:`cocoa_db.control.base_drive.BaseMotionLimits`, which executes them, extends it."""
 
     #: peak linear speed (norm of the planar velocity), m/s (> 0; default 0.5)
     max_speed: float = 0.5
@@ -68,7 +68,7 @@ class BaseLimits:
 
     def __post_init__(self):
         for name in ("max_speed", "max_accel", "max_yaw_rate", "max_yaw_accel"):
-            check_positive(f"BaseLimits.{name}", getattr(self, name))
+            check_positive(f"{type(self).__name__}.{name}", getattr(self, name))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ from cocoa_db.control.wheels import (
     raw_steering,
 )
 from cocoa_db.errors import InvalidInput
+from cocoa_db.trajectory import BaseLimits
 from cocoa_db.validate import check_array
 
 __all__ = [
@@ -55,17 +56,10 @@ def _pos(name, value):
 
 
 @dataclass(frozen=True)
-class BaseMotionLimits:
-    """Limits of the base trajectory."""
+class BaseMotionLimits(BaseLimits):
+    """Limits of the base trajectory: the planner's :class:`~cocoa_db.trajectory.BaseLimits`
+    (speed, acceleration, yaw rate and acceleration, same defaults) plus the drive's own."""
 
-    #: peak translational speed, m/s (> 0)
-    max_speed: float = 0.5
-    #: peak translational acceleration, m/s^2 (> 0)
-    max_accel: float = 0.5
-    #: peak yaw rate, rad/s (> 0)
-    max_yaw_rate: float = 0.6
-    #: peak yaw acceleration, rad/s^2 (> 0)
-    max_yaw_accel: float = 0.8
     #: peak steering rate while re-aligning at rest, rad/s (> 0; the URDF allows 4.5)
     max_steer_rate: float = 1.5
     #: peak steering acceleration while re-aligning, rad/s^2 (> 0)
@@ -74,9 +68,9 @@ class BaseMotionLimits:
     max_wheel_rate: float = 20.0
 
     def __post_init__(self):
-        for name in ("max_speed", "max_accel", "max_yaw_rate", "max_yaw_accel", "max_steer_rate",
-                     "max_steer_accel", "max_wheel_rate"):
-            _pos(name, getattr(self, name))
+        super().__post_init__()
+        for name in ("max_steer_rate", "max_steer_accel", "max_wheel_rate"):
+            _pos(f"BaseMotionLimits.{name}", getattr(self, name))
 
 
 # minimum-jerk time scaling sigma(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: peak sigma' = 15/8,
