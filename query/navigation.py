@@ -53,17 +53,10 @@ __all__ = [
 
 PLANNERS = ("rrtconnect", "rrt", "rrtstar", "informedrrtstar", "bitstar", "prm")
 
-# CoCoA's arms tucked inside the base outline (found by a seeded search over the arm's joint
-# space: every primitive of the robot within |x| <= 0.30, |y| <= 0.33 m, 0.30 m above the floor
-# or higher, and no self-collision); the right arm mirrors the left.
-_COCOA_TUCK_LEFT = (-3.10, 1.16, -2.85, -1.67, -0.80, -1.52, 0.79)
-_MIRROR = (-1, 1, -1, 1, -1, 1, -1)
-
-
 def navigation_configuration(robot) -> np.ndarray:
     """The configuration ``(nv,)`` the robot drives in: SRDF group states named ``tuck`` (or
-    ``nav``/``navigation``) where the SRDF has them, else for the built-in CoCoA arms the
-    tuck above, else ``q_home``; the torso at its lowest."""
+    ``nav``/``navigation``) where the SRDF has them (CoCoA's: robot/build_cocoa_urdf.py),
+    else ``q_home``; the torso at its lowest."""
     q = np.array(robot.q_home, dtype=float)
     names = list(robot.active_joint_names)
     found = set()
@@ -73,14 +66,6 @@ def navigation_configuration(robot) -> np.ndarray:
                 if j in names:
                     q[names.index(j)] = v
             found.add(group)
-    for side, sign in (("left_arm", 1), ("right_arm", -1)):
-        if side in found or side not in robot.manipulator_names:
-            continue
-        arm = robot.manipulator(side)
-        if arm.dof == 7 and all(n.startswith(side.split("_")[0] + "_") for n in arm.joint_names):
-            tuck = np.array(_COCOA_TUCK_LEFT) * (np.array(_MIRROR) if sign < 0 else 1)
-            if np.all(tuck >= arm.lower) and np.all(tuck <= arm.upper):
-                q[list(arm.indices)] = tuck
     if "torso" in robot.srdf.groups and "torso" not in found:
         for j in robot.group_joint_names("torso"):
             k = names.index(j)

@@ -65,9 +65,12 @@ ARM_LIMITS = {  # (lower, upper) in degrees, eq. 2.1 and 2.3
 }
 HOME = {"shoulder_yaw": 0.0, "shoulder_pitch": 1.0, "shoulder_roll": 0.0, "elbow": -1.0,
         "forearm_roll": 0.0, "wrist_pitch": 0.0, "wrist_yaw": 0.0, "gripper": 0.3}
-# Navigation pose: both arms folded inside the base's 0.70 m footprint (found by the query
-# engineer's search; the right arm mirrors the left about the x-z plane).
-TUCK_LEFT = (-3.10, 1.16, -2.85, -1.67, -0.80, -1.52, 0.79)
+# Navigation pose: both arms folded inside the base's 0.70 m footprint (the right arm mirrors
+# the left about the x-z plane). Searched near the first tuck (-3.10, 1.16, -2.85, -1.67, -0.80,
+# -1.52, 0.79), which cleared the shoulder by 3 mm only, so that a controller's tracking error of
+# 0.03 rad in one joint touched it: this one keeps 14 mm between any two links, and 9 mm with any
+# one joint 0.05 rad off.
+TUCK_LEFT = (-3.09, 1.08, -2.81, -1.64, -0.76, -1.50, 0.72)
 TUCK_MIRROR = (-1, 1, -1, 1, -1, 1, -1)
 
 

@@ -85,3 +85,35 @@ def test_tuck_pose_is_collision_free_and_inside_the_footprint(robot):
     assert checker.colliding_pairs(q) == []
     outline = np.vstack([primitive_points(shape, T) for _, shape, T in checker.geometry_placements(q)])
     assert np.abs(outline[:, :2]).max() <= 0.35 + 1e-9  # the base is 0.70 m square
+
+
+def test_tuck_pose_keeps_a_margin_for_tracking_errors(robot):
+    """The arms drive tucked while the controller holds them: a 0.05 rad error in any one arm
+    joint must not bring two links into contact (the first tuck cleared the shoulder by 3 mm)."""
+    import coal
+
+    from cocoa_db.query.navigation import navigation_configuration
+
+    checker = CollisionChecker(robot)
+    gm = robot.collision_model
+    names = [g.name for g in gm.geometryObjects]
+    pairs = [(names[cp.first], names[cp.second]) for cp in gm.collisionPairs]
+
+    def clearance(q):
+        placed = {n: (s, T) for n, s, T in checker.geometry_placements(q)}
+        out = np.inf
+        for a, b in pairs:
+            (sa, Ta), (sb, Tb) = placed[a], placed[b]
+            out = min(out, coal.distance(sa, coal.Transform3s(Ta[:3, :3], Ta[:3, 3]), sb,
+                                         coal.Transform3s(Tb[:3, :3], Tb[:3, 3]), coal.DistanceRequest(),
+                                         coal.DistanceResult()))
+        return out
+
+    q = navigation_configuration(robot)
+    assert clearance(q) >= 0.012
+    for side in ("left_arm", "right_arm"):
+        for k in robot.manipulator(side).indices:
+            for dq in (-0.05, 0.05):
+                moved = q.copy()
+                moved[k] += dq
+                assert clearance(moved) >= 0.008, (side, robot.active_joint_names[k], dq)
