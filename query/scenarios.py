@@ -14,7 +14,9 @@ controller.
 
 Every plan comes from the query facade :class:`~cocoa_db.query.planner.Planner` and runs on the
 simulated controller (:class:`~cocoa_db.query.scenario_exec.Simulation`): the next query starts
-from the joint states the controller measured and the base pose its wheel odometry estimated.
+from the joint states the controller measured and the base pose its wheel odometry estimated
+(in the mobile scenario corrected on arrival from an observation of the object it came for, or
+of the spot it sets it down on: ``ScenarioConfig.localize_on_arrival``).
 Success is judged from the simulation's true joint states by forward kinematics: an object held
 by a gripper rides with the tool frame, ``T_world_object = T_world_tool(q) @ inv(T_object_tool)``,
 and must end within ``position_tolerance`` and ``rotation_tolerance`` of its goal.
@@ -69,9 +71,9 @@ class ScenarioConfig:
     execution: ExecutionConfig = field(default_factory=ExecutionConfig)
     #: lift of a grasped object before it is carried, and height above its goal it is carried to, m (default 0.08)
     lift: float = 0.08
-    #: success: the object ends within this distance of its goal, m (default None: 0.02 with the
-    #: base fixed, 0.03 in the mobile scenario, where the base knows its pose only from wheel
-    #: odometry - as in the thesis - which drifts by about 0.2 % of the 8-9 m driven)
+    #: success: the object ends within this distance of its goal, m (default None: 0.02; 0.03 in
+    #: the mobile scenario without ``localize_on_arrival``, where the base knows its pose only
+    #: from wheel odometry - as in the thesis - which drifts by about 0.2 % of the 8-9 m driven)
     position_tolerance: float | None = None
     #: ... and within this rotation of it, rad (default 0.1)
     rotation_tolerance: float = 0.1
@@ -87,6 +89,12 @@ class ScenarioConfig:
     jitter_yaw: float = 0.2
     #: print the step log (default True)
     verbose: bool = True
+    #: mobile scenario: on arrival the robot observes the object it came for (or the spot it
+    #: sets it down on) and corrects its odometry from that, as a camera measuring the object in
+    #: the base frame would (default True; False: wheel odometry alone, as in the thesis's runs)
+    localize_on_arrival: bool = True
+    #: standard deviation of that correction: position m, yaw rad (default (0.003, 0.003))
+    localization_sigma: tuple = (0.003, 0.003)
 
     def __post_init__(self):
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -101,6 +109,14 @@ class ScenarioConfig:
             check_positive(f"ScenarioConfig.{name}", getattr(self, name), strict=False)
         if isinstance(self.attempts, bool) or not isinstance(self.attempts, (int, np.integer)) or self.attempts < 1:
             raise InvalidInput(f"ScenarioConfig.attempts must be a positive integer, got {self.attempts!r}")
+        if not isinstance(self.localize_on_arrival, bool):
+            raise InvalidInput(f"ScenarioConfig.localize_on_arrival must be True or False, got {self.localize_on_arrival!r}")
+        sigma = tuple(self.localization_sigma) if isinstance(self.localization_sigma, (tuple, list)) else ()
+        if len(sigma) != 2:
+            raise InvalidInput(f"ScenarioConfig.localization_sigma must be (position m, yaw rad), got {self.localization_sigma!r}")
+        for name, v in zip(("position", "yaw"), sigma):
+            check_positive(f"ScenarioConfig.localization_sigma ({name})", v, strict=False)
+        object.__setattr__(self, "localization_sigma", tuple(float(v) for v in sigma))
 
 
 class _Abort(Exception):
@@ -181,6 +197,22 @@ class _Run:
     def next_seed(self) -> int:
         self.seed_counter += 1
         return self.seed_counter
+
+    def localize(self, what: str) -> None:
+        """Correct the odometry from an observation of ``what`` (an object, or the spot an
+        object goes to, whose world pose the scene knows): the base pose it implies is the true
+        one plus the sensor's error (``ScenarioConfig.localization_sigma``), seeded."""
+        if not self.config.localize_on_arrival:
+            return
+        rng = np.random.default_rng([int(self.config.seed), len(self.log.steps)])
+        s_xy, s_yaw = self.config.localization_sigma
+        before = float(np.hypot(*(self.sim.pose_measured[:2] - self.sim.pose_true[:2])))
+        self.sim.pose_measured = self.sim.pose_true + rng.normal(0.0, [s_xy, s_xy, s_yaw])
+        after = float(np.hypot(*(self.sim.pose_measured[:2] - self.sim.pose_true[:2])))
+        self.log.add("sense", f"localize against {what}: the odometry was {before * 1000:.1f} mm off, the "
+                              f"observation {after * 1000:.1f} mm", 0.0, odometry_error_m=round(before, 5),
+                     corrected_error_m=round(after, 5))
+        self.sync()
 
     def sync(self) -> None:
         """The planner's state := what the controller measured and the odometry estimated."""
@@ -411,7 +443,7 @@ class _Run:
         dp, dr = pose_error(T, T_goal)
         tol = self.config.position_tolerance
         if tol is None:
-            tol = 0.03 if self.name == "mobile" else 0.02
+            tol = 0.03 if self.name == "mobile" and not self.config.localize_on_arrival else 0.02
         ok = dp <= tol and dr <= self.config.rotation_tolerance
         held_by = next((a for a, att in self.sim.attached.items() if att.object == name), None)
         # what the final pose follows from, for an independent re-check by FK
@@ -844,9 +876,10 @@ def run_mobile(db_dir, out_dir=None, config: ScenarioConfig = ScenarioConfig(), 
         arrived = float(np.hypot(*(run.sim.pose_true[:2] - np.asarray(placement.base_pose[:2]))))
         run.check(f"arrived {arrived * 1000:.1f} mm from the planned base pose (odometry error "
                   f"{np.hypot(*(run.sim.pose_measured[:2] - run.sim.pose_true[:2])) * 1000:.1f} mm)", True)
-        run.snap(f"at the shelf (odometry {run.sim.pose_measured[0]:.2f}, {run.sim.pose_measured[1]:.2f})",
+        run.localize(f"the {obj} on the shelf")
+        run.snap(f"at the shelf (estimate {run.sim.pose_measured[0]:.2f}, {run.sim.pose_measured[1]:.2f})",
                  focus=T_obj[:2, 3], highlight=obj)
-        # 2. grasp (Algorithm 2) at the pose the odometry says the base is at, with a grasp that can
+        # 2. grasp (Algorithm 2) at the pose the robot believes it is at, with a grasp that can
         #    also set the knife down at its goal (the knife does not move in the hand)
         run.move_torso(placement.torso, f"torso to {placement.torso:.3f} m")
         grasps = run.query(f"grasps of the {obj} ({arm})", run.planner.grasps, o.name, arm=arm,
@@ -892,6 +925,7 @@ def run_mobile(db_dir, out_dir=None, config: ScenarioConfig = ScenarioConfig(), 
         run.base_path = nav2.poses(0.05)[:, :2]
         run.snap(f"navigation plan to the table ({nav2.length:.1f} m)", focus=T_goal[:2, 3], highlight=obj)
         _drive(run, nav2, "drive to the table")
+        run.localize(f"the {obj}'s place on the table")
         # 4. place
         run.move_torso(placement2.torso, f"torso to {placement2.torso:.3f} m")
         run.place(arm, o.name, T_goal, f"the {obj}", release_height=release)

@@ -56,6 +56,8 @@ def _run_one(args):
     cfg = ScenarioConfig(seed=seed, snapshots=False, verbose=False, execution=ExecutionConfig(cycle_time=CYCLE))
     if special == "handover":
         rep = run_mugs(db, None, cfg, scene=handover_scene(), arrange=False)
+    elif special == "odometry_only":
+        rep = run_scenario(name, db, None, dataclasses.replace(cfg, localize_on_arrival=False))
     else:
         rep = run_scenario(name, db, None, cfg)
     return (name if not special else special, seed), rep.to_dict()
@@ -65,6 +67,7 @@ def _run_one(args):
 def reports(small_db):
     jobs = [(n, s, str(small_db), None) for n in ("mobile", "mugs", "shelf") for s in SEEDS]
     jobs.append(("mugs", 0, str(small_db), "handover"))
+    jobs.append(("mobile", 0, str(small_db), "odometry_only"))
     if WORKERS > 1:
         import multiprocessing as mp
 
@@ -177,7 +180,7 @@ def test_mugs_handover_through_an_intermediate_spot(reports, robot):
 @pytest.mark.parametrize("seed", SEEDS)
 def test_mobile_sets_the_table(reports, robot, seed):
     rep = reports[("mobile", seed)]
-    _check_objects(robot, rep, 0.03)
+    _check_objects(robot, rep, 0.02)   # the odometry corrected on arrival (localize_on_arrival)
     x = rep["extra"]
     assert x["grasp_placement"]["torso"] >= 0.53 and x["place_placement"]["torso"] >= 0.53
     for k in ("navigation_1", "navigation_2"):
@@ -187,9 +190,19 @@ def test_mobile_sets_the_table(reports, robot, seed):
     goal = rep["objects"]["knife"]["goal"]["xyz"]
     assert math.hypot(bx - goal[0], by - goal[1]) < 1.2
     assert rep["base"]["odometry_error_m"] < 0.03
+    # the robot localized itself at the shelf and at the table, from what it observed
+    sensed = [st for st in rep["steps"] if st["kind"] == "sense"]
+    assert len(sensed) == 2 and all(st["detail"]["corrected_error_m"] < 0.015 for st in sensed)
     # the knife was released over its goal, then came to rest on the table
     src = rep["objects"]["knife"]["from_joint_states"]
     assert -0.03 <= src["settle_dz"] <= 0.005
+
+
+def test_mobile_on_wheel_odometry_alone(reports, robot):
+    """As in the thesis's runs: no observation on arrival, the odometry's drift in the result."""
+    rep = reports[("odometry_only", 0)]
+    _check_objects(robot, rep, 0.03)
+    assert not [st for st in rep["steps"] if st["kind"] == "sense"]
 
 
 # ------------------------------------------------------------------------------------------------
