@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from cocoa_db import jobs, store
-from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.errors import InvalidInput, RobotModelError, StaleDatabase
 from cocoa_db.reach_geometry import TorsoModel, robot_hash, rz, torso_model, yaw_to_align
 
 FORMAT = "cocoa-db/inverse-reachability"
@@ -226,6 +226,14 @@ def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, u
                           robot_hash=reach_gen.robot_hash(arm), rebuild_command=reach_cmd) as s:
         if s.manipulator != config.manipulator:
             raise InvalidInput(f"reachability store {reach_path} is for {s.manipulator!r}, not {config.manipulator!r}")
+        sc = s.attrs.get("self_collision")
+        if sc is not None:   # its counts depend on the collision geometry, which the robot hash leaves out
+            from cocoa_db.self_collision import arm_self_collision
+
+            now = arm_self_collision(robot, arm, sc["step_rad"]).digest()
+            if now != sc["digest"]:
+                raise StaleDatabase(f"{reach_path} counted IK solutions with self-collision tables {sc['digest']} that "
+                                    f"this robot's collision geometry no longer gives ({now}); rebuild it: {reach_cmd}")
         quats = s["rotations"]
         reach_sha = s.attrs["checksum"]
         reach_config = s.config

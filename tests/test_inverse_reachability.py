@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -225,3 +226,23 @@ def test_cli_build_inverse_reachability(tmp_path, reach_store):
     assert summary["members"] > 0
     res = CliRunner().invoke(cli, ["verify", "--robot", summary["path"]])
     assert res.exit_code == 0 and "robot hash matches" in res.output
+
+
+def test_reachability_counted_with_other_link_geometry_is_stale(tmp_path, reach_store):
+    """Same kinematics, a thicker forearm: the self-collision tables the counts used no longer
+    hold, so the inverse reachability build refuses the store."""
+    from cocoa_db.robot import load_robot
+    from cocoa_db.robot.loader import DEFAULT_SRDF, DEFAULT_URDF
+
+    text = Path(DEFAULT_URDF).read_text()
+    i = text.index('<link name="left_forearm_link"')
+    j = text.index("</link>", i)
+    thick = text[:i] + text[i:j].replace('cylinder radius="0.03"', 'cylinder radius="0.05"') + text[j:]
+    assert thick != text
+    urdf = tmp_path / "cocoa.urdf"
+    urdf.write_text(thick)
+    other = load_robot(urdf, DEFAULT_SRDF)
+    assert other.manipulator("left_arm").kinematics_hash() == rgen.robot_hash(other.manipulator("left_arm"))
+    with pytest.raises(StaleDatabase, match="self-collision tables"):
+        gen.build(gen.InverseReachabilityConfig(), tmp_path / "ir.h5", reachability=reach_store, robot=other,
+                  executor="serial", progress=False)
