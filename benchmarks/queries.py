@@ -19,7 +19,8 @@ Figures (median and 95th percentile, wall-clock, this process, warm caches unles
   arm): candidates tried until the first verified placement and the time to it, for the
   inverse reachability database and for the uniform sampler (random yaw, +-1 m; --seeds, 50),
   each with and without the floor map; the ratios.
-- arm_motion(): table_mugs, left arm, from the tucked arm to free goals above the table.
+- arm_motion(): table_mugs, left arm, from the tucked arm to ``--runs`` free goals above the
+  table, with the default planner (RRTConnect) and with KPIECE1 on the same goals and seeds.
 """
 
 from __future__ import annotations
@@ -196,6 +197,12 @@ def bench_base_poses(robot, db, seeds: int) -> dict:
 
 
 def bench_arm_motion(robot, runs: int) -> dict:
+    """From the tucked arm to ``runs`` free joint goals above the table: the default planner
+    (RRTConnect) and KPIECE1 on the same goals and seeds. KPIECE1 is faster here, but with it as
+    the default (``ArmMotionConfig(planner="kpiece")``) benchmarks/scenarios.py timed out in 4 of
+    10 mugs runs and 8 of 10 mobile runs, so RRTConnect stays the default."""
+    from dataclasses import replace
+
     from cocoa_db.query import Planner
 
     p = Planner(robot, None, "table_mugs")
@@ -207,16 +214,22 @@ def bench_arm_motion(robot, runs: int) -> dict:
         g = rng.uniform(arm.lower, arm.upper)
         if not ch.in_collision(g) and robot.frame_poses(arm.full_configuration(g, p.q), [arm.tool_frame])[0][2, 3] > 0.85:
             goals.append(g)
-    times, durations, fails = [], [], 0
-    for k, g in enumerate(goals):
-        t = time.perf_counter()
-        try:
-            plan = p.arm_motion("left_arm", None, g, seed=k)
-            durations.append(plan.duration)
-        except Exception:  # noqa: BLE001 - counted
-            fails += 1
-        times.append(time.perf_counter() - t)
-    return {"time": stats(times), "trajectory_duration_s": stats(durations), "success": (runs - fails) / runs}
+    out = {}
+    for planner in (p.arm_motion_config.planner, "kpiece"):
+        cfg = replace(p.arm_motion_config, planner=planner)
+        times, durations, lengths, fails = [], [], [], 0
+        for k, g in enumerate(goals):
+            t = time.perf_counter()
+            try:
+                plan = p.arm_motion("left_arm", None, g, seed=k, config=cfg)
+                durations.append(plan.duration)
+                lengths.append(plan.length)
+            except Exception:  # noqa: BLE001 - counted
+                fails += 1
+            times.append(time.perf_counter() - t)
+        out[planner] = {"time": stats(times), "trajectory_duration_s": stats(durations), "length_rad": stats(lengths),
+                        "success": (runs - fails) / runs}
+    return out
 
 
 def main(argv=None) -> int:
@@ -270,9 +283,16 @@ def main(argv=None) -> int:
             for e in row.get("errors", [])[:3]:
                 print(f"  {obj:6s} error: {e[:160]}")
     if "arm_motion" in only:
-        am = report["arm_motion"] = bench_arm_motion(robot, min(args.runs, 20))
-        print(f"\narm_motion() on table_mugs, left arm: {ms(am['time'])}, success {100 * am['success']:.0f}%, "
-              f"trajectory duration median {am['trajectory_duration_s'].get('median', float('nan')):.2f} s")
+        am = report["arm_motion"] = bench_arm_motion(robot, args.runs)
+        print("\narm_motion() on table_mugs, left arm, from the tucked arm to free goals above the table:")
+        for planner, v in am.items():
+            print(f"  {planner:10s} {ms(v['time'])}, success {100 * v['success']:.0f}%, trajectory duration median "
+                  f"{v['trajectory_duration_s'].get('median', float('nan')):.2f} s, path median "
+                  f"{v['length_rad'].get('median', float('nan')):.2f} rad")
+        a, b = list(am.values())
+        if a["time"].get("n") and b["time"].get("n") and len(am) == 2:
+            print(f"  kpiece / default: median {b['time']['median'] / a['time']['median']:.2f}x, "
+                  f"p95 {b['time']['p95'] / a['time']['p95']:.2f}x the time")
     report["uptime_end"] = uptime()
     print(f"\nload at end: {report['uptime_end']}")
     if args.json:
