@@ -104,9 +104,10 @@ def _grid(lo: float, hi: float, step: float) -> tuple[np.ndarray, bool]:
 
 def arm_self_collision(robot, arm, step: float = 0.02, max_joints: int = 2) -> ArmSelfCollision:
     """Tabulate the enabled pairs of ``robot``'s collision model whose relative pose depends on
-    at most ``max_joints`` (1 or 2) joints of ``arm`` and on nothing else, on a ``step`` rad grid.
+    at most ``max_joints`` (1 or 2) joints of ``arm`` and on nothing else, on a ``step`` rad grid
+    (m for a prismatic joint).
 
-    Cost: one coal check per grid point (CoCoA's left arm at 0.02 rad: about a second)."""
+    Cost: one coal check per grid point (CoCoA's left arm at 0.02 rad: 0.5 s)."""
     import pinocchio as pin
 
     from cocoa_db.collision import make_geometry_data
