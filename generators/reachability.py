@@ -44,6 +44,7 @@ import numpy as np
 
 from cocoa_db import jobs, store
 from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.ik.structure import common_point
 from cocoa_db.self_collision import arm_self_collision
 from cocoa_db.spatial import hopf_rotation_grid, make_transforms
 from cocoa_db.validate import check_choice
@@ -151,20 +152,6 @@ def make_grid(arm, xyz_delta: float) -> Grid:
     return Grid(origin=centre - n * xyz_delta, delta=float(xyz_delta), K=2 * n + 1, centre=centre, radius=float(radius))
 
 
-def _common_point(points, dirs):
-    A = np.zeros((3, 3))
-    b = np.zeros(3)
-    for p, d in zip(points, dirs):
-        P = np.eye(3) - np.outer(d, d)
-        A += P
-        b += P @ p
-    if np.linalg.svd(A, compute_uv=False)[-1] < 1e-9:
-        return None
-    x = np.linalg.solve(A, b)
-    res = max(np.linalg.norm((np.eye(3) - np.outer(d, d)) @ (x - p)) for p, d in zip(points, dirs))
-    return x if res < 1e-9 else None
-
-
 def prune_geometry(arm) -> PruneGeometry:
     """The shoulder point, the reach, and (where it is exact) the shoulder-wrist distance range."""
     chain = arm.chain
@@ -179,8 +166,8 @@ def prune_geometry(arm) -> PruneGeometry:
     frames = chain.joint_frames(np.zeros(n))
     omega = np.einsum("kij,kj->ki", frames[:, :3, :3], chain.axes)
     pts = frames[:, :3, 3]
-    wrist = _common_point(pts[n - 3:], omega[n - 3:])
-    if wrist is None:
+    wrist, residual = common_point(pts[n - 3:], omega[n - 3:])
+    if wrist is None or residual >= 1e-9:
         return none
 
     def on_axis(x, j):

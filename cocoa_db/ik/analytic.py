@@ -284,13 +284,7 @@ class AnalyticIK(SolverBase):
                 raise InvalidInput(f"free_values must have shape (F,) or (N, F) with F >= 1, got {fv.shape}")
             if self.free_index is None and not np.all(fv == 0):
                 raise InvalidInput("free_values must be None: this arm has no free joint")
-        qr = None
-        if q_ref is not None:
-            qr = check_array("q_ref", q_ref, (Ellipsis, self.n))
-            if qr.ndim == 1:
-                qr = np.broadcast_to(qr, (N, self.n))
-            elif qr.shape != (N, self.n):
-                raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
+        qr = self._check_q_ref(q_ref, N)
         return T, fv, qr
 
     # ----- angle bookkeeping ---------------------------------------------------------------

@@ -182,13 +182,7 @@ class NumericIK(SolverBase):
         value with that joint held. Returns :class:`IKResult` ``q (N, S, n)``, ``valid (N, S)``."""
         T = check_targets(self.ik_type, Ts_base_tool)
         N = len(T)
-        qr = None
-        if q_ref is not None:
-            qr = check_array("q_ref", q_ref, (Ellipsis, self.n))
-            if qr.ndim == 1:
-                qr = np.broadcast_to(qr, (N, self.n))
-            elif qr.shape != (N, self.n):
-                raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
+        qr = self._check_q_ref(q_ref, N)
         fv = None
         if free_values is not None:
             if self.free_index is None:

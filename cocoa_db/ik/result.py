@@ -111,6 +111,17 @@ class SolverBase:
     and ``ik_type``.
     """
 
+    def _check_q_ref(self, q_ref, N: int):
+        """``q_ref`` as ``(N, n)``: one ``(n,)`` for every target or one per target (None stays None)."""
+        if q_ref is None:
+            return None
+        qr = check_array("q_ref", q_ref, (Ellipsis, self.n))
+        if qr.ndim == 1:
+            return np.broadcast_to(qr, (N, self.n))
+        if qr.shape != (N, self.n):
+            raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
+        return qr
+
     def solve_one(self, T_base_tool, free_values=None, q_ref=None) -> np.ndarray:
         """All valid solutions ``(k, n)`` of one target (``(4, 4)``; ``(3,)`` for Translation3D)
         over the free values."""
