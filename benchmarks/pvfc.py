@@ -20,7 +20,7 @@ import numpy as np
 
 
 def pvfc_figures(dt: float) -> dict:
-    from cocoa_db.control.contour import Ellipse, FigureEight
+    from cocoa_db.contour import Ellipse, FigureEight
     from cocoa_db.control.pvfc import PVFCConfig, SimulationConfig, simulate
 
     out = {}

@@ -31,7 +31,7 @@ def pvfc(contour_spec, out_dir, duration, dt, damping, yaw_damping, speed, energ
     tangential 15-17 s, normal 30-36 s): one without damping (Figs. 3.24-3.30) and one with
     damping (Fig. 3.31).
     """
-    from cocoa_db.control.contour import make_contour
+    from cocoa_db.contour import make_contour
     from cocoa_db.control.pvfc import PVFCConfig, SimulationConfig, save_figures, simulate
 
     contour = make_contour(contour_spec)

@@ -61,6 +61,14 @@ def make_shape(kind: str, size: Sequence[float], mesh=None):
     raise InvalidInput(f"kind must be one of ['box', 'cylinder', 'sphere', 'mesh'], got {kind!r}")
 
 
+def coal_transform(T):
+    """A ``coal.Transform3s`` of a ``(4, 4)`` transform."""
+    import coal
+
+    T = np.asarray(T, dtype=float)
+    return coal.Transform3s(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+
+
 def make_geometry_data(geom_model):
     """pinocchio GeometryData whose requests give correct verdicts.
 

@@ -1,10 +1,15 @@
 """Batched spatial maths: transforms, pose rows, quaternions, uniform SO(3) grids.
 
-Conventions (DESIGN.md §4): a pose row is ``[x, y, z, qx, qy, qz, qw]`` (ROS / scipy order);
-transforms are ``(..., 4, 4)`` homogeneous matrices; leading batch dimensions are kept.
+Notation (docs/ARCHITECTURE.md, "Notation"): ``T_a_b`` maps b-coordinates into a; a pose row is
+``[x, y, z, qx, qy, qz, qw]`` (ROS / scipy order); transforms are ``(..., 4, 4)`` homogeneous
+matrices; leading batch dimensions are kept. A base pose on the floor is :class:`BasePose`
+``(x, y, yaw)`` (m, m, rad), the same in control and query.
 """
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -95,6 +100,83 @@ def pose_errors(Ts_a, Ts_b) -> tuple[np.ndarray, np.ndarray]:
     Ts_b = np.asarray(Ts_b, dtype=float)
     dp = np.linalg.norm(Ts_a[..., :3, 3] - Ts_b[..., :3, 3], axis=-1)
     return dp, rotation_distances(Ts_a[..., :3, :3], Ts_b[..., :3, :3])
+
+
+def pose_error(T_a, T_b) -> tuple[float, float]:
+    """Translation (m) and rotation (rad) error between two ``(4, 4)`` transforms."""
+    dp, dr = pose_errors(T_a, T_b)
+    return float(dp), float(dr)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis ``(..., 3)`` (broadcast), without np.cross's overhead on
+    small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def yaw_rotations(yaws) -> np.ndarray:
+    """Rotations ``(..., 3, 3)`` about +z by ``yaws (...)`` rad."""
+    a = np.asarray(yaws, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    R = np.zeros(a.shape + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
+    return R
+
+
+def planar_transform(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
+    """``(4, 4)`` transform of a pose on the floor ``(x, y, yaw)`` (m, m, rad), raised to ``z`` (m)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def planar_transforms(poses, z: float = 0.0) -> np.ndarray:
+    """``(..., 4, 4)`` transforms of floor poses ``(..., 3)`` ``[x, y, yaw]`` (m, m, rad) at height ``z``."""
+    poses = check_array("poses", poses, (Ellipsis, 3))
+    T = make_transforms(yaw_rotations(poses[..., 2]), np.zeros(poses.shape[:-1] + (3,)))
+    T[..., 0, 3], T[..., 1, 3], T[..., 2, 3] = poses[..., 0], poses[..., 1], z
+    return T
+
+
+@dataclass(frozen=True)
+class BasePose:
+    """A mobile base's pose on the floor, ``T_world_base`` projected to the plane."""
+
+    x: float    #: m, world frame
+    y: float    #: m, world frame
+    yaw: float  #: rad, about world +z
+
+    def __post_init__(self):
+        for name in ("x", "y", "yaw"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+                raise InvalidInput(f"BasePose.{name} must be a finite number, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+    @classmethod
+    def from_array(cls, xy_yaw, name: str = "base_pose") -> "BasePose":
+        """From a ``(3,)`` ``[x, y, yaw]``; errors name the argument ``name``."""
+        x, y, yaw = check_array(name, xy_yaw, (3,))
+        return cls(float(x), float(y), float(yaw))
+
+    @classmethod
+    def from_transform(cls, T_world_base) -> "BasePose":
+        """The floor pose of a ``(4, 4)`` transform (its height and tilt are dropped)."""
+        T = check_transforms("T_world_base", T_world_base)
+        return cls(float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0]))
+
+    @property
+    def T_world_base(self) -> np.ndarray:
+        """``(4, 4)``, at height 0."""
+        return planar_transform(self.x, self.y, self.yaw)
+
+    def as_array(self) -> np.ndarray:
+        """``(3,)`` ``[x, y, yaw]``."""
+        return np.array([self.x, self.y, self.yaw])
 
 
 def axis_angle_rotations(axes, angles) -> np.ndarray:

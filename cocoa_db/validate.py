@@ -70,13 +70,25 @@ def check_quaternions(name: str, value, *, tol: float = 1e-6) -> np.ndarray:
     return q
 
 
-def check_in_range(name: str, value, low: float, high: float) -> np.ndarray:
-    """Validate that every element lies in ``[low, high]`` (never clipped)."""
-    arr = check_array(name, value)
-    if np.any(arr < low) or np.any(arr > high):
-        bad = arr[(arr < low) | (arr > high)].ravel()[0]
-        raise InvalidInput(f"{name} must lie in [{low:g}, {high:g}], got {bad:g}")
-    return arr
+def check_int(name: str, value, *, low: int | None = None, high: int | None = None) -> int:
+    """Validate a whole number (Python or numpy int, never a bool) in ``[low, high]`` and
+    return it as an ``int``; either bound may be ``None`` (open)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise InvalidInput(f"{name} must be an integer{_int_range(low, high)}, got {value!r}")
+    v = int(value)
+    if (low is not None and v < low) or (high is not None and v > high):
+        raise InvalidInput(f"{name} must be an integer{_int_range(low, high)}, got {v}")
+    return v
+
+
+def _int_range(low: int | None, high: int | None) -> str:
+    if low is not None and high is not None:
+        return f" in [{low}, {high}]"
+    if low is not None:
+        return f" >= {low}"
+    if high is not None:
+        return f" <= {high}"
+    return ""
 
 
 def check_positive(name: str, value, *, strict: bool = True) -> float:

@@ -23,7 +23,7 @@ RRT*, informed RRT*, BIT*, PRM selectable; RRT* stops at a cost threshold or the
 -> shortcut simplification (OMPL's vertex reduction and partial shortcuts, then a
 deterministic greedy string-pulling pass) -> corner blending (circular arcs in (x, y, rho yaw),
 re-verified; the blend shrinks where it would touch) -> an arc-length spline contour
-(:class:`cocoa_db.control.contour.SplineContour`) and a rest-to-rest trajectory under
+(:class:`cocoa_db.contour.SplineContour`) and a rest-to-rest trajectory under
 :class:`~cocoa_db.trajectory.BaseLimits`.
 """
 
@@ -124,7 +124,7 @@ class NavigationPlan:
 
     ``waypoints (M, 3)``: the simplified planner path (straight segments between them, yaw
     unwrapped); ``path``: those with blended corners, by length ``u`` in (x, y, rho yaw);
-    ``contour``: the planar path as an arc-length :class:`~cocoa_db.control.contour.SplineContour`
+    ``contour``: the planar path as an arc-length :class:`~cocoa_db.contour.SplineContour`
     (None when the base only turns in place); ``trajectory``: rest to rest, coordinates
     ``[x, y, yaw]``; ``raw_waypoints``: the planner's path before simplification.
     """
@@ -690,7 +690,7 @@ def _relax_yaw(checker: FootprintChecker, W: np.ndarray) -> np.ndarray:
 
 
 def _contour(path: BlendedPath):
-    from cocoa_db.control.contour import SplineContour
+    from cocoa_db.contour import SplineContour
 
     xy = path.dense_points(0.01)[:, :2]
     keep = np.concatenate([[True], np.linalg.norm(np.diff(xy, axis=0), axis=1) > 1e-6])

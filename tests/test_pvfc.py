@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from cocoa_db.control.contour import (
+from cocoa_db.contour import (
     ClosestPointTracker,
     Ellipse,
     FigureEight,

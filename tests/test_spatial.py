@@ -87,3 +87,35 @@ def test_bad_inputs_raise_invalid_input():
         spatial.hopf_rotation_grid(-1)
     with pytest.raises(InvalidInput, match="unit quaternions"):
         spatial.rows_to_transforms([0, 0, 0, 0, 0, 0, 2.0])
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (2, 3)])
+def test_planar_transforms_match_the_single_form(batch):
+    rng = np.random.default_rng(4)
+    poses = rng.uniform(-3, 3, batch + (3,))
+    Ts = spatial.planar_transforms(poses, z=0.2)
+    assert Ts.shape == batch + (4, 4)
+    for idx in np.ndindex(*batch):
+        np.testing.assert_allclose(Ts[idx], spatial.planar_transform(*poses[idx], z=0.2), atol=1e-12)
+        np.testing.assert_allclose(Ts[idx][:3, :3], spatial.axis_angle_rotations([0, 0, 1.0], poses[idx][2]),
+                                   atol=1e-12)
+
+
+def test_base_pose_round_trips_and_refuses_bad_values():
+    pose = spatial.BasePose(1.0, -2.0, 2.5)
+    back = spatial.BasePose.from_transform(pose.T_world_base)
+    np.testing.assert_allclose(back.as_array(), [1.0, -2.0, 2.5], atol=1e-12)
+    assert spatial.BasePose.from_array([1, 2, 3]) == spatial.BasePose(1.0, 2.0, 3.0)
+    with pytest.raises(InvalidInput, match="yaw"):
+        spatial.BasePose(0.0, 0.0, float("nan"))
+    with pytest.raises(InvalidInput, match="start"):
+        spatial.BasePose.from_array([1, 2], name="start")
+
+
+def test_cross_and_pose_error_agree_with_numpy_and_the_batch_form():
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(2, 5, 3))
+    np.testing.assert_allclose(spatial.cross(a, b), np.cross(a, b), atol=1e-12)
+    Ts = spatial.planar_transforms(rng.uniform(-1, 1, (2, 3)))
+    dp, dr = spatial.pose_errors(Ts[0], Ts[1])
+    assert spatial.pose_error(Ts[0], Ts[1]) == pytest.approx((float(dp), float(dr)))

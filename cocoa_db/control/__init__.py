@@ -6,7 +6,7 @@ mechanics of the EtherCAT-driven joints.
 - :mod:`~cocoa_db.control.joint_plant`: motor, gearhead, Bowden cable (stiffness, backlash,
   friction), encoders; the PID tuning rule.
 
-Base kinematics, PVFC and HIC live in their own modules (``wheels``, ``pvfc``, ``contour``,
+Base kinematics, PVFC and HIC live in their own modules (``wheels``, ``pvfc``,
 ``hic``, ``base_drive``) and are imported from there.
 """
 

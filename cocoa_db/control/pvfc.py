@@ -5,7 +5,7 @@ Coriolis terms (``C = 0``); a fictitious flywheel of inertia ``M_F`` is appended
 augmented system ``q_bar = [x, y, theta, q_F]``, ``M_bar = diag(m, m, I, M_F)``.
 
 Velocity field (eq. 3.10-3.11) around the contour point ``f(s*)`` tracked by
-:class:`~cocoa_db.control.contour.ClosestPointTracker`:
+:class:`~cocoa_db.contour.ClosestPointTracker`:
 
     V_xy    = v t(s*) - chi (r - f(s*))        t = f'/|f'| the unit tangent
     V_theta = -chi_theta sin(theta - theta_ref(s*))
@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cocoa_db.control.contour import ClosestPointTracker, Contour, TrackerConfig
+from cocoa_db.contour import ClosestPointTracker, Contour, TrackerConfig
 from cocoa_db.errors import InvalidInput, PlanningFailed
 from cocoa_db.validate import check_array, check_choice, check_positive
 
