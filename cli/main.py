@@ -45,6 +45,7 @@ ROOT_COMMANDS = {
     "pvfc": "cocoa_db.cli.base_cmds:pvfc",
     "hic": "cocoa_db.cli.base_cmds:hic",
     "scenario": "cocoa_db.cli.scenario_cmds:scenario",
+    "serve": "cocoa_db.cli.serve_cmds:serve",
 }
 
 

@@ -1,0 +1,39 @@
+"""``cocoa-db serve``: the runtime query service over HTTP (docs/service.md)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import click
+
+
+@click.command("serve")
+@click.option("--db", "db", default=None, help="Folder of the databases (default: $COCOA_DB_DIR or ./db if it exists).")
+@click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
+@click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")
+@click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind (not loopback: needs --token).")
+@click.option("--port", default=8000, show_default=True, type=int, help="TCP port.")
+@click.option("--workers", default=1, show_default=True, type=int, help="Worker processes sharing the socket.")
+@click.option("--token", envvar="COCOA_DB_TOKEN", default=None, help="Bearer token every request needs ($COCOA_DB_TOKEN).")
+@click.option("--cors", default=None, metavar="ORIGIN", help="Allow this origin (CORS; off by default).")
+@click.option("--state-dir", type=click.Path(file_okay=False), default=None,
+              help="Folder shared by the workers for scene copies, plans and executions (default: a new temporary one).")
+@click.option("--timeout", "timeout_s", default=5.0, show_default=True, type=float, help="Default time budget of a request, s.")
+@click.option("--max-body", "max_body_bytes", default=8 * 1024 * 1024, show_default=True, type=int, help="Largest request body, bytes.")
+@click.option("--log-level", default="info", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
+def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, timeout_s, max_body_bytes, log_level):
+    """Serve grasp, base-pose, navigation, arm-motion and IK queries over HTTP/JSON, and run plans
+    on the simulated controller. The OpenAPI docs are at /docs."""
+    from cocoa_db.query.service import ServiceConfig, serve as run
+
+    db = db or os.environ.get("COCOA_DB_DIR") or ("db" if os.path.isdir("db") else None)
+    if state_dir is None:
+        state_dir = tempfile.mkdtemp(prefix="cocoa-db-serve-")
+    else:
+        os.makedirs(state_dir, exist_ok=True)
+    config = ServiceConfig(db_dir=db, scene=scene, urdf=urdf, srdf=srdf, host=host, port=port, workers=workers,
+                           token=token or None, cors=cors, state_dir=state_dir, timeout_s=timeout_s,
+                           max_body_bytes=max_body_bytes)
+    run(config, log_level=log_level)

@@ -1,0 +1,125 @@
+"""The HTTP application: ``create_app(config)`` (one per worker process) and its routes.
+
+Every route answers JSON (``/v1/ik`` also ``application/x-npy``); every failure the body of
+:mod:`.errors`. Queries run on the worker's planner thread (:mod:`.planners`) within a time
+budget; the answer is encoded there too, so the event loop only moves bytes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+from fastapi import FastAPI
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from cocoa_db.errors import CocoaError, InvalidInput, PlanningFailed
+from cocoa_db.query.service import models as m
+from cocoa_db.query.service.errors import NotFound, error_body, status_of
+from cocoa_db.query.service.guard import Guard
+from cocoa_db.query.service.state import SharedState, new_id
+
+NPY = "application/x-npy"
+ERRORS = {s: {"model": m.ErrorBody} for s in (401, 404, 409, 413, 422, 500, 503, 504)}
+
+
+class Worker:
+    """What one worker process holds: the robot, its Planners, the shared state, its executions."""
+
+    def __init__(self, config):
+        from cocoa_db.query.service.executions import Executions
+        from cocoa_db.query.service.planners import WorkerPlanners
+        from cocoa_db.robot import load_robot
+
+        self.config = config
+        load = lambda: load_robot(config.urdf, config.srdf)  # noqa: E731
+        self.robot = load()
+        self.planners = WorkerPlanners(config, self.robot)
+        self.state = SharedState(config.state_dir, config.max_entries, config.max_age_s)
+        self.executions = Executions(self.state, load)
+
+    async def run(self, fn, timeout_s: float | None):
+        """``fn()`` on the planner thread; past ``timeout_s`` (default: the service's) PlanningFailed 'timeout'."""
+        budget = self.config.timeout_s if timeout_s is None else timeout_s
+        fut = self.planners.executor.submit(fn)
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(fut), budget)
+        except asyncio.TimeoutError:
+            fut.cancel()
+            raise PlanningFailed(f"the request did not finish within its time budget of {budget:g} s "
+                                 f"(timeout_s)", reason="timeout") from None
+
+    def scene_doc(self, scene_id):
+        return None if scene_id is None else self.state.get("scenes", scene_id)
+
+    def keep_plan(self, made: tuple) -> str:
+        doc, arrays = made
+        plan_id = new_id("plan")
+        self.state.put("plans", plan_id, doc, arrays)
+        return plan_id
+
+
+def _json(d: dict, status: int = 200) -> Response:
+    return Response(json.dumps(d).encode(), status_code=status, media_type="application/json")
+
+
+def _error(exc: Exception) -> JSONResponse:
+    return JSONResponse(error_body(exc), status_code=status_of(exc))
+
+
+def _validation_message(errors) -> str:
+    parts = []
+    for e in errors[:5]:
+        loc = ".".join(str(p) for p in e.get("loc", ()) if p != "body")
+        parts.append(f"{loc or 'body'}: {e.get('msg', 'invalid')}")
+    return "; ".join(parts)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(CocoaError)
+    async def cocoa_error(request, exc):
+        return _error(exc)
+
+    @app.exception_handler(RequestValidationError)
+    async def validation_error(request, exc):
+        return _error(InvalidInput(_validation_message(exc.errors())))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request, exc):
+        if exc.status_code == 404:
+            return _error(NotFound(f"no route {request.method} {request.url.path}"))
+        body = {"error": "InvalidInput", "reason": f"http_{exc.status_code}", "message": str(exc.detail)}
+        return JSONResponse(body, status_code=exc.status_code)
+
+    @app.exception_handler(Exception)
+    async def unexpected(request, exc):
+        return JSONResponse({"error": type(exc).__name__, "reason": "internal", "message": str(exc)}, status_code=500)
+
+
+def create_app(config) -> FastAPI:
+    """The FastAPI application of one worker process for ``config`` (a ServiceConfig)."""
+    app = FastAPI(title="cocoa-db", version="1", description="Grasp, base-pose, navigation, arm-motion and IK queries "
+                  "over the cocoa-db databases, and plans executed on the simulated controller (docs/service.md).")
+    app.state.worker = Worker(config)
+    install_error_handlers(app)
+    if config.cors:
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(CORSMiddleware, allow_origins=[config.cors], allow_methods=["*"], allow_headers=["*"])
+    app.add_middleware(Guard, token=config.token, max_body_bytes=config.max_body_bytes)
+    from cocoa_db.query.service import routes
+
+    routes.add_info_routes(app, app.state.worker)
+    routes.add_query_routes(app, app.state.worker)
+    routes.add_scene_routes(app, app.state.worker)
+    routes.add_execution_routes(app, app.state.worker)
+    return app
+
+
+def app_from_env() -> FastAPI:
+    """uvicorn's factory for worker processes: the config from :data:`~.config.CONFIG_ENV`."""
+    from cocoa_db.query.service.config import ServiceConfig
+
+    return create_app(ServiceConfig.from_env())

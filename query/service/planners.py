@@ -1,0 +1,151 @@
+"""One worker process's Planners: the service's scene and the scene copies, over stores that are
+reopened when a rebuild replaces them.
+
+A rebuild writes ``NAME.h5.partial`` and renames it to ``NAME.h5``: the file's inode and
+modification time change. :class:`StoreWatcher` stats the database folder on every request
+(a few ``stat`` calls, microseconds) and, when anything changed, the next request gets a new
+:class:`~cocoa_db.query.Planner`, which opens the stores again on first use. A request already
+running keeps the Planner (and the tables) it started with.
+
+Every Planner of a worker is used from one thread (:attr:`WorkerPlanners.executor`): the
+Planner caches collision checkers and OMPL seeds a process-wide generator, so two queries at
+once in one process would neither be safe nor give the same answer for the same seed. The
+worker processes (``--workers N``) answer in parallel.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from cocoa_db import store
+from cocoa_db.errors import CocoaError, DatabaseError
+from cocoa_db.spatial import rows_to_transforms
+
+#: scene-copy Planners a worker keeps built (each holds its scene's collision checkers)
+MAX_SCENE_PLANNERS = 16
+
+
+class StoreWatcher:
+    """The stores ``db_dir/*.h5``: their stat signature, and each file's health (checked once per change)."""
+
+    def __init__(self, db_dir):
+        self.db_dir = None if db_dir is None else Path(db_dir)
+        self.required = tuple(sorted(self.signature()))       #: the stores present at start
+        self._health: dict = {}                                 # name -> (stat key, "ok" or error text)
+
+    def signature(self) -> dict:
+        """``{file name: (inode, mtime_ns, size)}`` of every store in the folder."""
+        if self.db_dir is None:
+            return {}
+        out = {}
+        with os.scandir(self.db_dir) as it:
+            for e in it:
+                if e.name.endswith(".h5") and e.is_file():
+                    st = e.stat()
+                    out[e.name] = (st.st_ino, st.st_mtime_ns, st.st_size)
+        return out
+
+    def health(self) -> dict:
+        """``{file name: "ok" | error}``: every store opened and its checksums verified (once per
+        version of the file); a required store that disappeared is ``"missing"``."""
+        sig = self.signature()
+        out = {}
+        for name in sorted(set(sig) | set(self.required)):
+            if name not in sig:
+                out[name] = f"DatabaseError: {name} is missing from {self.db_dir}"
+                continue
+            cached = self._health.get(name)
+            if cached is None or cached[0] != sig[name]:
+                try:
+                    store.verify(self.db_dir / name)
+                    status = "ok"
+                except CocoaError as exc:
+                    status = f"{type(exc).__name__}: {exc}"
+                cached = self._health[name] = (sig[name], status)
+            out[name] = cached[1]
+        return out
+
+    def stores(self) -> list:
+        """Each store as ``cocoa-db info --json`` prints it, with its ``checksum`` and ``status``."""
+        out = []
+        for name, status in self.health().items():
+            path = self.db_dir / name
+            entry = {"path": str(path), "status": status}
+            if status == "ok":
+                entry.update(store.info(path))
+                with store.open_store(path, verify=False) as s:
+                    entry["checksum"] = s.attrs["checksum"]
+            out.append(entry)
+        return out
+
+
+class WorkerPlanners:
+    """The Planners of one worker process (module docstring). Use them only on :attr:`executor`."""
+
+    def __init__(self, config, robot):
+        self.config = config
+        self.robot = robot
+        self.watcher = StoreWatcher(config.db_dir)
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="planner")
+        self._signature = None
+        self._base = None
+        self._copies: OrderedDict = OrderedDict()    # (scene_id, version) -> Planner
+
+    def _fresh(self, scene=None, q=None, base_pose=None):
+        from cocoa_db.query import Planner
+
+        return Planner(self.robot, self.config.db_dir, self.config.scene if scene is None else scene, q=q,
+                       base_pose=base_pose)
+
+    def base(self):
+        """The Planner of the service's scene, new when a store changed since the last request."""
+        sig = self.watcher.signature()
+        if self._base is None or sig != self._signature:
+            self._base = self._fresh()
+            self._signature = sig
+            self._copies.clear()
+        return self._base
+
+    def for_scene(self, doc: dict | None):
+        """The Planner of a scene copy ``doc`` (:mod:`.scenes`), or the service's for None."""
+        base = self.base()
+        if doc is None:
+            return base
+        key = (doc["scene_id"], doc["version"])
+        if key in self._copies:
+            self._copies.move_to_end(key)
+            return self._copies[key]
+        p = build_scene_planner(self._fresh(q=doc["q"], base_pose=doc["base_pose"]), base, doc)
+        self._copies[key] = p
+        while len(self._copies) > MAX_SCENE_PLANNERS:
+            self._copies.popitem(last=False)
+        return p
+
+
+def build_scene_planner(planner, base, doc: dict):
+    """``planner`` (a new Planner of the service's scene) with the edits of scene copy ``doc``
+    applied; it shares ``base``'s opened stores (grasp tables, inverse reachability maps, IK
+    solvers: they do not depend on the scene)."""
+    planner._grasp_tables, planner._irm, planner._ik = base._grasp_tables, base._irm, base._ik
+    for name, edit in doc["edits"].items():
+        present = name in planner.scene.object_names
+        if edit is None:
+            if present:
+                planner.remove_object(name)
+            continue
+        T = rows_to_transforms(edit["pose"])
+        if present and planner.scene.object(name).kind == edit["kind"]:
+            planner.move_object(name, T)
+        else:
+            if present:
+                planner.remove_object(name)
+            planner.add_object(name, edit["kind"], T)
+    return planner
+
+
+def require_db(config) -> None:
+    if config.db_dir is None:
+        raise DatabaseError("the service runs without databases (start it with --db DIR)")

@@ -1,0 +1,24 @@
+"""Running the service: uvicorn over the application, one or several worker processes."""
+
+from __future__ import annotations
+
+import os
+
+from cocoa_db.query.service.app import create_app
+from cocoa_db.query.service.config import CONFIG_ENV, ServiceConfig
+
+
+def serve(config: ServiceConfig, *, log_level: str = "info") -> None:
+    """Serve until interrupted. With ``workers > 1`` uvicorn's supervisor runs the processes
+    (and starts a new one when one dies); each builds its app from :data:`CONFIG_ENV`."""
+    import uvicorn
+
+    os.environ[CONFIG_ENV] = config.to_json()
+    if config.workers == 1:
+        uvicorn.run(create_app(config), host=config.host, port=config.port, log_level=log_level)
+        return
+    uvicorn.run("cocoa_db.query.service.app:app_from_env", factory=True, host=config.host, port=config.port,
+                workers=config.workers, log_level=log_level)
+
+
+__all__ = ["create_app", "serve"]

@@ -1,0 +1,121 @@
+"""State every worker process sees: scene copies, plans and executions in one shared folder.
+
+uvicorn's ``--workers N`` runs N processes on one socket, so any worker gets any request. What
+one request creates, another worker must find: each entry is a file in ``state_dir/<kind>/``,
+written atomically (a temporary file, then :func:`os.replace`), so a reader sees the old
+version or the new one, never half. Each kind is bounded by count and by age since last use
+(reading an entry touches it; the least recently used go first). Replicas on several machines
+share this state only if they share the folder.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import secrets
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db.query.service.errors import NotFound
+
+KINDS = ("scenes", "plans", "executions")
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see all of it or the previous file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+    done = False
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+        done = True
+    finally:
+        if not done:
+            Path(tmp).unlink(missing_ok=True)
+
+
+def new_id(prefix: str) -> str:
+    """A random id such as ``plan-3f9c0a1b2c4d5e6f`` (64 random bits)."""
+    return f"{prefix}-{secrets.token_hex(8)}"
+
+
+class SharedState:
+    """Bounded, atomically written entries in ``root/<kind>/<id>.json`` (+ ``<id>.npz`` arrays).
+
+    ``max_entries`` per kind and ``max_age_s`` since last use bound what is kept.
+    """
+
+    def __init__(self, root, max_entries: int = 256, max_age_s: float = 3600.0):
+        self.root = Path(root)
+        self.max_entries = int(max_entries)
+        self.max_age_s = float(max_age_s)
+        for kind in KINDS:
+            (self.root / kind).mkdir(parents=True, exist_ok=True)
+
+    def _path(self, kind: str, entry_id: str, suffix: str = ".json") -> Path:
+        if not entry_id or not all(c.isalnum() or c == "-" for c in entry_id):
+            raise NotFound(f"{kind[:-1]} id must be letters, digits and '-', got {entry_id!r}")
+        return self.root / kind / f"{entry_id}{suffix}"
+
+    def put(self, kind: str, entry_id: str, doc: dict, arrays: dict | None = None) -> None:
+        """Store ``doc`` (JSON) and ``arrays`` (name -> ndarray, stored as .npz without pickle)."""
+        if arrays:
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            atomic_write(self._path(kind, entry_id, ".npz"), buf.getvalue())
+        atomic_write(self._path(kind, entry_id), json.dumps(doc).encode())
+        self.prune(kind)
+
+    def get(self, kind: str, entry_id: str, *, touch: bool = True) -> dict:
+        """The entry's JSON (raises :class:`NotFound`); reading it counts as a use."""
+        path = self._path(kind, entry_id)
+        try:
+            doc = json.loads(path.read_bytes())
+        except FileNotFoundError:
+            raise NotFound(f"no {kind[:-1]} {entry_id!r}: unknown, or removed (kept: the last "
+                           f"{self.max_entries}, used within {self.max_age_s:g} s)") from None
+        if touch:
+            self.touch(kind, entry_id)
+        return doc
+
+    def arrays(self, kind: str, entry_id: str) -> dict:
+        """The entry's arrays (name -> ndarray)."""
+        try:
+            with np.load(self._path(kind, entry_id, ".npz"), allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise NotFound(f"no arrays for {kind[:-1]} {entry_id!r}") from None
+
+    def touch(self, kind: str, entry_id: str) -> None:
+        try:
+            os.utime(self._path(kind, entry_id))
+        except FileNotFoundError:
+            pass
+
+    def delete(self, kind: str, entry_id: str) -> None:
+        for suffix in (".json", ".npz", ".events", ".stop"):
+            self._path(kind, entry_id, suffix).unlink(missing_ok=True)
+
+    def path(self, kind: str, entry_id: str, suffix: str) -> Path:
+        """The path of a side file of an entry (an execution's ``.events`` and ``.stop``)."""
+        return self._path(kind, entry_id, suffix)
+
+    def prune(self, kind: str) -> None:
+        """Drop entries unused for ``max_age_s``, then the least recently used beyond ``max_entries``."""
+        now = time.time()
+        entries = []
+        for p in (self.root / kind).glob("*.json"):
+            try:
+                entries.append((p.stat().st_mtime, p.stem))
+            except FileNotFoundError:
+                continue  # another worker removed it meanwhile
+        entries.sort()
+        excess = len(entries) - self.max_entries
+        for k, (mtime, stem) in enumerate(entries):
+            if k < excess or now - mtime > self.max_age_s:
+                self.delete(kind, stem)

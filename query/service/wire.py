@@ -1,0 +1,189 @@
+"""Query results on the wire, both ways: one home for the JSON shape the service answers and the
+:class:`~cocoa_db.query.client.Client` reads back.
+
+Each answer is the result's own ``summary()`` (the fields of ``cocoa-db ... --json``) plus what a
+program needs to act on it: joint vectors of the whole robot ``(nv,)``, poses as rows ``[x, y, z,
+qx, qy, qz, qw]`` (m), and for motions the trajectory sampled at ``rate_hz``. The ``from_*``
+functions rebuild the same result dataclasses the in-process :class:`~cocoa_db.query.Planner`
+returns; over HTTP a motion's ``path`` and ``contour`` are ``None`` and its ``trajectory`` is the
+sampled :class:`~cocoa_db.trajectory.TrajectoryPoints`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cocoa_db.spatial import rows_to_transforms, transforms_to_rows
+
+
+def _rows(T) -> list:
+    return transforms_to_rows(np.asarray(T, dtype=float)).tolist()
+
+
+def _T(row) -> np.ndarray:
+    return rows_to_transforms(np.asarray(row, dtype=float))
+
+
+def _vec(v) -> list:
+    return np.asarray(v, dtype=float).tolist()
+
+
+# ----- grasps ---------------------------------------------------------------------------------
+def grasps_to_wire(res) -> dict:
+    """A :class:`~cocoa_db.query.grasps.GraspResult` as JSON: ``summary()`` plus, per grasp,
+    ``q``/``q_pregrasp`` (nv,), ``T_world_pregrasp``, ``T_object_tool``, ``T_world_base`` rows, ``volume``."""
+    d = res.summary()
+    for g, gd in zip(res.grasps, d["grasps"]):
+        gd.update(q=_vec(g.q), q_pregrasp=_vec(g.q_pregrasp), T_world_pregrasp=_rows(g.T_world_pregrasp),
+                  T_object_tool=_rows(g.T_object_tool), T_world_base=_rows(g.T_world_base), volume=float(g.volume))
+    return d
+
+
+def grasps_from_wire(d: dict):
+    from cocoa_db.query.grasps import Grasp, GraspResult
+
+    grasps = [Grasp(object=g["object"], arm=g["arm"], index=int(g["index"]), T_world_tool=_T(g["T_world_tool"]),
+                    T_world_pregrasp=_T(g["T_world_pregrasp"]), T_object_tool=_T(g["T_object_tool"]),
+                    q_arm=np.array(g["q_arm"]), q_pregrasp_arm=np.array(g["q_pregrasp_arm"]), q=np.array(g["q"]),
+                    q_pregrasp=np.array(g["q_pregrasp"]), preshape=float(g["preshape"]),
+                    finger_values=np.array(g["finger_values"]), epsilon=float(g["epsilon"]),
+                    robustness=float(g["robustness"]), volume=float(g["volume"]), standoff=float(g["standoff"]),
+                    T_world_base=_T(g["T_world_base"]))
+              for g in d["grasps"]]
+    return GraspResult(object=d["object"], arm=d["arm"], grasps=grasps, tested=d["tested"], stored=d["stored"],
+                       rejected=dict(d["rejected"]), time=d["time_s"], database=d["database"])
+
+
+# ----- base placements ------------------------------------------------------------------------
+def placements_to_wire(res) -> dict:
+    """A :class:`~cocoa_db.query.base_poses.BasePlacementResult` as JSON: ``summary()`` (the fields
+    of ``cocoa-db base-placement --json``) plus, per placement, ``q`` (nv,), ``T_world_base``,
+    ``T_world_tool`` rows and ``q_pregrasp_arm``."""
+    d = res.summary()
+    for p, pd in zip(res.placements, d["placements"]):
+        pd.update(q=_vec(p.q), T_world_base=_rows(p.T_world_base), T_world_tool=_rows(p.T_world_tool),
+                  q_pregrasp_arm=None if p.q_pregrasp_arm is None else _vec(p.q_pregrasp_arm))
+    return d
+
+
+def placements_from_wire(d: dict):
+    from cocoa_db.query.base_poses import BasePlacement, BasePlacementResult
+
+    places = [BasePlacement(pose=np.array([p["x"], p["y"], p["yaw"], p["torso"]]), score=float(p["score"]),
+                            T_world_base=_T(p["T_world_base"]), T_world_tool=_T(p["T_world_tool"]), q=np.array(p["q"]),
+                            q_arm=np.array(p["q_arm"]), grasp_index=p["grasp_index"],
+                            q_pregrasp_arm=None if p["q_pregrasp_arm"] is None else np.array(p["q_pregrasp_arm"]),
+                            candidate=int(p["candidate"]))
+              for p in d["placements"]]
+    first = d["time_to_first_s"]
+    return BasePlacementResult(target=d["target"], arm=d["arm"], method=d["method"], placements=places,
+                               candidates_tried=d["candidates_tried"], tried_to_first=d["tried_to_first"],
+                               time_to_first=float("inf") if first is None else first, time=d["time_s"],
+                               rejected=dict(d["rejected"]), discarded=d["discarded_by_floor_map"])
+
+
+# ----- motions --------------------------------------------------------------------------------
+def trajectory_to_wire(traj, rate_hz: float) -> dict:
+    """A :class:`~cocoa_db.trajectory.Trajectory` sampled every ``1 / rate_hz`` s: ``t (T,)`` s,
+    ``q``, ``qd`` ``(T, n)``, the coordinate ``names``."""
+    pts = traj.at_rate(rate_hz)
+    return {"rate_hz": float(rate_hz), "names": list(traj.names), "t": _vec(pts.t), "q": _vec(pts.q),
+            "qd": _vec(pts.qd)}
+
+
+def trajectory_from_wire(d: dict):
+    from cocoa_db.trajectory import TrajectoryPoints
+
+    t, q, qd = np.array(d["t"]), np.array(d["q"]), np.array(d["qd"])
+    return TrajectoryPoints(t=t, q=q, qd=qd, qdd=np.full_like(q, np.nan), u=np.full(len(t), np.nan))
+
+
+def navigation_to_wire(plan, rate_hz: float) -> dict:
+    """A :class:`~cocoa_db.query.navigation.NavigationPlan`: ``summary()`` plus
+    ``raw_waypoints (K, 3)``, ``blend_deviation`` (m) and ``trajectory`` (``x y yaw``)."""
+    d = plan.summary()
+    d.update(raw_waypoints=_vec(plan.raw_waypoints), blend_deviation=float(plan.blend_deviation),
+             trajectory=trajectory_to_wire(plan.trajectory, rate_hz))
+    return d
+
+
+def navigation_from_wire(d: dict):
+    from cocoa_db.query.navigation import NavigationPlan
+
+    return NavigationPlan(start=np.array(d["start"]), goal=np.array(d["goal"]), waypoints=np.array(d["waypoints"]),
+                          path=None, contour=None, trajectory=trajectory_from_wire(d["trajectory"]),
+                          raw_waypoints=np.array(d["raw_waypoints"]), planner=d["planner"], seed=d["seed"],
+                          length=d["length_m"], duration=d["duration_s"], min_clearance=d["min_clearance_m"],
+                          planning_time=d["planning_time_s"], simplification_time=d["simplification_time_s"],
+                          total_time=d["total_time_s"], blend_deviation=d["blend_deviation"])
+
+
+def arm_motion_to_wire(plan, rate_hz: float) -> dict:
+    """An :class:`~cocoa_db.query.arm_motion.ArmPlan`: ``summary()`` (``waypoints`` is their count
+    there) plus ``joint_names``, ``path_waypoints (M, n)``, ``q_rest (nv,)``, ``T_world_base`` row,
+    ``arm_indices``, ``blend_deviation`` and ``trajectory``."""
+    d = plan.summary()
+    d.update(joint_names=list(plan.joint_names), path_waypoints=_vec(plan.waypoints), q_rest=_vec(plan.q_rest),
+             T_world_base=_rows(plan.T_world_base), arm_indices=[int(i) for i in plan.arm_indices],
+             blend_deviation=float(plan.blend_deviation), trajectory=trajectory_to_wire(plan.trajectory, rate_hz))
+    return d
+
+
+def arm_motion_from_wire(d: dict):
+    from cocoa_db.query.arm_motion import ArmPlan
+
+    return ArmPlan(arm=d["arm"], joint_names=tuple(d["joint_names"]), q_start=np.array(d["q_start"]),
+                   q_goal=np.array(d["q_goal"]), waypoints=np.array(d["path_waypoints"]), path=None,
+                   trajectory=trajectory_from_wire(d["trajectory"]), q_rest=np.array(d["q_rest"]),
+                   T_world_base=_T(d["T_world_base"]), arm_indices=np.array(d["arm_indices"]), planner=d["planner"],
+                   seed=d["seed"], duration=d["duration_s"], length=d["length_rad"],
+                   planning_time=d["planning_time_s"], simplification_time=d["simplification_time_s"],
+                   total_time=d["total_time_s"], blend_deviation=d["blend_deviation"])
+
+
+# ----- IK -------------------------------------------------------------------------------------
+def ik_to_wire(res) -> dict:
+    """An :class:`~cocoa_db.ik.result.IKResult` as JSON: per pose its valid ``solutions (k, n)``,
+    their ``free_values (k,)`` and ``singular (k,)``."""
+    return {"solver": res.solver, "ik_type": res.ik_type, "free_index": res.free_index,
+            "num_solutions": res.num_solutions.tolist(),
+            "solutions": [res.q[i][res.valid[i]].tolist() for i in range(len(res.q))],
+            "free_values": [res.free_values[i][res.valid[i]].tolist() for i in range(len(res.q))],
+            "singular": [res.singular[i][res.valid[i]].tolist() for i in range(len(res.q))]}
+
+
+def ik_to_array(res) -> np.ndarray:
+    """An IKResult as one ``(N, S, n + 2)`` float64 array (the binary answer): per slot the
+    joints, the free joint's value and the singular flag (0/1); NaN where a slot has no solution."""
+    N, S, n = res.q.shape
+    out = np.full((N, S, n + 2), np.nan)
+    out[..., :n] = res.q
+    out[..., n] = res.free_values
+    out[..., n + 1] = res.singular
+    out[~res.valid] = np.nan
+    return out
+
+
+def ik_from_parts(q, valid, free_values, singular, solver: str, ik_type: str, free_index):
+    from cocoa_db.ik.result import IKResult
+
+    return IKResult(q=q, valid=valid, free_values=free_values, singular=singular, free_index=free_index,
+                    free_grid=np.zeros(0), ik_type=ik_type, solver=solver)
+
+
+def ik_from_wire(d: dict, dof: int):
+    from cocoa_db.ik.result import pack_solutions
+
+    counts = np.array(d["num_solutions"], dtype=np.int64)
+    idx = np.repeat(np.arange(len(counts)), counts)
+    flat = lambda key, shape: np.array([v for per in d[key] for v in per], dtype=float).reshape(shape)  # noqa: E731
+    q, v, fv, sg = pack_solutions(len(counts), idx, flat("solutions", (-1, dof)), flat("free_values", (-1,)),
+                                  flat("singular", (-1,)).astype(bool), dof)
+    return ik_from_parts(q, v, fv, sg, d["solver"], d["ik_type"], d["free_index"])
+
+
+def ik_from_array(arr: np.ndarray, solver: str, ik_type: str, free_index):
+    n = arr.shape[-1] - 2
+    valid = ~np.isnan(arr[..., 0])
+    clean = np.where(valid[..., None], arr, 0.0)
+    return ik_from_parts(clean[..., :n], valid, clean[..., n], clean[..., n + 1] > 0.5, solver, ik_type, free_index)
