@@ -14,21 +14,9 @@ from cocoa_db.query import BasePoseConfig, Planner
 
 
 @pytest.fixture(scope="module")
-def db(tmp_path_factory, robot):
-    """Coarse databases: reachability at 0.15 m / 72 rotations, its inverse, the knife's grasps."""
-    from cocoa_db.generators import inverse_reachability as irm
-    from cocoa_db.generators import reachability as reach
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
-    from cocoa_db.objects import load_object
-
-    out = tmp_path_factory.mktemp("base_db")
-    rep = reach.build(reach.ReachabilityConfig(manipulator="left_arm", xyz_delta=0.15, free_inc=0.2), out, robot=robot,
-                      executor="serial", progress=False)
-    irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), out, reachability=rep.path, robot=robot,
-              executor="serial", progress=False)
-    build_grasp_database(load_object("knife"), GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out,
-                         robot=robot, executor="serial", progress=False)
-    return out
+def db(knife_db):
+    """Coarse databases: reachability at 0.15 m / 72 rotations, its inverse, the knife's grasps (conftest)."""
+    return knife_db
 
 
 @pytest.fixture(scope="module")

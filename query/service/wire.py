@@ -32,9 +32,9 @@ def _vec(v) -> list:
 def grasps_to_wire(res) -> dict:
     """A :class:`~cocoa_db.query.grasps.GraspResult` as JSON: ``summary()`` plus, per grasp,
     ``q``/``q_pregrasp`` (nv,), ``T_world_pregrasp``, ``T_object_tool``, ``T_world_base`` rows, ``volume``."""
-    d = res.summary()
+    d = res.summary()   # T_world_tool at full precision (a rounded quaternion is no longer unit)
     for g, gd in zip(res.grasps, d["grasps"]):
-        gd.update(q=_vec(g.q), q_pregrasp=_vec(g.q_pregrasp), T_world_pregrasp=_rows(g.T_world_pregrasp),
+        gd.update(T_world_tool=_rows(g.T_world_tool), q=_vec(g.q), q_pregrasp=_vec(g.q_pregrasp), T_world_pregrasp=_rows(g.T_world_pregrasp),
                   T_object_tool=_rows(g.T_object_tool), T_world_base=_rows(g.T_world_base), volume=float(g.volume))
     return d
 

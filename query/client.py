@@ -1,0 +1,221 @@
+"""The query API over HTTP: :class:`Client` has the :class:`~cocoa_db.query.Planner`'s method
+names and returns the same result dataclasses, from a running ``cocoa-db serve``.
+
+>>> from cocoa_db.query.client import Client
+>>> c = Client("http://127.0.0.1:8000")                 # token=... when the service has one
+>>> place = c.base_poses("knife").best
+>>> nav = c.navigate(None, place.base_pose)
+>>> run = c.execute(nav.plan_id)                        # on the simulated controller
+>>> for event in c.events(run["execution_id"]): ...
+
+Every result carries ``plan_id`` (for :meth:`execute`); a motion's ``trajectory`` is the
+sampled :class:`~cocoa_db.trajectory.TrajectoryPoints` (``path`` and ``contour`` are None).
+A failure raises the service's error class from :mod:`cocoa_db.errors` (``PlanningFailed``
+with its ``reason``, ``InvalidInput``, ``DatabaseError``, ...).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+
+from cocoa_db import errors
+from cocoa_db.query.service import wire
+from cocoa_db.spatial import transforms_to_rows
+
+NPY = "application/x-npy"
+
+
+def _raise_for(resp) -> None:
+    if resp.status_code < 400:
+        return
+    try:
+        body = resp.json()
+        cls_name, reason, message = body["error"], body["reason"], body["message"]
+    except (ValueError, KeyError):
+        raise errors.CocoaError(f"HTTP {resp.status_code}: {resp.text[:200]}") from None
+    if cls_name == "PlanningFailed":
+        raise errors.PlanningFailed(message, reason=reason)
+    from cocoa_db.query.service import errors as service_errors
+
+    cls = getattr(errors, cls_name, None) or getattr(service_errors, cls_name, None)
+    if not (isinstance(cls, type) and issubclass(cls, errors.CocoaError)):
+        cls = errors.CocoaError
+    exc = cls(message)
+    exc.reason = reason
+    raise exc
+
+
+def _rows(T) -> list | None:
+    return None if T is None else transforms_to_rows(np.asarray(T, dtype=float)).tolist()
+
+
+def _base(value) -> list | None:
+    """A base pose argument: (x, y, yaw), a (4, 4) transform, or None."""
+    if value is None:
+        return None
+    a = np.asarray(value, dtype=float)
+    if a.shape == (4, 4):
+        from cocoa_db.spatial import BasePose
+
+        a = BasePose.from_transform(a).as_array()
+    return a.tolist()
+
+
+class Client:
+    """A client of ``cocoa-db serve`` at ``url`` (``token``: its bearer token). ``timeout_s``: the
+    time budget asked of each query (None: the service's)."""
+
+    def __init__(self, url: str, token: str | None = None, *, timeout_s: float | None = None, scene_id: str | None = None):
+        import httpx
+
+        headers = {"authorization": f"Bearer {token}"} if token else {}
+        self.timeout_s = timeout_s
+        self.scene_id = scene_id        #: queries see this scene copy (None: the service's scene)
+        self._http = httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=httpx.Timeout(60.0, connect=5.0))
+        self._robot = None
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ----- plumbing ---------------------------------------------------------------------------
+    def request(self, method: str, path: str, body: dict | None = None) -> dict:
+        """One JSON request; returns the decoded answer or raises the service's error."""
+        resp = self._http.request(method, path, json=body)
+        _raise_for(resp)
+        return resp.json() if resp.content else {}
+
+    def _query(self, path: str, body: dict) -> dict:
+        body = {k: v for k, v in body.items() if v is not None}
+        if self.timeout_s is not None:
+            body["timeout_s"] = self.timeout_s
+        if self.scene_id is not None:
+            body["scene_id"] = self.scene_id
+        return self.request("POST", path, body)
+
+    @staticmethod
+    def _with_plan(result, d: dict):
+        result.plan_id = d.get("plan_id")
+        return result
+
+    # ----- info -------------------------------------------------------------------------------
+    def health(self) -> dict:
+        return self._http.get("/healthz").json()
+
+    def robot(self) -> dict:
+        """``GET /v1/robot``: joint names (the order of joint vectors), limits, arms, frames."""
+        if self._robot is None:
+            self._robot = self.request("GET", "/v1/robot")
+        return self._robot
+
+    def stores(self) -> list:
+        return self.request("GET", "/v1/stores")["stores"]
+
+    # ----- queries (the Planner's names) ------------------------------------------------------
+    def ik(self, arm: str, Ts_base_tool, free_values=None, *, binary: bool = True):
+        """Every IK solution of poses ``Ts_base_tool (N, 4, 4)`` (or rows ``(N, 7)``) of ``arm``'s
+        tool in its base frame: an :class:`~cocoa_db.ik.result.IKResult`. ``binary``: .npy bodies."""
+        T = np.asarray(Ts_base_tool, dtype=float)
+        rows = transforms_to_rows(T) if T.shape[-2:] == (4, 4) else T
+        rows = rows.reshape(-1, 7)
+        if not binary:
+            d = self._query("/v1/ik", {"arm": arm, "poses": rows.tolist(),
+                                       "free_values": None if free_values is None else list(map(float, free_values))})
+            return wire.ik_from_wire(d, len(self.robot()["arms"][arm]["joints"]))
+        buf = io.BytesIO()
+        np.save(buf, rows, allow_pickle=False)
+        params = {"arm": arm}
+        if free_values is not None:
+            params["free_values"] = ",".join(repr(float(v)) for v in free_values)
+        if self.timeout_s is not None:
+            params["timeout_s"] = str(self.timeout_s)
+        resp = self._http.post("/v1/ik", params=params, content=buf.getvalue(),
+                               headers={"content-type": NPY, "accept": NPY})
+        _raise_for(resp)
+        meta = json.loads(resp.headers["x-ik-meta"])
+        arr = np.load(io.BytesIO(resp.content), allow_pickle=False)
+        return wire.ik_from_array(arr, meta["solver"], meta["ik_type"], meta["free_index"])
+
+    def grasps(self, obj: str, T_world_base=None, arm=None):
+        """The valid grasps of ``obj`` from base pose ``T_world_base`` ((4, 4), (x, y, yaw) or None)."""
+        d = self._query("/v1/grasps", {"object": obj, "arm": arm, "base_pose": _base(T_world_base)})
+        return self._with_plan(wire.grasps_from_wire(d), d)
+
+    def base_poses(self, target, arm=None, *, method: str = "inverse_reachability", seed: int = 0, n: int | None = None):
+        """Verified base placements reaching ``target`` (an object name or ``T_world_tool (4, 4)``)."""
+        t = target if isinstance(target, str) else _rows(target)
+        d = self._query("/v1/base-poses", {"target": t, "arm": arm, "method": method, "seed": seed, "n": n})
+        return self._with_plan(wire.placements_from_wire(d), d)
+
+    def navigate(self, start, goal, *, seed: int = 0, planner: str | None = None, time_budget: float | None = None,
+                 rate_hz: float = 50.0):
+        """A base motion from ``start`` to ``goal`` (each (x, y, yaw), a named pose, or None: current)."""
+        def pose(p):
+            return p if p is None or isinstance(p, str) else [float(v) for v in p]
+
+        d = self._query("/v1/navigate", {"start": pose(start), "goal": pose(goal), "seed": seed, "planner": planner,
+                                         "time_budget": time_budget, "rate_hz": rate_hz})
+        return self._with_plan(wire.navigation_from_wire(d), d)
+
+    def arm_motion(self, arm: str, q_start, goal, *, seed: int = 0, ignore=(), touching: str | None = None,
+                   planner: str | None = None, time_budget: float | None = None, rate_hz: float = 50.0):
+        """A motion of ``arm`` from ``q_start (n,)`` (None: current) to joints ``(n,)`` or ``T_world_tool (4, 4)``."""
+        g = np.asarray(goal, dtype=float)
+        goal_wire = {"pose": _rows(g)} if g.shape == (4, 4) else g.tolist()
+        d = self._query("/v1/arm-motion", {"arm": arm, "goal": goal_wire, "seed": seed, "ignore": list(ignore),
+                                           "q_start": None if q_start is None else np.asarray(q_start, float).tolist(),
+                                           "touching": touching, "planner": planner, "time_budget": time_budget,
+                                           "rate_hz": rate_hz})
+        return self._with_plan(wire.arm_motion_from_wire(d), d)
+
+    # ----- scene copies -----------------------------------------------------------------------
+    def new_scene(self) -> str:
+        """A private copy of the service's scene; this client's queries see it from now on."""
+        self.scene_id = self.request("POST", "/v1/scenes")["scene_id"]
+        return self.scene_id
+
+    def move_object(self, name: str, T_world_object, kind: str | None = None) -> dict:
+        return self.request("PUT", f"/v1/scenes/{self.scene_id}/objects/{name}", {"pose": _rows(T_world_object), "kind": kind})
+
+    add_object = move_object
+
+    def remove_object(self, name: str) -> dict:
+        return self.request("DELETE", f"/v1/scenes/{self.scene_id}/objects/{name}")
+
+    def set_state(self, q=None, base_pose=None) -> dict:
+        body = {"q": None if q is None else np.asarray(q, float).tolist(), "base_pose": _base(base_pose)}
+        return self.request("PUT", f"/v1/scenes/{self.scene_id}/state", {k: v for k, v in body.items() if v is not None})
+
+    # ----- executions -------------------------------------------------------------------------
+    def execute(self, plan_id: str) -> dict:
+        """Run a plan on the simulated controller: ``{"execution_id", "plan_id", "state"}``."""
+        return self.request("POST", "/v1/executions", {"plan_id": plan_id})
+
+    def execution(self, execution_id: str) -> dict:
+        return self.request("GET", f"/v1/executions/{execution_id}")
+
+    def stop(self, execution_id: str) -> dict:
+        """Quick stop."""
+        return self.request("DELETE", f"/v1/executions/{execution_id}")
+
+    def events(self, execution_id: str):
+        """The execution's server-sent events as dicts (``type``: joint_state, step_started,
+        step_done, quick_stop, end), until the end."""
+        with self._http.stream("GET", f"/v1/executions/{execution_id}/events", timeout=None) as resp:
+            if resp.status_code >= 400:
+                resp.read()
+                _raise_for(resp)
+            for line in resp.iter_lines():
+                if line.startswith("data: "):
+                    event = json.loads(line[6:])
+                    yield event
+                    if event["type"] == "end":
+                        return
