@@ -1,0 +1,262 @@
+"""Load test of ``cocoa-db serve`` on loopback against the in-process Planner and the one-shot CLI.
+
+    .venv/bin/python benchmarks/service.py --db DIR [--build] [--workers 2] [--requests 400] [--soak 600]
+
+Runs 1, 16 and 64 concurrent clients (threads, one connection each) with a mixed workload
+(grasps, base poses, navigation, 1,000-pose IK batches), bounded by ``--requests`` per level
+and ``--max-seconds``; prints per endpoint p50, p95, p99, throughput and errors, each worker's
+resident memory before and after; the warm HTTP overhead against the same in-process calls;
+10,000-pose IK batches in JSON and .npy against the in-process batch; and the one-shot CLI on
+the same queries. ``--soak S`` then runs 16 clients for S seconds and reports memory growth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import httpx  # noqa: E402
+import numpy as np  # noqa: E402
+
+GOAL = None  # set from the best placement
+
+
+def build_db(out: Path, robot) -> None:
+    """The coarse knife databases of the tests (tests/conftest.py knife_db)."""
+    from cocoa_db.generators import inverse_reachability as irm
+    from cocoa_db.generators import reachability as reach
+    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.objects import load_object
+
+    rep = reach.build(reach.ReachabilityConfig(manipulator="left_arm", xyz_delta=0.15, free_inc=0.2), out, robot=robot,
+                      executor="serial", progress=False)
+    irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), out, reachability=rep.path, robot=robot,
+              executor="serial", progress=False)
+    build_grasp_database(load_object("knife"), GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out,
+                         robot=robot, executor="serial", progress=False)
+
+
+def start_server(db, workers: int):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    state = tempfile.mkdtemp(prefix="bench-state-")
+    proc = subprocess.Popen([sys.executable, "-m", "cocoa_db.cli.main", "serve", "--db", str(db), "--port", str(port),
+                             "--workers", str(workers), "--state-dir", state, "--log-level", "warning", "--timeout", "30"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    for _ in range(600):
+        try:
+            httpx.get(url + "/healthz", timeout=5)
+            break
+        except httpx.TransportError:
+            time.sleep(0.2)
+    return proc, url
+
+
+def worker_pids(proc, workers: int) -> list:
+    if workers == 1:
+        return [proc.pid]
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True).stdout.split()
+    return [int(p) for p in out]
+
+
+def rss_mib(pid: int) -> float:
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def pct(x, q):
+    return float(np.percentile(np.asarray(x) * 1e3, q)) if len(x) else float("nan")
+
+
+class Workload:
+    """The mixed requests, in a fixed rotation: grasps, base poses, navigation, a 1,000-pose IK batch."""
+
+    def __init__(self, url, scene_id, place, ik_rows):
+        self.url, self.scene_id, self.place, self.ik_rows = url, scene_id, place, ik_rows
+
+    def request(self, c, k: int):
+        kind = ("grasps", "base-poses", "navigate", "ik")[k % 4]
+        body = {"grasps": {"object": "knife", "scene_id": self.scene_id},
+                "base-poses": {"target": "knife"},
+                "navigate": {"goal": list(self.place.base_pose), "seed": k % 7},
+                "ik": {"arm": "left_arm", "poses": self.ik_rows[:1000]}}[kind]
+        return kind, c.post(f"/v1/{kind}", json=body)
+
+
+def run_level(work: Workload, clients: int, requests: int, max_seconds: float) -> dict:
+    lat: dict = {}
+    errors: dict = {}
+    lock = threading.Lock()
+    counter = iter(range(requests))
+    end = time.monotonic() + max_seconds
+
+    def client():
+        with httpx.Client(base_url=work.url, timeout=60.0) as c:
+            while time.monotonic() < end:
+                with lock:
+                    k = next(counter, None)
+                if k is None:
+                    return
+                t0 = time.perf_counter()
+                try:
+                    kind, r = work.request(c, k)
+                    ok = r.status_code == 200
+                except httpx.HTTPError:
+                    kind, ok = "transport", False
+                dt = time.perf_counter() - t0
+                with lock:
+                    lat.setdefault(kind, []).append(dt)
+                    if not ok:
+                        errors[kind] = errors.get(kind, 0) + 1
+
+    t0 = time.perf_counter()
+    threads = [threading.Thread(target=client) for _ in range(clients)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    wall = time.perf_counter() - t0
+    return {"lat": lat, "errors": errors, "wall": wall}
+
+
+def print_level(clients: int, res: dict) -> None:
+    total = sum(len(v) for v in res["lat"].values())
+    print(f"\n{clients} concurrent clients: {total} requests in {res['wall']:.1f} s "
+          f"({total / res['wall']:.1f} req/s), errors {sum(res['errors'].values())} {res['errors']}")
+    print(f"  {'endpoint':<12} {'n':>5} {'p50 ms':>9} {'p95 ms':>9} {'p99 ms':>9} {'p99/p50':>8} {'req/s':>7}")
+    for kind, v in sorted(res["lat"].items()):
+        print(f"  {kind:<12} {len(v):>5} {pct(v, 50):>9.1f} {pct(v, 95):>9.1f} {pct(v, 99):>9.1f} "
+              f"{pct(v, 99) / pct(v, 50):>8.2f} {len(v) / res['wall']:>7.1f}")
+
+
+def median_time(fn, n: int) -> float:
+    fn()
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def warm_overhead(url, planner, place, scene_id, n: int) -> None:
+    from cocoa_db.query import Planner
+    from cocoa_db.query.client import Client
+
+    p2 = Planner(planner.robot, planner.db_dir, "apartment", q=place.q, base_pose=place.base_pose)
+    c = Client(url, scene_id=None)
+    cs = Client(url, scene_id=scene_id)
+    rows = [("grasps", lambda: p2.grasps("knife"), lambda: cs.grasps("knife")),
+            ("base_poses", lambda: planner.base_poses("knife"), lambda: c.base_poses("knife")),
+            ("navigate", lambda: planner.navigate(None, place.base_pose), lambda: c.navigate(None, place.base_pose))]
+    print(f"\nwarm, one client, median of {n} (Client over HTTP vs the in-process Planner):")
+    print(f"  {'query':<12} {'in-process ms':>14} {'HTTP ms':>9} {'overhead ms':>12}")
+    for name, local, remote in rows:
+        a, b = median_time(local, n), median_time(remote, n)
+        print(f"  {name:<12} {a * 1e3:>14.2f} {b * 1e3:>9.2f} {(b - a) * 1e3:>12.2f}")
+    c.close()
+    cs.close()
+
+
+def ik_throughput(url, planner, ik_T, repeats: int) -> None:
+    from cocoa_db.query.client import Client
+
+    solver = planner.ik_solver("left_arm")
+    local = median_time(lambda: solver.solve(ik_T), repeats)
+    c = Client(url)
+    js = median_time(lambda: c.ik("left_arm", ik_T, binary=False), repeats)
+    npy = median_time(lambda: c.ik("left_arm", ik_T, binary=True), repeats)
+    n = len(ik_T)
+    print(f"\nIK, {n} poses per batch, median of {repeats}:")
+    print(f"  in-process {n / local:>9.0f} poses/s ({local * 1e3:.0f} ms)")
+    print(f"  HTTP JSON  {n / js:>9.0f} poses/s ({js * 1e3:.0f} ms): {100 * local / js:.0f}% of in-process")
+    print(f"  HTTP .npy  {n / npy:>9.0f} poses/s ({npy * 1e3:.0f} ms): {100 * local / npy:.0f}% of in-process")
+    c.close()
+
+
+def one_shot_cli(db, place) -> None:
+    x, y, yaw = place.base_pose
+    cmds = {"base-placement": ["base-placement", "--db", str(db), "--object", "knife", "--json"],
+            "navigate": ["navigate", "--start", "1.2", "2.2", "0", "--goal", str(x), str(y), str(yaw), "--json"]}
+    print("\none-shot CLI (a new process each: load, answer, exit):")
+    for name, args in cmds.items():
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "cocoa_db.cli.main", *args], capture_output=True, check=True)
+        print(f"  cocoa-db {name:<16} {time.perf_counter() - t0:.2f} s")
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--db", type=Path, default=None, help="databases (default: build the coarse knife set)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--requests", type=int, default=400, help="requests per concurrency level")
+    ap.add_argument("--max-seconds", type=float, default=120.0, help="time cap per level")
+    ap.add_argument("--soak", type=float, default=0.0, help="seconds of 16-client load after the levels")
+    args = ap.parse_args(argv)
+
+    from cocoa_db.query import Planner
+    from cocoa_db.robot import load_robot
+    from cocoa_db.spatial import transforms_to_rows
+
+    robot = load_robot()
+    db = args.db
+    if db is None:
+        db = Path(tempfile.mkdtemp(prefix="bench-db-"))
+        build_db(db, robot)
+    planner = Planner(robot, db, "apartment")
+    place = planner.base_poses("knife").best
+    arm = robot.manipulator("left_arm")
+    rng = np.random.default_rng(0)
+    q = np.tile(np.asarray(robot.q_home, dtype=float), (10_000, 1))
+    q[:, arm.indices] = rng.uniform(arm.lower, arm.upper, (10_000, arm.dof))
+    ik_T = np.array([np.linalg.inv(a) @ b for a, b in (robot.frame_poses(qi, [arm.base_frame, arm.tool_frame]) for qi in q)])
+    ik_rows = transforms_to_rows(ik_T).tolist()
+
+    proc, url = start_server(db, args.workers)
+    try:
+        with httpx.Client(base_url=url, timeout=30) as c:
+            scene_id = c.post("/v1/scenes").json()["scene_id"]
+            c.put(f"/v1/scenes/{scene_id}/state", json={"q": place.q.tolist(), "base_pose": list(place.base_pose)})
+        pids = worker_pids(proc, args.workers)
+        print(f"cocoa-db serve, {args.workers} workers on {os.cpu_count()} cores, database {db}")
+        work = Workload(url, scene_id, place, ik_rows)
+        run_level(work, 4, 40, 60)       # warm every worker's stores
+        before = {p: rss_mib(p) for p in pids}
+        for clients in (1, 16, 64):
+            print_level(clients, run_level(work, clients, args.requests, args.max_seconds))
+        after = {p: rss_mib(p) for p in pids}
+        print("\nworker memory (RSS, MiB) before -> after the load test: "
+              + ", ".join(f"[{p}] {before[p]:.0f} -> {after[p]:.0f}" for p in pids))
+        warm_overhead(url, planner, place, scene_id, 30)
+        ik_throughput(url, planner, ik_T, 3)
+        one_shot_cli(db, place)
+        if args.soak > 0:
+            start = {p: rss_mib(p) for p in pids}
+            res = run_level(work, 16, 10 ** 9, args.soak)
+            end = {p: rss_mib(p) for p in pids}
+            print_level(16, res)
+            print(f"\nsoak {args.soak:.0f} s: worker memory " + ", ".join(
+                f"[{p}] {start[p]:.0f} -> {end[p]:.0f} MiB ({100 * (end[p] / start[p] - 1):+.1f}%)" for p in pids))
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+
+
+if __name__ == "__main__":
+    main()
