@@ -42,6 +42,9 @@ class Health(Open):
     status: Literal["ok", "degraded"]
     pid: int
     stores: dict[str, str] = Field(description="store file -> 'ok' or the error")
+    error: Optional[str] = Field(None, description="when degraded: the first bad store's error class")
+    reason: Optional[str] = None
+    message: Optional[str] = None
 
 
 class Frames(BaseModel):
@@ -65,7 +68,6 @@ class RobotInfo(Open):
     velocity_limit: list[float]
     groups: dict[str, list[str]]
     arms: dict[str, ArmInfo]
-    root_frame: str
     q_navigation: list[float] = Field(description="(nv,) the configuration the robot drives in")
     scene: str
     scene_objects: list[str]

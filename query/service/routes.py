@@ -32,8 +32,14 @@ def add_info_routes(app: FastAPI, w) -> None:
     async def healthz():
         """``{"status": "ok"}``; 503 ``degraded`` while a store present at start is missing, or any store is corrupt."""
         stores = await w.run(w.planners.watcher.health, None)
-        ok = all(v == "ok" for v in stores.values())
-        return _json({"status": "ok" if ok else "degraded", "pid": os.getpid(), "stores": stores}, 200 if ok else 503)
+        bad = {k: v for k, v in stores.items() if v != "ok"}
+        body = {"status": "degraded" if bad else "ok", "pid": os.getpid(), "stores": stores}
+        if bad:   # the error body's fields too, from the first bad store
+            name, text = sorted(bad.items())[0]
+            cls = text.split(":", 1)[0]
+            body.update(error=cls, reason={"CorruptDatabase": "corrupt", "StaleDatabase": "stale"}.get(cls, "missing"),
+                        message=f"{name}: {text}")
+        return _json(body, 503 if bad else 200)
 
     @app.get("/v1/robot", response_model=m.RobotInfo, responses=ERRORS, tags=["info"])
     async def robot():
@@ -57,7 +63,7 @@ def robot_info(w) -> dict:
     groups = {g: list(r.group_joint_names(g)) for g in r.srdf.groups}
     return {"joint_names": list(r.active_joint_names), "lower": np.asarray(r.lower).tolist(),
             "upper": np.asarray(r.upper).tolist(), "velocity_limit": np.asarray(r.velocity_limit).tolist(),
-            "groups": groups, "arms": arms, "root_frame": r.model.frames[1].name if len(r.model.frames) > 1 else "",
+            "groups": groups, "arms": arms,
             "q_navigation": planner.q_navigation.tolist(), "scene": planner.scene.name,
             "scene_objects": list(planner.scene.object_names), "scene_base_pose": list(planner.base_pose),
             "summary": r.summary()}
@@ -93,6 +99,11 @@ async def _ik_request(request: Request) -> tuple[m.IKRequest, np.ndarray]:
 
 
 def add_query_routes(app: FastAPI, w) -> None:
+    add_ik_route(app, w)
+    add_planner_routes(app, w)
+
+
+def add_ik_route(app: FastAPI, w) -> None:
     cfg = w.config
 
     @app.post("/v1/ik", response_model=m.IKResponse, responses={**ERRORS, **IK_ANSWER}, openapi_extra=IK_BODY,
@@ -116,6 +127,10 @@ def add_query_routes(app: FastAPI, w) -> None:
             return _json(wire.ik_to_wire(res))
 
         return await w.run(solve, req.timeout_s)
+
+
+def add_planner_routes(app: FastAPI, w) -> None:
+    cfg = w.config
 
     @app.post("/v1/grasps", response_model=m.GraspsResponse, responses=ERRORS, tags=["queries"])
     async def grasps(req: m.GraspsRequest):
