@@ -69,7 +69,12 @@ def worker_pids(proc, workers: int) -> list:
     if workers == 1:
         return [proc.pid]
     out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True).stdout.split()
-    return [int(p) for p in out]
+    pids = []
+    for p in map(int, out):   # the children but multiprocessing's resource tracker
+        with open(f"/proc/{p}/cmdline", "rb") as f:
+            if b"resource_tracker" not in f.read():
+                pids.append(p)
+    return pids
 
 
 def rss_mib(pid: int) -> float:
