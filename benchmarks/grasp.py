@@ -44,7 +44,8 @@ def mug_classes(gs) -> tuple[int, int]:
 def main(argv=None) -> int:
     import trimesh
 
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database, load_grasps
+    from cocoa_db import stores
+    from cocoa_db.generators.grasp import GraspConfig, build
     from cocoa_db.objects import GraspObject, ObjectLibrary
     from cocoa_db.robot import load_robot
 
@@ -68,40 +69,40 @@ def main(argv=None) -> int:
     rows = []
     for name in names:
         obj = lib.load(name)
-        res = build_grasp_database(obj, cfg, out, robot=robot, workers=args.workers, progress=False)
-        gs = load_grasps(res.path)
-        bars = [f"<=60s {'ok' if res.seconds <= 60 else 'FAIL'}", f">=20 fc {'ok' if res.n_force_closure >= 20 else 'FAIL'}"]
-        ok &= res.seconds <= 60 and res.n_force_closure >= 20
+        res = build(cfg, out, obj=obj, robot=robot, workers=args.workers, progress=False)
+        gs = stores.grasp.open(res.path)
+        bars = [f"<=60s {'ok' if res.seconds <= 60 else 'FAIL'}", f">=20 fc {'ok' if res.counts['force_closure'] >= 20 else 'FAIL'}"]
+        ok &= res.seconds <= 60 and res.counts['force_closure'] >= 20
         if name == "mug":
             handle, body = mug_classes(gs)
             bars.append(f"handle {handle} body {body} {'ok' if handle and body else 'FAIL'}")
             ok &= handle > 0 and body > 0
         rows.append(res)
-        print(f"{name:8s} {res.n_rays:5d} {res.n_tested:7d} {res.n_force_closure:5d} {res.seconds:7.1f} "
-              f"{res.tested_per_second:9.1f}  {', '.join(bars)}  (median robustness {np.median(gs.robustness):.2f}, "
+        print(f"{name:8s} {res.counts['rays']:5d} {res.counts['tested']:7d} {res.counts['force_closure']:5d} {res.seconds:7.1f} "
+              f"{res.rate('tested'):9.1f}  {', '.join(bars)}  (median robustness {np.median(gs.robustness):.2f}, "
               f"best epsilon {gs.epsilon.max() if len(gs) else 0:.3f})")
     total = sum(r.seconds for r in rows)
     print(f"total {total:.1f} s for {len(rows)} objects; median {np.median([r.seconds for r in rows]):.1f} s per object, "
-          f"{sum(r.n_tested for r in rows) / total:.1f} grasps tested per second overall")
+          f"{sum(r.counts['tested'] for r in rows) / total:.1f} grasps tested per second overall")
     # a sphere much larger than the opening (0.4 m across; the open fingertips are 0.12 m apart)
     sphere = GraspObject("big_sphere", trimesh.creation.icosphere(subdivisions=3, radius=0.2), 2.0, 0.5)
     coarse = GraspConfig(grid_spacing=0.05)
     t = time.perf_counter()
-    res = build_grasp_database(sphere, coarse, out, robot=robot, workers=args.workers, progress=False)
-    print(f"big_sphere (r 0.2 m, grid 0.05 m): {res.n_force_closure} force-closure grasps of {res.n_tested} tested in "
-          f"{time.perf_counter() - t:.1f} s  {'ok' if res.n_force_closure == 0 else 'FAIL'}")
-    ok &= res.n_force_closure == 0
+    res = build(coarse, out, obj=sphere, robot=robot, workers=args.workers, progress=False)
+    print(f"big_sphere (r 0.2 m, grid 0.05 m): {res.counts['force_closure']} force-closure grasps of {res.counts['tested']} tested in "
+          f"{time.perf_counter() - t:.1f} s  {'ok' if res.counts['force_closure'] == 0 else 'FAIL'}")
+    ok &= res.counts['force_closure'] == 0
     if args.scaling:
         mug = lib.load("mug")
         w1 = out / "one-worker"
         w1.mkdir(exist_ok=True)
-        one = build_grasp_database(mug, cfg, w1, robot=robot, workers=1, progress=False)
-        base = next((r for r in rows if r.object == "mug"), None)
+        one = build(cfg, w1, obj=mug, robot=robot, workers=1, progress=False)
+        base = next((r for r in rows if r.details['object'] == "mug"), None)
         if base is None:
-            base = build_grasp_database(mug, cfg, out, robot=robot, workers=args.workers, progress=False)
+            base = build(cfg, out, obj=mug, robot=robot, workers=args.workers, progress=False)
         same = all(np.array_equal(a, b) for a, b in zip(
-            (load_grasps(one.path).epsilon, load_grasps(one.path).T_object_gripper),
-            (load_grasps(base.path).epsilon, load_grasps(base.path).T_object_gripper)))
+            (stores.grasp.open(one.path).epsilon, stores.grasp.open(one.path).T_object_gripper),
+            (stores.grasp.open(base.path).epsilon, stores.grasp.open(base.path).T_object_gripper)))
         print(f"mug: 1 worker {one.seconds:.1f} s, {base.workers} workers {base.seconds:.1f} s: "
               f"speed-up {one.seconds / base.seconds:.2f}x; same datasets: {same}")
         ok &= same

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import statistics
 import time
@@ -108,7 +107,7 @@ def pinocchio_clik(arm, T_base_tool, it_max=1000, eps=1e-4, dt=1e-1, damp=1e-12)
     return out_q, conv
 
 
-def main(argv=None):
+def main(argv=None):  # over 80 lines: one flat script of argument parsing, measurements and printing
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--poses", type=int, default=10_000, help="benchmark poses (FK of random configurations)")
     ap.add_argument("--peer-poses", type=int, default=None, help="poses for the pinocchio CLIK peer (default: all)")

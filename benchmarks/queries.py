@@ -59,15 +59,15 @@ def uptime() -> str:
 
 
 def build_missing(db: Path, robot) -> None:
+    from cocoa_db.generators import grasp
     from cocoa_db.generators import inverse_reachability as irm
     from cocoa_db.generators import reachability as reach
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
     from cocoa_db.objects import load_object
 
     db.mkdir(parents=True, exist_ok=True)
-    if not (db / "inverse_reachability.left_arm.h5").is_file():
+    if not irm.path(db, "left_arm").is_file():
         t = time.perf_counter()
-        rp = db / "reachability.left_arm.h5"
+        rp = reach.path(db, "left_arm")
         if not rp.is_file():
             rp = reach.build(reach.ReachabilityConfig(manipulator="left_arm", xyz_delta=0.08), db, robot=robot,
                              executor="serial", progress=True).path
@@ -75,10 +75,10 @@ def build_missing(db: Path, robot) -> None:
                   executor="serial", progress=True)
         print(f"built the reachability and inverse reachability of left_arm in {time.perf_counter() - t:.1f} s", file=sys.stderr)
     for name in ("mug", "knife", "bowl", "can"):
-        if not (db / f"grasp.left_gripper.{name}.h5").is_file():
+        if not grasp.path(db, "left_gripper", name).is_file():
             t = time.perf_counter()
-            build_grasp_database(load_object(name), GraspConfig(robust_samples=0), db, robot=robot, executor="serial",
-                                 progress=True)
+            grasp.build(grasp.GraspConfig(robust_samples=0), db, obj=load_object(name), robot=robot, executor="serial",
+                        progress=True)
             print(f"built the grasps of {name} in {time.perf_counter() - t:.1f} s", file=sys.stderr)
 
 

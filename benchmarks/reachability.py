@@ -58,9 +58,9 @@ def build(robot, delta, level, out_dir, workers):
     rep = gen.build(cfg, path, robot=robot, workers=workers, progress=True)
     return path, {
         "xyz_delta_m": delta, "rotations": 72 * 8 ** level, "seconds": round(rep.seconds, 2),
-        "poses_in_sphere": rep.poses_total, "poses_given_to_ik": rep.poses_ik, "poses_reachable": rep.poses_reachable,
-        "in_sphere_poses_per_second": round(rep.poses_total / rep.seconds), "ik_poses_per_second": round(rep.poses_ik / rep.seconds),
-        "workers": rep.job.workers, "file_MiB": round(path.stat().st_size / 2 ** 20, 1),
+        "poses_in_sphere": rep.counts["poses_total"], "poses_given_to_ik": rep.counts["poses_ik"],
+        "poses_reachable": rep.counts["poses_reachable"], "in_sphere_poses_per_second": round(rep.rate("poses_total")),
+        "ik_poses_per_second": round(rep.rate("poses_ik")), "workers": rep.workers, "file_MiB": round(path.stat().st_size / 2 ** 20, 1),
         "speedup_vs_thesis_12h": round(THESIS_SECONDS / rep.seconds) if (delta, level) == (0.04, 0) else None,
         "load_before": la0, "load_after": load(),
     }
@@ -215,7 +215,7 @@ def agreement(robot, path, n, seed=0):
 def inverse(robot, reach_path, out_dir, workers, n_targets, seed=0):
     from cocoa_db.generators import inverse_reachability as igen
     from cocoa_db.query.reachability import InverseReachabilityMap
-    from cocoa_db.spatial import make_transforms, pose_errors
+    from cocoa_db.spatial import make_transforms, pose_errors, yaw_rotations
 
     arm = robot.manipulator("left_arm")
     path = Path(out_dir) / f"inverse_{reach_path.stem}.h5"
@@ -233,7 +233,7 @@ def inverse(robot, reach_path, out_dir, workers, n_targets, seed=0):
         t = rng.uniform(m.torso.lo, m.torso.hi)
         T = m.torso.T_base_mount(t) @ arm.fk(rng.uniform(arm.lower, arm.upper))
         if T[0, 3] > 0.45 and T[2, 3] > 0.3:
-            W = make_transforms(igen.rz(rng.uniform(-np.pi, np.pi)), np.r_[rng.uniform(-3, 3, 2), 0.0])
+            W = make_transforms(yaw_rotations(rng.uniform(-np.pi, np.pi)), np.r_[rng.uniform(-3, 3, 2), 0.0])
             targets.append(W @ T)
     for T in targets[:5]:
         m.base_poses(T)                 # warm up
@@ -264,7 +264,7 @@ def inverse(robot, reach_path, out_dir, workers, n_targets, seed=0):
     }
 
 
-def main(argv=None):
+def main(argv=None):  # over 80 lines: one flat script of argument parsing, measurements and printing
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--configs", default="0.08:72,0.04:72", help="xyz_delta:rotations to build, comma separated")
     ap.add_argument("--full-slow", action="store_true", help="also build 0.03:576 for real (tens of minutes)")

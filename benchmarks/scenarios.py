@@ -29,7 +29,7 @@ import numpy as np
 
 def _one(args):
     name, seed, db, cycle, localize = args
-    from cocoa_db.query.scenario_exec import ExecutionConfig
+    from cocoa_db.query.execute import ExecutionConfig
     from cocoa_db.query.scenarios import ScenarioConfig, run_scenario
 
     cfg = ScenarioConfig(seed=seed, snapshots=False, verbose=False, localize_on_arrival=localize,

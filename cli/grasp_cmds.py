@@ -52,13 +52,13 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
     negative surface normal, 4 rolls, 2 standoffs), the fingers closed until they touch,
     force closure and epsilon with torque scaling, robustness under pose and friction noise.
     """
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.generators import grasp
     from cocoa_db.objects import ObjectLibrary
     from cocoa_db.robot import load_robot
 
     lib = ObjectLibrary(library)
     names = lib.resolve(object_spec)
-    cfg = GraspConfig(gripper=gripper, grid_spacing=grid_spacing, box_padding=box_padding,
+    cfg = grasp.GraspConfig(gripper=gripper, grid_spacing=grid_spacing, box_padding=box_padding,
                       rolls=_numbers("--rolls-deg", rolls_deg, math.pi / 180), standoffs=_numbers("--standoffs", standoffs),
                       preshapes=_numbers("--preshapes-deg", preshapes_deg, math.pi / 180), friction=friction,
                       contact_model=contact_model, robust_samples=robust_samples, seed=seed)
@@ -70,21 +70,25 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
     for name in names:
         obj = lib.load(name)
         cmd = f"cocoa-db build grasp --object {name} --out {out_dir}{extra}"
-        res = build_grasp_database(obj, cfg, out, robot=robot, executor=executor, workers=workers, scheduler=scheduler,
-                                   resume=resume, progress=not quiet, rebuild_command=cmd,
-                                   library=None if library is None else str(Path(library).resolve()))
+        res = grasp.build(cfg, out, obj=obj, robot=robot, executor=executor, workers=workers, scheduler=scheduler,
+                          resume=resume, progress=not quiet, rebuild_command=cmd,
+                          library=None if library is None else str(Path(library).resolve()))
         results.append(res)
+        n = res.counts
         if not as_json:
-            click.echo(res.summary_line())
-        if res.n_force_closure == 0:
-            click.echo(f"warning: no force-closure grasp found for {name!r} ({res.n_tested} grasps tested, "
-                       f"{res.n_rays} approach rays): the object may not fit the gripper's opening; "
+            click.echo(f"{name}: {n['force_closure']} force-closure grasps of {n['tested']} tested "
+                       f"({n['rays']} approach rays) in {res.seconds:.1f} s, {res.rate('tested'):.0f} grasps/s "
+                       f"-> {res.path}")
+        if n["force_closure"] == 0:
+            click.echo(f"warning: no force-closure grasp found for {name!r} ({n['tested']} grasps tested, "
+                       f"{n['rays']} approach rays): the object may not fit the gripper's opening; "
                        f"the store holds 0 grasps", err=True)
     if as_json:
-        click.echo(json.dumps([{"object": r.object, "path": str(r.path), "rays": r.n_rays, "tested": r.n_tested,
-                                "valid": r.n_valid, "force_closure": r.n_force_closure, "seconds": round(r.seconds, 3),
-                                "tested_per_second": round(r.tested_per_second, 2), "workers": r.workers} for r in results],
-                              indent=2))
+        click.echo(json.dumps([{"object": r.details["object"], "path": str(r.path), "rays": r.counts["rays"],
+                                "tested": r.counts["tested"], "valid": r.counts["valid"],
+                                "force_closure": r.counts["force_closure"], "seconds": round(r.seconds, 3),
+                                "tested_per_second": round(r.rate("tested"), 2), "workers": r.workers}
+                               for r in results], indent=2))
 
 
 # ----------------------------------------------------------------------------------------
@@ -114,6 +118,32 @@ def _box_faces(half, T):
     return [c[list(q)] for q in quads]
 
 
+def _draw_grasp(ax, gs, i: int, gripper, colours: dict):
+    """Draw grasp ``i`` of ``gs``: the gripper's boxes (one colour per link, kept in ``colours``),
+    its contacts and their normals; returns the box corners ``(N, 3)`` (for the panel's limits)."""
+    import matplotlib
+    import numpy as np
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    corners = []
+    T = gs.Ts_object_gripper[i]
+    for s, Ts_shape in zip(gripper.shapes, T @ gripper.shape_poses(gs.finger_values[i])):
+        col = colours.setdefault(s.link, ("tab:blue", "tab:orange", "tab:green", "tab:purple")[len(colours) % 4])
+        faces = _box_faces(s.half_extents, Ts_shape)
+        corners.append(np.vstack(faces))
+        ax.add_collection3d(Poly3DCollection(faces, facecolor=matplotlib.colors.to_rgba(col, 0.45),
+                                             edgecolor=matplotlib.colors.to_rgba(col, 0.9), linewidths=0.6))
+    finite = np.all(np.isfinite(gs.contacts[i]), axis=1)
+    c, n = gs.contacts[i][finite], gs.contact_normals[i][finite]
+    if len(c):
+        ax.scatter(*c.T, color="red", s=10, depthshade=False)
+        for p, d in zip(c, n):
+            ax.plot(*np.c_[p - 0.02 * d, p], color="red", lw=0.8)
+    ax.set_title(f"#{i + 1}: eps {gs.epsilon[i]:.3f}, robust {gs.robustness[i]:.2f}\n"
+                 f"roll {math.degrees(gs.roll[i]):.0f} deg, standoff {gs.standoff[i] * 1000:.0f} mm", fontsize=8)
+    return np.vstack(corners)
+
+
 def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
     """Draw the object with its ``count`` best distinct grasps, one panel each (like Fig. 4.5),
     plus a panel of every stored grasp's approach (coloured by epsilon). Returns the PNG path."""
@@ -123,8 +153,6 @@ def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from cocoa_db.spatial import rows_to_transforms
 
     V, Fc = gs.object_vertices, gs.object_faces
     picks = _distinct(gs, count) if len(gs) else []
@@ -172,28 +200,11 @@ def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
     setup(ax)
     if picks:
         gripper = gs.gripper_model()
-        Ts = rows_to_transforms(gs.T_object_gripper[picks])
         colours = {}
-        for k, (i, T) in enumerate(zip(picks, Ts)):
+        for k, i in enumerate(picks):
             ax = fig.add_subplot(rows, cols, k + 2, projection="3d")
             draw_object(ax)
-            corners = []
-            for s, Ts_shape in zip(gripper.shapes, T @ gripper.shape_poses(gs.finger_values[i])):
-                col = colours.setdefault(s.link, ("tab:blue", "tab:orange", "tab:green", "tab:purple")[len(colours) % 4])
-                faces = _box_faces(s.half_extents, Ts_shape)
-                corners.append(np.vstack(faces))
-                ax.add_collection3d(Poly3DCollection(faces, facecolor=matplotlib.colors.to_rgba(col, 0.45),
-                                                     edgecolor=matplotlib.colors.to_rgba(col, 0.9), linewidths=0.6))
-            c = gs.contacts[i][np.all(np.isfinite(gs.contacts[i]), axis=1)]
-            n = gs.contact_normals[i][np.all(np.isfinite(gs.contacts[i]), axis=1)]
-            if len(c):
-                ax.scatter(*c.T, color="red", s=10, depthshade=False)
-                q = 0.02
-                for p, d in zip(c, n):
-                    ax.plot(*np.c_[p - q * d, p], color="red", lw=0.8)
-            ax.set_title(f"#{i + 1}: eps {gs.epsilon[i]:.3f}, robust {gs.robustness[i]:.2f}\n"
-                         f"roll {math.degrees(gs.roll[i]):.0f} deg, standoff {gs.standoff[i] * 1000:.0f} mm", fontsize=8)
-            setup(ax, np.vstack(corners))
+            setup(ax, _draw_grasp(ax, gs, i, gripper, colours))
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)
@@ -207,10 +218,10 @@ def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
 @click.option("--count", default=7, show_default=True, type=int, help="Best distinct grasps to draw.")
 def plot_grasps(file, output, count):
     """Draw the object of a grasp store with its best grasps (like the thesis' Fig. 4.5)."""
-    from cocoa_db.generators.grasp import load_grasps
+    from cocoa_db import stores
 
     if count < 1:
         raise InvalidInput(f"--count must be >= 1, got {count}")
-    gs = load_grasps(file)
+    gs = stores.grasp.open(file)
     out = render_grasps(gs, output, count=count)
     click.echo(f"{gs.object.get('name', file)}: {len(gs)} grasps, drew the best {min(count, len(gs))} distinct -> {out}")

@@ -26,10 +26,11 @@ def _stats_lines(st: dict) -> list:
     ]
 
 
-def _config(kind, ik_type, free_index, free_inc, samples, seed):
+def _config(manipulator, kind, ik_type, free_index, free_inc, samples, seed):
     from cocoa_db.generators.ik import IKBuildConfig
 
-    return IKBuildConfig(kind=kind, ik_type=ik_type, free_index=free_index, free_inc=free_inc, samples=samples, seed=seed)
+    return IKBuildConfig(manipulator=manipulator, kind=kind, ik_type=ik_type, free_index=free_index,
+                         free_inc=free_inc, samples=samples, seed=seed)
 
 
 def _common(f):
@@ -52,16 +53,16 @@ def _common(f):
 @click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON.")
 def build_ik(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, samples, out_dir, as_json):
     """Build ik.<manip>.h5: solver, extracted parameters, free joint and IKTest statistics."""
-    from cocoa_db.generators.ik import build_ik_database
+    from cocoa_db.generators import ik
     from cocoa_db.robot import load_robot
 
-    arm = load_robot(urdf, srdf).manipulator(manipulator)
-    path, stats = build_ik_database(arm, out_dir, _config(kind, ik_type, free_index, free_inc, samples, seed))
-    st = stats.to_dict()
+    rep = ik.build(_config(manipulator, kind, ik_type, free_index, free_inc, samples, seed), out_dir,
+                   robot=load_robot(urdf, srdf))
+    st = rep.details.to_dict()
     if as_json:
-        click.echo(json.dumps({"path": str(path), **st}, indent=2))
+        click.echo(json.dumps({"path": str(rep.path), **st}, indent=2))
         return
-    click.echo(f"wrote {path}")
+    click.echo(f"wrote {rep.path}")
     for line in _stats_lines(st):
         click.echo(line)
 
@@ -76,7 +77,7 @@ def ik_test(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, 
     from cocoa_db.robot import load_robot
 
     arm = load_robot(urdf, srdf).manipulator(manipulator)
-    st = run_iktest(arm, _config(kind, ik_type, free_index, free_inc, samples, seed)).to_dict()
+    st = run_iktest(arm, _config(manipulator, kind, ik_type, free_index, free_inc, samples, seed)).to_dict()
     if as_json:
         click.echo(json.dumps(st, indent=2))
         return

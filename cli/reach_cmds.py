@@ -22,7 +22,7 @@ def _executor(executor: str, workers, scheduler) -> tuple[str, int | None, str |
 
 
 def _interrupted(path: Path) -> None:
-    from cocoa_db.store import partial_path
+    from cocoa_db.stores import partial_path
 
     click.echo(f"\ninterrupted: finished chunks are saved in {partial_path(path)}; run the same command with "
                "--resume to continue", err=True)
@@ -57,7 +57,7 @@ def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc,
     robot = load_robot(urdf, srdf)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    path = gen.output_path(out, manipulator)
+    path = gen.path(out, manipulator)
     try:
         rep = gen.build(cfg, path, robot=robot, urdf=urdf, srdf=srdf, executor=ex, workers=wk, scheduler=sch,
                         resume=resume, progress=not quiet)
@@ -85,22 +85,23 @@ def build_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc
     """Kinematic reachability: IK solution counts over a voxel grid x a uniform rotation grid."""
     rep = _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
                             urdf, srdf, executor, workers, scheduler, resume, quiet, self_collision)
-    summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "poses_in_sphere": rep.poses_total,
-               "poses_ik": rep.poses_ik, "poses_reachable": rep.poses_reachable,
-               "poses_per_second": round(rep.poses_per_second, 1), "executor": rep.job.executor,
-               "workers": rep.job.workers, "resumed_chunks": rep.job.skipped}
+    n = rep.counts
+    summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "poses_in_sphere": n["poses_total"],
+               "poses_ik": n["poses_ik"], "poses_reachable": n["poses_reachable"],
+               "poses_per_second": round(rep.rate("poses_total"), 1), "executor": rep.executor,
+               "workers": rep.workers, "resumed_chunks": rep.job.skipped}
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
-        click.echo(f"{rep.path}: {rep.poses_reachable:,} reachable of {rep.poses_total:,} in-sphere poses "
-                   f"({rep.poses_ik:,} given to IK) in {rep.seconds:.1f} s ({rep.poses_per_second:,.0f} poses/s, "
-                   f"{rep.job.executor} x {rep.job.workers})")
+        click.echo(f"{rep.path}: {n['poses_reachable']:,} reachable of {n['poses_total']:,} in-sphere poses "
+                   f"({n['poses_ik']:,} given to IK) in {rep.seconds:.1f} s ({rep.rate('poses_total'):,.0f} poses/s, "
+                   f"{rep.executor} x {rep.workers})")
 
 
 def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor, workers, scheduler,
                  resume, quiet):
     from cocoa_db.generators import inverse_reachability as gen
-    from cocoa_db.generators import reachability as rgen
+    from cocoa_db.generators import reachability as reach_gen
     from cocoa_db.robot import load_robot
 
     ex, wk, sch = _executor(executor, workers, scheduler)
@@ -108,8 +109,8 @@ def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urd
     robot = load_robot(urdf, srdf)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    src = Path(reachability) if reachability else rgen.output_path(out, manipulator)
-    path = gen.output_path(out, manipulator)
+    src = Path(reachability) if reachability else reach_gen.path(out, manipulator)
+    path = gen.path(out, manipulator)
     try:
         return gen.build(cfg, path, reachability=src, robot=robot, executor=ex, workers=wk, scheduler=sch,
                          resume=resume, progress=not quiet)
@@ -133,15 +134,16 @@ def build_inverse_reachability(manipulator, out_dir, reachability, height_step, 
     """Inverse reachability: base poses (x, y, yaw, torso) per class of tool height and tilt."""
     rep = _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor, workers,
                        scheduler, resume, quiet)
-    summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "members": rep.members, "classes": rep.classes}
+    n = rep.counts
+    summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "members": n["members"], "classes": n["classes"]}
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
-        click.echo(f"{rep.path}: {rep.classes:,} classes, {rep.members:,} base offsets in {rep.seconds:.1f} s")
+        click.echo(f"{rep.path}: {n['classes']:,} classes, {n['members']:,} base offsets in {rep.seconds:.1f} s")
 
 
 def _invoke_other(ctx, module: str, attr: str, values: dict) -> bool:
-    """Invoke another engineer's build command with the arguments it takes; False if it is absent."""
+    """Invoke another build command with the arguments it takes; False if it is absent."""
     import importlib
     import importlib.util
 
@@ -223,7 +225,7 @@ def plot_reachability(file, z, output, frame, torso, quantity, urdf, srdf):
     T_base_mount = np.eye(4)
     note = "arm mount frame"
     if frame == "robot":
-        from cocoa_db.generators.inverse_reachability import torso_model
+        from cocoa_db.reach_geometry import torso_model
         from cocoa_db.robot import load_robot
 
         robot = load_robot(urdf, srdf)

@@ -2,19 +2,9 @@
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import json
 
 import click
-
-#: store format -> generator module that may define ``expected_robot_hash(robot, manipulator, config)``
-FORMAT_MODULES = {
-    "cocoa-db/reachability": "cocoa_db.generators.reachability",
-    "cocoa-db/inverse-reachability": "cocoa_db.generators.inverse_reachability",
-    "cocoa-db/ik": "cocoa_db.generators.ik",
-    "cocoa-db/grasp": "cocoa_db.generators.grasp",
-}
 
 
 def _fmt_bytes(n: int) -> str:
@@ -30,9 +20,9 @@ def _fmt_bytes(n: int) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
 def info(file, as_json):
     """Print a store's attributes and datasets (shape, dtype, units, columns, size)."""
-    from cocoa_db import store
+    from cocoa_db import stores
 
-    i = store.info(file)
+    i = stores.info(file)
     if as_json:
         click.echo(json.dumps(i, indent=2))
         return
@@ -68,24 +58,21 @@ def verify(file, check_robot, urdf, srdf, as_json):
     Exit 0 when intact; a damaged or stale store prints `error: CorruptDatabase: ...` or
     `error: StaleDatabase: ...` (with the rebuild command) and exits 2.
     """
-    from cocoa_db import store
+    from cocoa_db import stores
 
     expected = None
     note = "robot hash not checked"
     if check_robot:
-        head = store.info(file)
-        module = FORMAT_MODULES.get(head["format"])
-        fn = None
-        if module and importlib.util.find_spec(module) is not None:
-            fn = getattr(importlib.import_module(module), "expected_robot_hash", None)
-        if fn is None:
+        head = stores.info(file)
+        module = stores.FORMATS.get(head["format"])
+        if module is None:
             note = f"robot hash not checked: no checker for {head['format']!r}"
         else:
             from cocoa_db.robot import load_robot
 
-            expected = fn(load_robot(urdf, srdf), head["manipulator"], head["config"])
+            expected = module.expected_hash(load_robot(urdf, srdf), head["manipulator"], head["config"])
             note = "robot hash matches the robot model"
-    res = store.verify(file, robot_hash=expected)
+    res = stores.verify(file, robot_hash=expected)
     res["robot_check"] = note
     if as_json:
         click.echo(json.dumps(res, indent=2))

@@ -3,7 +3,8 @@
 The robot's own pairs are those of :class:`~cocoa_db.robot.RobotModel` (the SRDF's disabled
 pairs removed). Scene obstacles are coal shapes with poses in the world; the robot stands at
 ``T_world_base`` (its root frame in the world), so each check places the obstacles in the
-robot's root frame.
+robot's root frame. Frames, shapes and units follow docs/ARCHITECTURE.md, "Notation";
+:func:`coal_transform` is the one place a ``(4, 4)`` transform becomes a ``coal.Transform3s``.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
+from cocoa_db.spatial import invert_transforms
 from cocoa_db.validate import check_array, check_transforms
 
 
@@ -62,7 +64,8 @@ def make_shape(kind: str, size: Sequence[float], mesh=None):
 
 
 def coal_transform(T):
-    """A ``coal.Transform3s`` of a ``(4, 4)`` transform."""
+    """A ``coal.Transform3s`` of a rigid ``(4, 4)`` transform (not validated: it sits in the
+    collision loops, and its callers hold transforms that are rigid by construction)."""
     import coal
 
     T = np.asarray(T, dtype=float)
@@ -118,7 +121,6 @@ class CollisionChecker:
 
     def _place_obstacles(self, T_world_base: np.ndarray) -> None:
         import pinocchio as pin
-        from cocoa_db.spatial import invert_transforms
 
         key = T_world_base.tobytes()
         if self._placed_for == key or not self.obstacles:

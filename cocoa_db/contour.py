@@ -27,12 +27,11 @@ import csv
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, PlanningFailed
-from cocoa_db.validate import check_array, check_positive
+from cocoa_db.validate import check_array, check_int, check_positive
 
 __all__ = [
     "Contour",
@@ -103,8 +102,7 @@ class Contour:
 
     def sample(self, n: int = 1000) -> np.ndarray:
         """``n`` points ``(n, 2)`` evenly spaced in the parameter."""
-        if not (isinstance(n, int) and n >= 2):
-            raise InvalidInput(f"n must be an int >= 2, got {n!r}")
+        n = check_int("n", n, low=2)
         s = np.linspace(self.s_min, self.s_max, n, endpoint=not self.closed)
         return self.point(s)
 

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.validate import check_array
+from cocoa_db.spatial import cross
+from cocoa_db.validate import check_array, check_int
 
 
 @dataclass(frozen=True)
@@ -41,9 +42,7 @@ class QualityConfig:
     torsion_radius: float = 0.005
 
     def __post_init__(self):
-        if isinstance(self.friction_edges, bool) or not isinstance(self.friction_edges, (int, np.integer)) \
-                or self.friction_edges < 3:
-            raise InvalidInput(f"friction_edges must be an integer >= 3, got {self.friction_edges!r}")
+        object.__setattr__(self, "friction_edges", check_int("friction_edges", self.friction_edges, low=3))
         if self.contact_model not in ("hard", "soft"):
             raise InvalidInput(f"contact_model must be one of ['hard', 'soft'], got {self.contact_model!r}")
         if not (np.isfinite(self.torsion_radius) and self.torsion_radius >= 0):
@@ -60,20 +59,13 @@ class GraspQuality:
     n_wrenches: int      #: wrenches in the hull
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` over the last axis (broadcast), without np.cross's overhead on small arrays."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
 def tangent_bases(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit tangents ``(C, 3)`` each, orthogonal to unit ``normals (C, 3)`` and to each other."""
     n = np.asarray(normals, dtype=float)
     ref = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    t1 = _cross(n, ref)
+    t1 = cross(n, ref)
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = _cross(n, t1)
+    t2 = cross(n, t1)
     return t1, t2
 
 
@@ -107,7 +99,7 @@ def contact_wrenches(points, normals, mu: float, center, length: float, config: 
         return np.zeros((0, 6))
     f = friction_cone_edges(n, mu, cfg.friction_edges)  # (C, E, 3)
     r = (p - c)[:, None, :]
-    tau = _cross(r, f) / length
+    tau = cross(r, f) / length
     w = np.concatenate([f, tau], axis=-1)  # (C, E, 6)
     if cfg.contact_model == "soft" and mu > 0 and cfg.torsion_radius > 0:
         twist = (mu * cfg.torsion_radius / length) * n[:, None, :]  # torsion about the normal

@@ -35,21 +35,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cocoa_db.collision import coal_transform
 from cocoa_db.errors import InvalidInput, RobotModelError
-from cocoa_db.validate import check_array, check_transforms
+from cocoa_db.spatial import axis_angle_rotations, cross
+from cocoa_db.validate import check_array, check_int, check_transforms
 
 APPROACH_AXIS_TOOL = np.array([1.0, 0.0, 0.0])  #: the approach direction in the tool frame
 
 
 # ----------------------------------------------------------------------------------------
 # small rotation helpers
-def _rot(axis, angle) -> np.ndarray:
-    """Rotation ``(3, 3)`` about a unit ``axis (3,)`` by ``angle`` rad (Rodrigues)."""
-    a = np.asarray(axis, dtype=float)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
-
-
 def rotation_between(a, b) -> np.ndarray:
     """The smallest rotation ``(3, 3)`` taking unit vector ``a (3,)`` to unit vector ``b (3,)``
     (for opposite vectors: a half turn about a fixed axis perpendicular to ``a``)."""
@@ -64,8 +59,8 @@ def rotation_between(a, b) -> np.ndarray:
         perp = np.cross(a, [0.0, 0.0, 1.0])
         if np.linalg.norm(perp) < 1e-6:
             perp = np.cross(a, [0.0, 1.0, 0.0])
-        return _rot(perp / np.linalg.norm(perp), np.pi)
-    return _rot(v / s, np.arctan2(s, c))
+        return axis_angle_rotations(perp / np.linalg.norm(perp), np.pi)
+    return axis_angle_rotations(v / s, np.arctan2(s, c))
 
 
 def approach_rotation(direction, roll: float, approach_axis=APPROACH_AXIS_TOOL) -> np.ndarray:
@@ -73,20 +68,7 @@ def approach_rotation(direction, roll: float, approach_axis=APPROACH_AXIS_TOOL) 
     then turned by ``roll`` rad about it."""
     d = np.asarray(direction, dtype=float)
     d = d / np.linalg.norm(d)
-    return _rot(d, roll) @ rotation_between(approach_axis, d)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` over the last axis (broadcast), without np.cross's overhead on small arrays."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
-
-
-def _coal_tf(T: np.ndarray):
-    import coal
-
-    return coal.Transform3s(np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]))
+    return axis_angle_rotations(d, roll) @ rotation_between(approach_axis, d)
 
 
 # ----------------------------------------------------------------------------------------
@@ -421,8 +403,8 @@ class GraspSimulator:
         self.geometry = ObjectGeometry(mesh)
         self.tolerance = float(tolerance)
         self.contact_margin = float(contact_margin)
-        self.max_contacts_per_group = int(max_contacts_per_group)
-        self.max_iterations = int(max_iterations)
+        self.max_contacts_per_group = check_int("max_contacts_per_group", max_contacts_per_group, low=1)
+        self.max_iterations = check_int("max_iterations", max_iterations, low=1)
         self._dreq = coal.DistanceRequest()
         self._dres = coal.DistanceResult()
         self._finger_shapes = [[i for i, s in enumerate(gripper.shapes) if s.finger == f] for f in range(len(gripper.fingers))]
@@ -446,7 +428,7 @@ class GraspSimulator:
 
         self._dres.clear()
         self.queries += 1
-        return float(coal.distance(self.gripper.shapes[index].shape, _coal_tf(T_object_shape),
+        return float(coal.distance(self.gripper.shapes[index].shape, coal_transform(T_object_shape),
                                    self.geometry.bvh, self.geometry.identity, self._dreq, self._dres))
 
     # -- the three phases ---------------------------------------------------------------------
@@ -587,7 +569,7 @@ class GraspSimulator:
                 if sa.finger < 0 or sb.finger < 0 or sa.finger == sb.finger:
                     continue
                 res.clear()
-                if coal.collide(sa.shape, _coal_tf(Ts[a]), sb.shape, _coal_tf(Ts[b]), req, res):
+                if coal.collide(sa.shape, coal_transform(Ts[a]), sb.shape, coal_transform(Ts[b]), req, res):
                     return True
         return False
 
@@ -662,25 +644,43 @@ def box_contact_patch(half_extents, T_object_box, geometry: ObjectGeometry, marg
     half = np.asarray(half_extents, dtype=float)
     He = half + margin
     R, t = T_object_box[:3, :3], T_object_box[:3, 3]
+    cand, P = _triangles_near_box(He, R, t, geometry)
+    if len(cand) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    slack = 1e-12 + 1e-9 * float(np.max(He))
+    parts = (_vertices_in_box(P, He, slack), _edges_through_box_faces(P, He, slack), _box_edges_through_triangles(P, He))
+    Q = np.vstack([q for q, _ in parts])
+    ti = np.concatenate([i for _, i in parts])
+    if len(Q) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    Q, normals = _patch_normals(Q, -geometry.normals[cand[ti]], R, half, margin, snap_angle)
+    return Q @ R.T + t, normals
+
+
+def _triangles_near_box(He: np.ndarray, R: np.ndarray, t: np.ndarray, geometry: ObjectGeometry):
+    """The object triangles whose bounds meet the box of half extents ``He (3,)`` at ``(R, t)``:
+    their indices ``(K,)`` and their corners in the box frame ``(K, 3, 3)``."""
     corners = (_BOX_SIGNS * He) @ R.T + t
     lo, hi = corners.min(0), corners.max(0)
     cand = np.nonzero(np.all(geometry.tri_hi >= lo, axis=1) & np.all(geometry.tri_lo <= hi, axis=1))[0]
     if len(cand) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
+        return cand, np.zeros((0, 3, 3))
     P = (geometry.triangles[cand] - t) @ R  # (K, 3, 3) in the box frame
     keep = np.all(P.max(axis=1) >= -He, axis=1) & np.all(P.min(axis=1) <= He, axis=1)
-    if not keep.any():
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    cand, P = cand[keep], P[keep]
-    K = len(cand)
-    slack = 1e-12 + 1e-9 * float(np.max(He))
-    pts, tri = [], []
-    # (a) object vertices inside the grown box
+    return cand[keep], P[keep]
+
+
+def _vertices_in_box(P: np.ndarray, He: np.ndarray, slack: float):
+    """Triangle corners ``P (K, 3, 3)`` inside the box ``|x| <= He``: points ``(M, 3)`` and
+    their triangles ``(M,)``."""
     V = P.reshape(-1, 3)
     inside = np.all(np.abs(V) <= He + slack, axis=1)
-    pts.append(V[inside])
-    tri.append(np.repeat(np.arange(K), 3)[inside])
-    # (b) object triangle edges crossing the grown box's faces: edges (K, 3, 1, 3) x planes (6,)
+    return V[inside], np.repeat(np.arange(len(P)), 3)[inside]
+
+
+def _edges_through_box_faces(P: np.ndarray, He: np.ndarray, slack: float):
+    """Where the triangle edges of ``P (K, 3, 3)`` cross the box's six faces: points ``(M, 3)``
+    and their triangles ``(M,)``. Edges ``(K, 3, 1, 3)`` against planes ``(6,)``."""
     Dfull = np.roll(P, -1, axis=1) - P
     A, D = P[:, :, None, :], Dfull[:, :, None, :]
     axes = np.array([0, 0, 1, 1, 2, 2])
@@ -694,34 +694,37 @@ def box_contact_patch(half_extents, T_object_box, geometry: ObjectGeometry, marg
     inside_b[..., np.arange(6), axes] = True  # the plane's own coordinate is on the face
     ok &= inside_b.all(axis=-1)
     ti, _, _ = np.nonzero(ok)
-    pts.append(Qb[ok])
-    tri.append(ti)
-    # (c) the grown box's edges piercing object triangles (Moller-Trumbore on segments)
+    return Qb[ok], ti
+
+
+def _box_edges_through_triangles(P: np.ndarray, He: np.ndarray):
+    """Where the box's twelve edges pierce the triangles ``P (K, 3, 3)`` (Moller-Trumbore on
+    segments): points ``(M, 3)`` and their triangles ``(M,)``."""
     C = _BOX_SIGNS * He
     E0, E1 = C[_BOX_EDGES[:, 0]], C[_BOX_EDGES[:, 1]]  # (12, 3)
     dvec = (E1 - E0)[:, None, :]
     v0, e1, e2 = P[None, :, 0], (P[:, 1] - P[:, 0])[None], (P[:, 2] - P[:, 0])[None]
-    pvec = _cross(dvec, e2)
+    pvec = cross(dvec, e2)
     det = np.sum(e1 * pvec, axis=-1)
     okd = np.abs(det) > 1e-18
     inv = np.where(okd, 1.0 / np.where(okd, det, 1.0), 0.0)
     tvec = E0[:, None, :] - v0
     u = np.sum(tvec * pvec, axis=-1) * inv
-    qvec = _cross(tvec, e1)
+    qvec = cross(tvec, e1)
     v = np.sum(dvec * qvec, axis=-1) * inv
     tt = np.sum(e2 * qvec, axis=-1) * inv
     hit = okd & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt >= 0) & (tt <= 1)
     ei, ti = np.nonzero(hit)
-    pts.append(E0[ei] + tt[ei, ti][:, None] * (E1 - E0)[ei])
-    tri.append(ti)
-    Q = np.vstack(pts)
-    ti = np.concatenate(tri)
-    if len(Q) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
+    return E0[ei] + tt[ei, ti][:, None] * (E1 - E0)[ei], ti
+
+
+def _patch_normals(Q: np.ndarray, tri_normal: np.ndarray, R: np.ndarray, half: np.ndarray, margin: float,
+                   snap_angle: float) -> tuple[np.ndarray, np.ndarray]:
+    """The patch points ``Q (M, 3)`` (box frame) that are contacts, and their inward normals
+    (object frame), from the normals into the object of their triangles ``tri_normal (M, 3)``."""
     near = np.abs(Q) >= half - margin  # (M, 3): within the margin of a face plane
     signs = np.where(Q >= 0, 1.0, -1.0)
     n_near = near.sum(axis=1)
-    tri_normal = -geometry.normals[cand[ti]]          # into the object
     align = np.where(near, (tri_normal @ R) * signs, -np.inf)  # cos(triangle normal, near face's outward normal)
     face_axis = np.argmax(align, axis=1)
     rows = np.arange(len(Q))
@@ -742,8 +745,7 @@ def box_contact_patch(half_extents, T_object_box, geometry: ObjectGeometry, marg
     along = face_normal if not flat else tri_normal
     normals = np.where(within[:, None], along, np.where(one[:, None], face_normal, tri_normal))
     keep = (n_near == 0) | within | one | (best > 0.5)
-    Q, normals = Q[keep], normals[keep]
-    return Q @ R.T + t, normals
+    return Q[keep], normals[keep]
 
 
 def reduce_contacts(points, normals, max_per_group: int = 4, angle: float = np.radians(20.0)) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""The job engine: plan / work / merge on a serial, process-pool or Dask executor (DESIGN.md §6).
+"""The job engine: plan / work / merge on a serial, process-pool or Dask executor (docs/ARCHITECTURE.md).
 
 A generator plans a deterministic list of :class:`Chunk` (each with its own seed), gives a pure,
 importable ``work(chunk) -> dict of arrays`` that runs in the workers, and a ``merge(chunk,
@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from cocoa_db.errors import InvalidInput, MissingDependency
+from cocoa_db.validate import check_int
 
 EXECUTORS = ("serial", "processes", "dask")
 
@@ -50,9 +51,7 @@ class Chunk:
 
     def __post_init__(self):
         for name in ("id", "seed", "weight"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise InvalidInput(f"Chunk.{name} must be a non-negative int, got {v!r}")
+            object.__setattr__(self, name, check_int(f"Chunk.{name}", getattr(self, name), low=0))
         if not isinstance(self.payload, dict):
             raise InvalidInput(f"Chunk.payload must be a dict, got {type(self.payload).__name__}")
 
@@ -220,8 +219,8 @@ def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes",
     """
     if executor not in EXECUTORS:
         raise InvalidInput(f"executor must be one of {list(EXECUTORS)}, got {executor!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise InvalidInput(f"workers must be a positive int or None (all CPUs), got {workers!r}")
+    if workers is not None:
+        check_int("workers (None: all CPUs)", workers, low=1)
     if scheduler is not None and executor != "dask":
         raise InvalidInput(f"scheduler={scheduler!r} needs executor='dask', got executor={executor!r}")
     if not callable(work) or not callable(merge):
@@ -311,25 +310,15 @@ def _pool_worker(conn, work, driver_pid: int) -> None:  # pragma: no cover - run
 def _run_processes(todo, work, merge, n_workers, max_pending, prog, preload) -> None:
     """A pool of forkserver processes, one pipe each (no shared queues, no helper threads), so
     stopping it at any moment — Ctrl-C, an error, a worker killed by the OOM killer — never hangs."""
-    import pickle
-    from multiprocessing.connection import wait as mp_wait
-
     from cocoa_db.errors import CocoaError
 
     preload = list(preload) + ([work.__module__] if getattr(work, "__module__", "__main__") != "__main__" else [])
     saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
     os.environ.update({k: v for k, v in _SINGLE_THREAD_ENV.items() if saved[k] is None})
-    ctx = _mp_context(preload)
     procs, conns = [], []
     clean = False
     try:
-        for _ in range(min(n_workers, len(todo))):
-            parent, child = ctx.Pipe(duplex=True)
-            p = ctx.Process(target=_pool_worker, args=(child, work, os.getpid()), daemon=True)
-            p.start()
-            child.close()
-            procs.append(p)
-            conns.append(parent)
+        _start_workers(_mp_context(preload), min(n_workers, len(todo)), work, procs, conns)
         _restore_env(saved)            # the workers (and the fork server) have their environment
         idle = list(range(len(procs)))[::-1]
         busy = {}                      # worker -> chunk
@@ -347,55 +336,85 @@ def _run_processes(todo, work, merge, n_workers, max_pending, prog, preload) -> 
                 if cursor < len(todo):
                     raise CocoaError("job engine: no chunk in flight and none ready to merge (internal error)")
                 break
-            ready = set(mp_wait([conns[w] for w in busy] + [procs[w].sentinel for w in busy]))
-            for w in list(busy):
-                c = busy[w]
-                died = None
-                if conns[w] in ready or (procs[w].sentinel in ready and conns[w].poll()):
-                    try:
-                        cid, ok, payload = pickle.loads(conns[w].recv_bytes())
-                    except (EOFError, OSError):
-                        died = w
-                    else:
-                        if ok:
-                            results[cid] = payload
-                        else:
-                            exc, tb = payload
-                            if hasattr(exc, "add_note"):
-                                exc.add_note(f"in the worker process, on chunk {cid}:\n{tb}")
-                            results[cid] = _Failed(exc)
-                            failed = True
-                        del busy[w]
-                        idle.append(w)
-                elif procs[w].sentinel in ready:
-                    died = w
-                if died is not None:      # this chunk fails; the chunks before it still merge
-                    procs[w].join(timeout=1)
-                    results[c.id] = _Failed(CocoaError(
-                        f"worker process {procs[w].pid} died (exit code {procs[w].exitcode}) while working on "
-                        f"chunk {c.id}; if it was killed for memory, use fewer --workers"))
-                    failed = True
-                    del busy[w]
+            failed |= _collect_replies(procs, conns, busy, idle, results)
             cursor = _merge_ready(todo, results, cursor, merge, prog)
         clean = True
     finally:
         _restore_env(saved)
-        if clean:
-            for c in conns:
-                try:
-                    c.send(None)
-                except OSError:
-                    pass
-            for p in procs:
-                p.join(timeout=5)
-        # Ctrl-C, an error, or stragglers: stop the workers now
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
+        _stop_workers(procs, conns, clean)
+
+
+def _start_workers(ctx, n: int, work, procs: list, conns: list) -> None:
+    """Start ``n`` pool workers, appending each process and the driver's end of its pipe
+    (appended one by one, so a failure part-way leaves the started ones to be stopped)."""
+    for _ in range(n):
+        parent, child = ctx.Pipe(duplex=True)
+        p = ctx.Process(target=_pool_worker, args=(child, work, os.getpid()), daemon=True)
+        p.start()
+        child.close()
+        procs.append(p)
+        conns.append(parent)
+
+
+def _collect_replies(procs, conns, busy: dict, idle: list, results: dict) -> bool:
+    """Wait for at least one busy worker to reply or die; file each reply in ``results``
+    (a :class:`_Failed` for an exception or a dead worker). Returns whether any chunk failed."""
+    import pickle
+    from multiprocessing.connection import wait as mp_wait
+
+    from cocoa_db.errors import CocoaError
+
+    failed = False
+    ready = set(mp_wait([conns[w] for w in busy] + [procs[w].sentinel for w in busy]))
+    for w in list(busy):
+        c = busy[w]
+        died = False
+        if conns[w] in ready or (procs[w].sentinel in ready and conns[w].poll()):
+            try:
+                cid, ok, payload = pickle.loads(conns[w].recv_bytes())
+            except (EOFError, OSError):
+                died = True
+            else:
+                if ok:
+                    results[cid] = payload
+                else:
+                    exc, tb = payload
+                    if hasattr(exc, "add_note"):
+                        exc.add_note(f"in the worker process, on chunk {cid}:\n{tb}")
+                    results[cid] = _Failed(exc)
+                    failed = True
+                del busy[w]
+                idle.append(w)
+        elif procs[w].sentinel in ready:
+            died = True
+        if died:      # this chunk fails; the chunks before it still merge
+            procs[w].join(timeout=1)
+            results[c.id] = _Failed(CocoaError(
+                f"worker process {procs[w].pid} died (exit code {procs[w].exitcode}) while working on "
+                f"chunk {c.id}; if it was killed for memory, use fewer --workers"))
+            failed = True
+            del busy[w]
+    return failed
+
+
+def _stop_workers(procs, conns, clean: bool) -> None:
+    """After a clean run ask the workers to exit; on Ctrl-C, an error, or for stragglers,
+    terminate them. Never waits more than a few seconds."""
+    if clean:
+        for c in conns:
+            try:
+                c.send(None)
+            except OSError:
+                pass
         for p in procs:
             p.join(timeout=5)
-        for c in conns:
-            c.close()
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5)
+    for c in conns:
+        c.close()
 
 
 def _restore_env(saved: dict) -> None:

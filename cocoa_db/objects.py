@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_int
 
 DEFAULT_LIBRARY = Path(__file__).resolve().parent.parent / "data" / "objects" / "objects.yaml"
 
@@ -62,10 +63,9 @@ class Symmetry:
         axis = np.asarray(self.axis, dtype=float)
         if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
             raise InvalidInput(f"symmetry.axis must be a non-zero 3-vector, got {self.axis!r}")
-        if not isinstance(self.order, (int, np.integer)) or isinstance(self.order, bool) or self.order < 0:
-            raise InvalidInput(f"symmetry.order must be an integer >= 0 (0 = continuous), got {self.order!r}")
+        order = check_int("symmetry.order (0 = continuous)", self.order, low=0)
         object.__setattr__(self, "axis", tuple(float(a) for a in axis / np.linalg.norm(axis)))
-        object.__setattr__(self, "order", int(self.order))
+        object.__setattr__(self, "order", order)
 
     @property
     def kind(self) -> str:

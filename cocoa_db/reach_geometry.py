@@ -1,13 +1,13 @@
-"""Geometry that the inverse-reachability generator and its query share.
+"""Geometry that the inverse-reachability generator, its store and its query share.
 
-How the torso moves an arm's mount, yaw alignment about the vertical, and the store's robot
-hash. Both ``generators.inverse_reachability`` and ``query.reachability`` import it from
-here, so neither side imports the other (DESIGN.md §2).
+How the torso moves an arm's mount, and yaw alignment about the vertical. The generator
+(``generators.inverse_reachability``), the store (``cocoa_db.stores.inverse_reachability``, whose
+hash covers the torso) and the query (``query.reachability``) import it from here, so neither
+side imports the other (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,20 +75,3 @@ def yaw_to_align(R_from: np.ndarray, R_to: np.ndarray) -> np.ndarray:
     """Yaw ``a (...)`` minimising the angle between ``Rz(a) @ R_from`` and ``R_to`` (closed form)."""
     M = R_to @ np.swapaxes(R_from, -1, -2)        # Rz(a) ~ M: maximise trace(Rz(a)^T M)
     return np.arctan2(M[..., 1, 0] - M[..., 0, 1], M[..., 0, 0] + M[..., 1, 1])
-
-
-def rz(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
-    c, s = np.cos(a), np.sin(a)
-    R = np.zeros(a.shape + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
-    return R
-
-
-def robot_hash(arm, torso: TorsoModel) -> str:
-    """The robot hash of an inverse-reachability store: the arm's kinematics plus where the
-    torso puts its mount."""
-    h = hashlib.sha256(arm.kinematics_hash().encode())
-    for a in (torso.R, torso.p0, torso.d, np.array([torso.lo, torso.hi])):
-        h.update(np.round(np.asarray(a, dtype=float), 9).tobytes())
-    return h.hexdigest()[:16]

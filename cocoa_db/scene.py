@@ -34,6 +34,9 @@ Poses: ``xyz`` (m) and ``rpy`` (rad, URDF convention: R = Rz(yaw) Ry(pitch) Rx(r
 ``surface: NAME`` and ``xy`` rests on that surface (its lowest point on the surface). Every
 object name must be unique among obstacles and objects; an object's ``object`` names its kind
 in the object library.
+
+Frames, shapes and units follow docs/ARCHITECTURE.md, "Notation"; a base pose ``[x, y, yaw]``
+is the floor pose of :class:`~cocoa_db.spatial.BasePose`.
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ import numpy as np
 
 from cocoa_db.collision import Obstacle
 from cocoa_db.errors import InvalidInput, MissingDependency
+from cocoa_db.spatial import BasePose, planar_transform
 
 __all__ = [
     "SceneObject",
@@ -87,15 +91,6 @@ def rpy_transform(xyz, rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = Rotation.from_euler("xyz", np.asarray(rpy, dtype=float)).as_matrix()
     T[:3, 3] = np.asarray(xyz, dtype=float)
-    return T
-
-
-def yaw_transform(x: float, y: float, yaw: float, z: float = 0.0) -> np.ndarray:
-    """``(4, 4)`` transform of a pose on the floor ``(x, y, yaw)`` (m, m, rad) at height ``z``."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[:3, 3] = (x, y, z)
     return T
 
 
@@ -262,15 +257,18 @@ class Scene:
         return tuple(out)
 
     def T_world_base(self, pose=None) -> np.ndarray:
-        """``(4, 4)`` base transform for a pose ``(x, y, yaw)`` or a named pose (default: the scene's)."""
+        """``(4, 4)`` base transform for a :class:`~cocoa_db.spatial.BasePose`, a pose
+        ``(x, y, yaw)`` or a named pose (default: the scene's)."""
         if pose is None:
             pose = self.base_pose
+        if isinstance(pose, BasePose):
+            return pose.T_world_base
         if isinstance(pose, str):
             if pose not in self.poses:
                 raise InvalidInput(f"pose must be one of the named poses of scene {self.name!r} {sorted(self.poses)}, got {pose!r}")
             pose = self.poses[pose]
         x, y, yaw = (float(v) for v in pose)
-        return yaw_transform(x, y, yaw)
+        return planar_transform(x, y, yaw)
 
     # ----- edits (scenes are immutable: these return new scenes) ----------------------------
     def with_object_pose(self, name: str, T_world_object) -> "Scene":
@@ -467,7 +465,7 @@ def _parse_furniture(ctx: _Ctx, k: int, e) -> tuple[list, dict]:
         raise ctx.err(where, "needs xy [x, y] (m)")
     x, y = ctx.numbers(where, "xy", e["xy"], 2)
     yaw = ctx.number(where, "yaw", e.get("yaw", 0.0))
-    T0 = yaw_transform(x, y, yaw)
+    T0 = planar_transform(x, y, yaw)
     parts, surfaces = [], {}
 
     def part(pname, box, centre):

@@ -14,8 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from cocoa_db.errors import InvalidInput
-from cocoa_db.validate import check_array, check_quaternions, check_transforms
+from cocoa_db.validate import check_array, check_int, check_number, check_quaternions, check_transforms
 
 
 def make_transforms(Rs: np.ndarray, ps: np.ndarray) -> np.ndarray:
@@ -152,16 +151,18 @@ class BasePose:
 
     def __post_init__(self):
         for name in ("x", "y", "yaw"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-                raise InvalidInput(f"BasePose.{name} must be a finite number, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, check_number(f"BasePose.{name}", getattr(self, name)))
 
     @classmethod
     def from_array(cls, xy_yaw, name: str = "base_pose") -> "BasePose":
         """From a ``(3,)`` ``[x, y, yaw]``; errors name the argument ``name``."""
         x, y, yaw = check_array(name, xy_yaw, (3,))
         return cls(float(x), float(y), float(yaw))
+
+    @classmethod
+    def from_value(cls, pose, name: str = "base_pose") -> "BasePose":
+        """``pose`` as is if it is a :class:`BasePose`, else from a ``(3,)`` ``[x, y, yaw]``."""
+        return pose if isinstance(pose, cls) else cls.from_array(pose, name)
 
     @classmethod
     def from_transform(cls, T_world_base) -> "BasePose":
@@ -239,8 +240,7 @@ def hopf_rotation_grid(level: int = 0) -> np.ndarray:
     circle points. Returns unit quaternions ``(M, 4)`` ``[qx qy qz qw]`` with ``qw >= 0``.
     Level 0 is OpenRAVE's default (``quatdelta = 0.5``).
     """
-    if not isinstance(level, (int, np.integer)) or isinstance(level, bool) or not 0 <= level <= 6:
-        raise InvalidInput(f"level must be an integer in [0, 6], got {level!r}")
+    level = check_int("level", level, low=0, high=6)
     nside = 2**level
     theta, phi = _healpix_centres(nside)
     n_psi = 6 * 2**level

@@ -22,6 +22,9 @@ every limit covers the small variation, so a dense re-check stays within the nom
 >>> path = BlendedPath(waypoints, max_deviation=0.05)           # (M, n)
 >>> traj = time_parameterize(path, velocity_limits=[2.0] * 7, acceleration_limits=[3.0] * 7)
 >>> pts = traj.sample(np.arange(0, traj.duration, 0.001))         # 1 kHz for the controllers
+
+Shapes and units follow docs/ARCHITECTURE.md, "Notation"; a base path's coordinates are the
+floor pose ``[x, y, yaw]`` of :class:`~cocoa_db.spatial.BasePose` (m, m, rad).
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ public function can start with ``Ts = check_transforms("Ts_base_tool", Ts_base_t
 
 from __future__ import annotations
 
-from typing import Iterable, Sequence
+import math
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -89,6 +90,26 @@ def _int_range(low: int | None, high: int | None) -> str:
     if high is not None:
         return f" <= {high}"
     return ""
+
+
+def check_number(name: str, value, *, positive: bool = False, nonnegative: bool = False, unit: str = "") -> float:
+    """Validate a finite real number (Python or numpy, never a bool), ``> 0`` if ``positive``,
+    ``>= 0`` if ``nonnegative``, and return it as a float; ``unit`` (e.g. ``"kg"``) is named in the message."""
+    bound = (" > 0" if positive else " >= 0" if nonnegative else "") + (f" {unit}" if unit else "")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InvalidInput(f"{name} must be a finite number{bound}, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or (positive and v <= 0) or (nonnegative and v < 0):
+        raise InvalidInput(f"{name} must be a finite number{bound}, got {value!r}")
+    return v
+
+
+def check_fields(config, names: Iterable[str], check: Callable, **options) -> None:
+    """Run ``check("Type.name", config.name, **options)`` for each field ``name`` of a config
+    dataclass: the one loop of a ``__post_init__`` that validates many fields of one kind, e.g.
+    ``check_fields(self, ("mass", "speed"), check_number, positive=True)``."""
+    for name in names:
+        check(f"{type(config).__name__}.{name}", getattr(config, name), **options)
 
 
 def check_positive(name: str, value, *, strict: bool = True) -> float:

@@ -14,30 +14,30 @@ OpenRAVE's grasper, with Dex-Net's torque scaling and robustness:
   **hull volume**, and their **robustness**: the fraction of ``robust_samples`` re-simulated
   grasps with Gaussian pose noise (about the approach point) and friction noise that stay in
   force closure (10 samples by default; Dex-Net: 25 samples, 5 mm, friction 0.1);
-- store them **best first** (robustness, then epsilon) in ``grasp.<gripper>.<object>.h5``.
+- store them **best first** (robustness, then epsilon) in ``grasp.<gripper>.<object>.h5``
+  (:mod:`cocoa_db.stores.grasp`, which also reads them back).
 
 The work runs in parallel over approach rays with :mod:`cocoa_db.jobs` (chunks of
 ``rays_per_chunk`` rays, each ray with its own seed), so a build with 1 worker, N workers or a
 Dask cluster writes the same datasets; ``resume=True`` continues a killed build.
 
-The grasp pose stored is ``T_object_gripper``: the pose of the gripper's **tool frame**
-(``left_tool`` for CoCoA) in the object frame, as a row ``[x y z qx qy qz qw]``, so that
-``T_world_tool = T_world_object @ T_object_gripper`` is the tool pose to give to IK.
+The grasp pose stored is ``T_object_gripper``: the pose of the gripper's **tool frame** in the
+object frame (:mod:`cocoa_db.stores.grasp` states the convention).
 """
 
 from __future__ import annotations
 
-import hashlib
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cocoa_db import stores
 from cocoa_db.errors import InvalidInput
+from cocoa_db.generators.report import BuildReport
+from cocoa_db.validate import check_int
 
-FORMAT = "cocoa-db/grasp"
-FORMAT_VERSION = 1
 GENERATOR_VERSION = "1"
 
 _PI = float(np.pi)
@@ -122,9 +122,7 @@ class GraspConfig:
             raise InvalidInput(f"friction must be None (the object's) or a number >= 0, got {self.friction!r}")
         for name, low in (("friction_edges", 3), ("robust_samples", 0), ("max_contacts", 1), ("rays_per_chunk", 1),
                           ("seed", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
-                raise InvalidInput(f"{name} must be an integer >= {low}, got {v!r}")
+            check_int(name, getattr(self, name), low=low)
         if self.contact_model not in ("hard", "soft"):
             raise InvalidInput(f"contact_model must be one of ['hard', 'soft'], got {self.contact_model!r}")
         n = np.max(np.abs(np.asarray(self.rolls)))
@@ -192,15 +190,10 @@ def approach_rays(mesh, grid_spacing: float = 0.02, box_padding: float = 0.01) -
     return ApproachRays(O[h.hit], D[h.hit], h.points[h.hit], n, n_cast=len(O))
 
 
-# ----------------------------------------------------------------------------------------
-# the store's identity
-def grasp_store_name(gripper_name: str, object_name: str) -> str:
-    return f"grasp.{gripper_name}.{object_name}.h5"
-
-
-def grasp_hash(gripper, obj) -> str:
-    """The ``robot_hash`` of a grasp store: the gripper's geometry and kinematics and the object."""
-    return hashlib.sha256(f"{gripper.geometry_hash()}:{obj.mesh_hash}".encode()).hexdigest()[:16]
+def path(db_dir, gripper: str, object_name: str) -> Path:
+    """Where :func:`build` writes the grasps of ``object_name`` by ``gripper``
+    (:func:`cocoa_db.stores.grasp.path`)."""
+    return stores.grasp.path(db_dir, gripper, object_name)
 
 
 # ----------------------------------------------------------------------------------------
@@ -339,32 +332,6 @@ def _describe(gripper, C: int) -> dict:
     }
 
 
-@dataclass
-class GraspBuildResult:
-    """What a grasp database build did."""
-
-    path: Path               #: the committed store
-    object: str              #: object name
-    gripper: str             #: gripper name
-    n_rays: int              #: approach rays that hit the object
-    n_rays_cast: int         #: rays cast
-    n_tested: int            #: grasps simulated (rays x preshapes x rolls x standoffs)
-    n_valid: int             #: simulated grasps with a valid closing
-    n_force_closure: int     #: grasps stored
-    seconds: float           #: wall time of the build, s
-    workers: int             #: workers used
-    executor: str            #: job executor
-
-    @property
-    def tested_per_second(self) -> float:
-        return self.n_tested / self.seconds if self.seconds > 0 else float("inf")
-
-    def summary_line(self) -> str:
-        return (f"{self.object}: {self.n_force_closure} force-closure grasps of {self.n_tested} tested "
-                f"({self.n_rays} approach rays) in {self.seconds:.1f} s, {self.tested_per_second:.0f} grasps/s "
-                f"-> {self.path}")
-
-
 def plan(obj, config: GraspConfig, robot, rays: ApproachRays | None = None) -> list:
     """The build's chunks: ``rays_per_chunk`` approach rays each, in ray order."""
     from cocoa_db.jobs import Chunk
@@ -386,178 +353,119 @@ def plan(obj, config: GraspConfig, robot, rays: ApproachRays | None = None) -> l
     return chunks
 
 
-def expected_robot_hash(robot, manipulator: str, config: dict) -> str:
-    """The ``robot_hash`` a grasp store should have for this robot and the library's current
-    object (what ``cocoa-db verify --robot`` checks); ``config`` is the store's config."""
-    from cocoa_db.gripper import Gripper
-    from cocoa_db.objects import ObjectLibrary
 
-    if "object" not in config:
-        raise InvalidInput("config must name the store's 'object' (a grasp store's config does)")
-    obj = ObjectLibrary(config.get("library")).load(config["object"])
-    return grasp_hash(Gripper.from_robot(robot, config.get("gripper")), obj)
+def merge(w: stores.StoreWriter, chunk, arrays: dict, desc: dict) -> None:
+    """Append one chunk's grasps to the ``raw/`` scratch datasets (in the driver); :func:`build`
+    sorts them best first at the end."""
+    for name, arr in arrays.items():
+        units, cols = desc.get(name, ("1", None))
+        w.append(f"raw/{name}", arr, units=units, columns=cols if name != "stats" else
+                 ["chunk", "tested", "valid", "force_closure"])
+    w.mark_done(chunk.id)
 
 
-def build_grasp_database(obj, config: GraspConfig | None = None, out_dir=".", *, robot=None,
-                         executor: str = "processes", workers: int | None = None, scheduler=None,
-                         resume: bool = False, progress: bool = True, rebuild_command: str | None = None,
-                         library: str | None = None) -> GraspBuildResult:
-    """Build ``grasp.<gripper>.<object>.h5`` in ``out_dir`` for a :class:`~cocoa_db.objects.GraspObject`
-    (or the name of one in ``library``).
-
-    ``library``: the object library file the object came from (None: the built-in one), recorded
-    in the store's config with the object's name so that ``cocoa-db verify --robot`` can check it.
-    """
-    from cocoa_db import jobs, store
-    from cocoa_db.gripper import Gripper
-    from cocoa_db.robot import load_robot
-
+def _resolve_object(obj, library):
     from cocoa_db.objects import GraspObject, ObjectLibrary
 
-    config = config or GraspConfig()
-    if not isinstance(config, GraspConfig):
-        raise InvalidInput(f"config must be a GraspConfig, got {type(config).__name__}")
     if isinstance(obj, str):
         obj = ObjectLibrary(library).load(obj)
     if not isinstance(obj, GraspObject):
         raise InvalidInput(f"obj must be a GraspObject or an object name, got {type(obj).__name__}")
+    return obj
+
+
+def _write_sorted(w: stores.StoreWriter, desc: dict, gripper, C: int) -> np.ndarray:
+    """The raw grasps best first (robustness, then epsilon, then the sampling order) as the
+    final datasets, the scratch left out; returns the per-chunk stats ``(chunks, 4)``."""
+    names = w.names()
+    raw = {k: w.read(f"raw/{k}") for k in list(desc) + ["stats"] if f"raw/{k}" in names}
+    stats = raw.pop("stats", np.zeros((0, 4), dtype=np.int64))
+    G = len(raw.get("epsilon", ()))
+    order = np.lexsort((np.arange(G), -raw["epsilon"], -np.nan_to_num(raw["robustness"], nan=-1.0))) if G else np.arange(0)
+    F = len(gripper.fingers)
+    widths = {"T_object_gripper": (7,), "approach_direction": (3,), "approach_point": (3,), "finger_values": (F,),
+              "finger_touching": (F,), "contacts": (C, 3), "contact_normals": (C, 3), "contact_links": (C,)}
+    for name, (units, cols) in desc.items():
+        # no grasp at all: empty datasets of the right width
+        arr = raw[name][order] if name in raw else np.zeros((0,) + widths.get(name, ()))
+        w.write(name, arr, units=units, columns=cols)
+    for name in names:
+        if name.startswith("raw/"):
+            w.delete(name)
+    return stats
+
+
+def _set_grasp_attrs(w: stores.StoreWriter, obj, gripper, config: GraspConfig, rays: ApproachRays, counts: dict,
+                     seconds: float, job) -> None:
+    """The object, the gripper, the pose convention and what the build counted."""
+    n_tested = counts["tested"]
+    w.set_attr("object", obj.properties())
+    w.set_attr("gripper", gripper.summary())
+    w.set_attr("grasp_frame", gripper.tool_frame)
+    w.set_attr("pose_convention", f"T_object_gripper is the pose of the tool frame {gripper.tool_frame!r} in the "
+                                  f"object frame, [x y z qx qy qz qw]; T_world_tool = T_world_object @ T_object_gripper")
+    w.set_attr("approach_axis_tool", gripper.approach_axis.tolist())
+    w.set_attr("contact_link_names", [s.link for s in gripper.shapes])
+    w.set_attr("ranking", "robustness descending, then epsilon descending")
+    w.set_attr("friction", float(obj.friction if config.friction is None else config.friction))
+    w.set_attr("counts", {"rays_cast": rays.n_cast, "rays": len(rays), "tested": n_tested, "valid": counts["valid"],
+                          "force_closure": counts["force_closure"]})
+    w.set_attr("build", {"seconds": round(seconds, 3), "tested_per_second": round(n_tested / seconds, 2) if seconds else None,
+                         "executor": job.executor, "workers": job.workers})
+    if counts["force_closure"] == 0:
+        w.set_attr("warning", f"no force-closure grasp of {obj.name!r} among {n_tested} tested")
+
+
+def build(config: GraspConfig, out, *, obj, robot=None, library: str | None = None, executor: str = "processes",
+          workers: int | None = None, scheduler=None, resume: bool = False, progress: bool = True,
+          rebuild_command: str | None = None) -> BuildReport:
+    """Build ``grasp.<gripper>.<object>.h5`` in the existing directory ``out`` for ``obj``, a
+    :class:`~cocoa_db.objects.GraspObject` (or the name of one in ``library``).
+
+    ``library``: the object library file the object came from (None: the built-in one), recorded
+    in the store's config with the object's name so that ``cocoa-db verify --robot`` can check it.
+    The report's counts: ``rays`` (approach rays that hit), ``rays_cast``, ``tested`` (rays x
+    preshapes x rolls x standoffs), ``valid`` (a valid closing), ``force_closure`` (stored);
+    its details: ``{"object", "gripper"}`` names.
+    """
+    from cocoa_db import jobs
+    from cocoa_db.gripper import Gripper
+    from cocoa_db.robot import load_robot
+
+    if not isinstance(config, GraspConfig):
+        raise InvalidInput(f"config must be a GraspConfig, got {type(config).__name__}")
+    obj = _resolve_object(obj, library)
     robot = robot or load_robot()
     gripper = Gripper.from_robot(robot, config.gripper)
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        raise InvalidInput(f"out_dir must be an existing directory, got {str(out_dir)!r}")
-    path = out_dir / grasp_store_name(gripper.name, obj.name)
+    out = Path(out)
+    if not out.is_dir():
+        raise InvalidInput(f"out must be an existing directory, got {str(out)!r}")
     t0 = time.perf_counter()
     rays = approach_rays(obj.mesh, config.grid_spacing, config.box_padding)
     chunks = plan(obj, config, robot, rays)
-    C = config.max_contacts
-    desc = _describe(gripper, C)
-    cmd = rebuild_command or f"cocoa-db build grasp --object {obj.name} --out {out_dir}"
-    w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=grasp_hash(gripper, obj),
-                     manipulator=gripper.manipulator,
-                     config=dict(asdict(config), object=obj.name, library=None if library is None else str(library)),
-                     generator_version=GENERATOR_VERSION,
-                     rebuild_command=cmd, resume=resume)
+    desc = _describe(gripper, config.max_contacts)
+    w = stores.create(path(out, gripper.name, obj.name), format=stores.grasp.FORMAT,
+                      format_version=stores.grasp.FORMAT_VERSION,
+                      robot_hash=stores.grasp.gripper_object_hash(gripper, obj), manipulator=gripper.manipulator,
+                      config=dict(asdict(config), object=obj.name, library=None if library is None else str(library)),
+                      generator_version=GENERATOR_VERSION,
+                      rebuild_command=rebuild_command or stores.grasp.rebuild_command(obj.name, out), resume=resume)
     with w:
-        def merge(chunk, arrays):
-            for name, arr in arrays.items():
-                units, cols = desc.get(name, ("1", None))
-                w.append(f"raw/{name}", arr, units=units, columns=cols if name != "stats" else
-                         ["chunk", "tested", "valid", "force_closure"])
-            w.mark_done(chunk.id)
-
-        report = jobs.run(chunks, work, merge, executor=executor, workers=workers, scheduler=scheduler,
-                          skip=w.done_chunks(), label=f"grasp {obj.name}", unit="rays", progress=progress,
-                          preload=["cocoa_db.gripper", "cocoa_db.grasp_quality", "coal", "pinocchio", "trimesh", "scipy.spatial"])
-        names = w.names()
-        raw = {k: w.read(f"raw/{k}") for k in list(desc) + ["stats"] if f"raw/{k}" in names}
-        stats = raw.pop("stats", np.zeros((0, 4), dtype=np.int64))
-        G = len(raw.get("epsilon", ()))
-        # best first: robustness, then epsilon, then the sampling order
-        order = np.lexsort((np.arange(G), -raw["epsilon"], -np.nan_to_num(raw["robustness"], nan=-1.0))) if G else np.arange(0)
-        for name, (units, cols) in desc.items():
-            if name in raw:
-                arr = raw[name][order]
-            else:  # no grasp at all: empty datasets of the right width
-                width = {"T_object_gripper": (7,), "approach_direction": (3,), "approach_point": (3,),
-                         "finger_values": (len(gripper.fingers),), "finger_touching": (len(gripper.fingers),),
-                         "contacts": (C, 3), "contact_normals": (C, 3), "contact_links": (C,)}.get(name, ())
-                arr = np.zeros((0,) + width)
-            w.write(name, arr, units=units, columns=cols)
+        job = jobs.run(chunks, work, lambda c, a: merge(w, c, a, desc), executor=executor, workers=workers,
+                       scheduler=scheduler, skip=w.done_chunks(), label=f"grasp {obj.name}", unit="rays",
+                       progress=progress, preload=["cocoa_db.gripper", "cocoa_db.grasp_quality", "coal", "pinocchio",
+                                                   "trimesh", "scipy.spatial"])
+        stats = _write_sorted(w, desc, gripper, config.max_contacts)
         # the object itself, so that a store can be drawn or checked without the library
         w.write("object_vertices", np.asarray(obj.mesh.vertices, dtype=float), units="m", columns=["x", "y", "z"])
         w.write("object_faces", np.asarray(obj.mesh.faces, dtype=np.int64), units="1")
-        for name in names:
-            if name.startswith("raw/"):
-                w.delete(name)
-        seconds = time.perf_counter() - t0
         n_tested, n_valid, n_fc = (int(x) for x in stats[:, 1:].sum(axis=0)) if len(stats) else (0, 0, 0)
-        w.set_attr("object", obj.properties())
-        w.set_attr("gripper", gripper.summary())
-        w.set_attr("grasp_frame", gripper.tool_frame)
-        w.set_attr("pose_convention", f"T_object_gripper is the pose of the tool frame {gripper.tool_frame!r} in the "
-                                      f"object frame, [x y z qx qy qz qw]; T_world_tool = T_world_object @ T_object_gripper")
-        w.set_attr("approach_axis_tool", gripper.approach_axis.tolist())
-        w.set_attr("contact_link_names", [s.link for s in gripper.shapes])
-        w.set_attr("ranking", "robustness descending, then epsilon descending")
-        w.set_attr("friction", float(obj.friction if config.friction is None else config.friction))
-        w.set_attr("counts", {"rays_cast": rays.n_cast, "rays": len(rays), "tested": n_tested, "valid": n_valid,
-                              "force_closure": n_fc})
-        w.set_attr("build", {"seconds": round(seconds, 3), "tested_per_second": round(n_tested / seconds, 2) if seconds else None,
-                             "executor": report.executor, "workers": report.workers})
-        if n_fc == 0:
-            w.set_attr("warning", f"no force-closure grasp of {obj.name!r} among {n_tested} tested")
-        w.commit()
-    return GraspBuildResult(path, obj.name, gripper.name, len(rays), rays.n_cast, n_tested, n_valid, n_fc,
-                            time.perf_counter() - t0, report.workers, report.executor)
+        counts = {"rays": len(rays), "rays_cast": rays.n_cast, "tested": n_tested, "valid": n_valid,
+                  "force_closure": n_fc}
+        _set_grasp_attrs(w, obj, gripper, config, rays, counts, time.perf_counter() - t0, job)
+        final = w.commit()
+    return BuildReport(final, time.perf_counter() - t0, counts, job, {"object": obj.name, "gripper": gripper.name})
 
 
-# ----------------------------------------------------------------------------------------
-# reading a grasp store back
-@dataclass
-class GraspSet:
-    """The grasps of a grasp store, best first (``G`` grasps, ``C`` contact slots, ``F`` fingers)."""
-
-    path: Path
-    object: dict                 #: the object's properties (name, friction, ...)
-    gripper: dict                #: the gripper's summary
-    T_object_gripper: np.ndarray  #: (G, 7) tool-frame poses in the object frame
-    approach_direction: np.ndarray  #: (G, 3)
-    approach_point: np.ndarray    #: (G, 3) m
-    roll: np.ndarray              #: (G,) rad
-    standoff: np.ndarray          #: (G,) m
-    preshape: np.ndarray          #: (G,) rad
-    finger_values: np.ndarray     #: (G, F) rad
-    contacts: np.ndarray          #: (G, C, 3) m, NaN-padded
-    contact_normals: np.ndarray   #: (G, C, 3) NaN-padded
-    contact_links: np.ndarray     #: (G, C) index into attrs["contact_link_names"], -1 padded
-    epsilon: np.ndarray           #: (G,)
-    volume: np.ndarray            #: (G,)
-    robustness: np.ndarray        #: (G,) fraction of perturbed re-simulations in force closure
-    finger_touching: np.ndarray   #: (G, F) bool: the finger stopped on the object (not at its limit)
-    n_contacts: np.ndarray        #: (G,) contacts stored per grasp
-    ray_index: np.ndarray         #: (G,) the approach ray each grasp came from
-    object_vertices: np.ndarray   #: (V, 3) m, the object's mesh
-    object_faces: np.ndarray      #: (F, 3)
-    attrs: dict = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.epsilon)
-
-    def gripper_model(self):
-        """The :class:`~cocoa_db.gripper.Gripper` the grasps were computed for (from the store)."""
-        from cocoa_db.gripper import Gripper
-
-        return Gripper.from_summary(self.gripper)
-
-    def mesh(self):
-        """The object's mesh (trimesh) as stored."""
-        import trimesh
-
-        return trimesh.Trimesh(self.object_vertices, self.object_faces, process=False)
-
-    @property
-    def Ts_object_gripper(self) -> np.ndarray:
-        """(G, 4, 4) tool-frame poses in the object frame."""
-        from cocoa_db.spatial import rows_to_transforms
-
-        return rows_to_transforms(self.T_object_gripper) if len(self) else np.zeros((0, 4, 4))
-
-
-def load_grasps(path, *, robot_hash: str | None = None) -> GraspSet:
-    """Read a grasp store (checked: format, version, checksums; and ``robot_hash`` if given)."""
-    from cocoa_db import store
-
-    with store.open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=robot_hash) as s:
-        a = s.attrs
-        return GraspSet(Path(path), a.get("object", {}), a.get("gripper", {}),
-                        *(s[k] for k in ("T_object_gripper", "approach_direction", "approach_point", "roll", "standoff",
-                                          "preshape", "finger_values", "contacts", "contact_normals", "contact_links",
-                                          "epsilon", "volume", "robustness", "finger_touching", "n_contacts",
-                                          "ray_index", "object_vertices", "object_faces")),
-                        attrs=dict(a))
-
-
-__all__ = ["GraspConfig", "ApproachRays", "approach_rays", "plan", "work", "build_grasp_database", "GraspBuildResult",
-           "expected_robot_hash",
-           "GraspSet", "load_grasps", "grasp_hash", "grasp_store_name", "FORMAT", "FORMAT_VERSION"]
+__all__ = ["GENERATOR_VERSION", "GraspConfig", "ApproachRays", "approach_rays", "path", "plan", "work", "merge",
+           "build"]

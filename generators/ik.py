@@ -1,6 +1,6 @@
 """The IK database (thesis Section 4.2): the solver chosen for a manipulator, its extracted
 parameters, its free joint and increment, and IKTest statistics with OpenRAVE's definitions,
-in ``ik.<manip>.h5``.
+in the store :mod:`cocoa_db.stores.ik` (``ik.<manip>.h5``).
 
 IKTest (OpenRAVE ``ikfastmodule`` DebugIK, see ``shared/reference/FACTS.md``):
 
@@ -28,16 +28,16 @@ from __future__ import annotations
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from cocoa_db import stores
 from cocoa_db.errors import InvalidInput
-from cocoa_db.validate import check_choice, check_positive
+from cocoa_db.generators.report import BuildReport
+from cocoa_db.validate import check_choice, check_int, check_positive
 
-FORMAT = "cocoa-db/ik"
-FORMAT_VERSION = 1
 GENERATOR_VERSION = "1"
 
 
@@ -45,6 +45,7 @@ GENERATOR_VERSION = "1"
 class IKBuildConfig:
     """What ``cocoa-db build ik`` does (stored as the store's ``config``)."""
 
+    manipulator: str = "left_arm"   #: arm (SRDF group) whose solver is tested and stored
     kind: str = "auto"              #: "auto", "analytic" or "numeric"
     ik_type: str = "Transform6D"    #: IK type tested and stored
     free_index: int = 0             #: free joint (0-based; the first, as the thesis)
@@ -56,18 +57,17 @@ class IKBuildConfig:
     chunk: int = 5000               #: samples per batch
 
     def __post_init__(self):
+        if not isinstance(self.manipulator, str) or not self.manipulator:
+            raise InvalidInput(f"manipulator must be a non-empty str, got {self.manipulator!r}")
         check_choice("kind", self.kind, ("auto", "analytic", "numeric"))
         check_choice("ik_type", self.ik_type, ("Transform6D", "Translation3D", "Rotation3D"))
         check_positive("free_inc", self.free_inc)
         check_positive("threshold", self.threshold)
-        if not isinstance(self.samples, (int, np.integer)) or self.samples < 1:
-            raise InvalidInput(f"samples must be a positive integer, got {self.samples!r}")
-        if not isinstance(self.chunk, (int, np.integer)) or self.chunk < 1:
-            raise InvalidInput(f"chunk must be a positive integer, got {self.chunk!r}")
+        check_int("samples", self.samples, low=1)
+        check_int("chunk", self.chunk, low=1)
         if not 0.0 <= float(self.degenerate_probability) <= 1.0:
             raise InvalidInput(f"degenerate_probability must lie in [0, 1], got {self.degenerate_probability!r}")
-        if not isinstance(self.free_index, (int, np.integer)) or self.free_index < 0:
-            raise InvalidInput(f"free_index must be a joint index >= 0, got {self.free_index!r}")
+        check_int("free_index", self.free_index, low=0)
 
 
 @dataclass
@@ -312,75 +312,46 @@ def _grid_part(arm, solver, cfg, q, f, grid, qref, fixed, tot, wrong, correct, t
 
 
 # ----- the store -----------------------------------------------------------------------------
-def database_path(out_dir, manipulator_name: str) -> Path:
-    return Path(out_dir) / f"ik.{manipulator_name}.h5"
+def path(db_dir, manipulator: str) -> Path:
+    """Where :func:`build` writes the IK database of ``manipulator`` (:func:`cocoa_db.stores.ik.path`)."""
+    return stores.ik.path(db_dir, manipulator)
 
 
-def rebuild_command(manipulator_name: str, out_dir) -> str:
-    return f"cocoa-db build ik --manipulator {manipulator_name} --out {out_dir}"
+def build(config: IKBuildConfig, out, *, robot=None, urdf=None, srdf=None, progress: bool = True) -> BuildReport:
+    """Run IKTest of ``config.manipulator`` and write ``ik.<manip>.h5`` in the directory ``out``.
 
-
-@dataclass
-class IKDatabase:
-    """A loaded ``ik.<manip>.h5``: the solver it describes and its IKTest statistics."""
-
-    path: Path
-    solver_kind: str
-    config: dict
-    structure: dict | None
-    stats: dict
-    free_grid: np.ndarray
-    arm: object = field(repr=False, default=None)
-
-    def solver(self, **options):
-        """The IK solver this database was built with (options override the stored ones)."""
-        from cocoa_db.ik import make_solver
-
-        opts = {"ik_type": self.config["ik_type"], "free_inc": self.config["free_inc"]}
-        if self.solver_kind == "analytic":
-            opts["free_index"] = self.config["free_index"]
-        opts.update(options)
-        return make_solver(self.arm, kind=self.solver_kind, **opts)
-
-
-def build_ik_database(arm, out_dir, config: IKBuildConfig | None = None, progress: bool = True) -> tuple[Path, IKTestStats]:
-    """Run IKTest and write ``ik.<manip>.h5`` in ``out_dir`` (through :mod:`cocoa_db.store`)."""
-    from cocoa_db import store
+    ``robot`` (a loaded RobotModel) or ``urdf``/``srdf`` (default: the built-in CoCoA). IKTest
+    runs in the driver (its timings are per-pose solve times), so there is no executor. The
+    report's ``details`` are the :class:`IKTestStats`.
+    """
     from cocoa_db.ik import make_solver
+    from cocoa_db.robot import load_robot
 
-    cfg = config or IKBuildConfig()
-    out = Path(out_dir)
+    t0 = time.perf_counter()
+    robot = robot if robot is not None else load_robot(urdf, srdf)
+    if config.manipulator not in robot.manipulator_names:
+        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
+    arm = robot.manipulator(config.manipulator)
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    solver = make_solver(arm, kind=cfg.kind, ik_type=cfg.ik_type, free_inc=cfg.free_inc,
-                         free_index=cfg.free_index if arm.dof > 6 else None)
-    stats = run_iktest(arm, cfg, progress=progress)
-    path = database_path(out, arm.name)
-    w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=arm.kinematics_hash(),
-                     manipulator=arm.name, config=asdict(cfg), generator_version=GENERATOR_VERSION,
-                     rebuild_command=rebuild_command(arm.name, out))
-    try:
+    solver = make_solver(arm, kind=config.kind, ik_type=config.ik_type, free_inc=config.free_inc,
+                         free_index=config.free_index if arm.dof > 6 else None)
+    stats = run_iktest(arm, config, progress=progress)
+    w = stores.create(path(out, arm.name), format=stores.ik.FORMAT, format_version=stores.ik.FORMAT_VERSION,
+                      robot_hash=stores.ik.kinematics_hash(arm), manipulator=arm.name, config=asdict(config),
+                      generator_version=GENERATOR_VERSION, rebuild_command=stores.ik.rebuild_command(arm.name, out))
+    with w:
         w.set_attr("solver", solver.kind)
         w.set_attr("structure", solver.structure.summary() if solver.kind == "analytic" else None)
         w.set_attr("iktest", stats.to_dict())
         w.set_attr("joint_names", list(arm.joint_names))
-        grid = solver.free_grid(cfg.free_inc) if solver.kind == "analytic" or solver.free_index is not None else np.zeros(0)
+        grid = solver.free_grid(config.free_inc) if solver.kind == "analytic" or solver.free_index is not None else np.zeros(0)
         w.write("free_grid", np.asarray(grid, dtype=float), units="rad")
         w.write("joint_limits", np.stack([arm.lower, arm.upper], axis=1), units="rad", columns=["lower", "upper"])
         final = w.commit()
-    except Exception:
-        w.close()
-        raise
-    return Path(final), stats
+    return BuildReport(Path(final), time.perf_counter() - t0, {"samples": stats.samples}, None, stats)
 
 
-def load_ik_database(path, arm) -> IKDatabase:
-    """Open ``ik.<manip>.h5`` for ``arm``; a database built for other kinematics or limits raises
-    :class:`~cocoa_db.errors.StaleDatabase` naming the rebuild command."""
-    from cocoa_db import store
-
-    path = Path(path)
-    with store.open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=arm.kinematics_hash(),
-                          rebuild_command=rebuild_command(arm.name, path.parent)) as s:
-        attrs = s.attrs
-        return IKDatabase(path, attrs["solver"], dict(s.config), attrs.get("structure"), attrs["iktest"],
-                          np.asarray(s["free_grid"]), arm)
+__all__ = ["GENERATOR_VERSION", "IKBuildConfig", "IKTestStats", "run_iktest", "sample_configurations",
+           "rotation_errors", "target_errors", "joint_distances", "fk_transforms", "reached_by_self_motion", "path",
+           "build"]

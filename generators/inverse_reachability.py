@@ -1,5 +1,5 @@
 """Inverse reachability database ``inverse_reachability.<manip>.h5`` (thesis §4.4, OpenRAVE's
-``inversereachability``): from which base poses on the floor (x, y, yaw) and torso heights a
+``inversereachability``, written through :mod:`cocoa_db.stores.inverse_reachability`): from which base poses on the floor (x, y, yaw) and torso heights a
 tool pose is reachable.
 
 From the reachability database (tool poses ``T_mount_tool`` with IK solution counts), each
@@ -38,16 +38,14 @@ from pathlib import Path
 
 import numpy as np
 
-from cocoa_db import jobs, store
-from cocoa_db.errors import InvalidInput, RobotModelError, StaleDatabase
-from cocoa_db.reach_geometry import TorsoModel, robot_hash, rz, torso_model, yaw_to_align
+from cocoa_db import jobs, stores
+from cocoa_db.errors import InvalidInput, StaleDatabase
+from cocoa_db.generators.report import BuildReport
+from cocoa_db.reach_geometry import TorsoModel, torso_model, yaw_to_align
+from cocoa_db.stores.inverse_reachability import MEMBER_COLUMNS, MEMBER_UNITS
+from cocoa_db.validate import check_int
 
-FORMAT = "cocoa-db/inverse-reachability"
-FORMAT_VERSION = 1
 GENERATOR_VERSION = "1"
-REACH_FORMAT = "cocoa-db/reachability"
-MEMBER_COLUMNS = ["x", "y", "yaw", "z0", "weight"]
-MEMBER_UNITS = ["m", "m", "rad", "m", "solutions"]
 
 
 @dataclass(frozen=True)
@@ -72,10 +70,8 @@ class InverseReachabilityConfig:
             object.__setattr__(self, name, float(v))
         if not isinstance(self.torso_joint, str):
             raise InvalidInput(f"torso_joint must be a joint name or '', got {self.torso_joint!r}")
-        for name, lo in (("rotations_per_chunk", 1), ("smooth_voxels", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise InvalidInput(f"{name} must be an int >= {lo}, got {v!r}")
+        check_int("rotations_per_chunk", self.rotations_per_chunk, low=1)
+        check_int("smooth_voxels", self.smooth_voxels, low=0)
 
 
 def tilt_rings(step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -116,33 +112,22 @@ def rotation_neighbours(quats: np.ndarray, factor: float) -> list:
 # ----------------------------------------------------------------------------------------
 # plan / work / merge
 # ----------------------------------------------------------------------------------------
-def output_path(out_dir, manipulator: str) -> Path:
-    return Path(out_dir) / f"inverse_reachability.{manipulator}.h5"
-
-
-def expected_robot_hash(robot, manipulator: str, config: dict) -> str:
-    """The robot hash a store of ``manipulator`` should have for ``robot`` (``cocoa-db verify --robot``)."""
-    if manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
-    arm = robot.manipulator(manipulator)
-    return robot_hash(arm, torso_model(robot, arm, config.get("torso_joint", "torso_lift")))
-
-
-def rebuild_command(config: InverseReachabilityConfig, out_dir="DIR") -> str:
-    return f"cocoa-db build inverse-reachability --manipulator {config.manipulator} --out {out_dir}"
+def path(db_dir, manipulator: str) -> Path:
+    """Where :func:`build` writes the inverse reachability of ``manipulator`` in a directory
+    (:func:`cocoa_db.stores.inverse_reachability.path`)."""
+    return stores.inverse_reachability.path(db_dir, manipulator)
 
 
 _CACHE: dict = {}
 
 
-def _reach_data(path: str, sha: str) -> dict:
-    """The reachability arrays a worker needs (read once per process)."""
-    key = (path, sha)
+def _reach_data(reach_path: str, sha: str) -> stores.reachability.ReachabilityTable:
+    """The reachability voxel counts a worker needs (read once per process)."""
+    key = (reach_path, sha)
     if key not in _CACHE:
-        with store.open_store(path, format=REACH_FORMAT, verify=False) as s:
-            _CACHE.clear()
-            _CACHE[key] = {k: s[k] for k in ("voxel_index", "voxel_counts", "grid_origin", "grid_delta",
-                                               "grid_shape", "rotations")}
+        table = stores.reachability.open(reach_path, verify=False, poses=False)
+        _CACHE.clear()
+        _CACHE[key] = table
     return _CACHE[key]
 
 
@@ -153,11 +138,11 @@ def work(chunk: jobs.Chunk) -> dict:
 
     pl = chunk.payload
     data = _reach_data(pl["reach_path"], pl["reach_sha"])
-    vox, counts = data["voxel_index"], data["voxel_counts"]
-    K = int(data["grid_shape"][0])
-    origin, delta = data["grid_origin"], float(data["grid_delta"])
+    vox, counts = data.voxel_index, data.voxel_counts
+    K = int(data.shape[0])
+    origin, delta = data.origin, data.delta
     R_m, p0 = np.array(pl["R_base_mount"]), np.array(pl["p_base_mount"])
-    Rs_mount = Rotation.from_quat(data["rotations"]).as_matrix()
+    Rs_mount = Rotation.from_quat(data.rotations).as_matrix()
     ijk = np.stack(np.unravel_index(vox, (K, K, K)), axis=1)
     P_mount = origin + delta * ijk                          # (V, 3)
     P_base = P_mount @ R_m.T + p0                           # at the lowest torso
@@ -189,26 +174,117 @@ def work(chunk: jobs.Chunk) -> dict:
             for k, v in out.items()}
 
 
-@dataclass
-class BuildReport:
-    path: Path           #: the committed store
-    seconds: float       #: wall time, s
-    members: int         #: (pose, class) members stored
-    classes: int         #: non-empty classes
-    job: jobs.JobReport
+def _open_reachability(robot, arm, config: InverseReachabilityConfig, reachability) -> tuple[Path, object]:
+    """The reachability store the build reads, checked against the arm's kinematics and (when it
+    counted with self-collision tables) against the robot's collision geometry."""
+    reach_path = Path(reachability)
+    if reach_path.is_dir():
+        reach_path = stores.reachability.path(reach_path, config.manipulator)
+    table = stores.reachability.open(reach_path, arm=arm, poses=False)
+    sc = table.attrs.get("self_collision")
+    if sc is not None:   # its counts depend on the collision geometry, which the kinematics hash leaves out
+        from cocoa_db.self_collision import arm_self_collision
+
+        now = arm_self_collision(robot, arm, sc["step_rad"]).digest()
+        if now != sc["digest"]:
+            cmd = stores.reachability.rebuild_command(config.manipulator, reach_path.parent)
+            raise StaleDatabase(f"{reach_path} counted IK solutions with self-collision tables {sc['digest']} that "
+                                f"this robot's collision geometry no longer gives ({now}); rebuild it: {cmd}")
+    return reach_path, table
+
+
+def plan(config: InverseReachabilityConfig, torso: TorsoModel, reach_path: Path, reach) -> list:
+    """Chunks of ``rotations_per_chunk`` consecutive grid rotations of the reachability ``reach``."""
+    neighbours = rotation_neighbours(reach.rotations, config.smooth_rotation_factor)
+    common = {"reach_path": str(reach_path.resolve()), "reach_sha": reach.checksum, "R_base_mount": torso.R.tolist(),
+              "p_base_mount": torso.p0.tolist(), "smooth_voxels": config.smooth_voxels,
+              "tilt_step": config.tilt_step, "neighbours": [n.tolist() for n in neighbours]}
+    R, step = len(reach.rotations), config.rotations_per_chunk
+    return [jobs.Chunk(id=i, seed=i, payload=dict(common, rotations=list(range(s0, min(R, s0 + step)))),
+                       weight=min(R, s0 + step) - s0)
+            for i, s0 in enumerate(range(0, R, step))]
+
+
+_SCRATCH = ("rot", "row", "x", "y", "z0", "weight", "tilt_bin")
+
+
+def merge(w: stores.StoreWriter, chunk: jobs.Chunk, arrays: dict) -> None:
+    """Append one chunk's members to the scratch datasets (in the driver); :func:`build` sorts
+    them into classes at the end."""
+    for k in _SCRATCH:
+        w.append(f"scratch/{k}", arrays[k])
+    w.mark_done(chunk.id)
+
+
+def _read_scratch(w: stores.StoreWriter) -> dict:
+    """Every chunk's members, read back and left out of the committed store."""
+    names = set(w.names())
+    a = {k: (w.read(f"scratch/{k}") if f"scratch/{k}" in names else np.zeros(0))
+         for k in ("rot", "x", "y", "z0", "weight", "tilt_bin")}
+    for k in _SCRATCH:
+        if f"scratch/{k}" in names:
+            w.delete(f"scratch/{k}")
+    return a
+
+
+def _write_classes(w: stores.StoreWriter, config: InverseReachabilityConfig, a: dict, R_all: np.ndarray) -> tuple:
+    """Sort the members into classes (height bin x tilt bin), best first, and write the class
+    and member datasets. Returns ``(members, classes)`` counts."""
+    rot = a["rot"].astype(np.int64)
+    hb = np.floor(a["z0"] / config.height_step).astype(np.int64)
+    n_tilt = int(tilt_rings(config.tilt_step)[1][-1])
+    key = hb * n_tilt + a["tilt_bin"].astype(np.int64)
+    # sort by class, then best weight first; ties by rotation and position (deterministic)
+    order = np.lexsort((a["y"], a["x"], rot, -a["weight"], key))
+    key, rot = key[order], rot[order]
+    x, y, z0, wt = a["x"][order], a["y"][order], a["z0"][order], a["weight"][order]
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, dtype=np.int64)
+    offsets = np.r_[starts, len(key)].astype(np.int64)
+    cls_key = key[starts]
+    cls_rot = rot[starts]                                  # the best member's rotation
+    cls_of = np.repeat(np.arange(len(starts)), np.diff(offsets))
+    # per member: yaw that turns its rotation onto the class reference, and the base offset
+    delta = yaw_to_align(R_all[rot], R_all[cls_rot[cls_of]]) if len(rot) else np.zeros(0)
+    c, s_ = np.cos(delta), np.sin(delta)
+    members = np.stack([-(c * x - s_ * y), -(s_ * x + c * y), delta, z0, wt], axis=1)
+    tv = tilts(R_all[rot]) if len(rot) else np.zeros((0, 3))
+    sums = np.add.reduceat(tv, starts, axis=0) if len(rot) else np.zeros((0, 3))
+    cls_tilt = sums / np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-12)
+    w.write("members", members, units=MEMBER_UNITS, columns=MEMBER_COLUMNS)
+    w.write("member_rotation", rot.astype(np.int32), units="1")
+    w.write("class_offsets", offsets, units="1")
+    w.write("class_height_bin", cls_key // n_tilt, units="1")
+    w.write("class_tilt_bin", cls_key % n_tilt, units="1")
+    w.write("class_height", (cls_key // n_tilt + 0.5) * config.height_step, units="m")
+    w.write("class_tilt", cls_tilt, units="1", columns=["x", "y", "z"])
+    w.write("class_rotation", cls_rot.astype(np.int32), units="1")
+    return int(len(rot)), int(len(starts))
+
+
+def _write_rotations(w: stores.StoreWriter, config: InverseReachabilityConfig, R_all: np.ndarray) -> None:
+    """The tool rotations in the root frame and their tilt bins."""
+    from scipy.spatial.transform import Rotation
+
+    R = len(R_all)
+    w.write("rotations", Rotation.from_matrix(R_all).as_quat(canonical=True) if R else np.zeros((0, 4)),
+            units="1", columns=["qx", "qy", "qz", "qw"])
+    w.write("tilt_ring_offsets", tilt_rings(config.tilt_step)[1], units="1")
+    w.write("rotation_tilt_bin", tilt_bins(tilts(R_all), config.tilt_step) if R else np.zeros(0, dtype=np.int64),
+            units="1")
 
 
 def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, urdf=None, srdf=None,
           executor: str = "processes", workers: int | None = None, scheduler=None, resume: bool = False,
           progress: bool = True) -> BuildReport:
-    """Build ``out`` (a ``.h5`` path or a directory) from the reachability store ``reachability``.
+    """Build ``out`` (a ``.h5`` path or a directory) from the reachability store ``reachability``
+    (a path, or the directory holding ``reachability.<manip>.h5``).
 
     The reachability store must be for the same arm kinematics (else :class:`StaleDatabase`)
-    and readable by the workers (for Dask: on a shared file system).
+    and readable by the workers (for Dask: on a shared file system). The report's counts:
+    ``members`` ((pose, class) members stored) and ``classes`` (non-empty classes).
     """
     from scipy.spatial.transform import Rotation
 
-    from cocoa_db.generators import reachability as reach_gen
     from cocoa_db.robot import load_robot
 
     t0 = time.perf_counter()
@@ -218,101 +294,33 @@ def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, u
         raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
     arm = robot.manipulator(config.manipulator)
     torso = torso_model(robot, arm, config.torso_joint)
-    reach_path = Path(reachability)
-    if reach_path.is_dir():
-        reach_path = reach_gen.output_path(reach_path, config.manipulator)
-    reach_cmd = f"cocoa-db build reachability --manipulator {config.manipulator} --out {reach_path.parent}"
-    with store.open_store(reach_path, format=REACH_FORMAT, format_version=reach_gen.FORMAT_VERSION,
-                          robot_hash=reach_gen.robot_hash(arm), rebuild_command=reach_cmd) as s:
-        if s.manipulator != config.manipulator:
-            raise InvalidInput(f"reachability store {reach_path} is for {s.manipulator!r}, not {config.manipulator!r}")
-        sc = s.attrs.get("self_collision")
-        if sc is not None:   # its counts depend on the collision geometry, which the robot hash leaves out
-            from cocoa_db.self_collision import arm_self_collision
-
-            now = arm_self_collision(robot, arm, sc["step_rad"]).digest()
-            if now != sc["digest"]:
-                raise StaleDatabase(f"{reach_path} counted IK solutions with self-collision tables {sc['digest']} that "
-                                    f"this robot's collision geometry no longer gives ({now}); rebuild it: {reach_cmd}")
-        quats = s["rotations"]
-        reach_sha = s.attrs["checksum"]
-        reach_config = s.config
+    reach_path, reach = _open_reachability(robot, arm, config, reachability)
     out = Path(out)
-    path = output_path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
-    path.parent.mkdir(parents=True, exist_ok=True)
-    neighbours = rotation_neighbours(quats, config.smooth_rotation_factor)
-    R_all = torso.R @ Rotation.from_quat(quats).as_matrix()     # tool rotations in the root frame
-    common = {"reach_path": str(reach_path.resolve()), "reach_sha": reach_sha, "R_base_mount": torso.R.tolist(),
-              "p_base_mount": torso.p0.tolist(), "smooth_voxels": config.smooth_voxels,
-              "tilt_step": config.tilt_step, "neighbours": [n.tolist() for n in neighbours]}
-    R = len(quats)
-    chunks = [jobs.Chunk(id=i, seed=i, payload=dict(common, rotations=list(range(s0, min(R, s0 + config.rotations_per_chunk)))),
-                         weight=min(R, s0 + config.rotations_per_chunk) - s0)
-              for i, s0 in enumerate(range(0, R, config.rotations_per_chunk))]
+    store_path = path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
+    store_path.parent.mkdir(parents=True, exist_ok=True)
+    R_all = torso.R @ Rotation.from_quat(reach.rotations).as_matrix()     # tool rotations in the root frame
+    chunks = plan(config, torso, reach_path, reach)
     cfg = asdict(config)
-    cfg["reachability_checksum"] = reach_sha       # the database is a function of that store
-    w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=robot_hash(arm, torso),
-                     manipulator=config.manipulator, config=cfg, generator_version=GENERATOR_VERSION,
-                     rebuild_command=rebuild_command(config, path.parent), resume=resume)
-
-    def merge(chunk, a):
-        for k in ("rot", "row", "x", "y", "z0", "weight", "tilt_bin"):
-            w.append(f"scratch/{k}", a[k])
-        w.mark_done(chunk.id)
-
+    cfg["reachability_checksum"] = reach.checksum       # the database is a function of that store
+    fmt = stores.inverse_reachability
+    w = stores.create(store_path, format=fmt.FORMAT, format_version=fmt.FORMAT_VERSION,
+                      robot_hash=fmt.mount_hash(arm, torso), manipulator=config.manipulator, config=cfg,
+                      generator_version=GENERATOR_VERSION,
+                      rebuild_command=fmt.rebuild_command(config.manipulator, store_path.parent), resume=resume)
     with w:
-        rep = jobs.run(chunks, work, merge, executor=executor, workers=workers, scheduler=scheduler,
-                       skip=w.done_chunks(), label=f"inverse reachability {config.manipulator}", unit="rotations",
-                       progress=progress, preload=["scipy.ndimage", "scipy.spatial.transform", "cocoa_db.store"])
-        names = set(w.names())
-        a = {k: (w.read(f"scratch/{k}") if f"scratch/{k}" in names else np.zeros(0))
-             for k in ("rot", "x", "y", "z0", "weight", "tilt_bin")}
-        for k in ("rot", "row", "x", "y", "z0", "weight", "tilt_bin"):
-            if f"scratch/{k}" in names:
-                w.delete(f"scratch/{k}")
-        rot = a["rot"].astype(np.int64)
-        hb = np.floor(a["z0"] / config.height_step).astype(np.int64)
-        n_tilt = int(tilt_rings(config.tilt_step)[1][-1])
-        key = hb * n_tilt + a["tilt_bin"].astype(np.int64)
-        # sort by class, then best weight first; ties by rotation and position (deterministic)
-        order = np.lexsort((a["y"], a["x"], rot, -a["weight"], key))
-        key, rot = key[order], rot[order]
-        x, y, z0, wt = a["x"][order], a["y"][order], a["z0"][order], a["weight"][order]
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.zeros(0, dtype=np.int64)
-        offsets = np.r_[starts, len(key)].astype(np.int64)
-        cls_key = key[starts]
-        cls_rot = rot[starts]                                  # the best member's rotation
-        cls_of = np.repeat(np.arange(len(starts)), np.diff(offsets))
-        # per member: yaw that turns its rotation onto the class reference, and the base offset
-        delta = yaw_to_align(R_all[rot], R_all[cls_rot[cls_of]]) if len(rot) else np.zeros(0)
-        c, s_ = np.cos(delta), np.sin(delta)
-        bx = -(c * x - s_ * y)
-        by = -(s_ * x + c * y)
-        members = np.stack([bx, by, delta, z0, wt], axis=1)
-        tv = tilts(R_all[rot]) if len(rot) else np.zeros((0, 3))
-        sums = np.add.reduceat(tv, starts, axis=0) if len(rot) else np.zeros((0, 3))
-        cls_tilt = sums / np.maximum(np.linalg.norm(sums, axis=1, keepdims=True), 1e-12)
-        w.write("members", members, units=MEMBER_UNITS, columns=MEMBER_COLUMNS)
-        w.write("member_rotation", rot.astype(np.int32), units="1")
-        w.write("class_offsets", offsets, units="1")
-        w.write("class_height_bin", cls_key // n_tilt, units="1")
-        w.write("class_tilt_bin", cls_key % n_tilt, units="1")
-        w.write("class_height", (cls_key // n_tilt + 0.5) * config.height_step, units="m")
-        w.write("class_tilt", cls_tilt, units="1", columns=["x", "y", "z"])
-        w.write("class_rotation", cls_rot.astype(np.int32), units="1")
-        w.write("rotations", Rotation.from_matrix(R_all).as_quat(canonical=True) if R else np.zeros((0, 4)),
-                units="1", columns=["qx", "qy", "qz", "qw"])
-        w.write("tilt_ring_offsets", tilt_rings(config.tilt_step)[1], units="1")
-        w.write("rotation_tilt_bin", tilt_bins(tilts(R_all), config.tilt_step) if R else np.zeros(0, dtype=np.int64),
-                units="1")
+        rep = jobs.run(chunks, work, lambda c, a: merge(w, c, a), executor=executor, workers=workers,
+                       scheduler=scheduler, skip=w.done_chunks(), label=f"inverse reachability {config.manipulator}",
+                       unit="rotations", progress=progress,
+                       preload=["scipy.ndimage", "scipy.spatial.transform", "cocoa_db.stores"])
+        n_members, n_classes = _write_classes(w, config, _read_scratch(w), R_all)
+        _write_rotations(w, config, R_all)
         w.set_attr("torso", torso.summary())
         w.set_attr("frame", "robot root frame (RobotModel.frame_poses; CoCoA: base_link, on the floor)")
-        w.set_attr("reachability", {"path": str(reach_path), "checksum": reach_sha, "config": reach_config})
-        w.set_attr("counts", {"members": int(len(rot)), "classes": int(len(starts))})
+        w.set_attr("reachability", {"path": str(reach_path), "checksum": reach.checksum, "config": reach.config})
+        w.set_attr("counts", {"members": n_members, "classes": n_classes})
         final = w.commit()
-    return BuildReport(final, time.perf_counter() - t0, int(len(rot)), int(len(starts)), rep)
+    return BuildReport(final, time.perf_counter() - t0, {"members": n_members, "classes": n_classes}, rep)
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "InverseReachabilityConfig", "TorsoModel", "torso_model", "tilt_bins",
-           "tilt_rings", "tilts", "yaw_to_align", "rz", "rotation_neighbours", "robot_hash", "output_path",
-           "build", "work", "BuildReport"]
+__all__ = ["GENERATOR_VERSION", "InverseReachabilityConfig", "TorsoModel", "torso_model", "tilt_bins", "tilt_rings",
+           "tilts", "yaw_to_align", "rotation_neighbours", "path", "plan", "work", "merge", "build"]

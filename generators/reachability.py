@@ -1,5 +1,5 @@
 """Kinematic reachability database ``reachability.<manip>.h5`` (thesis §4.4, OpenRAVE's
-``kinematicreachability``).
+``kinematicreachability``), written through :mod:`cocoa_db.stores.reachability`.
 
 Poses: voxel centres of a cubic grid of ``xyz_delta`` centred on the arm's first joint and
 inside OpenRAVE's radius (the chain length plus ``xyz_delta * sqrt(3) * 1.05``), times the
@@ -42,18 +42,16 @@ from pathlib import Path
 
 import numpy as np
 
-from cocoa_db import jobs, store
-from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db import jobs, stores
+from cocoa_db.errors import InvalidInput
+from cocoa_db.generators.report import BuildReport
 from cocoa_db.ik.structure import common_point
 from cocoa_db.self_collision import arm_self_collision
 from cocoa_db.spatial import hopf_rotation_grid, make_transforms
-from cocoa_db.validate import check_choice
+from cocoa_db.stores.reachability import STATS_COLUMNS, STATS_UNITS
+from cocoa_db.validate import check_choice, check_int
 
-FORMAT = "cocoa-db/reachability"
-FORMAT_VERSION = 1
 GENERATOR_VERSION = "2"
-STATS_COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "count"]
-STATS_UNITS = ["m", "m", "m", "1", "1", "1", "1", "1"]
 _COUNT_MAX = np.iinfo(np.uint16).max
 _MANIP_SOLUTIONS = 8    # solutions per pose whose manipulability is evaluated (evenly spread)
 
@@ -79,16 +77,12 @@ class ReachabilityConfig:
             raise InvalidInput(f"manipulator must be a non-empty str, got {self.manipulator!r}")
         if not isinstance(self.xyz_delta, (int, float)) or not 0.005 <= self.xyz_delta <= 0.5:
             raise InvalidInput(f"xyz_delta must be a number of metres in [0.005, 0.5], got {self.xyz_delta!r}")
-        if isinstance(self.rotation_level, bool) or not isinstance(self.rotation_level, int) or not 0 <= self.rotation_level <= 3:
-            raise InvalidInput(f"rotation_level must be an int in [0, 3] (72 to 36,864 rotations), got {self.rotation_level!r}")
+        check_int("rotation_level (72 * 8**level rotations)", self.rotation_level, low=0, high=3)
         check_choice("ik_kind", self.ik_kind, ("auto", "analytic", "numeric"))
         if not isinstance(self.free_inc, (int, float)) or not 0.001 <= self.free_inc <= 1.0:
             raise InvalidInput(f"free_inc must be in [0.001, 1.0] rad, got {self.free_inc!r}")
-        if isinstance(self.poses_per_chunk, bool) or not isinstance(self.poses_per_chunk, int) or self.poses_per_chunk < 100:
-            raise InvalidInput(f"poses_per_chunk must be an int >= 100, got {self.poses_per_chunk!r}")
-        if (isinstance(self.manipulability_rotations, bool) or not isinstance(self.manipulability_rotations, int)
-                or self.manipulability_rotations < 0):
-            raise InvalidInput(f"manipulability_rotations must be an int >= 0, got {self.manipulability_rotations!r}")
+        check_int("poses_per_chunk", self.poses_per_chunk, low=100)
+        check_int("manipulability_rotations", self.manipulability_rotations, low=0)
         if not isinstance(self.self_collision, bool):
             raise InvalidInput(f"self_collision must be True or False, got {self.self_collision!r}")
         if (isinstance(self.self_collision_step, bool) or not isinstance(self.self_collision_step, (int, float))
@@ -237,25 +231,10 @@ def manipulability(chain, qs: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------
 # plan / work / merge
 # ----------------------------------------------------------------------------------------
-def robot_hash(arm) -> str:
-    """What the database depends on besides its config: the chain's kinematics and limits."""
-    return arm.kinematics_hash()
-
-
-def expected_robot_hash(robot, manipulator: str, config: dict) -> str:
-    """The robot hash a store of ``manipulator`` should have for ``robot`` (``cocoa-db verify --robot``)."""
-    if manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
-    return robot_hash(robot.manipulator(manipulator))
-
-
-def output_path(out_dir, manipulator: str) -> Path:
-    return Path(out_dir) / f"reachability.{manipulator}.h5"
-
-
-def rebuild_command(config: ReachabilityConfig, out_dir="DIR") -> str:
-    return (f"cocoa-db build reachability --manipulator {config.manipulator} --out {out_dir} "
-            f"--xyz-delta {config.xyz_delta:g} --rotation-level {config.rotation_level}")
+def path(db_dir, manipulator: str) -> Path:
+    """Where :func:`build` writes the reachability of ``manipulator`` in a directory
+    (:func:`cocoa_db.stores.reachability.path`)."""
+    return stores.reachability.path(db_dir, manipulator)
 
 
 def plan(arm, config: ReachabilityConfig, *, urdf=None, srdf=None, solver_factory: str | None = None,
@@ -413,7 +392,8 @@ def work(chunk: jobs.Chunk) -> dict:
             "ik_rotations": keep.sum(axis=1).astype(np.uint16), "n_ik": int(len(vi))}
 
 
-def merge_into(w: store.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotations: int) -> None:
+def merge(w: stores.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotations: int) -> None:
+    """Append one chunk's arrays to the store being built (in the driver)."""
     w.append("voxel_index", arrays["voxels"], units="1")
     w.append("voxel_counts", arrays["counts"], units="1", columns=[f"r{i}" for i in range(n_rotations)]
              if n_rotations <= 64 else None)
@@ -426,26 +406,13 @@ def merge_into(w: store.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotation
 # ----------------------------------------------------------------------------------------
 # build
 # ----------------------------------------------------------------------------------------
-@dataclass
-class BuildReport:
-    """What :func:`build` did."""
-
-    path: Path              #: the committed store
-    seconds: float          #: wall time of this run, s
-    poses_total: int        #: in-sphere voxels x rotations
-    poses_ik: int           #: poses given to IK (after pruning)
-    poses_reachable: int    #: rows of reachability_stats
-    job: jobs.JobReport     #: the job engine's report
-
-    @property
-    def poses_per_second(self) -> float:
-        return self.poses_total / self.seconds if self.seconds > 0 else float("inf")
-
-
 def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, executor: str = "processes",
           workers: int | None = None, scheduler=None, resume: bool = False, progress: bool = True,
           solver_factory: str | None = None, ik_batch: int = 4096) -> BuildReport:
     """Build ``out`` (a ``.h5`` path, or a directory for ``reachability.<manip>.h5``).
+
+    The report's counts: ``poses_total`` (in-sphere voxels x rotations), ``poses_ik`` (poses
+    given to IK after pruning), ``poses_reachable`` (rows of ``reachability_stats``).
 
     ``robot`` (a loaded RobotModel) or ``urdf``/``srdf`` (default: the built-in CoCoA); the
     workers load the robot from ``urdf``/``srdf``, so pass those for a custom robot.
@@ -462,19 +429,21 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
         raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
     arm = robot.manipulator(config.manipulator)
     out = Path(out)
-    path = output_path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
-    path.parent.mkdir(parents=True, exist_ok=True)
+    store_path = path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
+    store_path.parent.mkdir(parents=True, exist_ok=True)
     grid = make_grid(arm, config.xyz_delta)
     prune = prune_geometry(arm)
     # fail early, in the driver, if the solver cannot be made for this arm
     solver = make_solver(arm, config.ik_kind, config.free_inc, solver_factory)
     chunks = plan(arm, config, urdf=urdf, srdf=srdf, solver_factory=solver_factory, ik_batch=ik_batch)
     R = config.n_rotations
-    w = store.create(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=robot_hash(arm),
-                     manipulator=config.manipulator, config=asdict(config), generator_version=GENERATOR_VERSION,
-                     rebuild_command=rebuild_command(config, path.parent), resume=resume)
+    cmd = stores.reachability.rebuild_command(config.manipulator, store_path.parent, xyz_delta=config.xyz_delta,
+                                              rotation_level=config.rotation_level)
+    w = stores.create(store_path, format=stores.reachability.FORMAT, format_version=stores.reachability.FORMAT_VERSION,
+                      robot_hash=stores.reachability.kinematics_hash(arm), manipulator=config.manipulator,
+                      config=asdict(config), generator_version=GENERATOR_VERSION, rebuild_command=cmd, resume=resume)
     with w:
-        rep = jobs.run(chunks, work, lambda c, a: merge_into(w, c, a, R), executor=executor, workers=workers,
+        rep = jobs.run(chunks, work, lambda c, a: merge(w, c, a, R), executor=executor, workers=workers,
                        scheduler=scheduler, skip=w.done_chunks(), label=f"reachability {config.manipulator}",
                        unit="poses", progress=progress, preload=["cocoa_db.robot", "scipy.spatial.transform"])
         vox = w.read("voxel_index") if chunks else np.zeros(0, dtype=np.int64)
@@ -510,9 +479,9 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
         w.set_attr("build", {"executor": executor, "workers": rep.workers, "seconds_this_run": time.perf_counter() - t0,
                              "resumed_chunks": rep.skipped})
         final = w.commit()
-    return BuildReport(final, time.perf_counter() - t0, poses_total, n_ik, n_reach, rep)
+    counts = {"poses_total": poses_total, "poses_ik": n_ik, "poses_reachable": n_reach}
+    return BuildReport(final, time.perf_counter() - t0, counts, rep)
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "GENERATOR_VERSION", "ReachabilityConfig", "Grid", "PruneGeometry",
-           "make_grid", "prune_geometry", "ik_voxels", "manipulability", "robot_hash", "output_path",
-           "rebuild_command", "plan", "work", "build", "BuildReport", "count_solutions", "make_solver"]
+__all__ = ["GENERATOR_VERSION", "ReachabilityConfig", "Grid", "PruneGeometry", "make_grid", "prune_geometry",
+           "ik_voxels", "manipulability", "path", "plan", "work", "merge", "build", "count_solutions", "make_solver"]

@@ -8,7 +8,8 @@ inverse reachability maps).
 
 from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPlan, plan_arm_motion
 from cocoa_db.query.base_poses import BasePlacement, BasePlacementResult, BasePoseConfig, uniform_candidates
-from cocoa_db.query.grasps import Grasp, GraspQueryConfig, GraspResult, GraspTable
+from cocoa_db.query.grasps import Grasp, GraspQueryConfig, GraspResult
+from cocoa_db.stores.grasp import GraspTable
 from cocoa_db.query.navigation import (
     FloorMap, Footprint, FootprintChecker, NavigationConfig, NavigationPlan, navigation_configuration, plan_navigation,
 )

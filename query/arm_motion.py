@@ -8,12 +8,12 @@ reach. The pairs between parts that do not move are checked once, for the start.
 
 Pipeline of :func:`plan_arm_motion`: the start checked (the whole robot); a joint goal, or
 the collision-free IK solutions of a tool-pose goal as OMPL goal states (the closest first);
-OMPL (RRTConnect by default) on the arm's joint box with every motion checked every
-``resolution`` rad (Euclidean in joint space, so no joint moves more between checks); shortcut
-smoothing (OMPL's vertex reduction and partial shortcuts, then a greedy string-pulling pass);
-corner blending (circular arcs within ``max_deviation`` rad, the whole blended path
-re-checked every ``resolution`` rad, the blends shrunk where it touches); a rest-to-rest
-trajectory within the joint velocity limits (2 rad/s for CoCoA, times ``velocity_scale``) and
+OMPL through the query layer's adapter (:mod:`._ompl`; RRTConnect by default) on the arm's
+joint box with every motion checked every ``resolution`` rad (Euclidean in joint space, so no
+joint moves more between checks); shortcut smoothing (OMPL's vertex reduction and partial
+shortcuts, then a greedy string-pulling pass); corner blending (circular arcs within
+``max_deviation`` rad, the whole blended path re-checked every ``resolution`` rad, the blends
+shrunk where it touches); a rest-to-rest trajectory within the joint velocity limits (2 rad/s for CoCoA, times ``velocity_scale``) and
 acceleration limits (default 3 rad/s^2).
 """
 
@@ -26,19 +26,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, PlanningFailed
+from cocoa_db.query._ompl import Space, check_planner, solve, string_pull
 from cocoa_db.trajectory import DEFAULT_ARM_ACCELERATION, BlendedPath, Trajectory, time_parameterize
-from cocoa_db.validate import check_array, check_choice, check_positive, check_transforms
+from cocoa_db.validate import check_array, check_int, check_positive, check_transforms
 
-__all__ = ["ArmMotionConfig", "ArmPlan", "ArmCollisionModel", "plan_arm_motion", "PLANNERS"]
-
-PLANNERS = ("rrtconnect", "rrt", "rrtstar", "informedrrtstar", "bitstar", "prm", "kpiece", "bkpiece")
+__all__ = ["ArmMotionConfig", "ArmPlan", "ArmCollisionModel", "plan_arm_motion"]
 
 
 @dataclass(frozen=True)
 class ArmMotionConfig:
     """Settings of :func:`plan_arm_motion`."""
 
-    #: OMPL planner: one of PLANNERS (default "rrtconnect")
+    #: OMPL planner: a name in cocoa_db.query._ompl.PLANNERS (default "rrtconnect")
     planner: str = "rrtconnect"
     #: time budget of the planner, s (default 2.0); no path by then raises PlanningFailed("timeout")
     time_budget: float = 2.0
@@ -63,7 +62,7 @@ class ArmMotionConfig:
     simplify: bool = True
 
     def __post_init__(self):
-        check_choice("ArmMotionConfig.planner", self.planner, PLANNERS)
+        check_planner("ArmMotionConfig.planner", self.planner)
         check_positive("ArmMotionConfig.time_budget", self.time_budget)
         if not self.cost_factor >= 1.0:
             raise InvalidInput(f"ArmMotionConfig.cost_factor must be >= 1, got {self.cost_factor}")
@@ -74,8 +73,7 @@ class ArmMotionConfig:
         if v > 1.0:
             raise InvalidInput(f"ArmMotionConfig.velocity_scale must lie in (0, 1], got {v}")
         check_positive("ArmMotionConfig.acceleration_limit", self.acceleration_limit)
-        if not isinstance(self.max_goal_solutions, (int, np.integer)) or self.max_goal_solutions < 1:
-            raise InvalidInput(f"ArmMotionConfig.max_goal_solutions must be a positive integer, got {self.max_goal_solutions!r}")
+        check_int("ArmMotionConfig.max_goal_solutions", self.max_goal_solutions, low=1)
         if self.range is not None:
             check_positive("ArmMotionConfig.range", self.range)
 
@@ -390,95 +388,40 @@ def plan_arm_motion(checker: ArmCollisionModel, q_start, goals, config: ArmMotio
     raise PlanningFailed(f"the path of {arm.name} failed its dense re-check at {res} rad", reason="verification_failed")  # pragma: no cover
 
 
-def _plan_once(checker: ArmCollisionModel, q_start, free, config: ArmMotionConfig, res: float, seed: int):
-    """One OMPL query at check spacing ``res``: the simplified waypoints ``(M, n)`` and the solve time."""
-    from cocoa_db.query.navigation import _ompl as nav_ompl, seed_ompl
-
-    arm = checker.arm
+def _joint_space(arm) -> Space:
+    """The arm's joint box (its limits, rad); configurations ``(n,)``."""
     n = arm.dof
-    ob, og, ou = nav_ompl()
-    if ou.getLogLevel() != ou.LogLevel.LOG_NONE:
-        ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    seed_ompl(seed)
-    space = ob.RealVectorStateSpace(n)
-    bounds = ob.RealVectorBounds(n)
-    for i in range(n):
-        bounds.setLow(i, float(arm.lower[i]))
-        bounds.setHigh(i, float(arm.upper[i]))
-    space.setBounds(bounds)
-    ss = og.SimpleSetup(space)
-    si = ss.getSpaceInformation()
-    idx = range(n)
-    ss.setStateValidityChecker(lambda s: not checker.in_collision([s[i] for i in idx]))
 
-    class _Discrete(ob.MotionValidator):
-        def checkMotion(self, s1, s2, *rest):
-            return checker.segment_valid([s1[i] for i in idx], [s2[i] for i in idx], res)
+    def build(ob):
+        space = ob.RealVectorStateSpace(n)
+        box = ob.RealVectorBounds(n)
+        for i in range(n):
+            box.setLow(i, float(arm.lower[i]))
+            box.setHigh(i, float(arm.upper[i]))
+        space.setBounds(box)
+        return space
 
-    mv = _Discrete(si)
-    si.setMotionValidator(mv)
-    st = space.allocState()
-    for i in idx:
-        st[i] = float(q_start[i])
-    ss.setStartState(st)
-    if len(free) == 1:
-        gs = space.allocState()
-        for i in idx:
-            gs[i] = float(free[0][i])
-        ss.setGoalState(gs)
-    else:
-        goal = ob.GoalStates(si)
-        for g in free:
-            gs = space.allocState()
-            for i in idx:
-                gs[i] = float(g[i])
-            goal.addState(gs)
-        ss.setGoal(goal)
-    planner = _make(config.planner, si, og)
-    if config.range is not None and hasattr(planner, "setRange"):
-        planner.setRange(float(config.range))
-    ss.setPlanner(planner)
-    if config.planner in ("rrtstar", "informedrrtstar", "bitstar", "prm"):
-        obj = ob.PathLengthOptimizationObjective(si)
-        obj.setCostThreshold(ob.Cost(config.cost_factor * float(np.linalg.norm(free[0] - q_start))))
-        ss.setOptimizationObjective(obj)
-    ss.setup()
-    t0 = time.perf_counter()
-    status = ss.solve(float(config.time_budget))
-    planning_time = time.perf_counter() - t0
-    if not ss.haveExactSolutionPath():
-        raise PlanningFailed(f"{config.planner} found no collision-free motion of {arm.name} within the time budget "
-                             f"of {config.time_budget:g} s (status: {status})", reason="timeout")
-    path = ss.getSolutionPath()
-    if config.simplify:
-        ps = og.PathSimplifier(si)
-        ps.reduceVertices(path)
-        ps.partialShortcutPath(path)
-        ps.reduceVertices(path)
-        W = np.array([[s[i] for i in idx] for s in path.getStates()])
-        W = _string_pull(checker, W, res)
-    else:
-        W = np.array([[s[i] for i in idx] for s in path.getStates()])
-    del mv
-    return W, planning_time
+    def write(state, q) -> None:
+        for i in range(n):
+            state[i] = float(q[i])
+
+    return Space(build=build, read=lambda s: [s[i] for i in range(n)], write=write)
 
 
-def _make(name, si, og):
-    cls = {"rrtconnect": og.RRTConnect, "rrt": og.RRT, "rrtstar": og.RRTstar, "informedrrtstar": og.InformedRRTstar,
-           "bitstar": og.BITstar, "prm": og.PRM, "kpiece": og.KPIECE1, "bkpiece": og.BKPIECE1}[name]
-    return cls(si)
+def _plan_once(checker: ArmCollisionModel, q_start, free, config: ArmMotionConfig, res: float, seed: int):
+    """One OMPL query at check spacing ``res`` to any of the goals ``free (G, n)``: the
+    (simplified) waypoints ``(M, n)`` and the solve time, s."""
+    def motion_valid(qa, qb) -> bool:
+        return checker.segment_valid(qa, qb, res)
 
-
-def _string_pull(checker: ArmCollisionModel, W: np.ndarray, res: float) -> np.ndarray:
-    out = [W[0]]
-    i, n = 0, len(W)
-    while i < n - 1:
-        j = n - 1
-        while j > i + 1 and not checker.segment_valid(W[i], W[j], res):
-            j -= 1
-        out.append(W[j])
-        i = j
-    return np.array(out)
+    solution = solve(
+        _joint_space(checker.arm), lambda q: not checker.in_collision(q), motion_valid, q_start, np.array(free),
+        planner=config.planner, time_budget=config.time_budget, seed=seed,
+        what=f"collision-free motion of {checker.arm.name}",
+        cost_threshold=config.cost_factor * float(np.linalg.norm(free[0] - q_start)), extension_range=config.range)
+    if not config.simplify:
+        return solution.raw, solution.planning_time
+    return string_pull(solution.simplified(), motion_valid), solution.planning_time
 
 
 def _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, planner_name) -> ArmPlan:

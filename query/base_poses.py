@@ -31,9 +31,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cocoa_db.errors import InvalidInput, PlanningFailed
-from cocoa_db.spatial import invert_transforms
-from cocoa_db.validate import check_positive
+from cocoa_db.errors import PlanningFailed
+from cocoa_db.spatial import invert_transforms, planar_transform
+from cocoa_db.validate import check_fields, check_int, check_positive
 
 __all__ = ["BasePoseConfig", "BasePlacement", "BasePlacementResult", "uniform_candidates", "verify_placements", "spread"]
 
@@ -69,12 +69,9 @@ class BasePoseConfig:
     use_floor_map: bool = True
 
     def __post_init__(self):
-        for name in ("spread_xy", "spread_yaw"):
-            check_positive(f"BasePoseConfig.{name}", getattr(self, name), strict=False)
-        for name in ("n", "candidates_per_target", "pool", "max_grasps", "max_candidates", "max_solutions", "batch"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise InvalidInput(f"BasePoseConfig.{name} must be a positive integer, got {v!r}")
+        check_fields(self, ("spread_xy", "spread_yaw"), check_positive, strict=False)
+        check_fields(self, ("n", "candidates_per_target", "pool", "max_grasps", "max_candidates", "max_solutions", "batch"),
+                     check_int, low=1)
 
 
 @dataclass
@@ -176,12 +173,42 @@ def spread(poses: np.ndarray, scores: np.ndarray, k: int, dxy: float, dyaw: floa
     return np.array(keep, dtype=int)
 
 
-def _T_world_base(x, y, yaw) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    T = np.eye(4)
-    T[:2, :2] = [[c, -s], [s, c]]
-    T[0, 3], T[1, 3] = x, y
-    return T
+@dataclass
+class _Candidate:
+    """A base pose whose footprint is clear, waiting for the batched IK."""
+
+    pose: np.ndarray                    #: (4,) [x, y, yaw, torso] (m, m, rad, m)
+    score: float
+    T_world_tool: np.ndarray            #: (4, 4) the target
+    grasp_index: int | None
+    T_world_pregrasp: np.ndarray | None  #: (4, 4) the approach's start, for object targets
+    q_rest: np.ndarray                  #: (nv,) the robot's rest configuration at this torso height
+    T_world_base: np.ndarray            #: (4, 4)
+    ordinal: int                        #: position among the candidates given a check (0-based)
+
+
+@dataclass
+class _Tally:
+    """What the verification has found so far."""
+
+    t0: float                           #: s, perf_counter at the query's start
+    placements: list = field(default_factory=list)
+    rejected: dict = field(default_factory=lambda: dict.fromkeys(
+        ("base_in_collision", "no_ik", "in_collision", "approach_blocked"), 0))
+    tried: int = 0
+    tried_to_first: int = 0
+    time_to_first: float = math.inf
+
+    def enough(self, config: BasePoseConfig) -> bool:
+        return len(self.placements) >= config.n or (config.first_only and bool(self.placements))
+
+    def accept(self, placement: BasePlacement) -> None:
+        self.placements.append(placement)
+        if len(self.placements) == 1:
+            # footprint rejections are counted as they happen and IK waits for a full batch,
+            # so the running count overstates it: the candidate's own position is the figure
+            self.tried_to_first = placement.candidate + 1
+            self.time_to_first = time.perf_counter() - self.t0
 
 
 def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method: str, target: str) -> BasePlacementResult:
@@ -192,78 +219,15 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
     footprint checker, the arm collision model (built with ``reach_filter=False``), the full
     collision checker and the approach settings (see :meth:`Planner._placement_context`).
     """
-    robot, arm, ik = ctx.robot, ctx.arm, ctx.ik
-    idx_arm = list(arm.indices)
-    rejected = {"base_in_collision": 0, "no_ik": 0, "in_collision": 0, "approach_blocked": 0}
-    placements = []
-    tried = 0
-    tried_to_first = 0
-    time_to_first = math.inf
+    tally = _Tally(t0)
     batch = []
-
-    def flush(batch):
-        nonlocal tried, tried_to_first, time_to_first
-        # IK for the whole batch at once: each candidate's target in its mount frame
-        Ts, pre = [], []
-        for pose, score, (T_tool, g, T_pre), q_rest, T_wb, _ in batch:
-            T_world_mount = T_wb @ ctx.T_base_mount(q_rest)
-            T_mount_world = invert_transforms(T_world_mount)
-            Ts.append(T_mount_world @ T_tool)
-            pre.append(T_mount_world @ T_pre if T_pre is not None else None)
-        res = ik.solve(np.array(Ts))
-        has_pre = [p is not None for p in pre]
-        res_pre = ik.solve(np.array([p for p in pre if p is not None])) if any(has_pre) else None
-        pre_row = np.cumsum(has_pre) - 1
-        for i, (pose, score, (T_tool, g, T_pre), q_rest, T_wb, ordinal) in enumerate(batch):
-            if config.first_only and placements:
-                return True
-            if len(placements) >= config.n:
-                return True
-            tried += 1
-            sols = res.solutions(i)
-            if len(sols) == 0:
-                rejected["no_ik"] += 1
-                continue
-            checker = ctx.arm_checker
-            checker.set_placement(T_wb, q_rest)
-            sols = sols[np.argsort(np.linalg.norm(sols - ctx.q_ref, axis=1))][: config.max_solutions]
-            q_g = next((q for q in sols if not checker.in_collision(q)), None)
-            if q_g is None:
-                rejected["in_collision"] += 1
-                continue
-            q_p = None
-            if has_pre[i]:
-                cand = res_pre.solutions(int(pre_row[i]))
-                if len(cand):
-                    cand = cand[np.abs(cand - q_g).max(axis=1) <= ctx.max_approach_joint_step]
-                    cand = cand[np.argsort(np.abs(cand - q_g).max(axis=1))][: config.max_solutions]
-                q_p = next((q for q in cand if not checker.in_collision(q)
-                            and checker.segment_valid(q, q_g, ctx.resolution)), None) if len(cand) else None
-                if q_p is None:
-                    rejected["approach_blocked"] += 1
-                    continue
-            q_full = q_rest.copy()
-            q_full[idx_arm] = q_g
-            if ctx.full_checker.in_collision(q_full, T_wb):
-                rejected["in_collision"] += 1
-                continue
-            placements.append(BasePlacement(
-                pose=np.asarray(pose, dtype=float).copy(), score=float(score), T_world_base=T_wb, T_world_tool=T_tool,
-                q=q_full, q_arm=q_g.copy(), grasp_index=g, q_pregrasp_arm=q_p, candidate=ordinal))
-            if len(placements) == 1:
-                # footprint rejections are counted as they happen and IK waits for a full batch,
-                # so the running count overstates it: the candidate's own position is the figure
-                tried_to_first = ordinal + 1
-                time_to_first = time.perf_counter() - t0
-        return len(placements) >= config.n or (config.first_only and bool(placements))
-
     done = False
     proposed, weights = [], []
     discarded = 0
     seen = 0          # candidates given a check, in order
     floor = ctx.floor_map if config.use_floor_map else None
     for pose, score, tgt in candidates:
-        if tried + len(batch) >= config.max_candidates or discarded > 50 * config.max_candidates:
+        if tally.tried + len(batch) >= config.max_candidates or discarded > 50 * config.max_candidates:
             break
         proposed.append(pose)
         weights.append(score)
@@ -274,25 +238,96 @@ def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method
         ordinal = seen
         seen += 1
         if not ctx.footprint.valid(x, y, yaw):
-            tried += 1
-            rejected["base_in_collision"] += 1
+            tally.tried += 1
+            tally.rejected["base_in_collision"] += 1
             continue
         q_rest = ctx.q_rest.copy()
         if ctx.torso_index is not None:
             q_rest[ctx.torso_index] = torso
-        batch.append((np.array([x, y, yaw, torso]), score, tgt, q_rest, _T_world_base(x, y, yaw), ordinal))
+        T_tool, grasp_index, T_pre = tgt
+        batch.append(_Candidate(np.array([x, y, yaw, torso]), score, T_tool, grasp_index, T_pre, q_rest,
+                                planar_transform(x, y, yaw), ordinal))
         if len(batch) >= config.batch:
-            done = flush(batch)
+            done = _verify_batch(ctx, config, batch, tally)
             batch = []
             if done:
                 break
     if batch and not done:
-        flush(batch)
+        _verify_batch(ctx, config, batch, tally)
     return BasePlacementResult(
-        target=target, arm=arm.name, method=method, placements=placements, candidates_tried=tried,
-        tried_to_first=tried_to_first, time_to_first=time_to_first, time=time.perf_counter() - t0, rejected=rejected,
-        distribution=np.array(proposed).reshape(-1, 4), weights=np.array(weights, dtype=float),
+        target=target, arm=ctx.arm.name, method=method, placements=tally.placements, candidates_tried=tally.tried,
+        tried_to_first=tally.tried_to_first, time_to_first=tally.time_to_first, time=time.perf_counter() - t0,
+        rejected=tally.rejected, distribution=np.array(proposed).reshape(-1, 4), weights=np.array(weights, dtype=float),
         discarded=discarded + int(getattr(ctx, "discarded", 0)))
+
+
+def _verify_batch(ctx, config: BasePoseConfig, batch: list, tally: _Tally) -> bool:
+    """Steps 2-4 for a batch of candidates, in order, until enough are verified; True if enough are."""
+    res, res_pre, pre_rows = _solve_batch_ik(ctx, batch)
+    for i, c in enumerate(batch):
+        if tally.enough(config):
+            return True
+        tally.tried += 1
+        pregrasp = None if c.T_world_pregrasp is None else (res_pre, int(pre_rows[i]))
+        verdict = _verify_candidate(ctx, config, c, res.solutions(i), pregrasp)
+        if isinstance(verdict, str):
+            tally.rejected[verdict] += 1
+        else:
+            tally.accept(verdict)
+    return tally.enough(config)
+
+
+def _solve_batch_ik(ctx, batch: list):
+    """IK for the whole batch at once, each candidate's target in its mount frame: the grasp
+    solutions, the pregrasp solutions (None if no candidate has a pregrasp) and each
+    candidate's row among the pregrasps ``(B,)``."""
+    Ts, pre = [], []
+    for c in batch:
+        T_mount_world = invert_transforms(c.T_world_base @ ctx.T_base_mount(c.q_rest))
+        Ts.append(T_mount_world @ c.T_world_tool)
+        pre.append(T_mount_world @ c.T_world_pregrasp if c.T_world_pregrasp is not None else None)
+    res = ctx.ik.solve(np.array(Ts))
+    has_pre = [p is not None for p in pre]
+    res_pre = ctx.ik.solve(np.array([p for p in pre if p is not None])) if any(has_pre) else None
+    return res, res_pre, np.cumsum(has_pre) - 1
+
+
+def _verify_candidate(ctx, config: BasePoseConfig, c: _Candidate, sols: np.ndarray, pregrasp) -> BasePlacement | str:
+    """Steps 2-4 for one candidate with its IK solutions ``sols (S, n)``: the verified placement,
+    or the reason it was rejected. ``pregrasp``: ``(IK result, row)`` of its pregrasp, or None."""
+    if len(sols) == 0:
+        return "no_ik"
+    checker = ctx.arm_checker
+    checker.set_placement(c.T_world_base, c.q_rest)
+    sols = sols[np.argsort(np.linalg.norm(sols - ctx.q_ref, axis=1))][: config.max_solutions]
+    q_g = next((q for q in sols if not checker.in_collision(q)), None)
+    if q_g is None:
+        return "in_collision"
+    q_p = None
+    if pregrasp is not None:
+        res_pre, row = pregrasp
+        q_p = _clear_approach(ctx, config, checker, q_g, res_pre.solutions(row))
+        if q_p is None:
+            return "approach_blocked"
+    q_full = c.q_rest.copy()
+    q_full[list(ctx.arm.indices)] = q_g
+    if ctx.full_checker.in_collision(q_full, c.T_world_base):
+        return "in_collision"
+    return BasePlacement(
+        pose=np.asarray(c.pose, dtype=float).copy(), score=float(c.score), T_world_base=c.T_world_base,
+        T_world_tool=c.T_world_tool, q=q_full, q_arm=q_g.copy(), grasp_index=c.grasp_index, q_pregrasp_arm=q_p,
+        candidate=c.ordinal)
+
+
+def _clear_approach(ctx, config: BasePoseConfig, checker, q_grasp: np.ndarray, cand: np.ndarray):
+    """A collision-free pregrasp ``(n,)`` among the IK solutions ``cand (S, n)`` from which the
+    straight joint-space approach to ``q_grasp`` is clear (nearest first), or None."""
+    if not len(cand):
+        return None
+    cand = cand[np.abs(cand - q_grasp).max(axis=1) <= ctx.max_approach_joint_step]
+    cand = cand[np.argsort(np.abs(cand - q_grasp).max(axis=1))][: config.max_solutions]
+    return next((q for q in cand if not checker.in_collision(q)
+                 and checker.segment_valid(q, q_grasp, ctx.resolution)), None)
 
 
 def raise_if_empty(result: BasePlacementResult) -> BasePlacementResult:

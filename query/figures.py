@@ -3,9 +3,9 @@ navigation plans (like Fig. 4.8)."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
+
+from cocoa_db.spatial import BasePose
 
 __all__ = ["plot_base_placements", "plot_navigation"]
 
@@ -26,14 +26,18 @@ def _scene_axes(scene, title: str, ax=None, margin: float = 0.3):
 
 
 def _footprint(ax, footprint, pose, **style):
+    """The footprint's lowest box at base ``pose (3,)`` ``(x, y, yaw)`` (or a placement row
+    ``(4,)`` ``(x, y, yaw, torso)``), with a heading tick."""
     from matplotlib.patches import Polygon
 
     lo, hi = footprint.boxes[0][0], footprint.boxes[0][1]
-    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    w = corners @ np.array([[c, s], [-s, c]]) + np.asarray(pose[:2])
-    ax.add_patch(Polygon(w, closed=True, **style))
-    ax.plot([pose[0], pose[0] + 0.3 * c], [pose[1], pose[1] + 0.3 * s], color=style.get("edgecolor", "k"), lw=1)
+    corners_base = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    T_world_base = BasePose.from_array(pose[:3]).T_world_base
+    corners_world = corners_base @ T_world_base[:2, :2].T + T_world_base[:2, 3]
+    ax.add_patch(Polygon(corners_world, closed=True, **style))
+    heading = T_world_base[:2, 0]
+    ax.plot([pose[0], pose[0] + 0.3 * heading[0]], [pose[1], pose[1] + 0.3 * heading[1]],
+            color=style.get("edgecolor", "k"), lw=1)
 
 
 def plot_base_placements(planner, result, path, *, zoom: float | None = 2.0):
@@ -56,7 +60,7 @@ def plot_base_placements(planner, result, path, *, zoom: float | None = 2.0):
         ax.quiver(d[:, 0], d[:, 1], np.cos(d[:, 2]), np.sin(d[:, 2]), w, cmap="viridis", scale=40, width=0.002,
                   alpha=0.5, zorder=3)
         fig.colorbar(sc, ax=ax, shrink=0.7, label="candidate score")
-    fp = planner._footprint
+    fp = planner.footprint
     for p in result.placements[1:]:
         _footprint(ax, fp, p.pose, facecolor="none", edgecolor="tab:green", lw=1.0, zorder=4)
     if result.placements:
@@ -95,7 +99,7 @@ def plot_navigation(planner, plan, path, *, every: float = 0.6):
     ax.plot(W[:, 0], W[:, 1], "--", color="tab:purple", lw=0.8, label=f"shortcut ({len(W)} waypoints)")
     q = plan.poses(0.01)
     ax.plot(q[:, 0], q[:, 1], color="tab:blue", lw=1.6, label="blended contour")
-    fp = planner._footprint
+    fp = planner.footprint
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q[:, :2], axis=0), axis=1))])
     for target in np.arange(0.0, s[-1], every)[1:]:
         k = int(np.searchsorted(s, target))

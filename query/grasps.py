@@ -23,17 +23,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from cocoa_db.errors import DatabaseError, InvalidInput, PlanningFailed
-from cocoa_db.spatial import invert_transforms, rows_to_transforms
-from cocoa_db.validate import check_positive
+from cocoa_db.collision import coal_transform
+from cocoa_db.errors import PlanningFailed
+from cocoa_db.spatial import invert_transforms
+from cocoa_db.stores.grasp import GraspTable
+from cocoa_db.validate import check_int, check_positive
 
-__all__ = ["GraspQueryConfig", "Grasp", "GraspResult", "GraspTable", "GripperChecker", "grasp_store_path", "find_grasps"]
-
-GRASP_FORMAT, GRASP_VERSION = "cocoa-db/grasp", 1
+__all__ = ["GraspQueryConfig", "Grasp", "GraspResult", "GripperChecker", "find_grasps"]
 
 
 @dataclass(frozen=True)
@@ -57,11 +56,9 @@ class GraspQueryConfig:
 
     def __post_init__(self):
         for name in ("max_grasps", "max_solutions", "chunk"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise InvalidInput(f"GraspQueryConfig.{name} must be a positive integer, got {v!r}")
-        if self.max_tested is not None and (not isinstance(self.max_tested, (int, np.integer)) or self.max_tested < 1):
-            raise InvalidInput(f"GraspQueryConfig.max_tested must be a positive integer or None, got {self.max_tested!r}")
+            check_int(f"GraspQueryConfig.{name}", getattr(self, name), low=1)
+        if self.max_tested is not None:
+            check_int("GraspQueryConfig.max_tested (or None: all)", self.max_tested, low=1)
         check_positive("GraspQueryConfig.approach_distance", self.approach_distance, strict=False)
         check_positive("GraspQueryConfig.max_approach_joint_step", self.max_approach_joint_step)
         check_positive("GraspQueryConfig.resolution", self.resolution)
@@ -136,80 +133,6 @@ class GraspResult:
                 "database": self.database, "grasps": [g.summary() for g in self.grasps]}
 
 
-@dataclass
-class GraspTable:
-    """The grasps of one store (``G`` rows, best first)."""
-
-    path: Path
-    kind: str                   #: object name the store was built for
-    gripper: str                #: gripper name
-    Ts_object_tool: np.ndarray  #: (G, 4, 4)
-    preshape: np.ndarray        #: (G,)
-    finger_values: np.ndarray   #: (G, F)
-    epsilon: np.ndarray
-    robustness: np.ndarray
-    volume: np.ndarray
-    standoff: np.ndarray
-    approach_axis_tool: np.ndarray  #: (3,) the tool-frame axis the gripper approaches along
-    mesh_hash: str = ""         #: the object's mesh hash the grasps were computed for
-
-    def check_object(self, obj) -> None:
-        """Raise :class:`~cocoa_db.errors.StaleDatabase` when the library object ``obj``
-        (a :class:`~cocoa_db.objects.GraspObject`) is not the one these grasps were computed for."""
-        from cocoa_db.errors import StaleDatabase
-
-        now = getattr(obj, "mesh_hash", "")
-        name = getattr(obj, "name", self.kind)
-        if (self.mesh_hash and now and self.mesh_hash != now) or name != self.kind:
-            raise StaleDatabase(f"{self.path} holds grasps of {self.kind!r} computed for another mesh than the object "
-                                f"library's {name!r} (mesh hash {self.mesh_hash}, the library's is {now}); rebuild it with "
-                                f"`cocoa-db build grasp --object {name} --out {self.path.parent}`")
-
-    def __len__(self) -> int:
-        return len(self.epsilon)
-
-    @classmethod
-    def load(cls, path) -> "GraspTable":
-        from cocoa_db import store
-
-        with store.open_store(path, format=GRASP_FORMAT, format_version=GRASP_VERSION) as s:
-            a = s.attrs
-            rows = np.asarray(s["T_object_gripper"], dtype=float)
-            G = len(rows)
-            obj = a.get("object", {}) or {}
-            grip = a.get("gripper", {}) or {}
-
-            def get(name, shape):
-                return np.asarray(s[name], dtype=float) if name in s.names() else np.zeros(shape)
-
-            return cls(
-                path=Path(path), kind=str(obj.get("name", Path(path).stem.split(".")[-1])),
-                gripper=str(grip.get("name", "")), Ts_object_tool=rows_to_transforms(rows) if G else np.zeros((0, 4, 4)),
-                preshape=get("preshape", (G,)), finger_values=get("finger_values", (G, 0)), epsilon=get("epsilon", (G,)),
-                robustness=get("robustness", (G,)), volume=get("volume", (G,)), standoff=get("standoff", (G,)),
-                approach_axis_tool=np.asarray(a.get("approach_axis_tool", [1.0, 0.0, 0.0]), dtype=float),
-                mesh_hash=str(obj.get("mesh_hash", "")),
-            )
-
-
-def grasp_store_path(db_dir, gripper: str, kind: str) -> Path:
-    """``DB_DIR/grasp.<gripper>.<object>.h5``."""
-    return Path(db_dir) / f"grasp.{gripper}.{kind}.h5"
-
-
-def find_grasp_store(db_dir, gripper: str, kind: str, other_grippers=()) -> Path:
-    """The grasp store of ``kind`` for ``gripper``, else for one of ``other_grippers`` (identical
-    grippers share grasps: the poses are of the tool frame). Raises DatabaseError naming the
-    build command when there is none."""
-    for g in (gripper, *other_grippers):
-        p = grasp_store_path(db_dir, g, kind)
-        if p.is_file():
-            return p
-    raise DatabaseError(f"no grasp database for object {kind!r} and gripper {gripper!r} in {str(db_dir)!r} "
-                        f"(expected {grasp_store_path(db_dir, gripper, kind).name}); build it with "
-                        f"`cocoa-db build grasp --object {kind} --out {db_dir}`")
-
-
 def _gripper_links(robot, arm) -> tuple:
     if arm.gripper is None:
         return ()
@@ -248,7 +171,7 @@ class GripperChecker:
                 self.radius.append(float(np.linalg.norm(np.abs(np.c_[a.min_, a.max_]).max(axis=1))) + float(np.linalg.norm(Tt[:3, 3])))
         self.reach = max(self.radius) if self.radius else 0.0
         self.obstacles = tuple(obstacles)
-        self._obs = [(o.coal_shape(), _tf(coal, o.T_world_obstacle)) for o in self.obstacles]
+        self._obs = [(o.coal_shape(), coal_transform(o.T_world_obstacle)) for o in self.obstacles]
         self._aabb = np.array([obstacle_aabb(o) for o in self.obstacles]).reshape(-1, 2, 3)
         self._coal = coal
         self._req = coal.CollisionRequest()
@@ -267,7 +190,7 @@ class GripperChecker:
             return False
         coal = self._coal
         for shape, T in zip(self.shapes, self.T_tool_geom):
-            tf = _tf(coal, T_world_tool @ T)
+            tf = coal_transform(T_world_tool @ T)
             for k in near:
                 self._res.clear()
                 if coal.collide(shape, tf, self._obs[k][0], self._obs[k][1], self._req, self._res):
@@ -287,11 +210,63 @@ class GripperChecker:
         return True
 
 
-def _tf(coal, T):
-    tf = coal.Transform3s()
-    tf.setRotation(np.ascontiguousarray(T[:3, :3]))
-    tf.setTranslation(np.ascontiguousarray(T[:3, 3]))
-    return tf
+@dataclass
+class _GraspPoses:
+    """The stored grasps of one query as tool poses: ``(G, 4, 4)`` each."""
+
+    Ts_world_tool: np.ndarray
+    Ts_mount_tool: np.ndarray       #: in the arm's mount frame (what the IK solves)
+    Ts_mount_pregrasp: np.ndarray
+    T_tool_pregrasp: np.ndarray     #: (4, 4) ``approach_distance`` back along the approach axis
+
+
+def _grasp_poses(robot, arm, table: GraspTable, T_world_object, T_world_base, q_rest,
+                 approach_distance: float) -> _GraspPoses:
+    Ts_world_tool = np.asarray(T_world_object) @ table.Ts_object_gripper
+    T_base_mount = robot.frame_poses(q_rest, [arm.base_frame])[0]
+    T_mount_world = invert_transforms(np.asarray(T_world_base) @ T_base_mount)
+    Ts_mount_tool = T_mount_world @ Ts_world_tool
+    back = np.eye(4)
+    back[:3, 3] = -approach_distance * table.approach_axis_tool / np.linalg.norm(table.approach_axis_tool)
+    return _GraspPoses(Ts_world_tool, Ts_mount_tool, Ts_mount_tool @ back, back)
+
+
+def _within_reach(arm, Ts_mount_tool) -> np.ndarray:
+    """``(G,)`` bool, the cheap reach test: the tool within the arm's reach of its shoulder (mount frame)."""
+    shoulder = arm.shoulder_point()
+    centre = np.zeros(3) if shoulder is None else shoulder
+    reach = arm.reach() if shoulder is not None else arm.chain_length() + 0.3
+    return np.linalg.norm(Ts_mount_tool[:, :3, 3] - centre, axis=1) <= reach + 1e-6
+
+
+def _grasp_solution(sols, pre, checker, q_ref, config: GraspQueryConfig):
+    """``(q_grasp, q_pregrasp)`` for one grasp from its IK solutions ``sols (S, n)`` and the
+    pregrasp's ``pre (P, n)`` (None: no approach), or the reason it is rejected (a str)."""
+    sols = sols[np.argsort(np.linalg.norm(sols - q_ref, axis=1))][: config.max_solutions]
+    q_g = next((q for q in sols if not checker.in_collision(q)), None)
+    if q_g is None:
+        return "in_collision"
+    if pre is None:
+        return q_g, q_g
+    if len(pre):
+        pre = pre[np.abs(pre - q_g).max(axis=1) <= config.max_approach_joint_step]
+    if len(pre) == 0:
+        return "approach_no_ik"
+    pre = pre[np.argsort(np.abs(pre - q_g).max(axis=1))][: config.max_solutions]
+    q_p = next((q for q in pre if not checker.in_collision(q) and checker.segment_valid(q, q_g, config.resolution)), None)
+    if q_p is None:
+        return "approach_blocked"
+    return q_g, q_p
+
+
+def _no_grasp(object_name: str, arm, tested: int, rejected: dict) -> PlanningFailed:
+    """The failure of a query without a valid grasp, its reason the most frequent rejection."""
+    main = max(("no_ik", "in_collision", "approach_no_ik", "approach_blocked", "unreachable", "gripper_in_collision"),
+               key=lambda k: rejected[k])
+    reason = {"approach_no_ik": "approach_blocked", "unreachable": "no_ik", "gripper_in_collision": "in_collision"}.get(main, main)
+    return PlanningFailed(
+        f"no valid grasp of {object_name!r} for {arm.name} among {tested} stored grasps: " +
+        ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in rejected.items() if v), reason=reason)
 
 
 def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object, T_world_base, q_rest, checker_for,
@@ -315,75 +290,35 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
     rejected = {"unreachable": 0, "gripper_in_collision": 0, "no_ik": 0, "in_collision": 0, "approach_no_ik": 0,
                 "approach_blocked": 0}
     if G == 0:
-        raise PlanningFailed(f"the grasp database {table.path.name} holds no force-closure grasp of {table.kind!r}",
-                             reason="no_grasp")
-    # tool poses in the world and in the arm's mount frame
-    Ts_world_tool = np.asarray(T_world_object) @ table.Ts_object_tool
-    T_base_mount = robot.frame_poses(q_rest, [arm.base_frame])[0]
-    T_mount_world = invert_transforms(np.asarray(T_world_base) @ T_base_mount)
-    Ts_mount_tool = T_mount_world @ Ts_world_tool
-    back = np.eye(4)
-    back[:3, 3] = -config.approach_distance * table.approach_axis_tool / np.linalg.norm(table.approach_axis_tool)
-    Ts_mount_pre = Ts_mount_tool @ back
-    # cheap reach test: the tool within the arm's reach of its shoulder (mount frame)
-    shoulder = arm.shoulder_point()
-    centre = np.zeros(3) if shoulder is None else shoulder
-    reach = arm.reach() if shoulder is not None else arm.chain_length() + 0.3
-    ok = np.linalg.norm(Ts_mount_tool[:, :3, 3] - centre, axis=1) <= reach + 1e-6
-    order = np.arange(G)
-    if config.max_tested is not None:
-        order = order[: config.max_tested]
+        raise PlanningFailed(f"the grasp database {table.path.name} holds no force-closure grasp of "
+                             f"{table.object_name!r}", reason="no_grasp")
+    poses = _grasp_poses(robot, arm, table, T_world_object, T_world_base, q_rest, config.approach_distance)
+    ok = _within_reach(arm, poses.Ts_mount_tool)
+    order = np.arange(G) if config.max_tested is None else np.arange(G)[: config.max_tested]
     cand = order[ok[order]]
     out = []
     last = -1  # the last stored grasp examined
     for start in range(0, len(cand), config.chunk):
         chunk = cand[start:start + config.chunk]
-        res = ik.solve(Ts_mount_tool[chunk])
-        res_pre = ik.solve(Ts_mount_pre[chunk]) if config.approach_distance > 0 else None
+        res = ik.solve(poses.Ts_mount_tool[chunk])
+        res_pre = ik.solve(poses.Ts_mount_pregrasp[chunk]) if config.approach_distance > 0 else None
         for i, g in enumerate(chunk):
             last = int(g)
             sols = res.solutions(i)
             if len(sols) == 0:
                 rejected["no_ik"] += 1
                 continue
-            if gripper_for is not None and not gripper_for(float(table.preshape[g])).approach_clear(
-                    Ts_world_tool[g], table.approach_axis_tool, config.approach_distance):
+            preshape = float(table.preshape[g])
+            if gripper_for is not None and not gripper_for(preshape).approach_clear(
+                    poses.Ts_world_tool[g], table.approach_axis_tool, config.approach_distance):
                 rejected["gripper_in_collision"] += 1
                 continue
-            checker = checker_for(float(table.preshape[g]))
-            sols = sols[np.argsort(np.linalg.norm(sols - q_ref, axis=1))][: config.max_solutions]
-            q_g = next((q for q in sols if not checker.in_collision(q)), None)
-            if q_g is None:
-                rejected["in_collision"] += 1
+            checker = checker_for(preshape)
+            found = _grasp_solution(sols, None if res_pre is None else res_pre.solutions(i), checker, q_ref, config)
+            if isinstance(found, str):
+                rejected[found] += 1
                 continue
-            if res_pre is not None:
-                pre = res_pre.solutions(i)
-                if len(pre):
-                    step = np.abs(pre - q_g).max(axis=1)
-                    pre = pre[step <= config.max_approach_joint_step]
-                if len(pre) == 0:
-                    rejected["approach_no_ik"] += 1
-                    continue
-                pre = pre[np.argsort(np.abs(pre - q_g).max(axis=1))][: config.max_solutions]
-                q_p = next((q for q in pre if not checker.in_collision(q)
-                            and checker.segment_valid(q, q_g, config.resolution)), None)
-                if q_p is None:
-                    rejected["approach_blocked"] += 1
-                    continue
-            else:
-                q_p = q_g
-            q_full = checker.q_rest.copy()
-            q_full[idx_arm] = q_g
-            q_pre_full = checker.q_rest.copy()
-            q_pre_full[idx_arm] = q_p
-            out.append(Grasp(
-                object=object_name, arm=arm.name, index=int(g), T_world_tool=Ts_world_tool[g],
-                T_world_pregrasp=Ts_world_tool[g] @ back, T_object_tool=table.Ts_object_tool[g], q_arm=q_g.copy(),
-                q_pregrasp_arm=q_p.copy(), q=q_full, q_pregrasp=q_pre_full, preshape=float(table.preshape[g]),
-                finger_values=np.asarray(table.finger_values[g], dtype=float), epsilon=float(table.epsilon[g]),
-                robustness=float(table.robustness[g]), volume=float(table.volume[g]), standoff=float(table.standoff[g]),
-                T_world_base=np.asarray(T_world_base, dtype=float).copy(),
-            ))
+            out.append(_grasp(object_name, arm, table, int(g), poses, found, checker.q_rest, idx_arm, T_world_base))
             if len(out) >= config.max_grasps:
                 break
         if len(out) >= config.max_grasps:
@@ -391,14 +326,25 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
     if len(out) < config.max_grasps or last < 0:
         last = int(order[-1])  # everything was examined
     examined = order[order <= last]
-    tested = len(examined)
     rejected["unreachable"] = int((~ok[examined]).sum())
-    result = GraspResult(object_name, arm.name, out, tested, G, rejected, time.perf_counter() - t0, str(table.path))
     if not out:
-        main = max(("no_ik", "in_collision", "approach_no_ik", "approach_blocked", "unreachable", "gripper_in_collision"),
-                   key=lambda k: rejected[k])
-        reason = {"approach_no_ik": "approach_blocked", "unreachable": "no_ik", "gripper_in_collision": "in_collision"}.get(main, main)
-        raise PlanningFailed(
-            f"no valid grasp of {object_name!r} for {arm.name} among {tested} stored grasps: " +
-            ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in rejected.items() if v), reason=reason)
-    return result
+        raise _no_grasp(object_name, arm, len(examined), rejected)
+    return GraspResult(object_name, arm.name, out, len(examined), G, rejected, time.perf_counter() - t0, str(table.path))
+
+
+def _grasp(object_name: str, arm, table: GraspTable, g: int, poses: _GraspPoses, found, q_rest_full, idx_arm,
+           T_world_base) -> Grasp:
+    """The :class:`Grasp` of stored grasp ``g`` with the arm solutions ``found = (q_grasp, q_pregrasp)``."""
+    q_g, q_p = found
+    q_full = q_rest_full.copy()
+    q_full[idx_arm] = q_g
+    q_pre_full = q_rest_full.copy()
+    q_pre_full[idx_arm] = q_p
+    return Grasp(
+        object=object_name, arm=arm.name, index=g, T_world_tool=poses.Ts_world_tool[g],
+        T_world_pregrasp=poses.Ts_world_tool[g] @ poses.T_tool_pregrasp, T_object_tool=table.Ts_object_gripper[g],
+        q_arm=q_g.copy(), q_pregrasp_arm=q_p.copy(), q=q_full, q_pregrasp=q_pre_full, preshape=float(table.preshape[g]),
+        finger_values=np.asarray(table.finger_values[g], dtype=float), epsilon=float(table.epsilon[g]),
+        robustness=float(table.robustness[g]), volume=float(table.volume[g]), standoff=float(table.standoff[g]),
+        T_world_base=np.asarray(T_world_base, dtype=float).copy(),
+    )

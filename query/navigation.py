@@ -18,11 +18,12 @@ validator steps along a segment by the certified distance and never steps over a
 
 Pipeline: pre-checks (bounds, the goal and start clear, the goal not in an enclosed area:
 a flood fill of the floor at the footprint's inscribed radius, which is a conservative
-superset of the reachable area, so "enclosed" is a proof) -> OMPL (RRTConnect by default; RRT,
-RRT*, informed RRT*, BIT*, PRM selectable; RRT* stops at a cost threshold or the time budget)
--> shortcut simplification (OMPL's vertex reduction and partial shortcuts, then a
-deterministic greedy string-pulling pass) -> corner blending (circular arcs in (x, y, rho yaw),
-re-verified; the blend shrinks where it would touch) -> an arc-length spline contour
+superset of the reachable area, so "enclosed" is a proof) -> OMPL through the query layer's
+adapter (:mod:`._ompl`: RRTConnect by default, any planner of its registry selectable; RRT*
+stops at a cost threshold or the time budget) -> shortcut simplification (OMPL's vertex
+reduction and partial shortcuts, then a deterministic greedy string-pulling pass) -> corner
+blending (circular arcs in (x, y, rho yaw), re-verified; the blend shrinks where it would
+touch) -> an arc-length spline contour
 (:class:`cocoa_db.contour.SplineContour`) and a rest-to-rest trajectory under
 :class:`~cocoa_db.trajectory.BaseLimits`.
 """
@@ -35,9 +36,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cocoa_db.collision import coal_transform
 from cocoa_db.errors import InvalidInput, PlanningFailed
+from cocoa_db.query._ompl import Solution, Space, check_planner, solve, string_pull
+from cocoa_db.spatial import make_transforms, planar_transform, planar_transforms
 from cocoa_db.trajectory import BaseLimits, BlendedPath, Trajectory, time_parameterize_base
-from cocoa_db.validate import check_array, check_choice, check_positive
+from cocoa_db.validate import check_array, check_positive
 
 __all__ = [
     "NavigationConfig",
@@ -45,13 +49,10 @@ __all__ = [
     "Footprint",
     "FootprintChecker",
     "FloorMap",
-    "seed_ompl",
     "navigation_configuration",
     "plan_navigation",
-    "PLANNERS",
 ]
 
-PLANNERS = ("rrtconnect", "rrt", "rrtstar", "informedrrtstar", "bitstar", "prm")
 
 def navigation_configuration(robot) -> np.ndarray:
     """The configuration ``(nv,)`` the robot drives in: SRDF group states named ``tuck`` (or
@@ -78,7 +79,8 @@ def navigation_configuration(robot) -> np.ndarray:
 class NavigationConfig:
     """Settings of :func:`plan_navigation`."""
 
-    #: OMPL planner: one of PLANNERS (default "rrtconnect"; the thesis used RRT / RRT*)
+    #: OMPL planner: a name in cocoa_db.query._ompl.PLANNERS (default "rrtconnect"; the thesis
+    #: used RRT / RRT*)
     planner: str = "rrtconnect"
     #: time budget of the planner, s (default 1.0); no path by then raises PlanningFailed("timeout")
     time_budget: float = 1.0
@@ -102,7 +104,7 @@ class NavigationConfig:
     flood_cell: float = 0.05
 
     def __post_init__(self):
-        check_choice("NavigationConfig.planner", self.planner, PLANNERS)
+        check_planner("NavigationConfig.planner", self.planner)
         check_positive("NavigationConfig.time_budget", self.time_budget)
         if not self.cost_factor >= 1.0:
             raise InvalidInput(f"NavigationConfig.cost_factor must be >= 1, got {self.cost_factor}")
@@ -152,13 +154,7 @@ class NavigationPlan:
 
     def T_world_bases(self, ts) -> np.ndarray:
         """``(T, 4, 4)`` base transforms at times ``ts (T,)`` s of the trajectory."""
-        p = self.trajectory.sample(ts).q
-        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
-        T = np.zeros((len(p), 4, 4))
-        T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
-        T[:, 2, 2] = T[:, 3, 3] = 1.0
-        T[:, 0, 3], T[:, 1, 3] = p[:, 0], p[:, 1]
-        return T
+        return planar_transforms(self.trajectory.sample(ts).q)
 
     def summary(self) -> dict:
         return {
@@ -250,12 +246,7 @@ class FootprintChecker:
         self.bounds = np.asarray(bounds, dtype=float)
         self.obstacles = tuple(obstacles)
         self._shapes = [o.coal_shape() for o in self.obstacles]
-        self._tfs = []
-        for o in self.obstacles:
-            tf = coal.Transform3s()
-            tf.setRotation(np.ascontiguousarray(o.T_world_obstacle[:3, :3]))
-            tf.setTranslation(np.ascontiguousarray(o.T_world_obstacle[:3, 3]))
-            self._tfs.append(tf)
+        self._tfs = [coal_transform(o.T_world_obstacle) for o in self.obstacles]
         self._aabbs = np.array([obstacle_aabb(o) for o in self.obstacles]).reshape(-1, 2, 3)
         self._boxes = []
         for lo, hi in footprint.boxes:
@@ -291,7 +282,7 @@ class FootprintChecker:
                                                  float(a[k, 1, 1]), in_band[int(k)]) for k in near)
         self._req = coal.DistanceRequest()
         self._res = coal.DistanceResult()
-        self._tf = coal.Transform3s()
+        self._tf = coal_transform(np.eye(4))  # moved in place by distance(): no allocation per check
         self.n_checks = 0
         self._coal = coal
 
@@ -347,12 +338,9 @@ class FootprintChecker:
     def touching(self, x: float, y: float, yaw: float) -> list[str]:
         """Names of the obstacles closer than ``clearance`` to the footprint at ``(x, y, yaw)``."""
         out = []
-        c, s = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        tf = self._coal.Transform3s()
-        tf.setRotation(Rz)
+        T_world_base = planar_transform(x, y, yaw)
         for (box, centre), idx in zip(self._boxes, self._pairs):
-            tf.setTranslation(np.array([x + c * centre[0] - s * centre[1], y + s * centre[0] + c * centre[1], centre[2]]))
+            tf = coal_transform(T_world_base @ make_transforms(np.eye(3), centre))
             for k in idx:
                 self._res.clear()
                 if self._coal.distance(box, tf, self._shapes[k], self._tfs[k], self._req, self._res) <= self.clearance:
@@ -504,42 +492,33 @@ def _upright_distance(o, X, Y):
 
 
 # ------------------------------------------------------------------------------------------------
-# OMPL
+# the query
 # ------------------------------------------------------------------------------------------------
-def _ompl():
-    try:
-        from ompl import base as ob, geometric as og, util as ou
-    except ImportError as exc:  # pragma: no cover - a declared dependency
-        from cocoa_db.errors import MissingDependency
-
-        raise MissingDependency(f"navigation needs OMPL: pip install 'ompl>=2.0' ({exc})") from None
-    return ob, og, ou
-
-
-def seed_ompl(seed: int) -> None:
-    """Seed OMPL's random number generators (the planners and samplers created after this call)."""
-    _, _, ou = _ompl()
-    level = ou.getLogLevel()
-    ou.setLogLevel(ou.LogLevel.LOG_NONE)  # OMPL warns that re-seeding is not deterministic once started;
-    try:                                   # it is for every generator created afterwards, which is ours
-        ou.RNG.setSeed(int(seed) % (2**31 - 1) + 1)
-    finally:
-        ou.setLogLevel(level)
-
-
-def _make_planner(name: str, si, og, rng_range):
-    cls = {"rrtconnect": og.RRTConnect, "rrt": og.RRT, "rrtstar": og.RRTstar,
-           "informedrrtstar": og.InformedRRTstar, "bitstar": og.BITstar, "prm": og.PRM}[name]
-    p = cls(si)
-    if rng_range is not None and hasattr(p, "setRange"):
-        p.setRange(float(rng_range))
-    return p
-
-
 def _pose_arg(name: str, value) -> np.ndarray:
     p = check_array(name, value, (3,))
     yaw = (float(p[2]) + math.pi) % (2 * math.pi) - math.pi  # OMPL's SO(2) holds [-pi, pi)
     return np.array([p[0], p[1], yaw if yaw < math.pi else -math.pi])
+
+
+def _se2_space(bounds: np.ndarray) -> Space:
+    """SE(2) over the floor area ``bounds (2, 2)`` [[x_min, x_max], [y_min, y_max]] m;
+    configurations ``(x, y, yaw)``."""
+
+    def build(ob):
+        space = ob.SE2StateSpace()
+        box = ob.RealVectorBounds(2)
+        for axis in (0, 1):
+            box.setLow(axis, float(bounds[axis, 0]))
+            box.setHigh(axis, float(bounds[axis, 1]))
+        space.setBounds(box)
+        return space
+
+    def write(state, p) -> None:
+        state.setX(float(p[0]))
+        state.setY(float(p[1]))
+        state.setYaw(float(p[2]))
+
+    return Space(build=build, read=lambda s: (s.getX(), s.getY(), s.getYaw()), write=write)
 
 
 def plan_navigation(checker: FootprintChecker, start, goal, config: NavigationConfig = NavigationConfig(),
@@ -553,6 +532,32 @@ def plan_navigation(checker: FootprintChecker, start, goal, config: NavigationCo
     t_begin = time.perf_counter()
     start = _pose_arg("start", start)
     goal = _pose_arg("goal", goal)
+    _check_endpoints(checker, start, goal)
+    if floor_map is None:
+        floor_map = FloorMap(checker, config.flood_cell)
+    _check_connected(checker, floor_map, start, goal)
+    rho = config.yaw_weight if config.yaw_weight is not None else checker.footprint.radius
+    solution = _search(checker, start, goal, config, seed)
+
+    t1 = time.perf_counter()
+    W = _simplify(checker, solution, start)
+    blended, clearance, dev = _blend(checker, W, config.max_deviation, rho, config.resolution)
+    traj = time_parameterize_base(blended, config.limits)
+    contour = _contour(blended)
+    simplification_time = time.perf_counter() - t1
+    xy = blended.dense_points(0.01)[:, :2]
+    length = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+    return NavigationPlan(
+        start=start, goal=goal, waypoints=W, path=blended, contour=contour, trajectory=traj,
+        raw_waypoints=solution.raw, planner=config.planner, seed=int(seed), length=length, duration=traj.duration,
+        min_clearance=float(clearance), planning_time=solution.planning_time,
+        simplification_time=simplification_time, total_time=time.perf_counter() - t_begin, blend_deviation=dev,
+    )
+
+
+def _check_endpoints(checker: FootprintChecker, start: np.ndarray, goal: np.ndarray) -> None:
+    """Both poses ``(3,)`` on the scene's floor area (InvalidInput) and clear of obstacles
+    (PlanningFailed ``"goal_in_collision"`` / ``"start_in_collision"``, the goal tested first)."""
     b = checker.bounds
     for name, p in (("start", start), ("goal", goal)):
         if not checker.in_bounds(p[0], p[1]):
@@ -564,107 +569,53 @@ def plan_navigation(checker: FootprintChecker, start, goal, config: NavigationCo
             raise PlanningFailed(
                 f"the {name} pose ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) puts the robot's navigation footprint "
                 f"within {checker.clearance:g} m of {', '.join(hit) if hit else 'an obstacle'}", reason=reason)
-    if floor_map is None:
-        floor_map = FloorMap(checker, config.flood_cell)
-    cs, cg = floor_map.component(start[0], start[1]), floor_map.component(goal[0], goal[1])
-    if cs != cg:
+
+
+def _check_connected(checker: FootprintChecker, floor_map: FloorMap, start: np.ndarray, goal: np.ndarray) -> None:
+    """PlanningFailed ``"goal_unreachable"`` when the floor map proves the goal enclosed."""
+    if floor_map.component(start[0], start[1]) != floor_map.component(goal[0], goal[1]):
         raise PlanningFailed(
             f"the goal ({goal[0]:.3f}, {goal[1]:.3f}) lies in an enclosed area: no opening wide enough for the "
             f"base ({2 * float(checker.footprint.inscribed.max()):.2f} m) joins it to the start "
             f"({start[0]:.3f}, {start[1]:.3f})", reason="goal_unreachable")
-    rho = config.yaw_weight if config.yaw_weight is not None else checker.footprint.radius
 
-    ob, og, ou = _ompl()
-    if ou.getLogLevel() != ou.LogLevel.LOG_NONE:
-        ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    seed_ompl(seed)
-    space = ob.SE2StateSpace()
-    bounds = ob.RealVectorBounds(2)
-    bounds.setLow(0, float(b[0, 0]))
-    bounds.setHigh(0, float(b[0, 1]))
-    bounds.setLow(1, float(b[1, 0]))
-    bounds.setHigh(1, float(b[1, 1]))
-    space.setBounds(bounds)
-    ss = og.SimpleSetup(space)
-    si = ss.getSpaceInformation()
-    ss.setStateValidityChecker(lambda s: checker.valid(s.getX(), s.getY(), s.getYaw()))
-    res = config.resolution
 
-    class _Bubbles(ob.MotionValidator):
-        def checkMotion(self, s1, s2, *rest):
-            return checker.segment_valid((s1.getX(), s1.getY(), s1.getYaw()), (s2.getX(), s2.getY(), s2.getYaw()))
+def _search(checker: FootprintChecker, start: np.ndarray, goal: np.ndarray, config: NavigationConfig,
+            seed: int) -> Solution:
+    """OMPL in SE(2), every motion certified by the footprint's free-space steps; the RRT*
+    family stops at ``cost_factor`` x the straight start-goal cost."""
+    turn = math.atan2(math.sin(goal[2] - start[2]), math.cos(goal[2] - start[2]))
+    straight = float(np.hypot(*(goal[:2] - start[:2]))) + 0.5 * abs(turn)
+    return solve(
+        _se2_space(checker.bounds), lambda p: checker.valid(*p), checker.segment_valid, start, goal,
+        planner=config.planner, time_budget=config.time_budget, seed=seed,
+        what=f"path from ({start[0]:.2f}, {start[1]:.2f}) to ({goal[0]:.2f}, {goal[1]:.2f})",
+        cost_threshold=config.cost_factor * straight, extension_range=config.range)
 
-    mv = _Bubbles(si)
-    si.setMotionValidator(mv)
-    s0 = space.allocState()
-    s0.setX(float(start[0])); s0.setY(float(start[1])); s0.setYaw(float(start[2]))
-    s1 = space.allocState()
-    s1.setX(float(goal[0])); s1.setY(float(goal[1])); s1.setYaw(float(goal[2]))
-    ss.setStartAndGoalStates(s0, s1)
-    planner = _make_planner(config.planner, si, og, config.range)
-    ss.setPlanner(planner)
-    if config.planner in ("rrtstar", "informedrrtstar", "bitstar", "prm"):
-        obj = ob.PathLengthOptimizationObjective(si)
-        straight = float(np.hypot(*(goal[:2] - start[:2]))) + 0.5 * abs(math.atan2(math.sin(goal[2] - start[2]), math.cos(goal[2] - start[2])))
-        obj.setCostThreshold(ob.Cost(config.cost_factor * straight))
-        ss.setOptimizationObjective(obj)
-    ss.setup()
-    t0 = time.perf_counter()
-    status = ss.solve(float(config.time_budget))
-    planning_time = time.perf_counter() - t0
-    if not ss.haveExactSolutionPath():
-        raise PlanningFailed(
-            f"{config.planner} found no path from ({start[0]:.2f}, {start[1]:.2f}) to ({goal[0]:.2f}, {goal[1]:.2f}) "
-            f"within the time budget of {config.time_budget:g} s (status: {status})", reason="timeout")
-    path = ss.getSolutionPath()
-    raw = _states(path)
 
-    t1 = time.perf_counter()
-    ps = og.PathSimplifier(si)
-    ps.reduceVertices(path)
-    ps.partialShortcutPath(path)
-    ps.reduceVertices(path)
-    W = _relax_yaw(checker, _string_pull(checker, _states(path)))
-    W[:, 2] = start[2] + np.concatenate([[0.0], np.cumsum(np.arctan2(np.sin(np.diff(W[:, 2])), np.cos(np.diff(W[:, 2]))))])
-    # blend the corners; shrink the blends until the whole path keeps the clearance
-    dev = config.max_deviation
+def _simplify(checker: FootprintChecker, solution: Solution, start: np.ndarray) -> np.ndarray:
+    """``(M, 3)`` waypoints: OMPL's shortcuts, string pulling, relaxed headings, and the yaw
+    unwrapped from the start's (each step the shorter way round, as OMPL interpolates)."""
+    W = _relax_yaw(checker, string_pull(solution.simplified(), checker.segment_valid))
+    turns = np.diff(W[:, 2])
+    W[:, 2] = start[2] + np.concatenate([[0.0], np.cumsum(np.arctan2(np.sin(turns), np.cos(turns)))])
+    return W
+
+
+def _blend(checker: FootprintChecker, W: np.ndarray, max_deviation: float, rho: float,
+           resolution: float) -> tuple[BlendedPath, float, float]:
+    """Blend the corners of ``W (M, 3)`` in (x, y, rho yaw), shrinking the blends until the whole
+    path keeps the clearance: the path, its certified clearance (m) and the deviation used (m)."""
+    dev = max_deviation
     while True:
         blended = BlendedPath(W, dev, scale=[1.0, 1.0, rho])
-        clearance = checker.path_clearance(blended, rho, res)
+        clearance = checker.path_clearance(blended, rho, resolution)
         if clearance > checker.clearance or dev == 0.0:
             break
         dev = dev / 2 if dev > 0.02 else 0.0
     if not clearance > checker.clearance:  # pragma: no cover - the polyline was certified segment by segment
         raise PlanningFailed("the simplified path failed its verification", reason="verification_failed")
-    traj = time_parameterize_base(blended, config.limits)
-    contour = _contour(blended)
-    simplification_time = time.perf_counter() - t1
-    xy = blended.dense_points(0.01)[:, :2]
-    length = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
-    return NavigationPlan(
-        start=start, goal=goal, waypoints=W, path=blended, contour=contour, trajectory=traj, raw_waypoints=raw,
-        planner=config.planner, seed=int(seed), length=length, duration=traj.duration, min_clearance=float(clearance),
-        planning_time=planning_time, simplification_time=simplification_time,
-        total_time=time.perf_counter() - t_begin, blend_deviation=dev,
-    )
-
-
-def _states(path) -> np.ndarray:
-    return np.array([(s.getX(), s.getY(), s.getYaw()) for s in path.getStates()])
-
-
-def _string_pull(checker: FootprintChecker, W: np.ndarray) -> np.ndarray:
-    """Greedy shortcut: from each kept waypoint, jump to the farthest later one in free line of sight."""
-    out = [W[0]]
-    i = 0
-    n = len(W)
-    while i < n - 1:
-        j = n - 1
-        while j > i + 1 and not checker.segment_valid(W[i], W[j]):
-            j -= 1
-        out.append(W[j])
-        i = j
-    return np.array(out)
+    return blended, clearance, dev
 
 
 def _relax_yaw(checker: FootprintChecker, W: np.ndarray) -> np.ndarray:

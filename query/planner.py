@@ -25,7 +25,6 @@ joint-goal arm motions need no database. A missing database raises
 
 from __future__ import annotations
 
-import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -38,12 +37,14 @@ from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPla
 from cocoa_db.query.base_poses import (
     BasePlacementResult, BasePoseConfig, raise_if_empty, uniform_candidates, verify_placements,
 )
-from cocoa_db.query.grasps import GraspQueryConfig, GraspResult, GraspTable, find_grasp_store, find_grasps
+from cocoa_db import stores
+from cocoa_db.query.grasps import GraspQueryConfig, GraspResult, find_grasps
 from cocoa_db.query.navigation import (
     FloorMap, Footprint, FootprintChecker, NavigationConfig, NavigationPlan, navigation_configuration, plan_navigation,
 )
-from cocoa_db.scene import Scene, load_scene, yaw_transform
-from cocoa_db.spatial import invert_transforms
+from cocoa_db.scene import Scene, load_scene
+from cocoa_db.spatial import BasePose, invert_transforms, planar_transform
+from cocoa_db.stores.grasp import GraspTable
 from cocoa_db.validate import check_array, check_choice, check_transforms
 
 __all__ = ["Planner"]
@@ -121,7 +122,7 @@ class Planner:
     @property
     def T_world_base(self) -> np.ndarray:
         """``(4, 4)`` the robot's current base pose."""
-        return yaw_transform(*self.base_pose)
+        return planar_transform(*self.base_pose)
 
     @property
     def arm_names(self) -> tuple:
@@ -181,29 +182,28 @@ class Planner:
             return self.robot.manipulator(arm)
         return arm
 
-    def _T_base(self, T_world_base) -> np.ndarray:
+    def _T_base(self, T_world_base=None, base_pose=None) -> np.ndarray:
+        """``(4, 4)`` the base pose a query uses: ``T_world_base (4, 4)``, or ``base_pose`` (a
+        :class:`~cocoa_db.spatial.BasePose` or ``(3,)`` ``[x, y, yaw]``), or (neither) the current one."""
+        if T_world_base is not None and base_pose is not None:
+            raise InvalidInput("give T_world_base (4, 4) or base_pose (x, y, yaw), not both")
+        if base_pose is not None:
+            pose = base_pose if isinstance(base_pose, BasePose) else BasePose.from_array(base_pose)
+            return pose.T_world_base
         if T_world_base is None:
             return self.T_world_base
-        T = np.asarray(T_world_base, dtype=float)
-        if T.shape == (3,):
-            return yaw_transform(*T)
-        return check_transforms("T_world_base", T)
+        T = check_transforms("T_world_base", T_world_base)
+        if T.shape != (4, 4):
+            raise InvalidInput(f"T_world_base must be one (4, 4) transform (a floor pose goes in base_pose), got {T.shape}")
+        return T
 
     def _ik_solver(self, arm):
         if arm.name not in self._ik:
-            solver = None
-            if self.db_dir is not None and (self.db_dir / f"ik.{arm.name}.h5").is_file():
-                from cocoa_db import store
-                from cocoa_db.ik import make_solver
-
-                with store.open_store(self.db_dir / f"ik.{arm.name}.h5", format="cocoa-db/ik", format_version=1,
-                                      robot_hash=arm.kinematics_hash()) as s:
-                    cfg, kind = dict(s.config), s.attrs.get("solver", "auto")
-                opts = {k: cfg[k] for k in ("ik_type", "free_inc") if k in cfg}
-                if kind == "analytic" and "free_index" in cfg:
-                    opts["free_index"] = cfg["free_index"]
-                solver = make_solver(arm, kind=kind, **opts)
-            self._ik[arm.name] = solver or arm.ik()
+            path = None if self.db_dir is None else stores.ik.path(self.db_dir, arm.name)
+            if path is not None and path.is_file():
+                self._ik[arm.name] = stores.ik.open(path, arm).solver(arm)
+            else:
+                self._ik[arm.name] = arm.ik()
         return self._ik[arm.name]
 
     def _need_db(self, what: str):
@@ -216,27 +216,24 @@ class Planner:
         db = self._need_db("a grasp query")
         gripper = arm.gripper.name if arm.gripper is not None else arm.name
         others = [e.name for e in self.robot.srdf.end_effectors if e.name != gripper]
-        path = find_grasp_store(db, gripper, kind, others)
+        path = stores.grasp.find(db, gripper, kind, others)
         if path not in self._grasp_tables:
-            table = GraspTable.load(path)
+            from cocoa_db.objects import load_object
+
+            table = stores.grasp.open(path)
             try:
-                from cocoa_db.objects import load_object
-            except ImportError:  # pragma: no cover - the library is part of the package
-                load_object = None
-            if load_object is not None:
-                try:
-                    obj = load_object(kind)
-                except InvalidInput:
-                    obj = None
-                if obj is not None:
-                    table.check_object(obj)
+                obj = load_object(kind)
+            except InvalidInput:   # an object the library does not hold: nothing to check against
+                obj = None
+            if obj is not None:
+                table.check_object(obj)
             self._grasp_tables[path] = table
         return self._grasp_tables[path]
 
     def _inverse_reachability(self, arm):
         if arm.name not in self._irm:
             db = self._need_db("a base placement query")
-            path = db / f"inverse_reachability.{arm.name}.h5"
+            path = stores.inverse_reachability.path(db, arm.name)
             if not path.is_file():
                 raise DatabaseError(f"no inverse reachability database for {arm.name} in {str(db)!r} (expected "
                                     f"{path.name}); build it with `cocoa-db build all --manipulator {arm.name} --out {db}`")
@@ -333,12 +330,13 @@ class Planner:
         checker, floor = self.footprint_checker(cfg.clearance)
         return plan_navigation(checker, start, goal, cfg, seed=seed, floor_map=floor)
 
-    def arm_motion(self, arm, q_start, goal, *, seed: int = 0, T_world_base=None, q=None, ignore=(),
+    def arm_motion(self, arm, q_start, goal, *, seed: int = 0, T_world_base=None, base_pose=None, q=None, ignore=(),
                    touching: str | None = None, held=None, config: ArmMotionConfig | None = None) -> ArmPlan:
         """A collision-free motion of ``arm`` from ``q_start (n,)`` (None: its joints in ``q``)
         to ``goal``: a joint goal ``(n,)`` or a tool pose ``T_world_tool (4, 4)`` (solved by
         IK; every collision-free solution is a goal state, the closest first). The rest of the
-        robot stays at ``q`` (default: the planner's state), the base at ``T_world_base``.
+        robot stays at ``q`` (default: the planner's state), the base at ``T_world_base (4, 4)`` or
+        ``base_pose`` (:class:`~cocoa_db.spatial.BasePose` or ``(x, y, yaw)``; neither: the current one).
         ``ignore``: objects left out of the checks; ``touching``: an object the gripper's links
         may touch (the one being grasped); ``held``: ``(kind, T_tool_object (4, 4))`` an object
         carried in the gripper (take it out of the scene first, :meth:`remove_object`; for a
@@ -351,7 +349,7 @@ class Planner:
         q_start = q_rest[idx].copy() if q_start is None else check_array("q_start", q_start, (arm.dof,))
         q_rest = q_rest.copy()
         q_rest[idx] = q_start
-        T = self._T_base(T_world_base)
+        T = self._T_base(T_world_base, base_pose)
         checker = self.arm_checker(arm, q_rest, T, ignore=ignore, touching=touching, held=held)
         goal = np.asarray(goal, dtype=float)
         if goal.shape == (4, 4):
@@ -381,16 +379,18 @@ class Planner:
                                  reason="goal_in_collision")
         return np.array(free[: cfg.max_goal_solutions])
 
-    def grasps(self, obj: str, T_world_base=None, arm=None, *, q=None, config: GraspQueryConfig | None = None) -> GraspResult:
+    def grasps(self, obj: str, T_world_base=None, arm=None, *, base_pose=None, q=None,
+               config: GraspQueryConfig | None = None) -> GraspResult:
         """The valid grasps of object ``obj`` (a name in the scene), best first, each with its IK
-        solutions (:mod:`cocoa_db.query.grasps`), the base at ``T_world_base`` ((4, 4),
-        ``(x, y, yaw)``, or None: the current pose) and the rest of the robot at ``q``."""
+        solutions (:mod:`cocoa_db.query.grasps`), the base at ``T_world_base (4, 4)`` or ``base_pose``
+        (:class:`~cocoa_db.spatial.BasePose` or ``(x, y, yaw)``; neither: the current pose) and the
+        rest of the robot at ``q``."""
         cfg = config or self.grasp_config
         arm = self._arm(arm)
         o = self._scene.object(obj)
         table = self._grasp_table(arm, o.kind)
         q_rest = self.q if q is None else check_array("q", q, (self.robot.nv,))
-        T = self._T_base(T_world_base)
+        T = self._T_base(T_world_base, base_pose)
         grip = self._gripper_index(arm)
 
         def checker_for(preshape):
@@ -436,7 +436,7 @@ class Planner:
             back[:3, 3] = -d * table.approach_axis_tool / np.linalg.norm(table.approach_axis_tool)
             out = []
             for i in range(len(table)):  # the best grasps whose gripper and approach are clear of the scene
-                T = o.T_world_object @ table.Ts_object_tool[i]
+                T = o.T_world_object @ table.Ts_object_gripper[i]
                 if self.gripper_checker(arm, float(table.preshape[i]), o.name).approach_clear(T, table.approach_axis_tool, d):
                     out.append((T, i, T @ back if d > 0 else None))
                     if len(out) >= cfg.max_grasps:

@@ -8,26 +8,23 @@ nearest reachable stored poses (a KD-tree in which ``q`` and ``-q`` are the same
 ``T_world_tool``, weighted base poses ``(x, y, yaw, torso)`` of the robot on the floor, best
 first. Candidates still need the caller's collision and IK checks (as in OpenRAVE).
 
-Both open their store read-only and check format, version and (when given the robot or the
-arm) the robot hash: a stale store raises :class:`~cocoa_db.errors.StaleDatabase` with the
-rebuild command.
+Both read their store through its one reader (:mod:`cocoa_db.stores.reachability`,
+:mod:`cocoa_db.stores.inverse_reachability`), which checks format, version and (when given the
+robot or the arm) the store's hash: a stale store raises :class:`~cocoa_db.errors.StaleDatabase`
+with the rebuild command.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from cocoa_db import store
+from cocoa_db import stores
 from cocoa_db.errors import InvalidInput, PlanningFailed
-from cocoa_db.reach_geometry import TorsoModel, robot_hash, rz, torso_model, yaw_to_align
-from cocoa_db.spatial import canonical_quaternions, invert_transforms, make_transforms
-from cocoa_db.validate import check_array, check_positive, check_transforms
-
-REACH_FORMAT, REACH_VERSION = "cocoa-db/reachability", 1
-INVERSE_FORMAT, INVERSE_VERSION = "cocoa-db/inverse-reachability", 1
+from cocoa_db.reach_geometry import yaw_to_align
+from cocoa_db.spatial import canonical_quaternions, invert_transforms, make_transforms, yaw_rotations
+from cocoa_db.validate import check_array, check_int, check_positive, check_transforms
 
 
 def _as_transforms(name: str, poses) -> tuple[np.ndarray, tuple]:
@@ -70,32 +67,28 @@ class ReachabilityMap:
     ``ReachabilityMap.load(path, arm=arm)`` checks the store against ``arm``'s kinematics.
     """
 
-    def __init__(self, s: store.Store):
-        self.path = s.path
-        self.attrs = s.attrs
-        self.config = s.config
-        self.frame = s.attrs.get("frame", "")           #: the arm's base frame (poses are in it)
-        self.origin = s["grid_origin"]                  #: (3,) m, centre of voxel (0, 0, 0)
-        self.delta = float(s["grid_delta"])             #: m
-        self.shape = tuple(int(k) for k in s["grid_shape"])
-        self.reachability = s["reachability"]           #: (K, K, K) fraction of rotations reachable
-        self.density = s["density"]                     #: (K, K, K) mean solutions per rotation
-        self.manipulability = s["manipulability"]       #: (K, K, K)
-        self.rotations = s["rotations"]                 #: (R, 4) [qx qy qz qw]
-        self.voxel_index = s["voxel_index"]             #: (V,) ascending flat indices
-        self.voxel_counts = s["voxel_counts"]           #: (V, R) solution counts
-        self.stats = s["reachability_stats"]            #: (M, 8) reachable poses
+    def __init__(self, table: stores.reachability.ReachabilityTable):
+        self.path = table.path
+        self.attrs = table.attrs
+        self.config = table.config
+        self.frame = table.attrs.get("frame", "")       #: the arm's base frame (poses are in it)
+        self.origin = table.origin                      #: (3,) m, centre of voxel (0, 0, 0)
+        self.delta = table.delta                        #: m
+        self.shape = table.shape                        #: (K, K, K)
+        self.reachability = table.reachability          #: (K, K, K) fraction of rotations reachable
+        self.density = table.density                    #: (K, K, K) mean solutions per rotation
+        self.manipulability = table.manipulability      #: (K, K, K)
+        self.rotations = table.rotations                #: (R, 4) [qx qy qz qw]
+        self.voxel_index = table.voxel_index            #: (V,) ascending flat indices
+        self.voxel_counts = table.voxel_counts          #: (V, R) solution counts
+        self.stats = table.stats                        #: (M, 8) reachable poses
         self._rot_tree = None
         self._trees: dict = {}
 
     @classmethod
     def load(cls, path, *, arm=None, verify: bool = True) -> "ReachabilityMap":
         """Open ``path`` read-only; with ``arm`` refuse a store built for other kinematics."""
-        with store.open_store(path, format=REACH_FORMAT, format_version=REACH_VERSION,
-                              robot_hash=None if arm is None else arm.kinematics_hash(), verify=verify) as s:
-            if arm is not None and s.manipulator != arm.name:
-                raise InvalidInput(f"{path} is the reachability of {s.manipulator!r}, not of {arm.name!r}")
-            return cls(s)
+        return cls(stores.reachability.open(path, arm=arm, verify=verify))
 
     # --- voxels ----------------------------------------------------------------------------
     def _voxels(self, points) -> tuple[np.ndarray, np.ndarray]:
@@ -164,8 +157,7 @@ class ReachabilityMap:
         """
         from scipy.spatial import cKDTree
 
-        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
-            raise InvalidInput(f"k must be a positive int, got {k!r}")
+        check_int("k", k, low=1)
         check_positive("metres_per_radian", metres_per_radian)
         if len(self.stats) == 0:
             raise PlanningFailed(f"{self.path} holds no reachable pose", reason="empty_database")
@@ -226,7 +218,7 @@ class BasePoses:
     @property
     def T_world_base(self) -> np.ndarray:
         """``(n, 4, 4)`` base poses on the floor."""
-        return make_transforms(rz(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
+        return make_transforms(yaw_rotations(self.poses[:, 2]), np.c_[self.poses[:, :2], np.zeros(len(self.poses))])
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -238,50 +230,35 @@ class InverseReachabilityMap:
     ``InverseReachabilityMap.load(path, robot=robot)`` checks the store against the robot.
     """
 
-    def __init__(self, s: store.Store):
+    def __init__(self, table: stores.inverse_reachability.InverseReachabilityTable):
         from scipy.spatial.transform import Rotation
 
-        self.path = s.path
-        self.attrs = s.attrs
-        self.config = s.config
-        t = s.attrs["torso"]
-        self.torso = TorsoModel(t["joint"], float(t["range_m"][0]), float(t["range_m"][1]),
-                           np.array(t["R_base_mount"]), np.array(t["p_base_mount_at_lo_m"]), np.array(t["direction"]))
-        self.members = s["members"]                      #: (Nm, 5) [x y yaw z0 weight]
+        self.path = table.path
+        self.attrs = table.attrs
+        self.config = table.config
+        self.torso = table.torso                         #: how the torso moves the arm's mount
+        self.members = table.members                     #: (Nm, 5) [x y yaw z0 weight]
         self._x, self._y, self._delta, self._z0, self._weight = (np.ascontiguousarray(self.members[:, j]) for j in range(5))
-        self.member_rotation = s["member_rotation"].astype(np.int64)
-        self.offsets = s["class_offsets"]
-        self.class_height_bin = s["class_height_bin"]
-        self.class_tilt_bin = s["class_tilt_bin"]
-        self.class_rotation = s["class_rotation"].astype(np.int64)
-        self.rotations = s["rotations"]                  #: (R, 4) tool rotations in the root frame
+        self.member_rotation = table.member_rotation
+        self.offsets = table.class_offsets
+        self.class_height_bin = table.class_height_bin
+        self.class_tilt_bin = table.class_tilt_bin
+        self.class_rotation = table.class_rotation
+        self.rotations = table.rotations                 #: (R, 4) tool rotations in the root frame
         self.height_step = float(self.config["height_step"])
         self.tilt_step = float(self.config["tilt_step"])
-        self.n_tilt = int(s["tilt_ring_offsets"][-1])
+        self.n_tilt = int(table.tilt_ring_offsets[-1])
         self.class_key = self.class_height_bin * self.n_tilt + self.class_tilt_bin
         self.R = Rotation.from_quat(self.rotations).as_matrix() if len(self.rotations) else np.zeros((0, 3, 3))
         self.tilt = np.swapaxes(self.R, -1, -2)[:, :, 2]        # world up in the tool frame (yaw-invariant)
-        self.rotation_tilt_bin = s["rotation_tilt_bin"].astype(np.int64)
-        reach_cfg = s.attrs.get("reachability", {}).get("config", {})
+        self.rotation_tilt_bin = table.rotation_tilt_bin
+        reach_cfg = table.attrs.get("reachability", {}).get("config", {})
         self.xyz_delta = float(reach_cfg.get("xyz_delta", self.height_step))
 
     @classmethod
     def load(cls, path, *, robot=None, manipulator: str | None = None, verify: bool = True) -> "InverseReachabilityMap":
         """Open ``path`` read-only; with ``robot`` refuse a store built for another robot."""
-        expected = None
-        if robot is not None:
-            with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, verify=False) as s0:
-                name = manipulator or s0.manipulator
-                torso_joint = s0.config.get("torso_joint", "torso_lift")
-            if name not in robot.manipulator_names:
-                raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {name!r}")
-            arm = robot.manipulator(name)
-            expected = robot_hash(arm, torso_model(robot, arm, torso_joint))
-        with store.open_store(path, format=INVERSE_FORMAT, format_version=INVERSE_VERSION, robot_hash=expected,
-                              verify=verify) as s:
-            if manipulator is not None and s.manipulator != manipulator:
-                raise InvalidInput(f"{path} is the inverse reachability of {s.manipulator!r}, not of {manipulator!r}")
-            return cls(s)
+        return cls(stores.inverse_reachability.open(path, robot=robot, manipulator=manipulator, verify=verify))
 
     def base_poses(self, T_world_tool, n: int = 50, *, sigma: float | None = None,
                    max_rotation_error: float | None = None) -> BasePoses:
@@ -297,15 +274,36 @@ class InverseReachabilityMap:
         T = check_transforms("T_world_tool", T_world_tool)
         if T.shape != (4, 4):
             raise InvalidInput(f"T_world_tool must have shape (4, 4), got {T.shape}")
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise InvalidInput(f"n must be a positive int, got {n!r}")
+        n = check_int("n", n, low=1)
         sigma = self.tilt_step if sigma is None else float(check_positive("sigma", sigma))
         if max_rotation_error is not None:
             check_positive("max_rotation_error", max_rotation_error)
         Rt, pt = T[:3, :3], T[:3, 3]
         if len(self.R) == 0 or len(self.members) == 0:
             raise PlanningFailed(f"{self.path} holds no base pose", reason="empty_database")
-        # rotations whose tilt is near the target's (yaw is free: the base turns)
+        sel = self._rotations_near(Rt, max_rotation_error)
+        ci, idx, pos, rot, torso = self._members_at_height(pt, sel)
+        # turn each class's reference rotation onto the target (best yaw, closed form)
+        beta = yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])[pos]
+        yaw = beta + self._delta[idx]
+        err = self._rotation_errors(Rt, rot, yaw)
+        if max_rotation_error is not None:
+            keep = err <= max_rotation_error
+            if not keep.any():
+                raise PlanningFailed(f"no base pose reaches the target within {max_rotation_error} rad", reason="unreachable")
+            idx, beta, yaw, torso, err = idx[keep], beta[keep], yaw[keep], torso[keep], err[keep]
+        score = self._weight[idx] * np.exp(-0.5 * (err / sigma) ** 2)
+        k = int(min(n, len(score)))
+        top = np.argpartition(-score, k - 1)[:k] if k < len(score) else np.arange(len(score))
+        top = top[np.lexsort((idx[top], -score[top]))]        # best first; ties by storage order
+        poses = self._place(pt, idx[top], beta[top], yaw[top], torso[top])
+        sc = score[top]
+        total = sc.sum()
+        weights = sc / total if total > 0 else np.full(k, 1.0 / k)
+        return BasePoses(poses, weights, sc, err[top], int(len(score)))
+
+    def _rotations_near(self, Rt: np.ndarray, max_rotation_error: float | None) -> np.ndarray:
+        """``(R,)`` bool: grid rotations whose tilt is near the target's (yaw is free: the base turns)."""
         vt = Rt.T[:, 2]
         tilt_err = np.arccos(np.clip(self.tilt @ vt, -1.0, 1.0))
         sel = tilt_err <= tilt_err.min() + self.tilt_step
@@ -314,9 +312,15 @@ class InverseReachabilityMap:
         if not sel.any():
             raise PlanningFailed(f"no stored tool rotation has a tilt within {max_rotation_error} rad of the target",
                                  reason="unreachable")
-        # heights: z0 (tool height at the lowest torso) over the torso's stroke
+        return sel
+
+    def _members_at_height(self, pt: np.ndarray, sel: np.ndarray) -> tuple:
+        """The members that reach the target's height ``pt[2]`` with rotations in ``sel``:
+        ``(ci, idx, pos, rot, torso)`` the selected classes, then per member its row, its
+        class (index into ``ci``), its grid rotation and the torso value (m) it needs."""
         tor = self.torso
         dz = tor.d[2]
+        # heights: z0 (tool height at the lowest torso) over the torso's stroke
         if tor.joint:
             z_lo, z_hi = sorted((pt[2] - (tor.hi - tor.lo) * dz, pt[2]))
         else:
@@ -333,13 +337,12 @@ class InverseReachabilityMap:
         starts, stops = self.offsets[ci], self.offsets[ci + 1]
         lens = stops - starts
         idx = np.repeat(starts - np.r_[0, np.cumsum(lens)[:-1]], lens) + np.arange(lens.sum())
-        pos = np.repeat(np.arange(len(ci)), lens)          # which selected class
+        pos = np.repeat(np.arange(len(ci)), lens)
         rot = self.member_rotation[idx]
         ok = sel[rot]
         idx, pos, rot = idx[ok], pos[ok], rot[ok]
-        z0 = self._z0[idx]
         if tor.joint:
-            torso = tor.lo + (pt[2] - z0) / dz
+            torso = tor.lo + (pt[2] - self._z0[idx]) / dz
             ok = (torso >= tor.lo - 1e-9) & (torso <= tor.hi + 1e-9)
             idx, pos, rot, torso = idx[ok], pos[ok], rot[ok], np.clip(torso[ok], tor.lo, tor.hi)
         else:
@@ -347,51 +350,39 @@ class InverseReachabilityMap:
         if len(idx) == 0:
             raise PlanningFailed("no stored pose reaches the target's height within the torso's stroke",
                                  reason="unreachable")
-        # turn each class's reference rotation onto the target (best yaw, closed form)
-        beta_c = yaw_to_align(self.R[self.class_rotation[ci]], Rt[None])
-        beta = beta_c[pos]
-        yaw = beta + self._delta[idx]
-        # tool rotation reached, Rz(yaw) R_r, against the target: trace(Rz(yaw) R_r R_t^T)
-        # = cos(yaw) (M00 + M11) + sin(yaw) (M01 - M10) + M22 with M = R_r R_t^T per rotation
+        return ci, idx, pos, rot, torso
+
+    def _rotation_errors(self, Rt: np.ndarray, rot: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        """``(m,)`` rad between the tool rotation reached, ``Rz(yaw) R_rot``, and the target ``Rt``."""
+        # trace(Rz(yaw) R_r R_t^T) = cos(yaw) (M00 + M11) + sin(yaw) (M01 - M10) + M22 with M = R_r R_t^T
         M = self.R @ Rt.T
         A, B, C = M[:, 0, 0] + M[:, 1, 1], M[:, 0, 1] - M[:, 1, 0], M[:, 2, 2]
         cos = (np.cos(yaw) * A[rot] + np.sin(yaw) * B[rot] + C[rot] - 1.0) / 2.0
-        err = np.arccos(np.clip(cos, -1.0, 1.0))
-        if max_rotation_error is not None:
-            keep = err <= max_rotation_error
-            if not keep.any():
-                raise PlanningFailed(f"no base pose reaches the target within {max_rotation_error} rad", reason="unreachable")
-            idx, beta, yaw, torso, err = idx[keep], beta[keep], yaw[keep], torso[keep], err[keep]
-        score = self._weight[idx] * np.exp(-0.5 * (err / sigma) ** 2)
-        k = int(min(n, len(score)))
-        top = np.argpartition(-score, k - 1)[:k] if k < len(score) else np.arange(len(score))
-        top = top[np.lexsort((idx[top], -score[top]))]        # best first; ties by storage order
-        # place the base so that the tool point lands on the target: p_t + Rz(beta) (x, y)
-        i, b, yw, tt = idx[top], beta[top], yaw[top], torso[top]
-        c, s_ = np.cos(b), np.sin(b)
+        return np.arccos(np.clip(cos, -1.0, 1.0))
+
+    def _place(self, pt: np.ndarray, i: np.ndarray, beta: np.ndarray, yaw: np.ndarray, torso: np.ndarray) -> np.ndarray:
+        """``(m, 4)`` ``[x, y, yaw, torso]``: the base placed so that the tool point of members
+        ``i`` lands on ``pt``, ``p_t + Rz(beta) (x, y)``, yaw wrapped to [-pi, pi)."""
+        tor = self.torso
+        c, s_ = np.cos(beta), np.sin(beta)
         x = pt[0] + c * self._x[i] - s_ * self._y[i]
         y = pt[1] + s_ * self._x[i] + c * self._y[i]
         if tor.joint and np.any(tor.d[:2] != 0):       # a torso that also moves the mount sideways
-            shift = (tt - tor.lo)[:, None] * tor.d[None, :2]
-            cy, sy = np.cos(yw), np.sin(yw)
+            shift = (torso - tor.lo)[:, None] * tor.d[None, :2]
+            cy, sy = np.cos(yaw), np.sin(yaw)
             x -= cy * shift[:, 0] - sy * shift[:, 1]
             y -= sy * shift[:, 0] + cy * shift[:, 1]
-        yaw_w = np.mod(yw + np.pi, 2 * np.pi) - np.pi
-        poses = np.stack([x, y, yaw_w, tt], axis=1)
-        sc = score[top]
-        total = sc.sum()
-        weights = sc / total if total > 0 else np.full(k, 1.0 / k)
-        return BasePoses(poses, weights, sc, err[top], int(len(score)))
+        yaw_w = np.mod(yaw + np.pi, 2 * np.pi) - np.pi
+        return np.stack([x, y, yaw_w, torso], axis=1)
 
     def T_mount_tool(self, T_world_tool, pose) -> np.ndarray:
         """The tool pose in the arm's mount frame ``(4, 4)`` for a base pose ``[x, y, yaw, torso]``
         (what to hand to the arm's IK)."""
         T = check_transforms("T_world_tool", T_world_tool)
         p = check_array("pose", pose, (4,))
-        T_world_base = make_transforms(rz(p[2]), np.array([p[0], p[1], 0.0]))
+        T_world_base = make_transforms(yaw_rotations(p[2]), np.array([p[0], p[1], 0.0]))
         T_world_mount = T_world_base @ self.torso.T_base_mount(p[3] if self.torso.joint else self.torso.lo)
         return invert_transforms(T_world_mount) @ T
 
 
-__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses", "TorsoModel", "torso_from_robot",
-           "inverse_robot_hash"]
+__all__ = ["ReachabilityMap", "NearestPoses", "InverseReachabilityMap", "BasePoses"]

@@ -68,6 +68,20 @@ class Rig:
             self.cycles(2)
         assert self.states() == [State.OPERATION_ENABLED] * len(self.states())
 
+    def set_point(self, target, flags=0):
+        """Raise NEW_SET_POINT with ``target`` (joint units) and hold it 2 cycles."""
+        self.rx["target_position"] = int(target * self.cpu)
+        self.rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT | flags
+        self.cycles(2)
+
+    def peak_demand(self, n):
+        """The highest position demand of drive 0 over the next ``n`` cycles."""
+        peak = -np.inf
+        for _ in range(n):
+            self.cycles(1)
+            peak = max(peak, self.bank.p[0])
+        return peak
+
 
 def test_statusword_masks():
     assert state_of_statusword(0x0140) == State.SWITCH_ON_DISABLED
@@ -163,34 +177,22 @@ def test_ppm_buffered_and_immediate_set_points():
     r.enable()
     p0 = r.tx["position_actual"][0] / r.cpu
     # set-point 1, then set-point 2 without "change immediately": queued behind 1
-    r.rx["target_position"] = int((p0 + 0.3) * r.cpu)
-    r.rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT
-    r.cycles(2)
+    r.set_point(p0 + 0.3)
     r.rx["controlword"] = Cw.ENABLE_OPERATION
     r.cycles(2)
-    r.rx["target_position"] = int((p0 - 0.1) * r.cpu)
-    r.rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT
-    r.cycles(2)
+    r.set_point(p0 - 0.1)
     assert r.bank.buf_full[0] and r.bank.ppm_target[0] == pytest.approx(p0 + 0.3, abs=1e-4)
     r.rx["controlword"] = Cw.ENABLE_OPERATION
-    peak = -np.inf
-    for _ in range(3000):
-        r.cycles(1)
-        peak = max(peak, r.bank.p[0])
+    peak = r.peak_demand(3000)
     assert peak == pytest.approx(p0 + 0.3, abs=1e-4)  # the first one was completed
     assert r.bank.p[0] == pytest.approx(p0 - 0.1, abs=1e-4)
     # change immediately: the profile turns around before reaching the first target
-    r.rx["target_position"] = int((p0 + 0.5) * r.cpu)
-    r.rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT
-    r.cycles(2)
+    r.set_point(p0 + 0.5)
     r.rx["controlword"] = Cw.ENABLE_OPERATION
     r.cycles(200)
     r.rx["target_position"] = int((p0 - 0.2) * r.cpu)
     r.rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT | Cw.CHANGE_IMMEDIATELY
-    peak = -np.inf
-    for _ in range(3000):
-        r.cycles(1)
-        peak = max(peak, r.bank.p[0])
+    peak = r.peak_demand(3000)
     assert peak < p0 + 0.45
     assert r.bank.p[0] == pytest.approx(p0 - 0.2, abs=1e-4)
 

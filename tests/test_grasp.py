@@ -9,10 +9,10 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from cocoa_db import store
+from cocoa_db import stores
 from cocoa_db.errors import InvalidInput, StaleDatabase
 from cocoa_db.generators import grasp as G
-from cocoa_db.generators.grasp import GraspConfig, approach_rays, build_grasp_database, load_grasps
+from cocoa_db.generators.grasp import GraspConfig, approach_rays, build
 from cocoa_db.grasp_quality import grasp_quality
 from cocoa_db.gripper import GraspSimulator, Gripper
 from cocoa_db.objects import load_object
@@ -34,12 +34,12 @@ def can():
 @pytest.fixture(scope="module")
 def can_store(tmp_path_factory, robot, can):
     out = tmp_path_factory.mktemp("grasp")
-    res = build_grasp_database(can, COARSE, out, robot=robot, executor="serial", progress=False)
+    res = build(COARSE, out, obj=can, robot=robot, executor="serial", progress=False)
     return res
 
 
 def _datasets(path) -> dict:
-    with store.open_store(path, format=G.FORMAT) as s:
+    with stores.open_store(path, format=stores.grasp.FORMAT) as s:
         return {k: s[k] for k in s.names()}
 
 
@@ -61,16 +61,16 @@ def test_approach_rays_follow_openrave_box_grid():
 
 def test_store_layout_attributes_and_best_first_order(can_store, can, robot):
     res = can_store
-    assert res.path.name == "grasp.left_gripper.can.h5" and res.n_force_closure > 0
-    gs = load_grasps(res.path)
-    assert len(gs) == res.n_force_closure
+    assert res.path.name == "grasp.left_gripper.can.h5" and res.counts["force_closure"] > 0
+    gs = stores.grasp.open(res.path)
+    assert len(gs) == res.counts["force_closure"]
     d = _datasets(res.path)
     assert set(DATASETS) <= set(d)
     G_, C = len(gs), COARSE.max_contacts
     assert d["T_object_gripper"].shape == (G_, 7) and d["contacts"].shape == (G_, C, 3) and d["finger_values"].shape == (G_, 2)
     a = gs.attrs
     assert a["grasp_frame"] == "left_tool" and "T_world_tool = T_world_object @ T_object_gripper" in a["pose_convention"]
-    assert a["counts"]["tested"] == res.n_tested == len(approach_rays(can.mesh, 0.04, 0.01)) * 4
+    assert a["counts"]["tested"] == res.counts["tested"] == len(approach_rays(can.mesh, 0.04, 0.01)) * 4
     assert a["object"]["name"] == "can" and a["gripper"]["tool_frame"] == "left_tool"
     # best first: robustness, then epsilon
     key = list(zip(-gs.robustness, -gs.epsilon))
@@ -86,7 +86,7 @@ def test_store_layout_attributes_and_best_first_order(can_store, can, robot):
 
 
 def test_stored_quality_recomputes_from_stored_contacts(can_store, can):
-    gs = load_grasps(can_store.path)
+    gs = stores.grasp.open(can_store.path)
     for g in range(min(len(gs), 15)):
         ok = np.isfinite(gs.contacts[g]).all(axis=1)
         q = grasp_quality(gs.contacts[g][ok], gs.contact_normals[g][ok], can.friction, can.center_of_mass,
@@ -95,7 +95,7 @@ def test_stored_quality_recomputes_from_stored_contacts(can_store, can):
 
 
 def test_a_stored_grasp_re_simulates_to_itself(can_store, can, robot):
-    gs = load_grasps(can_store.path)
+    gs = stores.grasp.open(can_store.path)
     sim = GraspSimulator(Gripper.from_robot(robot), can)
     for g in (0, len(gs) // 2, len(gs) - 1):
         s = sim.simulate(gs.approach_point[g], gs.approach_direction[g], gs.roll[g], gs.standoff[g], gs.preshape[g])
@@ -104,7 +104,7 @@ def test_a_stored_grasp_re_simulates_to_itself(can_store, can, robot):
 
 
 def test_processes_and_serial_builds_write_the_same_datasets(can_store, can, robot, tmp_path):
-    res = build_grasp_database(can, COARSE, tmp_path, robot=robot, executor="processes", workers=2, progress=False)
+    res = build(COARSE, tmp_path, obj=can, robot=robot, executor="processes", workers=2, progress=False)
     assert res.workers == 2
     a, b = _datasets(can_store.path), _datasets(res.path)
     for k in DATASETS:
@@ -121,11 +121,11 @@ def test_an_interrupted_build_resumes_to_the_same_store(can_store, can, robot, t
 
     monkeypatch.setattr(G, "work", failing)
     with pytest.raises(RuntimeError, match="killed"):
-        build_grasp_database(can, COARSE, tmp_path, robot=robot, executor="serial", progress=False)
-    partial = store.partial_path(tmp_path / "grasp.left_gripper.can.h5")
+        build(COARSE, tmp_path, obj=can, robot=robot, executor="serial", progress=False)
+    partial = stores.partial_path(tmp_path / "grasp.left_gripper.can.h5")
     assert partial.exists()
     monkeypatch.setattr(G, "work", real_work)
-    res = build_grasp_database(can, COARSE, tmp_path, robot=robot, executor="serial", progress=False, resume=True)
+    res = build(COARSE, tmp_path, obj=can, robot=robot, executor="serial", progress=False, resume=True)
     assert not partial.exists()
     a, b = _datasets(can_store.path), _datasets(res.path)
     for k in DATASETS:
@@ -134,18 +134,18 @@ def test_an_interrupted_build_resumes_to_the_same_store(can_store, can, robot, t
 
 def test_store_identity_checks(can_store, can, robot):
     gripper = Gripper.from_robot(robot)
-    good = G.grasp_hash(gripper, can)
-    assert load_grasps(can_store.path, robot_hash=good).attrs["robot_hash"] == good
-    assert G.grasp_hash(gripper, can.scaled(1.01)) != good
+    good = stores.grasp.gripper_object_hash(gripper, can)
+    assert stores.grasp.open(can_store.path, expected_hash=good).attrs["robot_hash"] == good
+    assert stores.grasp.gripper_object_hash(gripper, can.scaled(1.01)) != good
     with pytest.raises(StaleDatabase, match="rebuild"):
-        load_grasps(can_store.path, robot_hash="0" * 16)
+        stores.grasp.open(can_store.path, expected_hash="0" * 16)
 
 
 def test_mug_has_handle_and_body_grasps(robot, tmp_path):
     mug = load_object("mug")
     cfg = GraspConfig(rolls=(0.0, math.pi / 2), standoffs=(0.0,), robust_samples=0, rays_per_chunk=40)
-    res = build_grasp_database(mug, cfg, tmp_path, robot=robot, executor="serial", progress=False)
-    gs = load_grasps(res.path)
+    res = build(cfg, tmp_path, obj=mug, robot=robot, executor="serial", progress=False)
+    gs = stores.grasp.open(res.path)
     radius = np.linalg.norm(gs.contacts[..., :2], axis=-1)
     fingers = gs.contact_links >= 1  # shapes 1 and 2 are the fingers
     on_handle = np.array([np.all(radius[g][fingers[g]] > 0.041) for g in range(len(gs))])
@@ -158,8 +158,8 @@ def test_every_library_object_gets_force_closure_grasps(robot, tmp_path, name):
     # a quarter of the default sampling (benchmarks/grasp.py checks >= 20 at the default)
     cfg = GraspConfig(grid_spacing=0.03, rolls=(0.0, math.pi / 2), standoffs=(0.025,), robust_samples=0,
                       rays_per_chunk=100)
-    res = build_grasp_database(load_object(name), cfg, tmp_path, robot=robot, executor="serial", progress=False)
-    assert res.n_force_closure >= 5
+    res = build(cfg, tmp_path, obj=load_object(name), robot=robot, executor="serial", progress=False)
+    assert res.counts["force_closure"] >= 5
 
 
 def test_config_validation_names_the_field():
@@ -221,7 +221,7 @@ def test_a_sphere_larger_than_the_opening_gets_no_grasp_and_the_build_says_so(tm
     assert r.exit_code == 0, r.output
     assert "big_sphere: 0 force-closure grasps" in r.output             # stdout and stderr, interleaved
     assert "warning: no force-closure grasp found for 'big_sphere'" in r.output
-    gs = load_grasps(out / "grasp.left_gripper.big_sphere.h5")
+    gs = stores.grasp.open(out / "grasp.left_gripper.big_sphere.h5")
     assert len(gs) == 0 and gs.T_object_gripper.shape == (0, 7)
     assert "no force-closure grasp" in gs.attrs["warning"] and gs.attrs["counts"]["tested"] > 0
 
@@ -236,7 +236,7 @@ def test_cli_info_and_verify_know_grasp_stores(can_store):
 
 def test_build_takes_an_object_name_and_rejects_anything_else(robot, tmp_path):
     cfg = GraspConfig(grid_spacing=0.06, rolls=(0.0,), standoffs=(0.0,), robust_samples=0)
-    res = build_grasp_database("box", cfg, tmp_path, robot=robot, executor="serial", progress=False)
-    assert res.object == "box" and res.path.exists()
+    res = build(cfg, tmp_path, obj="box", robot=robot, executor="serial", progress=False)
+    assert res.details["object"] == "box" and res.path.exists()
     with pytest.raises(InvalidInput, match="obj must be a GraspObject"):
-        build_grasp_database(42, cfg, tmp_path, robot=robot, executor="serial", progress=False)
+        build(cfg, tmp_path, obj=42, robot=robot, executor="serial", progress=False)

@@ -16,7 +16,7 @@ from cocoa_db.robot import load_robot
 
 TOL = 1e-9  # m and rad: what a closed-form solution must meet
 
-# CoCoA's left arm, written out from docs/HELPERS.md (not read from the model)
+# CoCoA's left arm, written out from the thesis (Chapter 2, link lengths; Fig. 4.1 mounting), not read from the model
 SHOULDER_N = np.array([0.0, 0.0, 0.26])
 UPPER_ARM, FOREARM, R_TO_TOOL = 0.552, 0.463, 0.182
 
@@ -166,6 +166,7 @@ def configurations(draw):
 @settings(max_examples=150, deadline=None, derandomize=True)
 @given(configurations())
 def test_property_random_and_degenerate_configurations(left_arm, ik, q):
+    q = np.clip(q, left_arm.lower, left_arm.upper)  # the model's limits are pi rounded to 8 decimals
     T = left_arm.fk(q)
     sols = ik.solve_one(T, free_values=[q[0]])
     assert np.all(np.isfinite(sols))

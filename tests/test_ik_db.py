@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from cocoa_db import stores
 from cocoa_db.errors import StaleDatabase
-from cocoa_db.generators.ik import (IKBuildConfig, build_ik_database, load_ik_database, run_iktest,
-                                    sample_configurations)
+from cocoa_db.generators.ik import IKBuildConfig, build, run_iktest, sample_configurations
 
 
 @pytest.fixture(scope="module")
@@ -52,23 +52,24 @@ def test_iktest_numeric_small_arm(small_robot):
     assert st.missing_grid is None
 
 
-def test_store_roundtrip_and_stale(tmp_path, left_arm, small_robot, monkeypatch):
+def test_store_roundtrip_and_stale(tmp_path, robot, left_arm, small_robot, monkeypatch):
     import cocoa_db.generators.ik as gen
 
     monkeypatch.setattr(gen, "run_iktest", lambda arm, cfg, progress=True: run_iktest(
         arm, IKBuildConfig(samples=200), progress=False))
-    path, st = build_ik_database(left_arm, tmp_path, IKBuildConfig(samples=200), progress=False)
-    assert path.name == "ik.left_arm.h5" and path.exists()
-    db = load_ik_database(path, left_arm)
+    rep = build(IKBuildConfig(samples=200), tmp_path, robot=robot, progress=False)
+    path = rep.path
+    assert path.name == "ik.left_arm.h5" and path.exists() and rep.details.samples == 200
+    db = stores.ik.open(path, left_arm)
     assert db.solver_kind == "analytic"
     assert db.stats["wrong"] == 0.0 and db.stats["samples"] == 200
     assert db.structure["shoulder_point_m"] == pytest.approx([0, 0, 0.26])
     assert len(db.free_grid) == 63 and db.config["free_inc"] == 0.1
-    ik = db.solver()
+    ik = db.solver(left_arm)
     T = left_arm.fk(np.zeros(7))
     assert len(ik.solve_one(T)) > 0
     with pytest.raises(StaleDatabase, match="cocoa-db build ik --manipulator arm"):
-        load_ik_database(path, small_robot.manipulator("arm"))
+        stores.ik.open(path, small_robot.manipulator("arm"))
 
 
 def test_cli(tmp_path):

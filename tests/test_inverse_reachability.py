@@ -10,12 +10,12 @@ import pytest
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
-from cocoa_db import store
+from cocoa_db import stores
 from cocoa_db.errors import InvalidInput, PlanningFailed, StaleDatabase
 from cocoa_db.generators import inverse_reachability as gen
 from cocoa_db.generators import reachability as rgen
 from cocoa_db.query.reachability import InverseReachabilityMap
-from cocoa_db.spatial import make_transforms, pose_errors
+from cocoa_db.spatial import make_transforms, pose_errors, yaw_rotations
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +34,7 @@ def ir_store(reach_store, robot, tmp_path_factory):
     path = tmp_path_factory.mktemp("ir") / "inverse_reachability.left_arm.h5"
     rep = gen.build(gen.InverseReachabilityConfig(), path, reachability=reach_store, robot=robot, executor="serial",
                     progress=False)
-    assert rep.members > 0 and rep.classes > 0
+    assert rep.counts["members"] > 0 and rep.counts["classes"] > 0
     return path
 
 
@@ -52,7 +52,7 @@ def _targets(irmap, arm, n, seed):
         t = rng.uniform(irmap.torso.lo, irmap.torso.hi)
         T = irmap.torso.T_base_mount(t) @ arm.fk(rng.uniform(arm.lower, arm.upper))
         if T[0, 3] > 0.45 and T[2, 3] > 0.3:
-            T_world_base = make_transforms(gen.rz(rng.uniform(-np.pi, np.pi)), np.r_[rng.uniform(-3, 3, 2), 0.0])
+            T_world_base = make_transforms(yaw_rotations(rng.uniform(-np.pi, np.pi)), np.r_[rng.uniform(-3, 3, 2), 0.0])
             out.append(T_world_base @ T)
     return out
 
@@ -76,16 +76,17 @@ def test_shared_reach_geometry(robot, left_arm, irmap):
     """cocoa_db.reach_geometry, which the generator and the query both use."""
     from cocoa_db import reach_geometry as rg
 
-    assert rgen.robot_hash(left_arm) == left_arm.kinematics_hash()
+    assert stores.reachability.kinematics_hash(left_arm) == left_arm.kinematics_hash()
     ang = np.linspace(-4, 4, 9)
-    np.testing.assert_allclose(rg.rz(ang), Rotation.from_euler("z", ang[:, None]).as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(yaw_rotations(ang), Rotation.from_euler("z", ang[:, None]).as_matrix(), atol=1e-15)
     R = Rotation.random(20, random_state=0).as_matrix()
     yaw = np.linspace(-3, 3, 20)
-    np.testing.assert_allclose(rg.yaw_to_align(R, rg.rz(yaw) @ R), yaw, atol=1e-12)  # recovers a pure yaw
+    np.testing.assert_allclose(rg.yaw_to_align(R, yaw_rotations(yaw) @ R), yaw, atol=1e-12)  # recovers a pure yaw
     np.testing.assert_array_equal(irmap.rotation_tilt_bin, gen.tilt_bins(gen.tilts(irmap.R), irmap.tilt_step))
     # another torso gives another store hash
     other = rg.TorsoModel("torso_lift", 0.5, 0.9, np.eye(3), np.zeros(3), np.array([0, 0, 1.0]))
-    assert rg.robot_hash(left_arm, other) != rg.robot_hash(left_arm, rg.torso_model(robot, left_arm, "torso_lift"))
+    mount_hash = stores.inverse_reachability.mount_hash
+    assert mount_hash(left_arm, other) != mount_hash(left_arm, rg.torso_model(robot, left_arm, "torso_lift"))
 
 
 def test_tilt_bins_cover_the_sphere_and_ignore_yaw():
@@ -95,7 +96,7 @@ def test_tilt_bins_cover_the_sphere_and_ignore_yaw():
     b = gen.tilt_bins(v, 0.15)
     n_phi, offsets = gen.tilt_rings(0.15)
     assert b.min() >= 0 and b.max() < offsets[-1]
-    yawed = gen.rz(rng.uniform(-np.pi, np.pi, 5000)) @ Rs
+    yawed = yaw_rotations(rng.uniform(-np.pi, np.pi, 5000)) @ Rs
     np.testing.assert_allclose(gen.tilts(yawed), v, atol=1e-12)
     np.testing.assert_array_equal(gen.tilt_bins(gen.tilts(yawed), 0.15), b)
     # bins are about tilt_step wide: members of a bin are within ~2 steps of each other
@@ -108,17 +109,17 @@ def test_yaw_to_align_recovers_a_yaw():
     rng = np.random.default_rng(2)
     R = Rotation.random(100, random_state=3).as_matrix()
     a = rng.uniform(-np.pi, np.pi, 100)
-    np.testing.assert_allclose(np.cos(gen.yaw_to_align(R, gen.rz(a) @ R) - a), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.cos(gen.yaw_to_align(R, yaw_rotations(a) @ R) - a), 1.0, atol=1e-12)
 
 
 def test_members_are_the_reachable_poses(ir_store, reach_store, irmap):
     """Each member maps back to a stored reachable pose: undo the base offset to get the tool
     position at the lowest torso, put it in the mount frame, find it in reachability_stats
     with the member's rotation."""
-    with store.open_store(ir_store) as s:
+    with stores.open_store(ir_store) as s:
         members, rot, offsets, crot = s["members"], s["member_rotation"], s["class_offsets"], s["class_rotation"]
         assert s.dataset_attrs("members")["columns"] == gen.MEMBER_COLUMNS
-    with store.open_store(reach_store) as s:
+    with stores.open_store(reach_store) as s:
         stats, quats = s["reachability_stats"], s["rotations"]
     assert offsets[-1] == len(members) == len(stats) and np.all(np.diff(offsets) > 0)
     lookup = {tuple(np.round(r[:7], 9)): r[7] for r in stats}
@@ -129,15 +130,15 @@ def test_members_are_the_reachable_poses(ir_store, reach_store, irmap):
         c = np.searchsorted(offsets, i, side="right") - 1
         assert members[offsets[c], 4] >= w                      # best first within the class
         # base offset = -Rz(delta) @ tool_xy  =>  tool_xy = -Rz(delta)^T @ (x, y)
-        txy = -gen.rz(delta)[:2, :2].T @ np.array([x, y])
+        txy = -yaw_rotations(delta)[:2, :2].T @ np.array([x, y])
         p_mount = tm.R.T @ (np.array([txy[0], txy[1], z0]) - tm.p0)
         key = tuple(np.round(np.r_[p_mount, quats[rot[i]]], 9))
         assert key in lookup, key
         # delta turns the member's rotation as close to the class reference as any yaw can
         R_i, ref = irmap.R[rot[i]], irmap.R[crot[c]]
         ang = lambda A: np.arccos(np.clip((np.trace(A.T @ ref) - 1) / 2, -1, 1))
-        best = ang(gen.rz(delta) @ R_i)
-        assert all(ang(gen.rz(a) @ R_i) >= best - 1e-9 for a in np.linspace(-np.pi, np.pi, 73))
+        best = ang(yaw_rotations(delta) @ R_i)
+        assert all(ang(yaw_rotations(a) @ R_i) >= best - 1e-9 for a in np.linspace(-np.pi, np.pi, 73))
         # members of a class share its height bin and tilt bin
         assert int(np.floor(z0 / irmap.height_step)) == irmap.class_height_bin[c]
         assert irmap.rotation_tilt_bin[rot[i]] == irmap.class_tilt_bin[c]
@@ -196,7 +197,7 @@ def test_executors_give_the_same_store(tmp_path, reach_store, ir_store, robot):
     path = tmp_path / "ir2.h5"
     gen.build(gen.InverseReachabilityConfig(rotations_per_chunk=20), path, reachability=reach_store, robot=robot,
               executor="processes", workers=2, progress=False)
-    with store.open_store(ir_store) as a, store.open_store(path) as b:
+    with stores.open_store(ir_store) as a, stores.open_store(path) as b:
         assert a.names() == b.names()
         for n in a.names():
             assert a[n].tobytes() == b[n].tobytes(), n
@@ -204,7 +205,7 @@ def test_executors_give_the_same_store(tmp_path, reach_store, ir_store, robot):
 
 def test_stale_sources_are_refused(tmp_path, reach_store, ir_store, robot, small_robot):
     with pytest.raises(StaleDatabase, match="rebuild with"):
-        store.open_store(ir_store, robot_hash="0" * 16)
+        stores.open_store(ir_store, robot_hash="0" * 16)
     with pytest.raises(InvalidInput, match="torso_joint"):
         gen.build(gen.InverseReachabilityConfig(manipulator=small_robot.manipulator_names[0]), tmp_path / "x.h5",
                   reachability=reach_store, robot=small_robot, executor="serial", progress=False)
@@ -242,7 +243,7 @@ def test_reachability_counted_with_other_link_geometry_is_stale(tmp_path, reach_
     urdf = tmp_path / "cocoa.urdf"
     urdf.write_text(thick)
     other = load_robot(urdf, DEFAULT_SRDF)
-    assert other.manipulator("left_arm").kinematics_hash() == rgen.robot_hash(other.manipulator("left_arm"))
+    assert other.manipulator("left_arm").kinematics_hash() == stores.reachability.kinematics_hash(other.manipulator("left_arm"))
     with pytest.raises(StaleDatabase, match="self-collision tables"):
         gen.build(gen.InverseReachabilityConfig(), tmp_path / "ir.h5", reachability=reach_store, robot=other,
                   executor="serial", progress=False)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cocoa_db import jobs, store
+from cocoa_db import jobs, stores
 from cocoa_db.errors import InvalidInput
 
 HERE = Path(__file__).resolve().parent
@@ -50,7 +50,7 @@ def dying_work(chunk):
 
 
 def build(path, executor="serial", workers=None, scheduler=None, resume=False, sleep=0.0, n_chunks=12):
-    w = store.create(path, resume=resume, **HEADER)
+    w = stores.create(path, resume=resume, **HEADER)
     chunks = [jobs.Chunk(c.id, c.seed, dict(c.payload, sleep=sleep), c.weight) for c in plan(n_chunks)]
 
     def merge(chunk, arrays):
@@ -68,7 +68,7 @@ def build(path, executor="serial", workers=None, scheduler=None, resume=False, s
 
 
 def datasets(path):
-    with store.open_store(path, **{k: HEADER[k] for k in ("format", "format_version", "robot_hash")}) as s:
+    with stores.open_store(path, **{k: HEADER[k] for k in ("format", "format_version", "robot_hash")}) as s:
         return {n: (s[n], s.dataset_attrs(n)["sha256"]) for n in s.names()}
 
 
@@ -247,13 +247,13 @@ def test_sigkill_halfway_then_resume_gives_the_same_datasets(tmp_path, reference
     os.kill(proc.pid, signal.SIGKILL)          # the driver only, as the OOM killer would
     proc.wait(timeout=10)
     proc.stderr.close()
-    assert not path.exists() and store.partial_path(path).exists()
+    assert not path.exists() and stores.partial_path(path).exists()
     # the orphaned workers notice and exit by themselves
     t0 = time.time()
     while _pids_in_group(proc.pid) and time.time() - t0 < 10:
         time.sleep(0.2)
     assert _pids_in_group(proc.pid) == []
-    w = store.create(path, resume=True, **HEADER)
+    w = stores.create(path, resume=True, **HEADER)
     done = w.done_chunks()
     w.close()
     assert 6 <= len(done) < 12 and done == set(range(len(done)))
@@ -269,7 +269,7 @@ def test_ctrl_c_leaves_a_resumable_partial(tmp_path, reference):
     os.killpg(proc.pid, signal.SIGINT)         # Ctrl-C reaches the whole process group
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "interrupted" in err
-    assert not path.exists() and store.partial_path(path).exists()
+    assert not path.exists() and stores.partial_path(path).exists()
     proc = _start_driver(tmp_path, path, resume=True)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err

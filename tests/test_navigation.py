@@ -10,7 +10,8 @@ import pytest
 
 from cocoa_db.errors import InvalidInput, PlanningFailed
 from cocoa_db.query import NavigationConfig, Planner, navigation_configuration
-from cocoa_db.scene import parse_scene, yaw_transform
+from cocoa_db.scene import parse_scene
+from cocoa_db.spatial import planar_transforms
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,7 @@ def dense_poses(plan, step=0.01, yaw_step=0.01):
 def assert_plan_ok(plan, planner, exact, robot):
     q_nav = planner.q_navigation
     poses = dense_poses(plan)
-    T = np.array([yaw_transform(*p) for p in poses])
+    T = planar_transforms(poses)
     hits = exact.in_collision(np.repeat(q_nav[None], len(T), axis=0), T)
     assert not hits.any(), f"contact at {poses[np.argmax(hits)]}"
     b = planner.scene.bounds

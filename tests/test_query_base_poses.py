@@ -18,7 +18,7 @@ def db(tmp_path_factory, robot):
     """Coarse databases: reachability at 0.15 m / 72 rotations, its inverse, the knife's grasps."""
     from cocoa_db.generators import inverse_reachability as irm
     from cocoa_db.generators import reachability as reach
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.generators import grasp
     from cocoa_db.objects import load_object
 
     out = tmp_path_factory.mktemp("base_db")
@@ -26,8 +26,8 @@ def db(tmp_path_factory, robot):
                       executor="serial", progress=False)
     irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), out, reachability=rep.path, robot=robot,
               executor="serial", progress=False)
-    build_grasp_database(load_object("knife"), GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out,
-                         robot=robot, executor="serial", progress=False)
+    grasp.build(grasp.GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out, obj=load_object("knife"),
+                robot=robot, executor="serial", progress=False)
     return out
 
 
@@ -38,12 +38,12 @@ def planner(db, robot):
 
 def verify_placement(planner, robot, p, target_object=None):
     from cocoa_db.collision import CollisionChecker
-    from cocoa_db.scene import yaw_transform
+    from cocoa_db.spatial import planar_transform
 
     arm = robot.manipulator("left_arm")
     b = planner.scene.bounds
     assert b[0, 0] <= p.pose[0] <= b[0, 1] and b[1, 0] <= p.pose[1] <= b[1, 1]
-    assert np.allclose(p.T_world_base, yaw_transform(*p.pose[:3]))
+    assert np.allclose(p.T_world_base, planar_transform(*p.pose[:3]))
     torso = robot.active_joint_names.index("torso_lift")
     assert p.q[torso] == pytest.approx(p.pose[3])
     assert robot.lower[torso] <= p.pose[3] <= robot.upper[torso]
@@ -80,7 +80,7 @@ def test_then_grasp_from_there(planner, robot):
     best = planner.base_poses("knife").best
     q = planner.q_navigation.copy()
     q[robot.active_joint_names.index("torso_lift")] = best.torso
-    grasps = planner.grasps("knife", T_world_base=best.base_pose, q=q)
+    grasps = planner.grasps("knife", T_world_base=best.T_world_base, q=q)
     assert len(grasps) >= 1
 
 

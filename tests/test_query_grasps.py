@@ -16,12 +16,12 @@ COARSE = dict(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,))
 
 @pytest.fixture(scope="module")
 def db(tmp_path_factory, robot):
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.generators.grasp import GraspConfig, build
     from cocoa_db.objects import load_object
 
     out = tmp_path_factory.mktemp("grasp_db")
     for name in ("mug", "can"):
-        build_grasp_database(load_object(name), GraspConfig(**COARSE), out, robot=robot, executor="serial", progress=False)
+        build(GraspConfig(**COARSE), out, obj=load_object(name), robot=robot, executor="serial", progress=False)
     return out
 
 
@@ -80,9 +80,9 @@ def test_left_arm_cannot_reach_far_right_mug(mugs):
 def test_base_pose_argument(mugs, robot):
     # moving the base back by 0.6 m takes every mug out of reach
     with pytest.raises(PlanningFailed) as e:
-        mugs.grasps("mug_1", T_world_base=(-0.6, 0.0, 0.0))
+        mugs.grasps("mug_1", base_pose=(-0.6, 0.0, 0.0))
     assert e.value.reason == "no_ik"
-    res = mugs.grasps("mug_1", T_world_base=(0.05, 0.0, 0.0), config=GraspQueryConfig(max_grasps=2))
+    res = mugs.grasps("mug_1", base_pose=(0.05, 0.0, 0.0), config=GraspQueryConfig(max_grasps=2))
     assert len(res) == 2
     for g in res:
         verify_grasp(mugs, robot, g)

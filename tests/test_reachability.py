@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from cocoa_db import store
+from cocoa_db import stores
 from cocoa_db.errors import CorruptDatabase, InvalidInput, StaleDatabase
 from cocoa_db.generators import reachability as gen
 from cocoa_db.query.reachability import ReachabilityMap
@@ -26,7 +26,7 @@ MEDIUM = dict(xyz_delta=0.15)
 
 
 def _datasets(path):
-    with store.open_store(path) as s:
+    with stores.open_store(path) as s:
         return {n: s[n] for n in s.names()}
 
 
@@ -55,7 +55,7 @@ def shared_medium(tmp_path_factory, robot) -> Path:
 @pytest.fixture(scope="module")
 def medium(tmp_path_factory, robot):
     path = shared_medium(tmp_path_factory, robot)
-    with store.open_store(path) as s:
+    with stores.open_store(path) as s:
         assert s.attrs["poses"]["reachable"] > 1000
     return path
 
@@ -143,8 +143,8 @@ def test_datasets_are_consistent(medium, left_arm):
     assert np.linalg.norm(P - p.shoulder, axis=1).max() <= p.reach + 1e-9
     np.testing.assert_allclose(np.linalg.norm(stats[:, 3:7], axis=1), 1.0, atol=1e-12)
     assert (d["manipulability"].ravel()[vox][counts.max(axis=1) > 0] > 0).all()
-    with store.open_store(medium) as s:
-        assert s.dataset_attrs("reachability_stats")["columns"] == gen.STATS_COLUMNS
+    with stores.open_store(medium) as s:
+        assert s.dataset_attrs("reachability_stats")["columns"] == stores.reachability.STATS_COLUMNS
         assert s.attrs["frame"] == "left_arm_mount"
 
 
@@ -155,7 +155,7 @@ def test_stored_counts_are_real_ik_solutions(medium, robot, left_arm):
     from cocoa_db.self_collision import arm_self_collision
 
     stats = _datasets(medium)["reachability_stats"]
-    with store.open_store(medium) as s:
+    with stores.open_store(medium) as s:
         summary = s.attrs["self_collision"]
     table = arm_self_collision(robot, left_arm, summary["step_rad"])
     assert summary["digest"] == table.digest()
@@ -185,7 +185,7 @@ def test_without_self_collision_every_solution_counts(coarse, robot, left_arm, t
               progress=False)
     every, free = _datasets(path)["voxel_counts"], _datasets(coarse)["voxel_counts"]
     assert (every >= free).all() and (every > free).any()
-    with store.open_store(path) as s:
+    with stores.open_store(path) as s:
         assert "self_collision" not in s.attrs
     rows = _datasets(path)["reachability_stats"][:50]
     np.testing.assert_array_equal(left_arm.ik().count_solutions(rows_to_transforms(rows[:, :7])), rows[:, 7])
@@ -262,9 +262,9 @@ def test_sigkill_halfway_and_resume_from_the_cli(tmp_path, coarse_reference):
     proc.kill()
     proc.wait(timeout=10)
     proc.stderr.close()
-    path = gen.output_path(out, "left_arm")
+    path = gen.path(out, "left_arm")
     assert total and total >= 6
-    assert not path.exists() and store.partial_path(path).exists()
+    assert not path.exists() and stores.partial_path(path).exists()
     res = subprocess.run(cmd + ["--resume", "--json"], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
     summary = json.loads(res.stdout)
@@ -289,10 +289,10 @@ def test_ctrl_c_from_the_cli_leaves_a_partial_and_says_how_to_resume(tmp_path):
     proc.wait(timeout=30)
     assert proc.returncode == 130, err
     assert "--resume" in err and "interrupted" in err
-    path = gen.output_path(out, "left_arm")
-    assert store.partial_path(path).exists() and not path.exists()
+    path = gen.path(out, "left_arm")
+    assert stores.partial_path(path).exists() and not path.exists()
     hdr = _partial_header(path)
-    w = store.create(path, resume=True, format=gen.FORMAT, format_version=gen.FORMAT_VERSION,
+    w = stores.create(path, resume=True, format=stores.reachability.FORMAT, format_version=stores.reachability.FORMAT_VERSION,
                      robot_hash=hdr["robot_hash"], manipulator="left_arm", config=hdr["config"],
                      generator_version=gen.GENERATOR_VERSION)
     assert len(w.done_chunks()) >= 2
@@ -302,7 +302,7 @@ def test_ctrl_c_from_the_cli_leaves_a_partial_and_says_how_to_resume(tmp_path):
 def _partial_header(path):
     import h5py
 
-    with h5py.File(store.partial_path(path), "r") as f:
+    with h5py.File(stores.partial_path(path), "r") as f:
         return {"robot_hash": str(f.attrs["robot_hash"]), "config": json.loads(f.attrs["config"])}
 
 
@@ -380,7 +380,7 @@ def test_stale_and_wrong_format(medium, small_robot, robot, tmp_path):
     with pytest.raises(InvalidInput, match="right_arm"):
         ReachabilityMap.load(medium, arm=robot.manipulator("right_arm"))   # same kinematics, other arm
     fake = tmp_path / "fake.h5"
-    w = store.create(fake, format="cocoa-db/ik", format_version=1, robot_hash="x", manipulator="left_arm",
+    w = stores.create(fake, format="cocoa-db/ik", format_version=1, robot_hash="x", manipulator="left_arm",
                      config={}, generator_version="1")
     w.commit()
     with pytest.raises(StaleDatabase, match="expected 'cocoa-db/reachability'"):

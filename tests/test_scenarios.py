@@ -50,7 +50,7 @@ def handover_scene():
 
 def _run_one(args):
     name, seed, db, special = args
-    from cocoa_db.query.scenario_exec import ExecutionConfig
+    from cocoa_db.query.execute import ExecutionConfig
     from cocoa_db.query.scenarios import ScenarioConfig, run_mugs, run_scenario
 
     cfg = ScenarioConfig(seed=seed, snapshots=False, verbose=False, execution=ExecutionConfig(cycle_time=CYCLE))
@@ -264,7 +264,7 @@ def test_ensure_databases_builds_only_what_is_missing_or_broken(small_db, tmp_pa
 # ------------------------------------------------------------------------------------------------
 def test_configs_refuse_bad_values():
     from cocoa_db.errors import InvalidInput
-    from cocoa_db.query.scenario_exec import ExecutionConfig
+    from cocoa_db.query.execute import ExecutionConfig
     from cocoa_db.query.scenarios import ScenarioConfig, run_scenario
 
     with pytest.raises(InvalidInput, match="seed"):
@@ -279,23 +279,24 @@ def test_configs_refuse_bad_values():
 
 def test_gripper_holds_only_what_it_closes_on(robot):
     """The grasp is judged from the true tool pose by FK: closing 5 cm away from the object holds nothing."""
+    from cocoa_db.query.execute import ExecutionConfig, build_simulation
     from cocoa_db.query.navigation import navigation_configuration
-    from cocoa_db.query.scenario_exec import ExecutionConfig, Simulation
+    from cocoa_db.query.scenarios.world import World
 
     q0 = navigation_configuration(robot)
     arm = robot.manipulator("left_arm")
     T_tool = robot.frame_poses(q0, [arm.tool_frame])[0]
-    sim = Simulation(robot, q0, (0.0, 0.0, 0.0), {"a": ("mug", T_tool.copy()), "b": ("mug", T_tool.copy())},
-                     ExecutionConfig(cycle_time=CYCLE))
+    sim = build_simulation(robot, q0, (0.0, 0.0, 0.0), ExecutionConfig(cycle_time=CYCLE))
+    world = World(sim, {"a": ("mug", T_tool.copy()), "b": ("mug", T_tool.copy())})
     try:
         far = np.eye(4)
         far[0, 3] = 0.05
-        _, held = sim.close_gripper(arm, 0.1, "a", far, "close")
-        assert not held["held"] and held["position_error_m"] == pytest.approx(0.05, abs=0.005)
-        _, held = sim.close_gripper(arm, 0.1, "b", np.eye(4), "close")
-        assert held["held"] and held["position_error_m"] < 0.01
+        _, held = world.close_gripper(arm, 0.1, "a", far, "close")
+        assert not held.held and held.position_error_m == pytest.approx(0.05, abs=0.005)
+        _, held = world.close_gripper(arm, 0.1, "b", np.eye(4), "close")
+        assert held.held and held.position_error_m < 0.01
         # it rides with the tool frame: T_world_object = T_world_tool(q) @ inv(T_object_tool)
-        assert np.allclose(sim.object_pose("b"), sim.T_world_tool(arm), atol=1e-9)
+        assert np.allclose(world.object_pose("b"), sim.T_world_tool(arm), atol=1e-9)
     finally:
         sim.close()
 
@@ -303,8 +304,8 @@ def test_gripper_holds_only_what_it_closes_on(robot):
 def test_drive_waypoints_stay_certified(robot):
     """Every segment of the base drive is certified by the navigation footprint checker, checked
     again here by sampling it every 1 cm and 0.01 rad, and the drive ends at the plan's goal."""
+    from cocoa_db.control.base_drive import drive_waypoints
     from cocoa_db.query.planner import Planner
-    from cocoa_db.query.scenarios import drive_waypoints
 
     p = Planner(robot, None, "apartment")
     checker, _ = p.footprint_checker()

@@ -110,6 +110,10 @@ def test_base_pose_round_trips_and_refuses_bad_values():
         spatial.BasePose(0.0, 0.0, float("nan"))
     with pytest.raises(InvalidInput, match="start"):
         spatial.BasePose.from_array([1, 2], name="start")
+    assert spatial.BasePose.from_value(pose) is pose
+    assert spatial.BasePose.from_value(np.array([1.0, -2.0, 2.5])) == pose
+    with pytest.raises(InvalidInput, match="pose0"):
+        spatial.BasePose.from_value((1.0, 2.0), "pose0")
 
 
 def test_cross_and_pose_error_agree_with_numpy_and_the_batch_form():

@@ -1,4 +1,4 @@
-"""cocoa_db.store: attributes, partial builds and resume, integrity and staleness errors."""
+"""cocoa_db.stores (the HDF5 machinery): attributes, partial builds and resume, integrity and staleness errors."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from cocoa_db import store
+from cocoa_db import stores
 from cocoa_db.errors import CorruptDatabase, DatabaseError, InvalidInput, StaleDatabase
 
 HEADER = dict(format="cocoa-db/test", format_version=3, robot_hash="abc123", manipulator="left_arm",
@@ -20,7 +20,7 @@ HEADER = dict(format="cocoa-db/test", format_version=3, robot_hash="abc123", man
 
 def _build(path, rng_seed=0):
     rng = np.random.default_rng(rng_seed)
-    w = store.create(path, **HEADER)
+    w = stores.create(path, **HEADER)
     for chunk in range(3):
         w.append("stats", rng.random((50 + chunk, 8)), units=["m"] * 3 + ["1"] * 5,
                  columns=["x", "y", "z", "qx", "qy", "qz", "qw", "count"])
@@ -41,8 +41,8 @@ def built(tmp_path):
 
 
 def test_round_trip_attributes_and_datasets(built):
-    with store.open_store(built, format="cocoa-db/test", format_version=3, robot_hash="abc123") as s:
-        for k in store.ROOT_ATTRS:
+    with stores.open_store(built, format="cocoa-db/test", format_version=3, robot_hash="abc123") as s:
+        for k in stores.ROOT_ATTRS:
             assert k in s.attrs
         assert s.format == "cocoa-db/test" and s.format_version == 3 and s.robot_hash == "abc123"
         assert s.manipulator == "left_arm" and s.attrs["generator_version"] == "7"
@@ -59,7 +59,7 @@ def test_round_trip_attributes_and_datasets(built):
         assert a["columns"] == ["x", "y", "z", "qx", "qy", "qz", "qw", "count"]
         assert a["units"] == ["m"] * 3 + ["1"] * 5
         assert s.dataset_attrs("small")["units"] == "m" and s.dataset_attrs("small")["columns"] == ["a", "b", "c"]
-        assert a["sha256"] == store.array_checksum(s["stats"])
+        assert a["sha256"] == stores.array_checksum(s["stats"])
     # the raw file carries the attributes any HDF5 tool can read
     with h5py.File(built, "r") as f:
         assert f.attrs["format"] == "cocoa-db/test" and int(f.attrs["format_version"]) == 3
@@ -74,62 +74,62 @@ def test_round_trip_attributes_and_datasets(built):
 def test_same_content_same_checksums(tmp_path):
     a = _build(tmp_path / "a.h5")
     b = _build(tmp_path / "b.h5")
-    ia, ib = store.info(a), store.info(b)
+    ia, ib = stores.info(a), stores.info(b)
     assert {k: v["sha256"] for k, v in ia["datasets"].items()} == {k: v["sha256"] for k, v in ib["datasets"].items()}
     c = _build(tmp_path / "c.h5", rng_seed=1)
-    assert store.info(c)["datasets"]["stats"]["sha256"] != ia["datasets"]["stats"]["sha256"]
+    assert stores.info(c)["datasets"]["stats"]["sha256"] != ia["datasets"]["stats"]["sha256"]
 
 
 def test_partial_until_commit_and_reader_never_sees_it(tmp_path):
     path = tmp_path / "p.h5"
-    w = store.create(path, **HEADER)
+    w = stores.create(path, **HEADER)
     w.append("x", np.zeros((3, 2)))
     w.mark_done(0)
-    assert store.partial_path(path).exists() and not path.exists()
+    assert stores.partial_path(path).exists() and not path.exists()
     with pytest.raises(DatabaseError, match="--resume"):
-        store.open_store(path)
+        stores.open_store(path)
     w.commit()
-    assert path.exists() and not store.partial_path(path).exists()
-    assert store.open_store(path)["x"].shape == (3, 2)
+    assert path.exists() and not stores.partial_path(path).exists()
+    assert stores.open_store(path)["x"].shape == (3, 2)
 
 
 def test_resume_keeps_done_chunks_and_drops_unfinished_rows(tmp_path):
     path = tmp_path / "r.h5"
-    w = store.create(path, **HEADER)
+    w = stores.create(path, **HEADER)
     w.append("x", np.ones((4, 2)))
     w.mark_done(5)
     w.append("x", np.full((3, 2), 2.0))     # chunk 6 appended but never marked done
     w.append("y", np.ones(2))               # a dataset first seen in the unfinished chunk
     w.close()
-    w = store.create(path, resume=True, **HEADER)
+    w = stores.create(path, resume=True, **HEADER)
     assert w.resumed and w.done_chunks() == {5}
     assert w.read("x").shape == (4, 2) and "y" not in w.names()
     w.append("x", np.full((3, 2), 3.0))
     w.mark_done(6)
     assert w.done_chunks() == {5, 6}
     w.commit()
-    x = store.open_store(path)["x"]
+    x = stores.open_store(path)["x"]
     np.testing.assert_array_equal(x, np.vstack([np.ones((4, 2)), np.full((3, 2), 3.0)]))
 
 
 def test_resume_refuses_a_partial_of_another_config(tmp_path):
     path = tmp_path / "r.h5"
-    w = store.create(path, **HEADER)
+    w = stores.create(path, **HEADER)
     w.mark_done(0)
     w.close()
     other = dict(HEADER, config={"xyz_delta": 0.08})
     with pytest.raises(StaleDatabase, match="config"):
-        store.create(path, resume=True, **other)
+        stores.create(path, resume=True, **other)
     # without resume the partial is replaced
-    w = store.create(path, resume=False, **other)
+    w = stores.create(path, resume=False, **other)
     assert not w.resumed and w.done_chunks() == set()
     w.close()
 
 
 def test_resume_of_a_damaged_partial_starts_over(tmp_path, capsys):
     path = tmp_path / "r.h5"
-    store.partial_path(path).write_bytes(b"not an hdf5 file at all")
-    w = store.create(path, resume=True, **HEADER)
+    stores.partial_path(path).write_bytes(b"not an hdf5 file at all")
+    w = stores.create(path, resume=True, **HEADER)
     assert not w.resumed and w.done_chunks() == set()
     w.close()
     assert "starting the build over" in capsys.readouterr().err
@@ -141,7 +141,7 @@ def test_truncated_file_is_corrupt(built, tmp_path):
         bad = tmp_path / f"trunc{n}.h5"
         bad.write_bytes(data[:n])
         with pytest.raises(CorruptDatabase) as err:
-            store.open_store(bad, format="cocoa-db/test", format_version=3, robot_hash="abc123")
+            stores.open_store(bad, format="cocoa-db/test", format_version=3, robot_hash="abc123")
         assert str(bad) in str(err.value)
 
 
@@ -166,11 +166,11 @@ def _dataset_offset(path, name, middle=True):
 def test_flipped_byte_inside_a_dataset_is_detected(built, name):
     _flip(built, _dataset_offset(built, name))
     with pytest.raises(CorruptDatabase, match="damaged"):
-        store.open_store(built, format="cocoa-db/test", format_version=3, robot_hash="abc123")
+        stores.open_store(built, format="cocoa-db/test", format_version=3, robot_hash="abc123")
     with pytest.raises(CorruptDatabase):
-        store.verify(built)
+        stores.verify(built)
     # opened without the up-front check, reading that dataset still refuses
-    s = store.open_store(built, verify=False)
+    s = stores.open_store(built, verify=False)
     with pytest.raises(CorruptDatabase, match=name):
         s[name]
     s.close()
@@ -187,7 +187,7 @@ def test_every_single_byte_flip_in_the_data_region_is_caught(built):
             built.write_bytes(clean)
             _flip(built, int(off))
             with pytest.raises(CorruptDatabase):
-                with store.open_store(built) as s:
+                with stores.open_store(built) as s:
                     s[name]
 
 
@@ -195,14 +195,14 @@ def test_modified_attribute_is_detected(built):
     with h5py.File(built, "r+") as f:
         f.attrs["config"] = json.dumps({"xyz_delta": 0.05, "level": 0, "names": ["a", "b"]})
     with pytest.raises(CorruptDatabase, match="checksum"):
-        store.open_store(built)
+        stores.open_store(built)
 
 
 def test_missing_root_attribute_is_corrupt(built):
     with h5py.File(built, "r+") as f:
         del f.attrs["robot_hash"]
     with pytest.raises(CorruptDatabase, match="robot_hash"):
-        store.open_store(built)
+        stores.open_store(built)
 
 
 @pytest.mark.parametrize("kw,match", [
@@ -212,16 +212,16 @@ def test_missing_root_attribute_is_corrupt(built):
 ])
 def test_stale_store_names_the_rebuild_command(built, kw, match):
     with pytest.raises(StaleDatabase, match=match) as err:
-        store.open_store(built, **{**dict(format="cocoa-db/test", format_version=3, robot_hash="abc123"), **kw})
+        stores.open_store(built, **{**dict(format="cocoa-db/test", format_version=3, robot_hash="abc123"), **kw})
     assert "rebuild with: cocoa-db build test --manipulator left_arm --out DIR" in str(err.value)
     with pytest.raises(StaleDatabase, match="rebuild with: my command"):
-        store.open_store(built, rebuild_command="my command", **kw)
+        stores.open_store(built, rebuild_command="my command", **kw)
 
 
 def test_opened_read_only(built):
     os.chmod(built, stat.S_IRUSR)
     try:
-        with store.open_store(built) as s:
+        with stores.open_store(built) as s:
             assert s._f.mode == "r"
             with pytest.raises((OSError, ValueError, KeyError)):
                 s._f.create_dataset("new", data=[1])
@@ -232,20 +232,20 @@ def test_opened_read_only(built):
 
 def test_delete_scratch_and_compact(tmp_path):
     path = tmp_path / "d.h5"
-    w = store.create(path, **HEADER)
+    w = stores.create(path, **HEADER)
     w.append("scratch", np.random.default_rng(0).random((20000, 8)))
     w.mark_done(0)
     w.write("keep", np.arange(5))
     w.delete("scratch")
     w.commit()
-    with store.open_store(path) as s:
+    with stores.open_store(path) as s:
         assert s.names() == ["keep"]
     assert os.path.getsize(path) < 100_000
 
 
 def test_a_kill_after_delete_still_resumes_with_the_data(tmp_path):
     path = tmp_path / "d.h5"
-    w = store.create(path, **HEADER)
+    w = stores.create(path, **HEADER)
     w.append("scratch", np.arange(10.0))
     w.mark_done(0)
     w.write("final", np.ones(3))
@@ -254,33 +254,33 @@ def test_a_kill_after_delete_still_resumes_with_the_data(tmp_path):
     with pytest.raises(InvalidInput):
         w.read("scratch")
     w.close()                                     # killed before commit
-    w = store.create(path, resume=True, **HEADER)
+    w = stores.create(path, resume=True, **HEADER)
     assert w.done_chunks() == {0}
     np.testing.assert_array_equal(w.read("scratch"), np.arange(10.0))
     w.delete("scratch")
     w.commit()
-    assert not store.partial_path(path).exists()
-    with store.open_store(path) as s:
+    assert not stores.partial_path(path).exists()
+    with stores.open_store(path) as s:
         assert s.names() == ["final"]
 
 
 def test_info_and_verify(built):
-    i = store.info(built)
+    i = stores.info(built)
     assert i["format"] == "cocoa-db/test" and i["datasets"]["stats"]["shape"] == [153, 8]
     assert i["datasets"]["stats"]["units"][0] == "m" and i["file_bytes"] > 0
-    v = store.verify(built, format="cocoa-db/test")
+    v = stores.verify(built, format="cocoa-db/test")
     assert v["datasets"] == 6 and v["bytes_checked"] > 153 * 8 * 8
 
 
 def test_bad_input(tmp_path):
     path = tmp_path / "bad.h5"
     with pytest.raises(InvalidInput, match="format_version"):
-        store.create(path, **dict(HEADER, format_version="1"))
+        stores.create(path, **dict(HEADER, format_version="1"))
     with pytest.raises(InvalidInput, match="config"):
-        store.create(path, **dict(HEADER, config={"f": object()}))
+        stores.create(path, **dict(HEADER, config={"f": object()}))
     with pytest.raises(InvalidInput, match="does not exist"):
-        store.create(tmp_path / "no" / "x.h5", **HEADER)
-    w = store.create(path, **HEADER)
+        stores.create(tmp_path / "no" / "x.h5", **HEADER)
+    w = stores.create(path, **HEADER)
     with pytest.raises(InvalidInput, match="dtype"):
         w.write("obj", np.array([{}, None], dtype=object))
     with pytest.raises(InvalidInput, match="column"):
@@ -300,4 +300,4 @@ def test_bad_input(tmp_path):
         w.set_attr("format", "x")
     w.close()
     with pytest.raises(DatabaseError, match="does not exist"):
-        store.open_store(tmp_path / "missing.h5")
+        stores.open_store(tmp_path / "missing.h5")

@@ -1,8 +1,10 @@
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.validate import check_int
+from cocoa_db.validate import check_fields, check_int, check_number
 
 
 def test_check_int_accepts_whole_numbers_in_range():
@@ -15,3 +17,31 @@ def test_check_int_accepts_whole_numbers_in_range():
 def test_check_int_names_the_argument_and_the_allowed_range(value, shown):
     with pytest.raises(InvalidInput, match=rf"^workers must be an integer in \[1, 4\], got {shown}$"):
         check_int("workers", value, low=1, high=4)
+
+
+def test_check_number_accepts_finite_reals_and_returns_floats():
+    assert check_number("x", 2) == 2.0 and type(check_number("x", np.float32(0.5))) is float
+    assert check_number("x", 0, nonnegative=True) == 0.0
+    assert check_number("x", -1.5) == -1.5
+    with pytest.raises(InvalidInput, match=r"^m1 must be a finite number > 0 kg, got -1$"):
+        check_number("m1", -1, positive=True, unit="kg")
+
+
+@pytest.mark.parametrize("value, options, bound", [
+    (True, {}, ""), ("1", {}, ""), (float("nan"), {}, ""), (float("inf"), {"positive": True}, " > 0"),
+    (0.0, {"positive": True}, " > 0"), (-1e-9, {"nonnegative": True}, " >= 0"), (None, {"nonnegative": True}, " >= 0"),
+])
+def test_check_number_names_the_argument_the_value_and_the_bound(value, options, bound):
+    with pytest.raises(InvalidInput, match=rf"^mass must be a finite number{bound}, got "):
+        check_number("mass", value, **options)
+
+
+def test_check_fields_names_the_config_type_and_field():
+    @dataclass(frozen=True)
+    class Cfg:
+        a: float = 1.0
+        n: int = 0
+
+    check_fields(Cfg(), ("a",), check_number, positive=True)
+    with pytest.raises(InvalidInput, match=r"^Cfg\.n must be an integer >= 1, got 0$"):
+        check_fields(Cfg(), ("n",), check_int, low=1)

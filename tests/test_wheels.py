@@ -20,6 +20,7 @@ from cocoa_db.control.wheels import (
     world_twists_from_body,
 )
 from cocoa_db.errors import InvalidInput
+from cocoa_db.spatial import BasePose
 
 GEOM = WheelBaseGeometry()
 
@@ -168,10 +169,10 @@ def test_forward_kinematics_least_squares_under_noise():
 
 def test_world_body_round_trip_and_path_twist():
     rng = np.random.default_rng(4)
-    th = rng.uniform(-3, 3, 10)
+    yaw = rng.uniform(-3, 3, 10)
     wt = _random_twists(10)
-    np.testing.assert_allclose(world_twists_from_body(th, body_twists_from_world(th, wt)), wt, atol=1e-15)
-    # circle of radius R traversed at speed V: theta_dot = V / R (eq. 3.1-3.3)
+    np.testing.assert_allclose(world_twists_from_body(yaw, body_twists_from_world(yaw, wt)), wt, atol=1e-15)
+    # circle of radius R traversed at speed V: yaw rate V / R (eq. 3.1-3.3)
     R, V = 2.0, 0.5
     phi = np.linspace(0, 2 * np.pi, 9)
     vel = V * np.column_stack([-np.sin(phi), np.cos(phi)])
@@ -196,6 +197,9 @@ def test_odometry_integrates_constant_twist_exactly():
     # a straight line as the omega -> 0 limit
     straight = integrate_odometry([1.0, 2.0, np.pi / 2], np.tile([0.2, 0.0, 0.0], (10, 1)), 0.1)
     np.testing.assert_allclose(straight[-1], [1.0, 2.2, np.pi / 2], atol=1e-12)
+    # a BasePose start is the same start
+    np.testing.assert_array_equal(
+        integrate_odometry(BasePose(1.0, 2.0, np.pi / 2), np.tile([0.2, 0.0, 0.0], (10, 1)), 0.1), straight)
 
 
 def test_geometry_from_robot_model(robot):

@@ -1,13 +1,15 @@
 """Drive the base's 8 axes (4 steering, 4 wheel) along a navigation trajectory and measure the
 odometry drift.
 
-1. :func:`plan_base_trajectory` turns base waypoints ``(K, 3)`` ``[x, y, theta]`` (e.g. a
+1. :func:`plan_base_trajectory` turns base waypoints ``(K, 3)`` ``[x, y, yaw]`` (e.g. a
    navigation plan) into a 1 kHz joint trajectory: each segment is a straight line with a
    synchronised rotation under a minimum-jerk time scaling (rest to rest, within speed and
    acceleration limits); before each segment the base stands still while the steering turns
    to the segment's start direction (smooth, rate-limited), so no steering target ever jumps;
    the wheel kinematics (:mod:`cocoa_db.control.wheels`) give continuous steering angles and
    wheel rates, integrated into wheel angles.
+   :func:`drive_waypoints` first turns a navigation plan's waypoints into turns in place and
+   straight drives where a footprint checker certifies them (the odometry drifts least there).
 2. :func:`odometry_from_joint_states` rebuilds the base pose from joint positions: the steering
    angles and the wheel-angle increments per cycle give, by least squares, the body twist of
    each cycle, integrated on SE(2).
@@ -33,12 +35,13 @@ from cocoa_db.control.wheels import (
 )
 from cocoa_db.errors import InvalidInput
 from cocoa_db.trajectory import BaseLimits
-from cocoa_db.validate import check_array
+from cocoa_db.validate import check_array, check_int, check_positive
 
 __all__ = [
     "BaseMotionLimits",
     "BaseTrajectory",
     "plan_base_trajectory",
+    "drive_waypoints",
     "odometry_from_joint_states",
     "OdometryReport",
     "odometry_report",
@@ -47,12 +50,6 @@ __all__ = [
     "drive_through_fieldbus",
     "benchmark_figures",
 ]
-
-
-def _pos(name, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise InvalidInput(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -70,7 +67,7 @@ class BaseMotionLimits(BaseLimits):
     def __post_init__(self):
         super().__post_init__()
         for name in ("max_steer_rate", "max_steer_accel", "max_wheel_rate"):
-            _pos(f"BaseMotionLimits.{name}", getattr(self, name))
+            check_positive(f"BaseMotionLimits.{name}", getattr(self, name))
 
 
 # minimum-jerk time scaling sigma(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: peak sigma' = 15/8,
@@ -96,7 +93,7 @@ def _mj_duration(dist: float, vmax: float, amax: float) -> float:
 class BaseTrajectory:
     """A sampled base trajectory and its joint targets.
 
-    ``t`` (T,) s at the cycle time ``dt``; ``poses`` (T, 3) world ``[x, y, theta]``;
+    ``t`` (T,) s at the cycle time ``dt``; ``poses`` (T, 3) world ``[x, y, yaw]``;
     ``body_twists`` (T, 3) ``[vx, vy, omega]``; ``steer`` (T, N) rad; ``wheel_rate`` (T, N)
     rad/s; ``wheel_angle`` (T, N) rad (integrated, starting at 0); ``phase`` (T,) 0 while the
     steering re-aligns at rest, else the 1-based segment number.
@@ -120,17 +117,44 @@ class BaseTrajectory:
 def plan_base_trajectory(waypoints, geometry: WheelBaseGeometry = WheelBaseGeometry(),
                          limits: BaseMotionLimits = BaseMotionLimits(), dt: float = 0.001,
                          steer0=None) -> BaseTrajectory:
-    """Rest-to-rest segments through ``waypoints`` (K, 3) ``[x, y, theta]`` (K >= 2).
+    """Rest-to-rest segments through ``waypoints`` (K, 3) ``[x, y, yaw]`` (K >= 2).
 
     Waypoints with only ``(K, 2)`` columns: the base faces the direction of each segment and
     turns in place at the corners. ``steer0`` (N,) initial steering angles (default 0).
     """
+    wp = _pose_waypoints(waypoints)
+    dt = check_positive("dt", dt)
+    n = geometry.n_modules
+    q = np.zeros(n) if steer0 is None else check_array("steer0", steer0, (n,)).copy()
+    parts = []   # (t, poses, body twists, steer, wheel rate, phase) per re-alignment or segment
+    t_now = 0.0
+    for k in range(len(wp) - 1):
+        segment = _segment_samples(wp[k], wp[k + 1], limits, dt)
+        if segment is None:
+            continue
+        T, ts, poses, body = segment
+        seg_steer, seg_rate = _segment_steering(geometry, body, q)
+        realign = _realign_samples(q, seg_steer[0], wp[k], limits, dt)
+        if realign is not None:
+            Ts, tsa, *rest = realign
+            parts.append((t_now + tsa, *rest))
+            t_now += Ts
+        q = seg_steer[-1]
+        parts.append((t_now + ts, poses, body, seg_steer, seg_rate, np.full(ts.size, k + 1, dtype=int)))
+        t_now += T
+    if not parts:
+        raise InvalidInput("waypoints must not all coincide (nothing to drive)")
+    return _assemble(parts, wp[0], n, steer0, limits, dt)
+
+
+def _pose_waypoints(waypoints) -> np.ndarray:
+    """``(K, 3)`` ``[x, y, yaw]`` waypoints from ``(K, 2)`` or ``(K, 3)`` ones: ``(K, 2)`` ones
+    face each segment (drive p_k -> p_k+1 at heading h_k, turn in place to h_k+1 at the corner);
+    the yaws unwrapped so each segment turns the short way."""
     wp = check_array("waypoints", waypoints, (None, None))
     if wp.shape[1] not in (2, 3) or wp.shape[0] < 2:
         raise InvalidInput(f"waypoints must have shape (K, 2) or (K, 3) with K >= 2, got {wp.shape}")
-    dt = _pos("dt", dt)
     if wp.shape[1] == 2:
-        # face each segment: drive p_k -> p_k+1 at heading h_k, turn in place to h_k+1 at the corner
         d = np.diff(wp, axis=0)
         head = np.arctan2(d[:, 1], d[:, 0])
         rows = [(wp[0, 0], wp[0, 1], head[0])]
@@ -139,66 +163,56 @@ def plan_base_trajectory(waypoints, geometry: WheelBaseGeometry = WheelBaseGeome
                 rows.append((wp[k, 0], wp[k, 1], head[k]))
             rows.append((wp[k + 1, 0], wp[k + 1, 1], head[k]))
         wp = np.array(rows)
-    # unwrap headings so each segment turns the short way
-    th = wp[:, 2].copy()
-    for k in range(1, len(th)):
-        th[k] = th[k - 1] + (th[k] - th[k - 1] + math.pi) % (2 * math.pi) - math.pi
-    wp = np.column_stack([wp[:, :2], th])
-    n = geometry.n_modules
-    q = np.zeros(n) if steer0 is None else check_array("steer0", steer0, (n,)).copy()
+    yaw = wp[:, 2].copy()
+    for k in range(1, len(yaw)):
+        yaw[k] = yaw[k - 1] + (yaw[k] - yaw[k - 1] + math.pi) % (2 * math.pi) - math.pi
+    return np.column_stack([wp[:, :2], yaw])
 
-    t_parts, pose_parts, tw_parts, st_parts, rate_parts, ph_parts = [], [], [], [], [], []
-    t_now = 0.0
-    for k in range(len(wp) - 1):
-        p0, p1 = wp[k], wp[k + 1]
-        dxy = p1[:2] - p0[:2]
-        dth = p1[2] - p0[2]
-        dist = float(np.hypot(*dxy))
-        T = max(_mj_duration(dist, limits.max_speed, limits.max_accel),
-                _mj_duration(abs(dth), limits.max_yaw_rate, limits.max_yaw_accel))
-        if T == 0.0:
-            continue
-        # the segment, on the cycle grid
-        T = math.ceil(T / dt) * dt
-        ts = np.arange(1, int(round(T / dt)) + 1) * dt
-        sig, dsig = _mj(ts / T)
-        poses = p0 + sig[:, None] * (p1 - p0)
-        world = dsig[:, None] * (p1 - p0) / T
-        body = body_twists_from_world(poses[:, 2], world)
-        seg_steer, seg_rate = _segment_steering(geometry, body, q)
-        # re-align the steering at rest to the segment's start direction
-        q_target = seg_steer[0]
-        dq = float(np.abs(q_target - q).max())
-        Ts = _mj_duration(dq, limits.max_steer_rate, limits.max_steer_accel)
-        if Ts > 0:
-            Ts = math.ceil(Ts / dt) * dt
-            tsa = np.arange(1, int(round(Ts / dt)) + 1) * dt
-            sga, _ = _mj(tsa / Ts)
-            t_parts.append(t_now + tsa)
-            pose_parts.append(np.tile(p0, (tsa.size, 1)))
-            tw_parts.append(np.zeros((tsa.size, 3)))
-            st_parts.append(q + sga[:, None] * (q_target - q))
-            rate_parts.append(np.zeros((tsa.size, n)))
-            ph_parts.append(np.zeros(tsa.size, dtype=int))
-            t_now += Ts
-        q = seg_steer[-1]
-        t_parts.append(t_now + ts)
-        pose_parts.append(poses)
-        tw_parts.append(body)
-        st_parts.append(seg_steer)
-        rate_parts.append(seg_rate)
-        ph_parts.append(np.full(ts.size, k + 1, dtype=int))
-        t_now += T
-    if not t_parts:
-        raise InvalidInput("waypoints must not all coincide (nothing to drive)")
-    p_start = wp[0]
-    t = np.concatenate([[0.0]] + t_parts)
-    poses = np.vstack([p_start[None]] + pose_parts)
-    body = np.vstack([np.zeros((1, 3))] + tw_parts)
+
+def _segment_samples(p0, p1, limits: BaseMotionLimits, dt: float):
+    """One straight segment ``p0 -> p1`` (each ``[x, y, yaw]``) with a synchronised rotation under
+    a minimum-jerk time scaling, on the cycle grid: ``(duration s, t (S,) from dt, poses (S, 3),
+    body twists (S, 3))``; None when the two coincide."""
+    dist = float(np.hypot(*(p1[:2] - p0[:2])))
+    T = max(_mj_duration(dist, limits.max_speed, limits.max_accel),
+            _mj_duration(abs(p1[2] - p0[2]), limits.max_yaw_rate, limits.max_yaw_accel))
+    if T == 0.0:
+        return None
+    T = math.ceil(T / dt) * dt
+    ts = np.arange(1, int(round(T / dt)) + 1) * dt
+    sig, dsig = _mj(ts / T)
+    poses = p0 + sig[:, None] * (p1 - p0)
+    world = dsig[:, None] * (p1 - p0) / T
+    return T, ts, poses, body_twists_from_world(poses[:, 2], world)
+
+
+def _realign_samples(q_now, q_target, pose, limits: BaseMotionLimits, dt: float):
+    """The steering turning from ``q_now (N,)`` to ``q_target (N,)`` at rest at ``pose (3,)``
+    (smooth, rate-limited): ``(duration s, t (S,) from dt, poses, body twists, steer, wheel rate,
+    phase 0)``; None when it is already there."""
+    dq = float(np.abs(q_target - q_now).max())
+    Ts = _mj_duration(dq, limits.max_steer_rate, limits.max_steer_accel)
+    if Ts <= 0:
+        return None
+    Ts = math.ceil(Ts / dt) * dt
+    tsa = np.arange(1, int(round(Ts / dt)) + 1) * dt
+    sga, _ = _mj(tsa / Ts)
+    n = len(q_now)
+    return (Ts, tsa, np.tile(pose, (tsa.size, 1)), np.zeros((tsa.size, 3)), q_now + sga[:, None] * (q_target - q_now),
+            np.zeros((tsa.size, n)), np.zeros(tsa.size, dtype=int))
+
+
+def _assemble(parts, p_start, n: int, steer0, limits: BaseMotionLimits, dt: float) -> BaseTrajectory:
+    """The :class:`BaseTrajectory` of the sampled ``parts`` after the rest sample at ``p_start``;
+    the wheel rate checked against ``max_wheel_rate``, the wheel angles integrated."""
+    t_parts, pose_parts, tw_parts, st_parts, rate_parts, ph_parts = zip(*parts)
+    t = np.concatenate([[0.0]] + list(t_parts))
+    poses = np.vstack([p_start[None]] + list(pose_parts))
+    body = np.vstack([np.zeros((1, 3))] + list(tw_parts))
     steer0_row = (np.zeros(n) if steer0 is None else np.asarray(steer0, dtype=float))[None]
-    steer = np.vstack([steer0_row] + st_parts)
-    rate = np.vstack([np.zeros((1, n))] + rate_parts)
-    phase = np.concatenate([[0]] + ph_parts)
+    steer = np.vstack([steer0_row] + list(st_parts))
+    rate = np.vstack([np.zeros((1, n))] + list(rate_parts))
+    phase = np.concatenate([[0]] + list(ph_parts))
     peak = float(np.abs(rate).max())
     if peak > limits.max_wheel_rate:
         raise InvalidInput(
@@ -254,6 +268,90 @@ def _segment_steering(geometry: WheelBaseGeometry, body, q_now):
     return steer, rate
 
 
+def drive_waypoints(checker, waypoints, max_depth: int = 3) -> np.ndarray:
+    """Waypoints ``(M, 3)`` ``[x, y, yaw]`` for the base drive from a navigation plan's
+    ``waypoints (K, 3)``.
+
+    The wheel odometry drifts where the base turns while it drives and where it translates with
+    its steering turned in one direction (the steering's backlash and belt deflection are
+    invisible to its motor encoder: docs/base_control.md), about 1 % of the distance; turns in
+    place and straight drives drift about ten times less. So each planned segment is driven,
+    where ``checker`` certifies it, as: turn in place to face the direction of travel (forwards
+    or backwards, whichever turns less), drive straight ahead, turn to the final heading - for
+    the segment, or else for its halves (points of the certified straight motion), down to
+    ``max_depth`` halvings; else turn in place, then translate (or translate, then turn), for the
+    segment or its halves; else the segment as planned.
+
+    ``checker``: anything with ``segment_valid(p0, p1) -> bool`` for two ``(3,)`` poses (the
+    navigation query's footprint checker).
+    """
+    max_depth = check_int("max_depth", max_depth, low=0)
+    W = check_array("waypoints", waypoints, (None, 3))
+    rows = [W[0]]
+    for k in range(1, len(W)):
+        a, b = rows[-1], W[k]
+        rows += _drive_ahead(checker, a, b, 0, max_depth) or _turn_and_translate(checker, a, b, 0, max_depth)
+    return _merge_turns(checker, rows)
+
+
+def _all_valid(checker, *poses) -> bool:
+    return all(checker.segment_valid(p, q) for p, q in zip(poses[:-1], poses[1:]))
+
+
+def _drive_ahead(checker, a, b, depth: int, max_depth: int):
+    """``a -> b`` as: face the travel, drive ahead, turn; for the segment or (recursively) its
+    halves. The poses after ``a``, or None if not certified."""
+    d = b[:2] - a[:2]
+    if np.hypot(*d) < 1e-3:
+        return [b] if _all_valid(checker, a, b) else None
+    h = math.atan2(d[1], d[0])
+    h = min((h + k * math.pi for k in range(-2, 3)), key=lambda v: abs(v - a[2]))
+    p1, p2 = np.array([a[0], a[1], h]), np.array([b[0], b[1], h])
+    if _all_valid(checker, a, p1, p2, b):
+        return [p1, p2, b]
+    if depth < max_depth:
+        m = (a + b) / 2   # on the certified straight motion (yaw interpolated, unwrapped)
+        first = _drive_ahead(checker, a, m, depth + 1, max_depth)
+        second = _drive_ahead(checker, m, b, depth + 1, max_depth) if first is not None else None
+        if second is not None:
+            return first + second
+    return None
+
+
+def _turn_and_translate(checker, a, b, depth: int, max_depth: int) -> list:
+    """``a -> b`` as: turn in place then translate, or translate then turn; for the segment or
+    (recursively) its halves; else as planned. The poses after ``a``."""
+    d = b[:2] - a[:2]
+    if np.hypot(*d) < 1e-3:
+        return [b]
+    turn_first, move_first = np.array([a[0], a[1], b[2]]), np.array([b[0], b[1], a[2]])
+    if _all_valid(checker, a, turn_first, b):
+        return [turn_first, b]
+    if _all_valid(checker, a, move_first, b):
+        return [move_first, b]
+    if depth < max_depth:
+        m = (a + b) / 2
+        return (_turn_and_translate(checker, a, m, depth + 1, max_depth)
+                + _turn_and_translate(checker, m, b, depth + 1, max_depth))
+    return [b]
+
+
+def _merge_turns(checker, rows) -> np.ndarray:
+    """``rows`` without repeated poses, two turns in place in a row merged into one where that
+    is certified: ``(M, 3)``."""
+    out = [np.asarray(rows[0], dtype=float)]
+    for r in rows[1:]:
+        r = np.asarray(r, dtype=float)
+        if np.abs(r - out[-1]).max() <= 1e-9:
+            continue
+        if (len(out) >= 2 and np.hypot(*(r[:2] - out[-1][:2])) < 1e-9 and np.hypot(*(out[-1][:2] - out[-2][:2])) < 1e-9
+                and checker.segment_valid(out[-2], r)):
+            out[-1] = r
+            continue
+        out.append(r)
+    return np.array(out)
+
+
 def odometry_from_joint_states(geometry: WheelBaseGeometry, steer, wheel_angle, dt: float, pose0) -> np.ndarray:
     """Base poses from joint positions sampled every ``dt``.
 
@@ -264,7 +362,7 @@ def odometry_from_joint_states(geometry: WheelBaseGeometry, steer, wheel_angle, 
     """
     q = check_array("steer", steer, (None, geometry.n_modules))
     a = check_array("wheel_angle", wheel_angle, q.shape)
-    dt = _pos("dt", dt)
+    dt = check_positive("dt", dt)
     q_mid = 0.5 * (q[1:] + q[:-1])
     rate = np.diff(a, axis=0) / dt
     est = forward_kinematics(geometry, q_mid, rate)
@@ -299,7 +397,7 @@ def odometry_report(odometry, reference) -> OdometryReport:
 
 
 #: a navigation-like plan for the demonstration and the benchmark: drive 2 m, turn while
-#: driving, cross diagonally with a half turn, return home (x, y in m, theta in rad)
+#: driving, cross diagonally with a half turn, return home (x, y in m, yaw in rad)
 DEMO_WAYPOINTS = ((0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (2.0, 1.5, math.pi / 2), (0.5, 2.0, math.pi), (0.0, 0.0, 0.0))
 
 
@@ -369,14 +467,12 @@ def drive_through_fieldbus(waypoints=DEMO_WAYPOINTS, robot=None, *, limits: Base
     missing = [n for n in names if n not in specs]
     if missing:
         raise InvalidInput(f"robot has no base joints {missing}; the base needs wheel_<module>_steer and _drive joints")
-    joint_specs = [specs[n] for n in names]
-    if not _empty_servo_chain_works():
-        # work-around: the controller's servo chain cannot step with zero servos (fieldbus
-        # issue reported); hold one of the robot's servo joints in place alongside the base
-        servos = [s for s in specs.values() if s.kind == "servo"]
-        if not servos:
-            raise InvalidInput("the controller needs at least one servo joint on this version; the robot has none")
-        joint_specs.append(servos[0])
+    # one of the robot's servo joints is held in place alongside the base: the controller cannot
+    # step an empty servo chain (ServoChain([]) never sets the constants its step() reads)
+    servos = [s for s in specs.values() if s.kind == "servo"]
+    if not servos:
+        raise InvalidInput("the controller needs at least one servo joint; the robot has none")
+    joint_specs = [specs[n] for n in names] + [servos[0]]
     t0 = time.perf_counter()
     ctl = Controller(joint_specs, cfg)
     try:
@@ -399,16 +495,6 @@ def drive_through_fieldbus(waypoints=DEMO_WAYPOINTS, robot=None, *, limits: Base
         odometry_vs_truth=odometry_report(odo, truth), truth_vs_plan=odometry_report(truth, ref),
         max_tracking_error=np.abs(demand[:T] - true[:T]).max(axis=0), wall_time=wall,
     )
-
-
-def _empty_servo_chain_works() -> bool:
-    from cocoa_db.fieldbus.dynamixel import ServoChain
-
-    try:
-        ServoChain([]).step(1e-3)
-    except AttributeError:
-        return False
-    return True
 
 
 def benchmark_figures() -> dict:

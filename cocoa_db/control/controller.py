@@ -46,6 +46,7 @@ from cocoa_db.fieldbus.dynamixel import (
 )
 from cocoa_db.fieldbus.ethercat import AlState, CycleResult, Master, Segment
 from cocoa_db.fieldbus.faults import BusFault, DriveFault, ServoFault
+from cocoa_db.validate import check_fields, check_int, check_number
 
 ETHERCAT_KINDS = ("bowden", "torso", "wheel_steer", "wheel_drive", "other")
 SERVO_KINDS = ("servo",)
@@ -134,12 +135,9 @@ class ControllerConfig:
     backlash: bool = True
 
     def __post_init__(self):
-        pos = ("cycle_time", "bandwidth_single", "bandwidth_dual", "bandwidth_base", "following_error_window", "position_window",
-               "quick_stop_deceleration", "profile_acceleration", "watchdog_timeout", "servo_period")
-        for name in pos:
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-                raise InvalidInput(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
+        check_fields(self, ("cycle_time", "bandwidth_single", "bandwidth_dual", "bandwidth_base", "following_error_window",
+                            "position_window", "quick_stop_deceleration", "profile_acceleration", "watchdog_timeout",
+                            "servo_period"), check_number, positive=True)
         if not isinstance(self.position_window_time, (int, float)) or not 0 <= self.position_window_time < 65.535:
             raise InvalidInput(f"ControllerConfig.position_window_time must be in [0, 65.535) s, got {self.position_window_time!r}")
         if self.mode not in ("csp", "ppm"):
@@ -148,9 +146,7 @@ class ControllerConfig:
             raise InvalidInput(f"ControllerConfig.servo_transport must be 'loopback' or 'pty', got {self.servo_transport!r}")
         for name, lo, hi in (("max_lost_frames", 0, 1000), ("servo_margin", 0, 255), ("servo_slope", 1, 254),
                              ("servo_punch", 0, 1023), ("plant_substeps", 1, 100)):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or not lo <= v <= hi:
-                raise InvalidInput(f"ControllerConfig.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+            check_int(f"ControllerConfig.{name}", getattr(self, name), low=lo, high=hi)
         for name in ("dual_loop", "elasticity", "backlash"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidInput(f"ControllerConfig.{name} must be a bool, got {getattr(self, name)!r}")

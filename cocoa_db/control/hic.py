@@ -35,6 +35,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_int, check_number
 
 __all__ = [
     "G",
@@ -86,15 +87,6 @@ SHORT_IMPACT_COEFFICIENT = float(hic_coefficient(ALPHA_STAR))
 PUB_COEFFICIENT = float(hic_coefficient(math.pi / 2))
 
 
-def _pos(name: str, value, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise InvalidInput(f"{name} must be a number in {unit}, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and v > 0):
-        raise InvalidInput(f"{name} must be finite and > 0 ({unit}), got {value!r}")
-    return v
-
-
 @dataclass(frozen=True)
 class ImpactModel:
     """Mass-spring-mass impact parameters."""
@@ -110,7 +102,7 @@ class ImpactModel:
 
     def __post_init__(self):
         for name, unit in (("m1", "kg"), ("m2", "kg"), ("k", "N/m"), ("v", "m/s")):
-            object.__setattr__(self, name, _pos(name, getattr(self, name), unit))
+            object.__setattr__(self, name, check_number(name, getattr(self, name), positive=True, unit=unit))
 
     @property
     def omega(self) -> float:
@@ -137,7 +129,7 @@ PUMA_560 = ImpactModel(m1=25.0, m2=4.0, k=25000.0, v=1.0)
 def short_impact_limit(dt_max: float = 0.015) -> float:
     """Longest impact duration ``T = pi dt_max / (2 alpha*)`` (s) for which the short-impact
     form is exact: 22.38 ms for ``dt_max`` = 15 ms."""
-    return math.pi * _pos("dt_max", dt_max, "s") / (2.0 * ALPHA_STAR)
+    return math.pi * check_number("dt_max", dt_max, positive=True, unit="s") / (2.0 * ALPHA_STAR)
 
 
 @dataclass
@@ -178,7 +170,7 @@ def hic_closed_form(m1: float, m2: float = 4.0, k: float = 5000.0, v: float = 1.
     """HIC over windows of at most ``dt_max`` (s) by eq. 2.7-2.9, with the short-impact form
     and HIC_pub alongside; see :class:`HICResult`."""
     imp = ImpactModel(m1, m2, k, v)
-    dt_max = _pos("dt_max", dt_max, "s")
+    dt_max = check_number("dt_max", dt_max, positive=True, unit="s")
     w, A = imp.omega, imp.amplitude
     alpha = min(ALPHA_STAR, w * dt_max / 2.0)
     hic = float(hic_coefficient(alpha)) * A**2.5 / w
@@ -241,8 +233,8 @@ def simulate_impact(m1: float, m2: float = 4.0, k: float = 5000.0, v: float = 1.
 
     imp = ImpactModel(m1, m2, k, v)
     T_est = imp.duration
-    dt = T_est / 4000 if dt is None else _pos("dt", dt, "s")
-    t_end = 1.5 * T_est if t_end is None else _pos("t_end", t_end, "s")
+    dt = T_est / 4000 if dt is None else check_number("dt", dt, positive=True, unit="s")
+    t_end = 1.5 * T_est if t_end is None else check_number("t_end", t_end, positive=True, unit="s")
 
     def rhs(t, y):
         F = imp.k * max(y[0] - y[1], 0.0)
@@ -329,9 +321,8 @@ def hic_numeric_impact(m1: float, m2: float = 4.0, k: float = 5000.0, v: float =
     duration, with ``dt_max`` a whole number of steps). Returns a dict with ``hic``,
     ``hic_pub``, ``t1``, ``t2`` (s) and ``contact_end`` (s)."""
     imp = ImpactModel(m1, m2, k, v)
-    dt_max = _pos("dt_max", dt_max, "s")
-    if not (isinstance(samples, int) and samples >= 100):
-        raise InvalidInput(f"samples must be an int >= 100, got {samples!r}")
+    dt_max = check_number("dt_max", dt_max, positive=True, unit="s")
+    samples = check_int("samples", samples, low=100)
     dt = dt_max / max(1, round(dt_max / (imp.duration / samples)))
     tr = simulate_impact(imp.m1, imp.m2, imp.k, imp.v, dt=dt, t_end=max(1.2 * imp.duration, dt_max + imp.duration))
     res = hic_numeric(tr.t, tr.head_acceleration, dt_max)
@@ -352,7 +343,7 @@ def max_tool_speed(hic_bound: float, m1: float, m2: float = 4.0, k: float = 5000
     independent of ``v1``, so HIC = HIC(1 m/s) v1^2.5 and ``v_max = (bound / HIC(1 m/s))^0.4``
     exactly. ``short_impact=True`` uses eq. 2.11 (conservative when the assumption fails).
     """
-    bound = _pos("hic_bound", hic_bound, "s")
+    bound = check_number("hic_bound", hic_bound, positive=True, unit="s")
     if short_impact:
         per_unit = hic_short_impact(m1, m2, k, 1.0)
     else:

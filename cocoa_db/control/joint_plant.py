@@ -41,6 +41,7 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput
 from cocoa_db.fieldbus._accel import njit
+from cocoa_db.validate import check_fields, check_int, check_number
 
 #: End-effector stiffness of the Bowden-cable transmission (Section 2.1.4) [N/m].
 CABLE_STIFFNESS_AT_TOOL = 5000.0
@@ -84,17 +85,12 @@ class JointPlantConfig:
     rated_torque: float = 0.19
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise InvalidInput(f"JointPlantConfig.{f.name} must be a finite number, got {v!r}")
         positive = ("gear_ratio", "rotor_inertia", "load_inertia", "stiffness", "encoder_cpr", "torque_constant", "rated_torque")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise InvalidInput(f"JointPlantConfig.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("damping_ratio", "backlash", "motor_coulomb", "motor_viscous", "joint_coulomb", "joint_viscous", "joint_sensor_resolution"):
-            if getattr(self, name) < 0:
-                raise InvalidInput(f"JointPlantConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        nonnegative = ("damping_ratio", "backlash", "motor_coulomb", "motor_viscous", "joint_coulomb", "joint_viscous",
+                       "joint_sensor_resolution")
+        check_fields(self, positive, check_number, positive=True)
+        check_fields(self, nonnegative, check_number, nonnegative=True)
+        check_fields(self, [f.name for f in fields(self) if f.name not in positive + nonnegative], check_number)
         if int(self.encoder_cpr) != self.encoder_cpr:
             raise InvalidInput(f"JointPlantConfig.encoder_cpr must be an integer, got {self.encoder_cpr!r}")
 
@@ -154,10 +150,7 @@ class PidGains:
     kaff: float
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise InvalidInput(f"PidGains.{f.name} must be a finite number >= 0, got {v!r}")
+        check_fields(self, [f.name for f in fields(self)], check_number, nonnegative=True)
 
 
 def tune_gains(config: JointPlantConfig, bandwidth: float, *, damping: float = 1.0, integral_ratio: float = 0.2,
@@ -187,8 +180,7 @@ class JointPlant:
     """
 
     def __init__(self, configs: Sequence[JointPlantConfig], q0=None, *, substeps: int = 2):
-        if not isinstance(substeps, int) or substeps < 1:
-            raise InvalidInput(f"substeps must be an integer >= 1, got {substeps!r}")
+        substeps = check_int("substeps", substeps, low=1)
         self.configs = tuple(configs)
         n = len(self.configs)
         self.n = n

@@ -1,17 +1,18 @@
 """Passive velocity field control of the holonomic base (thesis Section 3.5, eq. 3.10-3.25).
 
-The base is a planar rigid body, ``q = [x, y, theta]`` with ``M = diag(m, m, I)`` and no
-Coriolis terms (``C = 0``); a fictitious flywheel of inertia ``M_F`` is appended, giving the
-augmented system ``q_bar = [x, y, theta, q_F]``, ``M_bar = diag(m, m, I, M_F)``.
+The base is a planar rigid body, ``q = [x, y, yaw]`` (the floor pose of
+:class:`~cocoa_db.spatial.BasePose`; the thesis writes the yaw ``theta``) with
+``M = diag(m, m, I)`` and no Coriolis terms (``C = 0``); a fictitious flywheel of inertia ``M_F``
+is appended, giving the augmented system ``q_bar = [x, y, yaw, q_F]``, ``M_bar = diag(m, m, I, M_F)``.
 
 Velocity field (eq. 3.10-3.11) around the contour point ``f(s*)`` tracked by
 :class:`~cocoa_db.contour.ClosestPointTracker`:
 
     V_xy    = v t(s*) - chi (r - f(s*))        t = f'/|f'| the unit tangent
-    V_theta = -chi_theta sin(theta - theta_ref(s*))
+    V_yaw   = -chi_yaw sin(yaw - yaw_ref(s*))
 
 (smooth, periodic and bounded, so a large heading error cannot exhaust the field energy) with
-``theta_ref`` the tangent heading (``heading="tangent"``) or a constant. The sign of the
+``yaw_ref`` the tangent heading (``heading="tangent"``) or a constant. The sign of the
 normal term is written out: the thesis's ``chi (r - f)`` with ``chi < 0``. The flywheel
 velocity (eq. 3.16) ``V_F = sqrt(2 (E_bar - V^T M V / 2) / M_F)`` makes the augmented field's
 kinetic energy the constant ``E_bar`` (eq. 3.17-3.18).
@@ -52,7 +53,7 @@ import numpy as np
 
 from cocoa_db.contour import ClosestPointTracker, Contour, TrackerConfig
 from cocoa_db.errors import InvalidInput, PlanningFailed
-from cocoa_db.validate import check_array, check_choice, check_positive
+from cocoa_db.validate import check_array, check_choice, check_fields, check_number
 
 __all__ = [
     "PVFCConfig",
@@ -64,16 +65,6 @@ __all__ = [
     "PVFCResult",
     "simulate",
 ]
-
-
-def _finite(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InvalidInput(f"{name} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise InvalidInput(f"{name} must be > 0, got {value!r}")
-    if nonneg and value < 0:
-        raise InvalidInput(f"{name} must be >= 0, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -95,7 +86,7 @@ class PVFCConfig:
     normal_gain: float = 1.0
     #: heading reference: "tangent" (face along the contour) or "fixed"
     heading: str = "tangent"
-    #: heading field gain chi_theta, 1/s (> 0)
+    #: heading field gain chi_yaw, 1/s (> 0)
     heading_gain: float = 1.0
     #: heading for heading="fixed", rad
     fixed_heading: float = 0.0
@@ -105,10 +96,9 @@ class PVFCConfig:
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
 
     def __post_init__(self):
-        for name in ("mass", "yaw_inertia", "flywheel_inertia", "energy", "speed", "normal_gain", "heading_gain"):
-            _finite(name, getattr(self, name), positive=True)
-        _finite("fixed_heading", self.fixed_heading)
-        _finite("coupling_gain", self.coupling_gain)
+        check_fields(self, ("mass", "yaw_inertia", "flywheel_inertia", "energy", "speed", "normal_gain", "heading_gain"),
+                     check_number, positive=True)
+        check_fields(self, ("fixed_heading", "coupling_gain"), check_number)
         check_choice("heading", self.heading, ("tangent", "fixed"))
         if not isinstance(self.tracker, TrackerConfig):
             raise InvalidInput(f"tracker must be a TrackerConfig, got {type(self.tracker).__name__}")
@@ -141,12 +131,12 @@ class ForceWindow:
     direction: tuple = (1.0, 0.0)
 
     def __post_init__(self):
-        _finite("t_start", self.t_start, nonneg=True)
-        _finite("t_end", self.t_end)
+        check_number("ForceWindow.t_start", self.t_start, nonnegative=True)
+        check_number("ForceWindow.t_end", self.t_end)
         if self.t_end <= self.t_start:
             raise InvalidInput(f"t_end must be > t_start ({self.t_start:g} s), got {self.t_end:g} s")
         check_choice("kind", self.kind, ("tangential", "normal", "world"))
-        _finite("magnitude", self.magnitude)
+        check_number("ForceWindow.magnitude", self.magnitude)
         d = check_array("direction", self.direction, (2,))
         n = float(np.linalg.norm(d))
         if n == 0:
@@ -188,16 +178,13 @@ class SimulationConfig:
     initial_energy: float | None = None
 
     def __post_init__(self):
-        _finite("duration", self.duration, positive=True)
-        _finite("dt", self.dt, positive=True)
+        check_fields(self, ("duration", "dt"), check_number, positive=True)
         if self.dt > self.duration:
             raise InvalidInput(f"dt must be <= duration ({self.duration:g} s), got {self.dt:g} s")
-        _finite("damping", self.damping, nonneg=True)
-        _finite("yaw_damping", self.yaw_damping, nonneg=True)
-        _finite("s0", self.s0)
-        _finite("initial_offset", self.initial_offset)
+        check_fields(self, ("damping", "yaw_damping"), check_number, nonnegative=True)
+        check_fields(self, ("s0", "initial_offset"), check_number)
         if self.initial_energy is not None:
-            _finite("initial_energy", self.initial_energy, positive=True)
+            check_number("SimulationConfig.initial_energy", self.initial_energy, positive=True)
         windows = tuple(self.windows)
         for w in windows:
             if not isinstance(w, ForceWindow):
@@ -213,7 +200,7 @@ class SimulationConfig:
 class FieldState:
     """The augmented field and its derivative at one state.
 
-    ``V`` (4,) augmented field ``[V_x, V_y, V_theta, V_F]``; ``V_dot`` (4,) its derivative along
+    ``V`` (4,) augmented field ``[V_x, V_y, V_yaw, V_F]``; ``V_dot`` (4,) its derivative along
     the motion (eq. 3.25); ``s_dot`` the tracker rate; ``error`` (2,) ``r - f(s)`` in m;
     ``tangent`` and ``normal`` (2,) unit vectors at ``s``.
     """
@@ -242,10 +229,11 @@ class PVFC:
         self.M_bar = np.array([c.mass, c.mass, c.yaw_inertia, c.flywheel_inertia])
 
     def field(self, q, v_bar, s: float) -> FieldState:
-        """Augmented field ``V_bar(q, s)`` and ``V_bar_dot`` along the velocity ``v_bar`` (4,)."""
+        """Augmented field ``V_bar(q, s)`` at the base pose ``q (3,)`` ``[x, y, yaw]`` and
+        ``V_bar_dot`` along the velocity ``v_bar (4,)``."""
         c = self.config
-        x, y, th = float(q[0]), float(q[1]), float(q[2])
-        xd, yd, thd = float(v_bar[0]), float(v_bar[1]), float(v_bar[2])
+        x, y, yaw = float(q[0]), float(q[1]), float(q[2])
+        xd, yd, yaw_rate = float(v_bar[0]), float(v_bar[1]), float(v_bar[2])
         f, d1, d2 = self.contour.derivatives(s)
         fx, fy = float(f[0]), float(f[1])
         ax, ay = float(d1[0]), float(d1[1])  # f'
@@ -268,10 +256,10 @@ class PVFC:
             dphi = (ax * by - ay * bx) / L2
         else:
             phi, dphi = c.fixed_heading, 0.0
-        sin_e, cos_e = math.sin(th - phi), math.cos(th - phi)
-        Vth = -c.heading_gain * sin_e  # smooth, periodic, bounded by chi_theta
+        sin_e, cos_e = math.sin(yaw - phi), math.cos(yaw - phi)
+        V_yaw = -c.heading_gain * sin_e  # smooth, periodic, bounded by chi_yaw
         # flywheel, eq. 3.16
-        KV = 0.5 * c.mass * (Vx * Vx + Vy * Vy) + 0.5 * c.yaw_inertia * Vth * Vth
+        KV = 0.5 * c.mass * (Vx * Vx + Vy * Vy) + 0.5 * c.yaw_inertia * V_yaw * V_yaw
         rem = c.energy - KV
         if rem <= 0:
             raise PlanningFailed(
@@ -285,11 +273,11 @@ class PVFC:
         tpy = (by - ty * (tx * bx + ty * by)) / L
         Vx_d = c.speed * tpx * s_dot - c.normal_gain * (xd - ax * s_dot)
         Vy_d = c.speed * tpy * s_dot - c.normal_gain * (yd - ay * s_dot)
-        Vth_d = -c.heading_gain * cos_e * (thd - dphi * s_dot)
-        VF_d = -(c.mass * (Vx * Vx_d + Vy * Vy_d) + c.yaw_inertia * Vth * Vth_d) / (c.flywheel_inertia * VF)
+        V_yaw_d = -c.heading_gain * cos_e * (yaw_rate - dphi * s_dot)
+        VF_d = -(c.mass * (Vx * Vx_d + Vy * Vy_d) + c.yaw_inertia * V_yaw * V_yaw_d) / (c.flywheel_inertia * VF)
         return FieldState(
-            V=np.array([Vx, Vy, Vth, VF]),
-            V_dot=np.array([Vx_d, Vy_d, Vth_d, VF_d]),
+            V=np.array([Vx, Vy, V_yaw, VF]),
+            V_dot=np.array([Vx_d, Vy_d, V_yaw_d, VF_d]),
             s_dot=s_dot,
             error=np.array([ex, ey]),
             tangent=np.array([tx, ty]),
@@ -322,7 +310,7 @@ class PVFC:
 class PVFCResult:
     """A PVFC run, sampled at ``T`` instants ``t`` (T,).
 
-    ``q`` (T, 3) ``[x, y, theta]``; ``v_bar`` (T, 4) augmented velocity; ``s`` (T,) tracked
+    ``q`` (T, 3) ``[x, y, yaw]``; ``v_bar`` (T, 4) augmented velocity; ``s`` (T,) tracked
     contour parameter (unwrapped); ``reference`` (T, 2) ``f(s)``; ``contour_error`` (T, 2)
     ``r - f(s)`` (m); ``force`` (T, 2) external force at the sample (N);
     ``kinetic_energy`` (T,) augmented ``v_bar^T M_bar v_bar / 2``, split into
@@ -433,8 +421,8 @@ def simulate(contour: Contour, config: PVFCConfig = PVFCConfig(),
 
     p0 = contour.point(sim.s0) + sim.initial_offset * contour.unit_normal(sim.s0)
     s = float(contour.closest(p0, s_guess=sim.s0))
-    th0 = float(contour.tangent_angle(s)) if config.heading == "tangent" else config.fixed_heading
-    q = np.array([p0[0], p0[1], th0])
+    yaw0 = float(contour.tangent_angle(s)) if config.heading == "tangent" else config.fixed_heading
+    q = np.array([p0[0], p0[1], yaw0])
     E0 = config.energy if sim.initial_energy is None else sim.initial_energy
     v = np.array([0.0, 0.0, 0.0, math.sqrt(2.0 * E0 / config.flywheel_inertia)])
 
@@ -519,6 +507,32 @@ def save_figures(undamped: PVFCResult, damped: PVFCResult | None, out_dir) -> di
     """
     import os
 
+    plt = _pyplot()
+    os.makedirs(out_dir, exist_ok=True)
+    r = undamped
+    paths = {}
+
+    def save(num, fig):
+        p = os.path.join(out_dir, FIGURE_FILES[num])
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths[num] = p
+
+    save("3.24", _contour_path_figure(plt, r))
+    for num, j, name in (("3.26", 0, "x"), ("3.28", 1, "y")):
+        save(num, _tracking_figure(plt, r, num, j, name))
+    for num, j, name in (("3.27", 0, "x"), ("3.29", 1, "y")):
+        save(num, _contour_error_figure(plt, r, num, j, name))
+    save("3.30", _energy_figure(plt, r, "Fig. 3.30: kinetic energy of the augmented system, no damping"))
+    if damped is not None:
+        save("3.31", _energy_figure(plt, damped, f"Fig. 3.31: kinetic energy with damping {damped.sim_config.damping:g} N s/m, "
+                                                  f"{damped.sim_config.yaw_damping:g} N m s/rad"))
+    return paths
+
+
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend."""
     try:
         import matplotlib
 
@@ -528,24 +542,19 @@ def save_figures(undamped: PVFCResult, damped: PVFCResult | None, out_dir) -> di
         from cocoa_db.errors import MissingDependency
 
         raise MissingDependency(f"the PVFC figures need matplotlib (pip install matplotlib): {exc}") from None
-    os.makedirs(out_dir, exist_ok=True)
-    r = undamped
-    paths = {}
+    return plt
 
-    def shade(ax, res):
-        colors = {"tangential": "tab:green", "normal": "tab:orange", "world": "tab:purple"}
-        for w in res.sim_config.windows:
-            lab = f"{w.kind} {w.magnitude:+g} N"
-            ax.axvspan(w.t_start, min(w.t_end, res.t[-1]), color=colors[w.kind], alpha=0.12, label=lab)
 
-    def save(num, fig):
-        p = os.path.join(out_dir, FIGURE_FILES[num])
-        fig.tight_layout()
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths[num] = p
+def _shade_windows(ax, res: PVFCResult) -> None:
+    """Shade the force windows of a run on a time axis."""
+    colors = {"tangential": "tab:green", "normal": "tab:orange", "world": "tab:purple"}
+    for w in res.sim_config.windows:
+        lab = f"{w.kind} {w.magnitude:+g} N"
+        ax.axvspan(w.t_start, min(w.t_end, res.t[-1]), color=colors[w.kind], alpha=0.12, label=lab)
 
-    # Fig. 3.24: reference contour and path
+
+def _contour_path_figure(plt, r: PVFCResult):
+    """Fig. 3.24: the reference contour and the base path, red where an external force acts."""
     fig, ax = plt.subplots(figsize=(6.4, 5.2))
     ref = r.contour.sample(1500) if r.contour is not None else r.reference
     ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.2, label="reference contour")
@@ -558,45 +567,45 @@ def save_figures(undamped: PVFCResult, damped: PVFCResult | None, out_dir) -> di
     ax.set_xlabel("x [m]"); ax.set_ylabel("y [m]")
     ax.set_title(f"Fig. 3.24: reference contour and path ({r.contour_name})")
     ax.legend(loc="best", fontsize=8)
-    save("3.24", fig)
+    return fig
 
-    for num, j, name in (("3.26", 0, "x"), ("3.28", 1, "y")):
-        fig, ax = plt.subplots(figsize=(7.0, 3.6))
-        ax.plot(r.t, r.reference[:, j], "k--", lw=1.2, label=f"reference {name} = f_{name}(s*)")
-        ax.plot(r.t, r.q[:, j], "tab:blue", lw=1.0, label=f"actual {name}")
-        shade(ax, r)
-        ax.set_xlabel("t [s]"); ax.set_ylabel(f"{name} [m]")
-        ax.set_title(f"Fig. {num}: reference and actual position along {name}")
-        ax.legend(loc="best", fontsize=8)
-        save(num, fig)
-    for num, j, name in (("3.27", 0, "x"), ("3.29", 1, "y")):
-        fig, ax = plt.subplots(figsize=(7.0, 3.6))
-        ax.plot(r.t, 1e3 * r.contour_error[:, j], "tab:red", lw=1.0)
-        shade(ax, r)
-        ax.axhline(0, color="k", lw=0.5)
-        ax.set_xlabel("t [s]"); ax.set_ylabel(f"e_{name} [mm]")
-        ax.set_title(f"Fig. {num}: contour error along {name}")
-        ax.legend(loc="best", fontsize=8)
-        save(num, fig)
 
-    def energy_plot(num, res, title):
-        fig, ax = plt.subplots(figsize=(7.0, 4.0))
-        ax.plot(res.t, res.kinetic_energy, "tab:blue", lw=1.6, label="augmented kinetic energy K")
-        ax.plot(res.t, res.kinetic_energy[0] + res.work, "k--", lw=1.0, label="K(0) + external work")
-        if res.sim_config.damped:
-            ax.plot(res.t, res.kinetic_energy[0] + res.work - res.dissipated, ":", color="tab:red", lw=1.4,
-                    label="K(0) + work - dissipation")
-        ax.plot(res.t, res.base_energy, color="tab:gray", lw=0.8, label="base")
-        ax.plot(res.t, res.flywheel_energy, color="tab:olive", lw=0.8, label="flywheel")
-        shade(ax, res)
-        ax.set_xlabel("t [s]"); ax.set_ylabel("energy [J]")
-        ax.set_title(f"{title}\nK(t) - K(0) - W(t) + D(t): max {res.passivity_error:.1e} relative", fontsize=10)
-        ax.legend(loc="best", fontsize=7, ncol=2)
-        save(num, fig)
+def _tracking_figure(plt, r: PVFCResult, num: str, j: int, name: str):
+    """Figs. 3.26 and 3.28: reference and actual coordinate ``j`` (``name``) over time."""
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    ax.plot(r.t, r.reference[:, j], "k--", lw=1.2, label=f"reference {name} = f_{name}(s*)")
+    ax.plot(r.t, r.q[:, j], "tab:blue", lw=1.0, label=f"actual {name}")
+    _shade_windows(ax, r)
+    ax.set_xlabel("t [s]"); ax.set_ylabel(f"{name} [m]")
+    ax.set_title(f"Fig. {num}: reference and actual position along {name}")
+    ax.legend(loc="best", fontsize=8)
+    return fig
 
-    energy_plot("3.30", r, "Fig. 3.30: kinetic energy of the augmented system, no damping")
-    if damped is not None:
-        energy_plot("3.31", damped, f"Fig. 3.31: kinetic energy with damping {damped.sim_config.damping:g} N s/m, "
-                    f"{damped.sim_config.yaw_damping:g} N m s/rad")
-    return paths
 
+def _contour_error_figure(plt, r: PVFCResult, num: str, j: int, name: str):
+    """Figs. 3.27 and 3.29: contour error along coordinate ``j`` (``name``) over time, mm."""
+    fig, ax = plt.subplots(figsize=(7.0, 3.6))
+    ax.plot(r.t, 1e3 * r.contour_error[:, j], "tab:red", lw=1.0)
+    _shade_windows(ax, r)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("t [s]"); ax.set_ylabel(f"e_{name} [mm]")
+    ax.set_title(f"Fig. {num}: contour error along {name}")
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def _energy_figure(plt, res: PVFCResult, title: str):
+    """Figs. 3.30 and 3.31: the augmented kinetic energy against ``K(0)`` plus the external work."""
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    ax.plot(res.t, res.kinetic_energy, "tab:blue", lw=1.6, label="augmented kinetic energy K")
+    ax.plot(res.t, res.kinetic_energy[0] + res.work, "k--", lw=1.0, label="K(0) + external work")
+    if res.sim_config.damped:
+        ax.plot(res.t, res.kinetic_energy[0] + res.work - res.dissipated, ":", color="tab:red", lw=1.4,
+                label="K(0) + work - dissipation")
+    ax.plot(res.t, res.base_energy, color="tab:gray", lw=0.8, label="base")
+    ax.plot(res.t, res.flywheel_energy, color="tab:olive", lw=0.8, label="flywheel")
+    _shade_windows(ax, res)
+    ax.set_xlabel("t [s]"); ax.set_ylabel("energy [J]")
+    ax.set_title(f"{title}\nK(t) - K(0) - W(t) + D(t): max {res.passivity_error:.1e} relative", fontsize=10)
+    ax.legend(loc="best", fontsize=7, ncol=2)
+    return fig

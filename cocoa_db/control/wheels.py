@@ -5,7 +5,8 @@ steering angle ``q_i`` measured from the base x axis (counter-clockwise positive
 radius ``r`` turning at ``alpha_dot_i`` (positive rolls the module along its heading
 ``(cos q_i, sin q_i)``). The base moves with the *body* twist ``[vx, vy, omega]`` (base frame
 velocities of the base origin, and the yaw rate) or the *world* twist ``[x_dot, y_dot,
-theta_dot]``; :func:`body_twists_from_world` converts.
+yaw_rate]``; :func:`body_twists_from_world` converts. A base pose is ``[x, y, yaw]``, the
+floor pose of :class:`~cocoa_db.spatial.BasePose` (the thesis writes the yaw ``theta``).
 
 Inverse kinematics (eq. 3.4, 3.8, 3.9). The velocity of the steering axis is, in the base frame,
 
@@ -38,12 +39,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
-from cocoa_db.validate import check_array
+from cocoa_db.spatial import BasePose
+from cocoa_db.validate import check_array, check_number
 
 __all__ = [
     "WheelBaseGeometry",
@@ -96,9 +97,7 @@ class WheelBaseGeometry:
             raise InvalidInput(
                 f"positions must not all coincide (the base twist is then unobservable), got {P.tolist()}"
             )
-        r = self.wheel_radius
-        if not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
-            raise InvalidInput(f"wheel_radius must be a finite number > 0 (m), got {r!r}")
+        check_number("wheel_radius", self.wheel_radius, positive=True, unit="m")
         if len(self.names) != P.shape[0]:
             raise InvalidInput(f"names must have one entry per module ({P.shape[0]}), got {list(self.names)}")
         lo, hi = self.steer_lower, self.steer_upper
@@ -248,8 +247,8 @@ def module_velocities(geometry: WheelBaseGeometry, twists) -> np.ndarray:
 def rolling_residuals(geometry: WheelBaseGeometry, twists, steer) -> np.ndarray:
     """Lateral (slip) velocity of every module, eq. 3.5: ``-sin(q_i) v_ix + cos(q_i) v_iy``.
 
-    In base coordinates; identical to the thesis's world form ``-sin(theta + q_i) x_i_dot +
-    cos(theta + q_i) y_i_dot`` since both are the same scalar in rotated frames.
+    In base coordinates; identical to the thesis's world form ``-sin(yaw + q_i) x_i_dot +
+    cos(yaw + q_i) y_i_dot`` since both are the same scalar in rotated frames.
     ``twists`` ``(..., 3)``, ``steer`` ``(..., N)``; returns ``(..., N)`` in m/s.
     """
     v = module_velocities(geometry, twists)
@@ -357,10 +356,10 @@ def forward_kinematics(geometry: WheelBaseGeometry, steer, wheel_rate) -> TwistE
     return TwistEstimate(twist=twist, residual=rms)
 
 
-def body_twists_from_world(theta, world_twists) -> np.ndarray:
-    """Rotate world twists ``[x_dot, y_dot, theta_dot]`` ``(..., 3)`` into body twists at
-    headings ``theta`` ``(...)`` rad."""
-    th = np.asarray(check_array("theta", theta, None), dtype=float)
+def body_twists_from_world(yaw, world_twists) -> np.ndarray:
+    """Rotate world twists ``[x_dot, y_dot, yaw_rate]`` ``(..., 3)`` into body twists at
+    headings ``yaw`` ``(...)`` rad."""
+    th = check_array("yaw", yaw, None)
     wt = check_array("world_twists", world_twists, (Ellipsis, 3))
     c, s = np.cos(th), np.sin(th)
     vx = c * wt[..., 0] + s * wt[..., 1]
@@ -368,9 +367,9 @@ def body_twists_from_world(theta, world_twists) -> np.ndarray:
     return np.stack(np.broadcast_arrays(vx, vy, wt[..., 2]), axis=-1)
 
 
-def world_twists_from_body(theta, body_twists) -> np.ndarray:
+def world_twists_from_body(yaw, body_twists) -> np.ndarray:
     """Inverse of :func:`body_twists_from_world`; ``(..., 3)``."""
-    th = np.asarray(check_array("theta", theta, None), dtype=float)
+    th = check_array("yaw", yaw, None)
     bt = check_array("body_twists", body_twists, (Ellipsis, 3))
     c, s = np.cos(th), np.sin(th)
     xd = c * bt[..., 0] - s * bt[..., 1]
@@ -383,8 +382,8 @@ def twists_from_path(velocity, acceleration) -> np.ndarray:
 
     ``velocity`` ``(..., 2)`` and ``acceleration`` ``(..., 2)`` of the path point (m/s, m/s^2).
     ``V = |p_dot|`` (eq. 3.1), the signed curvature ``kappa = (x_dot y_ddot - y_dot x_ddot) /
-    V^3`` (``1/R`` of eq. 3.2) and ``theta_dot = V kappa = V / R`` (eq. 3.3). Where ``V = 0``
-    the yaw rate is 0. Returns ``(..., 3)`` ``[x_dot, y_dot, theta_dot]``.
+    V^3`` (``1/R`` of eq. 3.2) and the yaw rate ``V kappa = V / R`` (eq. 3.3). Where ``V = 0``
+    the yaw rate is 0. Returns ``(..., 3)`` ``[x_dot, y_dot, yaw_rate]``.
     """
     v = check_array("velocity", velocity, (Ellipsis, 2))
     a = check_array("acceleration", acceleration, (Ellipsis, 2))
@@ -392,25 +391,26 @@ def twists_from_path(velocity, acceleration) -> np.ndarray:
     V2 = v[..., 0] ** 2 + v[..., 1] ** 2
     cross = v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        thd = np.where(V2 > 0, cross / np.where(V2 > 0, V2, 1.0), 0.0)  # V * kappa = cross / V^2
-    return np.concatenate([v, thd[..., None]], axis=-1)
+        yaw_rate = np.where(V2 > 0, cross / np.where(V2 > 0, V2, 1.0), 0.0)  # V * kappa = cross / V^2
+    return np.concatenate([v, yaw_rate[..., None]], axis=-1)
 
 
 def integrate_odometry(pose0, body_twists, dt) -> np.ndarray:
     """Integrate body twists held constant over steps ``dt`` on SE(2).
 
-    ``pose0`` ``(3,)`` ``[x, y, theta]``; ``body_twists`` ``(T, 3)``; ``dt`` scalar s or
-    ``(T,)``. Returns poses ``(T + 1, 3)`` (the first is ``pose0``). Exact for a twist constant
-    over each step (the SE(2) exponential), so the odometry error is that of the measurement.
+    ``pose0`` a :class:`~cocoa_db.spatial.BasePose` or ``(3,)`` ``[x, y, yaw]``; ``body_twists``
+    ``(T, 3)``; ``dt`` scalar s or ``(T,)``. Returns poses ``(T + 1, 3)`` ``[x, y, yaw]`` (the
+    first is ``pose0``). Exact for a twist constant over each step (the SE(2) exponential), so
+    the odometry error is that of the measurement.
     """
-    p = check_array("pose0", pose0, (3,)).copy()
+    p = BasePose.from_value(pose0, "pose0").as_array()
     tw = check_array("body_twists", body_twists, (None, 3))
     dts = np.broadcast_to(check_array("dt", dt, None), (tw.shape[0],))
     if np.any(dts < 0):
         raise InvalidInput(f"dt must be >= 0 s, got {dts.min():g}")
     out = np.empty((tw.shape[0] + 1, 3))
     out[0] = p
-    x, y, th = p
+    x, y, yaw = p
     for i in range(tw.shape[0]):
         vx, vy, w = tw[i]
         h = dts[i]
@@ -424,11 +424,11 @@ def integrate_odometry(pose0, body_twists, dt) -> np.ndarray:
         # displacement in the start-of-step body frame
         dx = h * (s_ * vx - c_ * vy)
         dy = h * (c_ * vx + s_ * vy)
-        ct, st = math.cos(th), math.sin(th)
+        ct, st = math.cos(yaw), math.sin(yaw)
         x += ct * dx - st * dy
         y += st * dx + ct * dy
-        th += phi
-        out[i + 1] = (x, y, th)
+        yaw += phi
+        out[i + 1] = (x, y, yaw)
     return out
 
 

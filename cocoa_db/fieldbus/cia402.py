@@ -43,10 +43,10 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from cocoa_db.errors import InvalidInput
 from cocoa_db.fieldbus._accel import njit
 from cocoa_db.fieldbus.coe import RO, RW, DataType, ObjectDictionary, ODEntry
 from cocoa_db.fieldbus.pdo import EPOS3_RXPDO_1604, EPOS3_TXPDO_1A04, SIM_TXPDO_1A05, PdoTables
+from cocoa_db.validate import check_positive
 
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
 I8, I16, I32, F32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32, DataType.REAL32
@@ -71,24 +71,24 @@ class State(enum.IntEnum):
 STATUS_BITS = np.array([0x0000, 0x0240, 0x0221, 0x0223, 0x0237, 0x0217, 0x021F, 0x0208], dtype=np.int64)
 
 
+#: (mask, value, state) of the statusword, tested in this order
+_STATUSWORD_PATTERNS = (
+    (0x4F, 0x00, State.NOT_READY_TO_SWITCH_ON),
+    (0x4F, 0x40, State.SWITCH_ON_DISABLED),
+    (0x6F, 0x21, State.READY_TO_SWITCH_ON),
+    (0x6F, 0x23, State.SWITCHED_ON),
+    (0x6F, 0x27, State.OPERATION_ENABLED),
+    (0x6F, 0x07, State.QUICK_STOP_ACTIVE),
+    (0x4F, 0x0F, State.FAULT_REACTION_ACTIVE),
+    (0x4F, 0x08, State.FAULT),
+)
+
+
 def state_of_statusword(sw: int) -> State:
     """Decode a statusword with the CiA 402 masks."""
-    if sw & 0x4F == 0x00:
-        return State.NOT_READY_TO_SWITCH_ON
-    if sw & 0x4F == 0x40:
-        return State.SWITCH_ON_DISABLED
-    if sw & 0x6F == 0x21:
-        return State.READY_TO_SWITCH_ON
-    if sw & 0x6F == 0x23:
-        return State.SWITCHED_ON
-    if sw & 0x6F == 0x27:
-        return State.OPERATION_ENABLED
-    if sw & 0x6F == 0x07:
-        return State.QUICK_STOP_ACTIVE
-    if sw & 0x4F == 0x0F:
-        return State.FAULT_REACTION_ACTIVE
-    if sw & 0x4F == 0x08:
-        return State.FAULT
+    for mask, value, state in _STATUSWORD_PATTERNS:
+        if sw & mask == value:
+            return state
     raise ValueError(f"statusword 0x{sw:04X} matches no CiA 402 state")
 
 
@@ -167,6 +167,20 @@ _SW_CSP_ENABLED = int(STATUS_BITS[_OE]) | 0x1000  # operation enabled, drive fol
 _STATIC_TX = frozenset({"modes_of_operation_display", "digital_inputs", "epos_20c4_01", "error_code"})
 
 
+#: SDO abort codes of the object checks (CiA 301)
+_ABORT_VALUE_RANGE = 0x06090030
+_ABORT_DEVICE_STATE = 0x08000022
+
+
+def _accept(ok: bool) -> int:
+    """An object check's answer: 0 (accept) or the value-range abort code."""
+    return 0 if ok else _ABORT_VALUE_RANGE
+
+
+def _positive(v) -> int:
+    return _accept(v > 0)
+
+
 class Plant(Protocol):
     """What a drive bank needs from the mechanics it drives (``(N,)`` arrays)."""
 
@@ -196,12 +210,8 @@ class DriveAxis:
 
     def __post_init__(self):
         for name in ("gear_ratio", "encoder_cpr", "torque_constant", "rated_torque"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise InvalidInput(f"DriveAxis {self.name!r}: {name} must be a finite number > 0, got {v!r}")
-        v = self.joint_sensor_resolution
-        if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise InvalidInput(f"DriveAxis {self.name!r}: joint_sensor_resolution must be >= 0, got {v!r}")
+            check_positive(f"DriveAxis {self.name!r}: {name}", getattr(self, name))
+        check_positive(f"DriveAxis {self.name!r}: joint_sensor_resolution", self.joint_sensor_resolution, strict=False)
 
 
 class DriveBank:
@@ -219,8 +229,37 @@ class DriveBank:
         self.axes = tuple(axes)
         self.plant = plant
         self.vendor_id, self.product_code = vendor_id, product_code
-        f = lambda v=0.0: np.full(n, v, dtype=np.float64)  # noqa: E731
-        i = lambda v=0: np.full(n, v, dtype=np.int64)  # noqa: E731
+        self._init_axis_constants()
+        self._init_objects()
+        self._init_parameters()
+        self._init_motion_state()
+        self._init_fast_paths()
+        self._sample()
+        self.ods = [self._make_od(k) for k in range(n)]
+        self.pdo = [
+            PdoTables(
+                self.ods[k],
+                rx={0x1604: EPOS3_RXPDO_1604},
+                tx={0x1A04: EPOS3_TXPDO_1A04, 0x1A05: SIM_TXPDO_1A05},
+                rx_assign=[0x1604],
+                tx_assign=[0x1A04, 0x1A05],
+                writable=lambda k=k: self.pdo_writable[k],
+            )
+            for k in range(n)
+        ]
+        self.pdo_writable = [True] * n  # set by the slave's ESC: True in PRE-OP only
+
+    def _full(self, value: float = 0.0) -> np.ndarray:
+        """``(N,)`` float64 array of ``value``."""
+        return np.full(self.n, value, dtype=np.float64)
+
+    def _full_int(self, value: int = 0) -> np.ndarray:
+        """``(N,)`` int64 array of ``value``."""
+        return np.full(self.n, value, dtype=np.int64)
+
+    def _init_axis_constants(self) -> None:
+        """Per-axis unit conversions from the :class:`DriveAxis` data."""
+        axes = self.axes
         self.gear = np.array([a.gear_ratio for a in axes], dtype=np.float64)
         self.cpr = np.array([a.encoder_cpr for a in axes], dtype=np.float64)
         self.cpu = self.gear * self.cpr / (2 * math.pi)  # qc per joint unit
@@ -229,8 +268,15 @@ class DriveBank:
         self.has_joint_sensor = self.joint_res > 0
         self.kt = np.array([a.torque_constant for a in axes], dtype=np.float64)
         self.rated_torque = np.array([a.rated_torque for a in axes], dtype=np.float64)
+        self.inv_cpu = 1.0 / self.cpu
+        self.inv_gear = 1.0 / self.gear
+        self.ma_per_nm = 1000.0 / self.kt
+        self.permille_per_nm = 1000.0 / self.rated_torque
+        self._jc_to_counts = self.joint_res * self.cpu
 
-        # --- object storage in bus units (names as in pdo.OBJECT_NAMES) ----------------------
+    def _init_objects(self) -> None:
+        """Object storage in bus units (names as in pdo.OBJECT_NAMES) and the actual values."""
+        i = self._full_int
         self.a: dict[str, np.ndarray] = {
             "controlword": i(), "statusword": i(), "modes_of_operation": i(1), "modes_of_operation_display": i(1),
             "target_position": i(), "target_velocity": i(), "profile_velocity": i(1000), "profile_acceleration": i(10000),
@@ -249,7 +295,10 @@ class DriveBank:
             "motor_encoder_position": lambda: self._mc,  # wraps to int32 on assignment, like the counter
             "joint_sensor_position": lambda: self._jc,
         }
-        # --- parameters (bus units where they are objects) -----------------------------------
+
+    def _init_parameters(self) -> None:
+        """Parameters, in bus units where they are objects."""
+        f, i = self._full, self._full_int
         self.following_error_window = i(2000)  # qc (0x6065)
         self.position_window = i(50)  # qc (0x6067)
         self.position_window_time = i(10)  # ms (0x6068)
@@ -264,7 +313,9 @@ class DriveBank:
         self.error_code = i()
         self.velocity_filter = 0.5  # weight of the newest difference in the velocity estimate
 
-        # --- internal state (joint units) ---------------------------------------------------
+    def _init_motion_state(self) -> None:
+        """The internal state, in joint units."""
+        n, f, i = self.n, self._full, self._full_int
         self.state = i(State.SWITCH_ON_DISABLED)  # NOT_READY -> SWITCH_ON_DISABLED after init
         self.prev_cw = i()
         self.p = f()  # position demand
@@ -284,14 +335,14 @@ class DriveBank:
         self.vel_motor = f()  # joint units/s from the motor encoder
         self.pos_motor = f()  # joint units from the motor encoder
         self.pos_joint = f()  # joint units from the joint sensor
-        self.prev_motor_counts = np.array(plant.motor_counts(), dtype=np.int64)
+        self.prev_motor_counts = np.array(self.plant.motor_counts(), dtype=np.int64)
         self.torque = f()  # motor torque commanded [Nm]
         self.comm_ok = np.zeros(n, dtype=bool)  # outputs valid: the slave's ESC is in OP
         self.io: ProcessDataIO | None = None
-        self.inv_cpu = 1.0 / self.cpu
-        self.inv_gear = 1.0 / self.gear
-        self.ma_per_nm = 1000.0 / self.kt
-        self.permille_per_nm = 1000.0 / self.rated_torque
+
+    def _init_fast_paths(self) -> None:
+        """Masks and flags that let :meth:`step` skip work, recomputed by :meth:`_invalidate`."""
+        n, f = self.n, self._full
         self._true = np.ones(n, dtype=bool)
         self._false = np.zeros(n, dtype=bool)
         self._ppm_mask, self._csp_mask = self._false, self._false
@@ -305,31 +356,24 @@ class DriveBank:
         self._fe_any = False
         self._static_dirty = True
         self._dual_mask = self._false
-        self._jc_to_counts = self.joint_res * self.cpu
         self._vel_dt = -1.0
         self.use_kernel = _pid_kernel is not None
-        self._sample()
-        self.ods = [self._make_od(k) for k in range(n)]
-        self.pdo = [
-            PdoTables(
-                self.ods[k],
-                rx={0x1604: EPOS3_RXPDO_1604},
-                tx={0x1A04: EPOS3_TXPDO_1A04, 0x1A05: SIM_TXPDO_1A05},
-                rx_assign=[0x1604],
-                tx_assign=[0x1A04, 0x1A05],
-                writable=lambda k=k: self.pdo_writable[k],
-            )
-            for k in range(n)
-        ]
-        self.pdo_writable = [True] * n  # set by the slave's ESC: True in PRE-OP only
 
     # ------------------------------------------------------------------------------------
     # object dictionary
     def _make_od(self, k: int) -> ObjectDictionary:
+        """Drive ``k``'s object dictionary; its entries read and write element ``k`` of the bank's arrays."""
         od = ObjectDictionary(name=self.axes[k].name)
-        a = self.a
+        add = self._od_adder(od, k)
+        self._add_identity_objects(od, add, k)
+        self._add_cia402_objects(od, add, k)
+        self._add_vendor_objects(add, k)
+        return od
 
-        def arr(index, sub, name, dtype, access, store, *, mappable="", check=None, to_bus=None, from_bus=None, hook=None):
+    def _od_adder(self, od: ObjectDictionary, k: int):
+        """``add(index, sub, name, dtype, access, store, ...)``: an entry of ``od`` backed by
+        ``store[k]`` (an array), or by a computed actual value when ``store`` names one."""
+        def add(index, sub, name, dtype, access, store, *, mappable="", check=None, to_bus=None, from_bus=None, hook=None):
             if isinstance(store, str):  # a computed actual value
                 fn = self.actuals[store]
                 half = 2 ** (dtype.bits - 1)
@@ -352,64 +396,73 @@ class DriveBank:
                         hook()
             od.add(ODEntry(index, sub, name, dtype, access, get, setter, mappable, check))
 
+        return add
+
+    def _add_identity_objects(self, od: ObjectDictionary, add, k: int) -> None:
+        """CiA 301 communication objects: device type, error register, identity (0x1018)."""
         od.variable(0x1000, 0, "device type", U32, RO, 0x00020192)
-        arr(0x1001, 0, "error register", U8, RO, self.error_code, to_bus=lambda e: 0x01 if e else 0)
+        add(0x1001, 0, "error register", U8, RO, self.error_code, to_bus=lambda e: 0x01 if e else 0)
         od.variable(0x1018, 1, "vendor id", U32, RO, self.vendor_id)
         od.variable(0x1018, 2, "product code", U32, RO, self.product_code)
         od.variable(0x1018, 3, "revision", U32, RO, 0x00010000)
         od.variable(0x1018, 4, "serial number", U32, RO, 0x1000 + k)
-        arr(0x603F, 0, "error code", U16, RO, self.error_code, mappable="tx")
-        arr(0x6040, 0, "controlword", U16, RW, a["controlword"], mappable="rx")
-        arr(0x6041, 0, "statusword", U16, RO, a["statusword"], mappable="tx")
-        arr(0x605A, 0, "quick stop option code", I16, RW, self.quick_stop_option, check=lambda v: 0 if v in (2, 6) else 0x06090030)
-        arr(0x6060, 0, "modes of operation", I8, RW, a["modes_of_operation"], mappable="rx")
-        arr(0x6061, 0, "modes of operation display", I8, RO, a["modes_of_operation_display"], mappable="tx")
-        arr(0x6062, 0, "position demand value", I32, RO, "position_demand", mappable="tx")
-        arr(0x6064, 0, "position actual value", I32, RO, "position_actual", mappable="tx")
-        arr(0x6065, 0, "following error window", U32, RW, self.following_error_window)
-        arr(0x6067, 0, "position window", U32, RW, self.position_window)
-        arr(0x6068, 0, "position window time", U16, RW, self.position_window_time)
-        arr(0x606C, 0, "velocity actual value", I32, RO, "velocity_actual", mappable="tx")
+
+    def _add_cia402_objects(self, od: ObjectDictionary, add, k: int) -> None:
+        """The CiA 402 device profile objects (0x603F-0x6502)."""
+        a = self.a
+        add(0x603F, 0, "error code", U16, RO, self.error_code, mappable="tx")
+        add(0x6040, 0, "controlword", U16, RW, a["controlword"], mappable="rx")
+        add(0x6041, 0, "statusword", U16, RO, a["statusword"], mappable="tx")
+        add(0x605A, 0, "quick stop option code", I16, RW, self.quick_stop_option, check=lambda v: _accept(v in (2, 6)))
+        add(0x6060, 0, "modes of operation", I8, RW, a["modes_of_operation"], mappable="rx")
+        add(0x6061, 0, "modes of operation display", I8, RO, a["modes_of_operation_display"], mappable="tx")
+        add(0x6062, 0, "position demand value", I32, RO, "position_demand", mappable="tx")
+        add(0x6064, 0, "position actual value", I32, RO, "position_actual", mappable="tx")
+        add(0x6065, 0, "following error window", U32, RW, self.following_error_window)
+        add(0x6067, 0, "position window", U32, RW, self.position_window)
+        add(0x6068, 0, "position window time", U16, RW, self.position_window_time)
+        add(0x606C, 0, "velocity actual value", I32, RO, "velocity_actual", mappable="tx")
         od.variable(0x6076, 0, "motor rated torque (mNm)", U32, RO, int(round(self.rated_torque[k] * 1000)))
-        arr(0x6077, 0, "torque actual value", I16, RO, "torque_actual", mappable="tx")
-        arr(0x6078, 0, "current actual value", I16, RO, "current_actual", mappable="tx")
-        arr(0x607A, 0, "target position", I32, RW, a["target_position"], mappable="rx")
-        arr(0x607D, 1, "min software position limit", I32, RW, self.sw_limit_min, hook=self._invalidate)
-        arr(0x607D, 2, "max software position limit", I32, RW, self.sw_limit_max, hook=self._invalidate)
-        arr(0x607F, 0, "max profile velocity", U32, RW, self.max_profile_velocity)
-        arr(0x6081, 0, "profile velocity", U32, RW, a["profile_velocity"], mappable="rx")
-        arr(0x6083, 0, "profile acceleration", U32, RW, a["profile_acceleration"], mappable="rx", check=lambda v: 0 if v > 0 else 0x06090030)
-        arr(0x6084, 0, "profile deceleration", U32, RW, a["profile_deceleration"], mappable="rx", check=lambda v: 0 if v > 0 else 0x06090030)
-        arr(0x6085, 0, "quick stop deceleration", U32, RW, self.quick_stop_deceleration, check=lambda v: 0 if v > 0 else 0x06090030)
-        od.variable(0x6086, 0, "motion profile type", I16, RW, 0, check=lambda v: 0 if v == 0 else 0x06090030)
-        arr(0x60F4, 0, "following error actual value", I32, RO, "following_error_actual", mappable="tx")
-        arr(0x20F4, 0, "following error actual value (i16)", I16, RO, "following_error_actual_i16", mappable="tx")
-        arr(0x60FF, 0, "target velocity", I32, RW, a["target_velocity"], mappable="rx")
+        add(0x6077, 0, "torque actual value", I16, RO, "torque_actual", mappable="tx")
+        add(0x6078, 0, "current actual value", I16, RO, "current_actual", mappable="tx")
+        add(0x607A, 0, "target position", I32, RW, a["target_position"], mappable="rx")
+        add(0x607D, 1, "min software position limit", I32, RW, self.sw_limit_min, hook=self._invalidate)
+        add(0x607D, 2, "max software position limit", I32, RW, self.sw_limit_max, hook=self._invalidate)
+        add(0x607F, 0, "max profile velocity", U32, RW, self.max_profile_velocity)
+        add(0x6081, 0, "profile velocity", U32, RW, a["profile_velocity"], mappable="rx")
+        add(0x6083, 0, "profile acceleration", U32, RW, a["profile_acceleration"], mappable="rx", check=_positive)
+        add(0x6084, 0, "profile deceleration", U32, RW, a["profile_deceleration"], mappable="rx", check=_positive)
+        add(0x6085, 0, "quick stop deceleration", U32, RW, self.quick_stop_deceleration, check=_positive)
+        od.variable(0x6086, 0, "motion profile type", I16, RW, 0, check=lambda v: _accept(v == 0))
+        add(0x60F4, 0, "following error actual value", I32, RO, "following_error_actual", mappable="tx")
+        add(0x20F4, 0, "following error actual value (i16)", I16, RO, "following_error_actual_i16", mappable="tx")
+        add(0x60FF, 0, "target velocity", I32, RW, a["target_velocity"], mappable="rx")
         od.variable(0x6502, 0, "supported drive modes", U32, RO, (1 << 0) | (1 << 7))
-        arr(0x2078, 1, "digital outputs", U16, RW, a["digital_outputs"], mappable="rx")
-        arr(0x2071, 1, "digital inputs", U16, RO, a["digital_inputs"], mappable="tx")
-        arr(0x20C4, 1, "EPOS3 0x20C4:01 (simulated as 0)", U16, RO, a["epos_20c4_01"], mappable="tx")
+
+    def _add_vendor_objects(self, add, k: int) -> None:
+        """EPOS3 digital I/O and this simulation's own objects (0x4000-0x4010, see the module docstring)."""
+        a = self.a
+        add(0x2078, 1, "digital outputs", U16, RW, a["digital_outputs"], mappable="rx")
+        add(0x2071, 1, "digital inputs", U16, RO, a["digital_inputs"], mappable="tx")
+        add(0x20C4, 1, "EPOS3 0x20C4:01 (simulated as 0)", U16, RO, a["epos_20c4_01"], mappable="tx")
 
         def check_structure(v):
             if _POWERED[self.state[k]]:
-                return 0x08000022
-            if v not in (1, 2) or (v == 2 and not self.has_joint_sensor[k]):
-                return 0x06090030
-            return 0
+                return _ABORT_DEVICE_STATE
+            return _accept(v in (1, 2) and not (v == 2 and not self.has_joint_sensor[k]))
 
-        arr(0x4000, 1, "control structure (1 single loop, 2 dual loop)", U8, RW, self.structure, check=check_structure,
+        add(0x4000, 1, "control structure (1 single loop, 2 dual loop)", U8, RW, self.structure, check=check_structure,
             hook=self._invalidate)
         for idx, struct_id in ((0x4001, 1), (0x4002, 2)):
             for sub, g in enumerate(GAIN_NAMES, start=1):
-                arr(idx, sub, f"{'single' if struct_id == 1 else 'dual'}-loop {g}", F32, RW, self.gains[struct_id][g],
-                    check=lambda v: 0 if math.isfinite(v) and v >= 0 else 0x06090030, hook=self._invalidate)
-        arr(0x4003, 1, "current limit (mA)", U32, RW, self.current_limit,
+                add(idx, sub, f"{'single' if struct_id == 1 else 'dual'}-loop {g}", F32, RW, self.gains[struct_id][g],
+                    check=lambda v: _accept(math.isfinite(v) and v >= 0), hook=self._invalidate)
+        add(0x4003, 1, "current limit (mA)", U32, RW, self.current_limit,
             to_bus=lambda x: int(round(x * 1000)), from_bus=lambda v: v / 1000.0,
-            check=lambda v: 0 if 0 < v <= 32767 else 0x06090030,
+            check=lambda v: _accept(0 < v <= 32767),
             hook=self._invalidate)
-        arr(0x4010, 1, "motor encoder position (qc)", I32, RO, "motor_encoder_position", mappable="tx")
-        arr(0x4010, 2, "joint sensor position (counts)", I32, RO, "joint_sensor_position", mappable="tx")
-        return od
+        add(0x4010, 1, "motor encoder position (qc)", I32, RO, "motor_encoder_position", mappable="tx")
+        add(0x4010, 2, "joint sensor position (counts)", I32, RO, "joint_sensor_position", mappable="tx")
 
     # ------------------------------------------------------------------------------------
     # ESC side

@@ -45,6 +45,7 @@ import numpy as np
 from cocoa_db.errors import InvalidInput, MissingDependency
 from cocoa_db.fieldbus._accel import njit
 from cocoa_db.fieldbus.faults import ServoFault
+from cocoa_db.validate import check_positive
 
 # -- protocol constants -------------------------------------------------------------------
 BROADCAST_ID = 0xFE
@@ -134,9 +135,8 @@ class ServoMechanics:
 
     def __post_init__(self):
         for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (f.name in ("stall_torque", "no_load_speed", "inertia") and v == 0):
-                raise InvalidInput(f"ServoMechanics.{f.name} must be a finite number > 0 (>= 0 for friction), got {v!r}")
+            check_positive(f"ServoMechanics.{f.name}", getattr(self, f.name),
+                           strict=f.name in ("stall_torque", "no_load_speed", "inertia"))
 
 
 def slope_level(slope: np.ndarray) -> np.ndarray:

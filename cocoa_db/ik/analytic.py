@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -36,7 +37,7 @@ from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.ik import _vec as V
 from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import ArmStructure, analyse_structure
-from cocoa_db.validate import check_array, check_choice, check_positive
+from cocoa_db.validate import check_array, check_choice, check_int, check_positive
 
 TWO_PI = 2.0 * math.pi
 
@@ -58,10 +59,9 @@ class AnalyticConfig:
         check_positive("free_inc", self.free_inc)
         check_positive("limit_tol", self.limit_tol, strict=False)
         check_positive("structure_tol", self.structure_tol)
-        if not isinstance(self.chunk_poses, (int, np.integer)) or self.chunk_poses < 1:
-            raise InvalidInput(f"chunk_poses must be a positive integer, got {self.chunk_poses!r}")
-        if self.free_index is not None and not isinstance(self.free_index, (int, np.integer)):
-            raise InvalidInput(f"free_index must be an integer joint index or None, got {self.free_index!r}")
+        check_int("chunk_poses", self.chunk_poses, low=1)
+        if self.free_index is not None:
+            check_int("free_index", self.free_index)
         if not isinstance(self.check_limits, (bool, np.bool_)):
             raise InvalidInput(f"check_limits must be True or False, got {self.check_limits!r}")
 
@@ -143,6 +143,28 @@ def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, 
     shape = G.shape
     y2, x2, y1, x1 = (np.broadcast_to(v, shape) for v in (y2, x2, y1, x1))
     return ok, dup, (y2, x2), (y1, x1)
+
+
+class _FreeValues(NamedTuple):
+    """The free-joint values of one chunk, flattened."""
+
+    values: np.ndarray        #: (F,) shared by every pose, or (n * F,) pose-major, rad
+    cos: np.ndarray           #: cos(values)
+    sin: np.ndarray           #: sin(values)
+    ok: np.ndarray | None     #: within the free joint's limits (None: not checked)
+    count: int                #: F, values per pose
+    shared: bool              #: one grid for every pose
+
+
+class _ElbowSolutions(NamedTuple):
+    """The elbow angles of one chunk (step 2), one row per (pose, elbow branch)."""
+
+    pose: np.ndarray          #: (E,) pose index
+    theta: np.ndarray         #: (E,) elbow angle, rad
+    cos: np.ndarray           #: (E,) cos(theta)
+    sin: np.ndarray           #: (E,) sin(theta)
+    xe: tuple                 #: 3 x (E,) the wrist centre (or tool point) after the elbow, m
+    dW: tuple                 #: 3 x (n_p,) target point minus the shoulder point N, m
 
 
 class AnalyticIK(SolverBase):
@@ -342,14 +364,6 @@ class AnalyticIK(SolverBase):
         return th
 
     @staticmethod
-    def _angle(y, x, degenerate, canon):
-        """atan2; where ``degenerate`` (any angle works) the canonical value ``canon``."""
-        th = np.arctan2(y, x)
-        if degenerate is not None and np.any(degenerate):
-            th = np.where(degenerate, canon, th)
-        return th
-
-    @staticmethod
     def _cos_sin(y, x, degenerate, canon):
         """Cosine and sine of ``atan2(y, x)`` (``canon`` where ``degenerate``) without trigonometry."""
         h = np.hypot(x, y)
@@ -365,42 +379,79 @@ class AnalyticIK(SolverBase):
     def _run(self, T: np.ndarray, fv: np.ndarray, qr, want: bool):
         """Solve one chunk. ``fv``: ``(F,)`` shared or ``(n, F)`` per pose.
         Returns ``(pose_idx, q (M, n), free (M,), singular (M,))`` or counts ``(n,)``."""
-        typ = self.ik_type
-        n_p = len(T)
-        if typ == "Rotation3D":
+        if self.ik_type == "Rotation3D":
             return self._run_rotation(T, fv, qr, want)
+        n_p = len(T)
         st = self.structure
         f = self.free_index
         a, b = st.pair
         e = st.elbow
-        cl = self.config.check_limits
-        F = fv.shape[-1]
-        shared = fv.ndim == 1
-        # free joint cos/sin, limits
+        free = self._free_values(fv)
+        W, u_pt = self._position_target(T, qr)
+        elbow = self._elbow_stage(W, u_pt)
+        if elbow is None:
+            return self._empty(n_p, want)
+        cand = self._candidates(elbow.pose, free)
+        if cand is None:
+            return self._empty(n_p, want)
+        c_e, c_pose, c_key = cand
+        p, qv = self._shoulder_vectors(W, elbow, free, c_e, c_pose, c_key)
+        shoulder = self._shoulder_stage(p, qv, want)
+        if shoulder is None:
+            return self._empty(n_p, want)
+        ci, rot_a, rot_b, th_a, th_b, deg_b, sing = shoulder
+        s_pose, s_key, s_e = c_pose[ci], c_key[ci], c_e[ci]
+        cols = {a: th_a, b: th_b, e: elbow.theta[s_e]}
+        if self.ik_type == "Translation3D":
+            return self._finish_translation(n_p, qr, s_pose, s_key, free.values, cols, sing, want)
+        rots = {a: rot_a, b: rot_b, e: (elbow.cos[s_e], elbow.sin[s_e])}
+        if f is not None:
+            rots[f] = (free.cos[s_key], free.sin[s_key])
+        return self._wrist(T, n_p, s_pose, s_key, free.values, rots, cols, sing, want, deg_b=deg_b)
+
+    def _free_values(self, fv: np.ndarray) -> _FreeValues:
+        """The free-joint values of a chunk flattened (``(F,)`` or ``(n * F,)``), with their
+        cosines, sines and limit test."""
+        f = self.free_index
         fvf = fv.reshape(-1)
-        cf, sf = np.cos(fvf), np.sin(fvf)
-        free_ok = None
-        if f is not None and cl:
-            free_ok = (fvf >= self.lower[f] - self.config.limit_tol) & (fvf <= self.upper[f] + self.config.limit_tol)
-        Rt = T[:, :3, :3]
+        ok = None
+        if f is not None and self.config.check_limits:
+            tol = self.config.limit_tol
+            ok = (fvf >= self.lower[f] - tol) & (fvf <= self.upper[f] + tol)
+        return _FreeValues(fvf, np.cos(fvf), np.sin(fvf), ok, fv.shape[-1], fv.ndim == 1)
+
+    def _wrist_reference(self, qr, n_p: int) -> np.ndarray:
+        """``(n_p, 3)`` wrist joints taken from ``q_ref`` (zeros without one)."""
+        w0, w1, w2 = self.structure.wrist
+        return np.zeros((n_p, 3)) if qr is None else qr[:, [w0, w1, w2]]
+
+    def _position_target(self, T: np.ndarray, qr):
+        """The point the position stage places, per pose: the wrist centre (Transform6D) or
+        the tool origin (Translation3D), as 3 arrays ``(n_p,)``. Also ``u_pt``: None (the
+        point moved by the elbow is the constant wrist point R) or ``(n_p, 3)`` the tool
+        origin at the wrist joints of ``q_ref``, before the elbow."""
+        st = self.structure
         pt = T[:, :3, 3]
-        # the point the position stage places: the wrist centre (6D) or the tool origin (3D)
-        if typ == "Transform6D":
-            Wv = pt + Rt @ st.wrist_in_tool
-            u_pt = None  # constant: the wrist point R
+        if self.ik_type == "Transform6D":
+            Wv = pt + T[:, :3, :3] @ st.wrist_in_tool
+            u_pt = None
         else:
             Wv = pt
             w0, w1, w2 = st.wrist
-            qw = np.zeros((n_p, 3)) if qr is None else qr[:, [w0, w1, w2]]
-            off = np.broadcast_to(self._T0 - self._R, (n_p, 3))
+            qw = self._wrist_reference(qr, len(T))
+            off = np.broadcast_to(self._T0 - self._R, (len(T), 3))
             vec = tuple(np.ascontiguousarray(off[:, i]) for i in range(3))
             for j, col in ((w2, 2), (w1, 1), (w0, 0)):
                 vec = V.rotate(st.omega[j], np.cos(qw[:, col]), np.sin(qw[:, col]), vec)
-            u_pt = np.stack([self._R[i] + vec[i] for i in range(3)], axis=1)  # (n_p, 3) per pose
-        W = tuple(np.ascontiguousarray(Wv[:, i]) for i in range(3))
+            u_pt = np.stack([self._R[i] + vec[i] for i in range(3)], axis=1)
+        return tuple(np.ascontiguousarray(Wv[:, i]) for i in range(3)), u_pt
+
+    def _elbow_stage(self, W, u_pt) -> _ElbowSolutions | None:
+        """Step 2 (law of cosines, per pose: the free joint's axis passes through N): 0, 1 or
+        2 elbow angles for each target point, within the elbow's limits; None if there is none."""
+        e = self.structure.elbow
         N = self._N
         pe, we = self._elbow
-        # ---- elbow (per pose: the free joint's axis passes through N) ----------------------
         dW = (W[0] - N[0], W[1] - N[1], W[2] - N[2])
         d2 = V.norm2(dW)
         v = N - pe
@@ -414,11 +465,11 @@ class AnalyticIK(SolverBase):
             U = u_pt - pe
             uw = U @ we
             uu = np.einsum("ij,ij->i", U, U)
-            Xc_arr = U - uw[:, None] * we
-            Xs_arr = np.cross(we, U)
-            X0_arr = pe + uw[:, None] * we
-            A = Xc_arr @ v
-            B = Xs_arr @ v
+            Xc = U - uw[:, None] * we
+            Xs = np.cross(we, U)
+            X0 = pe + uw[:, None] * we
+            A = Xc @ v
+            B = Xs @ v
         K = 0.5 * (uu + float(np.dot(v, v)) - d2) - uw * float(np.dot(we, v))
         rho = np.hypot(A, B)
         phi = np.arctan2(B, A)
@@ -437,47 +488,65 @@ class AnalyticIK(SolverBase):
             ok_e &= lim
         ei_pose, ei_branch = np.nonzero(ok_e.T)
         the = th_e[ei_branch, ei_pose]
+        if len(the) == 0:
+            return None
         ce, se = np.cos(the), np.sin(the)
-        E = len(the)
-        if E == 0:
-            return self._empty(n_p, want)
-        # wrist centre (or tool point) after the elbow: x_e = X0 + Xc c + Xs s
+        # the wrist centre (or tool point) after the elbow: x_e = X0 + Xc cos + Xs sin
         if u_pt is None:
             xe = tuple(X0[i] + Xc[i] * ce + Xs[i] * se for i in range(3))
         else:
-            xe = tuple(X0_arr[ei_pose, i] + Xc_arr[ei_pose, i] * ce + Xs_arr[ei_pose, i] * se for i in range(3))
-        # ---- candidates (elbow solution x free value) -------------------------------------
-        c_e = np.repeat(np.arange(E), F)
-        c_pose = ei_pose[c_e]
-        c_free = np.tile(np.arange(F), E)
-        c_key = c_free if shared else c_pose * F + c_free
-        if free_ok is not None:
-            keep = free_ok[c_key]
+            xe = tuple(X0[ei_pose, i] + Xc[ei_pose, i] * ce + Xs[ei_pose, i] * se for i in range(3))
+        return _ElbowSolutions(ei_pose, the, ce, se, xe, dW)
+
+    @staticmethod
+    def _candidates(pose: np.ndarray, free: _FreeValues):
+        """Every ``(row, free value)`` pair for rows of ``pose`` (``(E,)`` pose indices), the
+        free values outside the limits dropped: ``(c_row, c_pose, c_key)`` with ``c_key`` the
+        index into ``free.values``; None if none is left."""
+        F = free.count
+        c_e = np.repeat(np.arange(len(pose)), F)
+        c_pose = pose[c_e]
+        c_free = np.tile(np.arange(F), len(pose))
+        c_key = c_free if free.shared else c_pose * F + c_free
+        if free.ok is not None:
+            keep = free.ok[c_key]
             if not keep.all():
-                c_e, c_pose, c_free, c_key = c_e[keep], c_pose[keep], c_free[keep], c_key[keep]
-        C = len(c_e)
-        if C == 0:
-            return self._empty(n_p, want)
-        sh = self._sh
-        Np = N
+                c_e, c_pose, c_key = c_e[keep], c_pose[keep], c_key[keep]
+        if len(c_e) == 0:
+            return None
+        return c_e, c_pose, c_key
+
+    def _shoulder_vectors(self, W, elbow: _ElbowSolutions, free: _FreeValues, c_e, c_pose, c_key):
+        """The subproblem-2 vectors of each candidate, relative to N: ``p`` (the point after
+        the elbow, and after the free joint when it follows the pair) and ``q`` (the target,
+        with the free joint undone when it precedes the pair)."""
+        st = self.structure
+        f = self.free_index
+        b = st.pair[1]
+        xe, Np = elbow.xe, self._N
         if f == 2 or (f is not None and f > b):
             # p = e_f(x_e) - N per candidate, q = W - N per pose
             pf, wf = st.points[f], st.omega[f]
             xr_ = (xe[0][c_e] - pf[0], xe[1][c_e] - pf[1], xe[2][c_e] - pf[2])
-            xr_ = V.rotate(wf, cf[c_key], sf[c_key], xr_)
+            xr_ = V.rotate(wf, free.cos[c_key], free.sin[c_key], xr_)
             p = (xr_[0] + (pf[0] - Np[0]), xr_[1] + (pf[1] - Np[1]), xr_[2] + (pf[2] - Np[2]))
-            qv = V.take(dW, c_pose)
-        else:
-            pE = (xe[0] - Np[0], xe[1] - Np[1], xe[2] - Np[2])
-            p = V.take(pE, c_e)
-            if f is None:
-                qv = V.take(dW, c_pose)
-            else:
-                # q = e_f^-1 W - N = R_f^T (W - p_f) + p_f - N
-                pf, wf = st.points[f], st.omega[f]
-                y = (W[0][c_pose] - pf[0], W[1][c_pose] - pf[1], W[2][c_pose] - pf[2])
-                y = V.rotate(wf, cf[c_key], sf[c_key], y, inverse=True)
-                qv = (y[0] + (pf[0] - Np[0]), y[1] + (pf[1] - Np[1]), y[2] + (pf[2] - Np[2]))
+            return p, V.take(elbow.dW, c_pose)
+        pE = (xe[0] - Np[0], xe[1] - Np[1], xe[2] - Np[2])
+        p = V.take(pE, c_e)
+        if f is None:
+            return p, V.take(elbow.dW, c_pose)
+        # q = e_f^-1 W - N = R_f^T (W - p_f) + p_f - N
+        pf, wf = st.points[f], st.omega[f]
+        y = (W[0][c_pose] - pf[0], W[1][c_pose] - pf[1], W[2][c_pose] - pf[2])
+        y = V.rotate(wf, free.cos[c_key], free.sin[c_key], y, inverse=True)
+        return p, (y[0] + (pf[0] - Np[0]), y[1] + (pf[1] - Np[1]), y[2] + (pf[2] - Np[2]))
+
+    def _shoulder_stage(self, p, qv, want: bool):
+        """Step 3 (subproblem 2 on the shoulder pair): 2 branches per candidate within the
+        pair's limits. Returns None or ``(ci, (cos, sin) of a, (cos, sin) of b, theta_a,
+        theta_b, deg_b, singular)`` for the surviving rows ``ci`` of the candidates."""
+        sh = self._sh
+        a, b = self.structure.pair
         P1, P2, Pn, Pm2 = V.dot(sh["w1"], p), V.dot(sh["w2"], p), V.dot(sh["n"], p), V.dot(sh["m2"], p)
         pp = V.norm2(p)
         Q1, Q2, Qn, Qm1 = V.dot(sh["w1"], qv), V.dot(sh["w2"], qv), V.dot(sh["n"], qv), V.dot(sh["m1"], qv)
@@ -494,34 +563,29 @@ class AnalyticIK(SolverBase):
                 okb &= (ins | dg) if self._canon_ok(j) else (ins & ~dg)
         ci, br = np.nonzero(okb.T)   # candidate-major: keeps the pose order
         if len(ci) == 0:
-            return self._empty(n_p, want)
-        s_pose = c_pose[ci]
-        s_key = c_key[ci]
-        s_e = c_e[ci]
+            return None
         da, db = deg_a[ci], deg_b[ci]
         y1, x1, y2, x2 = y1[br, ci], x1[br, ci], y2[br, ci], x2[br, ci]
-        ca, sa = self._cos_sin(y1, x1, da, self._canon[a])
-        cb, sb = self._cos_sin(y2, x2, db, self._canon[b])
+        rot_a = self._cos_sin(y1, x1, da, self._canon[a])
+        rot_b = self._cos_sin(y2, x2, db, self._canon[b])
         if want:
             th_a, th_b = self._output_angle(a, y1, x1, da), self._output_angle(b, y2, x2, db)
         else:   # counting: only the straight-elbow representatives need the angle (see _wrist)
             th_a = np.zeros(len(ci))
             th_b = np.where(db, self._output_angle(b, np.zeros(1), np.ones(1), np.ones(1, dtype=bool))[0], 0.0)
-        sing = da | db
-        rots = {a: (ca, sa), b: (cb, sb), e: (ce[s_e], se[s_e])}
-        if f is not None:
-            rots[f] = (cf[s_key], sf[s_key])
-        if typ == "Translation3D":
-            w0, w1, w2 = st.wrist
-            qw = np.zeros((n_p, 3)) if qr is None else qr[:, [w0, w1, w2]]
-            cols = {a: th_a, b: th_b, e: the[s_e], w0: qw[s_pose, 0], w1: qw[s_pose, 1], w2: qw[s_pose, 2]}
-            okw = np.ones(len(s_pose), dtype=bool)
-            if cl:
-                for j in (w0, w1, w2):
-                    _, lim = self._fit(j, cols[j])
-                    okw &= lim
-            return self._finish(n_p, s_pose, s_key, fvf, cols, sing, okw, want)
-        return self._wrist(T, n_p, s_pose, s_key, fvf, rots, {a: th_a, b: th_b, e: the[s_e]}, sing, want, deg_b=db)
+        return ci, rot_a, rot_b, th_a, th_b, db, da | db
+
+    def _finish_translation(self, n_p, qr, s_pose, s_key, fvf, cols, sing, want):
+        """Translation3D: the wrist joints come from ``q_ref``, tested against their limits."""
+        w0, w1, w2 = self.structure.wrist
+        qw = self._wrist_reference(qr, n_p)
+        cols = {**cols, w0: qw[s_pose, 0], w1: qw[s_pose, 1], w2: qw[s_pose, 2]}
+        okw = np.ones(len(s_pose), dtype=bool)
+        if self.config.check_limits:
+            for j in (w0, w1, w2):
+                _, lim = self._fit(j, cols[j])
+                okw &= lim
+        return self._finish(n_p, s_pose, s_key, fvf, cols, sing, okw, want)
 
     def _run_rotation(self, T, fv, qr, want):
         """Rotation3D: the joints before the wrist from ``q_ref``, the free joint on the grid."""
@@ -530,31 +594,27 @@ class AnalyticIK(SolverBase):
         a, b = st.pair
         e = st.elbow
         n_p = len(T)
-        F = fv.shape[-1]
-        shared = fv.ndim == 1
-        fvf = fv.reshape(-1)
-        cf, sf = np.cos(fvf), np.sin(fvf)
-        c_pose = np.repeat(np.arange(n_p), F)
-        c_free = np.tile(np.arange(F), n_p)
-        c_key = c_free if shared else c_pose * F + c_free
+        free = self._free_values(fv)
+        cand = self._candidates(np.arange(n_p), free)
+        if cand is None:
+            return self._empty(n_p, want)
+        _, c_pose, c_key = cand
         qr = np.zeros((n_p, self.n)) if qr is None else qr
-        keep = np.ones(len(c_pose), dtype=bool)
         if self.config.check_limits:
-            if f is not None:
-                keep &= (fvf[c_key] >= self.lower[f] - self.config.limit_tol) & (fvf[c_key] <= self.upper[f] + self.config.limit_tol)
+            keep = np.ones(len(c_pose), dtype=bool)
             for j in (a, b, e):
                 _, lim = self._fit(j, qr[:, j])
                 keep &= lim[c_pose]
-        c_pose, c_key = c_pose[keep], c_key[keep]
+            c_pose, c_key = c_pose[keep], c_key[keep]
         rots, cols = {}, {}
         for j in (a, b, e):
             th = qr[c_pose, j]
             rots[j] = (np.cos(th), np.sin(th))
             cols[j] = th
         if f is not None:
-            rots[f] = (cf[c_key], sf[c_key])
+            rots[f] = (free.cos[c_key], free.sin[c_key])
         sing = np.zeros(len(c_pose), dtype=bool)
-        return self._wrist(T, n_p, c_pose, c_key, fvf, rots, cols, sing, want)
+        return self._wrist(T, n_p, c_pose, c_key, free.values, rots, cols, sing, want)
 
     def _margin(self, j, th):
         lo, hi = self.lower[j], self.upper[j]
@@ -582,21 +642,11 @@ class AnalyticIK(SolverBase):
         return best_a, best_b
 
     def _wrist(self, T, n_p, s_pose, s_key, fvf, rots, cols, sing, want, deg_b=None):
-        """The spherical wrist for each shoulder solution: 2 branches. ``deg_b``: the
+        """Step 4, the spherical wrist for each shoulder solution: 2 branches. ``deg_b``: the
         shoulder's second joint is in line with the first wrist joint (straight elbow)."""
-        st = self.structure
-        w0, w1, w2 = st.wrist
+        w0, w1, w2 = self.structure.wrist
         kw = self._wr
-        Rt = T[:, :3, :3]
-        g = Rt @ self._MRt_pw   # (n_p, 3): R_target M^T omega_w2
-        h = Rt @ self._MRt_v
-        gq = tuple(g[s_pose, i] for i in range(3))
-        hq = tuple(h[s_pose, i] for i in range(3))
-        # Q k = R_{n-4}^T ... R_0^T (Rt' k): back through the joints before the wrist, in order
-        for j in range(st.wrist[0]):
-            c, s = rots[j]
-            gq = V.rotate(st.omega[j], c, s, gq, inverse=True)
-            hq = V.rotate(st.omega[j], c, s, hq, inverse=True)
+        gq, hq = self._wrist_frame_vectors(T, s_pose, rots)
         P1, P2, Pn, Pm2 = self._wrP
         Q1, Q2, Qn, Qm1 = V.dot(kw["w1"], gq), V.dot(kw["w2"], gq), V.dot(kw["n"], gq), V.dot(kw["m1"], gq)
         q_perp = V.perp2(kw["w1"], gq, Q1)
@@ -615,18 +665,9 @@ class AnalyticIK(SolverBase):
             return self._empty(n_p, want)
         d0 = deg0[si]
         y1, x1, y2, x2 = y1[br, si], x1[br, si], y2[br, si], x2[br, si]
-        c0, s0 = self._cos_sin(y1, x1, d0, self._canon[w0])
-        c1, s1 = self._cos_sin(y2, x2, None, 0.0)
-        # last wrist angle: Rot(w2) vref = R_w1^T R_w0^T (Q vref)
-        r = V.take(hq, si)
-        r = V.rotate(st.omega[w0], c0, s0, r, inverse=True)
-        r = V.rotate(st.omega[w1], c1, s1, r, inverse=True)
-        y6, x6 = V.dot(self._vref_perp, r), V.dot(self._vref, r)
+        y6, x6 = self._last_wrist_arguments(hq, si, y1, x1, y2, x2, d0)
         keep = self._inside(w2, y6, x6)
         mv = movable[si]
-        sg = sing[si] | d0
-        pose = s_pose[si]
-        key = s_key[si]
         out = {j: col[si] for j, col in cols.items()}
         th0 = th1 = th2 = None
         if want:
@@ -634,44 +675,77 @@ class AnalyticIK(SolverBase):
             th1 = self._output_angle(w1, y2, x2)
             th2 = self._output_angle(w2, y6, x6)
         if np.any(mv):
-            # self-motions: move along them to the representative farthest inside the limits,
-            # then test those limits on the angles (in both solve and count)
-            k = np.flatnonzero(mv)
-            t0 = self._output_angle(w0, y1[k], x1[k], d0[k])
-            t2 = self._output_angle(w2, y6[k], x6[k])
-            dk = d0[k]
-            if np.any(dk):   # wrist axes w0 and w2 in line: th0 + sigma th2 = const
-                kk = np.flatnonzero(dk)
-                t0[kk], t2[kk] = self._split(w0, w2, t0[kk], t2[kk], np.sign(Q1[si[k[kk]]]))
-            bcol = None
-            if deg_b is not None and np.any(deg_b[si[k]]):
-                # straight elbow: shoulder joint b and wrist joint w0 in line
-                b = st.pair[1]
-                kk = np.flatnonzero(deg_b[si[k]])
-                ce, se = rots[st.elbow]
-                axis = V.rotate(st.omega[st.elbow], ce[si[k[kk]]], se[si[k[kk]]],
-                                tuple(np.full(len(kk), st.omega[w0][i]) for i in range(3)))
-                sigma = np.sign(V.dot(st.omega[b], axis))
-                bcol = out[b][k].copy()
-                bcol[kk], t0[kk] = self._split(b, w0, bcol[kk], t0[kk], sigma)
-            ok_m = np.ones(len(k), dtype=bool)
-            if self.config.check_limits:
-                ok_m = self._fit(w0, t0)[1] & self._fit(w2, t2)[1]
-                if bcol is not None:
-                    ok_m &= self._fit(st.pair[1], bcol)[1]
-            if keep is None:
-                keep = np.ones(len(si), dtype=bool)
-            keep = keep.copy()
-            keep[k] = ok_m
-            if want:
-                th0, th2 = th0.copy(), th2.copy()
-                th0[k], th2[k] = t0, t2
-                if bcol is not None:
-                    out[st.pair[1]] = out[st.pair[1]].copy()
-                    out[st.pair[1]][k] = bcol
+            keep, th0, th2 = self._along_self_motions(
+                np.flatnonzero(mv), si, (y1, x1), (y6, x6), d0, Q1, deg_b, rots, out, keep, th0, th2, want)
         if want:
             out[w0], out[w1], out[w2] = th0, th1, th2
-        return self._finish(n_p, pose, key, fvf, out, sg, keep, want)
+        return self._finish(n_p, s_pose[si], s_key[si], fvf, out, sing[si] | d0, keep, want)
+
+    def _wrist_frame_vectors(self, T, s_pose, rots):
+        """``Q k`` for the two reference directions ``k`` (the last wrist axis and ``vref``):
+        ``R_target M^T k`` taken back through the joints before the wrist, per candidate."""
+        st = self.structure
+        Rt = T[:, :3, :3]
+        g = Rt @ self._MRt_pw   # (n_p, 3): R_target M^T omega_w2
+        h = Rt @ self._MRt_v
+        gq = tuple(g[s_pose, i] for i in range(3))
+        hq = tuple(h[s_pose, i] for i in range(3))
+        # Q k = R_{n-4}^T ... R_0^T (Rt' k): back through the joints before the wrist, in order
+        for j in range(st.wrist[0]):
+            c, s = rots[j]
+            gq = V.rotate(st.omega[j], c, s, gq, inverse=True)
+            hq = V.rotate(st.omega[j], c, s, hq, inverse=True)
+        return gq, hq
+
+    def _last_wrist_arguments(self, hq, si, y1, x1, y2, x2, d0):
+        """The atan2 arguments of the last wrist angle: ``Rot(w2) vref = R_w1^T R_w0^T (Q vref)``."""
+        st = self.structure
+        w0, w1, _ = st.wrist
+        c0, s0 = self._cos_sin(y1, x1, d0, self._canon[w0])
+        c1, s1 = self._cos_sin(y2, x2, None, 0.0)
+        r = V.take(hq, si)
+        r = V.rotate(st.omega[w0], c0, s0, r, inverse=True)
+        r = V.rotate(st.omega[w1], c1, s1, r, inverse=True)
+        return V.dot(self._vref_perp, r), V.dot(self._vref, r)
+
+    def _along_self_motions(self, k, si, yx1, yx6, d0, Q1, deg_b, rots, out, keep, th0, th2, want):
+        """Move the survivors ``k`` that lie on a self-motion to the representative farthest
+        inside the limits, then test those limits on the angles (in both solve and count).
+        Updates ``out`` (shoulder joint b) in place; returns ``(keep, th0, th2)``."""
+        st = self.structure
+        w0, _, w2 = st.wrist
+        b = st.pair[1]
+        (y1, x1), (y6, x6) = yx1, yx6
+        t0 = self._output_angle(w0, y1[k], x1[k], d0[k])
+        t2 = self._output_angle(w2, y6[k], x6[k])
+        dk = d0[k]
+        if np.any(dk):   # wrist axes w0 and w2 in line: th0 + sigma th2 = const
+            kk = np.flatnonzero(dk)
+            t0[kk], t2[kk] = self._split(w0, w2, t0[kk], t2[kk], np.sign(Q1[si[k[kk]]]))
+        bcol = None
+        if deg_b is not None and np.any(deg_b[si[k]]):
+            # straight elbow: shoulder joint b and wrist joint w0 in line
+            kk = np.flatnonzero(deg_b[si[k]])
+            ce, se = rots[st.elbow]
+            axis = V.rotate(st.omega[st.elbow], ce[si[k[kk]]], se[si[k[kk]]],
+                            tuple(np.full(len(kk), st.omega[w0][i]) for i in range(3)))
+            sigma = np.sign(V.dot(st.omega[b], axis))
+            bcol = out[b][k].copy()
+            bcol[kk], t0[kk] = self._split(b, w0, bcol[kk], t0[kk], sigma)
+        ok_m = np.ones(len(k), dtype=bool)
+        if self.config.check_limits:
+            ok_m = self._fit(w0, t0)[1] & self._fit(w2, t2)[1]
+            if bcol is not None:
+                ok_m &= self._fit(b, bcol)[1]
+        keep = np.ones(len(si), dtype=bool) if keep is None else keep.copy()
+        keep[k] = ok_m
+        if want:
+            th0, th2 = th0.copy(), th2.copy()
+            th0[k], th2[k] = t0, t2
+            if bcol is not None:
+                out[b] = out[b].copy()
+                out[b][k] = bcol
+        return keep, th0, th2
 
     def _finish(self, n_p, pose, key, fvf, cols, sing, keep, want):
         if keep is not None and not keep.all():

@@ -18,7 +18,7 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput
 from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions
-from cocoa_db.validate import check_array, check_choice, check_positive
+from cocoa_db.validate import check_array, check_choice, check_int, check_positive
 
 
 @dataclass(frozen=True)
@@ -44,16 +44,13 @@ class NumericConfig:
     def __post_init__(self):
         check_choice("ik_type", self.ik_type, IK_TYPES)
         for name in ("seeds", "max_rounds", "max_iterations", "max_solutions", "chunk_poses"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise InvalidInput(f"{name} must be a positive integer, got {v!r}")
+            check_int(name, getattr(self, name), low=1)
         for name in ("tol", "damping", "max_step", "distinct_tol", "free_inc"):
             check_positive(name, getattr(self, name))
         check_positive("min_damping", self.min_damping, strict=False)
-        if self.free_index is not None and not isinstance(self.free_index, (int, np.integer)):
-            raise InvalidInput(f"free_index must be a joint index or None, got {self.free_index!r}")
-        if not isinstance(self.seed, (int, np.integer)):
-            raise InvalidInput(f"seed must be an integer, got {self.seed!r}")
+        if self.free_index is not None:
+            check_int("free_index", self.free_index)
+        check_int("seed", self.seed)
 
 
 def rotation_logs(R: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.validate import check_int
 
 
 @dataclass(frozen=True)
@@ -113,13 +114,11 @@ def analyse_structure(chain, free_index: int | None = 0, tol: float = 1e-9, name
     if n == 7:
         if free_index is None:
             free_index = 0
-        if not isinstance(free_index, (int, np.integer)) or free_index not in (0, 2):
-            if isinstance(free_index, (int, np.integer)) and 0 <= free_index < n:
-                raise RobotModelError(
-                    f"{why} with free_index={free_index}: the free joint must be the first (0) or third (2) "
-                    f"joint, before the elbow and not between the shoulder pair (use kind='numeric')")
-            raise InvalidInput(f"free_index must be 0 or 2 for a 7-joint arm, got {free_index!r}")
-        free_index = int(free_index)
+        free_index = check_int("free_index (0 or 2 for a 7-joint arm)", free_index, low=0, high=n - 1)
+        if free_index not in (0, 2):
+            raise RobotModelError(
+                f"{why} with free_index={free_index}: the free joint must be the first (0) or third (2) "
+                f"joint, before the elbow and not between the shoulder pair (use kind='numeric')")
         shoulder = [0, 1, 2]
         pair = tuple(j for j in shoulder if j != free_index)
         elbow = 3

@@ -1,4 +1,7 @@
-"""HDF5 stores: one file per database, checked on every open (DESIGN.md §5).
+"""The HDF5 machinery every store shares: one file per database, checked on every open.
+
+The formats themselves (name, version, file name, hash, reader) are the sibling modules of
+:mod:`cocoa_db.stores`; docs/stores.md describes the layout.
 
 A build writes ``PATH.partial`` through a :class:`StoreWriter` and renames it to ``PATH`` in
 :meth:`StoreWriter.commit`, so a reader never sees a partial file. The partial records the
@@ -24,7 +27,7 @@ result is ever returned.
 
 Example::
 
-    w = store.create(path, format="cocoa-db/ik", format_version=1, robot_hash=h,
+    w = stores.create(path, format="cocoa-db/ik", format_version=1, robot_hash=h,
                      manipulator="left_arm", config=asdict(cfg), generator_version="1",
                      rebuild_command="cocoa-db build ik --manipulator left_arm --out DIR")
     for chunk in chunks:                   # skip w.done_chunks() when resuming
@@ -32,7 +35,7 @@ Example::
         w.mark_done(chunk.id)
     w.write("summary", table, units="1")
     w.commit()
-    with store.open_store(path, format="cocoa-db/ik", format_version=1, robot_hash=h) as s:
+    with stores.open_store(path, format="cocoa-db/ik", format_version=1, robot_hash=h) as s:
         q = s["solutions"]
 """
 
@@ -44,11 +47,11 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any, Iterable, Sequence
 
 import numpy as np
 
 from cocoa_db.errors import CorruptDatabase, DatabaseError, InvalidInput, StaleDatabase
+from cocoa_db.validate import check_int
 
 #: root attributes every store has
 ROOT_ATTRS = ("format", "format_version", "robot_hash", "manipulator", "config", "generator_version", "created")
@@ -67,7 +70,7 @@ def _h5py():
     except ImportError as exc:  # pragma: no cover - h5py is a hard dependency
         from cocoa_db.errors import MissingDependency
 
-        raise MissingDependency("cocoa_db.store needs h5py: pip install h5py") from exc
+        raise MissingDependency("cocoa_db.stores needs h5py: pip install h5py") from exc
     return h5py
 
 
@@ -363,8 +366,7 @@ class StoreWriter:
     def mark_done(self, chunk_id: int) -> None:
         """Record chunk ``chunk_id`` as merged, with the lengths of all appended datasets, and flush."""
         self._require_open()
-        if isinstance(chunk_id, bool) or not isinstance(chunk_id, (int, np.integer)):
-            raise InvalidInput(f"chunk_id must be an int, got {chunk_id!r}")
+        chunk_id = check_int("chunk_id", chunk_id)
         state = self._state()
         lengths = dict(state["lengths"])
         for name in _walk_datasets(self._f):
@@ -496,19 +498,28 @@ def create(path, *, format: str, format_version: int, robot_hash: str, manipulat
     partial with another header raises :class:`StaleDatabase`; a partial too damaged to open
     is reported on stderr and the build starts over. Without ``resume`` any partial is replaced.
     """
-    h5py = _h5py()
     path = Path(path)
+    header = _header(path, format, format_version, robot_hash, manipulator, config, generator_version)
+    part = partial_path(path)
+    if resume and part.exists():
+        writer = _reopen_partial(path, part, header)
+        if writer is not None:
+            return writer
+    return _new_partial(path, part, header, rebuild_command)
+
+
+def _header(path: Path, format, format_version, robot_hash, manipulator, config, generator_version) -> dict:
+    """The root attributes a build fixes (and a resumed build must match), validated."""
     if not isinstance(format, str) or not format:
         raise InvalidInput(f"format must be a non-empty str like 'cocoa-db/ik', got {format!r}")
-    if isinstance(format_version, bool) or not isinstance(format_version, (int, np.integer)) or format_version < 0:
-        raise InvalidInput(f"format_version must be a non-negative int, got {format_version!r}")
+    check_int("format_version", format_version, low=0)
     if not isinstance(robot_hash, str):
         raise InvalidInput(f"robot_hash must be a str, got {robot_hash!r}")
     if not isinstance(config, dict):
         raise InvalidInput(f"config must be a dict (dataclasses.asdict of the generator config), got {type(config).__name__}")
     if not path.parent.exists():
         raise InvalidInput(f"path: directory {path.parent} does not exist")
-    header = {
+    return {
         "format": format,
         "format_version": int(format_version),
         "robot_hash": robot_hash,
@@ -516,47 +527,56 @@ def create(path, *, format: str, format_version: int, robot_hash: str, manipulat
         "config": _canonical_json(_jsonable("config", config)),
         "generator_version": str(generator_version),
     }
-    part = partial_path(path)
-    if resume and part.exists():
-        try:
-            f = h5py.File(part, "r+")
-        except OSError as exc:
-            print(f"warning: {part} cannot be opened ({exc}); starting the build over", file=sys.stderr)
-        else:
-            try:
-                got = {k: _decode_root(f.attrs).get(k) for k in header}
-                if _INTERNAL not in f or "state" not in f[_INTERNAL].attrs:
-                    raise CorruptDatabase(f"{part} has no build bookkeeping")
-                state = json.loads(f[_INTERNAL].attrs["state"])
-                diff = [k for k in header if got[k] != header[k]]
-                if diff:
-                    raise StaleDatabase(
-                        f"{part} was started with another {', '.join(diff)} "
-                        f"({'; '.join(f'{k}: {got[k]!r} != {header[k]!r}' for k in diff)}); "
-                        "run the build without --resume to start over"
-                    )
-                # a final phase that was cut short runs again: forget its deletions
-                if state.get("deleted"):
-                    state["deleted"] = []
-                    f[_INTERNAL].attrs["state"] = _canonical_json(state)
-                # rows appended after the last finished chunk are discarded
-                for name in _walk_datasets(f):
-                    ds = f[name]
-                    if _appendable(ds):
-                        n = state["lengths"].get(name)
-                        if n is None:
-                            del f[name]
-                        elif ds.shape[0] != n:
-                            ds.resize(n, axis=0)
-                f.flush()
-                return StoreWriter(path, f, header, resumed=True)
-            except StaleDatabase:
-                f.close()
-                raise
-            except (CorruptDatabase, OSError, KeyError, ValueError) as exc:
-                f.close()
-                print(f"warning: {part} is damaged ({exc}); starting the build over", file=sys.stderr)
-    f = h5py.File(part, "w")
+
+
+def _reopen_partial(path: Path, part: Path, header: dict) -> StoreWriter | None:
+    """The writer of an existing partial with the same ``header``, its unfinished rows dropped;
+    None (after a warning on stderr) when the partial is too damaged to continue."""
+    h5py = _h5py()
+    try:
+        f = h5py.File(part, "r+")
+    except OSError as exc:
+        print(f"warning: {part} cannot be opened ({exc}); starting the build over", file=sys.stderr)
+        return None
+    try:
+        got = {k: _decode_root(f.attrs).get(k) for k in header}
+        if _INTERNAL not in f or "state" not in f[_INTERNAL].attrs:
+            raise CorruptDatabase(f"{part} has no build bookkeeping")
+        state = json.loads(f[_INTERNAL].attrs["state"])
+        diff = [k for k in header if got[k] != header[k]]
+        if diff:
+            raise StaleDatabase(
+                f"{part} was started with another {', '.join(diff)} "
+                f"({'; '.join(f'{k}: {got[k]!r} != {header[k]!r}' for k in diff)}); "
+                "run the build without --resume to start over"
+            )
+        # a final phase that was cut short runs again: forget its deletions
+        if state.get("deleted"):
+            state["deleted"] = []
+            f[_INTERNAL].attrs["state"] = _canonical_json(state)
+        # rows appended after the last finished chunk are discarded
+        for name in _walk_datasets(f):
+            ds = f[name]
+            if _appendable(ds):
+                n = state["lengths"].get(name)
+                if n is None:
+                    del f[name]
+                elif ds.shape[0] != n:
+                    ds.resize(n, axis=0)
+        f.flush()
+        return StoreWriter(path, f, header, resumed=True)
+    except StaleDatabase:
+        f.close()
+        raise
+    except (CorruptDatabase, OSError, KeyError, ValueError) as exc:
+        f.close()
+        print(f"warning: {part} is damaged ({exc}); starting the build over", file=sys.stderr)
+        return None
+
+
+def _new_partial(path: Path, part: Path, header: dict, rebuild_command: str) -> StoreWriter:
+    """A fresh ``PATH.partial`` (replacing any) with ``header`` and empty bookkeeping."""
+    f = _h5py().File(part, "w")
     for k, v in header.items():
         f.attrs[k] = v
     f.attrs["rebuild_command"] = str(rebuild_command)

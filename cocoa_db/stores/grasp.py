@@ -1,0 +1,161 @@
+"""The grasp database ``grasp.<gripper>.<object>.h5`` (thesis Section 4.3): force-closure grasps
+of one object by one gripper, best first.
+
+Written by :mod:`cocoa_db.generators.grasp`; read here, by :func:`open` (the one reader: the
+grasp query, the plots and the scenarios all use it). Hash: the gripper's geometry and finger
+kinematics with the object's mesh (:func:`gripper_object_hash`).
+
+Frames: the stored pose column ``T_object_gripper`` (G, 7) ``[x y z qx qy qz qw]`` is the pose of
+the gripper's **tool frame** (``left_tool`` for CoCoA) in the object frame; in memory the same
+name holds the rows and ``Ts_object_gripper`` (G, 4, 4) the transforms, so that
+``T_world_tool = T_world_object @ Ts_object_gripper[i]`` is the tool pose to give to IK. A single
+grasp elsewhere (:class:`cocoa_db.query.grasps.Grasp`, the gripper simulation) calls the same
+transform ``T_object_tool``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db.errors import DatabaseError, InvalidInput, StaleDatabase
+from cocoa_db.stores.hdf5 import open_store
+
+FORMAT = "cocoa-db/grasp"
+FORMAT_VERSION = 1
+
+#: the per-grasp datasets, in the order of :class:`GraspTable`'s fields
+GRASP_DATASETS = ("T_object_gripper", "approach_direction", "approach_point", "roll", "standoff", "preshape",
+                  "finger_values", "contacts", "contact_normals", "contact_links", "epsilon", "volume", "robustness",
+                  "finger_touching", "n_contacts", "ray_index")
+
+
+def path(db_dir, gripper: str, object_name: str) -> Path:
+    """``DB_DIR/grasp.<gripper>.<object>.h5``."""
+    return Path(db_dir) / f"grasp.{gripper}.{object_name}.h5"
+
+
+def find(db_dir, gripper: str, object_name: str, other_grippers=()) -> Path:
+    """The grasp store of ``object_name`` for ``gripper``, else for one of ``other_grippers``
+    (identical grippers share grasps: the poses are of the tool frame). Raises
+    :class:`~cocoa_db.errors.DatabaseError` naming the build command when there is none."""
+    for g in (gripper, *other_grippers):
+        p = path(db_dir, g, object_name)
+        if p.is_file():
+            return p
+    raise DatabaseError(f"no grasp database for object {object_name!r} and gripper {gripper!r} in {str(db_dir)!r} "
+                        f"(expected {path(db_dir, gripper, object_name).name}); build it with "
+                        f"`{rebuild_command(object_name, db_dir)}`")
+
+
+def gripper_object_hash(gripper, obj) -> str:
+    """The hash a grasp store is checked against: the gripper's geometry and kinematics
+    (:meth:`~cocoa_db.gripper.Gripper.geometry_hash`) and the object's mesh."""
+    return hashlib.sha256(f"{gripper.geometry_hash()}:{obj.mesh_hash}".encode()).hexdigest()[:16]
+
+
+def expected_hash(robot, manipulator: str, config: dict) -> str:
+    """The hash a grasp store should have for this robot and the library's current object
+    (``cocoa-db verify --robot``); ``config`` is the store's config (it names the object)."""
+    from cocoa_db.gripper import Gripper
+    from cocoa_db.objects import ObjectLibrary
+
+    if "object" not in config:
+        raise InvalidInput("config must name the store's 'object' (a grasp store's config does)")
+    obj = ObjectLibrary(config.get("library")).load(config["object"])
+    return gripper_object_hash(Gripper.from_robot(robot, config.get("gripper")), obj)
+
+
+def rebuild_command(object_name: str, db_dir="DIR") -> str:
+    return f"cocoa-db build grasp --object {object_name} --out {db_dir}"
+
+
+@dataclass
+class GraspTable:
+    """The grasps of a grasp store, best first (``G`` grasps, ``C`` contact slots, ``F`` fingers)."""
+
+    path: Path
+    object: dict                  #: the object's properties (name, friction, mesh_hash, ...)
+    gripper: dict                 #: the gripper's summary
+    T_object_gripper: np.ndarray  #: (G, 7) tool-frame poses in the object frame, as stored
+    approach_direction: np.ndarray  #: (G, 3)
+    approach_point: np.ndarray    #: (G, 3) m
+    roll: np.ndarray              #: (G,) rad
+    standoff: np.ndarray          #: (G,) m
+    preshape: np.ndarray          #: (G,) rad
+    finger_values: np.ndarray     #: (G, F) rad
+    contacts: np.ndarray          #: (G, C, 3) m, NaN-padded
+    contact_normals: np.ndarray   #: (G, C, 3) NaN-padded
+    contact_links: np.ndarray     #: (G, C) index into attrs["contact_link_names"], -1 padded
+    epsilon: np.ndarray           #: (G,)
+    volume: np.ndarray            #: (G,)
+    robustness: np.ndarray        #: (G,) fraction of perturbed re-simulations in force closure
+    finger_touching: np.ndarray   #: (G, F) bool: the finger stopped on the object (not at its limit)
+    n_contacts: np.ndarray        #: (G,) contacts stored per grasp
+    ray_index: np.ndarray         #: (G,) the approach ray each grasp came from
+    object_vertices: np.ndarray   #: (V, 3) m, the object's mesh
+    object_faces: np.ndarray      #: (F, 3)
+    attrs: dict = field(default_factory=dict)
+    Ts_object_gripper: np.ndarray = field(init=False, repr=False)  #: (G, 4, 4) the rows as transforms
+
+    def __post_init__(self):
+        from cocoa_db.spatial import rows_to_transforms
+
+        rows = np.asarray(self.T_object_gripper, dtype=float)
+        self.Ts_object_gripper = rows_to_transforms(rows) if len(rows) else np.zeros((0, 4, 4))
+
+    def __len__(self) -> int:
+        return len(self.epsilon)
+
+    @property
+    def object_name(self) -> str:
+        """The object the grasps are of."""
+        return str(self.object.get("name", self.path.stem.split(".")[-1]))
+
+    @property
+    def mesh_hash(self) -> str:
+        """The mesh hash of the object the grasps were computed for ("" if not recorded)."""
+        return str(self.object.get("mesh_hash", ""))
+
+    @property
+    def approach_axis_tool(self) -> np.ndarray:
+        """``(3,)`` the tool-frame axis the gripper approaches along."""
+        return np.asarray(self.attrs.get("approach_axis_tool", [1.0, 0.0, 0.0]), dtype=float)
+
+    def check_object(self, obj) -> None:
+        """Raise :class:`~cocoa_db.errors.StaleDatabase` when the library object ``obj``
+        (a :class:`~cocoa_db.objects.GraspObject`) is not the one these grasps were computed for."""
+        now = getattr(obj, "mesh_hash", "")
+        name = getattr(obj, "name", self.object_name)
+        if (self.mesh_hash and now and self.mesh_hash != now) or name != self.object_name:
+            raise StaleDatabase(f"{self.path} holds grasps of {self.object_name!r} computed for another mesh than the "
+                                f"object library's {name!r} (mesh hash {self.mesh_hash}, the library's is {now}); "
+                                f"rebuild it with `{rebuild_command(name, self.path.parent)}`")
+
+    def gripper_model(self):
+        """The :class:`~cocoa_db.gripper.Gripper` the grasps were computed for (from the store)."""
+        from cocoa_db.gripper import Gripper
+
+        return Gripper.from_summary(self.gripper)
+
+    def mesh(self):
+        """The object's mesh (trimesh) as stored."""
+        import trimesh
+
+        return trimesh.Trimesh(self.object_vertices, self.object_faces, process=False)
+
+
+def open(path, *, expected_hash: str | None = None, verify: bool = True) -> GraspTable:
+    """Read a grasp store (checked: format, version, checksums; and the store's hash against
+    ``expected_hash``, e.g. :func:`gripper_object_hash`, if given)."""
+    with open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=expected_hash, verify=verify) as s:
+        a = s.attrs
+        return GraspTable(Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {},
+                          *(s[k] for k in GRASP_DATASETS + ("object_vertices", "object_faces")), attrs=dict(a))
+
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "GRASP_DATASETS", "path", "find", "gripper_object_hash", "expected_hash",
+           "rebuild_command", "GraspTable", "open"]

@@ -1,0 +1,94 @@
+"""The kinematic reachability database ``reachability.<manipulator>.h5`` (thesis Section 4.4).
+
+Written by :mod:`cocoa_db.generators.reachability` (which documents every dataset); read here,
+by :func:`open`. All poses are in the arm's base (mount) frame, ``T_base_tool``. Hash: the
+chain's kinematics and joint limits (``arm.kinematics_hash()``); a store counted with
+self-collision tables also records their digest in its ``self_collision`` attribute.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from cocoa_db.errors import InvalidInput
+from cocoa_db.stores.hdf5 import open_store
+
+FORMAT = "cocoa-db/reachability"
+FORMAT_VERSION = 1
+STATS_COLUMNS = ["x", "y", "z", "qx", "qy", "qz", "qw", "count"]
+STATS_UNITS = ["m", "m", "m", "1", "1", "1", "1", "1"]
+
+
+def path(db_dir, manipulator: str) -> Path:
+    """``DB_DIR/reachability.<manipulator>.h5``."""
+    return Path(db_dir) / f"reachability.{manipulator}.h5"
+
+
+def kinematics_hash(arm) -> str:
+    """The hash a reachability store is checked against: the chain's kinematics and joint limits."""
+    return arm.kinematics_hash()
+
+
+def expected_hash(robot, manipulator: str, config: dict) -> str:
+    """The hash a store of ``manipulator`` should have for ``robot`` (``cocoa-db verify --robot``)."""
+    if manipulator not in robot.manipulator_names:
+        raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
+    return kinematics_hash(robot.manipulator(manipulator))
+
+
+def rebuild_command(manipulator: str, db_dir="DIR", *, xyz_delta: float | None = None,
+                    rotation_level: int | None = None) -> str:
+    """The command that builds the store (with the grid options when given)."""
+    cmd = f"cocoa-db build reachability --manipulator {manipulator} --out {db_dir}"
+    if xyz_delta is not None:
+        cmd += f" --xyz-delta {xyz_delta:g}"
+    if rotation_level is not None:
+        cmd += f" --rotation-level {rotation_level}"
+    return cmd
+
+
+@dataclass
+class ReachabilityTable:
+    """The datasets of a reachability store (``K`` grid points per axis, ``R`` rotations, ``V``
+    voxels given to IK, ``M`` reachable poses), base frame."""
+
+    path: Path
+    manipulator: str
+    attrs: dict                  #: root attributes (decoded)
+    config: dict                 #: the build's ReachabilityConfig, as stored
+    checksum: str                #: the store's checksum (an inverse reachability records what it was built from)
+    origin: np.ndarray           #: (3,) m, centre of voxel (0, 0, 0)
+    delta: float                 #: m, voxel size
+    shape: tuple                 #: (K, K, K)
+    reachability: np.ndarray     #: (K, K, K) fraction of rotations with >= 1 solution
+    density: np.ndarray          #: (K, K, K) mean solution count per rotation
+    manipulability: np.ndarray   #: (K, K, K)
+    rotations: np.ndarray        #: (R, 4) [qx qy qz qw]
+    voxel_index: np.ndarray      #: (V,) ascending flat (C-order) voxel indices
+    voxel_counts: np.ndarray     #: (V, R) solution counts
+    stats: np.ndarray            #: (M, 8) [x y z qx qy qz qw count] every reachable pose ((0, 8) if not read)
+
+
+def open(path, *, arm=None, verify: bool = True, poses: bool = True) -> ReachabilityTable:
+    """Read the reachability store ``path``; with ``arm`` refuse one built for other kinematics
+    or another arm. ``poses=False`` leaves ``stats`` empty (the inverse-reachability workers
+    need only the voxel counts); ``verify=False`` checks each dataset as it is read."""
+    path = Path(path)
+    manipulator = None if arm is None else arm.name
+    with open_store(path, format=FORMAT, format_version=FORMAT_VERSION,
+                    robot_hash=None if arm is None else kinematics_hash(arm), verify=verify) as s:
+        if manipulator is not None and s.manipulator != manipulator:
+            raise InvalidInput(f"{path} is the reachability of {s.manipulator!r}, not of {manipulator!r}")
+        return ReachabilityTable(
+            path=s.path, manipulator=s.manipulator, attrs=s.attrs, config=s.config, checksum=s.attrs["checksum"],
+            origin=s["grid_origin"], delta=float(s["grid_delta"]), shape=tuple(int(k) for k in s["grid_shape"]),
+            reachability=s["reachability"], density=s["density"], manipulability=s["manipulability"],
+            rotations=s["rotations"], voxel_index=s["voxel_index"], voxel_counts=s["voxel_counts"],
+            stats=s["reachability_stats"] if poses else np.zeros((0, 8)))
+
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "STATS_COLUMNS", "STATS_UNITS", "path", "kinematics_hash", "expected_hash",
+           "rebuild_command", "ReachabilityTable", "open"]
