@@ -194,3 +194,11 @@ def test_stock_port_handler_on_the_pty_path():
             assert (value, result, error) == (want, sdk.COMM_SUCCESS, 0)
         port.closePort()
     assert math.isclose(RAD_PER_UNIT * 1023, math.radians(300))
+
+
+def test_a_chain_of_no_servos_steps_as_a_no_op():
+    """A controller of EtherCAT joints only (the base) steps an empty servo chain."""
+    chain = ServoChain([])
+    chain.step(1e-3)
+    chain.step(2e-3)
+    assert chain.q.shape == (0,) and chain.n == 0

@@ -467,12 +467,7 @@ def drive_through_fieldbus(waypoints=DEMO_WAYPOINTS, robot=None, *, limits: Base
     missing = [n for n in names if n not in specs]
     if missing:
         raise InvalidInput(f"robot has no base joints {missing}; the base needs wheel_<module>_steer and _drive joints")
-    # one of the robot's servo joints is held in place alongside the base: the controller cannot
-    # step an empty servo chain (ServoChain([]) never sets the constants its step() reads)
-    servos = [s for s in specs.values() if s.kind == "servo"]
-    if not servos:
-        raise InvalidInput("the controller needs at least one servo joint; the robot has none")
-    joint_specs = [specs[n] for n in names] + [servos[0]]
+    joint_specs = [specs[n] for n in names]
     t0 = time.perf_counter()
     ctl = Controller(joint_specs, cfg)
     try:

@@ -213,9 +213,10 @@ class ServoChain:
         self.margin_cw, self.margin_ccw, self.slope_cw, self.slope_ccw = np.zeros(n), np.zeros(n), np.ones(n), np.ones(n)
         self.punch, self.torque_limit, self.moving_speed = np.zeros(n), np.zeros(n), np.zeros(n)
         for k in range(n):
-            self._decode(k)
+            self._decode(k, derive=False)
+        self._derive()  # also for a chain of no servos, which step() then steps as a no-op
 
-    def _decode(self, k: int, addr: int = 0, size: int = TABLE_SIZE) -> None:
+    def _decode(self, k: int, addr: int = 0, size: int = TABLE_SIZE, derive: bool = True) -> None:
         """Copy servo ``k``'s RAM settings into the mechanics' arrays (after a write of
         ``size`` bytes at ``addr``)."""
         u = lambda name: self._u(k, name)  # noqa: E731
@@ -228,7 +229,11 @@ class ServoChain:
         self.margin_cw[k], self.margin_ccw[k] = u("cw_compliance_margin"), u("ccw_compliance_margin")
         self.slope_cw[k], self.slope_ccw[k] = u("cw_compliance_slope"), u("ccw_compliance_slope")
         self.punch[k], self.torque_limit[k], self.moving_speed[k] = u("punch"), u("torque_limit"), u("moving_speed")
-        # derived once per write, not per step
+        if derive:
+            self._derive()
+
+    def _derive(self) -> None:
+        """The step constants, derived once per write, not per step."""
         self._slope_cw_eff = slope_level(self.slope_cw)
         self._slope_ccw_eff = slope_level(self.slope_ccw)
         self._inv_slope_cw, self._inv_slope_ccw = 1.0 / self._slope_cw_eff, 1.0 / self._slope_ccw_eff
