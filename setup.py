@@ -1,4 +1,4 @@
-"""Package layout (DESIGN.md §3): the top-level folders install as parts of `cocoa_db`.
+"""Package layout (docs/ARCHITECTURE.md, "Layout"): the top-level folders install as parts of `cocoa_db`.
 
 Everything else about the distribution is in pyproject.toml; this file only computes the
 package list, so a new subpackage (a folder with an __init__.py) needs no edit here.

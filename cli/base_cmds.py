@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
-import math
 
 import click
+
+from cocoa_db.cli.options import json_option
 
 
 @click.command("pvfc")
@@ -23,7 +24,7 @@ import click
 @click.option("--energy", default=20.0, show_default=True, type=float, help="Augmented field energy E_bar, J.")
 @click.option("--heading", type=click.Choice(["tangent", "fixed"]), default="tangent", show_default=True,
               help="Base heading reference along the contour.")
-@click.option("--json", "as_json", is_flag=True, help="Print the run summaries as JSON.")
+@json_option("Print the run summaries as JSON.")
 def pvfc(contour_spec, out_dir, duration, dt, damping, yaw_damping, speed, energy, heading, as_json):
     """Track a contour with passive velocity field control and plot Figs. 3.24, 3.26-3.31.
 
@@ -66,7 +67,7 @@ def pvfc(contour_spec, out_dir, duration, dt, damping, yaw_damping, speed, energ
 @click.option("--dt-max", default=0.015, show_default=True, type=float, help="HIC window bound, s (0.015 = HIC_15).")
 @click.option("--numeric/--no-numeric", default=True, show_default=True,
               help="Also simulate the impact and maximise eq. 2.4 numerically.")
-@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+@json_option("Print the result as JSON.")
 def hic(m1, m2, k, v, dt_max, numeric, as_json):
     """Head Injury Criterion of a mass-spring-mass impact (Section 2.1.4, eq. 2.4-2.12)."""
     from cocoa_db.control.hic import hic_closed_form, hic_numeric_impact

@@ -8,14 +8,10 @@ from pathlib import Path
 
 import click
 
-from cocoa_db.errors import InvalidInput
-
-
-def _numbers(name: str, text: str, scale: float = 1.0) -> tuple:
-    try:
-        return tuple(float(x) * scale for x in text.split(",") if x.strip())
-    except ValueError:
-        raise InvalidInput(f"{name} must be numbers separated by commas, got {text!r}") from None
+from cocoa_db.cli.options import (
+    executor_args, executor_options, json_option, load_robot_options, number_list, robot_options,
+)
+from cocoa_db.validate import check_int
 
 
 @click.command("grasp")
@@ -25,8 +21,7 @@ def _numbers(name: str, text: str, scale: float = 1.0) -> tuple:
               help="Directory for the stores grasp.<gripper>.<object>.h5 (created if missing).")
 @click.option("--library", type=click.Path(), default=None, help="Object library YAML (default: the built-in one).")
 @click.option("--gripper", default="left_gripper", show_default=True, help="SRDF end effector (or its arm).")
-@click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")
-@click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")
+@robot_options
 @click.option("--grid-spacing", default=0.02, show_default=True, type=float, help="Approach-ray grid spacing, m.")
 @click.option("--box-padding", default=0.01, show_default=True, type=float, help="Bounding box growth, m.")
 @click.option("--rolls-deg", default="0,90,180,270", show_default=True, help="Rolls about the approach, degrees.")
@@ -36,13 +31,9 @@ def _numbers(name: str, text: str, scale: float = 1.0) -> tuple:
 @click.option("--contact-model", type=click.Choice(["hard", "soft"]), default="hard", show_default=True)
 @click.option("--robust-samples", default=10, show_default=True, type=int,
               help="Perturbed re-simulations per force-closure grasp (0: no robustness).")
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--executor", type=click.Choice(["processes", "serial", "dask"]), default="processes", show_default=True)
-@click.option("--workers", type=int, default=None, help="Worker processes (default: all CPUs).")
-@click.option("--scheduler", default=None, help="Dask scheduler address tcp://HOST:PORT (with --executor dask).")
-@click.option("--resume", is_flag=True, help="Continue an interrupted build (PATH.partial).")
-@click.option("--quiet", is_flag=True, help="No progress lines.")
-@click.option("--json", "as_json", is_flag=True, help="Print the build summaries as JSON.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Base random seed (each approach ray gets its own seed from it).")
+@executor_options
+@json_option("Print the build summaries as JSON.")
 def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing, box_padding, rolls_deg, standoffs,
                 preshapes_deg, friction, contact_model, robust_samples, seed, executor, workers, scheduler, resume,
                 quiet, as_json):
@@ -54,25 +45,25 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
     """
     from cocoa_db.generators import grasp
     from cocoa_db.objects import ObjectLibrary
-    from cocoa_db.robot import load_robot
 
     lib = ObjectLibrary(library)
     names = lib.resolve(object_spec)
     cfg = grasp.GraspConfig(gripper=gripper, grid_spacing=grid_spacing, box_padding=box_padding,
-                      rolls=_numbers("--rolls-deg", rolls_deg, math.pi / 180), standoffs=_numbers("--standoffs", standoffs),
-                      preshapes=_numbers("--preshapes-deg", preshapes_deg, math.pi / 180), friction=friction,
-                      contact_model=contact_model, robust_samples=robust_samples, seed=seed)
+                            rolls=number_list("--rolls-deg", rolls_deg, math.pi / 180),
+                            standoffs=number_list("--standoffs", standoffs),
+                            preshapes=number_list("--preshapes-deg", preshapes_deg, math.pi / 180), friction=friction,
+                            contact_model=contact_model, robust_samples=robust_samples, seed=seed)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot(urdf, srdf)
+    robot = load_robot_options(urdf, srdf)
+    run = executor_args(executor, workers, scheduler, resume, quiet)
     extra = "".join(f" --{k} {v}" for k, v in (("library", library), ("urdf", urdf), ("srdf", srdf)) if v)
     results = []
     for name in names:
         obj = lib.load(name)
         cmd = f"cocoa-db build grasp --object {name} --out {out_dir}{extra}"
-        res = grasp.build(cfg, out, obj=obj, robot=robot, executor=executor, workers=workers, scheduler=scheduler,
-                          resume=resume, progress=not quiet, rebuild_command=cmd,
-                          library=None if library is None else str(Path(library).resolve()))
+        res = grasp.build(cfg, out, obj=obj, robot=robot, rebuild_command=cmd,
+                          library=None if library is None else str(Path(library).resolve()), **run)
         results.append(res)
         n = res.counts
         if not as_json:
@@ -220,8 +211,7 @@ def plot_grasps(file, output, count):
     """Draw the object of a grasp store with its best grasps (like the thesis' Fig. 4.5)."""
     from cocoa_db import stores
 
-    if count < 1:
-        raise InvalidInput(f"--count must be >= 1, got {count}")
+    check_int("--count", count, low=1)
     gs = stores.grasp.open(file)
     out = render_grasps(gs, output, count=count)
     click.echo(f"{gs.object.get('name', file)}: {len(gs)} grasps, drew the best {min(count, len(gs))} distinct -> {out}")

@@ -6,7 +6,7 @@ import json
 
 import click
 
-from cocoa_db.cli.main import robot_options
+from cocoa_db.cli.options import json_option, load_robot_options, robot_options
 
 
 def _stats_lines(st: dict) -> list:
@@ -42,7 +42,7 @@ def _common(f):
                      default="Transform6D", show_default=True)(f)
     f = click.option("--kind", type=click.Choice(["auto", "analytic", "numeric"]), default="auto", show_default=True,
                      help="Solver: analytic where the model allows it (auto), or forced.")(f)
-    f = click.option("--manipulator", "manipulator", default="left_arm", show_default=True)(f)
+    f = click.option("--manipulator", "manipulator", default="left_arm", show_default=True, help="Arm (SRDF group).")(f)
     return robot_options(f)
 
 
@@ -50,14 +50,13 @@ def _common(f):
 @_common
 @click.option("--samples", default=100_000, show_default=True, type=int, help="IKTest samples.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Directory for ik.<manip>.h5.")
-@click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON.")
+@json_option("Print the statistics as JSON.")
 def build_ik(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, samples, out_dir, as_json):
     """Build ik.<manip>.h5: solver, extracted parameters, free joint and IKTest statistics."""
     from cocoa_db.generators import ik
-    from cocoa_db.robot import load_robot
 
     rep = ik.build(_config(manipulator, kind, ik_type, free_index, free_inc, samples, seed), out_dir,
-                   robot=load_robot(urdf, srdf))
+                   robot=load_robot_options(urdf, srdf))
     st = rep.details.to_dict()
     if as_json:
         click.echo(json.dumps({"path": str(rep.path), **st}, indent=2))
@@ -70,13 +69,12 @@ def build_ik(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed,
 @click.command("ik-test")
 @_common
 @click.option("--samples", default=10_000, show_default=True, type=int, help="IKTest samples.")
-@click.option("--json", "as_json", is_flag=True, help="Print the statistics as JSON.")
+@json_option("Print the statistics as JSON.")
 def ik_test(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, samples, as_json):
     """Run IKTest (OpenRAVE's definitions) and print success / wrong / no solution / missing."""
     from cocoa_db.generators.ik import run_iktest
-    from cocoa_db.robot import load_robot
 
-    arm = load_robot(urdf, srdf).manipulator(manipulator)
+    arm = load_robot_options(urdf, srdf).manipulator(manipulator)
     st = run_iktest(arm, _config(manipulator, kind, ik_type, free_index, free_inc, samples, seed)).to_dict()
     if as_json:
         click.echo(json.dumps(st, indent=2))

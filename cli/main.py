@@ -1,13 +1,13 @@
 """The ``cocoa-db`` command.
 
-Subcommands live in their own modules and load lazily, so ``cocoa-db --help`` stays fast and
-a command whose module is not installed yet is simply not listed.
+Subcommands live in their own modules and load lazily (the tables below), so ``cocoa-db --help``
+stays fast. A command whose module fails to import is still listed, and invoking it reports
+the module and the import error (exit 2): a broken install is never a silently missing command.
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import json
 import sys
 
@@ -20,7 +20,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import click  # noqa: E402
 
-from cocoa_db.errors import CocoaError
+from cocoa_db.cli.options import json_option, load_robot_options, robot_options  # noqa: E402
+from cocoa_db.errors import CocoaError  # noqa: E402
 
 # command name -> "module:attribute" (modules under cocoa_db.cli)
 BUILD_COMMANDS = {
@@ -39,13 +40,30 @@ ROOT_COMMANDS = {
     "verify": "cocoa_db.cli.store_cmds:verify",
     "ik-test": "cocoa_db.cli.ik_cmds:ik_test",
     "query": "cocoa_db.cli.query_cmds:query",
-    "base-placement": "cocoa_db.cli.query_cmds:base_placement",
-    "navigate": "cocoa_db.cli.query_cmds:navigate",
+    # aliases of `query base-placement` and `query navigate` (the names before the query group)
+    "base-placement": "cocoa_db.cli.query_cmds:base_placement_alias",
+    "navigate": "cocoa_db.cli.query_cmds:navigate_alias",
     "control-test": "cocoa_db.cli.control_cmds:control_test",
     "pvfc": "cocoa_db.cli.base_cmds:pvfc",
     "hic": "cocoa_db.cli.base_cmds:hic",
     "scenario": "cocoa_db.cli.scenario_cmds:scenario",
 }
+
+
+def unavailable_command(name: str, target: str, exc: Exception) -> click.Command:
+    """A stand-in for command ``name`` whose ``target`` ("module:attribute") failed to load with
+    ``exc``: listed in ``--help`` with the reason, and invoking it (with any arguments, ``--help``
+    too) prints ``error: <import error class>: ...`` and exits 2."""
+    module = target.split(":")[0]
+    reason = f"{type(exc).__name__}: {exc}"
+
+    def fail():
+        click.echo(f"error: {type(exc).__name__}: the command {name!r} is unavailable: importing {target} "
+                   f"failed: {exc} (run `python -c 'import {module}'` for the traceback)", err=True)
+        sys.exit(2)
+
+    return click.Command(name, callback=fail, add_help_option=False, short_help=f"UNAVAILABLE ({reason})",
+                         context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
 
 
 class LazyGroup(click.Group):
@@ -55,18 +73,19 @@ class LazyGroup(click.Group):
         super().__init__(*args, **kwargs)
         self.lazy = dict(lazy or {})
 
-    def _available(self, name: str) -> bool:
-        module = self.lazy[name].split(":")[0]
-        return importlib.util.find_spec(module) is not None
-
     def list_commands(self, ctx):
-        return sorted(set(super().list_commands(ctx)) | {n for n in self.lazy if self._available(n)})
+        return sorted(set(super().list_commands(ctx)) | set(self.lazy))
 
     def get_command(self, ctx, name):
-        if name in self.lazy and self._available(name):
-            module, attr = self.lazy[name].split(":")
+        if name not in self.lazy:
+            return super().get_command(ctx, name)
+        module, attr = self.lazy[name].split(":")
+        # Any exception while importing a command module (a missing dependency, a bug) makes
+        # that one command unavailable, not the whole CLI.
+        try:
             return getattr(importlib.import_module(module), attr)
-        return super().get_command(ctx, name)
+        except Exception as exc:
+            return unavailable_command(name, self.lazy[name], exc)
 
     def invoke(self, ctx):
         # A cocoa-db error is the user's to read, not a traceback.
@@ -93,12 +112,6 @@ def plot():
     """Draw a database as a PNG."""
 
 
-def robot_options(f):
-    f = click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA)")(f)
-    f = click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF)")(f)
-    return f
-
-
 def print_robot_summary(summary: dict) -> None:
     click.echo(f"robot: {summary['urdf']}")
     click.echo(f"  active DoF: {summary['active_dof']}")
@@ -118,13 +131,12 @@ def print_robot_summary(summary: dict) -> None:
 
 @cli.command("robot")
 @robot_options
-@click.option("--json", "as_json", is_flag=True, help="print JSON")
+@json_option()
 def robot_cmd(urdf, srdf, as_json):
     """Load a robot and print its summary; check that its home pose is collision-free."""
     from cocoa_db.collision import CollisionChecker
-    from cocoa_db.robot import load_robot
 
-    robot = load_robot(urdf, srdf)
+    robot = load_robot_options(urdf, srdf)
     summary = robot.summary()
     checker = CollisionChecker(robot)
     pairs = checker.colliding_pairs(robot.q_home)
@@ -140,15 +152,11 @@ def robot_cmd(urdf, srdf, as_json):
 
 @cli.command()
 @click.option("-o", "--out", "out_dir", default="demo-out", show_default=True, type=click.Path(file_okay=False))
-@click.pass_context
-def demo(ctx, out_dir):
+def demo(out_dir):
     """The main job on built-in defaults (what `make demo` runs)."""
-    if importlib.util.find_spec("cocoa_db.cli.scenario_cmds") is not None:
-        from cocoa_db.cli.scenario_cmds import run_demo
+    from cocoa_db.cli.scenario_cmds import run_demo
 
-        run_demo(out_dir)
-        return
-    ctx.invoke(robot_cmd, urdf=None, srdf=None, as_json=False)
+    run_demo(out_dir)
 
 
 if __name__ == "__main__":  # pragma: no cover

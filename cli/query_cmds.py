@@ -1,4 +1,8 @@
-"""``cocoa-db query grasp``, ``cocoa-db base-placement`` and ``cocoa-db navigate``."""
+"""``cocoa-db query grasp|base-placement|navigate|arm-motion``, and the aliases
+``cocoa-db base-placement`` / ``cocoa-db navigate`` (the names from before the query group).
+
+Every query command takes :func:`~cocoa_db.cli.options.query_options`.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,11 @@ import os
 
 import click
 
+from cocoa_db.cli.options import json_option, load_robot_options, number_list, query_options
+
 DB_HELP = "Folder of the databases (default: $COCOA_DB_DIR or ./db)."
+PLANNER_HELP = ("OMPL planner: rrtconnect, or another of the query layer's registry (docs/queries.md lists them; "
+                "a wrong name is an error that lists them).")
 
 
 def _db_dir(db):
@@ -16,12 +24,12 @@ def _db_dir(db):
 
 
 def _planner(scene, db, robot_args=(None, None), need_db=True, **kw):
+    """A :class:`~cocoa_db.query.Planner` in ``scene`` over the databases in ``db`` (see
+    :data:`DB_HELP`); ``need_db``: a missing folder is an error (else: no databases)."""
     from cocoa_db.errors import DatabaseError
     from cocoa_db.query import Planner
-    from cocoa_db.robot import load_robot
 
-    urdf, srdf = robot_args
-    robot = load_robot(urdf, srdf)
+    robot = load_robot_options(*robot_args)
     d = _db_dir(db)
     if need_db and not os.path.isdir(d):
         raise DatabaseError(f"the database folder {d!r} does not exist: pass --db DIR or build the databases with "
@@ -29,10 +37,12 @@ def _planner(scene, db, robot_args=(None, None), need_db=True, **kw):
     return Planner(robot, d if os.path.isdir(d) else None, scene, **kw)
 
 
-def _robot_options(f):
-    f = click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")(f)
-    f = click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")(f)
-    return f
+def alias(command: click.Command, path: str) -> click.Command:
+    """A top-level name for ``cocoa-db {path}``: the same options, callback and output, its
+    help saying what it aliases."""
+    return click.Command(command.name, params=command.params, callback=command.callback,
+                         help=f"Alias of `cocoa-db {path}`.\n\n{command.help}", short_help=f"Alias of `cocoa-db {path}`.",
+                         context_settings=command.context_settings)
 
 
 @click.group("query")
@@ -48,8 +58,8 @@ def query():
 @click.option("--base", nargs=3, type=float, default=None, metavar="X Y YAW",
               help="Base pose (m, m, rad; default: the scene's).")
 @click.option("--max", "max_grasps", default=5, show_default=True, type=int, help="Valid grasps to return.")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-@_robot_options
+@json_option()
+@query_options
 def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf):
     """The valid grasps of an object with the base fixed: grasp database x IK x collision,
     approach clear, best first."""
@@ -71,7 +81,7 @@ def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf):
                    f"robustness {g.robustness:.2f}, q = [{', '.join(f'{v:+.3f}' for v in g.q_arm)}]")
 
 
-@click.command("base-placement")
+@query.command("base-placement")
 @click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
 @click.option("--object", "obj", required=True, help="Object to reach (name in the scene).")
 @click.option("--arm", default=None, help="Manipulator (default: the first, left_arm).")
@@ -83,8 +93,8 @@ def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf):
 @click.option("--start", nargs=3, type=float, default=None, metavar="X Y YAW",
               help="Where the robot stands now (placements must be connected to it; default: the scene's).")
 @click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default=None, help="Top-down PNG (like Fig. 4.7).")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-@_robot_options
+@json_option()
+@query_options
 def base_placement(scene, obj, arm, db, n, method, seed, start, out, as_json, urdf, srdf):
     """The best base poses (x, y, yaw, torso) from which an arm reaches an object, each verified:
     footprint collision-free, a collision-free IK solution."""
@@ -111,17 +121,16 @@ def base_placement(scene, obj, arm, db, n, method, seed, start, out, as_json, ur
         click.echo(f"figure: {fig}")
 
 
-@click.command("navigate")
+@query.command("navigate")
 @click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
 @click.option("--start", nargs=3, type=float, required=True, metavar="X Y YAW", help="Start base pose (m, m, rad).")
 @click.option("--goal", nargs=3, type=float, required=True, metavar="X Y YAW", help="Goal base pose (m, m, rad).")
-@click.option("--planner", "planner_name", default="rrtconnect", show_default=True,
-              type=click.Choice(["rrtconnect", "rrt", "rrtstar", "informedrrtstar", "bitstar", "prm"]))
+@click.option("--planner", "planner_name", default="rrtconnect", show_default=True, metavar="NAME", help=PLANNER_HELP)
 @click.option("--time-budget", default=1.0, show_default=True, type=float, help="Planner time budget, s.")
 @click.option("--seed", default=0, show_default=True, type=int, help="OMPL seed.")
 @click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default=None, help="Top-down PNG (like Fig. 4.8).")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-@_robot_options
+@json_option()
+@query_options
 def navigate(scene, start, goal, planner_name, time_budget, seed, out, as_json, urdf, srdf):
     """A collision-free base path in SE(2) with OMPL, simplified, blended, time-parameterised."""
     from dataclasses import replace
@@ -145,3 +154,53 @@ def navigate(scene, start, goal, planner_name, time_budget, seed, out, as_json, 
         click.echo(f"  ({w[0]:.3f}, {w[1]:.3f}, {math.degrees(w[2]):+.1f} deg)")
     if fig:
         click.echo(f"figure: {fig}")
+
+
+@query.command("arm-motion")
+@click.option("--scene", default="shelf", show_default=True, help="Built-in scene name or a scene YAML file.")
+@click.option("--arm", default=None, help="Manipulator (default: the first, left_arm).")
+@click.option("--db", default=None, help=DB_HELP + " An IK store there is used for a tool-pose goal.")
+@click.option("--goal-joints", default=None, metavar="Q1,...,QN", help="Goal joint values of the arm, rad.")
+@click.option("--goal-pose", default=None, metavar="X,Y,Z,QX,QY,QZ,QW",
+              help="Goal tool pose T_world_tool (m; unit quaternion), solved by IK: every collision-free solution "
+                   "is a goal, the closest first.")
+@click.option("--start-joints", default=None, metavar="Q1,...,QN",
+              help="Start joint values of the arm, rad (default: the navigation configuration, arms tucked).")
+@click.option("--base", nargs=3, type=float, default=None, metavar="X Y YAW",
+              help="Base pose (m, m, rad; default: the scene's).")
+@click.option("--planner", "planner_name", default="rrtconnect", show_default=True, metavar="NAME", help=PLANNER_HELP)
+@click.option("--time-budget", default=None, type=float, help="Planner time budget, s (default: 2).")
+@click.option("--seed", default=0, show_default=True, type=int, help="OMPL seed.")
+@json_option("Print the plan's summary as JSON.")
+@query_options
+def arm_motion(scene, arm, db, goal_joints, goal_pose, start_joints, base, planner_name, time_budget, seed, as_json,
+               urdf, srdf):
+    """A collision-free motion of one arm in joint space with OMPL, the rest of the robot and the
+    base fixed: simplified, blended, time-parameterised within the joint limits."""
+    from dataclasses import replace
+
+    from cocoa_db.errors import InvalidInput
+    from cocoa_db.spatial import rows_to_transforms
+
+    if (goal_joints is None) == (goal_pose is None):
+        raise InvalidInput("give the goal as --goal-joints Q1,...,QN or as --goal-pose X,Y,Z,QX,QY,QZ,QW (one of them)")
+    goal = (number_list("--goal-joints", goal_joints) if goal_pose is None
+            else rows_to_transforms(number_list("--goal-pose", goal_pose)))
+    q_start = None if start_joints is None else number_list("--start-joints", start_joints)
+    planner = _planner(scene, db, (urdf, srdf), need_db=False, base_pose=base)
+    cfg = replace(planner.arm_motion_config, planner=planner_name)
+    if time_budget is not None:
+        cfg = replace(cfg, time_budget=time_budget)
+    plan = planner.arm_motion(arm, q_start, goal, seed=seed, config=cfg)
+    if as_json:
+        click.echo(json.dumps(plan.summary(), indent=2))
+        return
+    click.echo(f"{plan.arm} with {plan.planner}: {plan.length:.3f} rad in {len(plan.waypoints) - 1} segments, "
+               f"{plan.duration:.2f} s; planned in {1e3 * plan.planning_time:.1f} ms, simplified in "
+               f"{1e3 * plan.simplification_time:.1f} ms (total {1e3 * plan.total_time:.1f} ms)")
+    for w in plan.waypoints:
+        click.echo("  [" + ", ".join(f"{v:+.3f}" for v in w) + "]")
+
+
+base_placement_alias = alias(base_placement, "query base-placement")
+navigate_alias = alias(navigate, "query navigate")

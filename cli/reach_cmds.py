@@ -4,66 +4,46 @@ from __future__ import annotations
 
 import json
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import click
 
+from cocoa_db.cli.grasp_cmds import build_grasp
+from cocoa_db.cli.ik_cmds import build_ik
+from cocoa_db.cli.options import executor_args, executor_options, json_option, load_robot_options, robot_options
 from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_choice
+
+BUILD_JSON_HELP = "Print the build summary as JSON."
 
 
-def _executor(executor: str, workers, scheduler) -> tuple[str, int | None, str | None]:
-    if scheduler and workers:
-        raise InvalidInput(f"give --workers N or --scheduler ADDR, not both (got --workers {workers} --scheduler {scheduler})")
-    if scheduler:
-        if executor not in ("dask", "processes"):
-            raise InvalidInput(f"--scheduler needs --executor dask, got --executor {executor}")
-        return "dask", None, scheduler
-    return executor, workers, None
-
-
-def _interrupted(path: Path) -> None:
+@contextmanager
+def _resumable(path: Path):
+    """Turn Ctrl-C during the build of ``path`` into a note on how to resume it (exit 130)."""
     from cocoa_db.stores import partial_path
 
-    click.echo(f"\ninterrupted: finished chunks are saved in {partial_path(path)}; run the same command with "
-               "--resume to continue", err=True)
-    sys.exit(130)
-
-
-def exec_options(f):
-    f = click.option("--quiet", is_flag=True, help="No progress lines on stderr.")(f)
-    f = click.option("--resume", is_flag=True, help="Continue an interrupted build (PATH.partial).")(f)
-    f = click.option("--scheduler", default=None, help="Dask scheduler tcp://HOST:PORT (implies --executor dask).")(f)
-    f = click.option("--workers", type=int, default=None, help="Worker processes (default: all CPUs).")(f)
-    f = click.option("--executor", type=click.Choice(["processes", "serial", "dask"]), default="processes",
-                     show_default=True)(f)
-    return f
-
-
-def robot_opts(f):
-    f = click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")(f)
-    f = click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")(f)
-    return f
+    try:
+        yield
+    except KeyboardInterrupt:
+        click.echo(f"\ninterrupted: finished chunks are saved in {partial_path(path)}; run the same command with "
+                   "--resume to continue", err=True)
+        sys.exit(130)
 
 
 def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
-                      urdf, srdf, executor, workers, scheduler, resume, quiet, self_collision=True):
+                      urdf, srdf, run: dict, self_collision=True):
     from cocoa_db.generators import reachability as gen
-    from cocoa_db.robot import load_robot
 
-    ex, wk, sch = _executor(executor, workers, scheduler)
     cfg = gen.ReachabilityConfig(manipulator=manipulator, xyz_delta=xyz_delta, rotation_level=rotation_level,
                                  free_inc=free_inc, ik_kind=ik_kind, poses_per_chunk=poses_per_chunk,
                                  self_collision=self_collision)
-    robot = load_robot(urdf, srdf)
+    robot = load_robot_options(urdf, srdf)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = gen.path(out, manipulator)
-    try:
-        rep = gen.build(cfg, path, robot=robot, urdf=urdf, srdf=srdf, executor=ex, workers=wk, scheduler=sch,
-                        resume=resume, progress=not quiet)
-    except KeyboardInterrupt:
-        _interrupted(path)
-    return rep
+    with _resumable(path):
+        return gen.build(cfg, path, robot=robot, urdf=urdf, srdf=srdf, **run)
 
 
 @click.command("reachability")
@@ -77,14 +57,14 @@ def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc,
 @click.option("--poses-per-chunk", default=20000, show_default=True, type=int, help="Poses per work chunk.")
 @click.option("--self-collision/--no-self-collision", default=True, show_default=True,
               help="Count only IK solutions free of the arm's own collisions (tabulated pairs of one or two joints).")
-@robot_opts
-@exec_options
-@click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
+@robot_options
+@executor_options
+@json_option(BUILD_JSON_HELP)
 def build_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
                        self_collision, urdf, srdf, executor, workers, scheduler, resume, quiet, as_json):
     """Kinematic reachability: IK solution counts over a voxel grid x a uniform rotation grid."""
     rep = _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
-                            urdf, srdf, executor, workers, scheduler, resume, quiet, self_collision)
+                            urdf, srdf, executor_args(executor, workers, scheduler, resume, quiet), self_collision)
     n = rep.counts
     summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "poses_in_sphere": n["poses_total"],
                "poses_ik": n["poses_ik"], "poses_reachable": n["poses_reachable"],
@@ -98,24 +78,18 @@ def build_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc
                    f"{rep.executor} x {rep.workers})")
 
 
-def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor, workers, scheduler,
-                 resume, quiet):
+def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, run: dict):
     from cocoa_db.generators import inverse_reachability as gen
     from cocoa_db.generators import reachability as reach_gen
-    from cocoa_db.robot import load_robot
 
-    ex, wk, sch = _executor(executor, workers, scheduler)
     cfg = gen.InverseReachabilityConfig(manipulator=manipulator, height_step=height_step, tilt_step=tilt_step)
-    robot = load_robot(urdf, srdf)
+    robot = load_robot_options(urdf, srdf)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     src = Path(reachability) if reachability else reach_gen.path(out, manipulator)
     path = gen.path(out, manipulator)
-    try:
-        return gen.build(cfg, path, reachability=src, robot=robot, executor=ex, workers=wk, scheduler=sch,
-                         resume=resume, progress=not quiet)
-    except KeyboardInterrupt:
-        _interrupted(path)
+    with _resumable(path):
+        return gen.build(cfg, path, reachability=src, robot=robot, **run)
 
 
 @click.command("inverse-reachability")
@@ -126,14 +100,14 @@ def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urd
               help="Reachability store (default: OUT/reachability.<manip>.h5).")
 @click.option("--height-step", default=0.05, show_default=True, type=float, help="Class height bin, m.")
 @click.option("--tilt-step", default=0.15, show_default=True, type=float, help="Class tilt bin, rad.")
-@robot_opts
-@exec_options
-@click.option("--json", "as_json", is_flag=True, help="Print the build summary as JSON.")
+@robot_options
+@executor_options
+@json_option(BUILD_JSON_HELP)
 def build_inverse_reachability(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor,
                                workers, scheduler, resume, quiet, as_json):
     """Inverse reachability: base poses (x, y, yaw, torso) per class of tool height and tilt."""
-    rep = _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf, executor, workers,
-                       scheduler, resume, quiet)
+    rep = _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urdf, srdf,
+                       executor_args(executor, workers, scheduler, resume, quiet))
     n = rep.counts
     summary = {"path": str(rep.path), "seconds": round(rep.seconds, 3), "members": n["members"], "classes": n["classes"]}
     if as_json:
@@ -142,24 +116,7 @@ def build_inverse_reachability(manipulator, out_dir, reachability, height_step, 
         click.echo(f"{rep.path}: {n['classes']:,} classes, {n['members']:,} base offsets in {rep.seconds:.1f} s")
 
 
-def _invoke_other(ctx, module: str, attr: str, values: dict) -> bool:
-    """Invoke another build command with the arguments it takes; False if it is absent."""
-    import importlib
-    import importlib.util
-
-    if importlib.util.find_spec(module) is None:
-        return False
-    cmd = getattr(importlib.import_module(module), attr, None)
-    if cmd is None:
-        return False
-    names = {p.name for p in cmd.params}
-    kwargs = {k: v for k, v in values.items() if k in names}
-    missing = [p.name for p in cmd.params if p.required and p.name not in kwargs]
-    if missing:
-        click.echo(f"skipping {cmd.name}: it needs {missing}", err=True)
-        return False
-    ctx.invoke(cmd, **kwargs)
-    return True
+DATABASES = ("ik", "reachability", "inverse-reachability", "grasp")
 
 
 @click.command("all")
@@ -169,37 +126,32 @@ def _invoke_other(ctx, module: str, attr: str, values: dict) -> bool:
 @click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Reachability voxel size, m.")
 @click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level.")
 @click.option("--skip", "skip", default="", help="Databases to leave out, comma separated: ik,reachability,inverse-reachability,grasp.")
-@robot_opts
-@exec_options
+@robot_options
+@executor_options
 @click.pass_context
 def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf, srdf, executor, workers, scheduler,
               resume, quiet):
-    """Every database for the arm(s): IK, reachability, inverse reachability (and grasps, if available)."""
+    """Every database for the arm(s): IK, reachability, inverse reachability and grasps."""
     skipped = {s.strip() for s in skip.split(",") if s.strip()}
-    bad = skipped - {"ik", "reachability", "inverse-reachability", "grasp"}
+    bad = skipped - set(DATABASES)
     if bad:
-        raise InvalidInput(f"--skip: unknown database(s) {sorted(bad)}; allowed: ik, reachability, inverse-reachability, grasp")
-    from cocoa_db.robot import load_robot
-
-    robot = load_robot(urdf, srdf)
+        raise InvalidInput(f"--skip: unknown database(s) {sorted(bad)}; allowed: {', '.join(DATABASES)}")
+    robot = load_robot_options(urdf, srdf)
     for m in manipulators:
-        if m not in robot.manipulator_names:
-            raise InvalidInput(f"--manipulator must be one of {list(robot.manipulator_names)}, got {m!r}")
-    common = dict(out_dir=out_dir, urdf=urdf, srdf=srdf, executor=executor, workers=workers, scheduler=scheduler,
-                  resume=resume, quiet=quiet)
+        check_choice("--manipulator", m, robot.manipulator_names)
+    common = dict(out_dir=out_dir, urdf=urdf, srdf=srdf)
+    run = dict(executor=executor, workers=workers, scheduler=scheduler, resume=resume, quiet=quiet)
     for m in manipulators:
-        if "ik" not in skipped and not _invoke_other(ctx, "cocoa_db.cli.ik_cmds", "build_ik", dict(common, manipulator=m)):
-            click.echo("ik: the IK database command is not installed; skipped", err=True)
+        if "ik" not in skipped:
+            ctx.invoke(build_ik, manipulator=m, **common)
         if "reachability" not in skipped:
             ctx.invoke(build_reachability, manipulator=m, xyz_delta=xyz_delta, rotation_level=rotation_level,
-                       **common)
+                       **common, **run)
         if "inverse-reachability" not in skipped:
-            ctx.invoke(build_inverse_reachability, manipulator=m, **common)
-        if "grasp" not in skipped:
-            gripper = robot.manipulator(m).gripper
-            if gripper is not None:
-                _invoke_other(ctx, "cocoa_db.cli.grasp_cmds", "build_grasp",
-                              dict(common, object_spec="all", gripper=gripper.name))
+            ctx.invoke(build_inverse_reachability, manipulator=m, **common, **run)
+        gripper = robot.manipulator(m).gripper
+        if "grasp" not in skipped and gripper is not None:
+            ctx.invoke(build_grasp, object_spec="all", gripper=gripper.name, **common, **run)
 
 
 @click.command("reachability")
@@ -211,7 +163,7 @@ def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf,
 @click.option("--torso", type=float, default=None, help="Torso joint value for --frame robot, m (default: lowest).")
 @click.option("--quantity", type=click.Choice(["reachability", "density", "manipulability"]), default="reachability",
               show_default=True)
-@robot_opts
+@robot_options
 def plot_reachability(file, z, output, frame, torso, quantity, urdf, srdf):
     """A heat-map slice of a reachability database (like the thesis's Fig. 4.6)."""
     from cocoa_db.query.reachability import ReachabilityMap
@@ -226,9 +178,8 @@ def plot_reachability(file, z, output, frame, torso, quantity, urdf, srdf):
     note = "arm mount frame"
     if frame == "robot":
         from cocoa_db.reach_geometry import torso_model
-        from cocoa_db.robot import load_robot
 
-        robot = load_robot(urdf, srdf)
+        robot = load_robot_options(urdf, srdf)
         rm = ReachabilityMap.load(file)
         if rm.attrs["manipulator"] not in robot.manipulator_names:
             raise InvalidInput(f"{file} is for {rm.attrs['manipulator']!r}, not an arm of the loaded robot; use --frame base")

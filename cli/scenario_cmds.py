@@ -12,7 +12,9 @@ from pathlib import Path
 
 import click
 
+from cocoa_db.cli.options import json_option, workers_option
 from cocoa_db.errors import InvalidInput
+from cocoa_db.validate import check_int
 
 __all__ = ["scenario", "run_demo", "ensure_databases"]
 
@@ -71,8 +73,8 @@ def _print_result(rep, out_dir) -> None:
 
 def _options(f):
     f = click.option("--quiet", is_flag=True, help="No step log or build progress.")(f)
-    f = click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")(f)
-    f = click.option("--workers", type=int, default=None, help="Worker processes for database builds (default: all CPUs).")(f)
+    f = json_option("Print the report as JSON.")(f)
+    f = workers_option("Worker processes for database builds (default: all CPUs).")(f)
     f = click.option("--cycle-time", type=float, default=0.001, show_default=True,
                      help="Controller cycle, s (1 kHz as in the thesis; 0.005 simulates 5x fewer cycles).")(f)
     f = click.option("--no-snapshots", is_flag=True, help="Write no PNG snapshots.")(f)
@@ -94,8 +96,7 @@ def _command(name: str, doc: str):
     @scenario.command(name, help=doc)
     @_options
     def cmd(seed, db_dir, out_dir, no_snapshots, cycle_time, workers, as_json, quiet):
-        if seed < 0:
-            raise InvalidInput(f"--seed must be >= 0, got {seed}")
+        check_int("--seed", seed, low=0)
         if not cycle_time > 0:
             raise InvalidInput(f"--cycle-time must be > 0 s, got {cycle_time}")
         out = Path(out_dir) if out_dir is not None else Path("scenario-out") / name

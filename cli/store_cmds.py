@@ -6,18 +6,20 @@ import json
 
 import click
 
+from cocoa_db.cli.options import json_option, load_robot_options, robot_options
+
 
 def _fmt_bytes(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
+    for unit in ("B", "KiB", "MiB"):
+        if n < 1024:
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024.0
-    return f"{n} B"  # pragma: no cover
+    return f"{n:.1f} GiB"
 
 
 @click.command("info")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@json_option()
 def info(file, as_json):
     """Print a store's attributes and datasets (shape, dtype, units, columns, size)."""
     from cocoa_db import stores
@@ -49,9 +51,8 @@ def info(file, as_json):
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
 @click.option("--robot/--no-robot", "check_robot", default=False,
               help="Also check the robot hash against the robot model (--urdf/--srdf, default CoCoA).")
-@click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")
-@click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@robot_options
+@json_option()
 def verify(file, check_robot, urdf, srdf, as_json):
     """Check a store's integrity: structure, header checksum and every dataset's checksum.
 
@@ -68,9 +69,7 @@ def verify(file, check_robot, urdf, srdf, as_json):
         if module is None:
             note = f"robot hash not checked: no checker for {head['format']!r}"
         else:
-            from cocoa_db.robot import load_robot
-
-            expected = module.expected_hash(load_robot(urdf, srdf), head["manipulator"], head["config"])
+            expected = module.expected_hash(load_robot_options(urdf, srdf), head["manipulator"], head["config"])
             note = "robot hash matches the robot model"
     res = stores.verify(file, robot_hash=expected)
     res["robot_check"] = note
