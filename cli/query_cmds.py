@@ -23,6 +23,11 @@ def _db_dir(db):
     return db or os.environ.get("COCOA_DB_DIR") or "db"
 
 
+def _echo_json(summary: dict, **extra) -> None:
+    """A query's ``summary()`` (plus ``extra`` fields, e.g. the figure's path) as the JSON output."""
+    click.echo(json.dumps({**summary, **extra}, indent=2))
+
+
 def _planner(scene, db, robot_args=(None, None), need_db=True, **kw):
     """A :class:`~cocoa_db.query.Planner` in ``scene`` over the databases in ``db`` (see
     :data:`DB_HELP`); ``need_db``: a missing folder is an error (else: no databases)."""
@@ -68,7 +73,7 @@ def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf):
     planner = _planner(scene, db, (urdf, srdf), base_pose=base)
     res = planner.grasps(obj, arm=arm, config=replace(planner.grasp_config, max_grasps=max_grasps))
     if as_json:
-        click.echo(json.dumps(res.summary(), indent=2))
+        _echo_json(res.summary())
         return
     click.echo(f"{len(res)} valid grasps of {res.object!r} with {res.arm} in {planner.scene.name} "
                f"({res.tested} of {res.stored} stored grasps tested, {1e3 * res.time:.1f} ms)")
@@ -106,10 +111,7 @@ def base_placement(scene, obj, arm, db, n, method, seed, start, out, as_json, ur
     res = planner.base_poses(obj, arm=arm, method=method, seed=seed, config=replace(planner.base_config, n=n))
     fig = plot_base_placements(planner, res, out) if out else None
     if as_json:
-        d = res.summary()
-        d["figure"] = fig
-        click.echo(json.dumps(d, indent=2))
-        return
+        return _echo_json(res.summary(), figure=fig)
     click.echo(f"{len(res)} verified base placements for {res.target!r} with {res.arm} ({res.method}): "
                f"{res.candidates_tried} candidates tried, the first verified after {res.tried_to_first} "
                f"in {1e3 * res.time_to_first:.1f} ms; {res.discarded} ruled out by the floor map")
@@ -142,10 +144,7 @@ def navigate(scene, start, goal, planner_name, time_budget, seed, out, as_json, 
     plan = planner.navigate(start, goal, seed=seed, config=cfg)
     fig = plot_navigation(planner, plan, out) if out else None
     if as_json:
-        d = plan.summary()
-        d["figure"] = fig
-        click.echo(json.dumps(d, indent=2))
-        return
+        return _echo_json(plan.summary(), figure=fig)
     click.echo(f"{plan.planner}: {plan.length:.3f} m in {len(plan.waypoints) - 1} segments, {plan.duration:.2f} s at "
                f"<= {cfg.limits.max_speed:g} m/s; clearance >= {plan.min_clearance:.3f} m; planned in "
                f"{1e3 * plan.planning_time:.1f} ms, simplified in {1e3 * plan.simplification_time:.1f} ms "
@@ -193,7 +192,7 @@ def arm_motion(scene, arm, db, goal_joints, goal_pose, start_joints, base, plann
         cfg = replace(cfg, time_budget=time_budget)
     plan = planner.arm_motion(arm, q_start, goal, seed=seed, config=cfg)
     if as_json:
-        click.echo(json.dumps(plan.summary(), indent=2))
+        _echo_json(plan.summary())
         return
     click.echo(f"{plan.arm} with {plan.planner}: {plan.length:.3f} rad in {len(plan.waypoints) - 1} segments, "
                f"{plan.duration:.2f} s; planned in {1e3 * plan.planning_time:.1f} ms, simplified in "

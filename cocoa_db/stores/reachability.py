@@ -15,6 +15,8 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput
 from cocoa_db.stores.hdf5 import open_store
+# A reachability store depends on the chain's kinematics and limits, as an IK store does.
+from cocoa_db.stores.ik import expected_hash, kinematics_hash  # noqa: F401 (part of this module's API)
 
 FORMAT = "cocoa-db/reachability"
 FORMAT_VERSION = 1
@@ -25,18 +27,6 @@ STATS_UNITS = ["m", "m", "m", "1", "1", "1", "1", "1"]
 def path(db_dir, manipulator: str) -> Path:
     """``DB_DIR/reachability.<manipulator>.h5``."""
     return Path(db_dir) / f"reachability.{manipulator}.h5"
-
-
-def kinematics_hash(arm) -> str:
-    """The hash a reachability store is checked against: the chain's kinematics and joint limits."""
-    return arm.kinematics_hash()
-
-
-def expected_hash(robot, manipulator: str, config: dict) -> str:
-    """The hash a store of ``manipulator`` should have for ``robot`` (``cocoa-db verify --robot``)."""
-    if manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
-    return kinematics_hash(robot.manipulator(manipulator))
 
 
 def rebuild_command(manipulator: str, db_dir="DIR", *, xyz_delta: float | None = None,
