@@ -177,6 +177,22 @@ def test_property_random_and_degenerate_configurations(left_arm, ik, q):
     assert _sampled_found(left_arm, sols, q, T)
 
 
+@pytest.mark.parametrize("q4", [0.625, 0.56725208, 0.3, 1e-9])
+def test_double_root_at_a_joint_limit(left_arm, ik, q4):
+    """Shoulder pitch at its limit pi/2 is also subproblem 2's double root, and the wrist is
+    straight (axes 5 and 7 in line): rounding split the root by ~1.5e-8 rad and both halves
+    fell outside a limit. Written out because hypothesis only draws it when other test
+    modules' constants (0.625) are in its pool."""
+    q = np.clip(np.array([0.0, math.pi / 2, math.pi / 2, q4, 0.0, 0.0, math.pi / 2]), left_arm.lower, left_arm.upper)
+    T = left_arm.fk(q)
+    sols = ik.solve_one(T, free_values=[q[0]])
+    assert len(sols) >= 1
+    dp, dr = fk_errors(left_arm, sols, T)
+    assert dp.max() < 1e-8 and dr.max() < 1e-8   # as the property test: the model's pi is rounded to 1e-8
+    assert np.all(left_arm.check_limits(sols))
+    assert _sampled_found(left_arm, sols, q, T)
+
+
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.floats(-1.6, 1.6), st.floats(-1.6, 1.6), st.floats(-0.6, 1.9),
        st.floats(-math.pi, math.pi), st.floats(-1.5, 1.5), st.floats(-math.pi, math.pi))

@@ -40,6 +40,12 @@ from cocoa_db.ik.structure import ArmStructure, analyse_structure
 from cocoa_db.validate import check_array, check_choice, check_int, check_positive
 
 TWO_PI = 2.0 * math.pi
+#: |gamma| / |q| below which subproblem 2's two roots are one double root. Rounding splits a
+#: true double root by ~sqrt(eps) = 1.5e-8 (the square root of a discriminant that is zero up to
+#: eps); a threshold at that level let one split root fall outside a joint limit that the true
+#: root touches (CoCoA's shoulder pitch at +-pi/2 is both its limit and the tangency). Taking
+#: gamma = 0 costs only gamma^2 / |q| <= 1e-14 |q| of position: the error is quadratic in gamma.
+SP2_SNAP = 1e-7
 
 
 @dataclass(frozen=True)
@@ -554,7 +560,7 @@ class AnalyticIK(SolverBase):
         q_perp = V.perp2(sh["w1"], qv, Q1)
         deg_b = V.perp2(sh["w2"], p, P2) <= 1e-16 * pp   # p along axis b: q_b is arbitrary
         deg_a = q_perp <= 1e-16 * qq                      # q along axis a: q_a is arbitrary
-        ok, dup, (y2, x2), (y1, x1) = _sp2(sh, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, qq, 1e-8,
+        ok, dup, (y2, x2), (y1, x1) = _sp2(sh, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, qq, SP2_SNAP,
                                            force=deg_a | deg_b)
         okb = np.stack([ok, ok & ~dup])
         for j, (y_, x_), dg in ((a, (y1, x1), deg_a), (b, (y2, x2), deg_b)):
@@ -651,7 +657,7 @@ class AnalyticIK(SolverBase):
         Q1, Q2, Qn, Qm1 = V.dot(kw["w1"], gq), V.dot(kw["w2"], gq), V.dot(kw["n"], gq), V.dot(kw["m1"], gq)
         q_perp = V.perp2(kw["w1"], gq, Q1)
         deg0 = q_perp <= 1e-16   # last axis in line with the first wrist axis
-        ok, dup, (y2, x2), (y1, x1) = _sp2(kw, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, 1.0, 1e-8, force=deg0)
+        ok, dup, (y2, x2), (y1, x1) = _sp2(kw, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, q_perp, 1.0, SP2_SNAP, force=deg0)
         okw = np.stack([ok, ok & ~dup])
         movable = deg0 if deg_b is None else (deg0 | deg_b)   # th0 can still be shifted below
         ins0 = self._inside(w0, y1, x1)
