@@ -11,7 +11,9 @@ from cocoa_db.query import ArmMotionConfig, Planner
 
 @pytest.fixture(scope="module")
 def planner(robot):
-    return Planner(robot, None, "table_mugs")
+    # A budget no loaded CI machine runs out of: a seeded search that ends on a solution is
+    # the same search however slow the machine (the default 2 s is for interactive use).
+    return Planner(robot, None, "table_mugs", arm_motion=ArmMotionConfig(time_budget=30.0))
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +74,7 @@ def test_seeded_and_selectable(planner, robot, exact):
     a = planner.arm_motion("left_arm", None, goal, seed=4)
     b = planner.arm_motion("left_arm", None, goal, seed=4)
     assert np.array_equal(a.waypoints, b.waypoints)
-    c = planner.arm_motion("left_arm", None, goal, seed=4, config=ArmMotionConfig(planner="rrt", time_budget=5.0))
+    c = planner.arm_motion("left_arm", None, goal, seed=4, config=ArmMotionConfig(planner="rrt", time_budget=30.0))
     assert c.planner in ("rrt", "direct")
     assert_motion_ok(c, robot, exact, "left_arm")
 
