@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cocoa_db.errors import InvalidInput, RobotModelError
-from cocoa_db.ik import AnalyticIK, IKResult, NumericIK, make_solver
+from cocoa_db.ik import AnalyticIK, DecompositionIK, IKResult, NumericIK, make_solver
 from cocoa_db.robot import load_robot
 
 TOL = 1e-9  # m and rad: what a closed-form solution must meet
@@ -46,13 +46,14 @@ def ik_nolim(left_arm):
     return left_arm.ik(check_limits=False)
 
 
-def test_auto_picks_analytic_for_cocoa_and_numeric_for_the_small_arm(left_arm, small_robot):
+def test_auto_picks_the_solver_from_the_structure(left_arm, small_robot):
     assert isinstance(left_arm.ik(), AnalyticIK)
     assert isinstance(left_arm.ik(kind="numeric"), NumericIK)
-    small = small_robot.manipulator("arm")
-    assert isinstance(small.ik(), NumericIK)
-    with pytest.raises(RobotModelError, match="not spherical"):
-        small.ik(kind="analytic")
+    small = small_robot.manipulator("arm")   # three parallel axes, last two meeting: UR's family
+    assert isinstance(small.ik(), DecompositionIK) and small.ik().family.name == "three_parallel"
+    assert isinstance(small.ik(ik_type="Translation3D"), NumericIK)   # decomposition places whole poses only
+    with pytest.raises(RobotModelError, match="not spherical.*Transform6D only"):
+        small.ik(kind="analytic", ik_type="Rotation3D")
     with pytest.raises(InvalidInput, match="kind"):
         make_solver(left_arm, kind="closed")
     with pytest.raises(InvalidInput, match="bogus"):
@@ -346,8 +347,18 @@ def test_other_srs_arm_from_its_urdf(tmp_path, n):
     assert np.array_equal(ik.count_solutions(T), ik.solve(T).valid.sum(-1))
 
 
-def test_wrist_offset_falls_back_to_numeric(tmp_path):
+def test_wrist_offset_is_solved_with_the_last_joint_free(tmp_path):
+    """An offset wrist is not S-R-S, but with joint 7 free the rest is a spherical shoulder."""
     arm = _srs_urdf(tmp_path, "offset", wrist_offset=0.02)
-    assert isinstance(arm.ik(), NumericIK)
     with pytest.raises(RobotModelError, match="spherical"):
-        arm.ik(kind="analytic")
+        AnalyticIK(arm)
+    ik = arm.ik()
+    assert isinstance(ik, DecompositionIK) and ik.free_index == 6 and ik.family.reversed
+    rng = np.random.default_rng(9)
+    q = rng.uniform(arm.lower, arm.upper, size=(200, 7))
+    T = arm.fk(q)
+    res = ik.solve(T, free_values=q[:, 6:])
+    dp, dr = fk_errors(arm, res.q, T[:, None])
+    assert res.found.all() and dp[res.valid].max() < TOL and dr[res.valid].max() < TOL
+    hit = np.any(res.valid & (np.abs(wrapped(res.q - q[:, None])).max(axis=-1) < 1e-6), axis=1)
+    assert hit.mean() > 0.99

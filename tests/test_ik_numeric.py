@@ -28,9 +28,10 @@ def check(arm, res, T, tol=1e-8):
 
 
 def test_small_arm_success(small_robot):
-    """The 6-DoF test arm with a non-spherical wrist: >= 99.5% of reachable poses solved."""
+    """The 6-DoF test arm with a non-spherical wrist: >= 99.5% of reachable poses solved (numeric
+    asked for: auto now gives it the closed form, as its three parallel axes are UR's family)."""
     arm = small_robot.manipulator("arm")
-    ik = arm.ik()
+    ik = arm.ik(kind="numeric")
     assert isinstance(ik, NumericIK)
     rng = np.random.default_rng(0)
     q = rng.uniform(arm.lower, arm.upper, size=(400, arm.dof))

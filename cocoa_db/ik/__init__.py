@@ -2,8 +2,11 @@
 
 ``make_solver(manipulator, kind="auto")`` gives the closed-form all-solutions solver of
 :mod:`cocoa_db.ik.analytic` where :mod:`cocoa_db.ik.structure` finds an S-R-S structure in
-the model (intersecting shoulder axes, an elbow, a spherical wrist), and the batched
-damped-least-squares solver of :mod:`cocoa_db.ik.numeric` otherwise. Both return an
+the model (intersecting shoulder axes, an elbow, a spherical wrist), else the subproblem-
+decomposition solver of :mod:`cocoa_db.ik.decompose` where the chain is one of its 6R
+families (three parallel axes as on a UR, a spherical wrist or shoulder with any shoulder;
+7 joints with a free joint at either end, as the Panda's joint 7), and the batched
+damped-least-squares solver of :mod:`cocoa_db.ik.numeric` otherwise. All return an
 :class:`IKResult`::
 
     arm = load_robot().manipulator("left_arm")
@@ -15,16 +18,18 @@ from __future__ import annotations
 
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.ik.analytic import AnalyticConfig, AnalyticIK
+from cocoa_db.ik.decompose import DecompositionConfig, DecompositionIK
 from cocoa_db.ik.numeric import NumericConfig, NumericIK
 from cocoa_db.ik.result import IK_TYPES, IKResult
-from cocoa_db.ik.structure import ArmStructure, analyse_structure
+from cocoa_db.ik.structure import ArmStructure, Family, analyse_structure, choose_free_joint, classify_6r
 from cocoa_db.validate import check_choice
 
 KINDS = ("auto", "analytic", "numeric")
 
 __all__ = [
-    "make_solver", "IKResult", "AnalyticIK", "AnalyticConfig", "NumericIK", "NumericConfig",
-    "ArmStructure", "analyse_structure", "IK_TYPES", "KINDS",
+    "make_solver", "IKResult", "AnalyticIK", "AnalyticConfig", "DecompositionIK", "DecompositionConfig",
+    "NumericIK", "NumericConfig", "ArmStructure", "Family", "analyse_structure", "choose_free_joint",
+    "classify_6r", "IK_TYPES", "KINDS",
 ]
 
 
@@ -36,27 +41,52 @@ def _split(options: dict, cls) -> dict:
     return options
 
 
+def _options(options: dict, cls) -> dict:
+    return {k: v for k, v in options.items() if k in cls.__dataclass_fields__}
+
+
+def _analytic(manipulator, options: dict, strict: bool):
+    """S-R-S solver, else subproblem decomposition; RobotModelError with both reasons if neither."""
+    try:
+        return AnalyticIK(manipulator, AnalyticConfig(**_options(options, AnalyticConfig)))
+    except RobotModelError as exc:
+        first = str(exc)
+    if options.get("ik_type", "Transform6D") != "Transform6D":
+        raise RobotModelError(f"{first}; subproblem decomposition solves Transform6D only")
+    if strict:
+        unknown = set(options) - set(DecompositionConfig.__dataclass_fields__)
+        if unknown:
+            raise RobotModelError(f"{first}; options {sorted(unknown)} are not options of DecompositionIK")
+    try:
+        return DecompositionIK(manipulator, DecompositionConfig(**_options(options, DecompositionConfig)))
+    except RobotModelError as exc:
+        raise RobotModelError(f"{first}; {exc}") from None
+
+
 def make_solver(manipulator, kind: str = "auto", **options):
     """An IK solver for ``manipulator``.
 
-    ``kind``: ``"analytic"`` (raises :class:`RobotModelError` saying why when the structure does
-    not allow it), ``"numeric"``, or ``"auto"`` (analytic where possible, else numeric).
-    ``options`` are fields of :class:`AnalyticConfig` or :class:`NumericConfig`
-    (e.g. ``free_index=0, free_inc=0.1, ik_type="Transform6D"``); with ``"auto"`` the
-    options that the chosen solver does not know are dropped only if the other one knows them.
+    ``kind``: ``"analytic"`` (the S-R-S solver, else subproblem decomposition; raises
+    :class:`RobotModelError` saying why when neither applies), ``"numeric"``, or ``"auto"``
+    (analytic where possible, else numeric). ``options`` are fields of :class:`AnalyticConfig`,
+    :class:`DecompositionConfig` or :class:`NumericConfig` (e.g. ``free_index=0,
+    free_inc=0.1, ik_type="Transform6D"``); each solver takes the ones it knows.
     """
     check_choice("kind", kind, KINDS)
     if kind == "numeric":
         return NumericIK(manipulator, NumericConfig(**_split(options, NumericConfig)))
     if kind == "analytic":
-        return AnalyticIK(manipulator, AnalyticConfig(**_split(options, AnalyticConfig)))
-    both = set(AnalyticConfig.__dataclass_fields__) | set(NumericConfig.__dataclass_fields__)
+        known = set(AnalyticConfig.__dataclass_fields__) | set(DecompositionConfig.__dataclass_fields__)
+        if set(options) - known:
+            raise InvalidInput(f"options {sorted(set(options) - known)} are not options of the analytic solvers; "
+                               f"allowed: {sorted(known)}")
+        return _analytic(manipulator, options, strict=False)
+    both = (set(AnalyticConfig.__dataclass_fields__) | set(DecompositionConfig.__dataclass_fields__)
+            | set(NumericConfig.__dataclass_fields__))
     unknown = set(options) - both
     if unknown:
         raise InvalidInput(f"options {sorted(unknown)} are not IK options; allowed: {sorted(both)}")
-    a_opts = {k: v for k, v in options.items() if k in AnalyticConfig.__dataclass_fields__}
     try:
-        return AnalyticIK(manipulator, AnalyticConfig(**a_opts))
+        return _analytic(manipulator, options, strict=True)
     except RobotModelError:
-        n_opts = {k: v for k, v in options.items() if k in NumericConfig.__dataclass_fields__}
-        return NumericIK(manipulator, NumericConfig(**n_opts))
+        return NumericIK(manipulator, NumericConfig(**_options(options, NumericConfig)))

@@ -171,3 +171,98 @@ def analyse_structure(chain, free_index: int | None = 0, tol: float = 1e-9, name
         "tool_offset_m": float(np.linalg.norm(R_tool)),
     }
     return ArmStructure(n, f, pair, elbow, wrist, omega, points, N, R, M, R_tool, bool(elbow_per_pose), params)
+
+
+# ----- the 6R families solved by subproblem decomposition (cocoa_db.ik.decompose) -----------
+#: the families, fastest first (the order in which a 7-joint arm's free joint is chosen)
+FAMILIES = ("three_parallel", "spherical_wrist")
+#: position stages of the spherical-wrist family: which of the first three axes meet or are parallel
+WRIST_VARIANTS = ("01", "12", "1|2", "0|1")
+
+
+@dataclass(frozen=True)
+class Family:
+    """A 6R chain that subproblem decomposition solves in closed form (PoE at q = 0, M = I)."""
+
+    name: str                 #: "spherical_wrist" or "three_parallel"
+    reversed: bool            #: solved on the inverted chain (spherical shoulder; parallel axes 2-4)
+    variant: str              #: spherical wrist: which first axes meet ("01", "12") or are parallel ("0|1", "1|2"); else ""
+    omega: np.ndarray         #: (6, 3) unit axes of the chain as solved (inverted if ``reversed``)
+    points: np.ndarray        #: (6, 3) a point on each axis, m
+    point: np.ndarray         #: (3,) the wrist centre (axes 3, 4, 5) or the point where axes 4 and 5 meet, m
+    centre: np.ndarray        #: (3,) where the two meeting first axes meet (variants "01", "12"), else zeros, m
+
+    def summary(self) -> dict:
+        return {"family": self.name, "reversed": self.reversed, "variant": self.variant,
+                "point_m": np.round(self.point, 12).tolist()}
+
+
+def _meet(points, omega, idx, tol):
+    x, res = common_point(points[list(idx)], omega[list(idx)])
+    return x if x is not None and res <= tol else None
+
+
+def _classify_forward(omega, points, tol, reversed_: bool) -> Family | None:
+    """The families with the structure at the end of the chain (wrist point fixed in the tool frame)."""
+    par = lambda i, j: _parallel(omega[i], omega[j])   # noqa: E731
+    X = _meet(points, omega, (4, 5), tol) if not par(4, 5) else None
+    if X is not None and par(1, 2) and par(2, 3) and not par(0, 1) and not par(3, 4):
+        return Family("three_parallel", reversed_, "", omega, points, X, np.zeros(3))
+    R = _meet(points, omega, (3, 4, 5), tol)
+    if R is None or par(3, 4) or par(4, 5):
+        return None
+    for variant, pair in (("01", (0, 1)), ("12", (1, 2))):
+        if not par(*pair):
+            N = _meet(points, omega, pair, tol)
+            if N is not None:
+                return Family("spherical_wrist", reversed_, variant, omega, points, R, N)
+    for variant, pair in (("1|2", (1, 2)), ("0|1", (0, 1))):
+        if par(*pair):
+            return Family("spherical_wrist", reversed_, variant, omega, points, R, np.zeros(3))
+    return None
+
+
+def classify_6r(omega: np.ndarray, points: np.ndarray, tol: float = 1e-9) -> Family | None:
+    """The closed-form family of a revolute 6R chain given by its zero-configuration axes
+    ``omega (6, 3)`` and points ``(6, 3)``, or None. Tried on the chain as given and inverted
+    (``g^-1 = e5^-1 ... e0^-1``: axes reversed in order and direction), so a spherical shoulder
+    is a spherical wrist of the inverted chain."""
+    fam = _classify_forward(omega, points, tol, False)
+    inv = _classify_forward(-omega[::-1].copy(), points[::-1].copy(), tol, True)
+    if fam is None or (inv is not None and FAMILIES.index(inv.name) < FAMILIES.index(fam.name)):
+        return inv
+    return fam
+
+
+def choose_free_joint(chain, free_index: int | None = None, tol: float = 1e-9, name: str = "manipulator"):
+    """``(free_index, Family)`` for a revolute chain of 6 or 7 joints: the free joint of a 7-joint
+    chain is ``free_index`` if given, else the end joint (last, then first) whose removal leaves
+    the fastest family. Raises :class:`RobotModelError` saying why when none does."""
+    n = chain.n
+    why = f"analytic IK by subproblem decomposition for {name!r} is not possible"
+    if n not in (6, 7):
+        raise RobotModelError(f"{why}: it has {n} joints; the closed form handles 6 (7 with a free joint)")
+    if np.any(chain.prismatic):
+        raise RobotModelError(f"{why}: joint {int(np.argmax(chain.prismatic))} is prismatic; the families are revolute")
+    omega, points = zero_configuration_axes(chain)
+    if n == 6:
+        if free_index is not None:
+            raise InvalidInput(f"free_index must be None for a 6-joint arm (no free joint), got {free_index!r}")
+        fam = classify_6r(omega, points, tol)
+        if fam is None:
+            raise RobotModelError(f"{why}: no family fits (three parallel axes with the last two meeting, "
+                                  f"or a spherical wrist or shoulder with meeting or parallel first axes)")
+        return None, fam
+    options = (n - 1, 0) if free_index is None else (check_int("free_index", free_index, low=0, high=n - 1),)
+    found = []
+    for f in options:
+        if f not in (0, n - 1):
+            raise RobotModelError(f"{why} with free_index={f}: the free joint must be the first (0) or last ({n - 1})")
+        keep = [j for j in range(n) if j != f]
+        fam = classify_6r(omega[keep], points[keep], tol)
+        if fam is not None:
+            found.append((FAMILIES.index(fam.name), f, fam))
+    if not found:
+        raise RobotModelError(f"{why}: removing joint {' or '.join(str(f) for f in options)} leaves no closed-form 6R family")
+    _, f, fam = min(found, key=lambda t: t[0])
+    return f, fam
