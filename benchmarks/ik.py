@@ -216,6 +216,114 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
         print(json.dumps(out, indent=2))
     return out
 
+# ----- issue 15: CoCoA, UR5 and Panda side by side (--arms) ---------------------------------------
+def _median_p95_us(fn, items, repeat=1):
+    ts = []
+    for it in items:
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn(it)
+            ts.append(time.perf_counter() - t0)
+    ts = np.array(ts) * 1e6
+    return float(np.median(ts)), float(np.percentile(ts, 95))
 
-if __name__ == "__main__":
+
+def _wrapped(a):
+    return np.mod(a + np.pi, 2 * np.pi) - np.pi
+
+
+def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 30):
+    """Per arm, on the same FK-of-random-configuration poses: ours (analytic, numeric), EAIK,
+    TRAC-IK (Speed, Distance; 5 ms). Recall = the sampled configuration is returned (free joint
+    at its sampled value); counts are compared with EAIK with the limits off (EAIK has none)."""
+    import tempfile
+    from pathlib import Path
+
+    from scipy.spatial.transform import Rotation
+
+    from cocoa_db.ik import make_solver
+    from cocoa_db.ik._stock import EaikPeer, stock_arm, stock_urdf
+    from cocoa_db.robot import load_robot
+
+    out = Path(tempfile.mkdtemp(prefix="ik_bench_"))
+    rows = []
+    for name in ("left_arm", "ur5", "panda"):
+        if name == "left_arm":
+            arm, urdf_text, base_tip = load_robot().manipulator("left_arm"), None, None
+            peer = None
+        else:
+            arm = stock_arm(name, out)
+            urdf = stock_urdf(name, out)[0]
+            urdf_text, base_tip = urdf.read_text(), (arm.base_frame, arm.tool_frame)
+            peer = EaikPeer(arm, urdf, 6 if arm.dof == 7 else None)
+        rng = np.random.default_rng(seed)
+        q = rng.uniform(arm.lower, arm.upper, size=(poses, arm.dof))
+        T = arm.fk(q)
+        ana = arm.ik()
+        f = ana.free_index
+        fv = None if f is None else q[:, f:f + 1]
+        row = {"arm": name, "solver": type(ana).__name__, "free_index": f}
+        res = ana.solve(T, free_values=fv)
+        hit = np.any(res.valid & (np.abs(_wrapped(res.q - q[:, None])).max(axis=-1) < 1e-6), axis=1)
+        row["ours_recall"] = float(hit.mean())
+        row["ours_solutions_per_pose"] = float(res.valid.sum() / poses)
+        row["ours_wrong"] = int((errors(arm, res.q[res.valid], T[np.nonzero(res.valid)[0]]) > 1e-6).sum())
+        t, _ = timed(lambda: ana.solve(T, free_values=fv), repeat=3)
+        row["ours_batched_us_per_pose_x_free"] = t / poses * 1e6
+        grid = ana.free_grid()
+        t, _ = timed(lambda: ana.count_solutions(T[:200]), repeat=2)
+        row["ours_count_grid_us_per_pose_x_free"] = t / (200 * len(grid)) * 1e6
+        idx = range(min(single, poses))
+        row["ours_single_free_given_us"] = _median_p95_us(
+            lambda i: ana.solve_one(T[i], free_values=None if fv is None else fv[i]), idx)
+        row["ours_single_grid_us"] = _median_p95_us(lambda i: ana.solve_one(T[i]), range(min(50, poses)))
+        num = arm.ik(kind="numeric")
+        ni = range(min(numeric_poses, poses))
+        row["numeric_single_us"] = _median_p95_us(lambda i: num.solve_one(T[i]), ni)
+        row["numeric_success"] = float(np.mean([len(num.solve_one(T[i])) > 0 for i in ni]))
+        if peer is not None:
+            nolim = make_solver(arm, kind="analytic", check_limits=False)
+            rn = nolim.solve(T, free_values=fv)
+            eq, es, ehit = 0, 0, 0
+            for i in range(poses):
+                e = peer.solve(T[i], 0.0 if fv is None else fv[i, 0])
+                es += len(e)
+                mine = rn.solutions(i)
+                if len(e) == len(mine):
+                    eq += 1
+                ehit += bool(len(e)) and bool(np.any(np.abs(_wrapped(e - q[i])).max(axis=-1) < 1e-6))
+            row["eaik_count_equal"] = eq / poses
+            row["eaik_solutions_per_pose"] = es / poses
+            row["eaik_recall"] = ehit / poses
+            rob, B = peer.robot(0.0 if fv is None else float(fv[0, 0]))
+            row["eaik_single_us"] = _median_p95_us(lambda i: rob.IK(T[i] @ B), idx)
+            try:
+                import pytracik
+            except ImportError:
+                pytracik = None
+            if pytracik is not None:
+                quat = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+                for mode in ("Speed", "Distance"):
+                    tr = pytracik.TRAC_IK(base_tip[0], base_tip[1], urdf_text, 0.005, 1e-5, getattr(pytracik, mode))
+                    ok, ts = 0, []
+                    for i in idx:
+                        t0 = time.perf_counter()
+                        r = pytracik.ik(tr, np.zeros(arm.dof), *T[i, :3, 3], *quat[i])
+                        ts.append(time.perf_counter() - t0)
+                        qq = np.asarray(r)[-arm.dof:]
+                        ok += bool(r[0] >= 0) and errors(arm, qq[None], T[i][None])[0] <= 1e-5
+                    row[f"tracik_{mode.lower()}_success"] = ok / len(idx)
+                    row[f"tracik_{mode.lower()}_single_us"] = (float(np.median(ts) * 1e6), float(np.percentile(ts, 95) * 1e6))
+        rows.append(row)
+        print(json.dumps(row))
+    return rows
+
+
+if __name__ == "__main__" and "--arms" in __import__("sys").argv:
+    # issue 15: .venv/bin/python benchmarks/ik.py --arms [--poses 1000]
+    _a = __import__("sys").argv[1:]
+    print("load", load())
+    compare_arms(int(_a[_a.index("--poses") + 1]) if "--poses" in _a else 1000, 1)
+    print("load", load())
+elif __name__ == "__main__":
     main()
