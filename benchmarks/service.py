@@ -36,15 +36,15 @@ def build_db(out: Path, robot) -> None:
     """The coarse knife databases of the tests (tests/conftest.py knife_db)."""
     from cocoa_db.generators import inverse_reachability as irm
     from cocoa_db.generators import reachability as reach
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.generators import grasp
     from cocoa_db.objects import load_object
 
     rep = reach.build(reach.ReachabilityConfig(manipulator="left_arm", xyz_delta=0.15, free_inc=0.2), out, robot=robot,
                       executor="serial", progress=False)
     irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), out, reachability=rep.path, robot=robot,
               executor="serial", progress=False)
-    build_grasp_database(load_object("knife"), GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out,
-                         robot=robot, executor="serial", progress=False)
+    grasp.build(grasp.GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out, obj=load_object("knife"),
+                robot=robot, executor="serial", progress=False)
 
 
 def start_server(db, workers: int):

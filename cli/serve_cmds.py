@@ -7,12 +7,13 @@ import tempfile
 
 import click
 
+from cocoa_db.cli.options import robot_options
+
 
 @click.command("serve")
 @click.option("--db", "db", default=None, help="Folder of the databases (default: $COCOA_DB_DIR or ./db if it exists).")
 @click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
-@click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA).")
-@click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF).")
+@robot_options
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind (not loopback: needs --token).")
 @click.option("--port", default=8000, show_default=True, type=int, help="TCP port.")
 @click.option("--workers", default=1, show_default=True, type=int, help="Worker processes sharing the socket.")

@@ -56,6 +56,8 @@ def _base(value) -> list | None:
     """A base pose argument: (x, y, yaw), a (4, 4) transform, or None."""
     if value is None:
         return None
+    if hasattr(value, "as_array"):     # a BasePose
+        value = value.as_array()
     a = np.asarray(value, dtype=float)
     if a.shape == (4, 4):
         from cocoa_db.spatial import BasePose
@@ -144,9 +146,16 @@ class Client:
         arr = np.load(io.BytesIO(resp.content), allow_pickle=False)
         return wire.ik_from_array(arr, meta["solver"], meta["ik_type"], meta["free_index"])
 
-    def grasps(self, obj: str, T_world_base=None, arm=None):
-        """The valid grasps of ``obj`` from base pose ``T_world_base`` ((4, 4), (x, y, yaw) or None)."""
-        d = self._query("/v1/grasps", {"object": obj, "arm": arm, "base_pose": _base(T_world_base)})
+    def grasps(self, obj: str, T_world_base=None, arm=None, *, base_pose=None, max_grasps: int | None = None):
+        """The valid grasps of ``obj`` with the base at ``T_world_base (4, 4)`` or ``base_pose``
+        (:class:`~cocoa_db.spatial.BasePose` or ``(x, y, yaw)``; neither: the scene's current pose)."""
+        if T_world_base is not None and base_pose is not None:
+            raise errors.InvalidInput("give T_world_base (4, 4) or base_pose (x, y, yaw), not both")
+        if T_world_base is not None and np.asarray(T_world_base).shape != (4, 4):
+            raise errors.InvalidInput(f"T_world_base must be one (4, 4) transform (a floor pose goes in base_pose), "
+                                      f"got shape {np.asarray(T_world_base).shape}")
+        d = self._query("/v1/grasps", {"object": obj, "arm": arm, "max_grasps": max_grasps,
+                                       "base_pose": _base(T_world_base if base_pose is None else base_pose)})
         return self._with_plan(wire.grasps_from_wire(d), d)
 
     def base_poses(self, target, arm=None, *, method: str = "inverse_reachability", seed: int = 0, n: int | None = None):

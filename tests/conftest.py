@@ -43,7 +43,7 @@ def knife_db(tmp_path_factory, robot):
     inverse, the knife's grasps (about 6 s)."""
     from cocoa_db.generators import inverse_reachability as irm
     from cocoa_db.generators import reachability as reach
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.generators import grasp
     from cocoa_db.objects import load_object
 
     out = tmp_path_factory.mktemp("knife_db")
@@ -51,8 +51,8 @@ def knife_db(tmp_path_factory, robot):
                       executor="serial", progress=False)
     irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), out, reachability=rep.path, robot=robot,
               executor="serial", progress=False)
-    build_grasp_database(load_object("knife"), GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out,
-                         robot=robot, executor="serial", progress=False)
+    grasp.build(grasp.GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out, obj=load_object("knife"),
+                robot=robot, executor="serial", progress=False)
     return out
 
 

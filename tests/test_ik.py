@@ -11,12 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cocoa_db.errors import InvalidInput, RobotModelError
-from cocoa_db.ik import AnalyticIK, IKResult, NumericIK, make_solver
+from cocoa_db.ik import AnalyticIK, DecompositionIK, IKResult, NumericIK, make_solver
 from cocoa_db.robot import load_robot
 
 TOL = 1e-9  # m and rad: what a closed-form solution must meet
 
-# CoCoA's left arm, written out from docs/HELPERS.md (not read from the model)
+# CoCoA's left arm, written out from the thesis (Chapter 2, link lengths; Fig. 4.1 mounting), not read from the model
 SHOULDER_N = np.array([0.0, 0.0, 0.26])
 UPPER_ARM, FOREARM, R_TO_TOOL = 0.552, 0.463, 0.182
 
@@ -46,13 +46,14 @@ def ik_nolim(left_arm):
     return left_arm.ik(check_limits=False)
 
 
-def test_auto_picks_analytic_for_cocoa_and_numeric_for_the_small_arm(left_arm, small_robot):
+def test_auto_picks_the_solver_from_the_structure(left_arm, small_robot):
     assert isinstance(left_arm.ik(), AnalyticIK)
     assert isinstance(left_arm.ik(kind="numeric"), NumericIK)
-    small = small_robot.manipulator("arm")
-    assert isinstance(small.ik(), NumericIK)
-    with pytest.raises(RobotModelError, match="not spherical"):
-        small.ik(kind="analytic")
+    small = small_robot.manipulator("arm")   # three parallel axes, last two meeting: UR's family
+    assert isinstance(small.ik(), DecompositionIK) and small.ik().family.name == "three_parallel"
+    assert isinstance(small.ik(ik_type="Translation3D"), NumericIK)   # decomposition places whole poses only
+    with pytest.raises(RobotModelError, match="not spherical.*Transform6D only"):
+        small.ik(kind="analytic", ik_type="Rotation3D")
     with pytest.raises(InvalidInput, match="kind"):
         make_solver(left_arm, kind="closed")
     with pytest.raises(InvalidInput, match="bogus"):
@@ -166,12 +167,29 @@ def configurations(draw):
 @settings(max_examples=150, deadline=None, derandomize=True)
 @given(configurations())
 def test_property_random_and_degenerate_configurations(left_arm, ik, q):
+    q = np.clip(q, left_arm.lower, left_arm.upper)  # the model's limits are pi rounded to 8 decimals
     T = left_arm.fk(q)
     sols = ik.solve_one(T, free_values=[q[0]])
     assert np.all(np.isfinite(sols))
     assert len(sols) >= 1
     dp, dr = fk_errors(left_arm, sols, T)
     assert dp.max() < 1e-8 and dr.max() < 1e-8
+    assert np.all(left_arm.check_limits(sols))
+    assert _sampled_found(left_arm, sols, q, T)
+
+
+@pytest.mark.parametrize("q4", [0.625, 0.56725208, 0.3, 1e-9])
+def test_double_root_at_a_joint_limit(left_arm, ik, q4):
+    """Shoulder pitch at its limit pi/2 is also subproblem 2's double root, and the wrist is
+    straight (axes 5 and 7 in line): rounding split the root by ~1.5e-8 rad and both halves
+    fell outside a limit. Written out because hypothesis only draws it when other test
+    modules' constants (0.625) are in its pool."""
+    q = np.clip(np.array([0.0, math.pi / 2, math.pi / 2, q4, 0.0, 0.0, math.pi / 2]), left_arm.lower, left_arm.upper)
+    T = left_arm.fk(q)
+    sols = ik.solve_one(T, free_values=[q[0]])
+    assert len(sols) >= 1
+    dp, dr = fk_errors(left_arm, sols, T)
+    assert dp.max() < 1e-8 and dr.max() < 1e-8   # as the property test: the model's pi is rounded to 1e-8
     assert np.all(left_arm.check_limits(sols))
     assert _sampled_found(left_arm, sols, q, T)
 
@@ -329,8 +347,18 @@ def test_other_srs_arm_from_its_urdf(tmp_path, n):
     assert np.array_equal(ik.count_solutions(T), ik.solve(T).valid.sum(-1))
 
 
-def test_wrist_offset_falls_back_to_numeric(tmp_path):
+def test_wrist_offset_is_solved_with_the_last_joint_free(tmp_path):
+    """An offset wrist is not S-R-S, but with joint 7 free the rest is a spherical shoulder."""
     arm = _srs_urdf(tmp_path, "offset", wrist_offset=0.02)
-    assert isinstance(arm.ik(), NumericIK)
     with pytest.raises(RobotModelError, match="spherical"):
-        arm.ik(kind="analytic")
+        AnalyticIK(arm)
+    ik = arm.ik()
+    assert isinstance(ik, DecompositionIK) and ik.free_index == 6 and ik.family.reversed
+    rng = np.random.default_rng(9)
+    q = rng.uniform(arm.lower, arm.upper, size=(200, 7))
+    T = arm.fk(q)
+    res = ik.solve(T, free_values=q[:, 6:])
+    dp, dr = fk_errors(arm, res.q, T[:, None])
+    assert res.found.all() and dp[res.valid].max() < TOL and dr[res.valid].max() < TOL
+    hit = np.any(res.valid & (np.abs(wrapped(res.q - q[:, None])).max(axis=-1) < 1e-6), axis=1)
+    assert hit.mean() > 0.99

@@ -26,12 +26,12 @@ def planner(db, robot):
 
 def verify_placement(planner, robot, p, target_object=None):
     from cocoa_db.collision import CollisionChecker
-    from cocoa_db.scene import yaw_transform
+    from cocoa_db.spatial import planar_transform
 
     arm = robot.manipulator("left_arm")
     b = planner.scene.bounds
     assert b[0, 0] <= p.pose[0] <= b[0, 1] and b[1, 0] <= p.pose[1] <= b[1, 1]
-    assert np.allclose(p.T_world_base, yaw_transform(*p.pose[:3]))
+    assert np.allclose(p.T_world_base, planar_transform(*p.pose[:3]))
     torso = robot.active_joint_names.index("torso_lift")
     assert p.q[torso] == pytest.approx(p.pose[3])
     assert robot.lower[torso] <= p.pose[3] <= robot.upper[torso]
@@ -68,7 +68,7 @@ def test_then_grasp_from_there(planner, robot):
     best = planner.base_poses("knife").best
     q = planner.q_navigation.copy()
     q[robot.active_joint_names.index("torso_lift")] = best.torso
-    grasps = planner.grasps("knife", T_world_base=best.base_pose, q=q)
+    grasps = planner.grasps("knife", T_world_base=best.T_world_base, q=q)
     assert len(grasps) >= 1
 
 

@@ -121,7 +121,7 @@ def test_arm_motion_same_as_planner(http, client, planner, robot):
 def test_grasps_same_as_planner(http, client, planner, placement):
     # from the default state (torso down) the knife on the shelf's top board is out of reach or not
     try:
-        ref = planner.grasps("knife", placement.base_pose)
+        ref = planner.grasps("knife", base_pose=placement.base_pose)
         d = post(http, "/v1/grasps", {"object": "knife", "base_pose": list(placement.base_pose)})
         assert [g["index"] for g in d["grasps"]] == [g.index for g in ref.grasps]
     except PlanningFailed as exc:
@@ -299,3 +299,29 @@ def test_quick_stop(server, placement):
     assert any(e["type"] == "quick_stop" for e in rest)
     assert c.execution(run["execution_id"])["state"] == "stopped"
     c.close()
+
+
+def test_cli_server_option(server, planner, placement, monkeypatch):
+    """``cocoa-db query ... --server URL`` asks the service: the same answer as in-process."""
+    from click.testing import CliRunner
+
+    from cocoa_db.cli.main import cli
+
+    monkeypatch.setenv("COCOA_DB_TOKEN", TOKEN)
+    run = CliRunner().invoke
+    r = run(cli, ["query", "base-placement", "--object", "knife", "-n", "2", "--json", "--server", server.url])
+    assert r.exit_code == 0, r.output
+    from dataclasses import replace
+
+    ref = planner.base_poses("knife", config=replace(planner.base_config, n=2)).summary()
+    assert json.loads(r.output)["placements"] == ref["placements"]
+    start, goal = planner.base_pose, placement.base_pose
+    r = run(cli, ["query", "navigate", "--start", *map(repr, start), "--goal", *map(repr, goal), "--seed", "2",
+                  "--json", "--server", server.url])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["waypoints"] == planner.navigate(start, goal, seed=2).summary()["waypoints"]
+    # the service's stores, robot and scene: --db and another --scene are refused, without a traceback
+    r = run(cli, ["query", "grasp", "--object", "knife", "--db", "elsewhere", "--server", server.url])
+    assert r.exit_code != 0 and "--db" in r.output and "Traceback" not in r.output
+    r = run(cli, ["query", "grasp", "--object", "knife", "--scene", "shelf", "--server", server.url])
+    assert r.exit_code != 0 and "apartment" in r.output and "Traceback" not in r.output

@@ -23,12 +23,12 @@ def db_copy(knife_db, tmp_path_factory):
 @pytest.fixture(scope="module")
 def other_grasps(robot, tmp_path_factory):
     """A second, different grasp store of the knife (coarser grid)."""
-    from cocoa_db.generators.grasp import GraspConfig, build_grasp_database
+    from cocoa_db.generators import grasp
     from cocoa_db.objects import load_object
 
     out = tmp_path_factory.mktemp("other_grasps")
-    build_grasp_database(load_object("knife"), GraspConfig(grid_spacing=0.06, robust_samples=0, standoffs=(0.0,)), out,
-                         robot=robot, executor="serial", progress=False)
+    grasp.build(grasp.GraspConfig(grid_spacing=0.06, robust_samples=0, standoffs=(0.0,)), out, obj=load_object("knife"),
+                robot=robot, executor="serial", progress=False)
     return next(out.glob("grasp.*.h5"))
 
 
@@ -56,9 +56,9 @@ def test_store_replaced_and_corrupt(db_copy, other_grasps, tmp_path):
         assert stores[str(db_copy / name)]["checksum"] != old_checksum
         r = c.post("/v1/grasps", json={"object": "knife", "base_pose": [5.9, 1.5259, -3.1416]})
         assert r.status_code in (200, 409), r.text
-        from cocoa_db import store
+        from cocoa_db import stores
 
-        assert store.info(other_grasps)["config"]["grid_spacing"] == 0.06
+        assert stores.info(other_grasps)["config"]["grid_spacing"] == 0.06
         # a corrupt store: 503 with its rebuild command; endpoints that do not need it keep working
         data = bytearray(original.read_bytes())
         data[len(data) // 2: len(data) // 2 + 4096] = os.urandom(4096)

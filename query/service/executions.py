@@ -1,7 +1,8 @@
 """Plans run on the simulated controller, visible to every worker.
 
 The one module of the service that drives the controller: through
-:class:`cocoa_db.query.scenario_exec.Simulation`, the same code ``cocoa-db scenario`` runs (the
+:class:`cocoa_db.query.execute.Simulation` and the scenarios' object
+:class:`~cocoa_db.query.scenarios.world.World`, the same code ``cocoa-db scenario`` runs (the
 robot's 25 joints on a simulated EtherCAT segment and Dynamixel bus, base pose from wheel
 odometry). The worker that receives ``POST /v1/executions`` runs the plan in a thread; every
 worker reads its progress from the shared state:
@@ -12,8 +13,8 @@ worker reads its progress from the shared state:
   measured ``q (nv,)``) every 1 / :data:`EVENT_HZ` s of wall time while the controller runs,
   ``step_started``, ``step_done`` (its record), ``end`` (the final state);
 - ``executions/<id>.stop``: a quick-stop request, set by ``DELETE`` on any worker. The running
-  worker sends the CiA 402 quick-stop controlword to every drive: the controller's cycle loop
-  sees the drives leave OPERATION ENABLED and stops every axis (``Controller.quick_stop``).
+  worker asks every drive for a quick stop (``Simulation.request_quick_stop``): the controller's
+  cycle loop sees the drives leave OPERATION ENABLED and stops every axis.
 
 A worker that dies while running an execution leaves state ``running`` with a dead pid: readers
 report it ``failed`` with reason ``worker_died``.
@@ -30,7 +31,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from cocoa_db.errors import CocoaError, PlanningFailed
-from cocoa_db.query.scenario_exec import Simulation
+from cocoa_db.query.execute import Simulation
+from cocoa_db.query.scenarios.world import World
 from cocoa_db.query.service.errors import error_body
 from cocoa_db.query.service.plans import STORED_RATE
 from cocoa_db.spatial import rows_to_transforms
@@ -41,7 +43,7 @@ FINAL = ("succeeded", "failed", "stopped")
 
 
 class _StoredTrajectory:
-    """An arm plan's trajectory as stored (1 kHz samples), for ``Simulation.execute_arm``."""
+    """An arm plan's trajectory as stored (1 kHz samples), for ``Simulation.execute_arm_plan``."""
 
     def __init__(self, t, q):
         self.t, self.q = np.asarray(t), np.asarray(q)
@@ -117,7 +119,8 @@ class Executions:
         try:
             robot = self._robot_model()
             objects = {n: (k, rows_to_transforms(row)) for n, (k, row) in plan["objects"].items()}
-            sim = Simulation(robot, plan["q0"], plan["base_pose0"], objects)
+            sim = Simulation(robot, plan["q0"], plan["base_pose0"])
+            world = World(sim, objects)
             doc["state"] = "running"
             self.state.put("executions", eid, doc)
             sampler = _Sampler(sim, events, stop_flag)
@@ -126,7 +129,7 @@ class Executions:
                 if stop_flag.exists():
                     raise PlanningFailed("stopped before the step started", reason="stopped")
                 events.write("step_started", index=k, label=step["label"])
-                rec, extra = _run_step(sim, step, arrays)
+                rec, extra = _run_step(world, step, arrays)
                 summary = dict(rec.summary(), **extra)
                 doc["steps"].append(summary)
                 doc["progress"] = (k + 1) / len(plan["steps"])
@@ -151,14 +154,16 @@ class Executions:
             events.write("end", state=doc["state"], error=doc["error"], base_pose=doc["base_pose"])
 
 
-def _run_step(sim, step: dict, arrays: dict):
-    """Run one plan step on the simulation; returns its ExecutionRecord and extra report fields."""
+def _run_step(world, step: dict, arrays: dict):
+    """Run one plan step on the simulated robot and its objects; returns its ExecutionRecord and
+    extra report fields."""
+    sim = world.sim
     op = step["op"]
     if op == "drive":
         return sim.drive_base(np.asarray(step["waypoints"]), step["label"]), {}
     if op == "arm":
         plan = _StoredArmPlan(step["joint_names"], arrays[f"{step['key']}_t"], arrays[f"{step['key']}_q"])
-        return sim.execute_arm(plan, step["label"]), {}
+        return sim.execute_arm_plan(plan, step["label"]), {}
     if op == "joints":
         return sim.move_joints(step["targets"], step["duration"], step["label"]), {}
     if op == "torso":
@@ -167,10 +172,10 @@ def _run_step(sim, step: dict, arrays: dict):
             rec = sim.move_joints({step["joint"]: step["value"]}, sim.config.gripper_time, step["label"])
         return rec, {}
     if op == "close":
-        rec, held = sim.close_gripper(step["arm"], step["value"], step["object"],
-                                      rows_to_transforms(step["T_object_tool"]), step["label"])
-        return rec, {"held": held["held"], "position_error_m": round(held["position_error_m"], 5),
-                     "rotation_error_rad": round(held["rotation_error_rad"], 5)}
+        rec, held = world.close_gripper(step["arm"], step["value"], step["object"],
+                                        rows_to_transforms(step["T_object_tool"]), step["label"])
+        return rec, {"held": held.held, "position_error_m": round(held.position_error_m, 5),
+                     "rotation_error_rad": round(held.rotation_error_rad, 5)}
     raise PlanningFailed(f"unknown plan step {op!r}", reason="bad_plan")
 
 
@@ -211,7 +216,7 @@ class _Sampler(threading.Thread):
         while not self._done.wait(1.0 / EVENT_HZ):
             if not self._stopping and self.stop_flag.exists():
                 self._stopping = True
-                quick_stop(ctl)
+                self.sim.request_quick_stop()
                 self.events.write("quick_stop", t=round(ctl.time, 4))
             self.events.write("joint_state", t=round(ctl.time, 4), q=np.round(ctl.current_positions(), 6).tolist())
 
@@ -219,11 +224,3 @@ class _Sampler(threading.Thread):
         self._done.set()
         self.join(timeout=2.0)
 
-
-def quick_stop(controller) -> None:
-    """Ask every drive for a quick stop while the controller's loop runs (CiA 402 controlword 0x02);
-    the loop then stops every axis through ``Controller.quick_stop`` and raises a DriveFault."""
-    from cocoa_db.fieldbus.cia402 import Cw
-
-    if controller.rx is not None:
-        controller.rx["controlword"] = Cw.QUICK_STOP

@@ -104,6 +104,7 @@ class GraspsRequest(Query):
     object: str
     arm: Optional[str] = None
     base_pose: Optional[BasePoseRow] = Field(None, description="[x, y, yaw] (default: the scene's current)")
+    max_grasps: Optional[int] = Field(None, ge=1, le=1000, description="valid grasps to return (default: the service's, 5)")
 
 
 class PlanRef(Open):

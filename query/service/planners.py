@@ -20,7 +20,7 @@ from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from cocoa_db import store
+from cocoa_db import stores
 from cocoa_db.errors import CocoaError, DatabaseError
 from cocoa_db.spatial import rows_to_transforms
 
@@ -60,7 +60,7 @@ class StoreWatcher:
             cached = self._health.get(name)
             if cached is None or cached[0] != sig[name]:
                 try:
-                    store.verify(self.db_dir / name)
+                    stores.verify(self.db_dir / name)
                     status = "ok"
                 except CocoaError as exc:
                     status = f"{type(exc).__name__}: {exc}"
@@ -75,8 +75,8 @@ class StoreWatcher:
             path = self.db_dir / name
             entry = {"path": str(path), "status": status}
             if status == "ok":
-                entry.update(store.info(path))
-                with store.open_store(path, verify=False) as s:
+                entry.update(stores.info(path))
+                with stores.open_store(path, verify=False) as s:
                     entry["checksum"] = s.attrs["checksum"]
             out.append(entry)
         return out
@@ -118,18 +118,16 @@ class WorkerPlanners:
         if key in self._copies:
             self._copies.move_to_end(key)
             return self._copies[key]
-        p = build_scene_planner(self._fresh(q=doc["q"], base_pose=doc["base_pose"]), base, doc)
+        p = build_scene_planner(base.with_scene(q=doc["q"], base_pose=doc["base_pose"]), doc)
         self._copies[key] = p
         while len(self._copies) > MAX_SCENE_PLANNERS:
             self._copies.popitem(last=False)
         return p
 
 
-def build_scene_planner(planner, base, doc: dict):
-    """``planner`` (a new Planner of the service's scene) with the edits of scene copy ``doc``
-    applied; it shares ``base``'s opened stores (grasp tables, inverse reachability maps, IK
-    solvers: they do not depend on the scene)."""
-    planner._grasp_tables, planner._irm, planner._ik = base._grasp_tables, base._irm, base._ik
+def build_scene_planner(planner, doc: dict):
+    """``planner`` (a new Planner of the service's scene, :meth:`Planner.with_scene`, sharing the
+    service Planner's opened stores) with the edits of scene copy ``doc`` applied."""
     for name, edit in doc["edits"].items():
         present = name in planner.scene.object_names
         if edit is None:

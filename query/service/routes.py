@@ -138,7 +138,8 @@ def add_planner_routes(app: FastAPI, w) -> None:
         def query():
             planner = w.planners.for_scene(w.scene_doc(req.scene_id))
             base = None if req.base_pose is None else check_array("base_pose", req.base_pose, (3,))
-            res = planner.grasps(req.object, base, arm=req.arm)
+            config = None if req.max_grasps is None else replace(planner.grasp_config, max_grasps=req.max_grasps)
+            res = planner.grasps(req.object, arm=req.arm, base_pose=base, config=config)
             d = wire.grasps_to_wire(res)
             d["plan_id"] = w.keep_plan(plans.grasp_plan(planner, res, req.scene_id)) if res.grasps else None
             return _json(d)
