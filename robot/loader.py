@@ -30,45 +30,73 @@ DEFAULT_SRDF = ROBOT_DIR / "cocoa.srdf"
 
 @dataclass(frozen=True)
 class EndEffector:
-    """An SRDF ``end_effector``: a gripper group attached to an arm group."""
+    """An SRDF ``end_effector``: a gripper group attached to an arm group.
+
+    As read, ``parent_group`` may be ``None`` (MoveIt allows it; the parent link decides) and
+    ``group`` may be the arm itself (the stock Panda's); :attr:`RobotModel.end_effectors` holds
+    them resolved: the arm that carries the parent link, and the gripper group below it.
+    """
 
     name: str
     parent_link: str
     group: str
-    parent_group: str
+    parent_group: str | None = None
 
 
 @dataclass(frozen=True)
 class Srdf:
-    """What cocoa-db reads of an SRDF."""
+    """What cocoa-db reads of an SRDF (docs/robots.md lists it element by element)."""
 
-    groups: dict          #: group name -> {"joints": [...], "chains": [(base, tip)], "links": [...]}
-    end_effectors: tuple  #: EndEffector entries
+    groups: dict          #: group name -> {"joints", "chains": [(base, tip)], "links", "subgroups"}
+    end_effectors: tuple  #: EndEffector entries as written
     group_states: dict    #: (group, state) -> {joint name: value}
     disabled_pairs: tuple  #: (link_a, link_b, reason)
+    virtual_joints: tuple = ()  #: (name, type, parent_frame, child_link); planar/floating: a mobile base
+    passive_joints: tuple = ()  #: joint names marked passive
 
 
 def parse_srdf(path: Path) -> Srdf:
+    """Read an SRDF as MoveIt's setup assistant writes it; RobotModelError on bad XML or a
+    group, end effector or state that lacks a required attribute."""
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as exc:
         raise RobotModelError(f"srdf {str(path)!r} is not valid XML: {exc}") from None
+
+    def need(elem, attr):
+        v = elem.get(attr)
+        if not v:
+            raise RobotModelError(f"srdf {str(path)!r}: <{elem.tag}> lacks the attribute {attr!r}: "
+                                  f"{ET.tostring(elem, encoding='unicode').strip()[:120]}")
+        return v
+
     groups = {}
     for g in root.findall("group"):
-        groups[g.get("name")] = {
-            "joints": [j.get("name") for j in g.findall("joint")],
-            "chains": [(c.get("base_link"), c.get("tip_link")) for c in g.findall("chain")],
-            "links": [lk.get("name") for lk in g.findall("link")],
+        groups[need(g, "name")] = {
+            "joints": [need(j, "name") for j in g.findall("joint")],
+            "chains": [(need(c, "base_link"), need(c, "tip_link")) for c in g.findall("chain")],
+            "links": [need(lk, "name") for lk in g.findall("link")],
+            "subgroups": [need(sg, "name") for sg in g.findall("group")],
         }
-    ees = tuple(
-        EndEffector(e.get("name"), e.get("parent_link"), e.get("group"), e.get("parent_group"))
-        for e in root.findall("end_effector")
-    )
+    for name, g in groups.items():
+        for sg in g["subgroups"]:
+            if sg not in groups:
+                raise RobotModelError(f"srdf {str(path)!r}: group {name!r} names the subgroup {sg!r}, "
+                                      f"which is not a group; groups: {sorted(groups)}")
+    ees = tuple(EndEffector(need(e, "name"), need(e, "parent_link"), need(e, "group"), e.get("parent_group") or None)
+                for e in root.findall("end_effector"))
     states = {}
     for s in root.findall("group_state"):
-        states[(s.get("group"), s.get("name"))] = {j.get("name"): float(j.get("value")) for j in s.findall("joint")}
-    pairs = tuple((d.get("link1"), d.get("link2"), d.get("reason", "")) for d in root.findall("disable_collisions"))
-    return Srdf(groups, ees, states, pairs)
+        try:
+            states[(need(s, "group"), need(s, "name"))] = {need(j, "name"): float(need(j, "value").split()[0])
+                                                            for j in s.findall("joint")}
+        except ValueError as exc:
+            raise RobotModelError(f"srdf {str(path)!r}: group_state {s.get('name')!r}: {exc}") from None
+    pairs = tuple((need(d, "link1"), need(d, "link2"), d.get("reason", "")) for d in root.findall("disable_collisions"))
+    virtual = tuple((need(v, "name"), need(v, "type"), v.get("parent_frame", ""), v.get("child_link", ""))
+                    for v in root.findall("virtual_joint"))
+    passive = tuple(need(p, "name") for p in root.findall("passive_joint"))
+    return Srdf(groups, ees, states, pairs, virtual, passive)
 
 
 @dataclass(frozen=True)
@@ -282,21 +310,29 @@ class RobotModel:
     Continuous joints hold an angle there; :meth:`to_pinocchio` makes pinocchio's ``q``.
     """
 
-    def __init__(self, urdf: Path, srdf: Path):
+    def __init__(self, urdf: Path, srdf: Path, package_dirs=(), collision_meshes: bool = True,
+                 torso_joint: str | None = None):
         import pinocchio as pin
+
+        from cocoa_db.robot.meshes import resolved_urdf
 
         self.urdf_path = urdf
         self.srdf_path = srdf
+        self.package_dirs = tuple(str(Path(d).expanduser().resolve()) for d in package_dirs)  #: --package-dir
+        self.collision_meshes = bool(collision_meshes)  #: False: --no-collision-meshes
+        text, self.dropped_collision_meshes = resolved_urdf(urdf, self.package_dirs, self.collision_meshes)
+        self.urdf_joints = _urdf_joints(text)  #: joint name -> (type, parent link, child link)
         try:
-            self.model = pin.buildModelFromUrdf(str(urdf), mimic=True)
+            self.model = pin.buildModelFromXML(text, mimic=True)
         except (RuntimeError, ValueError) as exc:
             raise RobotModelError(f"urdf {str(urdf)!r} could not be loaded: {exc}") from None
         self.data = self.model.createData()
         self.srdf = parse_srdf(srdf)
         try:
-            self.collision_model = pin.buildGeomFromUrdf(self.model, str(urdf), pin.COLLISION)
+            self.collision_model = pin.buildGeomFromUrdfString(self.model, text, pin.COLLISION)
         except (RuntimeError, ValueError) as exc:
             raise RobotModelError(f"urdf {str(urdf)!r} collision geometry could not be loaded: {exc}") from None
+        self._torso_override = torso_joint
         self.collision_model.addAllCollisionPairs()
         self._remove_disabled_pairs()
         model = self.model
@@ -342,14 +378,30 @@ class RobotModel:
         return tuple(self.srdf.groups)
 
     def group_joint_names(self, group: str) -> tuple:
-        """Active joints of an SRDF group, in kinematic order."""
+        """Active joints of an SRDF group: its joints, the joints of its chains, the parent
+        joints of its links and the joints of its subgroups (MoveIt's reading). A pure joint
+        list keeps its order; anything else is in kinematic (pinocchio) order."""
         if group not in self.srdf.groups:
             raise InvalidInput(f"group must be one of {list(self.srdf.groups)}, got {group!r}")
         g = self.srdf.groups[group]
         joints = [j for j in g["joints"] if j in self.active_joint_names]
         for base, tip in g["chains"]:
             joints += [j for j in self._chain_joints(base, tip) if j not in joints]
+        for link in g["links"]:
+            jname = self._parent_joint_of_link(link)
+            if jname in self.active_joint_names and jname not in joints:
+                joints.append(jname)
+        for sg in g["subgroups"]:
+            joints += [j for j in self.group_joint_names(sg) if j not in joints]
+        if g["chains"] or g["links"] or g["subgroups"]:
+            joints.sort(key=self.model.getJointId)
         return tuple(joints)
+
+    def _parent_joint_of_link(self, link: str) -> str | None:
+        for name, info in self.urdf_joints.items():
+            if info["child"] == link:
+                return name
+        return None
 
     def _chain_joints(self, base_link: str, tip_link: str) -> list:
         model = self.model
@@ -367,26 +419,188 @@ class RobotModel:
             jid = model.parents[jid]
         return out[::-1]
 
+    def _is_serial(self, joints: tuple) -> bool:
+        """Each joint is an ancestor of the next, with no actuated joint between them."""
+        model = self.model
+        ids = [model.getJointId(j) for j in joints]
+        for a, b in zip(ids, ids[1:]):
+            jid = model.parents[b]
+            while jid != a:
+                if jid == 0 or model.joints[jid].nv > 0:
+                    return False
+                jid = model.parents[jid]
+        return True
+
+    @cached_property
+    def _arms(self) -> dict:
+        """manipulator name -> (joints, base link, tool frame). A manipulator is a group whose
+        joints (3 or more) form a serial chain, that is no end effector's gripper group, the
+        torso or the base, and that holds no smaller such group (PR2's ``left_arm_and_torso``
+        holds ``left_arm``)."""
+        # a gripper group hangs below its end effector's link; the stock Panda names its arm there
+        ee_groups = {e.group for e in self.srdf.end_effectors if not self._link_below_group(e.parent_link, e.group)}
+        cands = {}
+        for g in self.srdf.groups:
+            if g in ee_groups or g in ("torso", "base"):
+                continue
+            joints = self.group_joint_names(g)
+            if len(joints) >= 3 and self._is_serial(joints):
+                cands[g] = joints
+        arms = {g: j for g, j in cands.items()
+                if not any(h != g and set(k) < set(j) for h, k in cands.items())}
+        return {g: (j, self._arm_base(g, j), self._arm_tool(g, j)) for g, j in arms.items()}
+
+    def _link_below_group(self, link: str, group: str) -> bool:
+        """Whether ``link`` moves with the last joint of ``group`` (the Panda's end effector
+        names its arm as the group, with the hand's link as parent)."""
+        if not self.model.existFrame(link):
+            return False
+        joints = self.group_joint_names(group)
+        return bool(joints) and self.model.frames[self.model.getFrameId(link)].parentJoint == \
+            self.model.getJointId(joints[-1])
+
+    def _arm_base(self, group: str, joints: tuple) -> str:
+        chains = self.srdf.groups[group]["chains"]
+        if chains:
+            return chains[0][0]
+        return self.urdf_joints[joints[0]]["parent"]
+
+    def _arm_tool(self, group: str, joints: tuple) -> str:
+        """The chain's tip; else the parent link of an end effector on the last joint; else
+        the last joint's child link."""
+        chains = self.srdf.groups[group]["chains"]
+        if chains:
+            return chains[0][1]
+        last = self.model.getJointId(joints[-1])
+        for e in self.srdf.end_effectors:
+            if self.model.existFrame(e.parent_link) and \
+                    self.model.frames[self.model.getFrameId(e.parent_link)].parentJoint == last:
+                return e.parent_link
+        return self.urdf_joints[joints[-1]]["child"]
+
+    @cached_property
+    def end_effectors(self) -> tuple:
+        """The SRDF's end effectors resolved (:class:`EndEffector` with ``parent_group`` the
+        arm carrying ``parent_link`` and ``group`` the gripper group hanging below it)."""
+        out = []
+        for e in self.srdf.end_effectors:
+            arm = e.parent_group
+            if arm is None or arm not in self._arms:
+                arm = self._arm_of_link(e.parent_link)
+            if arm is None:
+                continue
+            group = e.group
+            if group == arm or group in self._arms:
+                group = self._gripper_group_below(e.parent_link, arm)
+            if group is not None:
+                out.append(EndEffector(e.name, e.parent_link, group, arm))
+        return tuple(out)
+
+    def _arm_of_link(self, link: str) -> str | None:
+        """The arm whose joints move ``link``, the one with the most of them."""
+        if not self.model.existFrame(link):
+            return None
+        jid = self.model.frames[self.model.getFrameId(link)].parentJoint
+        above = set()
+        while jid:
+            above.add(self.model.names[jid])
+            jid = self.model.parents[jid]
+        best = [(len(above & set(j)), g) for g, (j, _, _) in self._arms.items() if above & set(j)]
+        return max(best)[1] if best else None
+
+    def _gripper_group_below(self, link: str, arm: str) -> str | None:
+        """A group (not an arm) whose actuated joints all hang below ``link``."""
+        jid = self.model.frames[self.model.getFrameId(link)].parentJoint
+        for g in self.srdf.groups:
+            joints = self.group_joint_names(g)
+            if g == arm or g in self._arms or not joints or set(joints) & set(self._arms[arm][0]):
+                continue
+            if all(self._descends(self.model.getJointId(j), jid) for j in joints):
+                return g
+        return None
+
+    def _descends(self, jid: int, ancestor: int) -> bool:
+        while jid:
+            jid = self.model.parents[jid]
+            if jid == ancestor:
+                return True
+        return False
+
     @property
     def manipulator_names(self) -> tuple:
-        """Groups that carry an end effector (or hold a chain)."""
-        names = [e.parent_group for e in self.srdf.end_effectors]
-        names += [g for g, v in self.srdf.groups.items() if v["chains"] and g not in names]
-        return tuple(dict.fromkeys(names))
+        """The SRDF groups that are serial chains (see :attr:`_arms`), in SRDF order."""
+        return tuple(self._arms)
 
     def manipulator(self, name: str) -> Manipulator:
         """The manipulator for an SRDF group, e.g. ``"left_arm"``."""
-        if name not in self.manipulator_names:
+        if not self._arms:
+            raise RobotModelError(
+                f"srdf {str(self.srdf_path)!r} has no group whose joints form a serial chain of 3 or more "
+                f"joints (groups: {list(self.srdf.groups) or 'none'}); write one with "
+                f"`cocoa-db robot setup --urdf {self.urdf_path} -o robot.srdf` (docs/robots.md)")
+        if name not in self._arms:
             raise InvalidInput(f"manipulator must be one of {list(self.manipulator_names)}, got {name!r}")
         if name not in self._manipulators:
-            g = self.srdf.groups[name]
-            ee = next((e for e in self.srdf.end_effectors if e.parent_group == name), None)
-            if g["chains"]:
-                base, tip = g["chains"][0]
-            else:
-                raise RobotModelError(f"group {name!r} needs a <chain base_link tip_link> to be a manipulator")
-            self._manipulators[name] = Manipulator(self, name, self.group_joint_names(name), base, tip, ee)
+            joints, base, tip = self._arms[name]
+            ee = next((e for e in self.end_effectors if e.parent_group == name), None)
+            self._manipulators[name] = Manipulator(self, name, joints, base, tip, ee)
         return self._manipulators[name]
+
+    # ----- torso and base -----------------------------------------------------------------
+    @cached_property
+    def torso_choice(self) -> tuple[str, str]:
+        """``(torso joint or "", why)``: ``--torso-joint``/``--no-torso`` if given, else the
+        SRDF group ``torso`` (its one prismatic joint), else the one prismatic joint that is an
+        ancestor of every arm's first joint."""
+        if self._torso_override is not None:
+            j = self._torso_override
+            if j and j not in self.active_joint_names:
+                raise InvalidInput(f"--torso-joint must be an active joint {list(self.active_joint_names)}, got {j!r}")
+            return j, "--no-torso" if not j else "--torso-joint"
+        if "torso" in self.srdf.groups:
+            pj = [j for j in self.group_joint_names("torso") if self.urdf_joints.get(j, {}).get("type") == "prismatic"]
+            if len(pj) == 1:
+                return pj[0], "the SRDF group 'torso'"
+        firsts = [self.model.getJointId(j[0]) for j, _, _ in self._arms.values()]
+        common = [n for n in self.active_joint_names if self.urdf_joints.get(n, {}).get("type") == "prismatic"
+                  and firsts and all(self._descends(f, self.model.getJointId(n)) for f in firsts)]
+        if len(common) == 1:
+            return common[0], "the prismatic joint above every arm"
+        return "", "no torso group and no single prismatic joint above the arms"
+
+    @property
+    def torso_joint(self) -> str:
+        """The torso joint (m) that lifts the arms' mounts, or "" (see :attr:`torso_choice`)."""
+        return self.torso_choice[0]
+
+    @property
+    def mobile_base(self) -> bool:
+        """A planar or floating SRDF virtual joint, or a group named ``base``, marks a mobile base."""
+        return any(t in ("planar", "floating") for _, t, _, _ in self.srdf.virtual_joints) or "base" in self.srdf.groups
+
+    @property
+    def load_args(self) -> dict:
+        """The keyword arguments of :func:`load_robot` that load this robot again (for workers)."""
+        return {"urdf": str(self.urdf_path), "srdf": str(self.srdf_path), "package_dirs": list(self.package_dirs),
+                "collision_meshes": self.collision_meshes, "torso_joint": self._torso_override}
+
+    def cli_args(self) -> str:
+        """The ``cocoa-db`` options naming this robot, shell-quoted ("" for the built-in CoCoA)."""
+        import shlex
+
+        if (Path(self.urdf_path).resolve() == DEFAULT_URDF and Path(self.srdf_path).resolve() == DEFAULT_SRDF
+                and not self.package_dirs and self.collision_meshes and self._torso_override is None):
+            return ""
+        out = ["--urdf", str(Path(self.urdf_path).resolve()), "--srdf", str(Path(self.srdf_path).resolve())]
+        for d in self.package_dirs:
+            out += ["--package-dir", d]
+        if not self.collision_meshes:
+            out.append("--no-collision-meshes")
+        if self._torso_override == "":
+            out.append("--no-torso")
+        elif self._torso_override:
+            out += ["--torso-joint", self._torso_override]
+        return " ".join(shlex.quote(x) for x in out)
 
     def joint_kind(self, name: str) -> str:
         """Actuation of a joint, by group: ``"wheel_steer"``, ``"wheel_drive"``, ``"torso"``,
@@ -403,7 +617,7 @@ class RobotModel:
             arm = self.group_joint_names(m)
             if name in arm:
                 return "bowden" if arm.index(name) < len(arm) - 2 else "servo"
-        for e in self.srdf.end_effectors:
+        for e in self.end_effectors:
             if name in self.group_joint_names(e.group):
                 return "servo"
         return "other"
@@ -491,15 +705,27 @@ class RobotModel:
                 shoulders.append(T[:3, :3] @ sp + T[:3, 3])
         if len(shoulders) == 2:
             out["shoulder_distance_m"] = round(float(np.linalg.norm(shoulders[0] - shoulders[1])), 4)
-        if "torso" in self.srdf.groups:
-            k = [self.active_joint_names.index(j) for j in self.group_joint_names("torso")]
-            out["torso_range_m"] = [float(self.lower[k[0]]), float(self.upper[k[0]])]
-            out["torso_stroke_m"] = round(float(self.upper[k[0]] - self.lower[k[0]]), 4)
+        torso, why = self.torso_choice
+        out["torso_joint"], out["torso_source"] = torso, why
+        if torso:
+            k = self.active_joint_names.index(torso)
+            out["torso_range_m"] = [float(self.lower[k]), float(self.upper[k])]
+            out["torso_stroke_m"] = round(float(self.upper[k] - self.lower[k]), 4)
+        out["end_effectors"] = {e.name: {"arm": e.parent_group, "gripper_group": e.group, "parent_link": e.parent_link}
+                                for e in self.end_effectors}
+        out["mobile_base"] = self.mobile_base
+        out["collision_meshes_dropped"] = self.dropped_collision_meshes
         return out
 
 
-def load_robot(urdf=None, srdf=None) -> RobotModel:
-    """Load a robot; with no arguments, the built-in CoCoA (``robot/cocoa.urdf`` + ``.srdf``)."""
+def load_robot(urdf=None, srdf=None, package_dirs=(), collision_meshes: bool = True,
+               torso_joint: str | None = None) -> RobotModel:
+    """Load a robot; with no arguments, the built-in CoCoA (``robot/cocoa.urdf`` + ``.srdf``).
+
+    ``package_dirs``: folders holding ``package://`` packages (:mod:`cocoa_db.robot.meshes`);
+    ``collision_meshes=False`` drops the URDF's collision meshes (primitives only);
+    ``torso_joint``: the torso joint, ``""`` for none, ``None`` to read it from the SRDF.
+    """
     urdf_path = Path(urdf) if urdf is not None else DEFAULT_URDF
     if srdf is not None:
         srdf_path = Path(srdf)
@@ -510,4 +736,22 @@ def load_robot(urdf=None, srdf=None) -> RobotModel:
     for arg, p in (("urdf", urdf_path), ("srdf", srdf_path)):
         if not p.is_file():
             raise RobotModelError(f"{arg}: file {str(p)!r} does not exist")
-    return RobotModel(urdf_path, srdf_path)
+    return RobotModel(urdf_path, srdf_path, package_dirs, collision_meshes, torso_joint)
+
+
+def _urdf_joints(text: str) -> dict:
+    """URDF joints: name -> {"type", "parent", "child", "axis" (unit), "mimic": (joint, multiplier, offset) | None}."""
+    root = ET.fromstring(text)
+    out = {}
+    for j in root.findall("joint"):
+        ax = j.find("axis")
+        axis = np.array([float(x) for x in ax.get("xyz").split()] if ax is not None else [1.0, 0.0, 0.0])
+        mim = j.find("mimic")
+        mimic = None
+        if mim is not None:
+            mimic = (mim.get("joint"), float(mim.get("multiplier", 1.0)), float(mim.get("offset", 0.0)))
+        parent, child = j.find("parent"), j.find("child")
+        out[j.get("name")] = {"type": j.get("type"), "parent": parent.get("link") if parent is not None else None,
+                              "child": child.get("link") if child is not None else None,
+                              "axis": list(axis / np.linalg.norm(axis)), "mimic": mimic}
+    return out
