@@ -32,6 +32,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from cocoa_db.control.actuators import actuators_of
 from cocoa_db.control.joint_plant import JointPlant, JointPlantConfig, default_plant_config, tune_gains
 from cocoa_db.errors import InvalidInput
 from cocoa_db.fieldbus.cia402 import ERROR_COMMUNICATION, ERROR_FOLLOWING, ERROR_TEXT, GAIN_NAMES, Cw, DriveAxis, DriveBank, Mode
@@ -80,11 +81,13 @@ class JointSpec:
 
 
 def joint_specs_from_robot(robot) -> tuple[JointSpec, ...]:
-    """The controller's view of a robot model (``active_joint_names``, limits, ``joint_kind``)."""
+    """The controller's view of a robot model (``active_joint_names``, limits), each joint's
+    kind from the robot's actuator file (:func:`cocoa_db.control.actuators.actuators_of`)."""
     names = tuple(robot.active_joint_names)
+    acts = actuators_of(robot)
     lo, hi = np.asarray(robot.lower, dtype=float), np.asarray(robot.upper, dtype=float)
     vel, eff = np.asarray(robot.velocity_limit, dtype=float), np.asarray(robot.effort_limit, dtype=float)
-    return tuple(JointSpec(n, robot.joint_kind(n), float(lo[i]), float(hi[i]), float(vel[i]), float(eff[i])) for i, n in enumerate(names))
+    return tuple(JointSpec(n, acts.kind(n), float(lo[i]), float(hi[i]), float(vel[i]), float(eff[i])) for i, n in enumerate(names))
 
 
 @dataclass(frozen=True)
@@ -158,6 +161,32 @@ class ControllerConfig:
         vals = {f.name: getattr(self, f.name) for f in fields(self)}
         vals.update(changes)
         return ControllerConfig(**vals)
+
+
+def ethercat_drives(specs: Sequence[JointSpec], q0: np.ndarray, config: ControllerConfig,
+                    plant: Mapping[str, JointPlantConfig] | None = None) -> tuple[list[JointPlantConfig], JointPlant, DriveBank]:
+    """The CiA 402 drives of the EtherCAT joints ``specs`` (in line order) on their mechanics.
+
+    ``q0`` (J,) the joints' initial positions [u]; ``config`` switches cable elasticity and
+    backlash; ``plant`` overrides a joint's :class:`JointPlantConfig` by name. Returns the
+    plant configurations, the :class:`JointPlant` and the :class:`DriveBank`. The in-process
+    bus and the wire emulator (``cocoa-db fieldbus emulate``) build their drives here.
+    """
+    plant = dict(plant or {})
+    configs = []
+    for s in specs:
+        pc = plant.get(s.name) or default_plant_config(s.kind)
+        if s.kind == "bowden":
+            if not config.backlash:
+                pc = pc.with_(backlash=0.0)
+            if not config.elasticity:
+                pc = pc.with_(stiffness=pc.stiffness * 100.0)
+        configs.append(pc)
+    substeps = config.plant_substeps if config.elasticity else max(config.plant_substeps, 8)
+    joint_plant = JointPlant(configs, np.asarray(q0, dtype=float), substeps=substeps)
+    axes = [DriveAxis(s.name, pc.gear_ratio, pc.encoder_cpr, pc.joint_sensor_resolution, pc.torque_constant, pc.rated_torque)
+            for s, pc in zip(specs, configs)]
+    return configs, joint_plant, DriveBank(axes, joint_plant)
 
 
 @dataclass(frozen=True)
@@ -290,21 +319,7 @@ class Controller:
             raise InvalidInput(f"q0[{self.names[j]!r}] = {self.q0[j]} is outside [{self.lower[j]}, {self.upper[j]}]")
 
         cfg = self.config
-        self.plant_configs = []
-        for i in self.ec_idx:
-            s = specs[i]
-            pc = plant.get(s.name) or default_plant_config(s.kind)
-            if s.kind == "bowden":
-                if not cfg.backlash:
-                    pc = pc.with_(backlash=0.0)
-                if not cfg.elasticity:
-                    pc = pc.with_(stiffness=pc.stiffness * 100.0)
-            self.plant_configs.append(pc)
-        substeps = cfg.plant_substeps if cfg.elasticity else max(cfg.plant_substeps, 8)
-        self.plant = JointPlant(self.plant_configs, self.q0[self.ec_idx], substeps=substeps)
-        axes = [DriveAxis(specs[i].name, pc.gear_ratio, pc.encoder_cpr, pc.joint_sensor_resolution, pc.torque_constant, pc.rated_torque)
-                for i, pc in zip(self.ec_idx, self.plant_configs)]
-        self.bank = DriveBank(axes, self.plant)
+        self.plant_configs, self.plant, self.bank = ethercat_drives([specs[i] for i in self.ec_idx], self.q0[self.ec_idx], cfg, plant)
         self.segment = Segment([self.bank], watchdog_timeout=cfg.watchdog_timeout)
         self.master = Master(self.segment, cycle_time=cfg.cycle_time)
         self.cpu = np.array([pc.counts_per_unit for pc in self.plant_configs])
@@ -816,4 +831,5 @@ __all__ = [
     "JointTrajectory",
     "ExecutionLog",
     "Controller",
+    "ethercat_drives",
 ]

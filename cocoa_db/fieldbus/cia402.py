@@ -29,9 +29,12 @@ joint sensor closes the main position loop, so cable elasticity, backlash and jo
 friction are inside the loop. Gains are REAL32 objects 0x4001 (single) / 0x4002 (dual),
 sub 1..5 = Kp [Nm/rad], Ki [Nm/(rad s)], Kd [Nm s/rad], Kvff [Nm s/rad], Kaff [kg m^2].
 
-Objects 0x4000-0x4010 are this simulation's own (manufacturer-specific range): 0x4000:01
+Objects 0x4000-0x4012 are this simulation's own (manufacturer-specific range): 0x4000:01
 control structure (1 single loop, 2 dual loop), 0x4003:01 current limit (mA), 0x4010:01/02
-raw motor-encoder and joint-sensor counts.
+raw motor-encoder and joint-sensor counts, 0x4011 a text describing the simulated axis (longer
+than one mailbox: read in segments), 0x4012 a free text label the master may write. 0x1C00
+(sync-manager communication types) and 0x1008 (device name) are the CiA 301 objects a master
+reads during start-up.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from cocoa_db.validate import check_positive
 
 U8, U16, U32 = DataType.UNSIGNED8, DataType.UNSIGNED16, DataType.UNSIGNED32
 I8, I16, I32, F32 = DataType.INTEGER8, DataType.INTEGER16, DataType.INTEGER32, DataType.REAL32
+STR = DataType.VISIBLE_STRING
 
 
 class State(enum.IntEnum):
@@ -406,6 +410,18 @@ class DriveBank:
         od.variable(0x1018, 2, "product code", U32, RO, self.product_code)
         od.variable(0x1018, 3, "revision", U32, RO, 0x00010000)
         od.variable(0x1018, 4, "serial number", U32, RO, 0x1000 + k)
+        od.variable(0x1008, 0, "manufacturer device name", STR, RO, "EPOS3 70/10 EtherCAT")
+        # sync manager communication types (read by a master's PDO mapping): mailbox out,
+        # mailbox in, outputs, inputs
+        od.variable(0x1C00, 0, "SM communication type count", U8, RO, 4)
+        for sm, kind in enumerate((1, 2, 3, 4), start=1):
+            od.variable(0x1C00, sm, f"SM{sm - 1} communication type", U8, RO, kind)
+        a = self.axes[k]
+        od.variable(0x4011, 0, "simulated axis description", STR, RO,
+                    f"simulated EPOS3 axis {a.name}: gear ratio {a.gear_ratio:.6g} motor rad per joint unit, motor encoder "
+                    f"{a.encoder_cpr} qc per turn, joint sensor {a.joint_sensor_resolution:.6g} joint units per count, torque "
+                    f"constant {a.torque_constant:.6g} Nm/A, rated torque {a.rated_torque:.6g} Nm")
+        od.variable(0x4012, 0, "axis label (free text set by the master)", STR, RW, a.name)
 
     def _add_cia402_objects(self, od: ObjectDictionary, add, k: int) -> None:
         """The CiA 402 device profile objects (0x603F-0x6502)."""

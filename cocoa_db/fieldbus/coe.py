@@ -29,6 +29,8 @@ class DataType(enum.Enum):
     UNSIGNED16 = (0x0006, "H", 16)
     UNSIGNED32 = (0x0007, "I", 32)
     REAL32 = (0x0008, "f", 32)
+    #: text of up to 255 bytes; its size is that of the value (``bits``/``size`` are 0)
+    VISIBLE_STRING = (0x0009, "s", 0)
 
     @property
     def code(self) -> int:
@@ -54,7 +56,11 @@ class DataType(enum.Enum):
 
     @property
     def is_integer(self) -> bool:
-        return self.fmt != "f"
+        return self.fmt not in "fs"
+
+    @property
+    def is_string(self) -> bool:
+        return self.fmt == "s"
 
     @property
     def bounds(self) -> tuple[int, int]:
@@ -88,9 +94,13 @@ class ODEntry:
     check: Callable[[int | float], int] | None = None
 
     def encode(self) -> bytes:
+        if self.dtype.is_string:
+            return str(self.get()).encode("ascii", "replace")
         return struct.pack("<" + self.dtype.fmt, self.get())
 
-    def decode(self, data: bytes) -> int | float:
+    def decode(self, data: bytes) -> int | float | str:
+        if self.dtype.is_string:
+            return bytes(data).decode("ascii", "replace")
         return struct.unpack("<" + self.dtype.fmt, data)[0]
 
 
@@ -162,7 +172,7 @@ class ObjectDictionary:
         e = self.entry(index, subindex)
         if e.access == RO or e.set is None:
             raise SdoAbort(index, subindex, 0x06010002, axis=self.name or None)
-        if len(data) != e.dtype.size:
+        if (len(data) > 255) if e.dtype.is_string else (len(data) != e.dtype.size):
             raise SdoAbort(index, subindex, 0x06070010, axis=self.name or None)
         value = e.decode(bytes(data))
         if e.check is not None:
@@ -171,7 +181,7 @@ class ObjectDictionary:
                 raise SdoAbort(index, subindex, code, axis=self.name or None)
         e.set(value)
 
-    def read(self, index: int, subindex: int = 0) -> int | float:
+    def read(self, index: int, subindex: int = 0) -> int | float | str:
         """Typed convenience over :meth:`upload`."""
         e = self.entry(index, subindex)
         return e.decode(self.upload(index, subindex))
@@ -179,6 +189,9 @@ class ObjectDictionary:
     def write(self, index: int, subindex: int, value: int | float) -> None:
         """Typed convenience over :meth:`download`; out-of-type values abort with 0x06090030."""
         e = self.entry(index, subindex)
+        if e.dtype.is_string:
+            self.download(index, subindex, str(value).encode("ascii", "replace"))
+            return
         if e.dtype.is_integer:
             lo, hi = e.dtype.bounds
             if not isinstance(value, numbers.Integral) or not lo <= int(value) <= hi:

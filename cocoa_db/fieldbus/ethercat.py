@@ -58,6 +58,7 @@ AL_STATUS_CODES = {
     0x0000: "no error",
     0x0011: "invalid requested state change",
     0x0012: "unknown requested state",
+    0x0016: "invalid mailbox configuration",
     0x0019: "no valid outputs",
     0x001B: "sync manager watchdog",
     0x001D: "invalid output configuration",
@@ -65,6 +66,38 @@ AL_STATUS_CODES = {
 }
 
 _DTYPES = {t.code: t for t in DataType}
+
+
+def al_request(current: AlState, error: bool, code: int, control: int, check) -> tuple[AlState, bool, int]:
+    """The ESC's answer to a write of ``control`` into the AL control register (0x0120).
+
+    ``current``, ``error``, ``code``: the AL state, error flag and AL status code before;
+    ``control``: requested state in bits 0-3, error acknowledge in bit 4; ``check(current,
+    target)``: the application's refusal code for an upward transition (0 accepts). Returns
+    the new ``(state, error flag, status code)``. An error indication must be acknowledged
+    before any other request is taken; a refused request leaves the state, sets the error flag
+    and the code (ETG.1000.6: 0x0011 invalid change, 0x0012 unknown state).
+    """
+    if error and not control & 0x10:
+        return current, error, code
+    if control & 0x10:
+        error, code = False, 0
+    try:
+        target = AlState(control & 0x0F)
+    except ValueError:
+        return current, True, 0x0012
+    if target == current:
+        return current, error, code
+    downward = target == AlState.INIT or (target in (AlState.PRE_OP, AlState.SAFE_OP) and target < current and current != AlState.BOOT)
+    upward = (current, target) in ((AlState.INIT, AlState.PRE_OP), (AlState.PRE_OP, AlState.SAFE_OP), (AlState.SAFE_OP, AlState.OP))
+    if downward:
+        return target, error, code
+    if not upward:
+        return current, True, 0x0011
+    refusal = check(current, target)
+    if refusal:
+        return current, True, refusal
+    return target, error, code
 
 
 @dataclass
@@ -170,42 +203,28 @@ class Segment:
         """Write the AL control register: request ``state`` (acknowledging an error with ``ack``)."""
         s = self._slave(position)
         self._responds(s)
-        if s.error and not ack:
-            return  # an error indication must be acknowledged before any change
-        if ack:
-            s.error = False
-            s.al_status_code = 0
-        try:
-            target = AlState(state)
-        except ValueError:
-            self._refuse(s, 0x0012)
-            return
-        current = s.al_state
-        if target == current:
-            pass
-        elif target < current or target == AlState.INIT:
-            self._set_state(s, target)
-        elif (current, target) == (AlState.INIT, AlState.PRE_OP):
-            self._set_state(s, target)
-        elif (current, target) == (AlState.PRE_OP, AlState.SAFE_OP):
-            rx, tx = s.pdo.layout("rx"), s.pdo.layout("tx")
-            if s.out_len != rx.size or (rx.size and s.out_off < 0):
-                self._refuse(s, 0x001D)
-            elif s.in_len != tx.size or (tx.size and s.in_off < 0):
-                self._refuse(s, 0x001E)
-            else:
+        new, s.error, s.al_status_code = al_request(s.al_state, s.error, s.al_status_code, int(state) | (0x10 if ack else 0),
+                                                    lambda cur, tgt: self._transition_check(s, cur, tgt))
+        if new != s.al_state:
+            if new == AlState.SAFE_OP and s.al_state == AlState.PRE_OP:
                 s.outputs_seen = False
                 self._dirty = True
-                self._set_state(s, target)
-        elif (current, target) == (AlState.SAFE_OP, AlState.OP):
-            if s.out_len and not s.outputs_seen:
-                self._refuse(s, 0x0019)
-            else:
+            elif new == AlState.OP:
                 s.missed_frames = 0
                 self._wd_left[s.position] = self._wd_timeout[s.position]
-                self._set_state(s, target)
-        else:
-            self._refuse(s, 0x0011)
+            self._set_state(s, new)
+
+    def _transition_check(self, s: EscSlave, current: AlState, target: AlState) -> int:
+        """The slave application's refusal code (0: accept) for an upward transition."""
+        if (current, target) == (AlState.PRE_OP, AlState.SAFE_OP):
+            rx, tx = s.pdo.layout("rx"), s.pdo.layout("tx")
+            if s.out_len != rx.size or (rx.size and s.out_off < 0):
+                return 0x001D
+            if s.in_len != tx.size or (tx.size and s.in_off < 0):
+                return 0x001E
+        if (current, target) == (AlState.SAFE_OP, AlState.OP) and s.out_len and not s.outputs_seen:
+            return 0x0019
+        return 0
 
     def _refuse(self, s: EscSlave, code: int) -> None:
         s.error = True
@@ -550,4 +569,4 @@ class Master:
         return rx, tx
 
 
-__all__ = ["AlState", "AL_ERROR_FLAG", "AL_STATUS_CODES", "EscSlave", "Segment", "CycleResult", "SlaveDiagnosis", "Master"]
+__all__ = ["AlState", "AL_ERROR_FLAG", "AL_STATUS_CODES", "al_request", "EscSlave", "Segment", "CycleResult", "SlaveDiagnosis", "Master"]

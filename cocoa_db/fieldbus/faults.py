@@ -28,13 +28,16 @@ class SdoAbort(BusFault):
 
     #: CoE SDO abort codes used by the simulated drives (CiA 301).
     CODES = {
+        0x05030000: "toggle bit not changed",
         0x05040001: "client/server command specifier not valid",
+        0x06010000: "unsupported access to an object",
         0x06010001: "attempt to read a write-only object",
         0x06010002: "attempt to write a read-only object",
         0x06020000: "object does not exist in the object dictionary",
         0x06040041: "object cannot be mapped to the PDO",
         0x06040042: "number and length of mapped objects exceed the PDO length",
         0x06070010: "data type does not match, length of service parameter does not match",
+        0x06070012: "data type does not match, length of service parameter too high",
         0x06090011: "sub-index does not exist",
         0x06090030: "value range of parameter exceeded",
         0x08000022: "data cannot be transferred because of the present device state",
