@@ -44,6 +44,7 @@ ROOT_COMMANDS = {
     "base-placement": "cocoa_db.cli.query_cmds:base_placement_alias",
     "navigate": "cocoa_db.cli.query_cmds:navigate_alias",
     "control-test": "cocoa_db.cli.control_cmds:control_test",
+    "fieldbus": "cocoa_db.cli.fieldbus_cmds:fieldbus",
     "pvfc": "cocoa_db.cli.base_cmds:pvfc",
     "hic": "cocoa_db.cli.base_cmds:hic",
     "scenario": "cocoa_db.cli.scenario_cmds:scenario",
