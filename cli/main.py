@@ -8,7 +8,6 @@ the module and the import error (exit 2): a broken install is never a silently m
 from __future__ import annotations
 
 import importlib
-import json
 import sys
 
 # Batches here are many small matrix products: BLAS threads only oversubscribe the cores that
@@ -20,7 +19,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import click  # noqa: E402
 
-from cocoa_db.cli.options import json_option, load_robot_options, robot_options  # noqa: E402
 from cocoa_db.errors import CocoaError  # noqa: E402
 
 # command name -> "module:attribute" (modules under cocoa_db.cli)
@@ -48,6 +46,7 @@ ROOT_COMMANDS = {
     "pvfc": "cocoa_db.cli.base_cmds:pvfc",
     "hic": "cocoa_db.cli.base_cmds:hic",
     "scenario": "cocoa_db.cli.scenario_cmds:scenario",
+    "robot": "cocoa_db.cli.robot_cmds:robot",
 }
 
 
@@ -111,44 +110,6 @@ def build():
 @cli.group(cls=LazyGroup, lazy=PLOT_COMMANDS)
 def plot():
     """Draw a database as a PNG."""
-
-
-def print_robot_summary(summary: dict) -> None:
-    click.echo(f"robot: {summary['urdf']}")
-    click.echo(f"  active DoF: {summary['active_dof']}")
-    for g, n in summary["groups"].items():
-        click.echo(f"    {g:<16} {n} DoF")
-    for m, info in summary["manipulators"].items():
-        click.echo(f"  {m}: reach from the shoulder {info['reach_from_shoulder_m']:.3f} m "
-                   f"(chain from the first joint {info['chain_length_from_first_joint_m']:.3f} m), "
-                   f"{info['base_frame']} -> {info['tool_frame']}")
-    if "shoulder_distance_m" in summary:
-        click.echo(f"  shoulder distance: {summary['shoulder_distance_m']:.3f} m")
-    if "torso_stroke_m" in summary:
-        lo, hi = summary["torso_range_m"]
-        click.echo(f"  torso: {lo:.3f}-{hi:.3f} m, stroke {summary['torso_stroke_m']:.3f} m")
-    click.echo(f"  collision: {summary['collision_geometries']} primitives, {summary['collision_pairs_checked']} pairs checked")
-
-
-@cli.command("robot")
-@robot_options
-@json_option()
-def robot_cmd(urdf, srdf, as_json):
-    """Load a robot and print its summary; check that its home pose is collision-free."""
-    from cocoa_db.collision import CollisionChecker
-
-    robot = load_robot_options(urdf, srdf)
-    summary = robot.summary()
-    checker = CollisionChecker(robot)
-    pairs = checker.colliding_pairs(robot.q_home)
-    summary["home_collision_free"] = not pairs
-    if as_json:
-        click.echo(json.dumps(summary, indent=2))
-    else:
-        print_robot_summary(summary)
-        click.echo("  home pose: " + ("collision-free" if not pairs else f"IN COLLISION: {pairs}"))
-    if pairs:
-        sys.exit(1)
 
 
 @cli.command()

@@ -1,7 +1,7 @@
 """The options that several ``cocoa-db`` commands share, declared once.
 
-- :func:`robot_options` (``--urdf/--srdf``) and :func:`load_robot_options`, which turns them
-  into a :class:`~cocoa_db.robot.RobotModel`;
+- :func:`robot_options` (``--urdf/--srdf/--package-dir/--no-collision-meshes/--torso-joint/--no-torso``)
+  and :func:`load_robot_options`, which turns them into a :class:`~cocoa_db.robot.RobotModel`;
 - :func:`executor_options` (``--executor/--workers/--scheduler/--resume/--quiet``, what the
   build commands share) and :func:`executor_args`, which turns them into the keyword arguments
   of a generator's ``build``;
@@ -18,7 +18,7 @@ import click
 
 from cocoa_db.errors import InvalidInput
 
-__all__ = ["robot_options", "load_robot_options", "executor_options", "executor_args", "query_options",
+__all__ = ["robot_options", "load_robot_options", "robot_option_values", "executor_options", "executor_args", "query_options",
            "json_option", "workers_option", "number_list", "EXECUTORS"]
 
 #: the ``--executor`` choices (the job engine's executors, :mod:`cocoa_db.jobs`)
@@ -32,19 +32,55 @@ def _apply(f, options):
     return f
 
 
+#: the robot options beyond --urdf/--srdf, kept in the click context (``ctx.meta``) so that
+#: every command's ``load_robot_options(urdf, srdf)`` sees them without new parameters
+_ROBOT_META = "cocoa_db.robot_options"
+_ROBOT_EXTRA = ("package_dirs", "no_collision_meshes", "torso_joint", "no_torso")
+
+
 def robot_options(f):
-    """``--urdf PATH`` and ``--srdf PATH`` (both default to the built-in CoCoA)."""
-    return _apply(f, [
+    """``--urdf PATH``, ``--srdf PATH`` (both default to the built-in CoCoA), ``--package-dir DIR``
+    (repeatable), ``--no-collision-meshes``, ``--torso-joint J`` and ``--no-torso``."""
+    import functools
+
+    @functools.wraps(f)
+    def wrapper(*args, **kwargs):
+        extra = {k: kwargs.pop(k) for k in _ROBOT_EXTRA}
+        ctx = click.get_current_context(silent=True)
+        # a command invoked by another (build all) keeps the outer command's robot options
+        if ctx is not None and (any(extra.values()) or _ROBOT_META not in ctx.meta):
+            ctx.meta[_ROBOT_META] = extra
+        return f(*args, **kwargs)
+
+    return _apply(wrapper, [
         click.option("--urdf", type=click.Path(dir_okay=False), default=None, help="URDF (default: built-in CoCoA)."),
         click.option("--srdf", type=click.Path(dir_okay=False), default=None, help="SRDF (default: beside the URDF)."),
+        click.option("--package-dir", "package_dirs", multiple=True, type=click.Path(file_okay=False),
+                     help="Folder holding the packages of package:// mesh paths (repeatable; searched before "
+                          "ROS_PACKAGE_PATH, AMENT_PREFIX_PATH and the folders above the URDF)."),
+        click.option("--no-collision-meshes", is_flag=True,
+                     help="Drop the URDF's collision meshes and use its primitives only."),
+        click.option("--torso-joint", default=None, help="Prismatic joint lifting the arms (default: from the SRDF)."),
+        click.option("--no-torso", is_flag=True, help="The robot has no torso joint."),
     ])
 
 
+def robot_option_values() -> dict:
+    """The current command's robot options beyond --urdf/--srdf as :func:`load_robot` keywords."""
+    ctx = click.get_current_context(silent=True)
+    extra = (ctx.meta.get(_ROBOT_META) if ctx is not None else None) or {}
+    if extra.get("torso_joint") and extra.get("no_torso"):
+        raise InvalidInput(f"give --torso-joint {extra['torso_joint']} or --no-torso, not both")
+    torso = "" if extra.get("no_torso") else extra.get("torso_joint")
+    return {"package_dirs": tuple(extra.get("package_dirs") or ()),
+            "collision_meshes": not extra.get("no_collision_meshes"), "torso_joint": torso}
+
+
 def load_robot_options(urdf, srdf):
-    """The :class:`~cocoa_db.robot.RobotModel` that ``--urdf/--srdf`` name (None: the built-in CoCoA)."""
+    """The :class:`~cocoa_db.robot.RobotModel` that the robot options name (None: the built-in CoCoA)."""
     from cocoa_db.robot import load_robot
 
-    return load_robot(urdf, srdf)
+    return load_robot(urdf, srdf, **robot_option_values())
 
 
 def workers_option(help: str = "Worker processes (default: all CPUs)."):

@@ -36,10 +36,7 @@ def link_pairs_in_collision(robot, geom_model, geom_data, data, q_pin, link_of) 
 
 def adjacent_pairs(robot, geometric_links: set) -> set:
     """Link pairs joined by a joint, looking through links that carry no geometry."""
-    import xml.etree.ElementTree as ET
-
-    root = ET.parse(robot.urdf_path).getroot()
-    parent_of = {j.find("child").get("link"): j.find("parent").get("link") for j in root.findall("joint")}
+    parent_of = {j["child"]: j["parent"] for j in robot.urdf_joints.values()}
 
     def geometric_ancestor(link):
         p = parent_of.get(link)
@@ -55,10 +52,15 @@ def adjacent_pairs(robot, geometric_links: set) -> set:
     return pairs
 
 
-def compute(robot, samples: int, seed: int = 0) -> list[tuple[str, str, str]]:
+def compute(robot, samples: int, seed: int = 0, progress: bool = True) -> list[tuple[str, str, str]]:
+    """``(link_a, link_b, reason)`` for every pair to disable, from ``samples`` random
+    configurations of ``robot`` (its meshes resolved as it loaded them)."""
     import pinocchio as pin
 
-    gm = pin.buildGeomFromUrdf(robot.model, str(robot.urdf_path), pin.COLLISION)
+    from cocoa_db.robot.meshes import resolved_urdf
+
+    text, _ = resolved_urdf(robot.urdf_path, robot.package_dirs, robot.collision_meshes)
+    gm = pin.buildGeomFromUrdfString(robot.model, text, pin.COLLISION)
     gm.addAllCollisionPairs()
     link_of = [robot.model.frames[g.parentFrame].name for g in gm.geometryObjects]
     for k in reversed(range(len(gm.collisionPairs))):  # drop pairs within one link
@@ -83,7 +85,7 @@ def compute(robot, samples: int, seed: int = 0) -> list[tuple[str, str, str]]:
     for i, q in enumerate(robot.to_pinocchio(qs)):
         for p in link_pairs_in_collision(robot, gm, gd, data, q, link_of):
             counts[p] += 1
-        if (i + 1) % 5000 == 0:
+        if progress and (i + 1) % 5000 == 0:
             rate = (i + 1) / (time.perf_counter() - t0)
             print(f"  {i + 1}/{samples} samples, {rate:.0f}/s, ETA {(samples - i - 1) / rate:.0f} s", file=sys.stderr)
     for p, c in counts.items():
