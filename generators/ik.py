@@ -177,7 +177,10 @@ def reached_by_self_motion(arm, ik_type: str, q_sol: np.ndarray, q_target: np.nd
     # joints equal modulo 2 pi: try the differences d + 2 pi s on the joints the null space moves
     moved = np.abs(np.einsum("mr,mrk->mk", null.astype(float), np.abs(Vt))) > 1e-6   # (M, k)
     support = np.flatnonzero(moved.any(axis=0))[:4]
-    shifts = np.array(np.meshgrid(*[[-1, 0, 1]] * len(support), indexing="ij")).reshape(len(support), -1).T
+    if len(support):
+        shifts = np.array(np.meshgrid(*[[-1, 0, 1]] * len(support), indexing="ij")).reshape(len(support), -1).T
+    else:   # no null space at these solutions (a 7-joint arm with its free joint held): no shift to try
+        shifts = np.zeros((1, 0), dtype=int)
     best = np.full(M, np.inf)
     step = np.zeros((M, n))
     for sh in shifts:
@@ -339,7 +342,8 @@ def build(config: IKBuildConfig, out, *, robot=None, urdf=None, srdf=None, progr
     stats = run_iktest(arm, config, progress=progress)
     w = stores.create(path(out, arm.name), format=stores.ik.FORMAT, format_version=stores.ik.FORMAT_VERSION,
                       robot_hash=stores.ik.kinematics_hash(arm), manipulator=arm.name, config=asdict(config),
-                      generator_version=GENERATOR_VERSION, rebuild_command=stores.ik.rebuild_command(arm.name, out))
+                      generator_version=GENERATOR_VERSION,
+                      rebuild_command=_with_robot(stores.ik.rebuild_command(arm.name, out), robot))
     with w:
         w.set_attr("solver", solver.kind)
         w.set_attr("structure", solver.structure.summary() if solver.kind == "analytic" else None)
@@ -350,6 +354,12 @@ def build(config: IKBuildConfig, out, *, robot=None, urdf=None, srdf=None, progr
         w.write("joint_limits", np.stack([arm.lower, arm.upper], axis=1), units="rad", columns=["lower", "upper"])
         final = w.commit()
     return BuildReport(Path(final), time.perf_counter() - t0, {"samples": stats.samples}, None, stats)
+
+
+def _with_robot(command: str, robot) -> str:
+    """``command`` with the options that name ``robot`` (none for the built-in CoCoA)."""
+    extra = robot.cli_args()
+    return f"{command} {extra}" if extra else command
 
 
 __all__ = ["GENERATOR_VERSION", "IKBuildConfig", "IKTestStats", "run_iktest", "sample_configurations",

@@ -132,16 +132,31 @@ class PruneGeometry:
     def summary(self) -> dict:
         return {"shoulder_m": self.shoulder.tolist(), "reach_m": self.reach,
                 "wrist_in_tool_m": None if self.wrist_in_tool is None else self.wrist_in_tool.tolist(),
-                "wrist_distance_range_m": [self.wrist_min, self.wrist_max]}
+                # JSON has no infinity: an open upper end is null
+                "wrist_distance_range_m": [self.wrist_min, self.wrist_max if np.isfinite(self.wrist_max) else None]}
 
 
 # ----------------------------------------------------------------------------------------
 # geometry
 # ----------------------------------------------------------------------------------------
+_REACH_BOUND: dict = {}
+
+
+def reach_bound(arm) -> float:
+    """The arm's workspace bound about its first joint (m, :meth:`Manipulator.workspace_reach`),
+    computed once per kinematics."""
+    key = arm.kinematics_hash()
+    if key not in _REACH_BOUND:
+        _REACH_BOUND[key] = arm.workspace_reach()
+    return _REACH_BOUND[key]
+
+
 def make_grid(arm, xyz_delta: float) -> Grid:
-    """OpenRAVE's grid: cube of ``xyz_delta`` around the first joint, radius chain length + margin."""
+    """OpenRAVE's grid: a cube of ``xyz_delta`` around the first joint, inside the radius of the
+    arm's workspace bound (:func:`reach_bound`, not the sum of joint distances) plus half a
+    voxel diagonal (x 1.05)."""
     centre = arm.anchor_points()[0]
-    radius = arm.chain_length() + xyz_delta * np.sqrt(3.0) * 1.05
+    radius = reach_bound(arm) + xyz_delta * np.sqrt(3.0) * 1.05
     n = int(np.floor(radius / xyz_delta))
     return Grid(origin=centre - n * xyz_delta, delta=float(xyz_delta), K=2 * n + 1, centre=centre, radius=float(radius))
 
@@ -153,7 +168,9 @@ def prune_geometry(arm) -> PruneGeometry:
     shoulder = arm.shoulder_point()
     if shoulder is None:
         shoulder = arm.anchor_points()[0]
-    reach = float(arm.reach())
+        reach = reach_bound(arm)     # about the first joint's origin, where the grid is centred
+    else:
+        reach = float(arm.reach())   # exact from a spherical shoulder
     none = PruneGeometry(shoulder, reach, None, 0.0, np.inf)
     if n < 5 or np.any(chain.prismatic):
         return none
@@ -238,7 +255,7 @@ def path(db_dir, manipulator: str) -> Path:
 
 
 def plan(arm, config: ReachabilityConfig, *, urdf=None, srdf=None, solver_factory: str | None = None,
-         ik_batch: int = 4096) -> list:
+         ik_batch: int = 4096, robot_options: dict | None = None) -> list:
     """Chunks of consecutive IK voxels, about ``config.poses_per_chunk`` poses each."""
     grid = make_grid(arm, config.xyz_delta)
     prune = prune_geometry(arm)
@@ -246,6 +263,7 @@ def plan(arm, config: ReachabilityConfig, *, urdf=None, srdf=None, solver_factor
     per = max(1, config.poses_per_chunk // config.n_rotations)
     common = {
         "urdf": None if urdf is None else str(urdf), "srdf": None if srdf is None else str(srdf),
+        "robot_options": robot_options or {},
         "manipulator": config.manipulator, "rotation_level": config.rotation_level,
         "ik_kind": config.ik_kind, "free_inc": config.free_inc, "solver_factory": solver_factory,
         "grid": {"origin": grid.origin.tolist(), "delta": grid.delta, "K": grid.K,
@@ -303,12 +321,13 @@ def _accepted(res, accept) -> np.ndarray:
 
 def _context(payload: dict) -> dict:
     key = (payload["urdf"], payload["srdf"], payload["manipulator"], payload["ik_kind"], payload["free_inc"],
-           payload["solver_factory"], payload["rotation_level"], payload["self_collision_step"])
+           payload["solver_factory"], payload["rotation_level"], payload["self_collision_step"],
+           repr(payload.get("robot_options")))
     ctx = _CONTEXT.get(key)
     if ctx is None:
         from cocoa_db.robot import load_robot
 
-        robot = load_robot(payload["urdf"], payload["srdf"])
+        robot = load_robot(payload["urdf"], payload["srdf"], **payload.get("robot_options", {}))
         arm = robot.manipulator(payload["manipulator"])
         quats = hopf_rotation_grid(payload["rotation_level"])
         from scipy.spatial.transform import Rotation
@@ -435,10 +454,12 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
     prune = prune_geometry(arm)
     # fail early, in the driver, if the solver cannot be made for this arm
     solver = make_solver(arm, config.ik_kind, config.free_inc, solver_factory)
-    chunks = plan(arm, config, urdf=urdf, srdf=srdf, solver_factory=solver_factory, ik_batch=ik_batch)
+    extra = {k: v for k, v in robot.load_args.items() if k not in ("urdf", "srdf")} if hasattr(robot, "load_args") else {}
+    chunks = plan(arm, config, urdf=urdf, srdf=srdf, solver_factory=solver_factory, ik_batch=ik_batch,
+                  robot_options=extra)
     R = config.n_rotations
     cmd = stores.reachability.rebuild_command(config.manipulator, store_path.parent, xyz_delta=config.xyz_delta,
-                                              rotation_level=config.rotation_level)
+                                              rotation_level=config.rotation_level, robot=robot)
     w = stores.create(store_path, format=stores.reachability.FORMAT, format_version=stores.reachability.FORMAT_VERSION,
                       robot_hash=stores.reachability.kinematics_hash(arm), manipulator=config.manipulator,
                       config=asdict(config), generator_version=GENERATOR_VERSION, rebuild_command=cmd, resume=resume)
@@ -470,6 +491,7 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
         w.set_attr("grid", {"centre_m": grid.centre.tolist(), "radius_m": grid.radius, "K": K,
                             "in_sphere_voxels": in_sphere_count(grid), "ik_voxels": int(len(vox))})
         w.set_attr("prune", prune.summary())
+        w.set_attr("reach_bound_m", reach_bound(arm))
         if config.self_collision:
             w.set_attr("self_collision", arm_self_collision(robot, arm, config.self_collision_step).summary())
         w.set_attr("solver", {"kind": config.ik_kind, "class": type(solver).__name__,

@@ -257,6 +257,34 @@ class Manipulator:
         path = np.vstack([origin, after])
         return float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
 
+    def workspace_reach(self, samples: int = 20000, seed: int = 0, margin: float = 0.02) -> float:
+        """An upper bound (m) on the tool's distance from the first joint's origin (a point of
+        its axis, which no configuration moves): the largest distance over ``samples`` random
+        configurations within limits, refined by hill climbing from the 16 farthest, times
+        ``1 + margin``, and never more than :meth:`chain_length`. Deterministic (``seed``)."""
+        rng = np.random.default_rng(seed)
+        lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
+        origin = self.anchor_points()[0]
+
+        def dist(qs):
+            return np.linalg.norm(self.chain.fk(qs)[..., :3, 3] - origin, axis=-1)
+
+        qs = rng.uniform(lo, hi, size=(samples, self.dof))
+        d = dist(qs)
+        best = qs[np.argsort(d)[-16:]]
+        step = (hi - lo) / 8
+        for _ in range(60):   # coordinate steps of shrinking size, keeping improvements
+            for j in range(self.dof):
+                for sign in (-1.0, 1.0):
+                    trial = best.copy()
+                    trial[:, j] = np.clip(trial[:, j] + sign * step[j], lo[j], hi[j])
+                    better = dist(trial) > dist(best)
+                    best[better] = trial[better]
+            step = step * 0.85
+        d_max = max(float(d.max()), float(dist(best).max()))
+        return float(min(d_max * (1.0 + margin), self.chain_length()))
+
     def kinematics_hash(self) -> str:
         """Hash of what IK and reachability depend on: the chain and the joint limits."""
         h = hashlib.sha256()

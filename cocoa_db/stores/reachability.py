@@ -30,14 +30,18 @@ def path(db_dir, manipulator: str) -> Path:
 
 
 def rebuild_command(manipulator: str, db_dir="DIR", *, xyz_delta: float | None = None,
-                    rotation_level: int | None = None) -> str:
-    """The command that builds the store (with the grid options when given)."""
-    cmd = f"cocoa-db build reachability --manipulator {manipulator} --out {db_dir}"
+                    rotation_level: int | None = None, robot=None) -> str:
+    """The command that builds the store (with the grid options when given, and the options
+    naming ``robot`` unless it is the built-in CoCoA), shell-quoted."""
+    import shlex
+
+    cmd = f"cocoa-db build reachability --manipulator {shlex.quote(manipulator)} --out {shlex.quote(str(db_dir))}"
     if xyz_delta is not None:
         cmd += f" --xyz-delta {xyz_delta:g}"
     if rotation_level is not None:
         cmd += f" --rotation-level {rotation_level}"
-    return cmd
+    extra = robot.cli_args() if robot is not None else ""
+    return f"{cmd} {extra}" if extra else cmd
 
 
 @dataclass
@@ -60,6 +64,7 @@ class ReachabilityTable:
     voxel_index: np.ndarray      #: (V,) ascending flat (C-order) voxel indices
     voxel_counts: np.ndarray     #: (V, R) solution counts
     stats: np.ndarray            #: (M, 8) [x y z qx qy qz qw count] every reachable pose ((0, 8) if not read)
+    reach_bound_m: float | None = None  #: m, the workspace bound about the first joint the grid used (None: older store)
 
 
 def open(path, *, arm=None, verify: bool = True, poses: bool = True) -> ReachabilityTable:
@@ -77,7 +82,7 @@ def open(path, *, arm=None, verify: bool = True, poses: bool = True) -> Reachabi
             origin=s["grid_origin"], delta=float(s["grid_delta"]), shape=tuple(int(k) for k in s["grid_shape"]),
             reachability=s["reachability"], density=s["density"], manipulability=s["manipulability"],
             rotations=s["rotations"], voxel_index=s["voxel_index"], voxel_counts=s["voxel_counts"],
-            stats=s["reachability_stats"] if poses else np.zeros((0, 8)))
+            stats=s["reachability_stats"] if poses else np.zeros((0, 8)), reach_bound_m=s.attrs.get("reach_bound_m"))
 
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "STATS_COLUMNS", "STATS_UNITS", "path", "kinematics_hash", "expected_hash",
