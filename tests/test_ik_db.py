@@ -46,10 +46,18 @@ def test_iktest_bars(stats):
 
 def test_iktest_numeric_small_arm(small_robot):
     arm = small_robot.manipulator("arm")
-    st = run_iktest(arm, IKBuildConfig(samples=300), progress=False)
+    st = run_iktest(arm, IKBuildConfig(kind="numeric", samples=300), progress=False)
     assert st.solver == "numeric" and st.free_index is None
     assert st.wrong == 0.0 and st.success >= 0.99
     assert st.missing_grid is None
+
+
+def test_iktest_small_arm_is_solved_in_closed_form(small_robot):
+    """The small test arm (three parallel axes, the last two meeting) gets the decomposition solver."""
+    arm = small_robot.manipulator("arm")
+    st = run_iktest(arm, IKBuildConfig(samples=300), progress=False)
+    assert st.solver == "analytic"
+    assert st.wrong == 0.0 and st.success >= 0.99
 
 
 def test_store_roundtrip_and_stale(tmp_path, robot, left_arm, small_robot, monkeypatch):
