@@ -15,6 +15,9 @@ REASON = netns_unavailable()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"wire tests need a private network namespace: {REASON}")
 
 CYCLES = 10_000
+#: how long a cycle waits for its frame [us]: generous, the machine is shared; this asserts the
+#: protocol (every frame back with the expected working counter), benchmarks/fieldbus.py the timing
+RECEIVE_TIMEOUT = 500_000
 
 
 def _open(ns):
@@ -32,11 +35,11 @@ def _to_op(master, timeout_us=2_000_000):
     assert master.state_check(pysoem.SAFEOP_STATE, timeout_us) == pysoem.SAFEOP_STATE
     master.state = pysoem.OP_STATE
     master.send_processdata()
-    master.receive_processdata(20_000)
+    master.receive_processdata(RECEIVE_TIMEOUT)
     master.write_state()
     for _ in range(100):
         master.send_processdata()
-        master.receive_processdata(20_000)
+        master.receive_processdata(RECEIVE_TIMEOUT)
         if master.state_check(pysoem.OP_STATE, 50_000) == pysoem.OP_STATE:
             break
     assert master.state_check(pysoem.OP_STATE, timeout_us) == pysoem.OP_STATE
@@ -65,7 +68,7 @@ def test_19_drives_to_op_identity_by_sdo_and_10000_cycles():
             wrong = 0
             for _ in range(CYCLES):
                 master.send_processdata()
-                wrong += master.receive_processdata(20_000) != master.expected_wkc
+                wrong += master.receive_processdata(RECEIVE_TIMEOUT) != master.expected_wkc
             assert wrong == 0
             status = emu.command("status")
             assert status["cycles"] >= CYCLES and all(s == 0x08 for s in status["al_states"])

@@ -136,6 +136,9 @@ class ControllerConfig:
     elasticity: bool = True
     #: gearhead/cable backlash on [-]
     backlash: bool = True
+    #: on a wire (ethercat="soem:IFACE"): hold the cycle time by the wall clock, as real drives
+    #: need; off, the emulator's mechanics advance one cycle per frame as fast as it answers [-]
+    paced: bool = False
 
     def __post_init__(self):
         check_fields(self, ("cycle_time", "bandwidth_single", "bandwidth_dual", "bandwidth_base", "following_error_window",
@@ -150,7 +153,7 @@ class ControllerConfig:
         for name, lo, hi in (("max_lost_frames", 0, 1000), ("servo_margin", 0, 255), ("servo_slope", 1, 254),
                              ("servo_punch", 0, 1023), ("plant_substeps", 1, 100)):
             check_int(f"ControllerConfig.{name}", getattr(self, name), low=lo, high=hi)
-        for name in ("dual_loop", "elasticity", "backlash"):
+        for name in ("dual_loop", "elasticity", "backlash", "paced"):
             if not isinstance(getattr(self, name), bool):
                 raise InvalidInput(f"ControllerConfig.{name} must be a bool, got {getattr(self, name)!r}")
         ratio = self.servo_period / self.cycle_time
@@ -161,6 +164,14 @@ class ControllerConfig:
         vals = {f.name: getattr(self, f.name) for f in fields(self)}
         vals.update(changes)
         return ControllerConfig(**vals)
+
+
+def _ethercat_choice(ethercat) -> str:
+    """Validate the ``ethercat`` choice: ``"sim"`` or ``"soem:IFACE"``."""
+    if ethercat == "sim" or (isinstance(ethercat, str) and ethercat.startswith("soem:") and len(ethercat) > 5):
+        return ethercat
+    raise InvalidInput(f"ethercat must be 'sim' (the in-process segment) or 'soem:IFACE' (SOEM on a network interface), "
+                       f"got {ethercat!r}")
 
 
 def ethercat_drives(specs: Sequence[JointSpec], q0: np.ndarray, config: ControllerConfig,
@@ -292,7 +303,8 @@ class Controller:
     """
 
     def __init__(self, robot, config: ControllerConfig | None = None, *, plant: Mapping[str, JointPlantConfig] | None = None,
-                 servo_mechanics: ServoMechanics | None = None, q0: Mapping[str, float] | None = None):
+                 servo_mechanics: ServoMechanics | None = None, q0: Mapping[str, float] | None = None,
+                 ethercat: str = "sim", netns: str | None = None):
         self.config = config or ControllerConfig()
         if not isinstance(self.config, ControllerConfig):
             raise InvalidInput(f"config must be a ControllerConfig, got {type(self.config).__name__}")
@@ -320,8 +332,17 @@ class Controller:
 
         cfg = self.config
         self.plant_configs, self.plant, self.bank = ethercat_drives([specs[i] for i in self.ec_idx], self.q0[self.ec_idx], cfg, plant)
-        self.segment = Segment([self.bank], watchdog_timeout=cfg.watchdog_timeout)
-        self.master = Master(self.segment, cycle_time=cfg.cycle_time)
+        self.ethercat = _ethercat_choice(ethercat)
+        if self.ethercat == "sim":
+            self.segment: Segment | None = Segment([self.bank], watchdog_timeout=cfg.watchdog_timeout)
+            self.master = Master(self.segment, cycle_time=cfg.cycle_time)
+        else:  # the drives are on a wire: this process keeps their model only for units and types
+            from cocoa_db.fieldbus.soem import SoemMaster
+
+            self.segment = None
+            self.master = SoemMaster(self.ethercat.split(":", 1)[1], names=[specs[i].name for i in self.ec_idx],
+                                     reference=self.bank.ods[0] if self.bank.n else None, cycle_time=cfg.cycle_time,
+                                     paced=cfg.paced, netns=netns, keepalive=cfg.watchdog_timeout / 2)
         self.cpu = np.array([pc.counts_per_unit for pc in self.plant_configs])
         self.jres = np.array([pc.joint_sensor_resolution for pc in self.plant_configs])
         self.servo_ids = list(range(1, len(self.servo_idx) + 1))
@@ -336,8 +357,8 @@ class Controller:
     # ----------------------------------------------------------------------------------
     @property
     def time(self) -> float:
-        """Simulated time [s]."""
-        return self.segment.time
+        """Simulated time (in-process) or the master's cycle clock (on a wire) [s]."""
+        return self.master.time
 
     def _ec_kind(self, k: int) -> str:
         return self.specs[self.ec_idx[k]].kind
@@ -386,7 +407,7 @@ class Controller:
             m.sdo_write(p, 0x4000, 1, 2 if dual else 1)
             tau_max = max(s.effort_limit / pc.gear_ratio, pc.rated_torque)
             m.sdo_write(p, 0x4003, 1, int(round(tau_max / pc.torque_constant * 1000)))
-            self.segment.set_watchdog(p, cfg.watchdog_timeout)
+            m.set_watchdog(p, cfg.watchdog_timeout)
         m.config_map()
         self.rx, self.tx = m.views(range(n))
         self.rx["controlword"] = 0
@@ -604,6 +625,7 @@ class Controller:
         lost = 0
         every = self._servo_every
         chain, plant, master, dt = self.chain, self.plant, self.master, cfg.cycle_time
+        truth = self.segment is not None  # on a wire the joints' true positions are not visible
         bus = self.servo_bus
         band, count = np.bitwise_and, np.count_nonzero
         k = 0
@@ -628,15 +650,16 @@ class Controller:
                     self._servo_actual = angle_of_units(bus.read_positions())
                 raw_mc[k] = mc_view
                 raw_jc[k] = jc_view
-                true_ec[k] = plant.q_joint
+                if truth:
+                    true_ec[k] = plant.q_joint
                 true_sv[k] = chain.q
                 act_sv[k] = self._servo_actual
         except BusFault as exc:
-            self._fill_log(log, k, raw_mc, raw_jc, true_ec, true_sv, act_sv)
+            self._fill_log(log, k, raw_mc, raw_jc, None if not truth else true_ec, true_sv, act_sv)
             exc.log = log.truncated(k)
             self.quick_stop()
             raise
-        self._fill_log(log, K, raw_mc, raw_jc, true_ec, true_sv, act_sv)
+        self._fill_log(log, K, raw_mc, raw_jc, None if not truth else true_ec, true_sv, act_sv)
         return log
 
     def _fill_log(self, log, n, raw_mc, raw_jc, true_ec, true_sv, act_sv) -> None:
@@ -645,7 +668,7 @@ class Controller:
         joint = np.where(self.jres > 0, raw_jc[:n] * self.jres, motor)
         log.motor[:n, ec] = motor
         log.actual[:n, ec] = joint
-        log.true[:n, ec] = true_ec[:n]
+        log.true[:n, ec] = joint if true_ec is None else true_ec[:n]  # on a wire: the best measurement
         log.true[:n, sv] = true_sv[:n]
         log.actual[:n, sv] = act_sv[:n]
 
@@ -755,6 +778,7 @@ class Controller:
                     pass
                 self.servo_bus.port.closePort()
         finally:
+            self.master.close()
             if self.pty is not None:
                 self.pty.close()
                 self.pty = None

@@ -551,6 +551,18 @@ class Master:
                 out.append(SlaveDiagnosis(p, name, False, 0, 0))
         return out
 
+    def set_watchdog(self, position: int, timeout: float) -> None:
+        """Program the slave's sync-manager watchdog [s]."""
+        self.segment.set_watchdog(position, timeout)
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return self.segment.time
+
+    def close(self) -> None:
+        """Nothing to release in-process (the interface of :class:`~cocoa_db.fieldbus.soem.SoemMaster`)."""
+
     # -- process-image views -------------------------------------------------------------
     def views(self, positions: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Structured ``(len(positions),)`` views of outputs and inputs of consecutive,
