@@ -17,8 +17,11 @@ import click
 @click.option("--rigid", is_flag=True, help="make the cable 100x stiffer")
 @click.option("--transport", type=click.Choice(["loopback", "pty"]), default="pty", show_default=True,
               help="servo bus: dynamixel-sdk on a pseudo-terminal, or an in-process port")
+@click.option("--ethercat", default="sim", show_default=True,
+              help="EtherCAT master: sim (the in-process segment) or soem:IFACE (SOEM on a network interface: "
+                   "`cocoa-db fieldbus emulate` or real EPOS3 drives on the other end)")
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None, help="write the plot here (PNG)")
-def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transport, output):
+def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transport, ethercat, output):
     """Run a step, ramp or smooth trajectory on one joint through the simulated fieldbus and
     print the % RMS tracking error (of the demand's range); plot response and error."""
     from cocoa_db.control.controller import Controller, ControllerConfig, reference_input
@@ -37,9 +40,13 @@ def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transpo
                            servo_transport=transport)
     mid = 0.5 * (spec.lower + spec.upper) if spec.lower > -1e9 else 0.0
     traj = reference_input(input_kind, spec, q0=mid)
-    ctl = Controller(robot, cfg, q0={joint: mid})
+    if ethercat != "sim" and spec.kind != "servo":
+        mid = None  # the drives on a wire are where they are: start there
+    ctl = Controller(robot, cfg, q0={joint: mid} if mid is not None else None, ethercat=ethercat)
     try:
         ctl.start()
+        if mid is None:
+            traj = reference_input(input_kind, spec, q0=float(ctl.current_positions()[ctl.names.index(joint)]))
         log = ctl.execute(traj)
     except (BusFault, InvalidInput) as exc:
         raise click.ClickException(str(exc)) from None

@@ -133,3 +133,20 @@ def test_a_missing_slave_is_a_topology_fault(robot):
             ctl.start()
         ctl.close()
     assert exc.value.cause == "topology" and "found 18" in str(exc.value)
+
+
+def test_control_test_cli_over_the_wire():
+    import subprocess
+    import sys
+
+    with emulated_wire() as (ns, emu):
+        r = subprocess.run(ns.exec_prefix() + [sys.executable, "-c", "from cocoa_db.cli.main import cli; cli()", "control-test",
+                                               "--joint", JOINT, "--input", "ramp", "--ethercat", f"soem:{ns.master_iface}"],
+                           capture_output=True, text=True, timeout=120)
+        frames = emu.command("status")["frames"]
+    assert r.returncode == 0, r.stderr
+    assert f"{JOINT} (bowden, single loop, CSP), ramp: RMS tracking error" in r.stdout
+    assert frames > 2500  # the ramp's 2.5 s at 1 kHz went over the wire
+    bad = subprocess.run([sys.executable, "-c", "from cocoa_db.cli.main import cli; cli()", "control-test", "--joint", JOINT,
+                          "--ethercat", "ethercat0"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "ethercat must be 'sim'" in bad.stderr and "Traceback" not in bad.stderr
