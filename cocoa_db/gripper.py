@@ -30,7 +30,6 @@ from the palm along the palm's x axis); the approach direction is the tool's +x.
 from __future__ import annotations
 
 import hashlib
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,20 +83,37 @@ class GripperShape:
     shape: object             #: the coal geometry
     T_frame_shape: np.ndarray  #: (4, 4) in the tool frame (static) or in its finger joint's frame
     finger: int               #: index into Gripper.fingers, or -1 for a static (palm) shape
-    reach: float              #: m, finger shapes: largest distance of the shape from the finger axis
+    reach: float              #: m per unit gripper value: a bound on the speed of the shape's points
+    segment: int = 0          #: the finger link it hangs from (index into Finger.segments; 0: the first)
+
+
+@dataclass(frozen=True, eq=False)
+class FingerJoint:
+    """A joint further down a multi-link finger (the PR2's finger tip), in its parent joint's frame."""
+
+    joint: str                #: joint name (a mimic of the gripper joint)
+    T_parent_joint: np.ndarray  #: (4, 4) the joint frame at 0, in the previous finger joint's frame
+    axis: np.ndarray          #: (3,) unit axis in the joint frame
+    prismatic: bool           #: slides (m) instead of turning (rad)
+    multiplier: float         #: joint value per unit gripper value
+    offset: float             #: rad or m
 
 
 @dataclass(frozen=True, eq=False)
 class Finger:
-    """A finger: a link turning about its joint, the joint angle ``multiplier * g + offset``
-    for the gripper value ``g``."""
+    """A finger: a link moving with its joint (turning, or sliding for ``prismatic``), the joint
+    value ``multiplier * g + offset`` for the gripper value ``g``; ``segments[k]`` are the
+    further joints down to the finger's link ``k`` (``()`` for the first link: palm -> finger
+    -> finger tip has segments ``((), (tip_joint,))``)."""
 
     link: str                 #: the finger link
     joint: str                #: its joint (the gripper joint or a mimic of it)
-    T_tool_joint: np.ndarray  #: (4, 4) the joint frame at angle 0, in the tool frame
+    T_tool_joint: np.ndarray  #: (4, 4) the joint frame at 0, in the tool frame
     axis: np.ndarray          #: (3,) unit axis in the joint frame
-    multiplier: float         #: joint angle per unit gripper value
-    offset: float             #: rad
+    multiplier: float         #: joint value per unit gripper value
+    offset: float             #: rad or m
+    prismatic: bool = False   #: the Panda's fingers slide
+    segments: tuple = ((),)   #: per finger link, the FingerJoint chain below the first joint
 
 
 class Gripper:
@@ -134,7 +150,7 @@ class Gripper:
     def from_robot(cls, robot, name: str | None = None, close_toward: str = "lower") -> "Gripper":
         """The gripper of an SRDF ``end_effector`` called ``name`` (or of the manipulator called
         ``name``; default: the first end effector)."""
-        ees = robot.srdf.end_effectors
+        ees = robot.end_effectors
         if not ees:
             raise RobotModelError("the SRDF has no end_effector: no gripper to build")
         if name is None:
@@ -156,7 +172,7 @@ class Gripper:
         T_parent_tool = tool_frame.placement.homogeneous
         T_tool_parent = np.linalg.inv(T_parent_tool)
         parent_joint = tool_frame.parentJoint
-        urdf = _urdf_joints(robot.urdf_path)
+        urdf = robot.urdf_joints
         # the actuated joint and the mimics that follow it (same configuration index)
         moving = [model.names[k] for k in range(1, model.njoints)
                   if model.joints[k].idx_q == model.joints[jid].idx_q
@@ -164,29 +180,17 @@ class Gripper:
         links = list(robot.srdf.groups[ee.group]["links"])
         if ee.parent_link not in links:
             links.insert(0, ee.parent_link)
-        fingers, shapes = [], []
         gm = robot.collision_model
+        # the palm: the links the fingers hang from (the Panda's hand is in no SRDF group)
         for jname in moving:
-            k = model.getJointId(jname)
-            if model.parents[k] != parent_joint:
-                raise RobotModelError(f"gripper {ee.name!r}: finger joint {jname!r} must hang from the tool frame's "
-                                      f"link chain ({model.names[parent_joint]!r}), it hangs from {model.names[model.parents[k]]!r}")
-            info = urdf.get(jname)
-            if info is None or info["type"] not in ("revolute", "continuous"):
-                raise RobotModelError(f"gripper {ee.name!r}: finger joint {jname!r} must be revolute")
-            mult, off = 1.0, 0.0
-            if jname != joint:
-                mimic = info.get("mimic")
-                if mimic is None or mimic[0] != joint:
-                    raise RobotModelError(f"gripper {ee.name!r}: joint {jname!r} must mimic {joint!r}")
-                mult, off = mimic[1], mimic[2]
-            finger_links = [model.frames[g.parentFrame].name for g in gm.geometryObjects if g.parentJoint == k]
-            link = finger_links[0] if finger_links else jname
-            fingers.append(Finger(link, jname, T_tool_parent @ model.jointPlacements[k].homogeneous,
-                                  np.asarray(info["axis"], dtype=float), mult, off))
-        for gi, g in enumerate(gm.geometryObjects):
+            parent = urdf.get(jname, {}).get("parent")
+            if parent and parent not in links and urdf.get(jname, {}).get("mimic") is None:
+                links.append(parent)
+        fingers, where = _fingers(model, urdf, ee.name, joint, moving, parent_joint, T_tool_parent, gm)
+        shapes = []
+        for g in gm.geometryObjects:
             link = model.frames[g.parentFrame].name
-            if link not in links:
+            if link not in links and g.parentJoint not in where:
                 continue
             geom = g.geometry
             kind = "box" if type(geom).__name__ == "Box" else "other"
@@ -194,21 +198,29 @@ class Gripper:
             if g.parentJoint == parent_joint:
                 shapes.append(GripperShape(g.name, link, kind, half, geom, T_tool_parent @ g.placement.homogeneous, -1, 0.0))
                 continue
-            fi = next((i for i, f in enumerate(fingers) if model.getJointId(f.joint) == g.parentJoint), None)
-            if fi is None:
+            if g.parentJoint not in where:
                 raise RobotModelError(f"gripper {ee.name!r}: link {link!r} moves with joint {model.names[g.parentJoint]!r}, "
                                       f"which is neither static nor a finger joint")
+            fi, seg = where[g.parentJoint]
             T = g.placement.homogeneous
-            reach = _shape_reach(geom, kind, half, T, fingers[fi].axis)
-            shapes.append(GripperShape(g.name, link, kind, half, geom, T, fi, reach))
+            reach = _segment_speed(fingers[fi], seg, geom, kind, half, T)
+            shapes.append(GripperShape(g.name, link, kind, half, geom, T, fi, reach, seg))
+        used = sorted({sh.finger for sh in shapes if sh.finger >= 0})   # fingers with geometry only
+        remap = {old: new for new, old in enumerate(used)}
+        fingers = [fingers[i] for i in used]
+        shapes = [sh if sh.finger < 0 else GripperShape(sh.name, sh.link, sh.kind, sh.half_extents, sh.shape,
+                                                        sh.T_frame_shape, remap[sh.finger], sh.reach, sh.segment)
+                  for sh in shapes]
         if not fingers or not any(s.finger >= 0 for s in shapes):
             raise RobotModelError(f"gripper {ee.name!r}: no finger link with collision geometry")
         idx = robot.active_joint_names.index(joint)
         lower, upper = float(robot.lower[idx]), float(robot.upper[idx])
         state = robot.srdf.group_states.get((ee.group, "open"), {})
         open_value = float(state.get(joint, upper if close_toward == "lower" else lower))
-        return cls(ee.name, ee.parent_group, arm.tool_frame, joint, lower, upper, open_value,
-                   tuple(fingers), tuple(shapes), close_toward=close_toward)
+        g = cls(ee.name, ee.parent_group, arm.tool_frame, joint, lower, upper, open_value,
+                tuple(fingers), tuple(shapes), close_toward=close_toward)
+        g.approach_axis = _approach_axis(g)
+        return g
 
     # -- kinematics ------------------------------------------------------------------------
     def finger_angles(self, values) -> np.ndarray:
@@ -218,27 +230,20 @@ class Gripper:
         o = np.array([f.offset for f in self.fingers])
         return m * v + o
 
-    def finger_transform(self, finger: int, value: float) -> np.ndarray:
-        """``T_tool_joint (4, 4)`` of finger ``finger`` at gripper value ``value`` (rad)."""
+    def finger_transform(self, finger: int, value: float, segment: int = 0) -> np.ndarray:
+        """``T_tool_link (4, 4)`` of finger ``finger``'s link ``segment`` at gripper value ``value``
+        (rad, or m for sliding fingers)."""
         f = self.fingers[finger]
-        if not hasattr(self, "_rodrigues"):
-            Ks = []
-            for fi in self.fingers:
-                a = fi.axis
-                K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-                Ks.append((K, K @ K))
-            self._rodrigues = Ks
-        K, K2 = self._rodrigues[finger]
-        angle = f.multiplier * value + f.offset
-        M = np.eye(4)
-        M[:3, :3] += np.sin(angle) * K + (1.0 - np.cos(angle)) * K2
-        return f.T_tool_joint @ M
+        T = f.T_tool_joint @ _joint_motion(f.axis, f.prismatic, f.multiplier * value + f.offset)
+        for j in f.segments[segment]:
+            T = T @ j.T_parent_joint @ _joint_motion(j.axis, j.prismatic, j.multiplier * value + j.offset)
+        return T
 
     def shape_poses(self, finger_values) -> np.ndarray:
         """``Ts_tool_shape (S, 4, 4)`` for per-finger gripper values ``(F,)`` (rad)."""
         fv = check_array("finger_values", finger_values, (len(self.fingers),))
-        Tf = [self.finger_transform(i, fv[i]) for i in range(len(self.fingers))]
-        return np.array([s.T_frame_shape if s.finger < 0 else Tf[s.finger] @ s.T_frame_shape for s in self.shapes])
+        return np.array([s.T_frame_shape if s.finger < 0 else self.finger_transform(s.finger, fv[s.finger], s.segment)
+                         @ s.T_frame_shape for s in self.shapes])
 
     def geometry_hash(self) -> str:
         """Hash of what a grasp database depends on: shapes, finger kinematics, limits, preshape."""
@@ -248,6 +253,15 @@ class Gripper:
             h.update(np.round(np.concatenate([s.half_extents, s.T_frame_shape.ravel()]), 9).tobytes())
         for f in self.fingers:
             h.update(np.round(np.concatenate([f.T_tool_joint.ravel(), f.axis, [f.multiplier, f.offset]]), 9).tobytes())
+            if f.prismatic or f.segments != ((),):   # (revolute one-link fingers hash as before)
+                h.update(b"P" if f.prismatic else b"R")
+                for seg in f.segments:
+                    for j in seg:
+                        h.update(np.round(np.concatenate([j.T_parent_joint.ravel(), j.axis,
+                                                          [j.multiplier, j.offset, j.prismatic]]), 9).tobytes())
+        for sh in self.shapes:
+            if sh.segment:
+                h.update(f"{sh.name}:{sh.segment}".encode())
         h.update(np.round([self.lower, self.upper, self.open_value, self.close_sign], 9).tobytes())
         h.update(np.round(self.approach_axis, 9).tobytes())
         return h.hexdigest()[:16]
@@ -259,9 +273,14 @@ class Gripper:
             "limits_rad": [self.lower, self.upper], "open_rad": self.open_value, "closes_toward": self.close_toward,
             "approach_axis_tool": self.approach_axis.tolist(),
             "fingers": [{"link": f.link, "joint": f.joint, "multiplier": f.multiplier, "offset": f.offset,
-                         "axis": f.axis.tolist(), "T_tool_joint": f.T_tool_joint.tolist()} for f in self.fingers],
+                         "axis": f.axis.tolist(), "T_tool_joint": f.T_tool_joint.tolist(), "prismatic": f.prismatic,
+                         "segments": [[{"joint": j.joint, "T_parent_joint": j.T_parent_joint.tolist(),
+                                        "axis": j.axis.tolist(), "prismatic": j.prismatic, "multiplier": j.multiplier,
+                                        "offset": j.offset} for j in seg] for seg in f.segments]}
+                        for f in self.fingers],
             "shapes": [{"name": s.name, "link": s.link, "kind": s.kind, "size_m": (2 * s.half_extents).tolist(),
-                        "finger": s.finger, "reach_m": s.reach, "T_frame_shape": s.T_frame_shape.tolist()}
+                        "finger": s.finger, "reach_m": s.reach, "T_frame_shape": s.T_frame_shape.tolist(),
+                        "segment": s.segment}
                        for s in self.shapes],
             "geometry_hash": self.geometry_hash(),
         }
@@ -274,7 +293,12 @@ class Gripper:
 
         try:
             fingers = tuple(Finger(f["link"], f["joint"], np.array(f["T_tool_joint"], dtype=float),
-                                   np.array(f["axis"], dtype=float), float(f["multiplier"]), float(f["offset"]))
+                                   np.array(f["axis"], dtype=float), float(f["multiplier"]), float(f["offset"]),
+                                   bool(f.get("prismatic", False)),
+                                   tuple(tuple(FingerJoint(j["joint"], np.array(j["T_parent_joint"], dtype=float),
+                                                           np.array(j["axis"], dtype=float), bool(j["prismatic"]),
+                                                           float(j["multiplier"]), float(j["offset"])) for j in seg)
+                                         for seg in f.get("segments", [[]])))
                             for f in summary["fingers"])
             shapes = []
             for s in summary["shapes"]:
@@ -282,7 +306,8 @@ class Gripper:
                     raise InvalidInput(f"gripper summary: shape {s['name']!r} of kind {s['kind']!r} cannot be rebuilt (boxes only)")
                 half = np.array(s["size_m"], dtype=float) / 2
                 shapes.append(GripperShape(s["name"], s["link"], "box", half, coal.Box(*(2 * half)),
-                                           np.array(s["T_frame_shape"], dtype=float), int(s["finger"]), float(s["reach_m"])))
+                                           np.array(s["T_frame_shape"], dtype=float), int(s["finger"]), float(s["reach_m"]),
+                                           int(s.get("segment", 0))))
             lower, upper = summary["limits_rad"]
             return cls(summary["name"], summary["manipulator"], summary["tool_frame"], summary["joint"], lower, upper,
                        summary["open_rad"], fingers, tuple(shapes), close_toward=summary["closes_toward"],
@@ -291,32 +316,111 @@ class Gripper:
             raise InvalidInput(f"summary is not a Gripper.summary() dict: {exc!r}") from None
 
 
-def _urdf_joints(path) -> dict:
-    """URDF joints: name -> {"type", "axis", "mimic": (joint, multiplier, offset) | None}."""
-    try:
-        root = ET.parse(str(path)).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise RobotModelError(f"urdf {str(path)!r} could not be read: {exc}") from None
-    out = {}
-    for j in root.findall("joint"):
-        ax = j.find("axis")
-        axis = [float(x) for x in ax.get("xyz").split()] if ax is not None else [1.0, 0.0, 0.0]
-        mim = j.find("mimic")
-        mimic = None
-        if mim is not None:
-            mimic = (mim.get("joint"), float(mim.get("multiplier", 1.0)), float(mim.get("offset", 0.0)))
-        n = np.linalg.norm(axis)
-        out[j.get("name")] = {"type": j.get("type"), "axis": [a / n for a in axis], "mimic": mimic}
-    return out
-
-
 _BOX_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
 _BOX_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8)
                        if np.sum(_BOX_SIGNS[i] != _BOX_SIGNS[j]) == 1])  # (12, 2)
 
 
+def _fingers(model, urdf: dict, name: str, joint: str, moving: list, parent_joint: int, T_tool_parent, gm):
+    """The fingers (one per moving joint that leaves the palm) and, per moving joint id,
+    ``(finger index, segment index)``. Every joint between the palm and a finger link must be
+    the gripper joint or one of its mimics: the closing is in that joint space."""
+    def value_map(jname):
+        info = urdf.get(jname)
+        if info is None or info["type"] not in ("revolute", "continuous", "prismatic"):
+            raise RobotModelError(f"gripper {name!r}: finger joint {jname!r} must be revolute or prismatic")
+        if jname == joint:
+            return info, 1.0, 0.0
+        mimic = info.get("mimic")
+        if mimic is None or mimic[0] != joint:
+            raise RobotModelError(f"gripper {name!r}: joint {jname!r} must mimic {joint!r}")
+        return info, mimic[1], mimic[2]
+
+    ids = {model.getJointId(j) for j in moving}
+    fingers, where = [], {}
+    for k in sorted(ids):
+        chain, up = [k], model.parents[k]
+        while up != parent_joint:
+            if up == 0 or up not in ids:
+                raise RobotModelError(
+                    f"gripper {name!r}: finger joint {model.names[k]!r} must hang from the tool frame's link "
+                    f"({model.names[parent_joint]!r}) through the gripper joint and its mimics only; "
+                    f"{model.names[up]!r} is neither")
+            chain.insert(0, up)
+            up = model.parents[up]
+        links = [model.frames[g.parentFrame].name for g in gm.geometryObjects if g.parentJoint == k]
+        if len(chain) == 1:
+            info, mult, off = value_map(model.names[k])
+            fingers.append(Finger(links[0] if links else model.names[k], model.names[k],
+                                  T_tool_parent @ model.jointPlacements[k].homogeneous,
+                                  np.asarray(info["axis"], dtype=float), mult, off, info["type"] == "prismatic"))
+            where[k] = (len(fingers) - 1, 0)
+            continue
+        fi, _ = where[chain[0]]
+        tail = []
+        for c in chain[1:]:
+            info, mult, off = value_map(model.names[c])
+            tail.append(FingerJoint(model.names[c], model.jointPlacements[c].homogeneous.copy(),
+                                    np.asarray(info["axis"], dtype=float), info["type"] == "prismatic", mult, off))
+        f = fingers[fi]
+        fingers[fi] = Finger(f.link, f.joint, f.T_tool_joint, f.axis, f.multiplier, f.offset, f.prismatic,
+                             f.segments + (tuple(tail),))
+        where[k] = (fi, len(fingers[fi].segments) - 1)
+    return fingers, where
+
+
+def _joint_motion(axis, prismatic: bool, value: float) -> np.ndarray:
+    """``(4, 4)``: a joint's motion by ``value`` (rad, or m if prismatic) about/along ``axis``."""
+    M = np.eye(4)
+    if prismatic:
+        M[:3, 3] = value * np.asarray(axis)
+    else:
+        M[:3, :3] = axis_angle_rotations(np.asarray(axis), value)
+    return M
+
+
+def _segment_speed(finger, seg: int, geom, kind: str, half, T_link_shape) -> float:
+    """A bound (m per unit gripper value) on the speed of a shape's points on finger link
+    ``seg``: each joint of the chain adds ``|multiplier|`` times (1 if it slides, else the
+    largest distance of the shape from it: exact about the last joint's axis, bounded through
+    the later joints' offsets by the triangle inequality for the earlier ones)."""
+    joints = [(finger.axis, finger.prismatic, finger.multiplier)] + [
+        (j.axis, j.prismatic, j.multiplier) for j in finger.segments[seg]]
+    offsets = [np.linalg.norm(j.T_parent_joint[:3, 3]) for j in finger.segments[seg]]
+    speed = 0.0
+    r_origin = _shape_reach(geom, kind, half, T_link_shape, np.zeros(3))   # from the last joint's origin
+    for i in range(len(joints) - 1, -1, -1):
+        axis, prismatic, mult = joints[i]
+        if prismatic:
+            speed += abs(mult)
+        else:
+            r = _shape_reach(geom, kind, half, T_link_shape, np.asarray(axis)) if i == len(joints) - 1 else r_origin
+            speed += abs(mult) * r
+        if i > 0:
+            r_origin += offsets[i - 1]
+    return float(speed)
+
+
+def _approach_axis(gripper) -> np.ndarray:
+    """The tool axis (+-x, +-y, +-z) nearest the direction from the palm's shapes to the fingers'
+    (CoCoA's, the PR2's: +x; the Panda's TCP: +z); +x without palm shapes."""
+    T = gripper.shape_poses(np.full(len(gripper.fingers), gripper.open_value))
+    palm = [T[i][:3, 3] for i, sh in enumerate(gripper.shapes) if sh.finger < 0]
+    fing = [T[i][:3, 3] for i, sh in enumerate(gripper.shapes) if sh.finger >= 0]
+    if not palm or not fing:
+        return APPROACH_AXIS_TOOL.copy()
+    d = np.mean(fing, axis=0) - np.mean(palm, axis=0)
+    if np.linalg.norm(d) < 1e-9:
+        return APPROACH_AXIS_TOOL.copy()
+    k = int(np.argmax(np.abs(d)))
+    out = np.zeros(3)
+    out[k] = np.sign(d[k])
+    return out
+
+
 def _shape_reach(geom, kind: str, half: np.ndarray, T_joint_shape: np.ndarray, axis: np.ndarray) -> float:
-    """Largest distance (m) of a shape from the joint axis through the joint origin."""
+    """Largest distance (m) of a shape from the joint axis through the joint origin (from the
+    origin itself for a zero ``axis``)."""
     if kind == "box":
         pts = (_BOX_SIGNS * half) @ T_joint_shape[:3, :3].T + T_joint_shape[:3, 3]
     else:
@@ -521,13 +625,13 @@ class GraspSimulator:
         touches the object. Returns ``(value, touching, queries)``."""
         g = self.gripper
         idx = self._finger_shapes[finger]
-        reach = max(g.shapes[i].reach for i in idx) * abs(g.fingers[finger].multiplier)
+        reach = max(g.shapes[i].reach for i in idx)   # m per unit value, multipliers included
         span = g.close_sign * (g.closed_value - start)
         if reach <= 0 or span <= 0:
             return start, False, 0
 
         def shape_dist(i, s):  # s: arc length of the finger's farthest point
-            Tf = T_object_tool @ g.finger_transform(finger, start + g.close_sign * s / reach)
+            Tf = T_object_tool @ g.finger_transform(finger, start + g.close_sign * s / reach, g.shapes[i].segment)
             return self.shape_distance(i, Tf @ g.shapes[i].T_frame_shape)
 
         s, _, touching, n = self._first_contact(shape_dist, idx, reach * span, check_start=True)
@@ -548,6 +652,10 @@ class GraspSimulator:
             else:  # coal's witness point on the object; its normal points from the shape to the object
                 p = np.array([self._dres.getNearestPoint2()], dtype=float)
                 n = np.array([self._dres.normal], dtype=float)
+                if not (np.all(np.isfinite(n)) and abs(np.linalg.norm(n) - 1.0) < 1e-3):
+                    # coal gives no normal in some mesh-mesh touches: the object's face at the point
+                    k = int(np.argmin(np.linalg.norm(self.geometry.triangles.mean(axis=1) - p[0], axis=1)))
+                    n = -self.geometry.normals[k][None, :]
             if len(p):
                 p, n = reduce_contacts(p, n, self.max_contacts_per_group)
                 pts.append(p)
