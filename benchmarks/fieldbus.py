@@ -11,6 +11,15 @@ against single loop on a Bowden-cable joint with elasticity and backlash on.
    per CPU second of the process, which other processes on a shared machine disturb less.
 2. left_elbow, smooth trajectory, cable elasticity and backlash on: RMS of (demand - true
    joint position) in single and in dual loop.
+3. The wire (issue 17; needs root for a private network namespace, skipped otherwise): the 19
+   drives emulated by ``cocoa-db fieldbus emulate`` on one end of a veth pair, SOEM (pysoem) on
+   the other. (a) Cycle round trip (send_processdata to receive_processdata) at 1 kHz, paced by
+   sleep, p50 / p99 / max, frames late (> 1 ms, > 2 ms) and wrong working counters, with the
+   emulator blocking in recv and busy-polling. (b) Real-time factor of the controller: every
+   joint holding for --wire-seconds, simulated time / wall time, ``ethercat="soem:IFACE"``
+   unpaced against the in-process bus, in the same run.
+
+    .venv/bin/python benchmarks/fieldbus.py --wire-only [--wire-cycles 3000]
 """
 
 from __future__ import annotations
@@ -79,18 +88,117 @@ def dual_vs_single() -> dict:
     return out
 
 
+def wire_round_trip(cycles: int, poll: str) -> dict:
+    import pysoem
+
+    from cocoa_db.fieldbus.wire import emulated_wire, in_netns
+
+    with emulated_wire("--poll", poll) as (ns, emu):
+        m = pysoem.Master()
+        with in_netns(ns.name):
+            m.open(ns.master_iface)
+        try:
+            n = m.config_init()
+            m.config_map()
+            m.state_check(pysoem.SAFEOP_STATE, 2_000_000)
+            m.state = pysoem.OP_STATE
+            m.send_processdata()
+            m.receive_processdata(100_000)
+            m.write_state()
+            for _ in range(200):
+                m.send_processdata()
+                m.receive_processdata(100_000)
+                if m.state_check(pysoem.OP_STATE, 50_000) == pysoem.OP_STATE:
+                    break
+            rtt, wrong = np.empty(cycles), 0
+            t_next = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
+            for k in range(cycles):
+                t_next += 1e-3
+                a = time.perf_counter()
+                m.send_processdata()
+                wkc = m.receive_processdata(100_000)
+                rtt[k] = time.perf_counter() - a
+                wrong += wkc != m.expected_wkc
+                pause = t_next - time.perf_counter()
+                if pause > 0:
+                    time.sleep(pause)
+            wall = time.perf_counter() - t0
+            m.state = pysoem.INIT_STATE
+            m.write_state()
+        finally:
+            m.close()
+    us = rtt * 1e6
+    return {"slaves": n, "poll": poll, "cycles": cycles, "rate_hz": cycles / wall, "p50_us": float(np.median(us)),
+            "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()), "late_1ms": int((us > 1000).sum()),
+            "late_2ms": int((us > 2000).sum()), "wrong_wkc": int(wrong), "load_average": os.getloadavg()[0]}
+
+
+def wire_real_time_factor(seconds: float) -> dict:
+    from cocoa_db.control.controller import Controller, ControllerConfig
+    from cocoa_db.fieldbus.wire import emulated_wire
+    from cocoa_db.robot import load_robot
+
+    robot = load_robot()
+    out = {}
+    with emulated_wire("--poll", "busy") as (ns, emu):
+        for bus in ("sim", "soem"):
+            ctl = Controller(robot, ControllerConfig(), ethercat="sim" if bus == "sim" else f"soem:{ns.master_iface}", netns=ns.name)
+            ctl.start()
+            t0 = time.perf_counter()
+            log = ctl.hold(seconds)
+            wall = time.perf_counter() - t0
+            ctl.close()
+            out[f"{bus}_ratio"] = float(log.t[-1] / wall)
+    out["soem_over_sim"] = out["soem_ratio"] / out["sim_ratio"]
+    out["load_average"] = os.getloadavg()[0]
+    return out
+
+
+def wire_figures(cycles: int, seconds: float) -> dict:
+    from cocoa_db.fieldbus.wire import netns_unavailable
+
+    reason = netns_unavailable()
+    if reason:
+        return {"skipped": reason}
+    return {"round_trip": [wire_round_trip(cycles, poll) for poll in ("block", "busy")],
+            "real_time_factor": wire_real_time_factor(seconds)}
+
+
+def print_wire(w: dict) -> None:
+    if "skipped" in w:
+        print(f"wire: skipped ({w['skipped']})")
+        return
+    for r in w["round_trip"]:
+        print(f"wire, {r['slaves']} drives, 1 kHz paced ({r['rate_hz']:.0f} Hz achieved), emulator {r['poll']}: cycle round trip "
+              f"p50 {r['p50_us']:.0f} us, p99 {r['p99_us']:.0f} us, max {r['max_us']:.0f} us; late > 1 ms {r['late_1ms']}, "
+              f"> 2 ms {r['late_2ms']} of {r['cycles']}; wrong WKC {r['wrong_wkc']}; load average {r['load_average']:.2f}")
+    f = w["real_time_factor"]
+    print(f"controller holding all 25 joints, unpaced: in-process {f['sim_ratio']:.1f}x real time, over the wire "
+          f"{f['soem_ratio']:.2f}x real time (soem/sim = {f['soem_over_sim']:.3f}); load average {f['load_average']:.2f} "
+          f"on {os.cpu_count()} CPUs")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per run")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--wire-cycles", type=int, default=3000, help="1 kHz cycles per wire round-trip measurement")
+    ap.add_argument("--wire-seconds", type=float, default=3.0, help="simulated seconds of the real-time-factor runs")
+    ap.add_argument("--wire-only", action="store_true", help="measure the wire only (section 3)")
     args = ap.parse_args()
+    if args.wire_only:
+        w = wire_figures(args.wire_cycles, args.wire_seconds)
+        print(json.dumps(w, indent=2)) if args.json else print_wire(w)
+        return
     from cocoa_db.fieldbus import _accel
 
     figures = {"numba_kernels": _accel.ENABLED}
     figures["speed_loopback"] = speed(args.seconds, args.repeats, "loopback")
     figures["speed_pty"] = speed(min(args.seconds, 5.0), 1, "pty")
     figures["left_elbow_smooth_trajectory"] = dual_vs_single()
+    figures["wire"] = wire_figures(args.wire_cycles, args.wire_seconds)
     if args.json:
         print(json.dumps(figures, indent=2))
         return
@@ -104,6 +212,7 @@ def main() -> None:
     print(f"left_elbow smooth trajectory, elasticity + backlash on: single loop RMS {d['single_rms_rad']:.5f} rad "
           f"({d['single_rms_percent']:.3f} %), dual loop RMS {d['dual_rms_rad']:.5f} rad ({d['dual_rms_percent']:.3f} %), "
           f"dual/single = {d['dual_rms_rad'] / d['single_rms_rad']:.2f}")
+    print_wire(figures["wire"])
 
 
 if __name__ == "__main__":
