@@ -14,7 +14,7 @@ import os
 
 import click
 
-from cocoa_db.cli.options import json_option, load_robot_options, number_list, query_options
+from cocoa_db.cli.options import json_option, load_robot_options, number_list, query_options, robot_option_values
 
 DB_HELP = "Folder of the databases (default: $COCOA_DB_DIR or ./db)."
 PLANNER_HELP = ("OMPL planner: rrtconnect, or another of the query layer's registry (docs/queries.md lists them; "
@@ -55,7 +55,10 @@ def _remote(server, scene, db, robot_args, base_pose=None):
     from cocoa_db.errors import InvalidInput
     from cocoa_db.query.client import Client
 
-    for name, value in (("--db", db), ("--urdf", robot_args[0]), ("--srdf", robot_args[1])):
+    extra = robot_option_values()
+    for name, value in (("--db", db), ("--urdf", robot_args[0]), ("--srdf", robot_args[1]),
+                        ("--package-dir", extra["package_dirs"] or None), ("--torso-joint/--no-torso", extra["torso_joint"]),
+                        ("--no-collision-meshes", None if extra["collision_meshes"] else True)):
         if value is not None:
             raise InvalidInput(f"{name} is the service's with --server (cocoa-db serve {name} ...): give {name} "
                                f"or --server, not both (got {name} {value})")

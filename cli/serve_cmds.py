@@ -7,7 +7,7 @@ import tempfile
 
 import click
 
-from cocoa_db.cli.options import robot_options
+from cocoa_db.cli.options import robot_option_values, robot_options
 
 
 @click.command("serve")
@@ -34,7 +34,7 @@ def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, ti
         state_dir = tempfile.mkdtemp(prefix="cocoa-db-serve-")
     else:
         os.makedirs(state_dir, exist_ok=True)
-    config = ServiceConfig(db_dir=db, scene=scene, urdf=urdf, srdf=srdf, host=host, port=port, workers=workers,
+    config = ServiceConfig(db_dir=db, scene=scene, urdf=urdf, srdf=srdf, **robot_option_values(), host=host, port=port, workers=workers,
                            token=token or None, cors=cors, state_dir=state_dir, timeout_s=timeout_s,
                            max_body_bytes=max_body_bytes)
     run(config, log_level=log_level)

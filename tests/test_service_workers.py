@@ -9,6 +9,7 @@ import threading
 import time
 
 import httpx
+import numpy as np
 import pytest
 
 
@@ -61,7 +62,7 @@ def test_store_replaced_and_corrupt(db_copy, other_grasps, tmp_path):
         assert stores.info(other_grasps)["config"]["grid_spacing"] == 0.06
         # a corrupt store: 503 with its rebuild command; endpoints that do not need it keep working
         data = bytearray(original.read_bytes())
-        data[len(data) // 2: len(data) // 2 + 4096] = os.urandom(4096)
+        data[len(data) // 2: len(data) // 2 + 4096] = np.random.default_rng(0).bytes(4096)
         bad = tmp_path / "bad.h5"
         bad.write_bytes(bytes(data))
         replace_atomically(bad, db_copy / name)

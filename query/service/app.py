@@ -15,7 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from cocoa_db.errors import CocoaError, InvalidInput, PlanningFailed
+from cocoa_db.errors import CocoaError, CorruptDatabase, InvalidInput, PlanningFailed
 from cocoa_db.query.service import models as m
 from cocoa_db.query.service.errors import NotFound, error_body, status_of
 from cocoa_db.query.service.guard import Guard
@@ -31,10 +31,8 @@ class Worker:
     def __init__(self, config):
         from cocoa_db.query.service.executions import Executions
         from cocoa_db.query.service.planners import WorkerPlanners
-        from cocoa_db.robot import load_robot
-
         self.config = config
-        load = lambda: load_robot(config.urdf, config.srdf)  # noqa: E731
+        load = config.load_robot
         self.robot = load()
         self.planners = WorkerPlanners(config, self.robot)
         self.state = SharedState(config.state_dir, config.max_entries, config.max_age_s)
@@ -46,6 +44,10 @@ class Worker:
         fut = self.planners.executor.submit(fn)
         try:
             return await asyncio.wait_for(asyncio.wrap_future(fut), budget)
+        except CorruptDatabase as exc:
+            from cocoa_db.query.service.planners import with_rebuild_command
+
+            raise with_rebuild_command(exc, self.config.db_dir) from None
         except asyncio.TimeoutError:
             fut.cancel()
             raise PlanningFailed(f"the request did not finish within its time budget of {budget:g} s "

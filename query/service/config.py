@@ -35,6 +35,12 @@ class ServiceConfig:
     #: URDF and SRDF (None: the built-in CoCoA)
     urdf: str | None = None
     srdf: str | None = None
+    #: folders holding the URDF's package:// packages (``load_robot``'s package_dirs)
+    package_dirs: tuple = ()
+    #: False: the URDF's collision meshes are dropped, primitives only
+    collision_meshes: bool = True
+    #: the torso joint ("" for none, None: from the SRDF)
+    torso_joint: str | None = None
     #: address to bind; anything but loopback needs a token
     host: str = "127.0.0.1"
     #: TCP port (0: any free port)
@@ -59,6 +65,7 @@ class ServiceConfig:
     max_ik_poses: int = 10_000
 
     def __post_init__(self):
+        object.__setattr__(self, "package_dirs", tuple(str(p) for p in self.package_dirs))  # JSON gives a list
         check_int("port", self.port, low=0, high=65535)
         check_int("workers", self.workers, low=1, high=64)
         check_int("max_body_bytes", self.max_body_bytes, low=1024)
@@ -75,6 +82,13 @@ class ServiceConfig:
             raise InvalidInput(f"state_dir must be an existing folder, got {self.state_dir!r}")
         if self.db_dir is not None and not os.path.isdir(self.db_dir):
             raise InvalidInput(f"db_dir must be an existing folder of databases, got {self.db_dir!r}")
+
+    def load_robot(self):
+        """The robot model these settings name (``load_robot`` with the URDF, SRDF and robot options)."""
+        from cocoa_db.robot import load_robot
+
+        return load_robot(self.urdf, self.srdf, package_dirs=self.package_dirs, collision_meshes=self.collision_meshes,
+                          torso_joint=self.torso_joint)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self))

@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from cocoa_db import stores
-from cocoa_db.errors import CocoaError, DatabaseError
+from cocoa_db.errors import CocoaError, CorruptDatabase, DatabaseError
 from cocoa_db.spatial import rows_to_transforms
 
 #: scene-copy Planners a worker keeps built (each holds its scene's collision checkers)
@@ -62,6 +62,8 @@ class StoreWatcher:
                 try:
                     stores.verify(self.db_dir / name)
                     status = "ok"
+                except CorruptDatabase as exc:
+                    status = f"CorruptDatabase: {with_rebuild_command(exc, self.db_dir)}"
                 except CocoaError as exc:
                     status = f"{type(exc).__name__}: {exc}"
                 cached = self._health[name] = (sig[name], status)
@@ -142,6 +144,34 @@ def build_scene_planner(planner, doc: dict):
                 planner.remove_object(name)
             planner.add_object(name, edit["kind"], T)
     return planner
+
+
+def rebuild_command(path) -> str | None:
+    """The command that rebuilds the store at ``path``, from its file name (the stores' ``path``
+    functions spell it): for a file too damaged to say it itself. None for another name."""
+    path = Path(path)
+    parts = path.name.split(".")
+    module = getattr(stores, parts[0], None) if parts[-1] == "h5" else None
+    if module is None or parts[0] not in ("grasp", "ik", "inverse_reachability", "reachability"):
+        return None
+    if parts[0] == "grasp":
+        return module.rebuild_command(parts[-2], path.parent) if len(parts) == 4 else None
+    return module.rebuild_command(parts[1], path.parent) if len(parts) == 3 else None
+
+
+def with_rebuild_command(exc: CorruptDatabase, db_dir) -> CorruptDatabase:
+    """``exc``, or (when its message names no ``cocoa-db`` command) a CorruptDatabase naming the
+    rebuild command of the store of ``db_dir`` its message starts with."""
+    text = str(exc)
+    if "cocoa-db " in text or db_dir is None:
+        return exc
+    for name in sorted(os.listdir(db_dir)):
+        full = str(Path(db_dir) / name)
+        if text.startswith(full) or text.startswith(name):
+            cmd = rebuild_command(full)
+            if cmd:
+                return CorruptDatabase(f"{text}: `{cmd}`")
+    return exc
 
 
 def require_db(config) -> None:
