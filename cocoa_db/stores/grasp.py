@@ -69,8 +69,16 @@ def expected_hash(robot, manipulator: str, config: dict) -> str:
     return gripper_object_hash(Gripper.from_robot(robot, config.get("gripper")), obj)
 
 
-def rebuild_command(object_name: str, db_dir="DIR") -> str:
-    return f"cocoa-db build grasp --object {object_name} --out {db_dir}"
+def rebuild_command(object_name: str, db_dir="DIR", *, gripper: str | None = None, robot=None) -> str:
+    """The command that builds the store, shell-quoted; with ``gripper`` its ``--gripper`` and
+    with ``robot`` the options naming the robot (none for the built-in CoCoA)."""
+    import shlex
+
+    cmd = f"cocoa-db build grasp --object {shlex.quote(str(object_name))} --out {shlex.quote(str(db_dir))}"
+    if gripper is not None:
+        cmd += f" --gripper {shlex.quote(gripper)}"
+    extra = robot.cli_args() if robot is not None else ""
+    return f"{cmd} {extra}" if extra else cmd
 
 
 @dataclass
@@ -134,6 +142,19 @@ class GraspTable:
             raise StaleDatabase(f"{self.path} holds grasps of {self.object_name!r} computed for another mesh than the "
                                 f"object library's {name!r} (mesh hash {self.mesh_hash}, the library's is {now}); "
                                 f"rebuild it with `{rebuild_command(name, self.path.parent)}`")
+
+    def check_gripper(self, gripper, robot=None) -> None:
+        """Raise :class:`~cocoa_db.errors.StaleDatabase` when ``gripper`` (a
+        :class:`~cocoa_db.gripper.Gripper`) is not the one these grasps were computed for: the
+        geometry hash decides, not the name (CoCoA's and a user SRDF's ``left_gripper`` differ).
+        ``robot`` puts its options into the rebuild command."""
+        stored = str(self.gripper.get("geometry_hash", ""))
+        now = gripper.geometry_hash()
+        if stored != now:
+            cmd = rebuild_command(self.object_name, self.path.parent, gripper=gripper.name, robot=robot)
+            raise StaleDatabase(f"{self.path} holds grasps computed for another gripper than {gripper.name!r} "
+                                f"(geometry hash {stored or 'not recorded'}, this gripper's is {now}); "
+                                f"rebuild it with `{cmd}`")
 
     def gripper_model(self):
         """The :class:`~cocoa_db.gripper.Gripper` the grasps were computed for (from the store)."""
