@@ -213,3 +213,93 @@ def test_bad_simulation_input_names_the_argument(gripper):
         sim.simulate([0.03, 0, 0.05], [-1, 0, 0], 0.0, 0.0, 2.0)
     with pytest.raises(InvalidInput, match="standoff must be"):
         sim.simulate([0.03, 0, 0.05], [-1, 0, 0], 0.0, -0.1, 0.3)
+
+
+# ----- stock grippers (example-robot-data): the Panda hand and the PR2 gripper ------------------
+def _stock(name):
+    from cocoa_db.errors import RobotModelError
+    from cocoa_db.robot import load_robot
+
+    try:
+        from cocoa_db.ik._stock import robots_dir
+
+        d = robots_dir()
+    except RobotModelError as exc:
+        pytest.skip(f"example-robot-data is needed: {exc}")
+    files = {"panda": ("panda_description/urdf/panda.urdf", "panda_description/srdf/panda.srdf", "arm"),
+             "pr2": ("pr2_description/urdf/pr2.urdf", "pr2_description/srdf/pr2.srdf", "left_arm")}[name]
+    return load_robot(d / files[0], d / files[1]), files[2]
+
+
+def _user_box(tmp_path):
+    """A user mesh (a 4 x 5 x 9 cm block, in mm) in a user library."""
+    import trimesh
+
+    m = trimesh.creation.box((40.0, 50.0, 90.0))
+    m.apply_translation((0, 0, 45.0))
+    m.export(tmp_path / "block.stl")
+    (tmp_path / "mine.yaml").write_text("objects:\n  block:\n    mesh: block.stl\n    mass: 0.2\n"
+                                        "    friction: 0.6\n    scale: 0.001\n")
+    return tmp_path / "mine.yaml"
+
+
+def _antipodal(points, normals, fingers, mu) -> bool:
+    """Independent of grasp_quality: two contacts on different fingers whose connecting line lies
+    in both friction cones (normals point into the object)."""
+    half = np.arctan(mu) + 1e-9
+    for i in range(len(points)):
+        for j in range(len(points)):
+            if fingers[i] == fingers[j]:
+                continue
+            d = points[j] - points[i]
+            L = np.linalg.norm(d)
+            if L < 1e-6:
+                continue
+            a_i = np.arccos(np.clip(normals[i] @ d / L, -1, 1))
+            a_j = np.arccos(np.clip(-normals[j] @ d / L, -1, 1))
+            if a_i <= half and a_j <= half:
+                return True
+    return False
+
+
+@pytest.mark.parametrize("name, model", [("panda", "hard"), ("pr2", "soft")])
+def test_stock_grippers_close_in_their_joint_space_and_get_force_closure(name, model, tmp_path):
+    from cocoa_db import stores
+    from cocoa_db.generators import grasp as gen
+    from cocoa_db.gripper import Gripper
+    from cocoa_db.objects import load_object
+
+    robot, arm = _stock(name)
+    g = Gripper.from_robot(robot, arm)
+    if name == "panda":   # two sliding fingers, the second the mimic of the first; approach along the TCP's z
+        assert [f.prismatic for f in g.fingers] == [True, True] and g.approach_axis.tolist() == [0, 0, 1]
+        T0, T1 = g.finger_transform(0, 0.0), g.finger_transform(0, 0.03)
+        assert np.linalg.norm(T1[:3, 3] - T0[:3, 3]) == pytest.approx(0.03, abs=1e-12)
+    else:                 # palm -> finger -> finger tip, all from one joint and its mimics
+        assert [len(f.segments) for f in g.fingers] == [2, 2]
+        # the tip follows the finger by forward kinematics through pinocchio at the same joint value
+        import pinocchio as pin
+
+        q = robot.q_home.copy()
+        q[robot.active_joint_names.index(g.joint)] = 0.3
+        Tw = robot.frame_poses(q, [g.tool_frame, "l_gripper_l_finger_tip_link"])
+        seg = next(s.segment for s in g.shapes if s.link == "l_gripper_l_finger_tip_link")
+        np.testing.assert_allclose(np.linalg.inv(Tw[0]) @ Tw[1], g.finger_transform(0, 0.3, seg), atol=1e-9)
+    lib = _user_box(tmp_path)
+    cfg = gen.GraspConfig(gripper=arm, grid_spacing=0.03, rolls=(0.0, np.pi / 2), standoffs=(0.0,),
+                          robust_samples=0, contact_model=model)
+    for obj_name, library in (("mug", None), ("block", lib)):
+        obj = load_object(obj_name, library)
+        rep = gen.build(cfg, tmp_path, obj=obj, robot=robot, library=None if library is None else str(library),
+                        executor="serial", progress=False)
+        table = stores.grasp.open(rep.path)
+        table.check_gripper(g)
+        assert len(table) >= 3, (name, obj_name, len(table))
+        best = min(20, len(table))
+        mu = obj.friction
+        for k in range(best):
+            n = int(table.n_contacts[k])
+            links = table.contact_links[k, :n]
+            names = table.attrs["contact_link_names"]
+            finger_of = [next((s.finger for s in g.shapes if s.link == names[c]), -1) for c in links]
+            assert _antipodal(table.contacts[k, :n], table.contact_normals[k, :n], finger_of, mu), (name, obj_name, k)
