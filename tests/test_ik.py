@@ -362,3 +362,34 @@ def test_wrist_offset_is_solved_with_the_last_joint_free(tmp_path):
     assert res.found.all() and dp[res.valid].max() < TOL and dr[res.valid].max() < TOL
     hit = np.any(res.valid & (np.abs(wrapped(res.q - q[:, None])).max(axis=-1) < 1e-6), axis=1)
     assert hit.mean() > 0.99
+
+
+@pytest.mark.parametrize("free_index,limits", [(0, True), (0, False), (2, True)])
+def test_lean_single_call_equals_batch(left_arm, free_index, limits):
+    """solve_one with the free value given takes the float path (ik.lean) and returns the batched
+    solver's solutions: same count, same configurations (modulo 2 pi; a clipped +-pi limit may
+    land on either side), exact by FK; self-motions go to the batched path."""
+    from cocoa_db.generators.ik import sample_configurations
+
+    ik = left_arm.ik(free_index=free_index, check_limits=limits)
+    rng = np.random.default_rng(21)
+    q = np.concatenate([rng.uniform(left_arm.lower, left_arm.upper, size=(150, 7)),
+                        sample_configurations(left_arm.lower, left_arm.upper, 150, rng)])
+    T = left_arm.fk(q)
+    lean_calls = 0
+    for i in range(len(q)):
+        v = q[i, free_index]
+        lean = ik._lean_one(T[i], v, None)
+        one = ik.solve_one(T[i], free_values=v)
+        ref = ik.solve(T[i][None], free_values=[v]).solutions(0)
+        assert one.shape == ref.shape
+        if lean is None:
+            continue
+        lean_calls += 1
+        assert lean.shape == ref.shape
+        if len(ref):
+            d = np.abs(wrapped(lean[:, None] - ref[None])).max(axis=-1)
+            assert d.min(axis=0).max() < 1e-8 and d.min(axis=1).max() < 1e-8
+            dp, dr = fk_errors(left_arm, lean, T[i])
+            assert dp.max() < 1e-8 and dr.max() < 1e-8
+    assert lean_calls > 0.9 * len(q)

@@ -35,6 +35,7 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.ik import _vec as V
+from cocoa_db.ik.lean import ScalarSRS, free_floats, rigid_floats
 from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import ArmStructure, analyse_structure
 from cocoa_db.validate import check_array, check_choice, check_int, check_positive
@@ -199,6 +200,24 @@ class AnalyticIK(SolverBase):
         self.lower = np.asarray(manipulator.lower, dtype=float)
         self.upper = np.asarray(manipulator.upper, dtype=float)
         self._prepare()
+        self._scalar = ScalarSRS(self) if self.ik_type == "Transform6D" else None
+
+    def _lean_one(self, T_base_tool, free_values, q_ref):
+        """One pose with its free values given: :class:`~cocoa_db.ik.lean.ScalarSRS` (None on a
+        self-motion or input the full validation must see)."""
+        if self._scalar is None or q_ref is not None:
+            return None
+        r = rigid_floats(T_base_tool)
+        vals = free_floats(free_values, self.free_index is not None) if r is not None else None
+        if vals is None:
+            return None
+        sols = []
+        for v in vals:
+            s = self._scalar.solve(r, v)
+            if s is None:
+                return None
+            sols.extend(s)
+        return np.array(sols, dtype=float).reshape(len(sols), self.n)
 
     # ----- constants -----------------------------------------------------------------------
     def _prepare(self) -> None:

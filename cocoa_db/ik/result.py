@@ -122,9 +122,16 @@ class SolverBase:
             raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
         return qr
 
+    def _lean_one(self, T_base_tool, free_values, q_ref) -> np.ndarray | None:
+        """A solver's single-call path (no array validation sized for a batch), or None."""
+        return None
+
     def solve_one(self, T_base_tool, free_values=None, q_ref=None) -> np.ndarray:
         """All valid solutions ``(k, n)`` of one target (``(4, 4)``; ``(3,)`` for Translation3D)
         over the free values."""
+        lean = self._lean_one(T_base_tool, free_values, q_ref)
+        if lean is not None:
+            return lean
         T = check_array("T_base_tool", T_base_tool, None)
         if T.ndim not in (1, 2) or (T.ndim == 1 and self.ik_type != "Translation3D"):
             raise InvalidInput(f"T_base_tool must be one target (4, 4), got shape {T.shape}")
