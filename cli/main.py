@@ -47,6 +47,7 @@ ROOT_COMMANDS = {
     "hic": "cocoa_db.cli.base_cmds:hic",
     "scenario": "cocoa_db.cli.scenario_cmds:scenario",
     "robot": "cocoa_db.cli.robot_cmds:robot",
+    "view": "cocoa_db.cli.view_cmds:view",
 }
 
 
