@@ -83,6 +83,12 @@ class ViewerConfig:
         check_number("ViewerConfig.execute_cycle", self.execute_cycle, positive=True, unit="s")
 
 
+def _set_slider(slider, value: float) -> None:
+    """Set a slider, widening its range to hold ``value`` (a cut above the map shows all of it)."""
+    slider.min, slider.max = min(slider.min, round(value, 3)), max(slider.max, round(value, 3))
+    slider.value = round(value, 3)
+
+
 class Viewer:
     """A viser server showing ``planner`` (module docstring). ``events``: an iterable of execution
     states (see :meth:`follow`) to show as they come; ``server``: an existing ViserServer to draw
@@ -104,6 +110,7 @@ class Viewer:
         self.last_error: CocoaError | None = None
         self.placements = self.grasp_result = self.motion = self.plan = None
         self._nav_armed = False
+        self._muted = False                     # panel values set from Python: one redraw, not one per value
         self._playing = threading.Event()
         self.server.scene.set_up_direction("+z")
         # Lights without the environment image and shadows: decoding that image and drawing
@@ -177,9 +184,10 @@ class Viewer:
                 self.reach.place(self.T_world_mount)
                 lo, hi = self.reach.z_range
                 s = self.gui["slice"]
-                s.min, s.max = round(lo - self.reach.delta, 3), round(hi + self.reach.delta, 3)
-                if self.config.slice_height is None and not getattr(self, "_slice_set", False):
-                    s.value = round(float(self.T_world_mount[2, 3]), 3)   # cut at the shoulder: the inside shows
+                with self._quietly():
+                    s.min, s.max = round(min(lo - self.reach.delta, s.value), 3), round(max(hi + self.reach.delta, s.value), 3)
+                    if self.config.slice_height is None and not getattr(self, "_slice_set", False):
+                        _set_slider(s, float(self.T_world_mount[2, 3]))   # cut at the shoulder: the inside shows
                 self.update_reachability()
 
     def update_reachability(self) -> int:
@@ -191,10 +199,20 @@ class Viewer:
         return self.reach.update(float(g["slice"].value), float(g["threshold"].value), g["slice_mode"].value,
                                  visible=bool(g["layer_reachability"].value))
 
+    @contextlib.contextmanager
+    def _quietly(self):
+        """Set panel values without their callbacks (viser calls them for values set from Python)."""
+        self._muted = True
+        try:
+            yield
+        finally:
+            self._muted = False
+
     def set_layer(self, name: str, visible: bool) -> None:
         """Switch layer ``name`` (one of LAYERS) on or off, as its checkbox does."""
         check_choice("layer", name, LAYERS)
-        self.gui[f"layer_{name}"].value = bool(visible)
+        with self._quietly():
+            self.gui[f"layer_{name}"].value = bool(visible)
         self._apply_layer(name)
 
     def _apply_layer(self, name: str) -> None:
@@ -212,18 +230,22 @@ class Viewer:
         else:
             layer = {"placements": self.placement_layer, "grasps": self.grasp_layer, "path": self.path_layer}[name]
             layer.root.visible = on
-            if name == "placements":
-                self.placement_layer.ghost.visible = on and self.placements is not None
+            if name == "placements" and self.placement_layer.ghost is not None:
+                self.placement_layer.ghost.visible = on
 
     def set_slice(self, height: float | None = None, threshold: float | None = None, mode: str | None = None) -> int:
         """Set the reachability cut (m, world), the threshold (0-1) and the mode; the points drawn."""
-        if height is not None:
-            self.gui["slice"].value = check_number("height", height, unit="m")
-            self._slice_set = True
-        if threshold is not None:
-            self.gui["threshold"].value = check_number("threshold", threshold, nonnegative=True)
-        if mode is not None:
-            self.gui["slice_mode"].value = check_choice("mode", mode, SLICE_MODES)
+        with self._quietly():
+            if height is not None:
+                _set_slider(self.gui["slice"], check_number("height", height, unit="m"))
+                self._slice_set = True
+            if threshold is not None:
+                t = check_number("threshold", threshold, nonnegative=True)
+                if t > 1:
+                    raise InvalidInput(f"threshold must be in [0, 1], got {t}")
+                self.gui["threshold"].value = t
+            if mode is not None:
+                self.gui["slice_mode"].value = check_choice("mode", mode, SLICE_MODES)
         return self.update_reachability()
 
     # ----- the GUI -------------------------------------------------------------------------
@@ -240,8 +262,8 @@ class Viewer:
         with gui.add_folder("Layers"):
             for name in LAYERS:
                 g[f"layer_{name}"] = gui.add_checkbox(name, True)
-            g["slice"] = gui.add_slider("slice height (m)", 0.0, 2.5, 0.01,
-                                        cfg.slice_height if cfg.slice_height is not None else 2.5)
+            h = cfg.slice_height if cfg.slice_height is not None else 2.5
+            g["slice"] = gui.add_slider("slice height (m)", min(0.0, h), max(2.5, h), 0.01, h)
             g["slice_mode"] = gui.add_dropdown("slice mode", list(SLICE_MODES), initial_value=cfg.slice_mode)
             g["threshold"] = gui.add_slider("reachability threshold", 0.0, 1.0, 0.05, cfg.threshold)
         with gui.add_folder("Timeline"):
@@ -259,9 +281,9 @@ class Viewer:
         g["execute"].on_click(lambda _: self._in_background(self.execute))
         g["arm"].on_update(lambda _: setattr(self, "arm_choice", g["arm"].value))
         for name in LAYERS:
-            g[f"layer_{name}"].on_update(lambda _, n=name: self._apply_layer(n))
+            g[f"layer_{name}"].on_update(lambda _, n=name: self._muted or self._apply_layer(n))
         for key in ("slice", "slice_mode", "threshold"):
-            g[key].on_update(lambda _: self.update_reachability())
+            g[key].on_update(lambda _: self._muted or self.update_reachability())
         g["time"].on_update(lambda _: self._show_time(float(g["time"].value)))
         g["play"].on_click(lambda _: self._toggle_play())
         for name, node in self.scene_nodes.items():
@@ -377,6 +399,7 @@ class Viewer:
             self._status("**navigate here**: that click does not meet the floor; click the floor")
             return
         self._nav_armed = False
+        self._muted = False                     # panel values set from Python: one redraw, not one per value
         p = o - o[2] / d[2] * d              # the ray meets the floor z = 0
         self._in_background(lambda: self.navigate((float(p[0]), float(p[1]), float(self.planner.base_pose[2]))))
 

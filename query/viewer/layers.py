@@ -213,8 +213,8 @@ class PlacementLayer:
     def __init__(self, server, robot, name: str = "/placements"):
         self.server, self.name = server, name
         self.root = server.scene.add_frame(name, show_axes=False)
-        self.ghost = RobotView(server, robot, f"{name}/robot", color=tuple(c / 255 for c in COLORS["placement_robot"]))
-        self.ghost.visible = False
+        self.robot = robot
+        self.ghost = None          # the robot at the best placement, made on the first result
         self.result = None
         self._nodes = []
 
@@ -238,6 +238,9 @@ class PlacementLayer:
             self._nodes.append(self.server.scene.add_label(f"{self.name}/rank_{k}", f"#{k + 1}",
                                                            position=(float(p.pose[0]), float(p.pose[1]), 0.1)))
         best = result.best
+        if self.ghost is None:
+            self.ghost = RobotView(self.server, self.robot, f"{self.name}/robot",
+                                   color=tuple(c / 255 for c in COLORS["placement_robot"]))
         self.ghost.set(best.q, best.T_world_base)
         self.ghost.visible = True
 
