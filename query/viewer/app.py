@@ -145,7 +145,8 @@ class Viewer:
     def close(self) -> None:
         """Stop the animation and the server."""
         self._playing.clear()
-        self.server.stop()
+        with contextlib.redirect_stdout(io.StringIO()):     # viser prints "Server stopped"
+            self.server.stop()
 
     def __enter__(self) -> "Viewer":
         return self
