@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from cocoa_db import stores
-from cocoa_db.errors import CocoaError, InvalidInput, PlanningFailed
+from cocoa_db.errors import CocoaError, InvalidInput, MissingDependency, PlanningFailed
 from cocoa_db.query.viewer.browser import Camera, HeadlessBrowser, settled_render
 from cocoa_db.query.viewer.layers import (
     COLORS, GraspLayer, PathLayer, PlacementLayer, ReachabilityLayer, RobotView, draw_scene,
@@ -83,6 +83,17 @@ class ViewerConfig:
         check_number("ViewerConfig.execute_cycle", self.execute_cycle, positive=True, unit="s")
 
 
+def _import_viser():
+    """viser, or a MissingDependency saying what to install (the viewer is an optional extra)."""
+    try:
+        import viser
+        import yourdfpy  # noqa: F401  (ViserUrdf loads the robot with it)
+    except ImportError as exc:
+        raise MissingDependency(f"the viewer needs viser and yourdfpy ({exc.name} is missing): "
+                                f"pip install 'cocoa-db[viewer]'") from None
+    return viser
+
+
 def _set_slider(slider, value: float) -> None:
     """Set a slider, widening its range to hold ``value`` (a cut above the map shows all of it)."""
     slider.min, slider.max = min(slider.min, round(value, 3)), max(slider.max, round(value, 3))
@@ -95,9 +106,8 @@ class Viewer:
     into (the query service hosts the viewer that way)."""
 
     def __init__(self, planner, config: ViewerConfig = ViewerConfig(), *, events=None, server=None):
-        import viser
-
         t0 = time.perf_counter()
+        viser = _import_viser()
         if not isinstance(config, ViewerConfig):
             raise InvalidInput(f"config must be a ViewerConfig, got {type(config).__name__}")
         self.planner, self.config = planner, config
