@@ -48,6 +48,7 @@ ROOT_COMMANDS = {
     "scenario": "cocoa_db.cli.scenario_cmds:scenario",
     "robot": "cocoa_db.cli.robot_cmds:robot",
     "serve": "cocoa_db.cli.serve_cmds:serve",
+    "view": "cocoa_db.cli.view_cmds:view",
 }
 
 
