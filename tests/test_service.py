@@ -5,15 +5,20 @@ from __future__ import annotations
 
 import json
 
-import httpx
 import numpy as np
 import pytest
 
-from cocoa_db.errors import InvalidInput, PlanningFailed
-from cocoa_db.query import Planner
-from cocoa_db.query.client import Client
-from cocoa_db.query.service import models as m
-from cocoa_db.spatial import transforms_to_rows
+# runtime dependencies since the service landed; a venv installed before it lacks them (`make test` installs them)
+for _mod in ("fastapi", "uvicorn", "pydantic", "httpx"):
+    pytest.importorskip(_mod, reason=f"{_mod} is not installed: pip install -e '.[test]' (a runtime dependency of cocoa-db serve)")
+
+import httpx  # noqa: E402
+
+from cocoa_db.errors import InvalidInput, PlanningFailed  # noqa: E402
+from cocoa_db.query import Planner  # noqa: E402
+from cocoa_db.query.client import Client  # noqa: E402
+from cocoa_db.query.service import models as m  # noqa: E402
+from cocoa_db.spatial import transforms_to_rows  # noqa: E402
 
 TOKEN = "test-token-0123456789"
 
