@@ -143,7 +143,7 @@ def run_level(work: Workload, clients: int, requests: int, max_seconds: float) -
 def print_level(clients: int, res: dict) -> None:
     total = sum(len(v) for v in res["lat"].values())
     print(f"\n{clients} concurrent clients: {total} requests in {res['wall']:.1f} s "
-          f"({total / res['wall']:.1f} req/s), errors {sum(res['errors'].values())} {res['errors']}")
+          f"({total / res['wall']:.1f} req/s), errors {sum(res['errors'].values())} {res['errors']}, {load()}")
     print(f"  {'endpoint':<12} {'n':>5} {'p50 ms':>9} {'p95 ms':>9} {'p99 ms':>9} {'p99/p50':>8} {'req/s':>7}")
     for kind, v in sorted(res["lat"].items()):
         print(f"  {kind:<12} {len(v):>5} {pct(v, 50):>9.1f} {pct(v, 95):>9.1f} {pct(v, 99):>9.1f} "
@@ -160,21 +160,57 @@ def median_time(fn, n: int) -> float:
     return float(np.median(ts))
 
 
+def load() -> str:
+    return "load %.2f %.2f %.2f" % os.getloadavg()
+
+
 def warm_overhead(url, planner, place, scene_id, n: int) -> None:
+    """The same query in-process and over HTTP, interleaved (in-process, HTTP, in-process, ...)
+    so both see the same load; the overhead is the median of the paired differences. The
+    client's own share (decoding the answer and rebuilding the result) is timed on the bytes."""
+    import orjson
+
     from cocoa_db.query import Planner
     from cocoa_db.query.client import Client
+    from cocoa_db.query.service import wire
 
     p2 = Planner(planner.robot, planner.db_dir, "apartment", q=place.q, base_pose=place.base_pose)
     c = Client(url, scene_id=None)
     cs = Client(url, scene_id=scene_id)
-    rows = [("grasps", lambda: p2.grasps("knife"), lambda: cs.grasps("knife")),
-            ("base_poses", lambda: planner.base_poses("knife"), lambda: c.base_poses("knife")),
-            ("navigate", lambda: planner.navigate(None, place.base_pose), lambda: c.navigate(None, place.base_pose))]
-    print(f"\nwarm, one client, median of {n} (Client over HTTP vs the in-process Planner):")
-    print(f"  {'query':<12} {'in-process ms':>14} {'HTTP ms':>9} {'overhead ms':>12}")
-    for name, local, remote in rows:
-        a, b = median_time(local, n), median_time(remote, n)
-        print(f"  {name:<12} {a * 1e3:>14.2f} {b * 1e3:>9.2f} {(b - a) * 1e3:>12.2f}")
+    goal = [float(v) for v in place.base_pose]
+    rows = [("grasps", lambda: p2.grasps("knife"), lambda: cs.grasps("knife"),
+             ("/v1/grasps", {"object": "knife", "scene_id": scene_id}), wire.grasps_from_wire),
+            ("base_poses", lambda: planner.base_poses("knife"), lambda: c.base_poses("knife"),
+             ("/v1/base-poses", {"target": "knife"}), wire.placements_from_wire),
+            ("navigate", lambda: planner.navigate(None, place.base_pose), lambda: c.navigate(None, place.base_pose),
+             ("/v1/navigate", {"goal": goal, "rate_hz": 50.0}), wire.navigation_from_wire)]
+    print(f"\nwarm, one client, {n} interleaved pairs (Client over HTTP vs the in-process Planner), {load()}:")
+    print(f"  {'query':<12} {'in-process ms':>14} {'HTTP ms':>9} {'overhead ms':>12} {'client decode ms':>17} "
+          f"{'answer KB':>10} {'server run ms':>14} {'hop ms':>9} {'outside ms':>13}")
+    print("  (server run: on the planner thread, query + wire + plan + encoding; hop: queued for that thread;\n"
+          "   outside: the raw request's round trip minus the run: loopback, HTTP parsing, routing, thread hops)")
+    for name, local, remote, (path, body), from_wire in rows:
+        local(), remote()
+        a, b = [], []
+        for _ in range(n):
+            for fn, out in ((local, a), (remote, b)):
+                t0 = time.perf_counter()
+                fn()
+                out.append(time.perf_counter() - t0)
+        total, run, wait = [], [], []
+        for _ in range(n):   # the same request raw: the server's own account (server-timing)
+            t0 = time.perf_counter()
+            r = c._http.post(path, json=body)
+            total.append(time.perf_counter() - t0)
+            timing = dict(part.strip().split(";dur=") for part in r.headers["server-timing"].split(","))
+            run.append(float(timing["run"]) / 1e3)
+            wait.append(float(timing["wait"]) / 1e3)
+        raw = r.content
+        decode = median_time(lambda: from_wire(orjson.loads(raw)), n)
+        diff = np.median(np.subtract(b, a))
+        print(f"  {name:<12} {np.median(a) * 1e3:>14.2f} {np.median(b) * 1e3:>9.2f} {diff * 1e3:>12.2f} "
+              f"{decode * 1e3:>17.2f} {len(raw) / 1e3:>10.1f} {np.median(run) * 1e3:>14.2f} "
+              f"{np.median(wait) * 1e3:>9.2f} {np.median(np.subtract(total, run)) * 1e3:>13.2f}")
     c.close()
     cs.close()
 
@@ -183,12 +219,20 @@ def ik_throughput(url, planner, ik_T, repeats: int) -> None:
     from cocoa_db.query.client import Client
 
     solver = planner.ik_solver("left_arm")
-    local = median_time(lambda: solver.solve(ik_T), repeats)
     c = Client(url)
-    js = median_time(lambda: c.ik("left_arm", ik_T, binary=False), repeats)
-    npy = median_time(lambda: c.ik("left_arm", ik_T, binary=True), repeats)
+    runs = {"local": lambda: solver.solve(ik_T), "json": lambda: c.ik("left_arm", ik_T, binary=False),
+            "npy": lambda: c.ik("left_arm", ik_T, binary=True)}
+    times: dict = {k: [] for k in runs}
+    for fn in runs.values():
+        fn()
+    for _ in range(repeats):   # interleaved, so that the three see the same load
+        for k, fn in runs.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    local, js, npy = (float(np.median(times[k])) for k in runs)
     n = len(ik_T)
-    print(f"\nIK, {n} poses per batch, median of {repeats}:")
+    print(f"\nIK, {n} poses per batch, median of {repeats}, {load()}:")
     print(f"  in-process {n / local:>9.0f} poses/s ({local * 1e3:.0f} ms)")
     print(f"  HTTP JSON  {n / js:>9.0f} poses/s ({js * 1e3:.0f} ms): {100 * local / js:.0f}% of in-process")
     print(f"  HTTP .npy  {n / npy:>9.0f} poses/s ({npy * 1e3:.0f} ms): {100 * local / npy:.0f}% of in-process")
@@ -239,7 +283,7 @@ def main(argv=None) -> None:
             scene_id = c.post("/v1/scenes").json()["scene_id"]
             c.put(f"/v1/scenes/{scene_id}/state", json={"q": place.q.tolist(), "base_pose": list(place.base_pose)})
         pids = worker_pids(proc, args.workers)
-        print(f"cocoa-db serve, {args.workers} workers on {os.cpu_count()} cores, database {db}")
+        print(f"cocoa-db serve, {args.workers} workers on {os.cpu_count()} cores, database {db}, {load()}")
         work = Workload(url, scene_id, place, ik_rows)
         run_level(work, 4, 40, 60)       # warm every worker's stores
         before = {p: rss_mib(p) for p in pids}
@@ -248,8 +292,8 @@ def main(argv=None) -> None:
         after = {p: rss_mib(p) for p in pids}
         print("\nworker memory (RSS, MiB) before -> after the load test: "
               + ", ".join(f"[{p}] {before[p]:.0f} -> {after[p]:.0f}" for p in pids))
-        warm_overhead(url, planner, place, scene_id, 30)
-        ik_throughput(url, planner, ik_T, 3)
+        warm_overhead(url, planner, place, scene_id, 40)
+        ik_throughput(url, planner, ik_T, 5)
         one_shot_cli(db, place)
         if args.soak > 0:
             start = {p: rss_mib(p) for p in pids}

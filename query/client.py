@@ -16,10 +16,10 @@ with its ``reason``, ``InvalidInput``, ``DatabaseError``, ...).
 
 from __future__ import annotations
 
-import io
 import json
 
 import numpy as np
+import orjson
 
 from cocoa_db import errors
 from cocoa_db.query.service import wire
@@ -93,7 +93,7 @@ class Client:
         """One JSON request; returns the decoded answer or raises the service's error."""
         resp = self._http.request(method, path, json=body)
         _raise_for(resp)
-        return resp.json() if resp.content else {}
+        return orjson.loads(resp.content) if resp.content else {}
 
     def _query(self, path: str, body: dict) -> dict:
         body = {k: v for k, v in body.items() if v is not None}
@@ -132,19 +132,17 @@ class Client:
             d = self._query("/v1/ik", {"arm": arm, "poses": rows.tolist(),
                                        "free_values": None if free_values is None else list(map(float, free_values))})
             return wire.ik_from_wire(d, len(self.robot()["arms"][arm]["joints"]))
-        buf = io.BytesIO()
-        np.save(buf, rows, allow_pickle=False)
         params = {"arm": arm}
         if free_values is not None:
             params["free_values"] = ",".join(repr(float(v)) for v in free_values)
         if self.timeout_s is not None:
             params["timeout_s"] = str(self.timeout_s)
-        resp = self._http.post("/v1/ik", params=params, content=buf.getvalue(),
+        resp = self._http.post("/v1/ik", params=params, content=wire.npy_bytes(np.asarray(rows, dtype=float)),
                                headers={"content-type": NPY, "accept": NPY})
         _raise_for(resp)
         meta = json.loads(resp.headers["x-ik-meta"])
-        arr = np.load(io.BytesIO(resp.content), allow_pickle=False)
-        return wire.ik_from_array(arr, meta["solver"], meta["ik_type"], meta["free_index"])
+        arr = wire.npy_array(resp.content, "the service's answer")
+        return wire.ik_from_rows(arr, meta["poses"], meta["slots"], meta["solver"], meta["ik_type"], meta["free_index"])
 
     def grasps(self, obj: str, T_world_base=None, arm=None, *, base_pose=None, max_grasps: int | None = None):
         """The valid grasps of ``obj`` with the base at ``T_world_base (4, 4)`` or ``base_pose``

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 # runtime dependencies since the service landed; a venv installed before it lacks them (`make test` installs them)
-for _mod in ("fastapi", "uvicorn", "pydantic", "httpx"):
+for _mod in ("fastapi", "uvicorn", "pydantic", "httpx", "orjson"):
     pytest.importorskip(_mod, reason=f"{_mod} is not installed: pip install -e '.[test]' (a runtime dependency of cocoa-db serve)")
 
 import httpx  # noqa: E402
@@ -182,6 +182,14 @@ def test_errors(http, server):
     assert_error(http.post("/v1/ik", json={"arm": "left_arm", "poses": [row[:3] + [0.0, 0.0, 0.5, 0.5]]}), 422,
                  "InvalidInput", field="quaternion")
     assert_error(http.post("/v1/ik", json={"arm": "third_arm", "poses": [row]}), 422, "InvalidInput", field="manipulator")
+    from cocoa_db.query.service.wire import npy_bytes
+
+    npy = {"content-type": "application/x-npy"}
+    assert_error(http.post("/v1/ik?arm=left_arm", content=b"not an array", headers=npy), 422, "InvalidInput", field="poses")
+    assert_error(http.post("/v1/ik?arm=left_arm", content=npy_bytes(np.zeros((2, 6))), headers=npy), 422, "InvalidInput",
+                 field="poses")
+    assert_error(http.post("/v1/ik?arm=left_arm", content=npy_bytes(np.zeros((4, 7)))[:-8], headers=npy), 422,
+                 "InvalidInput", field="poses")
     assert_error(http.post("/v1/grasps", json={"object": "teapot"}), 422, "InvalidInput", field="object")
     assert_error(http.post("/v1/navigate", json={"goal": [5.9, 1.5, 3.1], "planner": "dijkstra"}), 422, "InvalidInput",
                  field="planner")

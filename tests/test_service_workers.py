@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 # runtime dependencies since the service landed; a venv installed before it lacks them (`make test` installs them)
-for _mod in ("fastapi", "uvicorn", "pydantic", "httpx"):
+for _mod in ("fastapi", "uvicorn", "pydantic", "httpx", "orjson"):
     pytest.importorskip(_mod, reason=f"{_mod} is not installed: pip install -e '.[test]' (a runtime dependency of cocoa-db serve)")
 
 import httpx  # noqa: E402

@@ -8,7 +8,9 @@ budget; the answer is encoded there too, so the event loop only moves bytes.
 from __future__ import annotations
 
 import asyncio
-import json
+import time
+
+import orjson
 
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
@@ -39,11 +41,26 @@ class Worker:
         self.executions = Executions(self.state, load)
 
     async def run(self, fn, timeout_s: float | None):
-        """``fn()`` on the planner thread; past ``timeout_s`` (default: the service's) PlanningFailed 'timeout'."""
+        """``fn()`` on the planner thread; past ``timeout_s`` (default: the service's) PlanningFailed 'timeout'.
+        A Response it returns gets the header ``server-timing: wait;dur=MS, run;dur=MS`` (queued
+        for the planner thread, then running there: the query, its wire form, its plan, the encoding)."""
         budget = self.config.timeout_s if timeout_s is None else timeout_s
-        fut = self.planners.executor.submit(fn)
+        t_submit = time.perf_counter()
+        spans = []
+
+        def timed():
+            t0 = time.perf_counter()
+            try:
+                return fn()
+            finally:
+                spans.append((t0 - t_submit, time.perf_counter() - t0))
+
+        fut = self.planners.executor.submit(timed)
         try:
-            return await asyncio.wait_for(asyncio.wrap_future(fut), budget)
+            out = await asyncio.wait_for(asyncio.wrap_future(fut), budget)
+            if isinstance(out, Response) and spans:
+                out.headers["server-timing"] = f"wait;dur={1e3 * spans[0][0]:.2f}, run;dur={1e3 * spans[0][1]:.2f}"
+            return out
         except CorruptDatabase as exc:
             from cocoa_db.query.service.planners import with_rebuild_command
 
@@ -64,7 +81,10 @@ class Worker:
 
 
 def _json(d: dict, status: int = 200) -> Response:
-    return Response(json.dumps(d).encode(), status_code=status, media_type="application/json")
+    """``d`` encoded once, here, by orjson (numpy arrays too; NaN as null: strict JSON): the
+    routes declare their ``response_model`` for the schema and skip FastAPI's re-validation."""
+    return Response(orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY), status_code=status,
+                    media_type="application/json")
 
 
 def _error(exc: Exception) -> JSONResponse:

@@ -61,11 +61,15 @@ class ArmInfo(BaseModel):
     gripper_joints: list[str]
 
 
+#: JSON has no infinity: an unbounded limit (a continuous joint, e.g. a wheel) is null
+UNBOUNDED = "rad or m, in joint_names order; null: unbounded (a continuous joint such as a wheel)"
+
+
 class RobotInfo(Open):
     joint_names: list[str] = Field(description="the order of every whole-robot joint vector (nv,)")
-    lower: list[float]
-    upper: list[float]
-    velocity_limit: list[float]
+    lower: list[Optional[float]] = Field(description=UNBOUNDED)
+    upper: list[Optional[float]] = Field(description=UNBOUNDED)
+    velocity_limit: list[Optional[float]] = Field(description="rad/s or m/s; null: unbounded")
     groups: dict[str, list[str]]
     arms: dict[str, ArmInfo]
     q_navigation: list[float] = Field(description="(nv,) the configuration the robot drives in")

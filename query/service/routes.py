@@ -8,7 +8,6 @@ on the worker's planner thread within the request's time budget, keeps the plan
 from __future__ import annotations
 
 import asyncio
-import io
 import json
 import os
 from dataclasses import replace
@@ -76,17 +75,15 @@ IK_BODY = {"requestBody": {"content": {
                      "description": "(N, 7) float64 pose rows as .npy; arm (and free_values) as query parameters"}}},
     "required": True}}
 IK_ANSWER = {200: {"content": {NPY: {"schema": {"type": "string", "format": "binary", "description":
-    "with 'Accept: application/x-npy': (N, S, n + 2) float64 .npy, per slot the joints, the free value and "
-    "the singular flag, NaN where a slot has no solution"}}}}}
+    "with 'Accept: application/x-npy': (M, n + 4) float64 .npy, a row per valid solution: the pose's index, "
+    "its slot, the joints, the free joint's value, the singular flag (0/1); header x-ik-meta: solver, ik_type, "
+    "free_index, poses, slots"}}}}}
 
 
 async def _ik_request(request: Request) -> tuple[m.IKRequest, np.ndarray]:
     body = await request.body()
     if request.headers.get("content-type", "").startswith(NPY):
-        try:
-            poses = np.load(io.BytesIO(body), allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise InvalidInput(f"poses: the body is not a .npy array ({exc})") from None
+        poses = wire.npy_array(body, "poses")
         q = request.query_params
         free = [float(v) for v in q.get("free_values").split(",")] if q.get("free_values") else None
         timeout = float(q["timeout_s"]) if "timeout_s" in q else None
@@ -120,10 +117,10 @@ def add_ik_route(app: FastAPI, w) -> None:
             solver = w.planners.base().ik_solver(req.arm)
             res = solver.solve(rows_to_transforms(P), free_values=req.free_values)
             if binary:
-                buf = io.BytesIO()
-                np.save(buf, wire.ik_to_array(res), allow_pickle=False)
-                meta = {"solver": res.solver, "ik_type": res.ik_type, "free_index": res.free_index}
-                return Response(buf.getvalue(), media_type=NPY, headers={"x-ik-meta": json.dumps(meta)})
+                meta = {"solver": res.solver, "ik_type": res.ik_type, "free_index": res.free_index, "poses": len(P),
+                        "slots": int(res.q.shape[1])}
+                return Response(wire.npy_bytes(wire.ik_to_rows(res)), media_type=NPY,
+                                headers={"x-ik-meta": json.dumps(meta)})
             return _json(wire.ik_to_wire(res))
 
         return await w.run(solve, req.timeout_s)

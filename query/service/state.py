@@ -23,6 +23,8 @@ import numpy as np
 from cocoa_db.query.service.errors import NotFound
 
 KINDS = ("scenes", "plans", "executions")
+#: a worker prunes each kind at most this often, s
+PRUNE_EVERY_S = 0.5
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -47,13 +49,16 @@ def new_id(prefix: str) -> str:
 class SharedState:
     """Bounded, atomically written entries in ``root/<kind>/<id>.json`` (+ ``<id>.npz`` arrays).
 
-    ``max_entries`` per kind and ``max_age_s`` since last use bound what is kept.
+    ``max_entries`` per kind and ``max_age_s`` since last use bound what is kept. Pruning lists
+    the kind's folder (~1 ms at 256 entries), so a worker prunes a kind at most every
+    :data:`PRUNE_EVERY_S`: between prunes a kind may briefly hold what arrived since the last.
     """
 
     def __init__(self, root, max_entries: int = 256, max_age_s: float = 3600.0):
         self.root = Path(root)
         self.max_entries = int(max_entries)
         self.max_age_s = float(max_age_s)
+        self._pruned: dict = {}      # kind -> time.monotonic() of this process's last prune
         for kind in KINDS:
             (self.root / kind).mkdir(parents=True, exist_ok=True)
 
@@ -69,7 +74,10 @@ class SharedState:
             np.savez(buf, **arrays)
             atomic_write(self._path(kind, entry_id, ".npz"), buf.getvalue())
         atomic_write(self._path(kind, entry_id), json.dumps(doc).encode())
-        self.prune(kind)
+        now = time.monotonic()
+        if now - self._pruned.get(kind, -PRUNE_EVERY_S) >= PRUNE_EVERY_S:
+            self._pruned[kind] = now
+            self.prune(kind)
 
     def get(self, kind: str, entry_id: str, *, touch: bool = True) -> dict:
         """The entry's JSON (raises :class:`NotFound`); reading it counts as a use."""

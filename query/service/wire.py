@@ -28,6 +28,16 @@ def _vec(v) -> list:
     return np.asarray(v, dtype=float).tolist()
 
 
+def _f(v) -> float:
+    """A float read back: the service's JSON (orjson, strict JSON) writes NaN as null."""
+    return float("nan") if v is None else float(v)
+
+
+def _a(v) -> np.ndarray:
+    """A float array read back (null -> NaN)."""
+    return np.array(v, dtype=float)
+
+
 # ----- grasps ---------------------------------------------------------------------------------
 def grasps_to_wire(res) -> dict:
     """A :class:`~cocoa_db.query.grasps.GraspResult` as JSON: ``summary()`` plus, per grasp,
@@ -44,10 +54,10 @@ def grasps_from_wire(d: dict):
 
     grasps = [Grasp(object=g["object"], arm=g["arm"], index=int(g["index"]), T_world_tool=_T(g["T_world_tool"]),
                     T_world_pregrasp=_T(g["T_world_pregrasp"]), T_object_tool=_T(g["T_object_tool"]),
-                    q_arm=np.array(g["q_arm"]), q_pregrasp_arm=np.array(g["q_pregrasp_arm"]), q=np.array(g["q"]),
-                    q_pregrasp=np.array(g["q_pregrasp"]), preshape=float(g["preshape"]),
-                    finger_values=np.array(g["finger_values"]), epsilon=float(g["epsilon"]),
-                    robustness=float(g["robustness"]), volume=float(g["volume"]), standoff=float(g["standoff"]),
+                    q_arm=_a(g["q_arm"]), q_pregrasp_arm=_a(g["q_pregrasp_arm"]), q=_a(g["q"]),
+                    q_pregrasp=_a(g["q_pregrasp"]), preshape=_f(g["preshape"]),
+                    finger_values=_a(g["finger_values"]), epsilon=_f(g["epsilon"]),
+                    robustness=_f(g["robustness"]), volume=_f(g["volume"]), standoff=_f(g["standoff"]),
                     T_world_base=_T(g["T_world_base"]))
               for g in d["grasps"]]
     return GraspResult(object=d["object"], arm=d["arm"], grasps=grasps, tested=d["tested"], stored=d["stored"],
@@ -69,10 +79,10 @@ def placements_to_wire(res) -> dict:
 def placements_from_wire(d: dict):
     from cocoa_db.query.base_poses import BasePlacement, BasePlacementResult
 
-    places = [BasePlacement(pose=np.array([p["x"], p["y"], p["yaw"], p["torso"]]), score=float(p["score"]),
-                            T_world_base=_T(p["T_world_base"]), T_world_tool=_T(p["T_world_tool"]), q=np.array(p["q"]),
-                            q_arm=np.array(p["q_arm"]), grasp_index=p["grasp_index"],
-                            q_pregrasp_arm=None if p["q_pregrasp_arm"] is None else np.array(p["q_pregrasp_arm"]),
+    places = [BasePlacement(pose=_a([p["x"], p["y"], p["yaw"], p["torso"]]), score=_f(p["score"]),
+                            T_world_base=_T(p["T_world_base"]), T_world_tool=_T(p["T_world_tool"]), q=_a(p["q"]),
+                            q_arm=_a(p["q_arm"]), grasp_index=p["grasp_index"],
+                            q_pregrasp_arm=None if p["q_pregrasp_arm"] is None else _a(p["q_pregrasp_arm"]),
                             candidate=int(p["candidate"]))
               for p in d["placements"]]
     first = d["time_to_first_s"]
@@ -94,7 +104,7 @@ def trajectory_to_wire(traj, rate_hz: float) -> dict:
 def trajectory_from_wire(d: dict):
     from cocoa_db.trajectory import TrajectoryPoints
 
-    t, q, qd = np.array(d["t"]), np.array(d["q"]), np.array(d["qd"])
+    t, q, qd = _a(d["t"]), _a(d["q"]), _a(d["qd"])
     return TrajectoryPoints(t=t, q=q, qd=qd, qdd=np.full_like(q, np.nan), u=np.full(len(t), np.nan))
 
 
@@ -110,9 +120,9 @@ def navigation_to_wire(plan, rate_hz: float) -> dict:
 def navigation_from_wire(d: dict):
     from cocoa_db.query.navigation import NavigationPlan
 
-    return NavigationPlan(start=np.array(d["start"]), goal=np.array(d["goal"]), waypoints=np.array(d["waypoints"]),
+    return NavigationPlan(start=_a(d["start"]), goal=_a(d["goal"]), waypoints=_a(d["waypoints"]),
                           path=None, contour=None, trajectory=trajectory_from_wire(d["trajectory"]),
-                          raw_waypoints=np.array(d["raw_waypoints"]), planner=d["planner"], seed=d["seed"],
+                          raw_waypoints=_a(d["raw_waypoints"]), planner=d["planner"], seed=d["seed"],
                           length=d["length_m"], duration=d["duration_s"], min_clearance=d["min_clearance_m"],
                           planning_time=d["planning_time_s"], simplification_time=d["simplification_time_s"],
                           total_time=d["total_time_s"], blend_deviation=d["blend_deviation"])
@@ -132,10 +142,10 @@ def arm_motion_to_wire(plan, rate_hz: float) -> dict:
 def arm_motion_from_wire(d: dict):
     from cocoa_db.query.arm_motion import ArmPlan
 
-    return ArmPlan(arm=d["arm"], joint_names=tuple(d["joint_names"]), q_start=np.array(d["q_start"]),
-                   q_goal=np.array(d["q_goal"]), waypoints=np.array(d["path_waypoints"]), path=None,
-                   trajectory=trajectory_from_wire(d["trajectory"]), q_rest=np.array(d["q_rest"]),
-                   T_world_base=_T(d["T_world_base"]), arm_indices=np.array(d["arm_indices"]), planner=d["planner"],
+    return ArmPlan(arm=d["arm"], joint_names=tuple(d["joint_names"]), q_start=_a(d["q_start"]),
+                   q_goal=_a(d["q_goal"]), waypoints=_a(d["path_waypoints"]), path=None,
+                   trajectory=trajectory_from_wire(d["trajectory"]), q_rest=_a(d["q_rest"]),
+                   T_world_base=_T(d["T_world_base"]), arm_indices=np.array(d["arm_indices"], dtype=int), planner=d["planner"],
                    seed=d["seed"], duration=d["duration_s"], length=d["length_rad"],
                    planning_time=d["planning_time_s"], simplification_time=d["simplification_time_s"],
                    total_time=d["total_time_s"], blend_deviation=d["blend_deviation"])
@@ -152,16 +162,52 @@ def ik_to_wire(res) -> dict:
             "singular": [res.singular[i][res.valid[i]].tolist() for i in range(len(res.q))]}
 
 
-def ik_to_array(res) -> np.ndarray:
-    """An IKResult as one ``(N, S, n + 2)`` float64 array (the binary answer): per slot the
-    joints, the free joint's value and the singular flag (0/1); NaN where a slot has no solution."""
-    N, S, n = res.q.shape
-    out = np.full((N, S, n + 2), np.nan)
-    out[..., :n] = res.q
-    out[..., n] = res.free_values
-    out[..., n + 1] = res.singular
-    out[~res.valid] = np.nan
+def ik_to_rows(res) -> np.ndarray:
+    """An IKResult's valid solutions as one ``(M, n + 4)`` float64 array (the binary answer), a
+    row per solution: the pose's index, its slot, the joints ``(n,)``, the free joint's value,
+    the singular flag (0/1). Only the valid slots travel (the padded ``(N, S, n)`` is mostly empty)."""
+    pose, slot = np.nonzero(res.valid)
+    n = res.q.shape[-1]
+    out = np.empty((len(pose), n + 4))
+    out[:, 0] = pose
+    out[:, 1] = slot
+    out[:, 2:n + 2] = res.q[pose, slot]
+    out[:, n + 2] = res.free_values[pose, slot]
+    out[:, n + 3] = res.singular[pose, slot]
     return out
+
+
+def npy_bytes(arr: np.ndarray) -> bytes:
+    """``arr`` as a ``.npy`` file's bytes (one copy of the data, no pickle)."""
+    import io
+
+    arr = np.ascontiguousarray(arr)
+    head = io.BytesIO()
+    np.lib.format.write_array_header_1_0(head, np.lib.format.header_data_from_array_1_0(arr))
+    return head.getvalue() + arr.tobytes()
+
+
+def npy_array(data: bytes, name: str = "body") -> np.ndarray:
+    """The float64 array of a ``.npy`` file's bytes, without copying them (read-only); an
+    :class:`~cocoa_db.errors.InvalidInput` naming ``name`` for anything else."""
+    import io
+
+    from cocoa_db.errors import InvalidInput
+
+    f = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(f)
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read(f)
+    except (ValueError, OSError, EOFError) as exc:
+        raise InvalidInput(f"{name}: not a .npy array ({exc})") from None
+    if dtype.kind not in "fiu" or dtype.hasobject:
+        raise InvalidInput(f"{name}: a .npy array of numbers is needed, got dtype {dtype}")
+    count = int(np.prod(shape))
+    if len(data) - f.tell() < count * dtype.itemsize:
+        raise InvalidInput(f"{name}: the .npy data is shorter than its header's shape {shape}")
+    arr = np.frombuffer(data, dtype=dtype, count=count, offset=f.tell())
+    return (arr.reshape(shape[::-1]).T if fortran else arr.reshape(shape)).astype(float, copy=False)
 
 
 def ik_from_parts(q, valid, free_values, singular, solver: str, ik_type: str, free_index):
@@ -182,8 +228,18 @@ def ik_from_wire(d: dict, dof: int):
     return ik_from_parts(q, v, fv, sg, d["solver"], d["ik_type"], d["free_index"])
 
 
-def ik_from_array(arr: np.ndarray, solver: str, ik_type: str, free_index):
-    n = arr.shape[-1] - 2
-    valid = ~np.isnan(arr[..., 0])
-    clean = np.where(valid[..., None], arr, 0.0)
-    return ik_from_parts(clean[..., :n], valid, clean[..., n], clean[..., n + 1] > 0.5, solver, ik_type, free_index)
+def ik_from_rows(arr: np.ndarray, n_poses: int, slots: int, solver: str, ik_type: str, free_index):
+    """The IKResult of :func:`ik_to_rows`' array for ``n_poses`` poses of ``slots`` slots each
+    (the same layout as the solver's)."""
+    arr = np.asarray(arr, dtype=float)
+    n = arr.shape[1] - 4
+    pose, slot = arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64)
+    q = np.zeros((n_poses, slots, n))
+    valid = np.zeros((n_poses, slots), dtype=bool)
+    free = np.zeros((n_poses, slots))
+    singular = np.zeros((n_poses, slots), dtype=bool)
+    q[pose, slot] = arr[:, 2:n + 2]
+    valid[pose, slot] = True
+    free[pose, slot] = arr[:, n + 2]
+    singular[pose, slot] = arr[:, n + 3] > 0.5
+    return ik_from_parts(q, valid, free, singular, solver, ik_type, free_index)
