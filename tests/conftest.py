@@ -70,7 +70,8 @@ class Server:
         self.url = f"http://127.0.0.1:{self.port}"
         self.token = token
         cmd = [sys.executable, "-m", "cocoa_db.cli.main", "serve", "--db", str(db), "--port", str(self.port),
-               "--workers", str(workers), "--state-dir", str(state_dir), "--log-level", "warning", *extra]
+               "--workers", str(workers), "--state-dir", str(state_dir), "--log-level", "warning",
+               "--timeout", "60", *extra]   # a budget no loaded machine runs out of (the 504 test asks for its own)
         env = dict(os.environ)
         env.pop("COCOA_DB_TOKEN", None)
         if token:

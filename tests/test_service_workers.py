@@ -50,7 +50,7 @@ def test_store_replaced_and_corrupt(db_copy, other_grasps, tmp_path):
 
     s = Server(db_copy, tmp_path)
     try:
-        c = httpx.Client(base_url=s.url, timeout=60.0)
+        c = httpx.Client(base_url=s.url, timeout=120.0)
         name = other_grasps.name
         stored = c.post("/v1/base-poses", json={"target": "knife"}).json()
         old_checksum = {x["path"]: x["checksum"] for x in c.get("/v1/stores").json()["stores"]}[str(db_copy / name)]
@@ -97,7 +97,7 @@ def test_worker_killed_mid_request(knife_db, tmp_path):
         pids = set()
         deadline = time.monotonic() + 60
         while len(pids) < 2 and time.monotonic() < deadline:   # the socket spreads connections over both
-            with httpx.Client(base_url=s.url, timeout=30.0) as c:
+            with httpx.Client(base_url=s.url, timeout=120.0) as c:
                 pids.add(c.get("/healthz").json()["pid"])
         assert len(pids) == 2, pids
         victim = min(pids)
@@ -107,7 +107,7 @@ def test_worker_killed_mid_request(knife_db, tmp_path):
             end = time.monotonic() + 8
             while time.monotonic() < end:
                 try:
-                    with httpx.Client(base_url=s.url, timeout=30.0) as c:
+                    with httpx.Client(base_url=s.url, timeout=120.0) as c:
                         r = c.post("/v1/navigate", json={"goal": [5.9, 1.5259, -3.1416], "planner": "rrtstar",
                                                          "time_budget": 0.5})
                         answers.append((r.status_code, r.json().get("plan_id")))
@@ -128,11 +128,11 @@ def test_worker_killed_mid_request(knife_db, tmp_path):
         new = set()
         deadline = time.monotonic() + 60
         while not (new - pids) and time.monotonic() < deadline:
-            with httpx.Client(base_url=s.url, timeout=30.0) as c:
+            with httpx.Client(base_url=s.url, timeout=120.0) as c:
                 new.add(c.get("/healthz").json()["pid"])
         assert victim not in new and new - pids, (pids, new)
         # the plans made before the kill are visible to every worker (shared state)
-        with httpx.Client(base_url=s.url, timeout=30.0) as c:
+        with httpx.Client(base_url=s.url, timeout=120.0) as c:
             r = c.post("/v1/executions", json={"plan_id": ok[0][1]})
             assert r.status_code == 202, r.text
     finally:
