@@ -241,3 +241,20 @@ def test_motion_of_an_arm_plan_follows_its_trajectory(viewer, robot):
     fk = p.T_world_base @ robot.frame_poses(m.qs[-1], [arm.tool_frame])[0]
     assert np.allclose(m.path_points[-1], fk[:3, 3])
     assert tuple(COLORS["robot"]) != tuple(COLORS["placement_robot"])
+
+
+def test_follow_an_event_stream_draws_the_robot_and_the_commanded_ghost(viewer, robot):
+    p = viewer.planner
+    q1 = p.q.copy()
+    q1[0] = 0.2                                   # the torso up 0.2 m
+    q_cmd = q1.copy()
+    q_cmd[0] = 0.3
+    events = [{"type": "step_started", "label": "torso"},
+              {"type": "joint_state", "t": 0.1, "q": q1.tolist()},
+              {"type": "joint_state", "t": 0.2, "q": q1.tolist(), "base_pose": [2.0, 3.0, 0.5],
+               "q_command": q_cmd.tolist(), "base_command": [2.1, 3.0, 0.5]},
+              {"type": "end", "state": "done"}]
+    viewer.follow(events).join(10)
+    assert np.allclose(viewer.robot_view.q, q1)
+    assert np.allclose(viewer.robot_view.T_world_base[:3, 3], [2.0, 3.0, 0.0])
+    assert np.allclose(viewer.command_view.q, q_cmd) and np.allclose(viewer.command_view.T_world_base[0, 3], 2.1)

@@ -498,12 +498,18 @@ class Viewer:
                                   BasePose.from_array(base_pose if base_command is None else base_command).T_world_base)
 
     def follow(self, events) -> threading.Thread:
-        """Show each state of ``events`` as it comes (in a thread): an iterable of mappings with
-        ``q (nv,)`` and ``base_pose (3,)``, optionally ``q_command`` and ``base_command`` (an
-        execution's event stream)."""
+        """Show each state of ``events`` as it comes, in a thread: an iterable of mappings with
+        ``q (nv,)`` and optionally ``base_pose (3,)`` (default: the last one, first the
+        planner's), ``q_command (nv,)`` and ``base_command (3,)`` (the ghost). Mappings with a
+        ``type`` other than ``joint_state`` (the service's ``step_started``, ``end``, ...) are
+        skipped, so ``Client.events(execution_id)`` can be passed as it is."""
         def loop():
+            base = self.planner.base_pose
             for ev in events:
-                self.show_execution_state(ev["q"], ev["base_pose"], ev.get("q_command"), ev.get("base_command"))
+                if ev.get("type", "joint_state") != "joint_state" or "q" not in ev:
+                    continue
+                base = ev.get("base_pose", base)
+                self.show_execution_state(ev["q"], base, ev.get("q_command"), ev.get("base_command"))
 
         th = threading.Thread(target=loop, daemon=True)
         th.start()
