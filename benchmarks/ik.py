@@ -319,11 +319,57 @@ def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 
     return rows
 
 
+def free_search_figures(samples: int, seed: int = 5):
+    """``solve(T)`` with no free value on IKTest samples (within the limits: every pose is
+    reachable there): success of the grid alone and with the free-joint search (ik.free_search),
+    wrong by FK, time per pose; CoCoA left_arm and the Panda."""
+    import tempfile
+    from pathlib import Path
+
+    from cocoa_db.generators.ik import sample_configurations
+    from cocoa_db.ik import make_solver
+    from cocoa_db.ik._stock import stock_arm
+    from cocoa_db.robot import load_robot
+
+    out = Path(tempfile.mkdtemp(prefix="ik_bench_"))
+    rows = []
+    for name in ("left_arm", "panda"):
+        arm = load_robot().manipulator("left_arm") if name == "left_arm" else stock_arm(name, out)
+        q = sample_configurations(arm.lower, arm.upper, samples, np.random.default_rng(seed))
+        T = arm.fk(q)
+        row = {"arm": name, "samples": samples}
+        for label, fs in (("grid", False), ("search", True)):
+            ik = make_solver(arm, free_search=fs)
+            t0 = time.perf_counter()
+            res = ik.solve(T)
+            dt = time.perf_counter() - t0
+            si, sj = np.nonzero(res.valid)
+            err = errors(arm, res.q[si, sj], T[si])
+            row[f"{label}_success"] = float(res.found.mean())
+            row[f"{label}_wrong"] = int((err > 1e-6).sum())
+            row[f"{label}_outside_limits"] = int((~arm.check_limits(res.q[si, sj])).sum())
+            row[f"{label}_us_per_pose"] = dt / samples * 1e6
+        miss = ~make_solver(arm, free_search=False).solve(T[:200]).found
+        ik = make_solver(arm)
+        idx = np.flatnonzero(miss)[:20]
+        if len(idx):
+            row["search_single_call_missed_pose_ms"] = _median_p95_us(lambda i: ik.solve_one(T[i]), idx)[0] / 1e3
+        rows.append(row)
+        print(json.dumps(row))
+    return rows
+
+
 if __name__ == "__main__" and "--arms" in __import__("sys").argv:
     # issue 15: .venv/bin/python benchmarks/ik.py --arms [--poses 1000]
     _a = __import__("sys").argv[1:]
     print("load", load())
     compare_arms(int(_a[_a.index("--poses") + 1]) if "--poses" in _a else 1000, 1)
+    print("load", load())
+elif __name__ == "__main__" and "--free-search" in __import__("sys").argv:
+    # issue 15: .venv/bin/python benchmarks/ik.py --free-search [--samples 10000]
+    _a = __import__("sys").argv[1:]
+    print("load", load())
+    free_search_figures(int(_a[_a.index("--samples") + 1]) if "--samples" in _a else 10_000)
     print("load", load())
 elif __name__ == "__main__":
     main()

@@ -393,3 +393,27 @@ def test_lean_single_call_equals_batch(left_arm, free_index, limits):
             dp, dr = fk_errors(left_arm, lean, T[i])
             assert dp.max() < 1e-8 and dr.max() < 1e-8
     assert lean_calls > 0.9 * len(q)
+
+
+def test_solve_without_free_values_finds_every_iktest_pose(left_arm):
+    """IKTest samples (joints on their limits, straight elbows: the workable free-joint range is
+    often a point or falls between grid values) are all solved by solve(T) with no free value,
+    though the grid alone misses some; every added solution exact by FK and within limits."""
+    from cocoa_db.generators.ik import sample_configurations
+
+    q = sample_configurations(left_arm.lower, left_arm.upper, 400, np.random.default_rng(8))
+    T = left_arm.fk(q)
+    grid_only = left_arm.ik(free_search=False).solve(T)
+    assert (~grid_only.found).sum() >= 10
+    ik = left_arm.ik()
+    res = ik.solve(T)
+    assert res.found.all()
+    dp, dr = fk_errors(left_arm, res.q, T[:, None])
+    assert dp[res.valid].max() < 1e-8 and dr[res.valid].max() < 1e-8
+    assert np.all(left_arm.check_limits(res.q[res.valid]))
+    assert np.all(res.free_values[res.valid] == res.q[res.valid][:, 0])
+    i = int(np.flatnonzero(~grid_only.found)[0])
+    one = ik.solve_one(T[i])
+    assert len(one) and np.allclose(np.sort(one, axis=0), np.sort(res.solutions(i), axis=0))
+    straight = np.flatnonzero(q[:, 3] == 0.0)   # the free joint is fixed by the wrist centre
+    assert len(straight) and res.found[straight].all()

@@ -35,6 +35,7 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.ik import _vec as V
+from cocoa_db.ik import free_search
 from cocoa_db.ik.lean import ScalarSRS, free_floats, rigid_floats
 from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import ArmStructure, analyse_structure
@@ -60,6 +61,7 @@ class AnalyticConfig:
     limit_tol: float = 1e-9         #: rad, slack on the limits; accepted values are clipped onto them
     chunk_poses: int = 256          #: poses per vectorised chunk: ~25k candidates, arrays that stay in L2 cache (2x faster than 4096)
     structure_tol: float = 1e-9     #: m, largest offset accepted as zero when reading the structure
+    free_search: bool = True        #: solve(T) without free values also brackets the free joint where the grid finds nothing (ik.free_search)
 
     def __post_init__(self):
         check_choice("ik_type", self.ik_type, IK_TYPES)
@@ -69,8 +71,9 @@ class AnalyticConfig:
         check_int("chunk_poses", self.chunk_poses, low=1)
         if self.free_index is not None:
             check_int("free_index", self.free_index)
-        if not isinstance(self.check_limits, (bool, np.bool_)):
-            raise InvalidInput(f"check_limits must be True or False, got {self.check_limits!r}")
+        for name in ("check_limits", "free_search"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InvalidInput(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
 def centred_grid(lower: float, upper: float, inc: float) -> np.ndarray:
@@ -123,7 +126,9 @@ def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, 
     g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
     # near tangency the error of gamma := 0 is sqrt(-g2): accept only rounding (1e-7 |q|)
     ok = g2 >= -1e-14 * scale
-    dup = g2 <= (snap * snap) * scale          # gamma <= snap |q|: one (double) root
+    # gamma <= snap |q|: one (double) root; and within snap of the part of q across w1, else
+    # near q || w1 (a wrist close to singular) t1 = atan2 of that small part turns by O(1)
+    dup = g2 <= (snap * snap) * np.minimum(scale, qperp2)
     if force is not None:      # p or q on an axis: c = p (or q) exactly, gamma = 0
         dup = dup | force
     gamma = np.sqrt(np.where(dup, 0.0, np.maximum(g2, 0.0)))
@@ -294,7 +299,54 @@ class AnalyticIK(SolverBase):
         fvals = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)
         sing = np.concatenate([p[3] for p in parts]) if parts else np.zeros(0, bool)
         Q, Vd, Fv, Sg = pack_solutions(len(T), pose, q, fvals, sing, self.n)
-        return IKResult(Q, Vd, Fv, Sg, self.free_index, fv, self.ik_type, self.kind)
+        res = IKResult(Q, Vd, Fv, Sg, self.free_index, fv, self.ik_type, self.kind)
+        if free_values is None and self.config.free_search:
+            res = free_search.complete(self, T, qr, res)
+        return res
+
+    def free_critical_values(self, T: np.ndarray) -> np.ndarray | None:
+        """``(P, 8)`` free values (NaN-padded) where the shoulder pair's subproblem 2 gains or
+        loses its roots, per target ``T (P, 4, 4)`` (Transform6D). The free axis passes through
+        N, so one side of subproblem 2 is fixed and the other's component along a shoulder axis
+        is a sinusoid of the free value; roots exist while that component lies in
+        ``w12 X +- sqrt(nn (|d|^2 - X^2))`` (X the fixed side's component; a straight elbow makes
+        that a single value, so the free joint is fixed by the wrist centre)."""
+        f = self.free_index
+        if f is None or self.ik_type != "Transform6D" or len(T) == 0:
+            return None
+        W, _ = self._position_target(T, None)
+        elbow = self._elbow_stage(W, None)
+        P = len(T)
+        out = np.full((P, 8), np.nan)
+        if elbow is None:
+            return out
+        sh, om = self._sh, self.structure.omega[f]
+        w12, nn = sh["w12"], sh["nn"]
+        d = np.stack([elbow.dW[i][elbow.pose] for i in range(3)], axis=1)         # W - N per elbow row
+        pe = np.stack([elbow.xe[i] - self._N[i] for i in range(3)], axis=1)      # x_e - N
+        dd = np.einsum("ij,ij->i", d, d)
+        first = not (f == 2 or f > self.structure.pair[1])
+        # the moving side m(v) = Rot(om, -+v) . x: its component along axis w: K + A cos v + B sin v
+        w, x, fixed = (sh["w1"], d, pe @ sh["w2"]) if first else (sh["w2"], pe, d @ sh["w1"])
+        K = (om @ w) * (x @ om)
+        A = x @ w - K
+        B = x @ np.cross(om, w) if first else -(x @ np.cross(om, w))
+        half = np.sqrt(np.maximum(nn * (dd - fixed * fixed), 0.0))
+        rho, phi = np.hypot(A, B), np.arctan2(B, A)
+        cols = []
+        for c in (w12 * fixed + half, w12 * fixed - half):
+            x_ = (c - K) / np.where(rho > 0, rho, 1.0)
+            ok = (rho > 1e-12) & (np.abs(x_) <= 1.0 + 1e-12)
+            ac = np.arccos(np.clip(x_, -1.0, 1.0))
+            for v in (phi + ac, phi - ac):
+                v = self._fit(f, wrap_angles(v))[0]
+                cols.append(np.where(ok, v, np.nan))
+        vals = np.stack(cols, axis=1)                                           # (E, 4)
+        rank = np.arange(len(elbow.pose)) - np.searchsorted(elbow.pose, elbow.pose)
+        for r in range(2):
+            sel = rank == r
+            out[elbow.pose[sel], 4 * r:4 * r + 4] = vals[sel]
+        return out
 
     def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None, accept=None) -> np.ndarray:
         """``(N,)`` int: the number of valid solutions of each target summed over the free

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.ik import free_search
 from cocoa_db.ik.result import IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import Family, choose_free_joint
 from cocoa_db.spatial import axis_angle_rotations, invert_transforms
@@ -52,6 +53,7 @@ class DecompositionConfig:
     fk_tol: float = 1e-8            #: m and rad: every returned solution reproduces the target to this by FK
     chunk_poses: int = 2048         #: targets (pose x free value) per vectorised chunk
     structure_tol: float = 1e-9     #: m, largest offset accepted as zero when reading the structure
+    free_search: bool = True        #: solve(T) without free values also brackets the free joint where the grid finds nothing (ik.free_search)
 
     def __post_init__(self):
         if self.ik_type != "Transform6D":
@@ -62,8 +64,9 @@ class DecompositionConfig:
         check_int("chunk_poses", self.chunk_poses, low=1)
         if self.free_index is not None:
             check_int("free_index", self.free_index)
-        if not isinstance(self.check_limits, (bool, np.bool_)):
-            raise InvalidInput(f"check_limits must be True or False, got {self.check_limits!r}")
+        for name in ("check_limits", "free_search"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InvalidInput(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
 # ----- batched subproblems on (M, 3) arrays ----------------------------------------------------
@@ -352,7 +355,10 @@ class DecompositionIK(SolverBase):
         self._check_q_ref(q_ref, N)
         pose, q, fvals = self._solve_all(T, fv)
         Q, Vd, Fv, Sg = pack_solutions(N, pose, q, fvals, np.zeros(len(pose), bool), self.n)
-        return IKResult(Q, Vd, Fv, Sg, self.free_index, fv, "Transform6D", self.kind)
+        res = IKResult(Q, Vd, Fv, Sg, self.free_index, fv, "Transform6D", self.kind)
+        if free_values is None and self.config.free_search:
+            res = free_search.complete(self, T, None, res)
+        return res
 
     def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None, accept=None) -> np.ndarray:
         """``(N,)`` valid solutions per target over the free values (``accept``: ``q (M, n) -> (M,) bool``)."""

@@ -92,7 +92,7 @@ def _sp2(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
     if g2 < -1e-14 * scale:
         return ()
-    dup = g2 <= (snap * snap) * scale
+    dup = g2 <= (snap * snap) * min(scale, qperp2)   # as analytic._sp2
     gamma = 0.0 if dup else math.sqrt(max(g2, 0.0))
     out = []
     for G in ((gamma,) if dup else (gamma, -gamma)):

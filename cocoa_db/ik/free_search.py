@@ -1,0 +1,286 @@
+"""``solve(T)`` with no free value that does not miss a pose whose workable free-joint range
+falls between grid values: bracket the free-joint intervals, refine them, solve there.
+
+A 7-joint closed form fixes one joint (the free joint ``f``) and sweeps it over a grid
+(every 0.1 rad). The set of free values at which a solution exists within the limits is a
+union of intervals per solution branch; an interval narrower than the grid step -- or one
+that is a single point, when two joints sit on their limits, as IKTest's samples often do
+-- contains no grid value. Its ends are where something changes sign: a joint limit
+(``cos(q_j - mid_j) - cos(half_j)``, continuous through +-pi) or the existence of the branch
+(a subproblem's discriminant, where the branch merges with its twin and vanishes). So, for
+the poses the grid left without a solution:
+
+1. solve on the grid plus the free joint's limits with the joint limits off (every branch);
+2. follow each branch from one grid value to the next (mutual nearest solution, modulo 2 pi);
+   in a cell, a joint whose limit margin changes sign, or a branch that appears or vanishes,
+   brackets an interval end; a branch with a joint outside its limits at both ends of the
+   cell (no sign change) cannot be feasible there and is skipped;
+3. refine every bracket by bisection (``iterations`` halvings of the 0.1 rad cell: ~1e-13
+   rad), following the branch by continuity (the nearest solution to the last one);
+4. solve, with the limits on, at each refined end (both sides of it) and at the midpoints
+   between consecutive ends in the cell: a feasible interval is either a point (two ends
+   that meet, within the solver's 1e-9 rad limit slack) or contains a midpoint.
+
+The solver with its limits on makes the final decision, so nothing wrong is ever added;
+what is added is at most missed where a branch is outside its limits at both ends of a cell
+and inside in between by two crossings of one joint (a cell narrower than that joint's
+excursion) -- the grid step is 0.1 rad for that reason. Measured on IKTest samples in
+``benchmarks/ik.py --free-search``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cocoa_db.ik.result import IKResult, pack_solutions
+
+TWO_PI = 2.0 * math.pi
+MATCH_RAD = 0.5      #: rad: a solution within this of the followed one continues its branch
+
+
+def _wrapped(a):
+    return np.mod(a + math.pi, TWO_PI) - math.pi
+
+
+def unlimited(solver):
+    """The same solver with the joint limits off (cached on it)."""
+    nolim = getattr(solver, "_nolim", None)
+    if nolim is None:
+        cfg = dataclasses.replace(solver.config, check_limits=False)
+        kw = {"structure": solver.structure} if hasattr(solver, "_prepare") else {}
+        nolim = type(solver)(solver.manipulator, cfg, **kw)
+        solver._nolim = nolim
+    return nolim
+
+
+class _Margins:
+    """Joint-limit margins in the solvers' cosine form: ``>= 0`` inside (slack ``limit_tol``)."""
+
+    def __init__(self, solver):
+        lo, hi = solver.lower, solver.upper
+        tol = solver.config.limit_tol
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        self.mid = np.where(finite, 0.5 * (lo + hi), 0.0)
+        half = np.where(finite, 0.5 * (hi - lo) + tol, math.pi)
+        self.test = finite & (half < math.pi)
+        if solver.free_index is not None:
+            self.test[solver.free_index] = False
+        self.cos_half = np.cos(np.where(self.test, half, math.pi))
+
+    def __call__(self, q):
+        """``(..., n)`` margins; +1 for joints without a test (NaN stays NaN)."""
+        m = np.cos(q - self.mid) - self.cos_half
+        return np.where(self.test, m, 1.0)
+
+
+def search_grid(solver, grid, critical=None):
+    """Per pose ``(P, F')``: the grid, the free joint's limits, and (S-R-S) the free values where
+    the shoulder's subproblem 2 gains or loses its roots with the midpoints between them;
+    ascending, padded by repeating the last value (a zero-width cell changes nothing)."""
+    f = solver.free_index
+    lo, hi = solver.lower[f], solver.upper[f]
+    ends = [v for v in (lo, hi) if np.isfinite(v)] or [-math.pi, math.pi]
+    base = np.unique(np.concatenate([grid, ends]))
+    if critical is None:
+        return base[None]
+    rows = []
+    for c in critical:
+        c = np.sort(c[np.isfinite(c)])
+        extra = np.concatenate([c, 0.5 * (c[1:] + c[:-1])])
+        rows.append(np.unique(np.concatenate([base, extra[(extra >= lo) & (extra <= hi)]])))
+    width = max(len(r) for r in rows)
+    return np.stack([np.pad(r, (0, width - len(r)), mode="edge") for r in rows])
+
+
+def _dense(nolim, T, qr, G):
+    """Solutions at every ``(pose, G[pose, k])`` with the limits off: ``D (P, F', S, n)``, NaN
+    where none (one solver row per pose and value, so the columns are known)."""
+    P, F = G.shape
+    rows = np.repeat(np.arange(P), F)
+    res = nolim.solve(T[rows], free_values=G.reshape(-1, 1), q_ref=None if qr is None else qr[rows])
+    Q = np.where(res.valid[..., None], res.q, np.nan)
+    return Q.reshape(P, F, Q.shape[1], Q.shape[2]) if Q.shape[1] else np.full((P, F, 1, nolim.n), np.nan)
+
+
+def _brackets(D, G, margins, f):
+    """Intervals ``(pose, v_anchor, v_other, q_anchor, kind)`` to refine: ``kind`` j >= 0 a limit
+    of joint j changes sign (anchor = left end), -1 the branch exists only at the anchor."""
+    P, F, S, n = D.shape
+    if F < 2:
+        return None
+    G = np.broadcast_to(G, (P, F))
+    L, R = D[:, :-1], D[:, 1:]                               # (P, F-1, S, n)
+    d = np.abs(_wrapped(L[:, :, :, None] - R[:, :, None, :]))
+    d[..., f] = 0.0
+    d = d.max(axis=-1)                                        # (P, F-1, S, S), NaN where either is missing
+    d = np.where(np.isnan(d), np.inf, d)
+    li = d.argmin(axis=3)                                     # nearest right solution of each left one
+    ri = d.argmin(axis=2)                                     # nearest left solution of each right one
+    lex, rex = ~np.isnan(L[..., 0]), ~np.isnan(R[..., 0])
+    mutual = lex & (np.take_along_axis(ri, li, axis=2) == np.arange(S)) & (np.take_along_axis(d, li[..., None], 3)[..., 0] < np.inf)
+    out = []
+    p, c, s = np.nonzero(mutual)
+    if len(p):
+        qa, qb = L[p, c, s], R[p, c, li[p, c, s]]
+        ma, mb = margins(qa) >= 0, margins(qb) >= 0
+        hopeless = np.any(~ma & ~mb, axis=1)                  # a joint outside at both ends: not here
+        flip = (ma != mb) & ~hopeless[:, None]
+        b, j = np.nonzero(flip)
+        out.append((p[b], G[p[b], c[b]], G[p[b], c[b] + 1], qa[b], j))
+    # branches without a partner: they appear or vanish inside the cell
+    matched_r = np.zeros_like(rex)
+    if len(p):
+        matched_r[p, c, li[p, c, s]] = True
+    for ex, side, Q, other in ((lex & ~mutual, 0, L, 1), (rex & ~matched_r, 1, R, 0)):
+        p, c, s = np.nonzero(ex)
+        if len(p):
+            out.append((p, G[p, c + side], G[p, c + other], Q[p, c, s], np.full(len(p), -1)))
+    if not out:
+        return None
+    return tuple(np.concatenate([o[i] for o in out]) for i in range(5))
+
+
+def _nearest(res, q_follow, f):
+    """Per row the solution of ``res`` nearest ``q_follow (B, n)``: ``(q (B, n), distance (B,))``."""
+    d = np.abs(_wrapped(res.q - q_follow[:, None]))
+    d[..., f] = 0.0
+    d = np.where(res.valid, d.max(axis=-1), np.inf)
+    if d.shape[1] == 0:
+        return np.full_like(q_follow, np.nan), np.full(len(q_follow), np.inf)
+    j = d.argmin(axis=1)
+    rows = np.arange(len(j))
+    return res.q[rows, j], d[rows, j]
+
+
+def _refine(nolim, T, qr, br, margins, iterations):
+    """Bisection of every bracket; returns both ends ``(pose, v_a, v_b)`` after refinement."""
+    pose, va, vb, qa, kind = br
+    va, vb, qa = va.copy(), vb.copy(), qa.copy()
+    f = nolim.free_index
+    lim = kind >= 0
+    ja = np.where(lim, kind, 0)
+    rows = np.arange(len(pose))
+    sign_a = margins(qa)[rows, ja] >= 0
+    for _ in range(iterations):
+        vm = 0.5 * (va + vb)
+        res = nolim.solve(T[pose], free_values=vm[:, None], q_ref=None if qr is None else qr[pose])
+        qm, dist = _nearest(res, qa, f)
+        same = dist < MATCH_RAD
+        with np.errstate(invalid="ignore"):
+            same_lim = same & ((margins(np.nan_to_num(qm))[rows, ja] >= 0) == sign_a)
+        move = np.where(lim, same_lim, same)
+        va = np.where(move, vm, va)
+        vb = np.where(move, vb, vm)
+        qa = np.where(move[:, None], qm, qa)
+    return pose, va, vb
+
+
+def _candidates(pose, va, vb):
+    """Free values to solve at: both ends of each refined bracket and the midpoints between
+    consecutive ends of one pose (sorted; a cell holds few ends, so pairs across cells are
+    harmless extras)."""
+    ends = np.concatenate([va, vb])
+    ep = np.concatenate([pose, pose])
+    order = np.lexsort((ends, ep))
+    ends, ep = ends[order], ep[order]
+    same = ep[1:] == ep[:-1]
+    mids = 0.5 * (ends[1:] + ends[:-1])[same]
+    cp = np.concatenate([ep, ep[1:][same]])
+    cv = np.concatenate([ends, mids])
+    key = np.unique(np.column_stack([cp, np.round(cv, 15)]), axis=0)
+    return key[:, 0].astype(np.int64), key[:, 1]
+
+
+def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
+    """Solutions of targets ``T (P, 4, 4)`` found between the grid values (see the module
+    docstring): ``(pose (M,), q (M, n), free value (M,), singular (M,))``, pose ascending."""
+    f = solver.free_index
+    empty = (np.zeros(0, np.int64), np.zeros((0, solver.n)), np.zeros(0), np.zeros(0, bool))
+    if f is None or len(T) == 0:
+        return empty
+    nolim = unlimited(solver)
+    margins = _Margins(solver)
+    crit_fn = getattr(solver, "free_critical_values", None)
+    cand_p, cand_v, parts = [], [], []
+    for s in range(0, len(T), chunk):   # the pairwise distances are (poses, F, S, S, n)
+        sl = slice(s, min(s + chunk, len(T)))
+        G = search_grid(solver, grid, None if crit_fn is None else crit_fn(T[sl]))
+        G = np.broadcast_to(G, (sl.stop - sl.start, G.shape[1]))
+        qs = None if qr is None else qr[sl]
+        D = _dense(nolim, T[sl], qs, G)
+        # a new grid value (a limit, a critical value) may already be feasible: solve there
+        ok = np.all(margins(np.nan_to_num(D, nan=1e3)) >= 0, axis=-1) & ~np.isnan(D[..., 0])
+        hit_p, hit_k = np.nonzero(ok.any(axis=2))
+        cand_p.append(hit_p + s)
+        cand_v.append(G[hit_p, hit_k])
+        rest = np.setdiff1d(np.arange(len(G)), hit_p)
+        if len(rest):
+            br = _brackets(D[rest], G[rest], margins, f)
+            if br is not None:
+                parts.append((rest[br[0]] + s,) + br[1:])
+    if parts:
+        br = tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
+        pose, va, vb = _refine(nolim, T, qr, br, margins, iterations)
+        cp, cv = _candidates(pose, va, vb)
+        cand_p.append(cp)
+        cand_v.append(cv)
+    cp, cv = np.concatenate(cand_p).astype(np.int64), np.concatenate(cand_v)
+    if len(cp) == 0:
+        return empty
+    final = solver.solve(T[cp], free_values=cv[:, None], q_ref=None if qr is None else qr[cp])
+    si, sj = np.nonzero(final.valid)
+    q = final.q[si, sj]
+    # the final say is FK's (a refined end sits at a limit, often next to a singular wrist)
+    good = _fk_ok(solver, q, T[cp[si]])
+    si, sj, q = si[good], sj[good], q[good]
+    order = np.argsort(cp[si], kind="stable")
+    return cp[si][order], q[order], final.free_values[si, sj][order], final.singular[si, sj][order]
+
+
+def _fk_ok(solver, q, T, tol: float = 1e-8):
+    Tq = solver.manipulator.chain.fk(q)
+    dp = np.linalg.norm(Tq[:, :3, 3] - T[:, :3, 3], axis=1)
+    dr = np.linalg.norm(Tq[:, :3, :3] - T[:, :3, :3], axis=(1, 2)) / math.sqrt(2.0)
+    rows = {"Transform6D": (dp <= tol) & (dr <= tol), "Translation3D": dp <= tol, "Rotation3D": dr <= tol}
+    return rows[solver.ik_type]
+
+
+def search_refining(solver, T, qr, grid, levels: int = 2, factor: int = 5, iterations: int = 40):
+    """:func:`search`, then again on the poses still without a solution with the grid ``factor``
+    times finer (``levels`` times): a joint that leaves and re-enters its limits within one cell
+    is caught once the cells are narrower than its excursion."""
+    todo = np.arange(len(T))
+    out = []
+    inc = float(np.min(np.diff(grid))) if len(grid) > 1 else 0.1
+    for level in range(levels + 1):
+        g = grid if level == 0 else solver.free_grid(inc / factor ** level)
+        pose, q, fv, sing = search(solver, T[todo], None if qr is None else qr[todo], g, iterations)
+        out.append((todo[pose], q, fv, sing))
+        todo = np.setdiff1d(todo, todo[pose])
+        if len(todo) == 0:
+            break
+    pose = np.concatenate([o[0] for o in out])
+    order = np.argsort(pose, kind="stable")
+    return (pose[order],) + tuple(np.concatenate([o[i] for o in out])[order] for i in range(1, 4))
+
+
+def complete(solver, T, qr, res: IKResult, iterations: int = 40) -> IKResult:
+    """``res`` (the grid's result) with :func:`search_refining`'s solutions added for the poses that got none."""
+    miss = np.flatnonzero(~res.found)
+    if len(miss) == 0 or solver.free_index is None or not solver.config.check_limits:
+        return res
+    pose, q, fv, sing = search_refining(solver, T[miss], None if qr is None else qr[miss], np.atleast_1d(res.free_grid),
+                                        iterations=iterations)
+    if len(pose) == 0:
+        return res
+    si, sj = np.nonzero(res.valid)
+    all_pose = np.concatenate([si, miss[pose]])
+    order = np.argsort(all_pose, kind="stable")
+    q_all = np.concatenate([res.q[si, sj], q])[order]
+    f_all = np.concatenate([res.free_values[si, sj], fv])[order]
+    s_all = np.concatenate([res.singular[si, sj], sing])[order]
+    Q, V, Fv, Sg = pack_solutions(len(T), all_pose[order], q_all, f_all, s_all, solver.n)
+    return IKResult(Q, V, Fv, Sg, res.free_index, res.free_grid, res.ik_type, res.solver)
