@@ -38,14 +38,14 @@ t3 = time.perf_counter()
 out = {"imports_s": t1 - t0, "planner_s": t2 - t1, "viewer_s": t3 - t2, "in_process_s": t3 - t0,
        "points": viewer.reach.drawn if viewer.reach is not None else 0,
        "voxels": len(viewer.reach.values) if viewer.reach is not None else 0}
+print("READY " + json.dumps(out), flush=True)
 if sys.argv[3] == "browser":
     from cocoa_db.query.viewer import Camera, HeadlessBrowser, settled_render
     tb = time.perf_counter()
     with HeadlessBrowser(viewer.url, width=640, height=480) as b:
         client = b.wait_for_client(viewer.server)
         settled_render(client, Camera((3.2, 0.4, 2.6), (1.2, 2.2, 0.7)), 640, 480)
-    out["first_frame_s"] = time.perf_counter() - tb
-print("READY " + json.dumps(out), flush=True)
+    print("FRAME " + json.dumps({"first_frame_s": time.perf_counter() - tb}), flush=True)
 viewer.close()
 """
 
@@ -80,8 +80,8 @@ def timed_child(script: str, args: list) -> dict:
             up = time.perf_counter() - t0
             info = json.loads(line[6:])
             info["up_s"] = up
-            break
-    p.stdout.read()
+        elif line.startswith("FRAME ") and info is not None:
+            info.update(json.loads(line[6:]))
     p.wait(120)
     if info is None:
         raise SystemExit(f"the child failed (status {p.returncode}): run it by hand to see why")
@@ -129,7 +129,8 @@ def main(argv=None) -> int:
           f"load {load_before} -> {result['load_after']} on {result['cpus']} CPUs")
     for name, r in result["rows"].items():
         pts = f"{r['points']:>7,} of {r['voxels']:,} voxels drawn" if "points" in r else " " * 27
-        extra = f"  (imports {r['imports_s']:.2f}, Planner {r.get('planner_s', 0):.2f}, viewer {r['viewer_s']:.2f})"
+        extra = (f"  (in the process {r['in_process_s']:.2f}: imports {r['imports_s']:.2f}, "
+                 f"Planner {r.get('planner_s', 0):.2f}, viewer {r['viewer_s']:.2f})")
         ff = f"  first browser frame {r['first_frame_s']:.1f} s" if "first_frame_s" in r else ""
         print(f"  {name:<30} up {r['up_s']:5.2f} s  x{r['ratio_to_peer']:.2f} peer  {pts}{extra}{ff}")
     worst = max(r["up_s"] for n, r in result["rows"].items() if n.startswith("viewer"))
