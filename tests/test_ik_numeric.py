@@ -112,3 +112,29 @@ def test_chain_kinematics_and_logs(left_arm):
     near_pi = Rotation.from_rotvec(np.array([[0, 0, np.pi - 1e-9], [np.pi, 0, 0]])).as_matrix()
     out = rotation_logs(near_pi)
     assert np.allclose(np.linalg.norm(out, axis=1), [np.pi - 1e-9, np.pi], atol=1e-7)
+
+
+def test_single_call_path_pinocchio(left_arm, small_robot):
+    """solve_one (Transform6D, no free value) iterates with pinocchio's FK and Jacobian of the
+    chain alone: that model's FK equals the manipulator's, its solutions are exact by FK and
+    within limits, and a warm start at the answer returns it."""
+    from cocoa_db.ik.numeric import PinocchioChain
+
+    for arm in (left_arm, small_robot.manipulator("arm")):
+        rng = np.random.default_rng(9)
+        q = rng.uniform(arm.lower, arm.upper, size=(25, arm.dof))
+        T = arm.fk(q)
+        pc = PinocchioChain(arm.chain)
+        R, p, J = pc.fk_jacobian(q[0])
+        np.testing.assert_allclose(R, T[0, :3, :3], atol=1e-12)
+        np.testing.assert_allclose(p, T[0, :3, 3], atol=1e-12)
+        _, _, J_np = ChainKinematics(arm.chain).fk_jacobian(q[:1])
+        np.testing.assert_allclose(J, J_np[0], atol=1e-12)
+        num = NumericIK(arm)
+        for i in range(len(T)):
+            sol = num.solve_one(T[i])
+            assert sol.shape == (1, arm.dof)
+            Tq = arm.fk(sol[0])
+            assert np.abs(Tq - T[i]).max() < 1e-8 and arm.check_limits(sol)[0]
+        warm = num.solve_one(T[3], q_ref=q[3])
+        assert np.abs(warm[0] - q[3]).max() < 1e-6

@@ -12,6 +12,7 @@ solutions stops; the others get fresh seeds, up to ``max_rounds`` rounds.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,8 @@ class NumericConfig:
     free_inc: float = 0.1           #: rad, spacing of free_grid() (for a like-for-like comparison)
     chunk_poses: int = 4096         #: targets per batch
     seed: int = 0                   #: random seed of the seeds
+    time_budget: float = 0.02       #: s, solve_one (Transform6D, no free value): restarts of the single-pose loop, then the batched rounds
+    restarts: int = 256             #: solve_one: most seeds tried within the time budget
 
     def __post_init__(self):
         check_choice("ik_type", self.ik_type, IK_TYPES)
@@ -48,6 +51,8 @@ class NumericConfig:
         for name in ("tol", "damping", "max_step", "distinct_tol", "free_inc"):
             check_positive(name, getattr(self, name))
         check_positive("min_damping", self.min_damping, strict=False)
+        check_positive("time_budget", self.time_budget)
+        check_int("restarts", self.restarts, low=1)
         if self.free_index is not None:
             check_int("free_index", self.free_index)
         check_int("seed", self.seed)
@@ -132,6 +137,37 @@ class ChainKinematics:
         return R_tool, p_tool, J
 
 
+class PinocchioChain:
+    """The manipulator's chain alone as a pinocchio model (the loader's placements, axes and
+    tool frame), for single calls: FK and the frame Jacobian in pinocchio's C++ per iteration,
+    instead of a numpy batch whose per-call overhead dominates one pose."""
+
+    def __init__(self, chain):
+        import pinocchio as pin
+
+        self.pin = pin
+        model = pin.Model()
+        parent = 0
+        for i in range(chain.n):
+            axis = np.asarray(chain.axes[i], dtype=float)
+            jm = pin.JointModelPrismaticUnaligned(axis) if chain.prismatic[i] else pin.JointModelRevoluteUnaligned(axis)
+            T = np.asarray(chain.T_parent_joint[i], dtype=float)
+            parent = model.addJoint(parent, jm, pin.SE3(T[:3, :3], T[:3, 3]), f"joint_{i}")
+        Tt = np.asarray(chain.T_last_tool, dtype=float)
+        self.frame = model.addFrame(pin.Frame("tool", parent, pin.SE3(Tt[:3, :3], Tt[:3, 3]), pin.FrameType.OP_FRAME))
+        self.model, self.data = model, model.createData()
+
+    def fk_jacobian(self, q: np.ndarray):
+        """Tool rotation ``(3, 3)``, position ``(3,)`` and Jacobian ``(6, n)`` (linear velocity of
+        the tool point, angular velocity, base frame) at ``q (n,)``."""
+        pin, m, d = self.pin, self.model, self.data
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacement(m, d, self.frame)
+        J = pin.getFrameJacobian(m, d, self.frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        oMf = d.oMf[self.frame]
+        return oMf.rotation, oMf.translation, J
+
+
 class NumericIK(SolverBase):
     """Batched multi-seed damped-least-squares IK for any chain (see the module docstring).
 
@@ -161,6 +197,67 @@ class NumericIK(SolverBase):
     @property
     def ik_type(self) -> str:
         return self.config.ik_type
+
+    def _lean_one(self, T_base_tool, free_values, q_ref):
+        """One Transform6D pose, no free value: damped least squares with pinocchio's FK and
+        Jacobian per iteration, warm-started at ``q_ref`` (else the middle of the limits), then
+        seeded random restarts until a solution or ``time_budget``; None (the batched solver)
+        for other calls and for a pose not solved within the budget."""
+        from cocoa_db.ik.lean import rigid_floats
+
+        cfg = self.config
+        if self.ik_type != "Transform6D" or free_values is not None or cfg.max_solutions != 1:
+            return None
+        if rigid_floats(T_base_tool) is None:
+            return None
+        q0 = (self._lo + self._hi) / 2 if q_ref is None else np.clip(check_array("q_ref", q_ref, (self.n,)), self._lo, self._hi)
+        if getattr(self, "_pin", None) is None:
+            self._pin = PinocchioChain(self.manipulator.chain)
+        rng = np.random.default_rng(cfg.seed)
+        deadline = time.perf_counter() + cfg.time_budget
+        Rt, pt = T_base_tool[:3, :3], T_base_tool[:3, 3]
+        for k in range(cfg.restarts):
+            q = q0 if k == 0 else rng.uniform(self._lo, self._hi)
+            q = self._descend(q, Rt, pt, deadline)
+            if q is not None:
+                return q[None]
+            if time.perf_counter() > deadline:
+                break
+        return None   # the batched rounds (up to 16 x seeds each) get the hard poses
+
+    def _descend(self, q, Rt, pt, deadline):
+        """One seed's damped-least-squares run (as the batched iteration); q or None."""
+        cfg = self.config
+        pin = self._pin.pin
+        from scipy.linalg.lapack import dposv   # Cholesky solve of J J^T + lam I: less overhead than np.linalg.solve
+
+        e = np.empty(6)
+        lim = cfg.check_limits
+        err_before = np.inf
+        for it in range(cfg.max_iterations + 1):
+            R, p, J = self._pin.fk_jacobian(q)
+            e[:3] = pt - p
+            e[3:] = pin.log3(Rt @ R.T)
+            err = np.abs(e).max()
+            if err <= cfg.tol:
+                return q if lim else np.mod(q + math.pi, 2 * math.pi) - math.pi
+            if it == cfg.max_iterations:
+                return None
+            if it % 8 == 7:   # stuck (a limit, a local minimum): a new seed is cheaper than more steps
+                if err > 0.5 * err_before or time.perf_counter() > deadline:
+                    return None
+                err_before = err
+            lam = cfg.damping * float(e @ e) + cfg.min_damping
+            A = J @ J.T
+            A.flat[::7] += lam
+            dq = J.T @ dposv(A, e, overwrite_a=1)[1]
+            big = np.abs(dq).max()
+            if big > cfg.max_step:
+                dq *= cfg.max_step / big
+            q = q + dq
+            if lim:
+                q = np.clip(q, self._lo, self._hi)
+        return None
 
     def free_grid(self, free_inc: float | None = None) -> np.ndarray:
         """Free-joint values ``(F,)`` as :meth:`AnalyticIK.free_grid` (needs ``free_index``)."""
