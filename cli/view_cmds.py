@@ -5,6 +5,7 @@ Chromium that the command starts and ends."""
 from __future__ import annotations
 
 import ipaddress
+import signal
 import time
 
 import click
@@ -127,8 +128,14 @@ def view(db_dir, scene, urdf, srdf, host, port, allow_remote, arm, no_reachabili
             click.echo(f"wrote {screenshot} ({width}x{height})")
             return
         click.echo(f"open {viewer.url} (Ctrl-C to stop)")
+        # SIGTERM (a service manager, `kill`) stops it as Ctrl-C does: the server closes cleanly
+        signal.signal(signal.SIGTERM, _interrupt)
         try:
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
             click.echo("stopped", err=True)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt

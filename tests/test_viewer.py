@@ -258,3 +258,13 @@ def test_follow_an_event_stream_draws_the_robot_and_the_commanded_ghost(viewer, 
     assert np.allclose(viewer.robot_view.q, q1)
     assert np.allclose(viewer.robot_view.T_world_base[:3, 3], [2.0, 3.0, 0.0])
     assert np.allclose(viewer.command_view.q, q_cmd) and np.allclose(viewer.command_view.T_world_base[0, 3], 2.1)
+
+
+def test_choosing_the_other_arm_shows_its_map_or_none(viewer):
+    left = viewer.reach.points_world.copy()
+    viewer.set_arm("right_arm")          # the test databases hold no right-arm map
+    assert viewer.arm == "right_arm" and viewer.reach is None and viewer.update_reachability() == 0
+    viewer.set_arm("left_arm")
+    assert np.allclose(viewer.reach.points_world, left)
+    with pytest.raises(InvalidInput, match="arm"):
+        viewer.set_arm("third_arm")

@@ -181,6 +181,18 @@ class Viewer:
         table = stores.reachability.open(path, arm=self.planner.robot.manipulator(self.arm), poses=False, verify=False)
         return ReachabilityLayer(self.server, table, color_by=self.config.color_by)
 
+    def set_arm(self, arm: str) -> None:
+        """Show ``arm``'s reachability map (and use the arm in the panel's queries)."""
+        arm = check_choice("arm", arm, self.planner.arm_names)
+        with self._lock:
+            if self.reach is not None and self.reach.handle is not None:
+                self.reach.handle.remove()
+            self.arm = arm
+            with self._quietly():
+                self.gui["arm"].value = arm
+            self.reach = self._load_reachability()
+            self.sync()
+
     @property
     def T_world_mount(self) -> np.ndarray:
         """``(4, 4)`` the chosen arm's mount at the planner's state (where the map is drawn)."""
@@ -290,7 +302,7 @@ class Viewer:
         g["navigate here"].on_click(lambda _: self._arm_navigation())
         g["plan arm motion"].on_click(lambda _: self._in_background(self.plan_arm_motion))
         g["execute"].on_click(lambda _: self._in_background(self.execute))
-        g["arm"].on_update(lambda _: setattr(self, "arm_choice", g["arm"].value))
+        g["arm"].on_update(lambda _: self._muted or self.set_arm(g["arm"].value))
         for name in LAYERS:
             g[f"layer_{name}"].on_update(lambda _, n=name: self._muted or self._apply_layer(n))
         for key in ("slice", "slice_mode", "threshold"):
