@@ -18,9 +18,13 @@ REASON = netns_unavailable()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"wire tests need a private network namespace: {REASON}")
 
 JOINT = "left_elbow"
+#: the drives' sync-manager watchdog [s]: the ESC's runs on the wall clock, as the hardware's
+#: does; 0.5 s rides out a stall of either process on a loaded 2-CPU host
+WATCHDOG = 0.5
 
 
 def _controller(robot, ns, **config):
+    config.setdefault("watchdog_timeout", WATCHDOG)
     ctl = Controller(robot, ControllerConfig(**config), ethercat=f"soem:{ns.master_iface}", netns=ns.name)
     ctl.start()
     return ctl
@@ -62,8 +66,8 @@ def test_sim_and_soem_track_the_same_trajectory_within_one_percent(robot):
     errors = {}
     for bus in ("sim", "soem"):
         with emulated_wire() as (ns, emu):
-            ctl = Controller(robot, ControllerConfig(), ethercat="sim" if bus == "sim" else f"soem:{ns.master_iface}",
-                             netns=ns.name)
+            ctl = Controller(robot, ControllerConfig(watchdog_timeout=WATCHDOG),
+                             ethercat="sim" if bus == "sim" else f"soem:{ns.master_iface}", netns=ns.name)
             ctl.start()
             try:
                 ctl.hold(0.5)  # both from rest: a wire master's keep-alive cycles only hold a settled joint
@@ -80,7 +84,7 @@ def test_lost_frames_and_a_cut_link_raise_working_counter_faults(robot):
     with emulated_wire() as (ns, emu):
         # each lost frame costs the master its 20 ms receive timeout: a 0.5 s watchdog keeps the
         # slaves in OP while it counts them
-        ctl = _controller(robot, ns, watchdog_timeout=0.5)
+        ctl = _controller(robot, ns)
         try:
             emu.command("lose 6")
             with pytest.raises(BusFault) as lost:
@@ -103,11 +107,11 @@ def test_the_watchdog_quick_stops_and_a_following_error_faults_then_resets(robot
         ctl = _controller(robot, ns)
         try:
             ctl.master.keepalive = 10.0  # the master stops cycling: no outputs reach the drives
-            time.sleep(0.4)
+            time.sleep(WATCHDOG + 0.5)
             with pytest.raises(DriveFault) as wd:
                 ctl.hold(0.05)
             assert wd.value.cause == "watchdog" and wd.value.error_code == 0x8100
-            ctl.master.keepalive = 0.05
+            ctl.master.keepalive = WATCHDOG / 2
             ctl.recover()
             ctl.hold(0.05)
             # a window of 0.1 mrad: the first move leaves it, the drive goes to FAULT
@@ -128,7 +132,7 @@ def test_the_watchdog_quick_stops_and_a_following_error_faults_then_resets(robot
 
 def test_a_missing_slave_is_a_topology_fault(robot):
     with emulated_wire("--drives", "18") as (ns, emu):
-        ctl = Controller(robot, ControllerConfig(), ethercat=f"soem:{ns.master_iface}", netns=ns.name)
+        ctl = Controller(robot, ControllerConfig(watchdog_timeout=WATCHDOG), ethercat=f"soem:{ns.master_iface}", netns=ns.name)
         with pytest.raises(BusFault) as exc:
             ctl.start()
         ctl.close()

@@ -29,9 +29,18 @@ def _open(ns):
     return master
 
 
-def _to_op(master, timeout_us=2_000_000):
-    """pysoem's documented sequence: config_map, SAFE-OP check, outputs, OP request and check."""
-    size = master.config_map()
+def _to_op(master, expected_size, timeout_us=2_000_000):
+    """pysoem's documented sequence: config_map, SAFE-OP check, outputs, OP request and check.
+    SOEM reads the slaves' mappings in parallel threads; on a loaded host an answer later than
+    its 2 ms frame timeout leaves a hole, so a short map is mapped again from PRE-OP."""
+    for _ in range(3):
+        size = master.config_map()
+        if size == expected_size:
+            break
+        master.state = pysoem.PREOP_STATE
+        master.write_state()
+        master.state_check(pysoem.PREOP_STATE, timeout_us)
+    assert size == expected_size, [(len(s.output), len(s.input)) for s in master.slaves]
     assert master.state_check(pysoem.SAFEOP_STATE, timeout_us) == pysoem.SAFEOP_STATE
     master.state = pysoem.OP_STATE
     master.send_processdata()
@@ -51,7 +60,7 @@ def test_19_drives_to_op_identity_by_sdo_and_10000_cycles():
         master = _open(ns)
         try:
             n = master.config_init()
-            assert n == 19
+            assert n == 19, n
             for slave in master.slaves:
                 assert (slave.man, slave.id) == (0x000000FB, 0x64400000)
             serials = []
@@ -61,9 +70,8 @@ def test_19_drives_to_op_identity_by_sdo_and_10000_cycles():
                 assert revision == slave.rev
                 serials.append(serial)
             assert len(set(serials)) == 19
-            size = _to_op(master)
             # EPOS3 PPM mapping: 25 bytes of outputs, 19 + 8 of inputs per drive
-            assert size == 19 * (25 + 27)
+            _to_op(master, 19 * (25 + 27))
             assert master.expected_wkc == 3 * 19
             wrong = 0
             for _ in range(CYCLES):
