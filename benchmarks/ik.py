@@ -232,7 +232,7 @@ def _wrapped(a):
     return np.mod(a + np.pi, 2 * np.pi) - np.pi
 
 
-def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 30):
+def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 200):
     """Per arm, on the same FK-of-random-configuration poses: ours (analytic, numeric), EAIK,
     TRAC-IK (Speed, Distance; 5 ms). Recall = the sampled configuration is returned (free joint
     at its sampled value); counts are compared with EAIK with the limits off (EAIK has none)."""
@@ -305,7 +305,7 @@ def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 
                 quat = Rotation.from_matrix(T[:, :3, :3]).as_quat()
                 # the seed inside the limits: the Panda's joint 4 range [-3.07, -0.07] excludes 0, and
                 # KDL's solvers then fail every pose (the cause of the 0% of the first run)
-                seed = 0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper))
+                q_seed = 0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper))
                 for mode in ("Speed", "Distance"):
                     tr = pytracik.TRAC_IK(base_tip[0], base_tip[1], urdf_text, 0.005, 1e-5, getattr(pytracik, mode))
                     # pytracik reads the stock Panda's limits as [0, 0] (upper -0.07 on joint 4; see
@@ -314,7 +314,7 @@ def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 
                     ok, ts = 0, []
                     for i in idx:
                         t0 = time.perf_counter()
-                        r = pytracik.ik(tr, seed, *T[i, :3, 3], *quat[i])
+                        r = pytracik.ik(tr, q_seed, *T[i, :3, 3], *quat[i])
                         ts.append(time.perf_counter() - t0)
                         qq = np.asarray(r)[-arm.dof:]
                         ok += bool(r[0] >= 0) and errors(arm, qq[None], T[i][None])[0] <= 1e-5

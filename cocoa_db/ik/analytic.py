@@ -350,7 +350,8 @@ class AnalyticIK(SolverBase):
 
     def count_solutions(self, Ts_base_tool, free_values=None, q_ref=None, accept=None) -> np.ndarray:
         """``(N,)`` int: the number of valid solutions of each target summed over the free
-        values, exactly ``solve(...).valid.sum(-1)`` but without assembling the joint vectors
+        values (None: the grid, without :mod:`~cocoa_db.ik.free_search`), exactly
+        ``solve(..., free_values=free_grid())`` ``.valid.sum(-1)`` but without assembling the joint vectors
         (the reachability database's fast path). ``accept``: a function ``q (M, n) -> (M,)
         bool``; only the solutions it accepts are counted (then the joint vectors are made)."""
         T, fv, qr = self._inputs(Ts_base_tool, free_values, q_ref)

@@ -105,6 +105,21 @@ def _dense(nolim, T, qr, G):
     return Q.reshape(P, F, Q.shape[1], Q.shape[2]) if Q.shape[1] else np.full((P, F, 1, nolim.n), np.nan)
 
 
+def _chord_distances(L, R, f):
+    """``sum_j |e^{i a_j} - e^{i b_j}|^2`` between every left and right solution of a cell (the
+    free joint left out): modulo 2 pi by construction, and one batched matrix product instead
+    of an (S x S x n) array of wrapped differences."""
+    keep = [j for j in range(L.shape[-1]) if j != f]
+    def embed(X):
+        X = X[..., keep]
+        return np.concatenate([np.cos(X), np.sin(X)], axis=-1)
+    a, b = embed(L), embed(R)
+    a, b = np.nan_to_num(a, nan=0.0), np.nan_to_num(b, nan=0.0)
+    d = (a * a).sum(-1)[..., :, None] + (b * b).sum(-1)[..., None, :] - 2.0 * (a @ np.swapaxes(b, -1, -2))
+    missing = np.isnan(L[..., 0])[..., :, None] | np.isnan(R[..., 0])[..., None, :]
+    return np.where(missing, np.inf, np.maximum(d, 0.0))
+
+
 def _brackets(D, G, margins, f):
     """Intervals ``(pose, v_anchor, v_other, q_anchor, kind)`` to refine: ``kind`` j >= 0 a limit
     of joint j changes sign (anchor = left end), -1 the branch exists only at the anchor."""
@@ -113,10 +128,7 @@ def _brackets(D, G, margins, f):
         return None
     G = np.broadcast_to(G, (P, F))
     L, R = D[:, :-1], D[:, 1:]                               # (P, F-1, S, n)
-    d = np.abs(_wrapped(L[:, :, :, None] - R[:, :, None, :]))
-    d[..., f] = 0.0
-    d = d.max(axis=-1)                                        # (P, F-1, S, S), NaN where either is missing
-    d = np.where(np.isnan(d), np.inf, d)
+    d = _chord_distances(L, R, f)                             # (P, F-1, S, S), inf where either is missing
     li = d.argmin(axis=3)                                     # nearest right solution of each left one
     ri = d.argmin(axis=2)                                     # nearest left solution of each right one
     lex, rex = ~np.isnan(L[..., 0]), ~np.isnan(R[..., 0])
@@ -196,21 +208,25 @@ def _candidates(pose, va, vb):
 
 def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
     """Solutions of targets ``T (P, 4, 4)`` found between the grid values (see the module
-    docstring): ``(pose (M,), q (M, n), free value (M,), singular (M,))``, pose ascending."""
+    docstring): ``(pose (M,), q (M, n), free value (M,), singular (M,))``, pose ascending, and
+    ``exists (P,)``: some branch was found at some value with the limits off (where none was,
+    with the S-R-S critical values on the grid, the pose is out of reach: no finer grid helps)."""
     f = solver.free_index
     empty = (np.zeros(0, np.int64), np.zeros((0, solver.n)), np.zeros(0), np.zeros(0, bool))
     if f is None or len(T) == 0:
-        return empty
+        return empty + (np.zeros(len(T), bool),)
     nolim = unlimited(solver)
     margins = _Margins(solver)
     crit_fn = getattr(solver, "free_critical_values", None)
     cand_p, cand_v, parts = [], [], []
+    exists = np.zeros(len(T), bool)   # some branch at some value with the limits off
     for s in range(0, len(T), chunk):   # the pairwise distances are (poses, F, S, S, n)
         sl = slice(s, min(s + chunk, len(T)))
         G = search_grid(solver, grid, None if crit_fn is None else crit_fn(T[sl]))
         G = np.broadcast_to(G, (sl.stop - sl.start, G.shape[1]))
         qs = None if qr is None else qr[sl]
         D = _dense(nolim, T[sl], qs, G)
+        exists[sl] = ~np.all(np.isnan(D[..., 0]), axis=(1, 2))
         # a new grid value (a limit, a critical value) may already be feasible: solve there
         ok = np.all(margins(np.nan_to_num(D, nan=1e3)) >= 0, axis=-1) & ~np.isnan(D[..., 0])
         hit_p, hit_k = np.nonzero(ok.any(axis=2))
@@ -229,7 +245,7 @@ def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
         cand_v.append(cv)
     cp, cv = np.concatenate(cand_p).astype(np.int64), np.concatenate(cand_v)
     if len(cp) == 0:
-        return empty
+        return empty + (exists,)
     final = solver.solve(T[cp], free_values=cv[:, None], q_ref=None if qr is None else qr[cp])
     si, sj = np.nonzero(final.valid)
     q = final.q[si, sj]
@@ -237,7 +253,7 @@ def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
     good = _fk_ok(solver, q, T[cp[si]])
     si, sj, q = si[good], sj[good], q[good]
     order = np.argsort(cp[si], kind="stable")
-    return cp[si][order], q[order], final.free_values[si, sj][order], final.singular[si, sj][order]
+    return cp[si][order], q[order], final.free_values[si, sj][order], final.singular[si, sj][order], exists
 
 
 def _fk_ok(solver, q, T, tol: float = 1e-8):
@@ -257,9 +273,9 @@ def search_refining(solver, T, qr, grid, levels: int = 2, factor: int = 5, itera
     inc = float(np.min(np.diff(grid))) if len(grid) > 1 else 0.1
     for level in range(levels + 1):
         g = grid if level == 0 else solver.free_grid(inc / factor ** level)
-        pose, q, fv, sing = search(solver, T[todo], None if qr is None else qr[todo], g, iterations)
+        pose, q, fv, sing, exists = search(solver, T[todo], None if qr is None else qr[todo], g, iterations)
         out.append((todo[pose], q, fv, sing))
-        todo = np.setdiff1d(todo, todo[pose])
+        todo = np.setdiff1d(todo[exists], todo[pose])
         if len(todo) == 0:
             break
     pose = np.concatenate([o[0] for o in out])
