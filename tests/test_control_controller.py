@@ -55,17 +55,17 @@ def test_start_brings_everything_up(specs):
     ctl = started(specs)
     try:
         assert len(ctl.ec_idx) == 19 and len(ctl.servo_idx) == 6
-        assert all(s.al_state == AlState.OP for s in ctl.segment.slaves)
-        assert np.all((ctl.tx["statusword"] & 0x6F) == 0x27)
-        assert np.all(ctl.chain.torque_enable)
+        assert all(s.al_state == AlState.OP for s in ctl.bus("ethercat").segment.slaves)
+        assert np.all((ctl.bus("ethercat").tx["statusword"] & 0x6F) == 0x27)
+        assert np.all(ctl.bus("dynamixel").chain.torque_enable)
         # limits, windows and loop structure went in by SDO
         p = ctl.names.index("left_elbow")
         k = int(np.flatnonzero(ctl.ec_idx == p)[0])
         assert ctl.master.sdo_read(k, 0x4000, 1) == 2  # dual loop by default
-        assert ctl.master.sdo_read(k, 0x607D, 2) >= int(ctl.upper[p] * ctl.cpu[k])
+        assert ctl.master.sdo_read(k, 0x607D, 2) >= int(ctl.upper[p] * ctl.bus("ethercat").cpu[k])
     finally:
         ctl.close()
-    assert all(s.al_state == AlState.INIT for s in ctl.segment.slaves)
+    assert all(s.al_state == AlState.INIT for s in ctl.bus("ethercat").segment.slaves)
 
 
 def test_executes_all_25_joints_and_is_deterministic(specs):
@@ -107,13 +107,13 @@ def test_dual_loop_beats_single_loop_with_elasticity_and_backlash(specs):
 def test_out_of_limit_target_never_reaches_the_bus(specs):
     ctl = started(specs)
     seen = []
-    exchange = ctl.segment.exchange
+    exchange = ctl.bus("ethercat").segment.exchange
 
     def spy(frame):
         seen.append(bytes(frame[: ctl.master.out_size]))
         return exchange(frame)
 
-    ctl.segment.exchange = spy
+    ctl.bus("ethercat").segment.exchange = spy
     p = ctl.names.index("left_elbow")
     q0 = ctl.current_positions()[p]
     t = np.linspace(0.0, 1.0, 11)
@@ -126,14 +126,14 @@ def test_out_of_limit_target_never_reaches_the_bus(specs):
         ctl.execute(JointTrajectory(("right_wrist_yaw",), t, np.linspace(0.0, -1.7, 11)[:, None]))
     with pytest.raises(InvalidInput, match="move there first"):
         ctl.execute(JointTrajectory(("left_elbow",), t, np.full((11, 1), q0 + 0.5)))
-    assert seen == [] and ctl.chain.packets_seen == ctl.chain.packets_seen
+    assert seen == [] and ctl.bus("dynamixel").chain.packets_seen == ctl.bus("dynamixel").chain.packets_seen
     # a good one goes through, and every target in every frame stays inside the limits
     ctl.move_to({"left_elbow": ctl.upper[p] - 0.01}, 1.0)
     assert len(seen) > 900
     k = int(np.flatnonzero(ctl.ec_idx == p)[0])
     off = ctl.master.out_offsets[k] + 2
     targets = np.array([int.from_bytes(f[off:off + 4], "little", signed=True) for f in seen])
-    assert targets.max() <= ctl.upper[p] * ctl.cpu[k] + 1
+    assert targets.max() <= ctl.upper[p] * ctl.bus("ethercat").cpu[k] + 1
     ctl.close()
     del s
 
@@ -142,7 +142,7 @@ def test_following_error_quick_stops_everything_and_recovers(specs):
     ctl = started(specs)
     p = ctl.names.index("left_shoulder_pitch")
     k = int(np.flatnonzero(ctl.ec_idx == p)[0])
-    ctl.plant.set_joint_coulomb(k, 1e6)  # the joint runs into an obstacle and jams
+    ctl.bus("ethercat").plant.set_joint_coulomb(k, 1e6)  # the joint runs into an obstacle and jams
     with pytest.raises(DriveFault) as exc:
         ctl.execute(smooth_all(ctl, 2.0))
     err = exc.value
@@ -150,13 +150,13 @@ def test_following_error_quick_stops_everything_and_recovers(specs):
     assert err.axis == "left_shoulder_pitch" and err.cause == "following_error" and err.error_code == 0x8611
     assert len(err.log.t) > 0 and np.all(np.isfinite(err.log.true[:, p]))
     # every axis was stopped: no drive left enabled, every motor at rest (as the bus reports)
-    assert not np.any(ctl.bank.state == State.OPERATION_ENABLED)
-    assert np.all(ctl.tx["velocity_actual"] == 0)
-    ctl.plant.set_joint_coulomb(k, 0.2)  # obstacle removed
+    assert not np.any(ctl.bus("ethercat").bank.state == State.OPERATION_ENABLED)
+    assert np.all(ctl.bus("ethercat").tx["velocity_actual"] == 0)
+    ctl.bus("ethercat").plant.set_joint_coulomb(k, 0.2)  # obstacle removed
     for _ in range(500):
         ctl._tick()
     ctl.recover()
-    assert np.all((ctl.tx["statusword"] & 0x6F) == 0x27)
+    assert np.all((ctl.bus("ethercat").tx["statusword"] & 0x6F) == 0x27)
     log = ctl.move_to({"left_shoulder_pitch": 0.2}, 1.5)
     assert abs(log.true[-1, p] - 0.2) < 0.01
     ctl.close()
@@ -164,14 +164,14 @@ def test_following_error_quick_stops_everything_and_recovers(specs):
 
 def test_lost_frames_raise_a_working_counter_fault(specs):
     ctl = started(specs, ControllerConfig(max_lost_frames=0))
-    ctl.segment.lose_frames(1)
+    ctl.bus("ethercat").segment.lose_frames(1)
     with pytest.raises(BusFault) as exc:
         ctl.hold(0.5)
     assert exc.value.cause == "working_counter" and exc.value.axis is None
     assert len(exc.value.log.t) == 0  # seen in the very cycle the frame was lost
     ctl.close()
     ctl = started(specs)  # tolerate up to 3, then stop; a cut link names the first missing slave
-    ctl.segment.cut_link(4)
+    ctl.bus("ethercat").segment.cut_link(4)
     with pytest.raises(BusFault) as exc:
         ctl.hold(0.5)
     assert exc.value.cause == "working_counter"
@@ -183,27 +183,27 @@ def test_lost_frames_raise_a_working_counter_fault(specs):
 def test_watchdog_stops_the_drives_when_the_bus_dies(specs):
     cfg = ControllerConfig(watchdog_timeout=0.02)
     ctl = started(specs, cfg)
-    ctl.segment.lose_frames(100_000)
+    ctl.bus("ethercat").segment.lose_frames(100_000)
     t0 = ctl.time
     with pytest.raises(BusFault):
         ctl.execute(smooth_all(ctl, 1.0))
     # the controller cannot reach the drives; their watchdogs stopped them
-    assert np.all(ctl.bank.state == State.FAULT)
-    assert np.all(ctl.bank.torque == 0.0)
-    assert all(s.al_status_code == 0x001B for s in ctl.segment.slaves)
+    assert np.all(ctl.bus("ethercat").bank.state == State.FAULT)
+    assert np.all(ctl.bus("ethercat").bank.torque == 0.0)
+    assert all(s.al_status_code == 0x001B for s in ctl.bus("ethercat").segment.slaves)
     assert ctl.time > t0
     ctl.close()
 
 
 def test_servo_failure_is_a_servo_fault_and_stops_the_drives(specs):
     ctl = started(specs)
-    ctl.chain.tables[2][3] = 77  # servo 3 changes its id: it no longer answers to 3
+    ctl.bus("dynamixel").chain.tables[2][3] = 77  # servo 3 changes its id: it no longer answers to 3
     with pytest.raises(ServoFault) as exc:
         ctl.hold(0.2)
     assert exc.value.axis == ctl.names[ctl.servo_idx[2]] and exc.value.cause == "communication"
-    assert not np.any(ctl.bank.state == State.OPERATION_ENABLED)
+    assert not np.any(ctl.bus("ethercat").bank.state == State.OPERATION_ENABLED)
     others = [0, 1, 3, 4, 5]  # the servos that still answer hold where they are
-    assert np.all(np.abs(ctl.chain.goal[others] - ctl.chain.present_position[others]) <= 2)
+    assert np.all(np.abs(ctl.bus("dynamixel").chain.goal[others] - ctl.bus("dynamixel").chain.present_position[others]) <= 2)
     ctl.close()
 
 
@@ -223,7 +223,7 @@ def test_servos_over_a_pty_with_the_sdk(specs):
         ctl = started(specs, ControllerConfig(servo_transport=transport))
         try:
             if transport == "pty":
-                assert ctl.pty is not None and ctl.servo_bus.port.getPortName().startswith("/dev/")
+                assert ctl.bus("dynamixel").pty is not None and ctl.bus("dynamixel").servo_bus.port.getPortName().startswith("/dev/")
             log = ctl.move_to({"left_wrist_pitch": 0.6, "right_gripper": -0.4}, 1.0)
             log2 = ctl.hold(0.5)
             assert abs(log2.actual[-1, log.column("left_wrist_pitch")] - 0.6) < 0.02
@@ -231,7 +231,7 @@ def test_servos_over_a_pty_with_the_sdk(specs):
             runs.append(log.true)
         finally:
             ctl.close()
-        assert ctl.pty is None
+        assert ctl.bus("dynamixel").pty is None
     # the same bytes, whatever carries them: deterministic over the pty too
     assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
 

@@ -6,11 +6,14 @@ A robot ships ``NAME.actuators.yaml`` next to ``NAME.urdf`` (CoCoA: ``robot/coco
       left_elbow:     {bus: ethercat, device: epos3, plant: bowden}
       left_gripper:   {bus: dynamixel, device: ax18a, plant: servo, id: 3}
 
-``bus`` is ``ethercat`` (a CiA 402 drive on the EtherCAT line, in the file's order) or
-``dynamixel`` (a Protocol 1.0 servo, ``id`` its bus id); ``plant`` names the mechanics
-behind it (:func:`cocoa_db.control.joint_plant.default_plant_config`). A robot without a file
-gets the rule of :meth:`RobotModel.joint_kind` (by SRDF group) through :func:`actuators_of`.
-Adding a device is one adapter in :mod:`cocoa_db.control.buses` and one entry here.
+``bus`` names a bus adapter of :data:`cocoa_db.control.buses.ADAPTERS`: ``ethercat`` (a CiA
+402 drive on the EtherCAT line, in the robot's joint order) or ``dynamixel`` (a Protocol 1.0
+servo, ``id`` its bus id); ``device`` one of that adapter's ``DEVICES``; ``plant`` the
+mechanics behind it, one of its ``PLANTS``
+(:func:`cocoa_db.control.joint_plant.default_plant_config`). A robot without a file gets the
+rule of :meth:`RobotModel.joint_kind` (by SRDF group) through :func:`actuators_of`. Adding a
+fieldbus device is one adapter class in :mod:`cocoa_db.control.buses` (registered in
+``ADAPTERS``) and one entry per joint here.
 """
 
 from __future__ import annotations
@@ -21,10 +24,11 @@ from typing import Mapping
 
 import yaml
 
+from cocoa_db.control.buses import ADAPTERS
 from cocoa_db.errors import InvalidInput
 
-BUSES = {"ethercat": ("epos3",), "dynamixel": ("ax18a",)}
-PLANTS = {"ethercat": ("bowden", "torso", "wheel_steer", "wheel_drive", "other"), "dynamixel": ("servo",)}
+BUSES = {bus: cls.DEVICES for bus, cls in ADAPTERS.items()}  #: bus -> device models
+PLANTS = {bus: cls.PLANTS for bus, cls in ADAPTERS.items()}  #: bus -> mechanics behind its devices
 
 
 @dataclass(frozen=True)

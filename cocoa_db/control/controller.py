@@ -1,9 +1,12 @@
 """The joint controller: hands joint trajectories to the (simulated) fieldbuses.
 
-``Controller(robot)`` builds the robot's drive system from its joint kinds: the Bowden-cable
-arm joints, the torso and the wheel modules are CiA 402 drives (EPOS3-like) on one EtherCAT
-segment, the wrist and gripper joints are Dynamixel Protocol 1.0 servos on a serial bus
-driven through the real ``dynamixel-sdk``. :meth:`Controller.start` brings the segment
+``Controller(robot)`` builds the robot's drive system from its actuator file
+(``robot/cocoa.actuators.yaml``: which bus, device and plant drive each joint), one bus
+adapter per bus (:mod:`cocoa_db.control.buses`: start, write, cycle, read, quick stop,
+close): the Bowden-cable arm joints, the torso and the wheel modules are CiA 402 drives
+(EPOS3-like) on one EtherCAT line, in-process (``ethercat="sim"``) or through SOEM on a
+network interface (``"soem:IFACE"``); the wrist and gripper joints are Dynamixel Protocol 1.0
+servos driven through the real ``dynamixel-sdk``. :meth:`Controller.start` brings the segment
 through INIT, PRE-OP (SDO configuration of modes, windows, limits, gains), SAFE-OP and OP
 and enables every drive with the CiA 402 sequence; :meth:`Controller.execute` runs a
 :class:`JointTrajectory` at the 1 kHz cycle, in Cyclic Synchronous Position (set-points
@@ -21,7 +24,8 @@ position on every servo, cycling until the drives have stopped) and raises a
 the log up to the fault is attached as ``exc.log``.
 
 Simulation time is advanced only by the bus cycles: runs are deterministic and faster than
-real time (see benchmarks/fieldbus.py).
+real time (see benchmarks/fieldbus.py). The controller code is the same whatever the buses:
+each cycle, every adapter writes its outputs, cycles, then reads and checks its answer.
 """
 
 from __future__ import annotations
@@ -33,24 +37,16 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from cocoa_db.control.actuators import actuators_of
-from cocoa_db.control.joint_plant import JointPlant, JointPlantConfig, default_plant_config, tune_gains
+from cocoa_db.control.buses import ADAPTERS, BusAdapter, adapter_for_plant, ethercat_drives
+from cocoa_db.control.joint_plant import JointPlantConfig
 from cocoa_db.errors import InvalidInput
-from cocoa_db.fieldbus.cia402 import ERROR_COMMUNICATION, ERROR_FOLLOWING, ERROR_TEXT, GAIN_NAMES, Cw, DriveAxis, DriveBank, Mode
-from cocoa_db.fieldbus.dynamixel import (
-    DynamixelBus,
-    LoopbackPort,
-    PtyServoBus,
-    ServoChain,
-    ServoMechanics,
-    angle_of_units,
-    units_of_angle,
-)
-from cocoa_db.fieldbus.ethercat import AlState, CycleResult, Master, Segment
-from cocoa_db.fieldbus.faults import BusFault, DriveFault, ServoFault
+from cocoa_db.fieldbus.dynamixel import ServoMechanics
+from cocoa_db.fieldbus.faults import BusFault
 from cocoa_db.validate import check_fields, check_int, check_number
 
-ETHERCAT_KINDS = ("bowden", "torso", "wheel_steer", "wheel_drive", "other")
-SERVO_KINDS = ("servo",)
+#: joint kinds (plants) per bus, from the adapters
+ETHERCAT_KINDS = ADAPTERS["ethercat"].PLANTS
+SERVO_KINDS = ADAPTERS["dynamixel"].PLANTS
 
 
 @dataclass(frozen=True)
@@ -59,8 +55,8 @@ class JointSpec:
 
     #: joint name
     name: str
-    #: "bowden", "servo", "torso", "wheel_steer", "wheel_drive", or "other" (any other
-    #: joint of a URDF: an EtherCAT drive with a geared motor, no cable, no joint sensor)
+    #: the plant behind the drive: "bowden", "servo", "torso", "wheel_steer", "wheel_drive", or
+    #: "other" (any other joint of a URDF: an EtherCAT drive with a geared motor, no cable, no joint sensor)
     kind: str
     #: lower position limit [rad] or [m] (-inf for a continuous joint)
     lower: float
@@ -70,24 +66,39 @@ class JointSpec:
     velocity_limit: float
     #: effort limit [Nm] or [N]
     effort_limit: float
+    #: the bus (a key of cocoa_db.control.buses.ADAPTERS: "ethercat", "dynamixel"); "" = the
+    #: first bus whose adapter drives this kind
+    bus: str = ""
+    #: the device's id on its bus (Dynamixel: 1-253); 0 = none (EtherCAT: the line order), or
+    #: the lowest free id
+    bus_id: int = 0
 
     def __post_init__(self):
-        if self.kind not in ETHERCAT_KINDS + SERVO_KINDS:
-            raise InvalidInput(f"JointSpec.kind of {self.name!r} must be one of {ETHERCAT_KINDS + SERVO_KINDS}, got {self.kind!r}")
+        kinds = tuple(p for cls in ADAPTERS.values() for p in cls.PLANTS)
+        if self.kind not in kinds:
+            raise InvalidInput(f"JointSpec.kind of {self.name!r} must be one of {kinds}, got {self.kind!r}")
         if not self.lower < self.upper:
             raise InvalidInput(f"JointSpec {self.name!r}: lower ({self.lower}) must be < upper ({self.upper})")
         if not self.velocity_limit > 0 or not self.effort_limit > 0:
             raise InvalidInput(f"JointSpec {self.name!r}: velocity and effort limits must be > 0")
+        bus = self.bus or adapter_for_plant(self.kind)
+        if bus not in ADAPTERS or self.kind not in ADAPTERS[bus].PLANTS:
+            raise InvalidInput(f"JointSpec {self.name!r}: bus {self.bus!r} must be one of {list(ADAPTERS)} and drive "
+                               f"kind {self.kind!r}")
+        object.__setattr__(self, "bus", bus)
+        check_int(f"JointSpec.bus_id of {self.name!r}", self.bus_id, low=0, high=253)
 
 
 def joint_specs_from_robot(robot) -> tuple[JointSpec, ...]:
     """The controller's view of a robot model (``active_joint_names``, limits), each joint's
-    kind from the robot's actuator file (:func:`cocoa_db.control.actuators.actuators_of`)."""
+    kind, bus and bus id from the robot's actuator file
+    (:func:`cocoa_db.control.actuators.actuators_of`)."""
     names = tuple(robot.active_joint_names)
     acts = actuators_of(robot)
     lo, hi = np.asarray(robot.lower, dtype=float), np.asarray(robot.upper, dtype=float)
     vel, eff = np.asarray(robot.velocity_limit, dtype=float), np.asarray(robot.effort_limit, dtype=float)
-    return tuple(JointSpec(n, acts.kind(n), float(lo[i]), float(hi[i]), float(vel[i]), float(eff[i])) for i, n in enumerate(names))
+    return tuple(JointSpec(n, acts.kind(n), float(lo[i]), float(hi[i]), float(vel[i]), float(eff[i]),
+                           acts.by_joint[n].bus, acts.by_joint[n].bus_id) for i, n in enumerate(names))
 
 
 @dataclass(frozen=True)
@@ -172,32 +183,6 @@ def _ethercat_choice(ethercat) -> str:
         return ethercat
     raise InvalidInput(f"ethercat must be 'sim' (the in-process segment) or 'soem:IFACE' (SOEM on a network interface), "
                        f"got {ethercat!r}")
-
-
-def ethercat_drives(specs: Sequence[JointSpec], q0: np.ndarray, config: ControllerConfig,
-                    plant: Mapping[str, JointPlantConfig] | None = None) -> tuple[list[JointPlantConfig], JointPlant, DriveBank]:
-    """The CiA 402 drives of the EtherCAT joints ``specs`` (in line order) on their mechanics.
-
-    ``q0`` (J,) the joints' initial positions [u]; ``config`` switches cable elasticity and
-    backlash; ``plant`` overrides a joint's :class:`JointPlantConfig` by name. Returns the
-    plant configurations, the :class:`JointPlant` and the :class:`DriveBank`. The in-process
-    bus and the wire emulator (``cocoa-db fieldbus emulate``) build their drives here.
-    """
-    plant = dict(plant or {})
-    configs = []
-    for s in specs:
-        pc = plant.get(s.name) or default_plant_config(s.kind)
-        if s.kind == "bowden":
-            if not config.backlash:
-                pc = pc.with_(backlash=0.0)
-            if not config.elasticity:
-                pc = pc.with_(stiffness=pc.stiffness * 100.0)
-        configs.append(pc)
-    substeps = config.plant_substeps if config.elasticity else max(config.plant_substeps, 8)
-    joint_plant = JointPlant(configs, np.asarray(q0, dtype=float), substeps=substeps)
-    axes = [DriveAxis(s.name, pc.gear_ratio, pc.encoder_cpr, pc.joint_sensor_resolution, pc.torque_constant, pc.rated_torque)
-            for s, pc in zip(specs, configs)]
-    return configs, joint_plant, DriveBank(axes, joint_plant)
 
 
 @dataclass(frozen=True)
@@ -294,12 +279,17 @@ class ExecutionLog:
 
 
 class Controller:
-    """Drives ``robot``'s joints over a simulated EtherCAT segment and servo bus.
+    """Drives ``robot``'s joints over its fieldbuses, one :mod:`bus adapter <cocoa_db.control.buses>`
+    per bus: the EtherCAT line (in-process ``"sim"``, or SOEM on a wire ``"soem:IFACE"``) and the
+    Dynamixel servo bus.
 
     ``robot``: a robot model (``active_joint_names``, ``lower``, ``upper``,
-    ``velocity_limit``, ``effort_limit``, ``joint_kind``) or a sequence of :class:`JointSpec`.
-    ``plant``: per-joint :class:`JointPlantConfig` overrides; ``q0``: initial joint positions
-    by name (default: 0 clipped into the limits).
+    ``velocity_limit``, ``effort_limit``, and its actuator file or ``joint_kind``) or a sequence
+    of :class:`JointSpec`. ``plant``: per-joint :class:`JointPlantConfig` overrides; ``q0``:
+    initial joint positions by name (default: 0 clipped into the limits). On a wire the drives
+    are where they are: a ``q0`` given for an EtherCAT joint is checked against what the bus
+    measures at :meth:`start`. ``netns``: open the ``soem`` interface inside this network
+    namespace.
     """
 
     def __init__(self, robot, config: ControllerConfig | None = None, *, plant: Mapping[str, JointPlantConfig] | None = None,
@@ -315,8 +305,6 @@ class Controller:
         self.names = tuple(s.name for s in specs)
         self.lower = np.array([s.lower for s in specs])
         self.upper = np.array([s.upper for s in specs])
-        self.ec_idx = np.array([i for i, s in enumerate(specs) if s.kind in ETHERCAT_KINDS], dtype=np.int64)
-        self.servo_idx = np.array([i for i, s in enumerate(specs) if s.kind in SERVO_KINDS], dtype=np.int64)
         plant = dict(plant or {})
         unknown = set(plant) - set(self.names)
         if unknown:
@@ -324,159 +312,85 @@ class Controller:
         q0 = dict(q0 or {})
         if set(q0) - set(self.names):
             raise InvalidInput(f"q0 names unknown joints {sorted(set(q0) - set(self.names))}")
+        self._q0_given = tuple(q0)
         self.q0 = np.array([float(q0.get(n, min(max(0.0, s.lower), s.upper))) for n, s in zip(self.names, specs)])
         bad = (self.q0 < self.lower) | (self.q0 > self.upper)
         if bad.any():
             j = int(np.flatnonzero(bad)[0])
             raise InvalidInput(f"q0[{self.names[j]!r}] = {self.q0[j]} is outside [{self.lower[j]}, {self.upper[j]}]")
-
-        cfg = self.config
-        self.plant_configs, self.plant, self.bank = ethercat_drives([specs[i] for i in self.ec_idx], self.q0[self.ec_idx], cfg, plant)
         self.ethercat = _ethercat_choice(ethercat)
-        if self.ethercat == "sim":
-            self.segment: Segment | None = Segment([self.bank], watchdog_timeout=cfg.watchdog_timeout)
-            self.master = Master(self.segment, cycle_time=cfg.cycle_time)
-        else:  # the drives are on a wire: this process keeps their model only for units and types
-            from cocoa_db.fieldbus.soem import SoemMaster
-
-            self.segment = None
-            self.master = SoemMaster(self.ethercat.split(":", 1)[1], names=[specs[i].name for i in self.ec_idx],
-                                     reference=self.bank.ods[0] if self.bank.n else None, cycle_time=cfg.cycle_time,
-                                     paced=cfg.paced, netns=netns, keepalive=cfg.watchdog_timeout / 2)
-        self.cpu = np.array([pc.counts_per_unit for pc in self.plant_configs])
-        self.jres = np.array([pc.joint_sensor_resolution for pc in self.plant_configs])
-        self.servo_ids = list(range(1, len(self.servo_idx) + 1))
-        self.chain = ServoChain(self.servo_ids, self.q0[self.servo_idx], servo_mechanics)
-        self.pty: PtyServoBus | None = None
-        self.servo_bus: DynamixelBus | None = None
-        self.rx = self.tx = None
+        self.buses: list[BusAdapter] = []  #: one adapter per bus, in :data:`ADAPTERS` order
+        for bus, adapter in ADAPTERS.items():
+            idx = np.array([i for i, s in enumerate(specs) if s.bus == bus], dtype=np.int64)
+            if len(idx):
+                self.buses.append(adapter.for_controller(
+                    [specs[i] for i in idx], idx, self.q0[idx], self.config, ethercat=self.ethercat, netns=netns,
+                    plant=plant, servo_mechanics=servo_mechanics))
+        self._tolerance = np.zeros(len(specs))
+        for b in self.buses:
+            self._tolerance[b.idx] = b.start_tolerance
         self.started = False
-        self._servo_every = int(round(cfg.servo_period / cfg.cycle_time))
-        self._servo_actual = angle_of_units(self.chain.present_position)
 
     # ----------------------------------------------------------------------------------
+    def bus(self, name: str) -> BusAdapter:
+        """The adapter of bus ``name`` (``"ethercat"``, ``"dynamixel"``)."""
+        for b in self.buses:
+            if b.BUS == name:
+                return b
+        raise InvalidInput(f"the robot has no joint on bus {name!r}; its buses are {[b.BUS for b in self.buses]}")
+
+    def _indices(self, name: str) -> np.ndarray:
+        return next((b.idx for b in self.buses if b.BUS == name), np.zeros(0, dtype=np.int64))
+
+    @property
+    def ec_idx(self) -> np.ndarray:
+        """``(E,)`` indices of the joints on EtherCAT, in line order."""
+        return self._indices("ethercat")
+
+    @property
+    def servo_idx(self) -> np.ndarray:
+        """``(S,)`` indices of the joints on the Dynamixel bus."""
+        return self._indices("dynamixel")
+
+    @property
+    def master(self):
+        """The EtherCAT master (in-process ``Master`` or ``SoemMaster``)."""
+        return self.bus("ethercat").master
+
+    @property
+    def rx(self):
+        """The EtherCAT drives' outputs (structured view of the process image), None before start."""
+        return next((b.rx for b in self.buses if b.BUS == "ethercat"), None)
+
     @property
     def time(self) -> float:
-        """Simulated time (in-process) or the master's cycle clock (on a wire) [s]."""
-        return self.master.time
-
-    def _ec_kind(self, k: int) -> str:
-        return self.specs[self.ec_idx[k]].kind
+        """The clock of the first bus [s]: the EtherCAT master's cycles (simulated time in-process)."""
+        return self.buses[0].time
 
     def start(self) -> None:
-        """Bring the segment to OP, enable every drive, ping and enable the servos."""
-        cfg = self.config
-        m = self.master
-        if not len(self.ec_idx):  # servos only: an empty segment, empty process image
-            from cocoa_db.fieldbus.pdo import EPOS3_RXPDO_1604, EPOS3_TXPDO_1A04, SIM_TXPDO_1A05, layout_from_entries
-
-            od = self.bank.ods[0] if self.bank.n else DriveBank(
-                [DriveAxis("layout", 74.0, 2000, 0.0, 0.0302, 0.19)], JointPlant([JointPlantConfig()])).ods[0]
-            self.rx = np.zeros(0, layout_from_entries(od, EPOS3_RXPDO_1604).numpy_dtype)
-            self.tx = np.zeros(0, layout_from_entries(od, EPOS3_TXPDO_1A04 + SIM_TXPDO_1A05).numpy_dtype)
-            self._start_servos()
-            self.started = True
-            return
-        n = m.scan()
-        if n != len(self.ec_idx):
-            raise BusFault(f"found {n} EtherCAT slaves, expected {len(self.ec_idx)}", axis=None, cause="topology")
-        for p in range(n):
-            if m.identities[p] != (DriveBank.VENDOR_ID, DriveBank.PRODUCT_CODE):
-                raise BusFault(f"slave {p} has identity {m.identities[p]}, not an EPOS3", axis=m.names[p], cause="topology")
-        rpm = lambda k, x: int(round(x * self.plant_configs[k].gear_ratio * 60.0 / (2 * math.pi)))  # noqa: E731
-        for p in range(n):
-            pc, s = self.plant_configs[p], self.specs[self.ec_idx[p]]
-            cpu = self.cpu[p]
-            dual = cfg.dual_loop and s.kind == "bowden" and pc.joint_sensor_resolution > 0
-            m.sdo_write(p, 0x6060, 0, Mode.CYCLIC_SYNC_POSITION if cfg.mode == "csp" else Mode.PROFILE_POSITION)
-            m.sdo_write(p, 0x6065, 0, min(int(round(cfg.following_error_window * cpu)), 0xFFFFFFFE))
-            m.sdo_write(p, 0x6067, 0, max(int(round(cfg.position_window * cpu)), 1))
-            m.sdo_write(p, 0x6068, 0, int(round(cfg.position_window_time * 1000)))
-            m.sdo_write(p, 0x6085, 0, max(rpm(p, cfg.quick_stop_deceleration), 1))
-            m.sdo_write(p, 0x607F, 0, max(rpm(p, s.velocity_limit), 1))
-            m.sdo_write(p, 0x6083, 0, max(rpm(p, cfg.profile_acceleration), 1))
-            m.sdo_write(p, 0x6084, 0, max(rpm(p, cfg.profile_acceleration), 1))
-            if math.isfinite(s.lower) and math.isfinite(s.upper):
-                m.sdo_write(p, 0x607D, 1, int(math.floor(s.lower * cpu)))
-                m.sdo_write(p, 0x607D, 2, int(math.ceil(s.upper * cpu)))
-            bw = cfg.bandwidth_base if s.kind != "bowden" else (cfg.bandwidth_dual if dual else cfg.bandwidth_single)
-            g = tune_gains(pc, bw)
-            for struct_id, idx in ((1, 0x4001), (2, 0x4002)):
-                for sub, name in enumerate(GAIN_NAMES, start=1):
-                    m.sdo_write(p, idx, sub, getattr(g, name))
-            m.sdo_write(p, 0x4000, 1, 2 if dual else 1)
-            tau_max = max(s.effort_limit / pc.gear_ratio, pc.rated_torque)
-            m.sdo_write(p, 0x4003, 1, int(round(tau_max / pc.torque_constant * 1000)))
-            m.set_watchdog(p, cfg.watchdog_timeout)
-        m.config_map()
-        self.rx, self.tx = m.views(range(n))
-        self.rx["controlword"] = 0
-        # mapped objects take their value from the process image, not from the SDO writes
-        acc = np.array([max(rpm(p, cfg.profile_acceleration), 1) for p in range(n)])
-        self.rx["profile_acceleration"] = acc
-        self.rx["profile_deceleration"] = acc
-        self.rx["profile_velocity"] = np.array([max(rpm(p, self.specs[self.ec_idx[p]].velocity_limit), 1) for p in range(n)])
-        self.rx["modes_of_operation"] = Mode.CYCLIC_SYNC_POSITION if cfg.mode == "csp" else Mode.PROFILE_POSITION
-        m.go_operational()
-        self._enable_drives()
-        self._start_servos()
+        """Bring every bus up (EtherCAT: OP and every drive enabled; servos: pinged, torque on);
+        on a wire, check that the drives are where ``q0`` said."""
+        for b in self.buses:
+            b.start(self._tick)
         self.started = True
+        self._check_start()
 
-    def _wait(self, predicate, cycles: int, what: str, *, follow: bool = False) -> None:
-        for _ in range(cycles):
-            if follow:  # CSP: the target follows the axis until the drive is enabled
-                self.rx["target_position"] = self.tx["position_actual"]
-            self._tick()
-            if predicate():
-                return
-        sw = self.tx["statusword"]
-        raise DriveFault(f"drives did not {what} within {cycles} cycles; statuswords {[hex(int(x)) for x in sw]}",
-                         axis=None, cause="enable")
-
-    def _enable_drives(self) -> None:
-        rx, tx = self.rx, self.tx
-        rx["target_position"] = tx["position_actual"]
-        if np.any((tx["statusword"] & 0x4F) == 0x08):
-            rx["controlword"] = Cw.FAULT_RESET
-            self._wait(lambda: not np.any((self.tx["statusword"] & 0x4F) == 0x08), 20, "reset their faults")
-        for cw, mask, value, what in ((Cw.SHUTDOWN, 0x6F, 0x21, "become ready to switch on"),
-                                      (Cw.SWITCH_ON, 0x6F, 0x23, "switch on"),
-                                      (Cw.ENABLE_OPERATION, 0x6F, 0x27, "enable operation")):
-            rx["target_position"] = tx["position_actual"]
-            rx["controlword"] = cw
-            self._wait(lambda: bool(np.all((self.tx["statusword"] & mask) == value)), 20, what, follow=True)
-        rx["target_position"] = tx["position_actual"]
-
-    def _start_servos(self) -> None:
-        if not len(self.servo_idx):
+    def _check_start(self) -> None:
+        given = [self.names.index(n) for n in self._q0_given]
+        if self.ethercat == "sim" or not given:
             return
-        cfg = self.config
-        if cfg.servo_transport == "pty":
-            self.pty = PtyServoBus(self.chain)
-            port = self.pty.port_handler()
-            settle = self.pty.settle
-        else:
-            port = LoopbackPort(self.chain)
-            settle = None
-        names = [self.names[i] for i in self.servo_idx]
-        self.servo_bus = bus = DynamixelBus(port, self.servo_ids, names, settle=settle)
-        models = bus.ping()
-        if any(mdl != 18 for mdl in models):
-            raise ServoFault(f"servo models {models}, expected AX-18A (18)", axis=None, cause="topology")
-        for k, i in enumerate(self.servo_idx):  # angle limits from the joint limits
-            s = self.specs[i]
-            bus.write2(k, "cw_angle_limit", int(np.clip(units_of_angle(s.lower), 0, 1023)))
-            bus.write2(k, "ccw_angle_limit", int(np.clip(units_of_angle(s.upper), 0, 1023)))
-        bus.configure(margin=cfg.servo_margin, slope=cfg.servo_slope, punch=cfg.servo_punch)
-        present = bus.read_positions()
-        bus.write_goals(present)
-        bus.torque(True)
-        self._servo_actual = angle_of_units(present)
+        here = self.current_positions()
+        off = [i for i in given if i in set(self.ec_idx) and abs(here[i] - self.q0[i]) > self._tolerance[i]]
+        if off:
+            i = off[0]
+            raise BusFault(f"{self.names[i]!r} is at {here[i]:.4g} on the wire, not at the q0 = {self.q0[i]:.4g} asked for "
+                           f"(start the emulator there, e.g. `cocoa-db fieldbus emulate --start ...`, or move the robot)",
+                           axis=self.names[i], cause="start")
 
-    def _tick(self) -> CycleResult:
-        r = self.master.cycle()
-        self.chain.step(self.config.cycle_time)
-        return r
+    def _tick(self) -> None:
+        """One cycle of every bus (nothing sent but what the outputs hold)."""
+        for b in self.buses:
+            b.cycle()
 
     # ----------------------------------------------------------------------------------
     def check_limits(self, names: Sequence[str], positions: np.ndarray) -> None:
@@ -494,10 +408,8 @@ class Controller:
     def current_positions(self) -> np.ndarray:
         """Positions of every joint ``(J,)`` as last measured over the buses."""
         q = np.empty(len(self.names))
-        if len(self.ec_idx):
-            q[self.ec_idx] = self._ec_measured()
-        if len(self.servo_idx):
-            q[self.servo_idx] = self._servo_actual
+        for b in self.buses:
+            q[b.idx] = b.positions()
         return q
 
     def _hold_positions(self) -> np.ndarray:
@@ -512,11 +424,6 @@ class Controller:
             elif s.upper < q[i] <= s.upper + tol:
                 q[i] = s.upper
         return q
-
-    def _ec_measured(self) -> np.ndarray:
-        motor = self.tx["motor_encoder_position"] / self.cpu
-        joint = self.tx["joint_sensor_position"] * self.jres
-        return np.where(self.jres > 0, joint, motor)
 
     def resample(self, traj: JointTrajectory) -> tuple[np.ndarray, np.ndarray]:
         """Demand for every joint at every cycle: ``(t (K,), q (K, J))``; joints not in the
@@ -544,7 +451,7 @@ class Controller:
         here = self.current_positions()
         idx = [self.names.index(n) for n in traj.joint_names]
         jump = np.abs(traj.positions[0] - here[idx])
-        tol = np.array([self._start_tolerance(i) for i in idx])
+        tol = self._tolerance[idx]
         if np.any(jump > tol):
             j = int(np.argmax(jump - tol))
             raise InvalidInput(
@@ -553,190 +460,62 @@ class Controller:
             )
         t, q = self.resample(traj)
         self.check_limits(self.names, q)
-        if self.config.mode == "ppm":
-            return self._run_ppm(traj, t, q)
-        return self._run_csp(t, q)
+        samples = np.tile(here, (len(traj.times), 1))  # profile modes: the trajectory's own samples
+        samples[:, idx] = traj.positions
+        for b in self.buses:
+            b.prepare(t, q[:, b.idx], traj.times, samples[:, b.idx])
+        return self._loop(t, q)
 
-    def _alloc_log(self, t, q) -> ExecutionLog:
+    def _loop(self, t: np.ndarray, q: np.ndarray) -> ExecutionLog:
         nan = np.full(q.shape, np.nan)
-        return ExecutionLog(self.names, t, q, nan.copy(), nan.copy(), nan.copy())
-
-    def _run_csp(self, t: np.ndarray, q: np.ndarray) -> ExecutionLog:
-        ec, sv = self.ec_idx, self.servo_idx
-        counts = np.rint(q[:, ec] * self.cpu).astype(np.int64)
-        if np.any(np.abs(counts) > 2**31 - 1):
-            raise InvalidInput("a target exceeds the drives' 32-bit position range; refused before reaching the bus")
-        counts = counts.astype(np.int32)
-        units = units_of_angle(q[:, sv]) if len(sv) else None
-        return self._loop(t, q, None, units, counts=counts)
-
-    def _run_ppm(self, traj: JointTrajectory, t: np.ndarray, q: np.ndarray) -> ExecutionLog:
-        """One PPM set-point per trajectory segment: at each sample time the drives get the
-        next sample as target, with the profile velocity that covers the distance from where
-        the axis is (position actual) to that target in the segment's time."""
-        ec, sv = self.ec_idx, self.servo_idx
-        dt = self.config.cycle_time
-        starts = np.rint(traj.times / dt).astype(np.int64)
-        full = np.tile(self.current_positions(), (len(traj.times), 1))
-        for j, name in enumerate(traj.joint_names):
-            full[:, self.names.index(name)] = traj.positions[:, j]
-        gear = np.array([pc.gear_ratio for pc in self.plant_configs])
-        rpm_per_ups = gear * 60.0 / (2 * math.pi)
-        plan = {}
-        for i in range(len(starts) - 1):
-            seg_t = traj.times[i + 1] - traj.times[i]
-            plan[int(starts[i])] = (np.rint(full[i + 1, ec] * self.cpu).astype(np.int32), seg_t)
-        rpm_per_count_s = rpm_per_ups / self.cpu  # motor rpm per (qc / s)
-        vmax = np.array([self.master.sdo_read(p, 0x607F) for p in range(len(ec))])
-        units = units_of_angle(q[:, sv]) if len(sv) else None
-        rx = self.rx
-        state = {"release": -1}
-
-        def write(k):
-            if k in plan:
-                target, seg_t = plan[k]
-                dist = np.abs(target.astype(np.int64) - self.tx["position_actual"])
-                vel = np.clip(np.rint(dist / seg_t * rpm_per_count_s * 1.05), 1, vmax).astype(np.int64)
-                rx["target_position"] = target
-                rx["profile_velocity"] = vel
-                rx["controlword"] = Cw.ENABLE_OPERATION | Cw.NEW_SET_POINT | Cw.CHANGE_IMMEDIATELY
-                state["release"] = k + 1
-            elif k == state["release"] or (state["release"] >= 0 and k > state["release"]):
-                if np.all(self.tx["statusword"] & 0x1000) or k > state["release"] + 5:
-                    rx["controlword"] = Cw.ENABLE_OPERATION
-                    state["release"] = -1
-
-        return self._loop(t, q, write, units)
-
-    def _loop(self, t, q, write, units, counts=None) -> ExecutionLog:
-        cfg = self.config
-        log = self._alloc_log(t, q)
-        ec, sv = self.ec_idx, self.servo_idx
-        K = len(t)
-        raw_mc = np.zeros((K, len(ec)), dtype=np.int64)
-        raw_jc = np.zeros((K, len(ec)), dtype=np.int64)
-        true_ec = np.zeros((K, len(ec)))
-        true_sv = np.zeros((K, len(sv)))
-        act_sv = np.zeros((K, len(sv)))
-        tx = self.tx
-        # field views are made once; each read goes to the IOmap bytes
-        sw_view, mc_view, jc_view = tx["statusword"], tx["motor_encoder_position"], tx["joint_sensor_position"]
-        target_view = self.rx["target_position"]
-        lost = 0
-        every = self._servo_every
-        chain, plant, master, dt = self.chain, self.plant, self.master, cfg.cycle_time
-        truth = self.segment is not None  # on a wire the joints' true positions are not visible
-        bus = self.servo_bus
-        band, count = np.bitwise_and, np.count_nonzero
+        log = ExecutionLog(self.names, t, q, nan.copy(), nan.copy(), nan.copy())
+        buses = self.buses
         k = 0
         try:
-            for k in range(K):
-                if counts is not None:
-                    target_view[...] = counts[k]
-                else:
-                    write(k)
-                r = master.cycle()
-                chain.step(dt)
-                if r.wkc != r.expected_wkc:
-                    lost += 1
-                    if lost > cfg.max_lost_frames:
-                        self._raise_wkc(r)
-                else:
-                    lost = 0
-                    if count(band(sw_view, 0x6F) != 0x27):
-                        self._raise_drive()
-                if bus is not None and k % every == 0:
-                    bus.write_goals(units[k])
-                    self._servo_actual = angle_of_units(bus.read_positions())
-                raw_mc[k] = mc_view
-                raw_jc[k] = jc_view
-                if truth:
-                    true_ec[k] = plant.q_joint
-                true_sv[k] = chain.q
-                act_sv[k] = self._servo_actual
+            for k in range(len(t)):
+                for b in buses:
+                    b.write(k)
+                for b in buses:
+                    b.cycle()
+                for b in buses:
+                    b.read(k)
         except BusFault as exc:
-            self._fill_log(log, k, raw_mc, raw_jc, None if not truth else true_ec, true_sv, act_sv)
+            for b in buses:
+                b.record(log, k)
             exc.log = log.truncated(k)
             self.quick_stop()
             raise
-        self._fill_log(log, K, raw_mc, raw_jc, None if not truth else true_ec, true_sv, act_sv)
+        for b in buses:
+            b.record(log, len(t))
         return log
 
-    def _fill_log(self, log, n, raw_mc, raw_jc, true_ec, true_sv, act_sv) -> None:
-        ec, sv = self.ec_idx, self.servo_idx
-        motor = raw_mc[:n] / self.cpu
-        joint = np.where(self.jres > 0, raw_jc[:n] * self.jres, motor)
-        log.motor[:n, ec] = motor
-        log.actual[:n, ec] = joint
-        log.true[:n, ec] = joint if true_ec is None else true_ec[:n]  # on a wire: the best measurement
-        log.true[:n, sv] = true_sv[:n]
-        log.actual[:n, sv] = act_sv[:n]
-
     # ----------------------------------------------------------------------------------
-    def _raise_wkc(self, r) -> None:
-        bad = [d for d in self.master.diagnose() if not d.responding or d.al_state != AlState.OP]
-        axis = bad[0].name if bad else None
-        detail = "; ".join(d.text for d in bad) if bad else "every slave answers and is in OP: frames lost on the wire"
-        raise BusFault(f"working counter {r.wkc} != expected {r.expected_wkc} for more than {self.config.max_lost_frames} "
-                       f"cycles at t = {r.time:.3f} s: {detail}", axis=axis, cause="working_counter")
-
-    def _raise_drive(self) -> None:
-        sw = self.tx["statusword"]
-        bad = np.flatnonzero((sw & 0x6F) != 0x27)
-        p = int(bad[0])
-        name = self.master.names[p]
-        try:
-            code = int(self.master.sdo_read(p, 0x603F, 0))
-        except BusFault:
-            code = 0
-        cause = {ERROR_FOLLOWING: "following_error", ERROR_COMMUNICATION: "watchdog"}.get(code, "drive_state")
-        text = ERROR_TEXT.get(code, f"statusword 0x{int(sw[p]):04X}")
-        raise DriveFault(f"drive {name} left OPERATION ENABLED at t = {self.time:.3f} s: {text} (error code 0x{code:04X})",
-                         axis=name, cause=cause, error_code=code)
+    def request_quick_stop(self) -> None:
+        """From another thread while an execution runs: every bus stops it at its next cycle
+        (the drives leave OPERATION ENABLED), :meth:`quick_stop` follows and the execution
+        raises a :class:`~cocoa_db.fieldbus.faults.BusFault`."""
+        for b in self.buses:
+            b.request_quick_stop()
 
     def quick_stop(self, *, max_cycles: int = 2000) -> None:
         """Quick-stop every drive (controlword 0x02) and hold every servo where it is; cycle
         until every drive reports (over the bus) that it is stopped and no longer enabled, or
         for ``max_cycles`` (with a dead bus the drives' watchdogs stop them meanwhile)."""
-        if self.servo_bus is not None:
-            try:
-                present = self.servo_bus.read_positions()
-            except ServoFault:  # a servo does not answer: hold the others where last seen
-                present = units_of_angle(self._servo_actual)
-            try:
-                self.servo_bus.write_goals(present)
-            except ServoFault:
-                pass  # the servo bus itself failed: nothing more can be sent on it
-        if self.rx is None:
+        pending = [b for b in self.buses if b.quick_stop()]
+        if not pending:
             return
-        self.rx["controlword"] = Cw.QUICK_STOP
         for _ in range(max_cycles):
-            r = self._tick()
-            if not r.ok:
-                continue
-            sw = self.tx["statusword"]
-            enabled_or_reacting = ((sw & 0x6F) == 0x27) | ((sw & 0x4F) == 0x0F)
-            moving = self.tx["velocity_actual"] != 0
-            if not np.any(enabled_or_reacting) and not np.any(moving):
+            self._tick()
+            if all(b.stopped() for b in pending):
                 break
 
     def recover(self) -> None:
         """After a fault: acknowledge slave errors, return to OP, fault-reset and re-enable."""
-        m = self.master
-        for d in m.diagnose():
-            if not d.responding:
-                raise BusFault(f"cannot recover: {d.text}", axis=d.name, cause="link")
-            if d.al_state & 0x10 or (d.al_state & 0x0F) != AlState.OP:
-                m.request_state(AlState.SAFE_OP, ack=True, positions=[d.position])
-        self.rx["controlword"] = 0
-        self.rx["target_position"] = self.tx["position_actual"]
-        m.go_operational()
-        self._enable_drives()
+        for b in self.buses:
+            b.recover(self._tick)
 
     def _start_tolerance(self, i: int) -> float:
-        if self.specs[i].kind in SERVO_KINDS:
-            return 4 * 0.0052  # a few servo position units
-        return 0.25 * self.config.following_error_window
+        return float(self._tolerance[i])
 
     def move_to(self, targets: Mapping[str, float], duration: float) -> ExecutionLog:
         """Move the named joints to ``targets`` [u] along a quintic (rest to rest) in ``duration`` [s]."""
@@ -761,28 +540,16 @@ class Controller:
         return self.execute(JointTrajectory(self.names, np.array([0.0, seconds]), np.vstack([q, q])))
 
     def close(self) -> None:
-        """Disable the drives, release the servos, take the segment to INIT, close the port."""
-        try:
-            if self.rx is not None and self.started:
-                self.rx["controlword"] = Cw.SHUTDOWN
-                for _ in range(3):
-                    self._tick()
-                try:
-                    self.master.request_state(AlState.INIT)
-                except BusFault:
-                    pass  # a slave that cannot be reached is left to its watchdog
-            if self.servo_bus is not None:
-                try:
-                    self.servo_bus.torque(False)
-                except ServoFault:
-                    pass
-                self.servo_bus.port.closePort()
-        finally:
-            self.master.close()
-            if self.pty is not None:
-                self.pty.close()
-                self.pty = None
-            self.started = False
+        """Disable the drives, release the servos, take the segment to INIT, close the ports."""
+        errors = []
+        for b in self.buses:  # every bus is closed, whatever another one raised
+            try:
+                b.close(self._tick if self.started else None)
+            except Exception as exc:  # noqa: BLE001 - re-raised below
+                errors.append(exc)
+        self.started = False
+        if errors:
+            raise errors[0]
 
     def __enter__(self) -> "Controller":
         if not self.started:
