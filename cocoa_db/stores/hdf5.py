@@ -3,11 +3,16 @@
 The formats themselves (name, version, file name, hash, reader) are the sibling modules of
 :mod:`cocoa_db.stores`; docs/stores.md describes the layout.
 
-A build writes ``PATH.partial`` through a :class:`StoreWriter` and renames it to ``PATH`` in
-:meth:`StoreWriter.commit`, so a reader never sees a partial file. The partial records the
-chunks already merged (and the length of every appended dataset at that moment), so a build
-killed at any point, even by SIGKILL, continues with ``create(..., resume=True)`` and writes the
-same datasets as a build never interrupted.
+A build goes through a :class:`StoreWriter` and :meth:`StoreWriter.commit` writes ``PATH`` in
+one rename, so a reader never sees a partial store. Until then the build lives in
+``PATH.partial`` (its header, written once) and ``PATH.partial.d/``: one segment file per
+finished chunk, written to a temporary file, fsynced and renamed (the rename is the journal
+entry: a chunk counts as done only once its data is durable), the datasets written whole, and
+the build's lock (``flock``, holding its PID). No HDF5 file is open for writing while chunks are
+merged, so a kill at any instant, SIGKILL included, mid-write or mid-commit, leaves a partial that
+``create(..., resume=True)`` continues: it checks every segment against its checksums, redoes the
+chunks whose segment fails, and writes the same datasets as a build never interrupted. A full
+disk raises :class:`DatabaseError` and keeps the finished chunks.
 
 Root attributes (native HDF5 types, readable by any HDF5 tool):
 ``format`` (str, e.g. ``cocoa-db/reachability``), ``format_version`` (int), ``robot_hash`` (str),
@@ -42,10 +47,15 @@ Example::
 from __future__ import annotations
 
 import datetime as _dt
+import errno
+import fcntl
 import hashlib
 import json
 import os
+import shutil
+import struct
 import sys
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -258,78 +268,224 @@ def partial_path(path) -> Path:
     return path.with_name(path.name + ".partial")
 
 
+
+
+# ----------------------------------------------------------------------------------------
+# the partial build: a header file, one segment file per finished chunk, a lock
+# ----------------------------------------------------------------------------------------
+_SEG_MAGIC = b"COCOA-DB-SEGMENT-1\n"
+_SEG_LEVEL = 1                  # zlib level of the segment files (scratch: speed over size)
+#: bytes of free space every build keeps in hand beyond its own estimate (and checks before it starts)
+MIN_FREE_BYTES = int(os.environ.get("COCOA_DB_MIN_FREE_BYTES", 16 << 20))
+
+
+def segments_dir(path) -> Path:
+    """Where a build of ``path`` keeps its finished chunks and its lock: ``PATH.partial.d/``."""
+    path = Path(path)
+    return path.with_name(path.name + ".partial.d")
+
+
+def _fsync_dir(d: Path) -> None:
+    fd = os.open(d, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _is_disk_full(exc: BaseException) -> bool:
+    return getattr(exc, "errno", None) in (errno.ENOSPC, errno.EDQUOT) or "No space left" in str(exc)
+
+
+def _storage_error(path: Path, what: str, exc: BaseException) -> DatabaseError:
+    """The typed error of a failed write: a full disk says how to continue."""
+    if _is_disk_full(exc):
+        return DatabaseError(f"{path}: the disk is full while {what} ({exc}); the finished chunks are kept: free some "
+                             "space and run the same command with --resume")
+    return DatabaseError(f"{path}: cannot write while {what} ({type(exc).__name__}: {exc}); the finished chunks are "
+                         "kept: fix it and run the same command with --resume")
+
+
+def check_free_space(directory, need_bytes: int = 0, *, what: str = "the build") -> int:
+    """Raise :class:`DatabaseError` unless ``directory`` has ``need_bytes`` + :data:`MIN_FREE_BYTES`
+    free; return the free bytes."""
+    free = shutil.disk_usage(directory).free
+    if free < need_bytes + MIN_FREE_BYTES:
+        raise DatabaseError(
+            f"{directory}: not enough free space for {what}: {free / 2**20:,.1f} MiB free, "
+            f"{(need_bytes + MIN_FREE_BYTES) / 2**20:,.1f} MiB needed ({need_bytes / 2**20:,.1f} MiB estimated + "
+            f"{MIN_FREE_BYTES / 2**20:,.0f} MiB margin)")
+    return free
+
+
+def _write_atomic(target: Path, parts: list) -> None:
+    """Write the byte strings ``parts`` to ``target`` durably: a temporary file, fsync, rename, fsync
+    of the folder. A kill at any point leaves either no ``target`` or the whole one."""
+    tmp = target.with_name(f".tmp-{os.getpid()}-{target.name}")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            for p in parts:
+                view = memoryview(p)
+                while len(view):
+                    view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, target)
+        _fsync_dir(target.parent)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _segment_bytes(arrays: list) -> list:
+    """The parts of a segment file holding ``arrays`` ([(name, array, meta dict)])."""
+    entries, blobs, offset = [], [], 0
+    for name, arr, meta in arrays:
+        blob = zlib.compress(np.require(arr, requirements="C").tobytes(), _SEG_LEVEL)
+        entries.append(dict(meta, name=name, dtype=arr.dtype.str, shape=list(arr.shape), offset=offset,
+                            nbytes=len(blob), sha256=array_checksum(arr)))
+        blobs.append(blob)
+        offset += len(blob)
+    head = _canonical_json({"arrays": entries}).encode()
+    return [_SEG_MAGIC, struct.pack("<Q", len(head)), head, hashlib.sha256(head).digest(), *blobs]
+
+
+def _read_segment_header(path: Path) -> tuple:
+    """``(entries, data offset)`` of a segment file; raises :class:`CorruptDatabase`."""
+    with open(path, "rb") as fh:
+        if fh.read(len(_SEG_MAGIC)) != _SEG_MAGIC:
+            raise CorruptDatabase(f"{path} is not a segment file")
+        (n,) = struct.unpack("<Q", fh.read(8))
+        head = fh.read(n)
+        if len(head) != n or fh.read(32) != hashlib.sha256(head).digest():
+            raise CorruptDatabase(f"{path}: segment header fails its checksum")
+    return json.loads(head)["arrays"], len(_SEG_MAGIC) + 8 + n + 32
+
+
+def _load_segment(path: Path, names=None) -> dict:
+    """Arrays of a segment file (``names``: only those), each checked against its sha256."""
+    entries, base = _read_segment_header(path)
+    out = {}
+    with open(path, "rb") as fh:
+        for e in entries:
+            if names is not None and e["name"] not in names:
+                continue
+            fh.seek(base + e["offset"])
+            blob = fh.read(e["nbytes"])
+            try:
+                arr = np.frombuffer(zlib.decompress(blob), dtype=np.dtype(e["dtype"])).reshape(e["shape"])
+            except (zlib.error, ValueError) as exc:
+                raise CorruptDatabase(f"{path}: array {e['name']!r} cannot be decoded ({exc})") from None
+            if array_checksum(arr) != e["sha256"]:
+                raise CorruptDatabase(f"{path}: array {e['name']!r} fails its checksum")
+            out[e["name"]] = arr
+    return out
+
+
+class _Lock:
+    """An exclusive ``flock`` on ``PATH.partial.d/lock`` holding the builder's PID. The kernel
+    drops it when the process dies (even by SIGKILL), so a stale lock never blocks a build."""
+
+    def __init__(self, d: Path, store: Path):
+        for _ in range(20):
+            d.mkdir(exist_ok=True)
+            lock = d / "lock"
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+                os.close(fd)
+                raise DatabaseError(f"{store}: another build (PID {holder}) is writing this store; wait for it to "
+                                    "finish or stop it, then run again (with --resume to continue its chunks)") from None
+            try:                     # the holder may have removed the file just before we locked it
+                same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+                self.fd, self.path = fd, lock
+                return
+            os.close(fd)
+        raise DatabaseError(f"{store}: cannot take the build lock {lock} (it keeps being replaced)")
+
+    def release(self, remove: bool = False) -> None:
+        if self.fd is None:
+            return
+        if remove:
+            self.path.unlink(missing_ok=True)
+        os.close(self.fd)
+        self.fd = None
+
+
+def _chunk_file(d: Path, chunk_id: int) -> Path:
+    return d / f"chunk-{chunk_id:010d}.seg"
+
+
+def _whole_file(d: Path, name: str) -> Path:
+    return d / f"whole-{hashlib.sha1(name.encode()).hexdigest()}.seg"
+
+
 # ----------------------------------------------------------------------------------------
 # writing
 # ----------------------------------------------------------------------------------------
 class StoreWriter:
-    """A store being built in ``PATH.partial``; :meth:`commit` renames it to ``PATH``.
+    """A store being built; :meth:`commit` writes ``PATH`` from it in one rename.
 
-    Use :func:`create`. As a context manager it closes the partial on any exit (an exception or
-    Ctrl-C leaves a resumable partial); it never commits by itself.
+    Use :func:`create`. ``PATH.partial`` holds the build's header (never written again);
+    ``PATH.partial.d/`` holds one segment file per finished chunk (written to a temporary file,
+    fsynced, renamed: the rename is the journal entry), the datasets written whole, and the
+    build lock. As a context manager it closes on any exit (an exception, Ctrl-C or SIGTERM
+    leaves a resumable partial); it never commits by itself.
     """
 
-    def __init__(self, path: Path, f, header: dict, resumed: bool):
-        self.path = Path(path)                #: the final path
-        self.partial_path = partial_path(path)  #: where the build writes
-        self._f = f
+    def __init__(self, path: Path, header: dict, rebuild_command: str, lock: _Lock, segments: dict,
+                 schema: dict, resumed: bool):
+        self.path = Path(path)                  #: the final path
+        self.partial_path = partial_path(path)  #: the build's header file
+        self.segments_dir = segments_dir(path)  #: its finished chunks
         self._header = header
-        self.resumed = resumed                #: True if an existing partial was reopened
+        self._rebuild = str(rebuild_command)
+        self._lock = lock
+        self._segments = segments             # chunk id -> segment file
+        self._schema = schema                 # appended name -> {dtype, row_shape, units, columns, text}
+        self._pending = {}                    # appended name -> [arrays] of the chunk being merged
+        self._whole = {}                      # name -> segment file of a dataset written whole
+        self._gone = set()                    # deleted names
+        self._user = {}                       # set_attr values
+        self.resumed = resumed                #: True if an existing partial was continued
         self._closed = False
-
-    # --- bookkeeping ---------------------------------------------------------------------
-    def _state(self) -> dict:
-        return json.loads(self._f[_INTERNAL].attrs["state"])
-
-    def _set_state(self, state: dict) -> None:
-        self._f[_INTERNAL].attrs["state"] = _canonical_json(state)
 
     def _require_open(self) -> None:
         if self._closed:
             raise DatabaseError(f"the store writer for {self.path} is closed")
 
     def done_chunks(self) -> set:
-        """Ids of the chunks recorded as merged (all of them, after a resume)."""
+        """Ids of the chunks recorded as finished (all of them, after a resume)."""
         self._require_open()
-        state = self._state()
-        return set(int(i) for i in self._f[_INTERNAL]["done"][: state["n_done"]])
+        return set(self._segments)
 
     # --- data ----------------------------------------------------------------------------
-    def _create(self, name: str, arr: np.ndarray, units, columns, appendable: bool, text: bool = False):
-        f = self._f
-        kwargs = {}
-        if appendable or (arr.size >= _COMPRESS_MIN and arr.ndim >= 1 and 0 not in arr.shape[1:]):
-            row_bytes = max(1, int(np.prod(arr.shape[1:], dtype=np.int64)) * arr.dtype.itemsize)
-            rows = max(1, _CHUNK_BYTES // row_bytes)
-            if not appendable:
-                rows = min(rows, arr.shape[0])
-            kwargs = dict(chunks=(rows,) + arr.shape[1:], compression="gzip", compression_opts=4,
-                          shuffle=True, fletcher32=True)
-            if appendable:
-                kwargs["maxshape"] = (None,) + arr.shape[1:]
-        ds = f.create_dataset(name, data=arr, **kwargs)
-        _write_dataset_attrs(ds, units, columns)
-        if text:
-            ds.attrs["encoding"] = "utf-8"
-        return ds
-
     def write(self, name: str, array, *, units=None, columns=None) -> None:
         """Write (or replace) a whole dataset ``name`` (e.g. ``"density"`` or ``"classes/offsets"``)."""
         self._require_open()
         name = _check_name(name)
         text = np.asarray(array).dtype.kind == "U"
         arr = _prepare_array(name, array)
-        units = _units_value(name, units)
-        columns = _columns_value(name, columns, arr.shape)
-        if name in self._f:
-            if _appendable(self._f[name]) and name not in self._deleted():
-                raise InvalidInput(f"dataset {name!r} is appended chunk by chunk; it cannot also be written whole")
-            del self._f[name]
-            state = self._state()
-            if name in state.get("deleted", []):
-                state["deleted"] = [n for n in state["deleted"] if n != name]
-                state["lengths"].pop(name, None)
-                self._set_state(state)
-        self._create(name, arr, units, columns, appendable=False, text=text)
+        meta = {"units": _units_value(name, units), "columns": _columns_value(name, columns, arr.shape), "text": text}
+        if name in self._schema and name not in self._gone:
+            raise InvalidInput(f"dataset {name!r} is appended chunk by chunk; it cannot also be written whole")
+        target = _whole_file(self.segments_dir, name)
+        try:
+            _write_atomic(target, _segment_bytes([(name, arr, meta)]))
+        except OSError as exc:
+            raise _storage_error(self.path, f"writing dataset {name!r}", exc) from None
+        self._schema.pop(name, None)
+        self._gone.discard(name)
+        self._whole[name] = target
 
     def append(self, name: str, array, *, units=None, columns=None) -> None:
         """Append rows ``array (n, ...)`` to the dataset ``name`` (created on first use).
@@ -343,74 +499,82 @@ class StoreWriter:
             raise InvalidInput(f"append({name!r}): array must have at least one axis (rows), got a scalar")
         units = _units_value(name, units)
         columns = _columns_value(name, columns, arr.shape)
-        if name not in self._f:
+        if name in self._whole and name not in self._gone:
+            raise InvalidInput(f"dataset {name!r} was written whole; it cannot be appended to")
+        s = self._schema.get(name)
+        if s is None:
             if 0 in arr.shape[1:]:
                 raise InvalidInput(f"append({name!r}): rows of shape {arr.shape[1:]} have no elements")
-            self._create(name, arr, units, columns, appendable=True)
-            return
-        ds = self._f[name]
-        if not _appendable(ds):
-            raise InvalidInput(f"dataset {name!r} was written whole; it cannot be appended to")
-        if ds.shape[1:] != arr.shape[1:] or ds.dtype != arr.dtype:
-            raise InvalidInput(
-                f"append({name!r}): rows of shape {arr.shape[1:]} and dtype {arr.dtype} do not match the dataset's "
-                f"{ds.shape[1:]} {ds.dtype}"
-            )
-        if (units and units != _read_units(ds)) or (columns and columns != _read_columns(ds)):
-            raise InvalidInput(f"append({name!r}): units/columns differ from those given when the dataset was created")
-        n = ds.shape[0]
-        if len(arr):
-            ds.resize(n + len(arr), axis=0)
-            ds[n:] = arr
+            self._schema[name] = {"dtype": arr.dtype.str, "row_shape": list(arr.shape[1:]), "units": units,
+                                  "columns": columns, "text": False}
+        else:
+            if list(arr.shape[1:]) != s["row_shape"] or arr.dtype.str != s["dtype"]:
+                raise InvalidInput(
+                    f"append({name!r}): rows of shape {arr.shape[1:]} and dtype {arr.dtype} do not match the dataset's "
+                    f"{tuple(s['row_shape'])} {np.dtype(s['dtype'])}")
+            if (units and units != s["units"]) or (columns and columns != s["columns"]):
+                raise InvalidInput(f"append({name!r}): units/columns differ from those given when the dataset was created")
+        self._pending.setdefault(name, []).append(arr)
 
     def mark_done(self, chunk_id: int) -> None:
-        """Record chunk ``chunk_id`` as merged, with the lengths of all appended datasets, and flush."""
-        self._require_open()
-        chunk_id = check_int("chunk_id", chunk_id)
-        state = self._state()
-        lengths = dict(state["lengths"])
-        for name in _walk_datasets(self._f):
-            ds = self._f[name]
-            if _appendable(ds):
-                lengths[name] = int(ds.shape[0])
-        done = self._f[_INTERNAL]["done"]
-        k = state["n_done"]
-        if done.shape[0] <= k:
-            done.resize(k + 1, axis=0)
-        done[k] = int(chunk_id)
-        # one attribute write makes the chunk count and the lengths consistent together
-        self._set_state(dict(state, n_done=k + 1, lengths=lengths))
-        self._f.flush()
+        """Record chunk ``chunk_id`` as finished: its appended rows go to their own segment file,
+        durable (fsynced) before it counts as done.
 
-    def _deleted(self) -> set:
-        return set(self._state().get("deleted", []))
+        The committed store holds the appended rows in ascending chunk id (the order
+        :func:`cocoa_db.jobs.run` merges in), whatever order a resumed build redid them in.
+        """
+        self._require_open()
+        chunk_id = check_int("chunk_id", chunk_id, low=0)
+        if chunk_id in self._segments:
+            raise InvalidInput(f"chunk_id {chunk_id} is already recorded as done")
+        arrays = [(n, np.concatenate(parts) if len(parts) > 1 else parts[0],
+                   {k: self._schema[n][k] for k in ("units", "columns", "text")})
+                  for n, parts in sorted(self._pending.items())]
+        target = _chunk_file(self.segments_dir, chunk_id)
+        try:
+            _write_atomic(target, _segment_bytes(arrays))
+        except OSError as exc:
+            raise _storage_error(self.path, f"saving chunk {chunk_id}", exc) from None
+        self._pending = {}
+        self._segments[chunk_id] = target
+
+    def _appended(self, name: str):
+        """Row blocks of the appended dataset ``name``: finished chunks in id order, then pending rows."""
+        for cid in sorted(self._segments):
+            got = _load_segment(self._segments[cid], {name})
+            if name in got:
+                yield got[name]
+        yield from self._pending.get(name, [])
 
     def read(self, name: str) -> np.ndarray:
         """Read back a dataset of the partial (e.g. to derive final datasets at the end)."""
         self._require_open()
-        if name not in self._f or name in self._deleted():
+        if name in self._gone or (name not in self._schema and name not in self._whole):
             raise InvalidInput(f"dataset {name!r} is not in {self.partial_path}; it has {self.names()}")
-        return self._f[name][()]
+        if name in self._whole:
+            return _load_segment(self._whole[name])[name].copy()
+        s = self._schema[name]
+        blocks = list(self._appended(name))
+        if not blocks:
+            return np.zeros([0] + s["row_shape"], dtype=np.dtype(s["dtype"]))
+        return np.concatenate(blocks)
 
     def delete(self, name: str) -> None:
         """Leave the dataset ``name`` (a build's scratch data) out of the committed store.
 
-        The partial keeps it until :meth:`commit` (which copies the rest into a fresh file), so a
-        build killed after ``delete`` still resumes with its data; resuming forgets the deletion.
+        Its data stays in the partial, so a build killed after ``delete`` still resumes with it;
+        resuming forgets the deletion.
         """
         self._require_open()
         name = _check_name(name)
-        if name not in self._f or name in self._deleted():
+        if name in self._gone or (name not in self._schema and name not in self._whole):
             raise InvalidInput(f"dataset {name!r} is not in {self.partial_path}")
-        state = self._state()
-        state["deleted"] = sorted(set(state.get("deleted", [])) | {name})
-        self._set_state(state)
+        self._gone.add(name)
 
     def names(self) -> list:
         """Datasets written so far (and not deleted)."""
         self._require_open()
-        gone = self._deleted()
-        return [n for n in _walk_datasets(self._f) if n not in gone]
+        return sorted((set(self._schema) | set(self._whole)) - self._gone)
 
     def set_attr(self, key: str, value) -> None:
         """Set a root attribute ``key`` to a JSON-able value (readable as ``Store.attrs[key]``)."""
@@ -418,94 +582,179 @@ class StoreWriter:
         if not isinstance(key, str) or not key or key in ROOT_ATTRS or key in (
                 "rebuild_command", "user_attrs", "datasets", "checksum"):
             raise InvalidInput(f"set_attr: key must be a new non-empty str (not one of the reserved root attributes), got {key!r}")
-        user = json.loads(self._f.attrs["user_attrs"])
-        user[key] = _jsonable(f"set_attr({key!r})", value)
-        self._f.attrs["user_attrs"] = _canonical_json(user)
+        self._user[key] = _jsonable(f"set_attr({key!r})", value)
 
     # --- finish --------------------------------------------------------------------------
-    def commit(self) -> Path:
-        """Checksum every dataset, drop the bookkeeping, and rename ``PATH.partial`` to ``PATH``.
+    def _estimate_bytes(self) -> int:
+        """Bytes the committed store may take: the compressed segments, plus the pending rows raw."""
+        files = list(self._segments.values()) + list(self._whole.values())
+        return sum(p.stat().st_size for p in files) + sum(a.nbytes for v in self._pending.values() for a in v)
 
-        With deleted datasets the others are first copied into a fresh file (the partial stays
-        intact until the final rename).
+    def commit(self) -> Path:
+        """Write ``PATH`` from the partial (checksummed datasets, root attributes) in a temporary
+        file, fsync it, rename it onto ``PATH`` and remove the partial.
+
+        A kill at any moment before the rename leaves the partial as it was (``--resume`` commits
+        again); after it, ``PATH`` is complete.
         """
         self._require_open()
-        h5py = _h5py()
-        deleted = self._deleted()
-        if deleted:
-            target = self.partial_path.with_name(self.partial_path.name + ".compact")
-            f = h5py.File(target, "w")
-            src = self._f
-            for k, v in src.attrs.items():
-                f.attrs[k] = v
-            keep = [n for n in _walk_datasets(src) if n not in deleted]
-            for name in keep:
-                parent = name.rsplit("/", 1)[0] if "/" in name else ""
-                if parent:
-                    f.require_group(parent)
-                src.copy(src[name], f[parent] if parent else f, name=name.rsplit("/", 1)[-1])
-            src.close()
-        else:
-            target = self.partial_path
-            f = self._f
-        names = _walk_datasets(f)
-        manifest = {}
-        for name in names:
-            ds = f[name]
-            sha = _dataset_checksum(ds)
-            ds.attrs["sha256"] = sha
-            manifest[name] = _manifest_entry(ds, sha)
-        f.attrs["datasets"] = _canonical_json(names)
-        f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        root = {k: v for k, v in _decode_root(f.attrs).items() if k != "checksum"}
-        f.attrs["checksum"] = _root_checksum(root, manifest)
-        if _INTERNAL in f:
-            del f[_INTERNAL]          # last: until here a kill leaves a resumable partial
-        f.flush()
-        f.close()
+        check_free_space(self.path.parent, self._estimate_bytes(), what=f"committing {self.path.name}")
+        staging = self.segments_dir / "commit.h5.tmp"
+        try:
+            self._write_final(staging)
+            fd = os.open(staging, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.replace(staging, self.path)
+            _fsync_dir(self.path.parent)
+        except OSError as exc:
+            staging.unlink(missing_ok=True)
+            raise _storage_error(self.path, "committing the store", exc) from None
+        except BaseException:
+            staging.unlink(missing_ok=True)
+            raise
         self._closed = True
-        os.replace(target, self.path)
-        if deleted:
-            self.partial_path.unlink(missing_ok=True)
+        self.partial_path.unlink(missing_ok=True)     # first: without its header the rest is litter
+        for p in self.segments_dir.iterdir():
+            if p.name != "lock":
+                p.unlink(missing_ok=True)
+        self._lock.release(remove=True)
+        try:
+            self.segments_dir.rmdir()
+        except OSError:
+            pass                                       # another build took the folder meanwhile
         return self.path
 
+    def _write_final(self, target: Path) -> None:
+        """The committed store's content in the HDF5 file ``target``."""
+        h5py = _h5py()
+        with h5py.File(target, "w", locking=False) as f:
+            for k, v in self._header.items():
+                f.attrs[k] = v
+            f.attrs["rebuild_command"] = self._rebuild
+            f.attrs["user_attrs"] = _canonical_json(self._user)
+            for name in sorted(set(self._schema) - self._gone - set(self._whole)):
+                s = self._schema[name]
+                ds = _new_dataset(f, name, np.dtype(s["dtype"]), tuple(s["row_shape"]), appendable=True,
+                                  rows=self._appended_rows(name))
+                n = 0
+                for block in self._appended(name):
+                    ds[n:n + len(block)] = block
+                    n += len(block)
+                _write_dataset_attrs(ds, s["units"], s["columns"])
+            for name in sorted(set(self._whole) - self._gone):
+                e = _read_segment_header(self._whole[name])[0][0]
+                arr = _load_segment(self._whole[name])[name]
+                ds = _new_dataset(f, name, arr.dtype, arr.shape[1:], appendable=False, rows=None, data=arr)
+                _write_dataset_attrs(ds, e["units"], e["columns"])
+                if e.get("text"):
+                    ds.attrs["encoding"] = "utf-8"
+            names = _walk_datasets(f)
+            manifest = {}
+            for name in names:
+                ds = f[name]
+                sha = _dataset_checksum(ds)
+                ds.attrs["sha256"] = sha
+                manifest[name] = _manifest_entry(ds, sha)
+            f.attrs["datasets"] = _canonical_json(names)
+            f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            root = {k: v for k, v in _decode_root(f.attrs).items() if k != "checksum"}
+            f.attrs["checksum"] = _root_checksum(root, manifest)
+
+    def _appended_rows(self, name: str) -> int:
+        n = sum(len(a) for a in self._pending.get(name, []))
+        for cid in sorted(self._segments):
+            for e in _read_segment_header(self._segments[cid])[0]:
+                if e["name"] == name:
+                    n += e["shape"][0]
+        return n
+
     def close(self) -> None:
-        """Close the partial file without committing (a later ``resume=True`` continues it)."""
+        """Stop without committing (a later ``resume=True`` continues); unfinished rows are dropped."""
         if not self._closed:
-            try:
-                self._f.flush()
-            finally:
-                self._f.close()
-                self._closed = True
+            self._closed = True
+            self._pending = {}
+            self._lock.release()
 
     abort = close
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
         self.close()
+        if isinstance(exc, BaseException) and getattr(exc, "partial_path", None) is None:
+            try:                     # the CLI names the partial in its one line on how to resume
+                exc.partial_path = self.partial_path
+            except AttributeError:
+                pass
         return False
+
+
+def _new_dataset(f, name: str, dtype: np.dtype, row_shape: tuple, *, appendable: bool, rows, data=None):
+    """A dataset laid out as every store's: chunked, shuffle + gzip + Fletcher-32 when appended or
+    of at least ``_COMPRESS_MIN`` elements."""
+    shape = (rows,) + tuple(row_shape) if data is None else data.shape
+    size = int(np.prod(shape, dtype=np.int64))
+    kwargs = {}
+    if appendable or (size >= _COMPRESS_MIN and len(shape) >= 1 and 0 not in shape[1:]):
+        row_bytes = max(1, int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize)
+        n = max(1, _CHUNK_BYTES // row_bytes)
+        if not appendable:
+            n = min(n, shape[0])
+        kwargs = dict(chunks=(n,) + tuple(shape[1:]), compression="gzip", compression_opts=4, shuffle=True,
+                      fletcher32=True)
+        if appendable:
+            kwargs["maxshape"] = (None,) + tuple(shape[1:])
+    if data is not None:
+        return f.create_dataset(name, data=data, **kwargs)
+    return f.create_dataset(name, shape=shape, dtype=dtype, **kwargs)
 
 
 def create(path, *, format: str, format_version: int, robot_hash: str, manipulator: str | None,
            config: dict, generator_version: str, rebuild_command: str = "", resume: bool = False) -> StoreWriter:
-    """Start (or with ``resume=True`` continue) building the store ``path`` in ``path + '.partial'``.
+    """Start (or with ``resume=True`` continue) building the store ``path`` (``PATH.partial`` and
+    ``PATH.partial.d/``).
 
-    ``config`` is the generator's config as a dict (``dataclasses.asdict``). Resuming reopens a
+    ``config`` is the generator's config as a dict (``dataclasses.asdict``). Resuming continues a
     partial whose header (format, version, robot hash, manipulator, config, generator version)
-    matches, drops rows appended after its last finished chunk and keeps its done chunks; a
-    partial with another header raises :class:`StaleDatabase`; a partial too damaged to open
-    is reported on stderr and the build starts over. Without ``resume`` any partial is replaced.
+    matches: every finished chunk's segment is checked against its checksums, and one that
+    fails is dropped (with a warning on stderr) so that the build does it again. A partial with
+    another header raises :class:`StaleDatabase`; one too damaged to read is reported on stderr
+    and the build starts over. Without ``resume`` any partial is replaced. A second build of the
+    same ``path`` raises :class:`DatabaseError` naming the PID of the one that holds it.
     """
     path = Path(path)
     header = _header(path, format, format_version, robot_hash, manipulator, config, generator_version)
-    part = partial_path(path)
-    if resume and part.exists():
-        writer = _reopen_partial(path, part, header)
-        if writer is not None:
-            return writer
-    return _new_partial(path, part, header, rebuild_command)
+    _check_target_dir(path.parent)
+    d = segments_dir(path)
+    try:
+        lock = _Lock(d, path)
+    except OSError as exc:
+        raise _storage_error(path, f"creating {d}", exc) from None
+    try:
+        part = partial_path(path)
+        if resume and part.exists():
+            writer = _reopen_partial(path, part, header, lock, rebuild_command)
+            if writer is not None:
+                return writer
+        return _new_partial(path, part, header, rebuild_command, lock)
+    except BaseException:
+        lock.release()
+        raise
+
+
+def _check_target_dir(d: Path) -> None:
+    """The store's folder exists, is a folder, is writable and has the margin of free space."""
+    if not d.exists():
+        raise InvalidInput(f"path: directory {d} does not exist")
+    if not d.is_dir():
+        raise InvalidInput(f"path: {d} is not a directory")
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise InvalidInput(f"path: directory {d} is not writable")
+    check_free_space(d, 0, what="a build")
 
 
 def _header(path: Path, format, format_version, robot_hash, manipulator, config, generator_version) -> dict:
@@ -529,64 +778,102 @@ def _header(path: Path, format, format_version, robot_hash, manipulator, config,
     }
 
 
-def _reopen_partial(path: Path, part: Path, header: dict) -> StoreWriter | None:
-    """The writer of an existing partial with the same ``header``, its unfinished rows dropped;
-    None (after a warning on stderr) when the partial is too damaged to continue."""
+def _read_header(part: Path, header: dict) -> dict | None:
+    """The header attributes of ``part`` (None, after a warning, if it cannot be read)."""
     h5py = _h5py()
     try:
-        f = h5py.File(part, "r+")
-    except OSError as exc:
-        print(f"warning: {part} cannot be opened ({exc}); starting the build over", file=sys.stderr)
+        with h5py.File(part, "r", locking=False) as f:
+            raw = _decode_root(f.attrs)
+        return {k: raw.get(k) for k in header}
+    except (OSError, RuntimeError, ValueError, KeyError) as exc:
+        print(f"warning: {part} cannot be read ({exc}); starting the build over", file=sys.stderr)
         return None
+
+
+def _reopen_partial(path: Path, part: Path, header: dict, lock: _Lock, rebuild_command: str) -> StoreWriter | None:
+    """The writer continuing the partial of ``path`` with the same ``header``, every finished
+    chunk verified; None when the partial cannot be continued."""
+    got = _read_header(part, header)
+    if got is None:
+        return None
+    diff = [k for k in header if got[k] != header[k]]
+    if diff:
+        raise StaleDatabase(
+            f"{part} was started with another {', '.join(diff)} "
+            f"({'; '.join(f'{k}: {got[k]!r} != {header[k]!r}' for k in diff)}); "
+            "run the build without --resume to start over")
+    d = segments_dir(path)
+    segments, schema, whole = {}, {}, {}
+    for p in sorted(d.iterdir()):
+        if p.name == "lock":
+            continue
+        kind = p.name.split("-")[0]
+        if p.suffix != ".seg" or kind not in ("chunk", "whole"):
+            p.unlink(missing_ok=True)      # temporaries, a commit cut short
+            continue
+        try:
+            _load_segment(p)               # every array against its checksum
+            entries = _read_segment_header(p)[0]
+            if kind == "chunk":
+                _merge_schema(schema, entries, p)
+                segments[int(p.stem.split("-")[1])] = p
+            else:
+                whole[entries[0]["name"]] = p
+        except (CorruptDatabase, OSError, ValueError, KeyError, IndexError, struct.error) as exc:
+            what = "that chunk is built again" if kind == "chunk" else "the final phase writes it again"
+            print(f"warning: {p.name} of {part.name} is damaged ({exc}); {what}", file=sys.stderr)
+            p.unlink(missing_ok=True)
+    w = StoreWriter(path, header, rebuild_command or _stored_rebuild(part), lock, segments, schema, resumed=True)
+    w._whole = whole
+    return w
+
+
+def _merge_schema(schema: dict, entries: list, p: Path) -> None:
+    """Add a segment's arrays to ``schema``; a segment that disagrees with the others is damaged."""
+    new = {}
+    for e in entries:
+        s = {"dtype": e["dtype"], "row_shape": list(e["shape"][1:]), "units": e["units"], "columns": e["columns"],
+             "text": bool(e.get("text"))}
+        old = schema.get(e["name"])
+        if old is not None and (old["dtype"], old["row_shape"]) != (s["dtype"], s["row_shape"]):
+            raise CorruptDatabase(f"{p.name}: {e['name']!r} has rows {s['row_shape']} {s['dtype']}, the other "
+                                  f"chunks {old['row_shape']} {old['dtype']}")
+        new[e["name"]] = old or s
+    schema.update(new)
+
+
+def _stored_rebuild(part: Path) -> str:
     try:
-        got = {k: _decode_root(f.attrs).get(k) for k in header}
-        if _INTERNAL not in f or "state" not in f[_INTERNAL].attrs:
-            raise CorruptDatabase(f"{part} has no build bookkeeping")
-        state = json.loads(f[_INTERNAL].attrs["state"])
-        diff = [k for k in header if got[k] != header[k]]
-        if diff:
-            raise StaleDatabase(
-                f"{part} was started with another {', '.join(diff)} "
-                f"({'; '.join(f'{k}: {got[k]!r} != {header[k]!r}' for k in diff)}); "
-                "run the build without --resume to start over"
-            )
-        # a final phase that was cut short runs again: forget its deletions
-        if state.get("deleted"):
-            state["deleted"] = []
-            f[_INTERNAL].attrs["state"] = _canonical_json(state)
-        # rows appended after the last finished chunk are discarded
-        for name in _walk_datasets(f):
-            ds = f[name]
-            if _appendable(ds):
-                n = state["lengths"].get(name)
-                if n is None:
-                    del f[name]
-                elif ds.shape[0] != n:
-                    ds.resize(n, axis=0)
-        f.flush()
-        return StoreWriter(path, f, header, resumed=True)
-    except StaleDatabase:
-        f.close()
-        raise
-    except (CorruptDatabase, OSError, KeyError, ValueError) as exc:
-        f.close()
-        print(f"warning: {part} is damaged ({exc}); starting the build over", file=sys.stderr)
-        return None
+        with _h5py().File(part, "r", locking=False) as f:
+            return _attr_str(f.attrs.get("rebuild_command", ""))
+    except OSError:
+        return ""
 
 
-def _new_partial(path: Path, part: Path, header: dict, rebuild_command: str) -> StoreWriter:
-    """A fresh ``PATH.partial`` (replacing any) with ``header`` and empty bookkeeping."""
-    f = _h5py().File(part, "w")
-    for k, v in header.items():
-        f.attrs[k] = v
-    f.attrs["rebuild_command"] = str(rebuild_command)
-    f.attrs["user_attrs"] = "{}"
-    f.attrs["created"] = ""
-    g = f.create_group(_INTERNAL)
-    g.create_dataset("done", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(4096,))
-    g.attrs["state"] = _canonical_json({"n_done": 0, "lengths": {}})
-    f.flush()
-    return StoreWriter(path, f, header, resumed=False)
+def _new_partial(path: Path, part: Path, header: dict, rebuild_command: str, lock: _Lock) -> StoreWriter:
+    """A fresh partial (replacing any): the header file, written atomically, and an empty folder."""
+    h5py = _h5py()
+    d = segments_dir(path)
+    try:
+        part.unlink(missing_ok=True)
+        for p in d.iterdir():
+            if p.name != "lock":
+                p.unlink(missing_ok=True)
+        tmp = d / "header.h5.tmp"
+        with h5py.File(tmp, "w", locking=False) as f:
+            for k, v in header.items():
+                f.attrs[k] = v
+            f.attrs["rebuild_command"] = str(rebuild_command)
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, part)
+        _fsync_dir(path.parent)
+    except OSError as exc:
+        raise _storage_error(path, "starting the build", exc) from None
+    return StoreWriter(path, header, rebuild_command, lock, {}, {}, resumed=False)
 
 
 # ----------------------------------------------------------------------------------------
