@@ -6,13 +6,13 @@ import json
 
 import click
 
-from cocoa_db.cli.options import json_option
+from cocoa_db.cli.options import OutputDir, json_option
 
 
 @click.command("pvfc")
 @click.option("--contour", "contour_spec", default="ellipse", show_default=True,
               help="'ellipse', 'figure8', or a CSV file of x,y points (m; closed if the last point repeats the first).")
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.option("-o", "--output", "out_dir", required=True, type=OutputDir(),
               help="Directory for the PNGs of Figs. 3.24 and 3.26-3.31.")
 @click.option("--duration", default=50.0, show_default=True, type=float, help="Simulated time, s.")
 @click.option("--dt", default=0.002, show_default=True, type=float, help="Integration step, s.")

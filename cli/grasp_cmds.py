@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from cocoa_db.cli.options import (
-    executor_args, executor_options, json_option, load_robot_options, number_list, robot_options,
+    FigureFile, OutputDir, executor_args, executor_options, json_option, load_robot_options, number_list, robot_options,
 )
 from cocoa_db.validate import check_int
 
@@ -17,7 +17,7 @@ from cocoa_db.validate import check_int
 @click.command("grasp")
 @click.option("--object", "object_spec", required=True,
               help="Object name from the library, several separated by commas, or 'all'.")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.option("--out", "out_dir", required=True, type=OutputDir(),
               help="Directory for the stores grasp.<gripper>.<object>.h5 (created if missing).")
 @click.option("--library", type=click.Path(), default=None, help="Object library YAML (default: the built-in one).")
 @click.option("--gripper", default="left_gripper", show_default=True, help="SRDF end effector (or its arm).")
@@ -205,7 +205,7 @@ def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
 
 @click.command("grasps")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
-@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option("-o", "--output", "output", required=True, type=FigureFile(), help="PNG to write.")
 @click.option("--count", default=7, show_default=True, type=int, help="Best distinct grasps to draw.")
 def plot_grasps(file, output, count):
     """Draw the object of a grasp store with its best grasps (like the thesis' Fig. 4.5)."""

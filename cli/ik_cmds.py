@@ -6,7 +6,7 @@ import json
 
 import click
 
-from cocoa_db.cli.options import json_option, load_robot_options, robot_options
+from cocoa_db.cli.options import OutputDir, json_option, load_robot_options, robot_options
 
 
 def _stats_lines(st: dict) -> list:
@@ -49,7 +49,7 @@ def _common(f):
 @click.command("ik")
 @_common
 @click.option("--samples", default=100_000, show_default=True, type=int, help="IKTest samples.")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Directory for ik.<manip>.h5.")
+@click.option("--out", "out_dir", required=True, type=OutputDir(), help="Directory for ik.<manip>.h5.")
 @json_option("Print the statistics as JSON.")
 def build_ik(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, samples, out_dir, as_json):
     """Build ik.<manip>.h5: solver, extracted parameters, free joint and IKTest statistics."""

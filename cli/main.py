@@ -90,12 +90,32 @@ class LazyGroup(click.Group):
             return unavailable_command(name, self.lazy[name], exc)
 
     def invoke(self, ctx):
-        # A cocoa-db error is the user's to read, not a traceback.
+        # A cocoa-db error is the user's to read, not a traceback. SIGINT and SIGTERM stop any
+        # command (jobs.stop_signals): one line, with how to resume a build, exit 130 / 143.
+        from cocoa_db.jobs import Terminated, stop_signals
+
         try:
-            return super().invoke(ctx)
+            with stop_signals():
+                return super().invoke(ctx)
         except CocoaError as exc:
             click.echo(f"error: {type(exc).__name__}: {exc}", err=True)
             sys.exit(2)
+        except OSError as exc:       # an output the checks could not foresee (a disk gone read-only)
+            click.echo(f"error: {type(exc).__name__}: {exc}", err=True)
+            sys.exit(2)
+        except (KeyboardInterrupt, Terminated) as exc:
+            _stopped(exc)
+
+
+def _stopped(exc: BaseException):
+    """The one line of a command stopped by a signal, then its exit (130 for SIGINT, 143 for SIGTERM)."""
+    name = str(exc) if str(exc).startswith("SIG") else "SIGINT"
+    part = getattr(exc, "partial_path", None)
+    how = (f": finished chunks are saved in {part}; run the same command with --resume to continue"
+           if part is not None else "")
+    lead = "\n" if sys.stderr.isatty() else ""
+    click.echo(f"{lead}interrupted ({name}){how}", err=True)
+    sys.exit(getattr(exc, "exit_code", 130))
 
 
 @click.group(cls=LazyGroup, lazy=ROOT_COMMANDS)

@@ -136,3 +136,116 @@ def number_list(name: str, text: str, scale: float = 1.0) -> tuple:
         return tuple(float(x) * scale for x in text.split(",") if x.strip())
     except ValueError:
         raise InvalidInput(f"{name} must be numbers separated by commas, got {text!r}") from None
+
+
+# ----------------------------------------------------------------------------------------
+# output paths, checked before any work starts
+# ----------------------------------------------------------------------------------------
+def _opt(param) -> str:
+    return "/".join(param.opts) if param is not None and getattr(param, "opts", None) else "output"
+
+
+def _writable_dir(opt: str, value: str, d, what: str) -> None:
+    """``d`` (the folder, or the nearest existing one above it) is a folder we can create files in."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    d = Path(d)
+    probe = d
+    while not probe.exists():
+        if probe.is_symlink() or probe.parent == probe:
+            raise InvalidInput(f"{opt} {value!r}: {what} {d} cannot be created (no existing folder above it)")
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InvalidInput(f"{opt} {value!r}: {probe} is not a directory, so {what} {d} cannot be there")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".cocoa-db-write-test-", dir=probe)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise InvalidInput(f"{opt} {value!r}: cannot write in {probe} ({exc.strerror or exc})") from None
+
+
+def _free_space(opt: str, value: str, d) -> None:
+    import shutil
+    from pathlib import Path
+
+    from cocoa_db.stores.hdf5 import MIN_FREE_BYTES
+
+    probe = Path(d)
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if free < MIN_FREE_BYTES:
+        raise InvalidInput(f"{opt} {value!r}: only {free / 2**20:,.1f} MiB free in {probe}; at least "
+                           f"{MIN_FREE_BYTES / 2**20:,.0f} MiB are needed (COCOA_DB_MIN_FREE_BYTES)")
+
+
+class OutputDir(click.ParamType):
+    """A folder to write in (``--out DIR``): an existing folder or one that can be created, writable,
+    with the free space every build keeps in hand. Bad values raise :class:`InvalidInput` naming
+    the option (``error: InvalidInput: ...``, exit 2) before the command does any work."""
+
+    name = "directory"
+
+    def convert(self, value, param, ctx):
+        from pathlib import Path
+
+        opt, p = _opt(param), Path(value)
+        if not str(value):
+            raise InvalidInput(f"{opt}: an empty path is not a directory")
+        if p.exists() and not p.is_dir():
+            kind = "a device" if not p.is_file() else "a file"
+            raise InvalidInput(f"{opt} {value!r}: {p} is {kind}, not a directory")
+        _writable_dir(opt, value, p, "directory")
+        _free_space(opt, value, p)
+        return str(value)
+
+
+class OutputFile(click.ParamType):
+    """A file to write (``-o FILE``): a regular file or a new one, in a folder that can be written;
+    not a directory and not a device (``/dev/full``). ``extensions`` (lower case, with the dot)
+    restricts its suffix."""
+
+    name = "file"
+
+    def __init__(self, extensions: tuple | None = None):
+        self.extensions = tuple(extensions) if extensions else None
+
+    def allowed(self) -> tuple | None:
+        return self.extensions
+
+    def convert(self, value, param, ctx):
+        from pathlib import Path
+
+        opt, p = _opt(param), Path(value)
+        if not str(value):
+            raise InvalidInput(f"{opt}: an empty path is not a file")
+        if p.exists() and p.is_dir():
+            raise InvalidInput(f"{opt} {value!r}: {p} is a directory, not a file")
+        if p.exists() and not p.is_file():
+            raise InvalidInput(f"{opt} {value!r}: {p} is a device or special file, not a regular file")
+        allowed = self.allowed()
+        if allowed is not None and p.suffix.lower() not in allowed:
+            raise InvalidInput(f"{opt} {value!r}: the extension {p.suffix or '(none)'!r} is not supported; "
+                               f"allowed: {', '.join(allowed)}")
+        _writable_dir(opt, value, p.parent if str(p.parent) else Path("."), "the folder")
+        _free_space(opt, value, p.parent if str(p.parent) else Path("."))
+        return str(value)
+
+
+class FigureFile(OutputFile):
+    """An image to write (``-o FIG``): :class:`OutputFile` with an extension matplotlib can save."""
+
+    name = "figure"
+
+    def allowed(self) -> tuple:
+        if self.extensions is None:
+            from matplotlib.backend_bases import FigureCanvasBase
+
+            self.extensions = tuple(sorted(f".{e}" for e in FigureCanvasBase.get_supported_filetypes()))
+        return self.extensions
+
+
+__all__ += ["OutputDir", "OutputFile", "FigureFile"]

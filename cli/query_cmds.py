@@ -14,7 +14,7 @@ import os
 
 import click
 
-from cocoa_db.cli.options import json_option, load_robot_options, number_list, query_options, robot_option_values
+from cocoa_db.cli.options import FigureFile, json_option, load_robot_options, number_list, query_options, robot_option_values
 
 DB_HELP = "Folder of the databases (default: $COCOA_DB_DIR or ./db)."
 PLANNER_HELP = ("OMPL planner: rrtconnect, or another of the query layer's registry (docs/queries.md lists them; "
@@ -141,7 +141,7 @@ def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf, server):
 @click.option("--seed", default=0, show_default=True, type=int, help="Seed of the uniform sampler.")
 @click.option("--start", nargs=3, type=float, default=None, metavar="X Y YAW",
               help="Where the robot stands now (placements must be connected to it; default: the scene's).")
-@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default=None, help="Top-down PNG (like Fig. 4.7).")
+@click.option("-o", "--output", "out", type=FigureFile(), default=None, help="Top-down PNG (like Fig. 4.7).")
 @json_option()
 @query_options
 def base_placement(scene, obj, arm, db, n, method, seed, start, out, as_json, urdf, srdf, server):
@@ -180,7 +180,7 @@ def base_placement(scene, obj, arm, db, n, method, seed, start, out, as_json, ur
 @click.option("--planner", "planner_name", default="rrtconnect", show_default=True, metavar="NAME", help=PLANNER_HELP)
 @click.option("--time-budget", default=1.0, show_default=True, type=float, help="Planner time budget, s.")
 @click.option("--seed", default=0, show_default=True, type=int, help="OMPL seed.")
-@click.option("-o", "--output", "out", type=click.Path(dir_okay=False), default=None, help="Top-down PNG (like Fig. 4.8).")
+@click.option("-o", "--output", "out", type=FigureFile(), default=None, help="Top-down PNG (like Fig. 4.8).")
 @json_option()
 @query_options
 def navigate(scene, start, goal, planner_name, time_budget, seed, out, as_json, urdf, srdf, server):

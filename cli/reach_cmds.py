@@ -11,7 +11,8 @@ import click
 
 from cocoa_db.cli.grasp_cmds import build_grasp
 from cocoa_db.cli.ik_cmds import build_ik
-from cocoa_db.cli.options import executor_args, executor_options, json_option, load_robot_options, robot_options
+from cocoa_db.cli.options import (FigureFile, OutputDir, executor_args, executor_options, json_option, load_robot_options,
+                                  robot_options)
 from cocoa_db.errors import InvalidInput
 from cocoa_db.validate import check_choice
 
@@ -48,7 +49,7 @@ def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc,
 
 @click.command("reachability")
 @click.option("--manipulator", default="left_arm", show_default=True, help="Arm (SRDF group).")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.option("--out", "out_dir", required=True, type=OutputDir(),
               help="Directory for reachability.<manip>.h5 (created if missing).")
 @click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Voxel size, m.")
 @click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level: 72 * 8**L rotations.")
@@ -94,7 +95,7 @@ def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urd
 
 @click.command("inverse-reachability")
 @click.option("--manipulator", default="left_arm", show_default=True, help="Arm (SRDF group).")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
+@click.option("--out", "out_dir", required=True, type=OutputDir(),
               help="Directory for inverse_reachability.<manip>.h5.")
 @click.option("--reachability", type=click.Path(dir_okay=False), default=None,
               help="Reachability store (default: OUT/reachability.<manip>.h5).")
@@ -122,7 +123,7 @@ DATABASES = ("ik", "reachability", "inverse-reachability", "grasp")
 @click.command("all")
 @click.option("--manipulator", "manipulators", multiple=True, default=("left_arm",), show_default=True,
               help="Arm(s); repeat the option for several.")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Directory for the stores.")
+@click.option("--out", "out_dir", required=True, type=OutputDir(), help="Directory for the stores.")
 @click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Reachability voxel size, m.")
 @click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level.")
 @click.option("--skip", "skip", default="", help="Databases to leave out, comma separated: ik,reachability,inverse-reachability,grasp.")
@@ -157,7 +158,7 @@ def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf,
 @click.command("reachability")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
 @click.option("--z", "z", type=float, required=True, help="Height of the slice, m (in --frame).")
-@click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option("-o", "--output", "output", required=True, type=FigureFile(), help="PNG to write.")
 @click.option("--frame", type=click.Choice(["robot", "base"]), default="robot", show_default=True,
               help="robot: z above the floor with the torso at --torso; base: the arm's mount frame.")
 @click.option("--torso", type=float, default=None, help="Torso joint value for --frame robot, m (default: lowest).")

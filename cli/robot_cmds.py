@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from cocoa_db.cli.options import json_option, load_robot_options, robot_options
+from cocoa_db.cli.options import OutputFile, json_option, load_robot_options, robot_options
 
 
 def print_robot_summary(summary: dict) -> None:
@@ -67,7 +67,7 @@ def robot(ctx, urdf, srdf, as_json):
 
 @robot.command("setup")
 @click.option("--urdf", required=True, type=click.Path(dir_okay=False, exists=True), help="The robot's URDF.")
-@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False), help="SRDF to write.")
+@click.option("-o", "--out", "out", required=True, type=OutputFile(), help="SRDF to write.")
 @click.option("--base-link", default=None, help="The arm chain's base link (with --tip-link; default: suggested).")
 @click.option("--tip-link", default=None, help="The arm chain's tip link (default: suggested from the URDF's leaves).")
 @click.option("--gripper-joints", default="", help="Gripper joints, comma separated (default: the joints below a hand).")

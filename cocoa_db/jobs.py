@@ -17,17 +17,28 @@ Executors:
 - ``"dask"``: ``distributed.Client(scheduler)`` for ``scheduler="tcp://HOST:PORT"`` (or a
   ``Client`` object); without a scheduler a ``LocalCluster`` of ``workers`` processes.
 
-Progress goes to stderr: ``label: done/total chunks (pct) | rate | elapsed | ETA``. On a
-terminal it redraws one line; otherwise it prints a line at most every
-``COCOA_DB_PROGRESS_INTERVAL`` seconds (default 2). Ctrl-C stops the workers and re-raises
-:class:`KeyboardInterrupt` in the driver, leaving every merged chunk in the store.
+Progress goes to stderr: ``label: done/total chunks, items/total_items unit (pct) | rate |
+elapsed | ETA``, counted in items (e.g. poses), not only chunks: a ``work`` function calls
+:func:`report_progress` as it goes, so a long chunk moves the rate and ETA before it ends. On
+a terminal it redraws one line; otherwise it prints a line at most every
+``COCOA_DB_PROGRESS_INTERVAL`` seconds (default 2), also while no chunk finishes.
+
+Stopping: inside :func:`stop_signals` (the CLI wraps every command in it, :func:`run` enters it
+too) SIGINT raises :class:`Interrupted` (a :class:`KeyboardInterrupt`, ``exit_code`` 130) and SIGTERM
+:class:`Terminated` (``exit_code`` 143) in the driver's main thread. The first signal is also remembered
+and the engine checks it at every step (and wakes from its waits on it), so a signal whose
+exception Python dropped (one that lands in a weakref callback or ``__del__``) still stops the
+run, without the "Exception ignored" noise. The workers ignore both signals and are killed by
+the driver, so none outlives it; every merged chunk stays in the store.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -74,6 +85,127 @@ class JobReport:
 
 
 # ----------------------------------------------------------------------------------------
+# stopping on SIGINT / SIGTERM
+# ----------------------------------------------------------------------------------------
+class _StopSignal:
+    """What :class:`Interrupted` and :class:`Terminated` share: the signal and the exit code."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)               #: the signal that stopped the work
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal: 130 for SIGINT, 143 for SIGTERM (what a shell reports)."""
+        return 128 + self.signum
+
+
+class Interrupted(_StopSignal, KeyboardInterrupt):
+    """SIGINT (Ctrl-C) stopped the work (a :class:`KeyboardInterrupt`; ``exit_code`` 130)."""
+
+
+class Terminated(_StopSignal, BaseException):
+    """SIGTERM stopped the work (``exit_code`` 143); not a KeyboardInterrupt, so code that turns
+    Ctrl-C into something else lets it through."""
+
+
+def _stop_exception(signum: int) -> BaseException:
+    return Interrupted(signum) if signum == signal.SIGINT else Terminated(signum)
+
+
+class _StopState:
+    depth = 0                # nesting of stop_signals()
+    signum = None            # the first signal received, or None
+    wake_r = None            # socket the signals' wakeup fd writes to (the engine waits on it)
+
+
+_STOP = _StopState()
+
+
+def _on_stop_signal(signum, frame):
+    if _STOP.signum is None:
+        _STOP.signum = signum
+        raise _stop_exception(signum)
+    # a second signal while the first unwinds: noted already, cleanup goes on
+
+
+def _quiet_unraisable(prev):
+    def hook(unraisable):
+        # an Interrupted dropped by Python (raised inside a weakref callback or __del__) is
+        # raised again by check_stop(); saying "Exception ignored" would only mislead
+        if not isinstance(unraisable.exc_value, _StopSignal):
+            prev(unraisable)
+    return hook
+
+
+@contextlib.contextmanager
+def stop_signals():
+    """SIGINT raises :class:`Interrupted` and SIGTERM :class:`Terminated` in the main thread while
+    inside (re-entrant; a no-op outside the main thread). The previous handlers come back on exit."""
+    if threading.current_thread() is not threading.main_thread() or _STOP.depth:
+        _STOP.depth += bool(_STOP.depth)
+        try:
+            yield
+        finally:
+            _STOP.depth -= bool(_STOP.depth)
+        return
+    r, w = socket.socketpair()
+    r.setblocking(False)
+    w.setblocking(False)
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    old_fd = signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+    old_hook = sys.unraisablehook
+    _STOP.depth, _STOP.signum, _STOP.wake_r = 1, None, r
+    try:
+        sys.unraisablehook = _quiet_unraisable(old_hook)
+        for s in old:
+            signal.signal(s, _on_stop_signal)
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        signal.set_wakeup_fd(old_fd)
+        sys.unraisablehook = old_hook
+        _STOP.depth, _STOP.signum, _STOP.wake_r = 0, None, None
+        r.close()
+        w.close()
+
+
+def check_stop() -> None:
+    """Raise :class:`Interrupted` / :class:`Terminated` if a stop signal came (inside :func:`stop_signals`)."""
+    if _STOP.wake_r is not None:
+        try:
+            while _STOP.wake_r.recv(512):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+    if _STOP.signum is not None:
+        raise _stop_exception(_STOP.signum)
+
+
+_REPORT = {"conn": None, "callback": None, "last": 0.0}
+
+
+def report_progress(items: int) -> None:
+    """Called by ``work`` while it runs: ``items`` of the current chunk are done so far (cumulative).
+
+    In a pool worker it tells the driver at most every 0.5 s; in the driver (``serial``) it
+    updates the progress line; elsewhere (Dask) it does nothing.
+    """
+    now = time.monotonic()
+    if _REPORT["callback"] is not None:
+        _REPORT["callback"](int(items))
+    elif _REPORT["conn"] is not None and now - _REPORT["last"] >= 0.5:
+        _REPORT["last"] = now
+        import pickle
+
+        try:
+            _REPORT["conn"].send_bytes(pickle.dumps(("progress", int(items))))
+        except OSError:
+            pass
+
+
+# ----------------------------------------------------------------------------------------
 # progress
 # ----------------------------------------------------------------------------------------
 def _fmt_time(s: float) -> str:
@@ -86,17 +218,23 @@ def _fmt_time(s: float) -> str:
 
 
 class Progress:
-    """done/total, rate and ETA on a stream (stderr by default)."""
+    """Chunks and items done, rate and ETA on a stream (stderr by default).
+
+    ``total_items`` counts every chunk, the skipped ones included; the rate counts this run's
+    items only, finished chunks plus what running chunks reported (:func:`report_progress`).
+    """
 
     def __init__(self, label: str, total: int, total_items: int, unit: str, skipped: int = 0,
-                 stream=None, enabled: bool = True):
+                 stream=None, enabled: bool = True, skipped_items: int = 0):
         self.label = label
         self.total = total
         self.total_items = total_items
         self.unit = unit
         self.done = skipped
-        self.items = 0
+        self.items = 0                 # items of the chunks finished in this run
+        self.running = {}              # chunk id -> items it reported so far
         self.skipped = skipped
+        self.skipped_items = skipped_items
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = enabled
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
@@ -109,18 +247,37 @@ class Progress:
 
     def line(self) -> str:
         el = time.perf_counter() - self.t0
-        rate = self.items / el if el > 0 else 0.0
-        remaining_items = self.total_items - self.items
-        eta = remaining_items / rate if rate > 0 else float("nan")
-        pct = 100.0 * self.done / self.total if self.total else 100.0
-        return (f"{self.label}: {self.done}/{self.total} chunks ({pct:.0f}%) | {rate:,.0f} {self.unit}/s | "
-                f"elapsed {_fmt_time(el)} | ETA {_fmt_time(eta if self.done < self.total else 0.0)}")
+        run_items = self.items + sum(self.running.values())
+        rate = run_items / el if el > 0 else 0.0
+        done_items = self.skipped_items + run_items
+        remaining = max(0, self.total_items - done_items)
+        eta = remaining / rate if rate > 0 else float("nan")
+        if self.done >= self.total:
+            pct, eta = 100.0, 0.0
+        else:
+            pct = 100.0 * done_items / self.total_items if self.total_items else 100.0 * self.done / max(1, self.total)
+        return (f"{self.label}: {self.done}/{self.total} chunks, {done_items:,}/{self.total_items:,} {self.unit} "
+                f"({pct:.0f}%) | {rate:,.0f} {self.unit}/s | elapsed {_fmt_time(el)} | ETA {_fmt_time(eta)}")
 
-    def update(self, weight: int) -> None:
+    def update(self, weight: int, chunk_id=None) -> None:
+        """A chunk of ``weight`` items finished."""
         self.done += 1
         self.items += weight
+        self.running.pop(chunk_id, None)
+        self._maybe_emit(force=self.done == self.total)
+
+    def partial(self, chunk_id, items: int, weight: int) -> None:
+        """A running chunk reported ``items`` (of its ``weight``) done."""
+        self.running[chunk_id] = max(0, min(int(items), int(weight)))
+        self._maybe_emit()
+
+    def tick(self) -> None:
+        """Redraw if the interval has passed (elapsed time moves while chunks run)."""
+        self._maybe_emit()
+
+    def _maybe_emit(self, force: bool = False) -> None:
         now = time.perf_counter()
-        if self.enabled and (now - self._last >= self.interval or self.done == self.total):
+        if self.enabled and (force or now - self._last >= self.interval):
             self._last = now
             self._emit()
 
@@ -159,8 +316,10 @@ def _watch_driver(driver_pid: int) -> None:  # pragma: no cover - runs in worker
 
 
 def _worker_init(driver_pid: int) -> None:  # pragma: no cover - runs in worker processes
-    # Ctrl-C goes to the whole process group: let the driver decide, the workers just stop
+    # Ctrl-C (and a SIGTERM to the group) reaches every process: the driver decides and kills
+    # the workers; a worker dying first would look like a crash
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     threading.Thread(target=_watch_driver, args=(driver_pid,), daemon=True).start()
 
 
@@ -233,27 +392,41 @@ def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes",
         max_pending = 4 * n_workers
     if max_pending < 1:
         raise InvalidInput(f"max_pending must be >= 1, got {max_pending}")
-    prog = Progress(label, len(all_chunks), sum(c.weight for c in todo), unit,
-                    skipped=len(all_chunks) - len(todo), enabled=progress)
+    prog = Progress(label, len(all_chunks), sum(c.weight for c in all_chunks), unit,
+                    skipped=len(all_chunks) - len(todo), enabled=progress,
+                    skipped_items=sum(c.weight for c in all_chunks if c.id in skip))
     t0 = time.perf_counter()
-    prog.start()
-    try:
-        if not todo:
-            pass
-        elif executor == "serial":
-            n_workers = 1
-            for c in todo:
-                merge(c, work(c))
-                prog.update(c.weight)
-        elif executor == "processes":
-            _run_processes(todo, work, merge, n_workers, max_pending, prog, preload)
-        else:
-            n_workers = _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label)
-    finally:
-        prog.finish()
+    with stop_signals():
+        prog.start()
+        try:
+            if not todo:
+                pass
+            elif executor == "serial":
+                n_workers = 1
+                _run_serial(todo, work, merge, prog)
+            elif executor == "processes":
+                _run_processes(todo, work, merge, n_workers, max_pending, prog, preload)
+            else:
+                n_workers = _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label)
+        finally:
+            prog.finish()
     return JobReport(executor=executor, workers=n_workers, total=len(all_chunks),
                      skipped=len(all_chunks) - len(todo), done=len(todo),
                      items=sum(c.weight for c in todo), seconds=time.perf_counter() - t0)
+
+
+def _run_serial(todo, work, merge, prog) -> None:
+    """Every chunk in the driver; :func:`report_progress` from ``work`` updates the line."""
+    for c in todo:
+        check_stop()
+        _REPORT["callback"] = lambda n, c=c: prog.partial(c.id, n, c.weight)
+        try:
+            r = work(c)
+        finally:
+            _REPORT["callback"] = None
+        check_stop()
+        merge(c, r)
+        prog.update(c.weight, c.id)
 
 
 class _Failed:
@@ -273,8 +446,9 @@ def _merge_ready(todo, results, cursor, merge, prog) -> int:
         r = results.pop(c.id)
         if isinstance(r, _Failed):
             raise r.exc
+        check_stop()
         merge(c, r)
-        prog.update(c.weight)
+        prog.update(c.weight, c.id)
         cursor += 1
     return cursor
 
@@ -285,6 +459,7 @@ def _pool_worker(conn, work, driver_pid: int) -> None:  # pragma: no cover - run
     import traceback
 
     _worker_init(driver_pid)
+    _REPORT["conn"] = conn
     while True:
         try:
             chunk = conn.recv()
@@ -336,7 +511,7 @@ def _run_processes(todo, work, merge, n_workers, max_pending, prog, preload) -> 
                 if cursor < len(todo):
                     raise CocoaError("job engine: no chunk in flight and none ready to merge (internal error)")
                 break
-            failed |= _collect_replies(procs, conns, busy, idle, results)
+            failed |= _collect_replies(procs, conns, busy, idle, results, prog)
             cursor = _merge_ready(todo, results, cursor, merge, prog)
         clean = True
     finally:
@@ -356,25 +531,34 @@ def _start_workers(ctx, n: int, work, procs: list, conns: list) -> None:
         conns.append(parent)
 
 
-def _collect_replies(procs, conns, busy: dict, idle: list, results: dict) -> bool:
-    """Wait for at least one busy worker to reply or die; file each reply in ``results``
-    (a :class:`_Failed` for an exception or a dead worker). Returns whether any chunk failed."""
+def _collect_replies(procs, conns, busy: dict, idle: list, results: dict, prog) -> bool:
+    """Wait (at most one progress interval) for busy workers to reply or die, or for a stop
+    signal; file each reply in ``results`` (a :class:`_Failed` for an exception or a dead
+    worker) and each progress report in ``prog``. Returns whether any chunk failed."""
     import pickle
     from multiprocessing.connection import wait as mp_wait
 
     from cocoa_db.errors import CocoaError
 
     failed = False
-    ready = set(mp_wait([conns[w] for w in busy] + [procs[w].sentinel for w in busy]))
+    extra = [_STOP.wake_r] if _STOP.wake_r is not None else []
+    ready = set(mp_wait([conns[w] for w in busy] + [procs[w].sentinel for w in busy] + extra,
+                        timeout=min(2.0, max(0.2, prog.interval))))
+    check_stop()
+    prog.tick()
     for w in list(busy):
         c = busy[w]
         died = False
         if conns[w] in ready or (procs[w].sentinel in ready and conns[w].poll()):
             try:
-                cid, ok, payload = pickle.loads(conns[w].recv_bytes())
+                msg = pickle.loads(conns[w].recv_bytes())
             except (EOFError, OSError):
                 died = True
             else:
+                if len(msg) == 2:                     # ("progress", items) from report_progress
+                    prog.partial(c.id, msg[1], c.weight)
+                    continue
+                cid, ok, payload = msg
                 if ok:
                     results[cid] = payload
                 else:
@@ -389,6 +573,7 @@ def _collect_replies(procs, conns, busy: dict, idle: list, results: dict) -> boo
             died = True
         if died:      # this chunk fails; the chunks before it still merge
             procs[w].join(timeout=1)
+            check_stop()                              # killed with the driver's group: a stop, not a crash
             results[c.id] = _Failed(CocoaError(
                 f"worker process {procs[w].pid} died (exit code {procs[w].exitcode}) while working on "
                 f"chunk {c.id}; if it was killed for memory, use fewer --workers"))
@@ -410,7 +595,7 @@ def _stop_workers(procs, conns, clean: bool) -> None:
             p.join(timeout=5)
     for p in procs:
         if p.is_alive():
-            p.terminate()
+            p.kill()                  # workers ignore SIGTERM (a signal to the group is the driver's)
     for p in procs:
         p.join(timeout=5)
     for c in conns:
@@ -461,6 +646,7 @@ def _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label) -
                     ac.add(fut)
                     nxt += 1
                 fut = next(ac)
+                check_stop()
                 _, c = outstanding.pop(fut.key)
                 if fut.status == "error":
                     results[c.id] = _Failed(fut.exception())
@@ -480,4 +666,5 @@ def _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label) -
             own_cluster.close()
 
 
-__all__ = ["Chunk", "JobReport", "Progress", "run", "default_workers", "EXECUTORS"]
+__all__ = ["Chunk", "JobReport", "Progress", "run", "default_workers", "EXECUTORS", "Interrupted", "Terminated", "stop_signals",
+           "check_stop", "report_progress"]

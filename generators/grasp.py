@@ -255,7 +255,10 @@ def work(chunk) -> dict:
                             "finger_values", "finger_touching", "contacts", "contact_normals", "contact_links",
                             "n_contacts", "epsilon", "volume", "robustness", "ray_index")}
     tested = valid = 0
-    for ray, point, direction in zip(p["ray_index"], p["points"], p["directions"]):
+    from cocoa_db.jobs import report_progress
+
+    for k_ray, (ray, point, direction) in enumerate(zip(p["ray_index"], p["points"], p["directions"])):
+        report_progress(k_ray)              # rays done: the progress line moves within a chunk
         combo = 0
         for pre in preshapes:
             for roll in cfg["rolls"]:

@@ -148,7 +148,8 @@ def work(chunk: jobs.Chunk) -> dict:
     P_base = P_mount @ R_m.T + p0                           # at the lowest torso
     rad = pl["smooth_voxels"]
     out = {k: [] for k in ("rot", "row", "x", "y", "z0", "weight", "tilt_bin")}
-    for r in pl["rotations"]:
+    for k_rot, r in enumerate(pl["rotations"]):
+        jobs.report_progress(k_rot)         # rotations done: the progress line moves within a chunk
         col = counts[:, r]
         hit = np.flatnonzero(col)
         if not len(hit):

@@ -169,7 +169,7 @@ def test_progress_on_stderr(capsys, monkeypatch):
     jobs.run(plan(4), work, lambda c, r: None, executor="serial", label="demo", unit="rows")
     err = capsys.readouterr().err.strip().splitlines()
     assert err[0].startswith("demo: 0/4 chunks")
-    assert err[-1].startswith("demo: 4/4 chunks (100%)")
+    assert err[-1].startswith("demo: 4/4 chunks, ") and "(100%)" in err[-1]
     assert "rows/s" in err[-1] and "ETA" in err[-1] and "elapsed" in err[-1]
     assert len(err) == 5
 
@@ -178,7 +178,7 @@ def test_progress_line_format():
     p = jobs.Progress("x", total=10, total_items=100, unit="poses", stream=io.StringIO())
     p.update(10)
     line = p.line()
-    assert line.startswith("x: 1/10 chunks (10%)") and "poses/s" in line and "ETA" in line
+    assert line.startswith("x: 1/10 chunks, 10/100 poses (10%)") and "poses/s" in line and "ETA" in line
 
 
 @pytest.mark.parametrize("kw,match", [
