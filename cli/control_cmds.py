@@ -20,8 +20,10 @@ import click
 @click.option("--ethercat", default="sim", show_default=True,
               help="EtherCAT master: sim (the in-process segment) or soem:IFACE (SOEM on a network interface: "
                    "`cocoa-db fieldbus emulate` or real EPOS3 drives on the other end)")
+@click.option("--watchdog", "watchdog", type=float, default=0.1, show_default=True,
+              help="the drives' sync-manager watchdog, s (a loaded host running the emulator may need more)")
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None, help="write the plot here (PNG)")
-def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transport, ethercat, output):
+def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transport, ethercat, watchdog, output):
     """Run a step, ramp or smooth trajectory on one joint through the simulated fieldbus and
     print the % RMS tracking error (of the demand's range); plot response and error."""
     from cocoa_db.control.controller import Controller, ControllerConfig, reference_input
@@ -29,6 +31,9 @@ def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transpo
     from cocoa_db.fieldbus.faults import BusFault
     from cocoa_db.robot import load_robot
 
+    from cocoa_db.validate import check_number
+
+    check_number("--watchdog", watchdog, positive=True)
     robot = load_robot()
     specs = {s.name: s for s in Controller(robot).specs}
     if joint not in specs:
@@ -37,7 +42,7 @@ def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transpo
     if mode == "auto":
         mode = "ppm" if input_kind == "step" else "csp"
     cfg = ControllerConfig(mode=mode, dual_loop=dual_loop, backlash=not no_backlash, elasticity=not rigid,
-                           servo_transport=transport)
+                           servo_transport=transport, watchdog_timeout=watchdog)
     mid = 0.5 * (spec.lower + spec.upper) if spec.lower > -1e9 else 0.0
     traj = reference_input(input_kind, spec, q0=mid)
     if ethercat != "sim" and spec.kind != "servo":

@@ -42,7 +42,7 @@ def test_a_move_over_the_wire_ends_where_the_in_process_bus_does(robot, mode):
     sim.start()
     sim.move_to(targets, 1.0)
     sim.hold(0.3)
-    expected = dict(zip([sim.names[i] for i in sim.ec_idx], sim.plant.q_joint))
+    expected = dict(zip([sim.names[i] for i in sim.ec_idx], sim.bus("ethercat").plant.q_joint))
     sim.close()
     with emulated_wire() as (ns, emu):
         ctl = _controller(robot, ns, mode=mode)
@@ -63,21 +63,29 @@ def test_a_move_over_the_wire_ends_where_the_in_process_bus_does(robot, mode):
 
 def test_sim_and_soem_track_the_same_trajectory_within_one_percent(robot):
     spec = next(s for s in Controller(robot).specs if s.name == JOINT)
-    errors = {}
+    errors, cycles = {}, {}
     for bus in ("sim", "soem"):
         with emulated_wire() as (ns, emu):
             ctl = Controller(robot, ControllerConfig(watchdog_timeout=WATCHDOG),
                              ethercat="sim" if bus == "sim" else f"soem:{ns.master_iface}", netns=ns.name)
             ctl.start()
             try:
-                ctl.hold(0.5)  # both from rest: a wire master's keep-alive cycles only hold a settled joint
+                # straight from a move, with the controller idle in between (planning): the
+                # wire master's keep-alive writes the held outputs without a cyclic frame, so
+                # the idle time adds no hold periods to the drives' mechanics
+                ctl.move_to({JOINT: 0.3}, 0.4)
+                time.sleep(3 * WATCHDOG)
                 q0 = ctl.current_positions()[ctl.names.index(JOINT)]
                 log = ctl.execute(reference_input("trajectory", spec, q0=q0))
+                if bus == "soem":
+                    cycles = {"emulator": emu.command("status")["cycles"], "master": round(ctl.master.time / 1e-3),
+                              "keepalive": ctl.master.keepalive_writes}
             finally:
                 ctl.close()
             errors[bus] = log.rms_error(JOINT, truth=False)  # joint side, as measured over the bus
     assert errors["sim"] > 0
     assert abs(errors["soem"] - errors["sim"]) <= 0.01 * errors["sim"], errors
+    assert cycles["keepalive"] >= 2 and cycles["emulator"] == cycles["master"], cycles
 
 
 def test_lost_frames_and_a_cut_link_raise_working_counter_faults(robot):
@@ -145,7 +153,8 @@ def test_control_test_cli_over_the_wire():
 
     with emulated_wire() as (ns, emu):
         r = subprocess.run(ns.exec_prefix() + [sys.executable, "-c", "from cocoa_db.cli.main import cli; cli()", "control-test",
-                                               "--joint", JOINT, "--input", "ramp", "--ethercat", f"soem:{ns.master_iface}"],
+                                               "--joint", JOINT, "--input", "ramp", "--ethercat", f"soem:{ns.master_iface}",
+                                               "--watchdog", str(WATCHDOG)],
                            capture_output=True, text=True, timeout=120)
         frames = emu.command("status")["frames"]
     assert r.returncode == 0, r.stderr

@@ -530,7 +530,6 @@ class DynamixelAdapter(BusAdapter):
         self._units = units_of_angle(q)
         self._true = np.zeros(q.shape)
         self._act = np.zeros(q.shape)
-        self._stop_requested = False
 
     def cycle(self) -> None:
         self.chain.step(self.dt)

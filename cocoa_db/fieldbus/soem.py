@@ -9,9 +9,13 @@ outputs, then one LRW (+ FRMW of the DC time) per :meth:`SoemMaster.cycle`.
 
 The process image is kept in this object's own IOmap (outputs of every slave, then inputs,
 the layout :meth:`views` gives numpy views over); each cycle copies it to and from pysoem's
-per-slave buffers. A keep-alive thread sends the held outputs whenever the owner has not
+per-slave buffers. A keep-alive thread writes the held outputs whenever the owner has not
 cycled for ``keepalive`` seconds, so the drives' sync-manager watchdogs do not trip while the
-controller plans (a real master's cyclic task never stops either).
+controller plans (a real master's cyclic task never stops either). It writes them into each
+slave's SM2 buffer by FPWR (one frame, a datagram per slave), not by the cyclic LRW: a write to the
+sync manager triggers its watchdog on any ESC, and the emulator advances its mechanics per
+cyclic (logical) frame only, so idle time adds no hold periods and neither this master's
+clock nor the drives' simulated time moves while the controller is idle (as in-process).
 
 Data types of SDO values come from ``reference`` (an object dictionary of the same device:
 the EPOS3 model), since SOEM's SDO calls carry bytes only.
@@ -62,6 +66,8 @@ class SoemMaster:
         self.rx_layouts: list[Layout] = []
         self.tx_layouts: list[Layout] = []
         self.out_offsets: list[int] = []
+        self.sm2_starts: list[int] = []  #: each slave's SM2 (outputs) physical start address
+        self.keepalive_writes = 0  #: keep-alive writes of the held outputs
         self.in_offsets: list[int] = []
         self.iomap = bytearray()
         self.expected_wkc = 0
@@ -73,6 +79,7 @@ class SoemMaster:
         self._next = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._raw = None  # the keep-alive's raw socket
 
     # -- set-up --------------------------------------------------------------------------
     def _open(self):
@@ -181,6 +188,8 @@ class SoemMaster:
         self.in_offsets = list(out_size + np.cumsum([0] + [lay.size for lay in self.tx_layouts])[:-1])
         self.iomap = bytearray(out_size + sum(lay.size for lay in self.tx_layouts))
         self._check_state(AlState.SAFE_OP, range(n))
+        with self._lock:
+            self.sm2_starts = [struct.unpack("<H", bytes(s._fprd(0x0810, 2))[:2])[0] for s in self._m.slaves]
         self._start_keepalive()
         return size
 
@@ -291,12 +300,58 @@ class SoemMaster:
             while not self._stop.wait(self.keepalive / 4):
                 if time.monotonic() - self._last_cycle > self.keepalive:
                     try:
-                        self.cycle()
+                        self.hold_outputs()
                     except Exception:  # the owner sees the failure on its next cycle
                         pass
 
         self._thread = threading.Thread(target=run, name="soem-keepalive", daemon=True)
         self._thread.start()
+
+    def hold_outputs(self) -> None:
+        """Write the held outputs into every slave's SM2 buffer: one frame of FPWR datagrams
+        (one per slave, at SOEM's station addresses 0x1001 + position) sent on a raw socket of
+        this interface. The sync-manager watchdogs see the write; no cyclic (logical) frame
+        goes out and the clock does not advance. The frame's index (0xFF) is beyond SOEM's
+        buffers, so SOEM drops its copy of the answer."""
+        with self._lock:
+            if self._raw is None:
+                self._raw = self._open_raw()
+            io, parts = self.iomap, []
+            items = [(p, start, bytes(io[o:o + lay.size])) for p, (start, o, lay)
+                     in enumerate(zip(self.sm2_starts, self.out_offsets, self.rx_layouts)) if lay.size]
+            for k, (p, start, data) in enumerate(items):
+                more = 0x8000 if k < len(items) - 1 else 0
+                parts.append(struct.pack("<BBHHHH", 5, 0xFF, 0x1001 + p, start, len(data) | more, 0) + data + b"\x00\x00")
+            body = b"".join(parts)
+            frame = b"\xff" * 6 + b"\x01" * 6 + b"\x88\xa4" + struct.pack("<H", len(body) | 0x1000) + body
+            self._drain()
+            self._raw.send(frame.ljust(60, b"\x00"))
+            self._last_cycle = time.monotonic()
+            self.keepalive_writes += 1
+
+    def _open_raw(self):
+        import socket
+
+        def make():
+            sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(0x88A4))
+            sock.bind((self.iface, 0x88A4))
+            sock.setblocking(False)
+            return sock
+
+        if self.netns:
+            from cocoa_db.fieldbus.wire import in_netns
+
+            with in_netns(self.netns):
+                return make()
+        return make()
+
+    def _drain(self) -> None:
+        """Empty the raw socket's queue (it sees every EtherCAT frame, SOEM's answers too)."""
+        while True:
+            try:
+                self._raw.recv(2048)
+            except (BlockingIOError, InterruptedError):
+                return
 
     def close(self) -> None:
         """Stop the keep-alive, take every slave to INIT, close the interface."""
@@ -305,6 +360,9 @@ class SoemMaster:
             self._thread.join()
             self._thread = None
         with self._lock:
+            if self._raw is not None:
+                self._raw.close()
+                self._raw = None
             if self._m is not None:
                 try:
                     self._m.state = self.pysoem.INIT_STATE
