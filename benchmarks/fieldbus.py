@@ -20,6 +20,13 @@ against single loop on a Bowden-cable joint with elasticity and backlash on.
    unpaced against the in-process bus, in the same run.
 
     .venv/bin/python benchmarks/fieldbus.py --wire-only [--wire-cycles 3000]
+
+4. Scenario 3 (mobile) over the wire (``--scenario``; root): ``cocoa-db scenario mobile
+   --ethercat soem:IFACE`` inside a private namespace, the emulator started ``--start tuck``
+   (where the scenario starts) on the other end; and the same scenario in-process, in the same
+   run: success, simulated and wall time, real-time factor, the largest tracking errors.
+
+    .venv/bin/python benchmarks/fieldbus.py --scenario [--db DIR]
 """
 
 from __future__ import annotations
@@ -179,6 +186,65 @@ def print_wire(w: dict) -> None:
           f"on {os.cpu_count()} CPUs")
 
 
+def _scenario_report(cmd: list, out_dir: str) -> dict:
+    import subprocess
+
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd + ["-o", out_dir, "--no-snapshots", "--quiet"], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    rep = {}
+    path = os.path.join(out_dir, "report.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            rep = json.load(f)
+    return {"exit": r.returncode, "wall_s": wall, "report": rep, "stdout": r.stdout[-2000:], "stderr": r.stderr[-2000:]}
+
+
+def scenario_over_the_wire(db_dir: str) -> dict:
+    """Scenario 3 in-process and over SOEM + the emulator in a private namespace."""
+    import sys
+    import tempfile
+
+    from cocoa_db.fieldbus.wire import EmulatorProcess, Netns, netns_unavailable
+
+    reason = netns_unavailable()
+    if reason:
+        return {"skipped": reason}
+    cli = [sys.executable, "-c", "from cocoa_db.cli.main import cli; cli()", "scenario", "mobile", "--db", db_dir]
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out["sim"] = _scenario_report(cli, os.path.join(tmp, "sim"))
+        with Netns() as ns:
+            emu = EmulatorProcess(ns, "--start", "tuck")
+            try:
+                out["soem"] = _scenario_report(ns.exec_prefix() + cli + ["--ethercat", f"soem:{ns.master_iface}"],
+                                               os.path.join(tmp, "soem"))
+                out["soem"]["emulator"] = emu.command("status")["cycles"]
+            finally:
+                out["soem"]["emulator_exit"] = emu.stop()[0]
+    out["load_average"] = os.getloadavg()[0]
+    return out
+
+
+def print_scenario(w: dict) -> None:
+    if "skipped" in w:
+        print(f"scenario over the wire: skipped ({w['skipped']})")
+        return
+    for bus in ("sim", "soem"):
+        r = w[bus]
+        rep = r["report"]
+        ex = rep.get("execution", {})
+        track = rep.get("tracking_errors", {})
+        worst = sorted(((v["max"], k) for k, v in track.items() if isinstance(v, dict) and "max" in v), reverse=True)[:3]
+        print(f"scenario mobile, ethercat {bus}: success {rep.get('success')} (exit {r['exit']}), wall {r['wall_s']:.1f} s; "
+              f"execution {ex.get('sim_time_s')} s simulated in {ex.get('wall_time_s')} s ({ex.get('real_time_factor')}x real "
+              f"time); largest tracking errors {[(k, v) for v, k in worst]}; objects {rep.get('objects')}")
+        if r["exit"]:
+            print("  stderr:", r["stderr"][-800:])
+    print(f"emulator cyclic frames {w['soem'].get('emulator')}, emulator exit {w['soem'].get('emulator_exit')}; "
+          f"load average {w['load_average']:.2f} on {os.cpu_count()} CPUs")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds per run")
@@ -187,7 +253,13 @@ def main() -> None:
     ap.add_argument("--wire-cycles", type=int, default=3000, help="1 kHz cycles per wire round-trip measurement")
     ap.add_argument("--wire-seconds", type=float, default=3.0, help="simulated seconds of the real-time-factor runs")
     ap.add_argument("--wire-only", action="store_true", help="measure the wire only (section 3)")
+    ap.add_argument("--scenario", action="store_true", help="Scenario 3 in-process and over the wire only (section 4)")
+    ap.add_argument("--db", default="db-small", help="databases of the scenario (missing small ones are built)")
     args = ap.parse_args()
+    if args.scenario:
+        w = scenario_over_the_wire(os.path.abspath(args.db))
+        print(json.dumps(w, indent=2)) if args.json else print_scenario(w)
+        return
     if args.wire_only:
         w = wire_figures(args.wire_cycles, args.wire_seconds)
         print(json.dumps(w, indent=2)) if args.json else print_wire(w)

@@ -18,8 +18,9 @@ def fieldbus():
 @click.option("--drives", type=int, default=None, help="emulate only the first N EtherCAT drives (default: all of the robot's)")
 @click.option("--period", type=float, default=1e-3, show_default=True,
               help="control period the drives advance per cyclic frame, s (the master's DC SYNC0 cycle overrides it)")
-@click.option("--start", "start", type=click.Choice(["zero", "home"]), default="zero", show_default=True,
-              help="initial joint positions: 0 clipped into the limits (the controller's default), or the robot's home")
+@click.option("--start", "start", type=click.Choice(["zero", "home", "tuck"]), default="zero", show_default=True,
+              help="initial joint positions: 0 clipped into the limits (the controller's default), the robot's home, "
+                   "or tuck: the navigation configuration (arms tucked, torso down) where Scenario 3 starts")
 @click.option("--poll", type=click.Choice(["block", "busy"]), default="block", show_default=True,
               help="wait for frames in recv (little CPU) or spin (lower latency, one core busy)")
 @click.option("--commands/--no-commands", default=False, show_default=True,
@@ -42,13 +43,19 @@ def emulate(iface, urdf, srdf, drives, period, start, poll, commands):
     check_number("--period", period, positive=True)
     robot = load_robot_options(urdf, srdf)
     specs = joint_specs_from_robot(robot)
-    ec = [i for i, s in enumerate(specs) if s.kind != "servo"]
+    ec = [i for i, s in enumerate(specs) if s.bus == "ethercat"]
     if drives is not None:
         check_int("--drives", drives, low=1, high=len(ec))
         ec = ec[:drives]
     if not ec:
         raise InvalidInput("--urdf: the robot has no EtherCAT joints to emulate")
-    q = robot.q_home if start == "home" else np.array([min(max(0.0, s.lower), s.upper) for s in specs])
+    if start == "tuck":
+        from cocoa_db.query.navigation import navigation_configuration
+
+        q = navigation_configuration(robot)
+    else:
+        q = robot.q_home if start == "home" else np.array([min(max(0.0, s.lower), s.upper) for s in specs])
+    q = np.clip(np.asarray(q, dtype=float), robot.lower, robot.upper)  # where the controller's Simulation starts
     _, plant, bank = ethercat_drives([specs[i] for i in ec], np.asarray(q)[ec], ControllerConfig(cycle_time=period))
     emulator = WireEmulator(EscSegment([bank], period=period), iface, poll=poll, plants=[plant])
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -18,6 +18,10 @@ from cocoa_db.validate import check_int
 
 __all__ = ["scenario", "run_demo", "ensure_databases"]
 
+#: the drives' watchdog over ``--ethercat soem:IFACE``, s: a planning call that holds the GIL
+#: (OMPL, coal) stops the master's keep-alive thread meanwhile
+WIRE_WATCHDOG = 2.0
+
 
 def ensure_databases(scenarios, db_dir, *, robot=None, workers=None, progress: bool = True, log=None,
                      echo=None) -> list:
@@ -39,7 +43,8 @@ def ensure_databases(scenarios, db_dir, *, robot=None, workers=None, progress: b
                          echo=echo or (lambda msg: click.echo(msg, err=True)), on_built=record)
 
 
-def _run(name: str, seed: int, db_dir, out_dir, snapshots: bool, cycle_time: float, workers, quiet: bool):
+def _run(name: str, seed: int, db_dir, out_dir, snapshots: bool, cycle_time: float, workers, quiet: bool,
+         ethercat: str = "sim"):
     from cocoa_db.query.execute import ExecutionConfig
     from cocoa_db.query.scenarios import StepLog
     from cocoa_db.query.scenarios import ScenarioConfig, run_scenario
@@ -51,7 +56,10 @@ def _run(name: str, seed: int, db_dir, out_dir, snapshots: bool, cycle_time: flo
     builds = ensure_databases([name], db_dir, robot=robot, workers=workers, progress=not quiet, log=log,
                               echo=(lambda m: None) if quiet else None)
     build_s = time.perf_counter() - t
-    cfg = ScenarioConfig(seed=seed, snapshots=snapshots, execution=ExecutionConfig(cycle_time=cycle_time),
+    cfg = ScenarioConfig(seed=seed, snapshots=snapshots, execution=ExecutionConfig(
+                             cycle_time=cycle_time, ethercat=ethercat,
+                             # on a wire the planner shares this process with the master's keep-alive
+                             watchdog_timeout=0.1 if ethercat == "sim" else WIRE_WATCHDOG),
                          verbose=not quiet)
     rep = run_scenario(name, db_dir, out_dir, cfg, robot=robot, log=log)
     rep.databases["builds"] = builds
@@ -77,6 +85,9 @@ def _options(f):
     f = workers_option("Worker processes for database builds (default: all CPUs).")(f)
     f = click.option("--cycle-time", type=float, default=0.001, show_default=True,
                      help="Controller cycle, s (1 kHz as in the thesis; 0.005 simulates 5x fewer cycles).")(f)
+    f = click.option("--ethercat", default="sim", show_default=True,
+                     help="EtherCAT master: sim (in-process) or soem:IFACE (SOEM on a network interface; start "
+                          "`cocoa-db fieldbus emulate --start tuck` (mobile) or `--start home` on its other end).")(f)
     f = click.option("--no-snapshots", is_flag=True, help="Write no PNG snapshots.")(f)
     f = click.option("-o", "--out", "out_dir", default=None, type=click.Path(file_okay=False),
                      help="Folder for the PNG snapshots and report.json (default: scenario-out/NAME).")(f)
@@ -95,12 +106,14 @@ def scenario():
 def _command(name: str, doc: str):
     @scenario.command(name, help=doc)
     @_options
-    def cmd(seed, db_dir, out_dir, no_snapshots, cycle_time, workers, as_json, quiet):
+    def cmd(seed, db_dir, out_dir, no_snapshots, ethercat, cycle_time, workers, as_json, quiet):
         check_int("--seed", seed, low=0)
         if not cycle_time > 0:
             raise InvalidInput(f"--cycle-time must be > 0 s, got {cycle_time}")
         out = Path(out_dir) if out_dir is not None else Path("scenario-out") / name
-        rep = _run(name, seed, db_dir, out, not no_snapshots, cycle_time, workers, quiet)
+        if ethercat != "sim" and not (ethercat.startswith("soem:") and len(ethercat) > 5):
+            raise InvalidInput(f"--ethercat must be 'sim' or 'soem:IFACE', got {ethercat!r}")
+        rep = _run(name, seed, db_dir, out, not no_snapshots, cycle_time, workers, quiet, ethercat)
         if as_json:
             click.echo(json.dumps(rep.to_dict(), indent=2))
         else:

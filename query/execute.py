@@ -66,10 +66,18 @@ class ExecutionConfig:
     grasp_position_tolerance: float = 0.02
     #: ... and turned less than this from it, rad (default 0.1)
     grasp_rotation_tolerance: float = 0.1
+    #: the EtherCAT master: "sim" (in-process, default) or "soem:IFACE" (SOEM on that interface:
+    #: `cocoa-db fieldbus emulate` or real drives on the other end)
+    ethercat: str = "sim"
+    #: network namespace to open the soem interface in (None: this process's own)
+    netns: str | None = None
+    #: the drives' sync-manager watchdog, s (default 0.1). On a wire, planning in this process can
+    #: hold the GIL for a long C call (OMPL, coal) and delay the master's keep-alive: give more
+    watchdog_timeout: float = 0.1
 
     def __post_init__(self):
         for name in ("cycle_time", "servo_period", "gripper_time", "torso_speed", "grasp_position_tolerance",
-                     "grasp_rotation_tolerance"):
+                     "grasp_rotation_tolerance", "watchdog_timeout"):
             check_positive(f"ExecutionConfig.{name}", getattr(self, name))
         check_positive("ExecutionConfig.settle_time", self.settle_time, strict=False)
 
@@ -130,8 +138,10 @@ class Simulation:
         self.config = config
         self.names = tuple(robot.active_joint_names)
         q0 = np.clip(np.asarray(q0, dtype=float), robot.lower, robot.upper)
-        ctl_cfg = ControllerConfig(cycle_time=config.cycle_time, servo_period=config.servo_period)
-        self.controller = Controller(robot, ctl_cfg, q0=dict(zip(self.names, q0)))
+        ctl_cfg = ControllerConfig(cycle_time=config.cycle_time, servo_period=config.servo_period,
+                                   watchdog_timeout=config.watchdog_timeout)
+        self.controller = Controller(robot, ctl_cfg, q0=dict(zip(self.names, q0)), ethercat=config.ethercat,
+                                     netns=config.netns)
         if tuple(self.controller.names) != self.names:  # pragma: no cover - the controller follows the model
             raise InvalidInput("the controller's joint order differs from the robot model's")
         self.controller.start()
