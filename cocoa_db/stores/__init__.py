@@ -2,7 +2,8 @@
 
 * :mod:`~cocoa_db.stores.hdf5` (re-exported here): :func:`create` / :class:`StoreWriter` to
   build a store through ``PATH.partial``, :func:`open_store` / :class:`Store` to read one back
-  checked, :func:`info`, :func:`verify`, :func:`partial_path`, :func:`array_checksum`.
+  checked, :func:`info`, :func:`verify`, :func:`partial_path` and :func:`segments_dir` (where a
+  build lives until its commit), :func:`check_free_space`, :func:`array_checksum`.
 * :mod:`~cocoa_db.stores.ik`, :mod:`~cocoa_db.stores.reachability`,
   :mod:`~cocoa_db.stores.inverse_reachability`, :mod:`~cocoa_db.stores.grasp`: each holds its
   ``FORMAT`` and ``FORMAT_VERSION``, ``path(db_dir, ...)`` (the only place its file name is
@@ -14,12 +15,13 @@ docs/stores.md.
 """
 
 from cocoa_db.stores.hdf5 import (
-    ROOT_ATTRS, Store, StoreWriter, array_checksum, create, info, open_store, partial_path, verify,
+    ROOT_ATTRS, Store, StoreWriter, array_checksum, check_free_space, create, info, open_store, partial_path,
+    segments_dir, verify,
 )
 from cocoa_db.stores import grasp, ik, inverse_reachability, reachability
 
 #: format name -> its module (``cocoa-db verify --robot`` finds ``expected_hash`` there)
 FORMATS = {m.FORMAT: m for m in (ik, reachability, inverse_reachability, grasp)}
 
-__all__ = ["ROOT_ATTRS", "Store", "StoreWriter", "array_checksum", "create", "info", "open_store", "partial_path",
-           "verify", "FORMATS", "ik", "reachability", "inverse_reachability", "grasp"]
+__all__ = ["ROOT_ATTRS", "Store", "StoreWriter", "array_checksum", "check_free_space", "create", "info", "open_store",
+           "partial_path", "segments_dir", "verify", "FORMATS", "ik", "reachability", "inverse_reachability", "grasp"]

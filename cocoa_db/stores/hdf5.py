@@ -1116,4 +1116,4 @@ def verify(path, *, format: str | None = None, format_version: int | None = None
 
 
 __all__ = ["ROOT_ATTRS", "StoreWriter", "Store", "create", "open_store", "info", "verify", "partial_path",
-           "array_checksum"]
+           "segments_dir", "check_free_space", "MIN_FREE_BYTES", "array_checksum"]
