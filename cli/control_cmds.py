@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from cocoa_db.cli.options import FigureFile
+
 
 @click.command("control-test")
 @click.option("--joint", "joint", required=True, help="joint name, e.g. left_elbow (cable) or left_wrist_pitch (servo)")
@@ -22,7 +24,7 @@ import click
                    "`cocoa-db fieldbus emulate` or real EPOS3 drives on the other end)")
 @click.option("--watchdog", "watchdog", type=float, default=0.1, show_default=True,
               help="the drives' sync-manager watchdog, s (a loaded host running the emulator may need more)")
-@click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None, help="write the plot here (PNG)")
+@click.option("-o", "--output", "output", type=FigureFile(), default=None, help="write the plot here (PNG)")
 def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transport, ethercat, watchdog, output):
     """Run a step, ramp or smooth trajectory on one joint through the simulated fieldbus and
     print the % RMS tracking error (of the demand's range); plot response and error."""

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from cocoa_db.cli.options import json_option, workers_option
+from cocoa_db.cli.options import OutputDir, json_option, workers_option
 from cocoa_db.errors import InvalidInput
 from cocoa_db.validate import check_int
 
@@ -89,7 +89,7 @@ def _options(f):
                      help="EtherCAT master: sim (in-process) or soem:IFACE (SOEM on a network interface; start "
                           "`cocoa-db fieldbus emulate --start tuck` (mobile) or `--start home` on its other end).")(f)
     f = click.option("--no-snapshots", is_flag=True, help="Write no PNG snapshots.")(f)
-    f = click.option("-o", "--out", "out_dir", default=None, type=click.Path(file_okay=False),
+    f = click.option("-o", "--out", "out_dir", default=None, type=OutputDir(),
                      help="Folder for the PNG snapshots and report.json (default: scenario-out/NAME).")(f)
     f = click.option("--db", "db_dir", default="db-small", show_default=True, type=click.Path(file_okay=False),
                      help="Folder of the databases; missing small ones are built there first.")(f)
