@@ -1,7 +1,7 @@
 """The Panda, UR5 and PR2 of example-robot-data, files unmodified (the UR5 with the SRDF that
 `robot setup` writes), through the command line: load, ik-test, build at a coarse resolution,
 grasps with the robot's own gripper, and `verify` of every store. Coarse grids and few samples
-keep it short; the full per-step timings are in benchmarks/stock_robots.sh's output."""
+keep it short; the full per-step timings come from benchmarks/stock_robots.py."""
 
 from __future__ import annotations
 
