@@ -112,6 +112,7 @@ class Viewer:
             raise InvalidInput(f"config must be a ViewerConfig, got {type(config).__name__}")
         self.planner, self.config = planner, config
         self.arm = check_choice("arm", config.arm, planner.arm_names) if config.arm else planner.arm_names[0]
+        self._own_server = server is None       # a host's server (the service's) is the host's to stop
         if server is None:
             with contextlib.redirect_stdout(io.StringIO()):    # viser prints a banner whatever verbose says
                 server = viser.ViserServer(host=config.host, port=config.port, label="cocoa-db", verbose=False)
@@ -153,10 +154,11 @@ class Viewer:
         return f"http://{host}:{self.port}/"
 
     def close(self) -> None:
-        """Stop the animation and the server."""
+        """Stop the animation and (when the viewer made it) the server."""
         self._playing.clear()
-        with contextlib.redirect_stdout(io.StringIO()):     # viser prints "Server stopped"
-            self.server.stop()
+        if self._own_server:
+            with contextlib.redirect_stdout(io.StringIO()):     # viser prints "Server stopped"
+                self.server.stop()
 
     def __enter__(self) -> "Viewer":
         return self
@@ -385,16 +387,16 @@ class Viewer:
     def navigate(self, goal):
         """A navigation plan from the robot's base pose to ``goal`` (``(x, y, yaw)``, a named pose
         of the scene, or ``"placement"``: the best base placement), on the timeline."""
+        to_placement = isinstance(goal, str) and goal == "placement"
+        if to_placement and self.placements is None:
+            self._status("**navigate** needs a base placement first (press *base placement*)")
+            self.last_error = InvalidInput("goal 'placement' needs a base placement first")
+            return None
+
         def query():
-            g = self.placements.best.base_pose if isinstance(goal, str) and goal == "placement" else goal
-            if isinstance(goal, str) and goal == "placement" and self.placements is None:
-                raise InvalidInput("goal 'placement' needs a base placement first")
-            plan = self.planner.navigate(None, g)
+            plan = self.planner.navigate(None, self.placements.best.base_pose if to_placement else goal)
             self._set_motion(Motion.from_navigation(plan, self.planner.q), plan)
             return plan
-        if isinstance(goal, str) and goal == "placement" and self.placements is None:
-            self._status("**navigate** needs a base placement first (press *base placement*)")
-            return None
         return self._run("navigate", query)
 
     def plan_arm_motion(self, arm: str | None = None):

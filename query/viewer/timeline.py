@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cocoa_db.validate import check_array, check_number
+from cocoa_db.validate import check_number
 
 __all__ = ["Motion"]
 
@@ -23,7 +23,7 @@ RATE = 50.0
 @dataclass(frozen=True)
 class Motion:
     """``times (T,)`` s from 0, the robot's ``qs (T, nv)`` and ``Ts_world_base (T, 4, 4)`` then,
-    and ``tool_points (T, 3)`` (world, m) the path to draw."""
+    and ``path_points (K, 3)`` (world, m) the path to draw: the base's on the floor or the tool's."""
 
     label: str
     times: np.ndarray
@@ -41,7 +41,8 @@ class Motion:
         ts = _times(plan.duration)
         Ts = plan.T_world_bases(ts)
         qs = np.repeat(np.asarray(q, dtype=float)[None], len(ts), axis=0)
-        pts = np.column_stack([plan.poses(0.05)[:, :2], np.full(len(plan.poses(0.05)), 0.02)])
+        floor = plan.poses(0.05)
+        pts = np.column_stack([floor[:, :2], np.full(len(floor), 0.02)])   # just above the floor
         return cls(f"navigation ({plan.length:.2f} m, {plan.duration:.1f} s)", ts, qs, Ts, pts)
 
     @classmethod
@@ -66,5 +67,4 @@ class Motion:
 
 def _times(duration: float) -> np.ndarray:
     d = max(float(duration), 0.0)
-    n = max(int(np.ceil(d * RATE)), 1) + 1
-    return check_array("times", np.linspace(0.0, d, n), (None,))
+    return np.linspace(0.0, d, max(int(np.ceil(d * RATE)), 1) + 1)
