@@ -346,12 +346,41 @@ class ServoChain:
                     continue
                 total = length + 4
                 if len(self._rx) < total:
-                    break
+                    # a partial or oversized header must not make the bus deaf until enough bytes
+                    # pile up: like a servo, resynchronise on a later header starting a whole packet
+                    nxt = self._next_packet_start()
+                    if nxt < 0:
+                        break
+                    del self._rx[:nxt]
+                    continue
                 packet = bytes(self._rx[:total])
+                if checksum(packet[2:-1]) != packet[-1]:
+                    # a packet cut short: a header inside it (whole, or still arriving) counts
+                    nxt = self._next_packet_start()
+                    nxt = nxt if 0 < nxt < total else self._rx.find(b"\xff", 3, total)
+                    if nxt > 0:
+                        del self._rx[:nxt]
+                        continue
                 del self._rx[:total]
                 self.packets_seen += 1
                 out += self._handle(packet)
             return bytes(out)
+
+    def _next_packet_start(self) -> int:
+        """Index in the receive buffer of the first header after the current one that starts a
+        whole packet whose checksum holds; -1 if there is none (yet)."""
+        rx = self._rx
+        i = rx.find(b"\xff\xff", 2)
+        while i >= 0:
+            j = i
+            while j + 2 < len(rx) and rx[j + 2] == 0xFF:
+                j += 1
+            if j + 3 < len(rx):
+                total = rx[j + 3] + 4
+                if total >= 6 and j + total <= len(rx) and checksum(rx[j + 2: j + total - 1]) == rx[j + total - 1]:
+                    return j
+            i = rx.find(b"\xff\xff", i + 1)
+        return -1
 
     def _index(self, servo_id: int) -> int | None:
         k = self._ids.get(servo_id)
