@@ -18,9 +18,13 @@ REASON = netns_unavailable()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"wire tests need a private network namespace: {REASON}")
 
 JOINT = "left_elbow"
+#: the drives' sync-manager watchdog [s]: the ESC's runs on the wall clock, as the hardware's
+#: does; 0.5 s rides out a stall of either process on a loaded 2-CPU host
+WATCHDOG = 0.5
 
 
 def _controller(robot, ns, **config):
+    config.setdefault("watchdog_timeout", WATCHDOG)
     ctl = Controller(robot, ControllerConfig(**config), ethercat=f"soem:{ns.master_iface}", netns=ns.name)
     ctl.start()
     return ctl
@@ -38,7 +42,7 @@ def test_a_move_over_the_wire_ends_where_the_in_process_bus_does(robot, mode):
     sim.start()
     sim.move_to(targets, 1.0)
     sim.hold(0.3)
-    expected = dict(zip([sim.names[i] for i in sim.ec_idx], sim.plant.q_joint))
+    expected = dict(zip([sim.names[i] for i in sim.ec_idx], sim.bus("ethercat").plant.q_joint))
     sim.close()
     with emulated_wire() as (ns, emu):
         ctl = _controller(robot, ns, mode=mode)
@@ -59,28 +63,36 @@ def test_a_move_over_the_wire_ends_where_the_in_process_bus_does(robot, mode):
 
 def test_sim_and_soem_track_the_same_trajectory_within_one_percent(robot):
     spec = next(s for s in Controller(robot).specs if s.name == JOINT)
-    errors = {}
+    errors, cycles = {}, {}
     for bus in ("sim", "soem"):
         with emulated_wire() as (ns, emu):
-            ctl = Controller(robot, ControllerConfig(), ethercat="sim" if bus == "sim" else f"soem:{ns.master_iface}",
-                             netns=ns.name)
+            ctl = Controller(robot, ControllerConfig(watchdog_timeout=WATCHDOG),
+                             ethercat="sim" if bus == "sim" else f"soem:{ns.master_iface}", netns=ns.name)
             ctl.start()
             try:
-                ctl.hold(0.5)  # both from rest: a wire master's keep-alive cycles only hold a settled joint
+                # straight from a move, with the controller idle in between (planning): the
+                # wire master's keep-alive writes the held outputs without a cyclic frame, so
+                # the idle time adds no hold periods to the drives' mechanics
+                ctl.move_to({JOINT: 0.3}, 0.4)
+                time.sleep(3 * WATCHDOG)
                 q0 = ctl.current_positions()[ctl.names.index(JOINT)]
                 log = ctl.execute(reference_input("trajectory", spec, q0=q0))
+                if bus == "soem":
+                    cycles = {"emulator": emu.command("status")["cycles"], "master": round(ctl.master.time / 1e-3),
+                              "keepalive": ctl.master.keepalive_writes}
             finally:
                 ctl.close()
             errors[bus] = log.rms_error(JOINT, truth=False)  # joint side, as measured over the bus
     assert errors["sim"] > 0
     assert abs(errors["soem"] - errors["sim"]) <= 0.01 * errors["sim"], errors
+    assert cycles["keepalive"] >= 2 and cycles["emulator"] == cycles["master"], cycles
 
 
 def test_lost_frames_and_a_cut_link_raise_working_counter_faults(robot):
     with emulated_wire() as (ns, emu):
         # each lost frame costs the master its 20 ms receive timeout: a 0.5 s watchdog keeps the
         # slaves in OP while it counts them
-        ctl = _controller(robot, ns, watchdog_timeout=0.5)
+        ctl = _controller(robot, ns)
         try:
             emu.command("lose 6")
             with pytest.raises(BusFault) as lost:
@@ -103,11 +115,11 @@ def test_the_watchdog_quick_stops_and_a_following_error_faults_then_resets(robot
         ctl = _controller(robot, ns)
         try:
             ctl.master.keepalive = 10.0  # the master stops cycling: no outputs reach the drives
-            time.sleep(0.4)
+            time.sleep(WATCHDOG + 0.5)
             with pytest.raises(DriveFault) as wd:
                 ctl.hold(0.05)
             assert wd.value.cause == "watchdog" and wd.value.error_code == 0x8100
-            ctl.master.keepalive = 0.05
+            ctl.master.keepalive = WATCHDOG / 2
             ctl.recover()
             ctl.hold(0.05)
             # a window of 0.1 mrad: the first move leaves it, the drive goes to FAULT
@@ -128,7 +140,7 @@ def test_the_watchdog_quick_stops_and_a_following_error_faults_then_resets(robot
 
 def test_a_missing_slave_is_a_topology_fault(robot):
     with emulated_wire("--drives", "18") as (ns, emu):
-        ctl = Controller(robot, ControllerConfig(), ethercat=f"soem:{ns.master_iface}", netns=ns.name)
+        ctl = Controller(robot, ControllerConfig(watchdog_timeout=WATCHDOG), ethercat=f"soem:{ns.master_iface}", netns=ns.name)
         with pytest.raises(BusFault) as exc:
             ctl.start()
         ctl.close()
@@ -141,7 +153,8 @@ def test_control_test_cli_over_the_wire():
 
     with emulated_wire() as (ns, emu):
         r = subprocess.run(ns.exec_prefix() + [sys.executable, "-c", "from cocoa_db.cli.main import cli; cli()", "control-test",
-                                               "--joint", JOINT, "--input", "ramp", "--ethercat", f"soem:{ns.master_iface}"],
+                                               "--joint", JOINT, "--input", "ramp", "--ethercat", f"soem:{ns.master_iface}",
+                                               "--watchdog", str(WATCHDOG)],
                            capture_output=True, text=True, timeout=120)
         frames = emu.command("status")["frames"]
     assert r.returncode == 0, r.stderr

@@ -112,6 +112,7 @@ class Viewer:
             raise InvalidInput(f"config must be a ViewerConfig, got {type(config).__name__}")
         self.planner, self.config = planner, config
         self.arm = check_choice("arm", config.arm, planner.arm_names) if config.arm else planner.arm_names[0]
+        self._own_server = server is None       # a host's server (the service's) is the host's to stop
         if server is None:
             with contextlib.redirect_stdout(io.StringIO()):    # viser prints a banner whatever verbose says
                 server = viser.ViserServer(host=config.host, port=config.port, label="cocoa-db", verbose=False)
@@ -153,10 +154,11 @@ class Viewer:
         return f"http://{host}:{self.port}/"
 
     def close(self) -> None:
-        """Stop the animation and the server."""
+        """Stop the animation and (when the viewer made it) the server."""
         self._playing.clear()
-        with contextlib.redirect_stdout(io.StringIO()):     # viser prints "Server stopped"
-            self.server.stop()
+        if self._own_server:
+            with contextlib.redirect_stdout(io.StringIO()):     # viser prints "Server stopped"
+                self.server.stop()
 
     def __enter__(self) -> "Viewer":
         return self
@@ -180,6 +182,18 @@ class Viewer:
         # 3M-row pose table) is not read at all; a whole-file verify costs ~1 s for a 0.04 m map
         table = stores.reachability.open(path, arm=self.planner.robot.manipulator(self.arm), poses=False, verify=False)
         return ReachabilityLayer(self.server, table, color_by=self.config.color_by)
+
+    def set_arm(self, arm: str) -> None:
+        """Show ``arm``'s reachability map (and use the arm in the panel's queries)."""
+        arm = check_choice("arm", arm, self.planner.arm_names)
+        with self._lock:
+            if self.reach is not None and self.reach.handle is not None:
+                self.reach.handle.remove()
+            self.arm = arm
+            with self._quietly():
+                self.gui["arm"].value = arm
+            self.reach = self._load_reachability()
+            self.sync()
 
     @property
     def T_world_mount(self) -> np.ndarray:
@@ -290,7 +304,7 @@ class Viewer:
         g["navigate here"].on_click(lambda _: self._arm_navigation())
         g["plan arm motion"].on_click(lambda _: self._in_background(self.plan_arm_motion))
         g["execute"].on_click(lambda _: self._in_background(self.execute))
-        g["arm"].on_update(lambda _: setattr(self, "arm_choice", g["arm"].value))
+        g["arm"].on_update(lambda _: self._muted or self.set_arm(g["arm"].value))
         for name in LAYERS:
             g[f"layer_{name}"].on_update(lambda _, n=name: self._muted or self._apply_layer(n))
         for key in ("slice", "slice_mode", "threshold"):
@@ -373,16 +387,16 @@ class Viewer:
     def navigate(self, goal):
         """A navigation plan from the robot's base pose to ``goal`` (``(x, y, yaw)``, a named pose
         of the scene, or ``"placement"``: the best base placement), on the timeline."""
+        to_placement = isinstance(goal, str) and goal == "placement"
+        if to_placement and self.placements is None:
+            self._status("**navigate** needs a base placement first (press *base placement*)")
+            self.last_error = InvalidInput("goal 'placement' needs a base placement first")
+            return None
+
         def query():
-            g = self.placements.best.base_pose if isinstance(goal, str) and goal == "placement" else goal
-            if isinstance(goal, str) and goal == "placement" and self.placements is None:
-                raise InvalidInput("goal 'placement' needs a base placement first")
-            plan = self.planner.navigate(None, g)
+            plan = self.planner.navigate(None, self.placements.best.base_pose if to_placement else goal)
             self._set_motion(Motion.from_navigation(plan, self.planner.q), plan)
             return plan
-        if isinstance(goal, str) and goal == "placement" and self.placements is None:
-            self._status("**navigate** needs a base placement first (press *base placement*)")
-            return None
         return self._run("navigate", query)
 
     def plan_arm_motion(self, arm: str | None = None):
@@ -498,12 +512,18 @@ class Viewer:
                                   BasePose.from_array(base_pose if base_command is None else base_command).T_world_base)
 
     def follow(self, events) -> threading.Thread:
-        """Show each state of ``events`` as it comes (in a thread): an iterable of mappings with
-        ``q (nv,)`` and ``base_pose (3,)``, optionally ``q_command`` and ``base_command`` (an
-        execution's event stream)."""
+        """Show each state of ``events`` as it comes, in a thread: an iterable of mappings with
+        ``q (nv,)`` and optionally ``base_pose (3,)`` (default: the last one, first the
+        planner's), ``q_command (nv,)`` and ``base_command (3,)`` (the ghost). Mappings with a
+        ``type`` other than ``joint_state`` (the service's ``step_started``, ``end``, ...) are
+        skipped, so ``Client.events(execution_id)`` can be passed as it is."""
         def loop():
+            base = self.planner.base_pose
             for ev in events:
-                self.show_execution_state(ev["q"], ev["base_pose"], ev.get("q_command"), ev.get("base_command"))
+                if ev.get("type", "joint_state") != "joint_state" or "q" not in ev:
+                    continue
+                base = ev.get("base_pose", base)
+                self.show_execution_state(ev["q"], base, ev.get("q_command"), ev.get("base_command"))
 
         th = threading.Thread(target=loop, daemon=True)
         th.start()
