@@ -36,8 +36,9 @@ def _config(manipulator, kind, ik_type, free_index, free_inc, samples, seed):
 def _common(f):
     f = click.option("--seed", default=0, show_default=True, type=int, help="IKTest random seed.")(f)
     f = click.option("--free-inc", default=0.1, show_default=True, type=float, help="Free-joint grid spacing, rad.")(f)
-    f = click.option("--free-index", default=0, show_default=True, type=int,
-                     help="Free joint (0-based; the analytic solver takes 0 or 2).")(f)
+    f = click.option("--free-index", default=None, type=int,
+                     help="Free joint of a redundant arm (0-based; default: the solver's choice, "
+                          "CoCoA's first joint, the Panda's seventh).")(f)
     f = click.option("--ik-type", type=click.Choice(["Transform6D", "Translation3D", "Rotation3D"]),
                      default="Transform6D", show_default=True)(f)
     f = click.option("--kind", type=click.Choice(["auto", "analytic", "numeric"]), default="auto", show_default=True,

@@ -83,8 +83,9 @@ def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urd
     from cocoa_db.generators import inverse_reachability as gen
     from cocoa_db.generators import reachability as reach_gen
 
-    cfg = gen.InverseReachabilityConfig(manipulator=manipulator, height_step=height_step, tilt_step=tilt_step)
     robot = load_robot_options(urdf, srdf)
+    cfg = gen.InverseReachabilityConfig(manipulator=manipulator, height_step=height_step, tilt_step=tilt_step,
+                                        torso_joint=robot.torso_joint)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     src = Path(reachability) if reachability else reach_gen.path(out, manipulator)
@@ -186,7 +187,7 @@ def plot_reachability(file, z, output, frame, torso, quantity, urdf, srdf):
             raise InvalidInput(f"{file} is for {rm.attrs['manipulator']!r}, not an arm of the loaded robot; use --frame base")
         arm = robot.manipulator(rm.attrs["manipulator"])
         rm = ReachabilityMap.load(file, arm=arm)
-        tm = torso_model(robot, arm, "torso_lift" if "torso_lift" in robot.active_joint_names else "")
+        tm = torso_model(robot, arm, robot.torso_joint)
         t = tm.lo if torso is None else torso
         if tm.joint and not tm.lo - 1e-9 <= t <= tm.hi + 1e-9:
             raise InvalidInput(f"--torso must lie in [{tm.lo:g}, {tm.hi:g}] m, got {t:g}")

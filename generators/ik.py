@@ -48,7 +48,9 @@ class IKBuildConfig:
     manipulator: str = "left_arm"   #: arm (SRDF group) whose solver is tested and stored
     kind: str = "auto"              #: "auto", "analytic" or "numeric"
     ik_type: str = "Transform6D"    #: IK type tested and stored
-    free_index: int = 0             #: free joint (0-based; the first, as the thesis)
+    #: free joint of a redundant arm (0-based); None: the solver's choice (CoCoA: the first, as the
+    #: thesis; the Panda: the seventh, which leaves the closed-form family)
+    free_index: int | None = None
     free_inc: float = 0.1           #: rad, free-joint grid spacing
     samples: int = 100_000          #: IKTest samples
     threshold: float = 1e-6         #: m and rad: wrong / found tolerance
@@ -67,7 +69,8 @@ class IKBuildConfig:
         check_int("chunk", self.chunk, low=1)
         if not 0.0 <= float(self.degenerate_probability) <= 1.0:
             raise InvalidInput(f"degenerate_probability must lie in [0, 1], got {self.degenerate_probability!r}")
-        check_int("free_index", self.free_index, low=0)
+        if self.free_index is not None:
+            check_int("free_index", self.free_index, low=0)
 
 
 @dataclass
@@ -233,7 +236,7 @@ def run_iktest(arm, config: IKBuildConfig | None = None, progress: bool = True) 
             "free_inc": cfg.free_inc}
     solver = make_solver(arm, kind=cfg.kind, **opts)
     f = solver.free_index if solver.kind == "analytic" else cfg.free_index
-    if solver.kind == "numeric" and (arm.dof <= 6 or f >= arm.dof):
+    if solver.kind == "numeric" and (arm.dof <= 6 or f is None or f >= arm.dof):
         f = None   # no redundancy to hold a joint for
     rng = np.random.default_rng(cfg.seed)
     q_all = sample_configurations(arm.lower, arm.upper, cfg.samples, rng, cfg.degenerate_probability)

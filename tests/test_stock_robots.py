@@ -75,9 +75,6 @@ def test_stock_robot_from_the_command_line(name, erd, tmp_path):
         assert "--urdf" in res.output, res.output   # the rebuild command keeps the robot
 
 
-@pytest.mark.xfail(strict=True, reason="cli/reach_cmds.py builds InverseReachabilityConfig with its default "
-                   "torso_joint 'torso_lift' instead of the robot's (robot.torso_joint); a one-line edit outside "
-                   "this helper's files, reported")
 def test_stock_inverse_reachability_uses_the_robots_torso(erd, tmp_path):
     R, arm, _ = _robot_args("ur5", erd, tmp_path)
     db = tmp_path / "db"

@@ -43,7 +43,7 @@ def expected_hash(robot, manipulator: str, config: dict) -> str:
     if manipulator not in robot.manipulator_names:
         raise InvalidInput(f"the store is for {manipulator!r}, which is not an arm of the robot {list(robot.manipulator_names)}")
     arm = robot.manipulator(manipulator)
-    return mount_hash(arm, torso_model(robot, arm, config.get("torso_joint", "torso_lift")))
+    return mount_hash(arm, torso_model(robot, arm, config.get("torso_joint", robot.torso_joint)))
 
 
 def rebuild_command(manipulator: str, db_dir="DIR") -> str:
