@@ -94,6 +94,7 @@ class LazyGroup(click.Group):
         # command (jobs.stop_signals): one line, with how to resume a build, exit 130 / 143.
         from cocoa_db.jobs import Terminated, stop_signals
 
+        leaf = _leaf_command(self, ctx)
         try:
             with stop_signals():
                 return super().invoke(ctx)
@@ -104,15 +105,31 @@ class LazyGroup(click.Group):
             click.echo(f"error: {type(exc).__name__}: {exc}", err=True)
             sys.exit(2)
         except (KeyboardInterrupt, Terminated) as exc:
-            _stopped(exc)
+            _stopped(exc, resumable=any(p.name == "resume" for p in getattr(leaf, "params", ())))
 
 
-def _stopped(exc: BaseException):
-    """The one line of a command stopped by a signal, then its exit (130 for SIGINT, 143 for SIGTERM)."""
+def _leaf_command(group: click.Group, ctx):
+    """The command a group's invocation will run (None if it cannot be told before parsing)."""
+    args = [*getattr(ctx, "_protected_args", getattr(ctx, "protected_args", [])), *ctx.args]
+    cmd = group
+    try:
+        while isinstance(cmd, click.Group) and args and not args[0].startswith("-"):
+            _, sub, args = cmd.resolve_command(ctx, args)
+            if sub is None:
+                break
+            cmd = sub
+    except Exception:       # noqa: BLE001 - click reports a bad command itself, later
+        return None
+    return cmd
+
+
+def _stopped(exc: BaseException, resumable: bool):
+    """The one line of a command stopped by a signal, then its exit (130 for SIGINT, 143 for SIGTERM).
+    A build that takes --resume says how to continue it."""
     name = str(exc) if str(exc).startswith("SIG") else "SIGINT"
     part = getattr(exc, "partial_path", None)
     how = (f": finished chunks are saved in {part}; run the same command with --resume to continue"
-           if part is not None else "")
+           if part is not None and resumable else "")
     lead = "\n" if sys.stderr.isatty() else ""
     click.echo(f"{lead}interrupted ({name}){how}", err=True)
     sys.exit(getattr(exc, "exit_code", 130))

@@ -521,14 +521,23 @@ def _run_processes(todo, work, merge, n_workers, max_pending, prog, preload) -> 
 
 def _start_workers(ctx, n: int, work, procs: list, conns: list) -> None:
     """Start ``n`` pool workers, appending each process and the driver's end of its pipe
-    (appended one by one, so a failure part-way leaves the started ones to be stopped)."""
-    for _ in range(n):
-        parent, child = ctx.Pipe(duplex=True)
-        p = ctx.Process(target=_pool_worker, args=(child, work, os.getpid()), daemon=True)
-        p.start()
-        child.close()
-        procs.append(p)
-        conns.append(parent)
+    (appended one by one, so a failure part-way leaves the started ones to be stopped).
+
+    SIGINT and SIGTERM are blocked meanwhile: the fork server and the resource tracker start
+    (and the workers are forked) with them blocked, so a Ctrl-C to the group while they import
+    cannot print their tracebacks; the driver gets it when the mask is restored."""
+    stops = {signal.SIGINT, signal.SIGTERM}
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+    try:
+        for _ in range(n):
+            parent, child = ctx.Pipe(duplex=True)
+            p = ctx.Process(target=_pool_worker, args=(child, work, os.getpid()), daemon=True)
+            p.start()
+            child.close()
+            procs.append(p)
+            conns.append(parent)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _collect_replies(procs, conns, busy: dict, idle: list, results: dict, prog) -> bool:
