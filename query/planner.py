@@ -227,7 +227,7 @@ class Planner:
     def _grasp_table(self, arm, kind: str) -> GraspTable:
         db = self._need_db("a grasp query")
         gripper = arm.gripper.name if arm.gripper is not None else arm.name
-        others = [e.name for e in self.robot.srdf.end_effectors if e.name != gripper]
+        others = [e.name for e in self.robot.end_effectors if e.name != gripper]
         path = stores.grasp.find(db, gripper, kind, others)
         if path not in self._grasp_tables:
             from cocoa_db.objects import load_object
@@ -239,6 +239,10 @@ class Planner:
                 obj = None
             if obj is not None:
                 table.check_object(obj)
+            from cocoa_db.gripper import Gripper
+
+            # the geometry decides, not the name: another robot's "left_gripper" is refused
+            table.check_gripper(Gripper.from_robot(self.robot, arm.name), robot=self.robot)
             self._grasp_tables[path] = table
         return self._grasp_tables[path]
 
