@@ -39,6 +39,10 @@ from cocoa_db.ik.result import IKResult, pack_solutions
 
 TWO_PI = 2.0 * math.pi
 MATCH_RAD = 0.5      #: rad: a solution within this of the followed one continues its branch
+WIDTH_RAD = 1e-13    #: rad: a refined bracket is this narrow (well inside the solvers' 1e-9 limit slack)
+MARGIN_EPS = 1e-13   #: a limit margin (cosine form) this small puts the joint within ~1e-13 rad of its limit
+NEAR_RAD = 0.05      #: rad: a joint this close to its limit at both ends of a cell may dip inside (finer look)
+FAST_RAD = 0.3       #: rad: a joint moving this much across one cell may pass through its range (finer look)
 
 
 def _wrapped(a):
@@ -68,7 +72,13 @@ class _Margins:
         self.test = finite & (half < math.pi)
         if solver.free_index is not None:
             self.test[solver.free_index] = False
+        self.half = half
         self.cos_half = np.cos(np.where(self.test, half, math.pi))
+
+    def outside(self, q):
+        """``(..., n)`` rad beyond the limits (<= 0 inside; -inf for joints without a test)."""
+        d = np.abs(np.mod(q - self.mid + math.pi, TWO_PI) - math.pi) - self.half
+        return np.where(self.test, d, -np.inf)
 
     def __call__(self, q):
         """``(..., n)`` margins; +1 for joints without a test (NaN stays NaN)."""
@@ -120,9 +130,13 @@ def _chord_distances(L, R, f):
     return np.where(missing, np.inf, np.maximum(d, 0.0))
 
 
-def _brackets(D, G, margins, f):
-    """Intervals ``(pose, v_anchor, v_other, q_anchor, kind)`` to refine: ``kind`` j >= 0 a limit
-    of joint j changes sign (anchor = left end), -1 the branch exists only at the anchor."""
+def _brackets(D, G, margins, f, existence: bool = True):
+    """Intervals ``(pose, v_anchor, v_other, q_anchor, kind, margin_other)`` to refine: ``kind`` j >= 0 a limit
+    of joint j changes sign (anchor = left end), -1 the branch exists only at the anchor (not
+    when ``existence`` is False: the critical values put those ends on the grid). Also the
+    cells ``(pose, v_left, v_right)`` worth a finer look: a branch whose joints outside their
+    limits at both ends are within ``NEAR_RAD`` of them at one end or move by more than
+    ``FAST_RAD`` across the cell (either may dip inside)."""
     P, F, S, n = D.shape
     if F < 2:
         return None
@@ -134,25 +148,37 @@ def _brackets(D, G, margins, f):
     lex, rex = ~np.isnan(L[..., 0]), ~np.isnan(R[..., 0])
     mutual = lex & (np.take_along_axis(ri, li, axis=2) == np.arange(S)) & (np.take_along_axis(d, li[..., None], 3)[..., 0] < np.inf)
     out = []
-    p, c, s = np.nonzero(mutual)
+    # pairs: each solution with its nearest on the other side (both ways: at a double root one
+    # solution continues two branches, the twins that merge there)
+    p1, c1, s1 = np.nonzero(lex & (np.take_along_axis(d, li[..., None], 3)[..., 0] < np.inf))
+    p2, c2, s2 = np.nonzero(rex & (np.take_along_axis(d, ri[:, :, None, :], 2)[:, :, 0, :] < np.inf))
+    pairs = np.unique(np.concatenate([np.column_stack([p1, c1, s1, li[p1, c1, s1]]),
+                                      np.column_stack([p2, c2, ri[p2, c2, s2], s2])]), axis=0)
+    p, c, s, t = pairs.T if len(pairs) else (np.zeros(0, int),) * 4
     if len(p):
-        qa, qb = L[p, c, s], R[p, c, li[p, c, s]]
+        qa, qb = L[p, c, s], R[p, c, t]
         ma, mb = margins(qa) >= 0, margins(qb) >= 0
-        hopeless = np.any(~ma & ~mb, axis=1)                  # a joint outside at both ends: not here
+        both = ~ma & ~mb
+        hopeless = np.any(both, axis=1)                       # a joint outside at both ends: not here
         flip = (ma != mb) & ~hopeless[:, None]
         b, j = np.nonzero(flip)
-        out.append((p[b], G[p[b], c[b]], G[p[b], c[b] + 1], qa[b], j))
+        out.append((p[b], G[p[b], c[b]], G[p[b], c[b] + 1], qa[b], j, margins(qb)[b, j]))
+        near = np.minimum(margins.outside(qa), margins.outside(qb)) < NEAR_RAD
+        fast = np.abs(_wrapped(qb - qa)) > FAST_RAD        # near a singular wrist joints swing through
+        sus = hopeless & np.all(~both | near | fast, axis=1)
+        suspicious = (p[sus], G[p[sus], c[sus]], G[p[sus], c[sus] + 1])
+    else:
+        suspicious = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
     # branches without a partner: they appear or vanish inside the cell
     matched_r = np.zeros_like(rex)
-    if len(p):
-        matched_r[p, c, li[p, c, s]] = True
+    pm, cm, sm = np.nonzero(mutual)
+    matched_r[pm, cm, li[pm, cm, sm]] = True
     for ex, side, Q, other in ((lex & ~mutual, 0, L, 1), (rex & ~matched_r, 1, R, 0)):
-        p, c, s = np.nonzero(ex)
+        p, c, s = np.nonzero(ex & existence)
         if len(p):
-            out.append((p, G[p, c + side], G[p, c + other], Q[p, c, s], np.full(len(p), -1)))
-    if not out:
-        return None
-    return tuple(np.concatenate([o[i] for o in out]) for i in range(5))
+            out.append((p, G[p, c + side], G[p, c + other], Q[p, c, s], np.full(len(p), -1), np.full(len(p), np.nan)))
+    br = tuple(np.concatenate([o[i] for o in out]) for i in range(6)) if out else None
+    return br, suspicious
 
 
 def _nearest(res, q_follow, f):
@@ -168,25 +194,39 @@ def _nearest(res, q_follow, f):
 
 
 def _refine(nolim, T, qr, br, margins, iterations):
-    """Bisection of every bracket; returns both ends ``(pose, v_a, v_b)`` after refinement."""
-    pose, va, vb, qa, kind = br
-    va, vb, qa = va.copy(), vb.copy(), qa.copy()
+    """Refine every bracket: false position (kept within the middle 80% of the bracket) on a
+    limit margin, smooth along a branch, until the margin is below ``MARGIN_EPS`` or the bracket
+    ``WIDTH_RAD`` wide; bisection on an existence end. Returns both ends ``(pose, v_a, v_b)``."""
+    pose, va, vb, qa, kind, mb = br
+    va, vb, qa, mb = va.copy(), vb.copy(), qa.copy(), mb.copy()
     f = nolim.free_index
     lim = kind >= 0
     ja = np.where(lim, kind, 0)
-    rows = np.arange(len(pose))
-    sign_a = margins(qa)[rows, ja] >= 0
+    ma = np.where(lim, margins(qa)[np.arange(len(pose)), ja], np.nan)
+    done = np.zeros(len(pose), bool)
     for _ in range(iterations):
-        vm = 0.5 * (va + vb)
-        res = nolim.solve(T[pose], free_values=vm[:, None], q_ref=None if qr is None else qr[pose])
-        qm, dist = _nearest(res, qa, f)
+        act = np.flatnonzero(~done & (np.abs(vb - va) > WIDTH_RAD))
+        if len(act) == 0:
+            break
+        a_, b_, fa, fb = va[act], vb[act], ma[act], mb[act]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.clip(fa / (fa - fb), 0.1, 0.9)
+        t = np.where(lim[act] & np.isfinite(t), t, 0.5)
+        vm = a_ + t * (b_ - a_)
+        res = nolim.solve(T[pose[act]], free_values=vm[:, None], q_ref=None if qr is None else qr[pose[act]])
+        qm, dist = _nearest(res, qa[act], f)
         same = dist < MATCH_RAD
         with np.errstate(invalid="ignore"):
-            same_lim = same & ((margins(np.nan_to_num(qm))[rows, ja] >= 0) == sign_a)
-        move = np.where(lim, same_lim, same)
-        va = np.where(move, vm, va)
-        vb = np.where(move, vb, vm)
-        qa = np.where(move[:, None], qm, qa)
+            fm = margins(np.nan_to_num(qm))[np.arange(len(act)), ja[act]]
+        move = np.where(lim[act], same & ((fm >= 0) == (fa >= 0)), same)
+        va[act] = np.where(move, vm, a_)
+        vb[act] = np.where(move, b_, vm)
+        qa[act] = np.where(move[:, None], qm, qa[act])
+        ma[act] = np.where(move, fm, fa)
+        mb[act] = np.where(move, fb, np.where(same, fm, np.nan))
+        hit = lim[act] & same & (np.abs(fm) < MARGIN_EPS)      # on the limit: both ends there
+        va[act[hit]] = vb[act[hit]] = vm[hit]
+        done[act[hit]] = True
     return pose, va, vb
 
 
@@ -206,27 +246,30 @@ def _candidates(pose, va, vb):
     return key[:, 0].astype(np.int64), key[:, 1]
 
 
-def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
+def search(solver, T, qr, grid, iterations: int = 60, chunk: int = 32, grids=None):
     """Solutions of targets ``T (P, 4, 4)`` found between the grid values (see the module
     docstring): ``(pose (M,), q (M, n), free value (M,), singular (M,))``, pose ascending, and
-    ``exists (P,)``: some branch was found at some value with the limits off (where none was,
-    with the S-R-S critical values on the grid, the pose is out of reach: no finer grid helps)."""
+    the cells worth a finer grid ``(pose, v_left, v_right)``. ``grids``: per-pose values
+    ``(P, F)`` used instead of ``grid`` (and of the critical values)."""
     f = solver.free_index
+    none = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
     empty = (np.zeros(0, np.int64), np.zeros((0, solver.n)), np.zeros(0), np.zeros(0, bool))
     if f is None or len(T) == 0:
-        return empty + (np.zeros(len(T), bool),)
+        return empty + (none,)
     nolim = unlimited(solver)
     margins = _Margins(solver)
-    crit_fn = getattr(solver, "free_critical_values", None)
-    cand_p, cand_v, parts = [], [], []
-    exists = np.zeros(len(T), bool)   # some branch at some value with the limits off
+    has_crit = getattr(solver, "free_critical_values", None) is not None
+    crit_fn = solver.free_critical_values if has_crit and grids is None else None
+    cand_p, cand_v, parts, sus = [], [], [], []
     for s in range(0, len(T), chunk):   # the pairwise distances are (poses, F, S, S, n)
         sl = slice(s, min(s + chunk, len(T)))
-        G = search_grid(solver, grid, None if crit_fn is None else crit_fn(T[sl]))
-        G = np.broadcast_to(G, (sl.stop - sl.start, G.shape[1]))
+        if grids is None:
+            G = search_grid(solver, grid, None if crit_fn is None else crit_fn(T[sl]))
+            G = np.broadcast_to(G, (sl.stop - sl.start, G.shape[1]))
+        else:
+            G = grids[sl]
         qs = None if qr is None else qr[sl]
         D = _dense(nolim, T[sl], qs, G)
-        exists[sl] = ~np.all(np.isnan(D[..., 0]), axis=(1, 2))
         # a new grid value (a limit, a critical value) may already be feasible: solve there
         ok = np.all(margins(np.nan_to_num(D, nan=1e3)) >= 0, axis=-1) & ~np.isnan(D[..., 0])
         hit_p, hit_k = np.nonzero(ok.any(axis=2))
@@ -234,18 +277,22 @@ def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
         cand_v.append(G[hit_p, hit_k])
         rest = np.setdiff1d(np.arange(len(G)), hit_p)
         if len(rest):
-            br = _brackets(D[rest], G[rest], margins, f)
+            # with the critical values on the grid (and on the finer cells' ends) a branch's ends
+            # of existence are grid values: no existence bracket to refine
+            br, sp = _brackets(D[rest], G[rest], margins, f, existence=not has_crit)
             if br is not None:
                 parts.append((rest[br[0]] + s,) + br[1:])
+            sus.append((rest[sp[0]] + s, sp[1], sp[2]))
     if parts:
-        br = tuple(np.concatenate([p[i] for p in parts]) for i in range(5))
+        br = tuple(np.concatenate([p[i] for p in parts]) for i in range(6))
         pose, va, vb = _refine(nolim, T, qr, br, margins, iterations)
         cp, cv = _candidates(pose, va, vb)
         cand_p.append(cp)
         cand_v.append(cv)
+    suspicious = tuple(np.concatenate([x[i] for x in sus]) for i in range(3)) if sus else none
     cp, cv = np.concatenate(cand_p).astype(np.int64), np.concatenate(cand_v)
     if len(cp) == 0:
-        return empty + (exists,)
+        return empty + (suspicious,)
     final = solver.solve(T[cp], free_values=cv[:, None], q_ref=None if qr is None else qr[cp])
     si, sj = np.nonzero(final.valid)
     q = final.q[si, sj]
@@ -253,7 +300,7 @@ def search(solver, T, qr, grid, iterations: int = 40, chunk: int = 32):
     good = _fk_ok(solver, q, T[cp[si]])
     si, sj, q = si[good], sj[good], q[good]
     order = np.argsort(cp[si], kind="stable")
-    return cp[si][order], q[order], final.free_values[si, sj][order], final.singular[si, sj][order], exists
+    return cp[si][order], q[order], final.free_values[si, sj][order], final.singular[si, sj][order], suspicious
 
 
 def _fk_ok(solver, q, T, tol: float = 1e-8):
@@ -264,26 +311,40 @@ def _fk_ok(solver, q, T, tol: float = 1e-8):
     return rows[solver.ik_type]
 
 
-def search_refining(solver, T, qr, grid, levels: int = 2, factor: int = 5, iterations: int = 40):
-    """:func:`search`, then again on the poses still without a solution with the grid ``factor``
-    times finer (``levels`` times): a joint that leaves and re-enters its limits within one cell
-    is caught once the cells are narrower than its excursion."""
+def _local_grids(pose, vl, vr, todo, factor: int):
+    """Per pose of ``todo`` the values splitting each of its cells ``[vl, vr]`` into ``factor``
+    (padded by repeating the last): the finer look at the cells :func:`search` flagged."""
+    rows = []
+    for p in todo:
+        k = pose == p
+        vals = np.unique(np.concatenate([np.linspace(a, b, factor + 1) for a, b in zip(vl[k], vr[k])]))
+        rows.append(vals)
+    width = max(len(r) for r in rows)
+    return np.stack([np.pad(r, (0, width - len(r)), mode="edge") for r in rows])
+
+
+def search_refining(solver, T, qr, grid, levels: int = 2, factor: int = 5, iterations: int = 60):
+    """:func:`search`, then, for the poses still without a solution, again on its flagged cells
+    split ``factor`` times (``levels`` times): a joint that leaves and re-enters its limits
+    within one cell is caught once the cells are narrower than its excursion."""
     todo = np.arange(len(T))
     out = []
-    inc = float(np.min(np.diff(grid))) if len(grid) > 1 else 0.1
+    grids = None
     for level in range(levels + 1):
-        g = grid if level == 0 else solver.free_grid(inc / factor ** level)
-        pose, q, fv, sing, exists = search(solver, T[todo], None if qr is None else qr[todo], g, iterations)
+        pose, q, fv, sing, (sp, sl, sr) = search(solver, T[todo], None if qr is None else qr[todo], grid,
+                                                 iterations, grids=grids)
         out.append((todo[pose], q, fv, sing))
-        todo = np.setdiff1d(todo[exists], todo[pose])
-        if len(todo) == 0:
+        keep = np.setdiff1d(np.unique(sp), pose)          # flagged and still unsolved (indices into todo)
+        if len(keep) == 0 or level == levels:
             break
+        grids = _local_grids(sp, sl, sr, keep, factor)
+        todo = todo[keep]
     pose = np.concatenate([o[0] for o in out])
     order = np.argsort(pose, kind="stable")
     return (pose[order],) + tuple(np.concatenate([o[i] for o in out])[order] for i in range(1, 4))
 
 
-def complete(solver, T, qr, res: IKResult, iterations: int = 40) -> IKResult:
+def complete(solver, T, qr, res: IKResult, iterations: int = 60) -> IKResult:
     """``res`` (the grid's result) with :func:`search_refining`'s solutions added for the poses that got none."""
     miss = np.flatnonzero(~res.found)
     if len(miss) == 0 or solver.free_index is None or not solver.config.check_limits:
