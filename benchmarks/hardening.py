@@ -74,7 +74,7 @@ def ctrl_c(n, args, rng, t_ref, root):
     for k in range(n):
         out = root / f"int{k}"
         p = _start(out, args)
-        time.sleep(float(rng.uniform(0.02, 1.0)) * t_ref)
+        time.sleep(float(rng.uniform(0.02, 0.8)) * t_ref)        # while it runs (the load varies)
         os.killpg(p.pid, signal.SIGINT)
         t_sig = time.time()
         _, err = p.communicate(timeout=60)
@@ -109,7 +109,7 @@ def write_overhead(root, reps=5):
         t_ours.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         with h5py.File(root / f"p{r}.h5", "w") as f:
-            ds = f.create_dataset("x", shape=(0, 8), maxshape=(None, 8), chunks=(4096, 8), compression="gzip",
+            ds = f.create_dataset("x", shape=(0, 8), dtype="f8", maxshape=(None, 8), chunks=(4096, 8), compression="gzip",
                                   compression_opts=4, shuffle=True, fletcher32=True)
             for a in arrays:
                 n = ds.shape[0]
@@ -123,6 +123,7 @@ def write_overhead(root, reps=5):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--kills", type=int, default=20)
+    ap.add_argument("--only-write", action="store_true", help="Only the write-cost comparison.")
     ap.add_argument("--xyz-delta", type=float, default=0.2)
     ap.add_argument("--poses-per-chunk", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=18)
@@ -132,14 +133,20 @@ def main():
     print(f"load at start {os.getloadavg()}")
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
+        if a.only_write:
+            ours, peer = write_overhead(root)
+            print(f"durable chunks: 10 x (20000, 8) through stores {ours * 1e3:.0f} ms vs straight h5py appends "
+                  f"{peer * 1e3:.0f} ms (median of 5): ratio {ours / peer:.2f}; load {os.getloadavg()}")
+            return
         t0 = time.perf_counter()
         subprocess.run(COCOA + ["build", "reachability", "--out", str(root / "ref"), *args, "--quiet"], check=True)
         t_ref = time.perf_counter() - t0
         ref = _datasets(root / "ref" / "reachability.left_arm.h5")
         print(f"uninterrupted build: {t_ref:.1f} s, {len(ref)} datasets")
         same, resumed = kills(a.kills, args, rng, t_ref, ref, root)
-        print(f"SIGKILL at {a.kills} random moments: {same}/{a.kills} resumed to identical datasets "
-              f"(resumed chunks: median {np.median(resumed):.0f}, min {min(resumed)}, max {max(resumed)})")
+        print(f"SIGKILL at {a.kills} random moments: {same}/{a.kills} resumed to identical datasets; "
+              f"{sum(r > 0 for r in resumed)} of them after chunks were merged (resumed chunks: median "
+              f"{np.median(resumed):.0f}, max {max(resumed)}), the others while the robot loaded or planned")
         rows = ctrl_c(a.kills, args, rng, t_ref, root)
         stopped = [r for r in rows if r[0] == 130]
         dts = [r[1] for r in stopped]

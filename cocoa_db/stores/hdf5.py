@@ -274,7 +274,7 @@ def partial_path(path) -> Path:
 # the partial build: a header file, one segment file per finished chunk, a lock
 # ----------------------------------------------------------------------------------------
 _SEG_MAGIC = b"COCOA-DB-SEGMENT-1\n"
-_SEG_LEVEL = 1                  # zlib level of the segment files (scratch: speed over size)
+_SEG_CODEC = "raw"              # segments hold raw bytes: zlib ran at ~5 MB/s on float rows (4x the write cost)
 #: bytes of free space every build keeps in hand beyond its own estimate (and checks before it starts)
 MIN_FREE_BYTES = int(os.environ.get("COCOA_DB_MIN_FREE_BYTES", 16 << 20))
 
@@ -343,9 +343,11 @@ def _segment_bytes(arrays: list) -> list:
     """The parts of a segment file holding ``arrays`` ([(name, array, meta dict)])."""
     entries, blobs, offset = [], [], 0
     for name, arr, meta in arrays:
-        blob = zlib.compress(np.require(arr, requirements="C").tobytes(), _SEG_LEVEL)
+        blob = np.require(arr, requirements="C").tobytes()
+        if _SEG_CODEC == "zlib":
+            blob = zlib.compress(blob, 1)
         entries.append(dict(meta, name=name, dtype=arr.dtype.str, shape=list(arr.shape), offset=offset,
-                            nbytes=len(blob), sha256=array_checksum(arr)))
+                            nbytes=len(blob), codec=_SEG_CODEC, sha256=array_checksum(arr)))
         blobs.append(blob)
         offset += len(blob)
     head = _canonical_json({"arrays": entries}).encode()
@@ -375,7 +377,8 @@ def _load_segment(path: Path, names=None) -> dict:
             fh.seek(base + e["offset"])
             blob = fh.read(e["nbytes"])
             try:
-                arr = np.frombuffer(zlib.decompress(blob), dtype=np.dtype(e["dtype"])).reshape(e["shape"])
+                raw = zlib.decompress(blob) if e.get("codec", "zlib") == "zlib" else blob
+                arr = np.frombuffer(raw, dtype=np.dtype(e["dtype"])).reshape(e["shape"])
             except (zlib.error, ValueError) as exc:
                 raise CorruptDatabase(f"{path}: array {e['name']!r} cannot be decoded ({exc})") from None
             if array_checksum(arr) != e["sha256"]:
