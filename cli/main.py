@@ -110,7 +110,8 @@ class LazyGroup(click.Group):
 
 def _leaf_command(group: click.Group, ctx):
     """The command a group's invocation will run (None if it cannot be told before parsing)."""
-    args = [*getattr(ctx, "_protected_args", getattr(ctx, "protected_args", [])), *ctx.args]
+    protected = ctx._protected_args if hasattr(ctx, "_protected_args") else ctx.protected_args   # click >= 8.2 / 8.1
+    args = [*protected, *ctx.args]
     cmd = group
     try:
         while isinstance(cmd, click.Group) and args and not args[0].startswith("-"):
