@@ -37,7 +37,7 @@ from cocoa_db.errors import InvalidInput
 from cocoa_db.fieldbus.cia402 import DriveBank, ProcessDataIO
 from cocoa_db.fieldbus.coe import DataType
 from cocoa_db.fieldbus.faults import BusFault, StateTransitionRefused
-from cocoa_db.fieldbus.pdo import Layout, LayoutField, PdoEntry, field_name
+from cocoa_db.fieldbus.pdo import Layout, read_layout
 
 
 class AlState(enum.IntEnum):
@@ -489,18 +489,10 @@ class Master:
         self.segment.sdo_download(position, index, subindex, data)
 
     def _read_layout(self, position: int, sm: int) -> Layout:
-        fields, offset = [], 0
-        for sub in range(1, int(self.sdo_read(position, sm, 0)) + 1):
-            pdo = int(self.sdo_read(position, sm, sub))
-            for esub in range(1, int(self.sdo_read(position, pdo, 0)) + 1):
-                e = PdoEntry.from_word(int(self.sdo_read(position, pdo, esub)))
-                if e.index == 0:
-                    offset += e.bits // 8
-                    continue
-                dtype = _DTYPES[self.segment.sdo_info(position, e.index, e.subindex)]
-                fields.append(LayoutField(field_name(e.index, e.subindex), e.index, e.subindex, dtype, offset))
-                offset += e.bits // 8
-        return Layout(tuple(fields), offset)
+        def dtype_of(index: int, subindex: int, _size: int):
+            return _DTYPES[self.segment.sdo_info(position, index, subindex)]
+
+        return read_layout(self.sdo_read, dtype_of, position, sm)
 
     def config_map(self) -> int:
         """Read every slave's PDO assignment by SDO, lay out the IOmap (outputs then inputs),

@@ -304,3 +304,23 @@ __all__ = [
     "EPOS3_TXPDO_1A04",
     "SIM_TXPDO_1A05",
 ]
+
+
+def read_layout(sdo_read, dtype_of, position: int, sm: int) -> Layout:
+    """The process-data layout a slave's sync manager ``sm`` (0x1C12 RxPDO, 0x1C13 TxPDO) carries,
+    read over SDO the way a master does: the assigned PDOs, then each PDO's entries.
+
+    ``sdo_read(position, index, subindex) -> int``; ``dtype_of(index, subindex, size_bytes) ->
+    DataType`` (from the slave's SDO information, or its dictionary). Padding entries (index 0)
+    take bytes but no field."""
+    fields, offset = [], 0
+    for sub in range(1, int(sdo_read(position, sm, 0)) + 1):
+        pdo = int(sdo_read(position, sm, sub))
+        for esub in range(1, int(sdo_read(position, pdo, 0)) + 1):
+            e = PdoEntry.from_word(int(sdo_read(position, pdo, esub)))
+            if e.index:
+                dtype = dtype_of(e.index, e.subindex, e.bits // 8)
+                fields.append(LayoutField(field_name(e.index, e.subindex), e.index, e.subindex, dtype, offset))
+            offset += e.bits // 8
+    return Layout(tuple(fields), offset)
+

@@ -34,7 +34,7 @@ from cocoa_db.errors import InvalidInput, MissingDependency
 from cocoa_db.fieldbus.coe import DataType, ObjectDictionary
 from cocoa_db.fieldbus.ethercat import AL_ERROR_FLAG, AL_STATUS_CODES, AlState, CycleResult, SlaveDiagnosis
 from cocoa_db.fieldbus.faults import BusFault, SdoAbort, StateTransitionRefused
-from cocoa_db.fieldbus.pdo import Layout, LayoutField, PdoEntry, field_name
+from cocoa_db.fieldbus.pdo import Layout, read_layout
 
 _UNSIGNED = {8: DataType.UNSIGNED8, 16: DataType.UNSIGNED16, 32: DataType.UNSIGNED32}
 
@@ -161,16 +161,7 @@ class SoemMaster:
             self._slave(position)._fpwr(0x0420, struct.pack("<H", units))
 
     def _read_layout(self, position: int, sm: int) -> Layout:
-        fields, offset = [], 0
-        for sub in range(1, int(self.sdo_read(position, sm, 0)) + 1):
-            pdo = int(self.sdo_read(position, sm, sub))
-            for esub in range(1, int(self.sdo_read(position, pdo, 0)) + 1):
-                e = PdoEntry.from_word(int(self.sdo_read(position, pdo, esub)))
-                if e.index:
-                    dtype = self._dtype(e.index, e.subindex, e.bits // 8)
-                    fields.append(LayoutField(field_name(e.index, e.subindex), e.index, e.subindex, dtype, offset))
-                offset += e.bits // 8
-        return Layout(tuple(fields), offset)
+        return read_layout(self.sdo_read, self._dtype, position, sm)
 
     def config_map(self) -> int:
         """SOEM's ``config_map`` (SAFE-OP), distributed clocks, and this side's IOmap layout."""
