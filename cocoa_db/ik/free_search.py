@@ -10,22 +10,24 @@ that is a single point, when two joints sit on their limits, as IKTest's samples
 (a subproblem's discriminant, where the branch merges with its twin and vanishes). So, for
 the poses the grid left without a solution:
 
-1. solve on the grid plus the free joint's limits with the joint limits off (every branch);
-2. follow each branch from one grid value to the next (mutual nearest solution, modulo 2 pi);
-   in a cell, a joint whose limit margin changes sign, or a branch that appears or vanishes,
-   brackets an interval end; a branch with a joint outside its limits at both ends of the
-   cell (no sign change) cannot be feasible there and is skipped;
-3. refine every bracket by bisection (``iterations`` halvings of the 0.1 rad cell: ~1e-13
-   rad), following the branch by continuity (the nearest solution to the last one);
-4. solve, with the limits on, at each refined end (both sides of it) and at the midpoints
-   between consecutive ends in the cell: a feasible interval is either a point (two ends
-   that meet, within the solver's 1e-9 rad limit slack) or contains a midpoint.
+1. solve, with the joint limits off, on the grid plus the free joint's limits plus (S-R-S) the
+   free values where the shoulder's subproblem 2 gains or loses its roots
+   (``AnalyticIK.free_critical_values``; a straight elbow fixes the free joint there);
+2. follow each branch from one value to the next (nearest solution both ways, chord distance
+   modulo 2 pi); in a cell, a joint whose limit margin changes sign, or a branch that appears
+   or vanishes, brackets an interval end; a branch with a joint outside its limits at both ends
+   is skipped, and the cell flagged for a finer look if that joint is near its limit or swings;
+3. refine every bracket (false position on the margin, bisection on existence) to ~1e-13 rad,
+   following the branch by continuity;
+4. solve, with the limits on, at both sides of each refined end and at the midpoints between
+   consecutive ends: a feasible interval is either a point (two ends that meet, within the
+   solver's 1e-9 rad limit slack) or contains a midpoint;
+5. for the poses still without a solution, split the flagged cells 5 times (twice) and repeat.
 
-The solver with its limits on makes the final decision, so nothing wrong is ever added;
-what is added is at most missed where a branch is outside its limits at both ends of a cell
-and inside in between by two crossings of one joint (a cell narrower than that joint's
-excursion) -- the grid step is 0.1 rad for that reason. Measured on IKTest samples in
-``benchmarks/ik.py --free-search``.
+The solver with its limits on, then FK, make the final decision, so nothing wrong is added.
+What can still be missed: a joint outside its limits at both ends of a cell, more than
+``NEAR_RAD`` beyond them, that moves less than ``FAST_RAD`` across the cell and still dips
+inside (IKTest: 1 CoCoA pose and 4 Panda poses in 10,000; ``benchmarks/ik.py --free-search``).
 """
 
 from __future__ import annotations
