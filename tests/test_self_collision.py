@@ -121,7 +121,7 @@ def test_ik_counts_only_accepted_solutions(left_arm, table, robot):
     ik = left_arm.ik()
     rng = np.random.default_rng(3)
     Ts = left_arm.fk(robot.random_configurations(200, rng)[:, left_arm.indices])
-    res = ik.solve(Ts)
+    res = ik.solve(Ts, free_values=ik.free_grid())   # count_solutions counts the grid's solutions
     expect = np.array([table.free(res.solutions(i)).sum() if len(res.solutions(i)) else 0 for i in range(len(Ts))])
     got = ik.count_solutions(Ts, accept=table.free)
     np.testing.assert_array_equal(got, expect)
