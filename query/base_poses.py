@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cocoa_db.errors import PlanningFailed
+from cocoa_db.ik import solve_on_grid
 from cocoa_db.spatial import invert_transforms, planar_transform
 from cocoa_db.validate import check_fields, check_int, check_positive
 
@@ -286,9 +287,9 @@ def _solve_batch_ik(ctx, batch: list):
         T_mount_world = invert_transforms(c.T_world_base @ ctx.T_base_mount(c.q_rest))
         Ts.append(T_mount_world @ c.T_world_tool)
         pre.append(T_mount_world @ c.T_world_pregrasp if c.T_world_pregrasp is not None else None)
-    res = ctx.ik.solve(np.array(Ts))
+    res = solve_on_grid(ctx.ik, np.array(Ts))   # a screen: the first candidate that verifies wins
     has_pre = [p is not None for p in pre]
-    res_pre = ctx.ik.solve(np.array([p for p in pre if p is not None])) if any(has_pre) else None
+    res_pre = solve_on_grid(ctx.ik, np.array([p for p in pre if p is not None])) if any(has_pre) else None
     return res, res_pre, np.cumsum(has_pre) - 1
 
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from cocoa_db.collision import coal_transform
 from cocoa_db.errors import PlanningFailed
+from cocoa_db.ik import solve_on_grid
 from cocoa_db.spatial import invert_transforms
 from cocoa_db.stores.grasp import GraspTable
 from cocoa_db.validate import check_int, check_positive
@@ -300,8 +301,8 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
     last = -1  # the last stored grasp examined
     for start in range(0, len(cand), config.chunk):
         chunk = cand[start:start + config.chunk]
-        res = ik.solve(poses.Ts_mount_tool[chunk])
-        res_pre = ik.solve(poses.Ts_mount_pregrasp[chunk]) if config.approach_distance > 0 else None
+        res = solve_on_grid(ik, poses.Ts_mount_tool[chunk])   # a screen over the stored grasps
+        res_pre = solve_on_grid(ik, poses.Ts_mount_pregrasp[chunk]) if config.approach_distance > 0 else None
         for i, g in enumerate(chunk):
             last = int(g)
             sols = res.solutions(i)

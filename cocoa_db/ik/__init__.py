@@ -26,10 +26,20 @@ from cocoa_db.validate import check_choice
 
 KINDS = ("auto", "analytic", "numeric")
 
+
+def solve_on_grid(solver, Ts_base_tool) -> IKResult:
+    """``solver.solve`` on its free-joint grid only, without the off-grid search of
+    :mod:`~cocoa_db.ik.free_search` (the numeric solver has none). For screens over many
+    candidate poses, most of them infeasible, that keep the first one that verifies: the
+    search costs 3-6 ms per infeasible pose. ``Ts_base_tool (N, 4, 4)``."""
+    if solver.kind == "analytic":
+        return solver.solve(Ts_base_tool, free_values=solver.free_grid())
+    return solver.solve(Ts_base_tool)
+
 __all__ = [
     "make_solver", "IKResult", "AnalyticIK", "AnalyticConfig", "DecompositionIK", "DecompositionConfig",
     "NumericIK", "NumericConfig", "ArmStructure", "Family", "analyse_structure", "choose_free_joint",
-    "classify_6r", "IK_TYPES", "KINDS",
+    "classify_6r", "IK_TYPES", "KINDS", "solve_on_grid",
 ]
 
 
