@@ -84,7 +84,8 @@ def ctrl_c(n, args, rng, t_ref, root):
         ok = p.returncode in (0, 130) and "Exception ignored" not in err and "Traceback" not in err and not left
         line = err.count("interrupted")
         rows.append((p.returncode, dt, line, left, ok))
-        print(f"  SIGINT {k + 1:2d}: exit {p.returncode} in {dt:.2f} s, {line} interrupted line(s), left {left}")
+        print(f"  SIGINT {k + 1:2d}: exit {p.returncode} in {dt:.2f} s, {line} interrupted line(s), left {left}"
+              + ("" if ok else f"\n{err[-1500:]}"))
     return rows
 
 
@@ -124,6 +125,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--kills", type=int, default=20)
     ap.add_argument("--only-write", action="store_true", help="Only the write-cost comparison.")
+    ap.add_argument("--only-sigint", action="store_true", help="Only the Ctrl-C part.")
     ap.add_argument("--xyz-delta", type=float, default=0.2)
     ap.add_argument("--poses-per-chunk", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=18)
@@ -143,6 +145,10 @@ def main():
         t_ref = time.perf_counter() - t0
         ref = _datasets(root / "ref" / "reachability.left_arm.h5")
         print(f"uninterrupted build: {t_ref:.1f} s, {len(ref)} datasets")
+        if a.only_sigint:
+            rows = ctrl_c(a.kills, args, rng, t_ref, root)
+            print(f"SIGINT: {sum(r[0] == 130 for r in rows)} exit 130, clean {sum(r[4] for r in rows)}/{a.kills}")
+            return
         same, resumed = kills(a.kills, args, rng, t_ref, ref, root)
         print(f"SIGKILL at {a.kills} random moments: {same}/{a.kills} resumed to identical datasets; "
               f"{sum(r > 0 for r in resumed)} of them after chunks were merged (resumed chunks: median "

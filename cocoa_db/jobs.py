@@ -526,6 +526,10 @@ def _start_workers(ctx, n: int, work, procs: list, conns: list) -> None:
     SIGINT and SIGTERM are blocked meanwhile: the fork server and the resource tracker start
     (and the workers are forked) with them blocked, so a Ctrl-C to the group while they import
     cannot print their tracebacks; the driver gets it when the mask is restored."""
+    from multiprocessing import resource_tracker
+
+    # started first: starting it unblocks SIGINT/SIGTERM in this process (multiprocessing's own mask)
+    resource_tracker.ensure_running()
     stops = {signal.SIGINT, signal.SIGTERM}
     old = signal.pthread_sigmask(signal.SIG_BLOCK, stops)
     try:
