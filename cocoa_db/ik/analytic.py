@@ -372,18 +372,7 @@ class AnalyticIK(SolverBase):
     def _inputs(self, Ts, free_values, q_ref):
         T = check_targets(self.ik_type, Ts)
         N = len(T)
-        if free_values is None:
-            fv = self.free_grid()
-        else:
-            fv = check_array("free_values", free_values, None)
-            if fv.ndim == 0:
-                fv = fv[None]
-            if fv.ndim == 2 and fv.shape[0] != N:
-                raise InvalidInput(f"free_values must have shape (F,) or (N={N}, F), got {fv.shape}")
-            if fv.ndim not in (1, 2) or fv.shape[-1] == 0:
-                raise InvalidInput(f"free_values must have shape (F,) or (N, F) with F >= 1, got {fv.shape}")
-            if self.free_index is None and not np.all(fv == 0):
-                raise InvalidInput("free_values must be None: this arm has no free joint")
+        fv = self._free_input(free_values, N)
         qr = self._check_q_ref(q_ref, N)
         return T, fv, qr
 

@@ -369,19 +369,6 @@ class DecompositionIK(SolverBase):
             pose = pose[np.asarray(accept(q), dtype=bool)]
         return np.bincount(pose, minlength=len(T)).astype(np.int64)
 
-    def _free_input(self, free_values, N):
-        if free_values is None:
-            return self.free_grid()
-        fv = check_array("free_values", free_values, None)
-        if fv.ndim == 0:
-            fv = fv[None]
-        if fv.ndim == 2 and fv.shape[0] != N:
-            raise InvalidInput(f"free_values must have shape (F,) or (N={N}, F), got {fv.shape}")
-        if fv.ndim not in (1, 2) or fv.shape[-1] == 0:
-            raise InvalidInput(f"free_values must have shape (F,) or (N, F) with F >= 1, got {fv.shape}")
-        if self.free_index is None and not np.all(fv == 0):
-            raise InvalidInput("free_values must be None: this arm has no free joint")
-        return fv
 
     # ----- the pipeline --------------------------------------------------------------------------
     def _solve_all(self, T, fv):

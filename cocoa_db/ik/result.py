@@ -122,6 +122,22 @@ class SolverBase:
             raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
         return qr
 
+    def _free_input(self, free_values, N: int):
+        """``free_values`` as ``(F,)`` or ``(N, F)`` (None: the solver's grid); a solver of an arm
+        without a free joint takes only zeros."""
+        if free_values is None:
+            return self.free_grid()
+        fv = check_array("free_values", free_values, None)
+        if fv.ndim == 0:
+            fv = fv[None]
+        if fv.ndim == 2 and fv.shape[0] != N:
+            raise InvalidInput(f"free_values must have shape (F,) or (N={N}, F), got {fv.shape}")
+        if fv.ndim not in (1, 2) or fv.shape[-1] == 0:
+            raise InvalidInput(f"free_values must have shape (F,) or (N, F) with F >= 1, got {fv.shape}")
+        if self.free_index is None and not np.all(fv == 0):
+            raise InvalidInput("free_values must be None: this arm has no free joint")
+        return fv
+
     def _lean_one(self, T_base_tool, free_values, q_ref) -> np.ndarray | None:
         """A solver's single-call path (no array validation sized for a batch), or None."""
         return None
