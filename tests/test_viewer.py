@@ -23,21 +23,10 @@ needs_chromium = pytest.mark.skipif(find_chromium() is None, reason="no Chromium
 
 
 @pytest.fixture(scope="module")
-def db(tmp_path_factory, robot):
-    """Coarse databases: reachability at 0.15 m / 72 rotations, its inverse, the knife's grasps (~8 s)."""
-    from cocoa_db.generators import grasp
-    from cocoa_db.generators import inverse_reachability as irm
-    from cocoa_db.generators import reachability as reach
-    from cocoa_db.objects import load_object
-
-    out = tmp_path_factory.mktemp("viewer_db")
-    rep = reach.build(reach.ReachabilityConfig(manipulator="left_arm", xyz_delta=0.15, free_inc=0.2), out, robot=robot,
-                      executor="serial", progress=False)
-    irm.build(irm.InverseReachabilityConfig(manipulator="left_arm"), out, reachability=rep.path, robot=robot,
-              executor="serial", progress=False)
-    grasp.build(grasp.GraspConfig(grid_spacing=0.04, robust_samples=0, standoffs=(0.0,)), out, obj=load_object("knife"),
-                robot=robot, executor="serial", progress=False)
-    return out
+def db(knife_db):
+    """Coarse databases: reachability at 0.15 m / 72 rotations, its inverse, the knife's grasps
+    (the session's knife_db, shared with the service tests)."""
+    return knife_db
 
 
 @pytest.fixture
