@@ -76,27 +76,6 @@ class AnalyticConfig:
                 raise InvalidInput(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
-def centred_grid(lower: float, upper: float, inc: float) -> np.ndarray:
-    """Values ``anchor + k inc`` within ``[lower, upper]`` (anchor 0, or the middle of the range
-    when 0 is outside it; a continuous joint spans [-pi, pi)), ascending; for a range of 2 pi
-    or more an angle already present modulo 2 pi is dropped."""
-    lo, hi = float(lower), float(upper)
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        lo, hi = -math.pi, math.pi
-    anchor = 0.0 if lo <= 0.0 <= hi else 0.5 * (lo + hi)
-    k0 = math.ceil((lo - anchor) / inc - 1e-9)
-    k1 = math.floor((hi - anchor) / inc + 1e-9)
-    grid = anchor + inc * np.arange(k0, k1 + 1)
-    grid = grid[(grid >= lo - 1e-12) & (grid <= hi + 1e-12)]
-    if hi - lo >= TWO_PI - 1e-9:
-        keep = []
-        for v in sorted(grid, key=lambda x: abs(x - anchor)):
-            if all(abs(wrap_angles(np.array(v - w))) > 1e-9 for w in keep):
-                keep.append(v)
-        grid = np.sort(np.array(keep))
-    return grid
-
-
 def _sp2_constants(w1: np.ndarray, w2: np.ndarray) -> dict:
     """Constants of subproblem 2 for unit axes ``w1``, ``w2`` through a common point."""
     n = np.cross(w1, w2)
@@ -271,15 +250,6 @@ class AnalyticIK(SolverBase):
     def ik_type(self) -> str:
         return self.config.ik_type
 
-    def free_grid(self, free_inc: float | None = None) -> np.ndarray:
-        """The default free-joint values ``(F,)``: every ``free_inc`` from 0 (or the middle of
-        the range when 0 is outside it) out to both limits, ascending, without repeating an
-        angle modulo 2 pi; ``(1,)`` zeros if there is no free joint."""
-        if self.free_index is None:
-            return np.zeros(1)
-        inc = self.config.free_inc if free_inc is None else check_positive("free_inc", free_inc)
-        f = self.free_index
-        return centred_grid(self.lower[f], self.upper[f], inc)
 
     def solve(self, Ts_base_tool, free_values=None, q_ref=None) -> IKResult:
         """All solutions for a batch of targets.

@@ -335,15 +335,6 @@ class DecompositionIK(SolverBase):
     def structure(self) -> Family:
         return self.family
 
-    def free_grid(self, free_inc: float | None = None) -> np.ndarray:
-        """Default free-joint values ``(F,)`` (as :meth:`AnalyticIK.free_grid`); ``(1,)`` zeros without one."""
-        from cocoa_db.ik.analytic import centred_grid
-
-        if self.free_index is None:
-            return np.zeros(1)
-        inc = self.config.free_inc if free_inc is None else check_positive("free_inc", free_inc)
-        f = self.free_index
-        return centred_grid(self.lower[f], self.upper[f], inc)
 
     # ----- public API ----------------------------------------------------------------------------
     def solve(self, Ts_base_tool, free_values=None, q_ref=None) -> IKResult:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions
+from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, centred_grid, check_targets, pack_solutions
 from cocoa_db.validate import check_array, check_choice, check_int, check_positive
 
 
@@ -261,8 +261,6 @@ class NumericIK(SolverBase):
 
     def free_grid(self, free_inc: float | None = None) -> np.ndarray:
         """Free-joint values ``(F,)`` as :meth:`AnalyticIK.free_grid` (needs ``free_index``)."""
-        from cocoa_db.ik.analytic import centred_grid
-
         if self.free_index is None:
             raise InvalidInput("free_grid needs free_index (this numeric solver has no free joint)")
         inc = self.config.free_inc if free_inc is None else check_positive("free_inc", free_inc)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.validate import check_array, check_choice, check_transforms
+from cocoa_db.validate import check_array, check_choice, check_positive, check_transforms
 
 IK_TYPES = ("Transform6D", "Translation3D", "Rotation3D")
 
@@ -104,6 +105,27 @@ def wrap_angles(a: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - a, 2 * np.pi)
 
 
+def centred_grid(lower: float, upper: float, inc: float) -> np.ndarray:
+    """Values ``anchor + k inc`` within ``[lower, upper]`` (anchor 0, or the middle of the range
+    when 0 is outside it; a continuous joint spans [-pi, pi)), ascending; for a range of 2 pi
+    or more an angle already present modulo 2 pi is dropped."""
+    lo, hi = float(lower), float(upper)
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        lo, hi = -math.pi, math.pi
+    anchor = 0.0 if lo <= 0.0 <= hi else 0.5 * (lo + hi)
+    k0 = math.ceil((lo - anchor) / inc - 1e-9)
+    k1 = math.floor((hi - anchor) / inc + 1e-9)
+    grid = anchor + inc * np.arange(k0, k1 + 1)
+    grid = grid[(grid >= lo - 1e-12) & (grid <= hi + 1e-12)]
+    if hi - lo >= 2.0 * math.pi - 1e-9:
+        keep = []
+        for v in sorted(grid, key=lambda x: abs(x - anchor)):
+            if all(abs(wrap_angles(np.array(v - w))) > 1e-9 for w in keep):
+                keep.append(v)
+        grid = np.sort(np.array(keep))
+    return grid
+
+
 class SolverBase:
     """What every IK solver shares: :meth:`solve_one` on top of the batched ``solve``.
 
@@ -121,6 +143,16 @@ class SolverBase:
         if qr.shape != (N, self.n):
             raise InvalidInput(f"q_ref must have shape ({self.n},) or (N={N}, {self.n}), got {qr.shape}")
         return qr
+
+    def free_grid(self, free_inc: float | None = None) -> np.ndarray:
+        """The default free-joint values (of the closed-form solvers) ``(F,)``: every ``free_inc`` from 0 (or the middle of
+        the range when 0 is outside it) out to both limits, ascending, without repeating an
+        angle modulo 2 pi; ``(1,)`` zeros if there is no free joint."""
+        if self.free_index is None:
+            return np.zeros(1)
+        inc = self.config.free_inc if free_inc is None else check_positive("free_inc", free_inc)
+        f = self.free_index
+        return centred_grid(self.lower[f], self.upper[f], inc)
 
     def _free_input(self, free_values, N: int):
         """``free_values`` as ``(F,)`` or ``(N, F)`` (None: the solver's grid); a solver of an arm
