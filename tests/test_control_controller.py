@@ -310,3 +310,56 @@ def test_a_joint_read_just_past_its_limit_is_held_at_the_limit(specs, monkeypatc
     measured[k] = 0.50
     with pytest.raises(InvalidInput):
         ctl.check_limits(ctl.names, ctl.resample(traj)[1])
+
+
+def test_durations_beyond_the_memory_bound_or_the_limits_are_refused(specs):
+    from cocoa_db.control.controller import MAX_EXECUTION_BYTES
+
+    servos = [s for s in specs if s.kind == "servo"]
+    ctl = started(servos)
+    t_start = ctl.time
+    try:
+        for bad in (float("nan"), float("inf"), -1.0, 0.0, "1", 1j):
+            with pytest.raises(InvalidInput, match="seconds"):
+                ctl.hold(bad)
+            with pytest.raises(InvalidInput, match="duration"):
+                ctl.move_to({"left_wrist_pitch": 0.3}, bad)
+        huge = 2.0 * MAX_EXECUTION_BYTES / (len(servos) * 8 * 6) * ctl.config.cycle_time
+        with pytest.raises(InvalidInput, match=r"seconds = .* MiB.*at most"):
+            ctl.hold(huge)
+        with pytest.raises(InvalidInput, match=r"duration = .* MiB.*at most"):
+            ctl.move_to({"left_wrist_pitch": 0.3}, huge)
+        with pytest.raises(InvalidInput, match="targets"):
+            ctl.move_to({"left_wrist_pitch": float("nan")}, 1.0)
+        # the shortest move: the velocity limit of the joint that moves farthest
+        j = ctl.names.index("left_wrist_pitch")
+        d = abs(0.3 - ctl.current_positions()[j])
+        shortest, why = ctl.min_move_duration({"left_wrist_pitch": 0.3})
+        v = servos[j].velocity_limit
+        assert shortest == pytest.approx(max(1.875 * d / v, np.sqrt(10 / np.sqrt(3) * d / ctl.config.max_acceleration)))
+        assert "left_wrist_pitch" in why
+        with pytest.raises(InvalidInput, match=rf"duration = .* too short.* at least {shortest:.4g} s.*left_wrist_pitch"):
+            ctl.move_to({"left_wrist_pitch": 0.3}, 0.5 * shortest)
+        assert ctl.time == t_start  # nothing ran: every refusal came before any cycle
+        t0 = ctl.time
+        log = ctl.move_to({"left_wrist_pitch": 0.3}, max(1.2 * shortest, 0.3))
+        log = ctl.hold(0.3)
+        assert ctl.time > t0 and np.all(np.isfinite(log.true)) and abs(log.true[-1, j] - 0.3) < 0.03
+    finally:
+        ctl.close()
+
+
+def test_an_acceleration_bound_sets_the_shortest_short_move(specs):
+    servos = [s for s in specs if s.kind == "servo"]
+    ctl = started(servos, ControllerConfig(max_acceleration=0.5))
+    try:
+        j = ctl.names.index("left_wrist_pitch")
+        d = abs(0.3 - ctl.current_positions()[j])
+        shortest, why = ctl.min_move_duration({"left_wrist_pitch": 0.3})
+        assert shortest == pytest.approx(np.sqrt(10 / np.sqrt(3) * d / 0.5)) and "max_acceleration" in why
+        t0 = ctl.time
+        with pytest.raises(InvalidInput, match="too short.*max_acceleration 0.5"):
+            ctl.move_to({"left_wrist_pitch": 0.3}, 0.9 * shortest)
+        assert ctl.time == t0
+    finally:
+        ctl.close()

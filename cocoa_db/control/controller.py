@@ -44,6 +44,15 @@ from cocoa_db.fieldbus.dynamixel import ServoMechanics
 from cocoa_db.fieldbus.faults import BusFault
 from cocoa_db.validate import check_fields, check_int, check_number
 
+#: the most memory one execution may allocate for its per-cycle arrays [bytes]: the resampled
+#: demand and the log's demand, actual, motor and true columns, cycles x joints x 8 bytes each
+#: (25 joints at 1 kHz: ~1 MB per simulated second, so about 500 s of motion)
+MAX_EXECUTION_BYTES = 512 * 2**20
+#: per-cycle (cycles, joints) float64 arrays one execution holds (resample + the log's four)
+_ARRAYS_PER_CYCLE = 6
+#: a quintic rest-to-rest move over d in T: peak speed 15/8 d/T, peak acceleration 10/sqrt(3) d/T^2
+_QUINTIC_PEAK_SPEED, _QUINTIC_PEAK_ACCEL = 1.875, 10.0 / math.sqrt(3.0)
+
 #: joint kinds (plants) per bus, from the adapters
 ETHERCAT_KINDS = ADAPTERS["ethercat"].PLANTS
 SERVO_KINDS = ADAPTERS["dynamixel"].PLANTS
@@ -127,6 +136,8 @@ class ControllerConfig:
     quick_stop_deceleration: float = 20.0
     #: PPM profile acceleration and deceleration, joint side [u/s^2]
     profile_acceleration: float = 20.0
+    #: the joint acceleration move_to's quintic may ask for (the URDF has no acceleration limits) [u/s^2]
+    max_acceleration: float = 20.0
     #: sync-manager watchdog of every slave [s]
     watchdog_timeout: float = 0.1
     #: consecutive working-counter mismatches tolerated before quick stop [-]
@@ -153,8 +164,8 @@ class ControllerConfig:
 
     def __post_init__(self):
         check_fields(self, ("cycle_time", "bandwidth_single", "bandwidth_dual", "bandwidth_base", "following_error_window",
-                            "position_window", "quick_stop_deceleration", "profile_acceleration", "watchdog_timeout",
-                            "servo_period"), check_number, positive=True)
+                            "position_window", "quick_stop_deceleration", "profile_acceleration", "max_acceleration",
+                            "watchdog_timeout", "servo_period"), check_number, positive=True)
         if not isinstance(self.position_window_time, (int, float)) or not 0 <= self.position_window_time < 65.535:
             raise InvalidInput(f"ControllerConfig.position_window_time must be in [0, 65.535) s, got {self.position_window_time!r}")
         if self.mode not in ("csp", "ppm"):
@@ -444,6 +455,7 @@ class Controller:
         if not self.started:
             raise InvalidInput("Controller.start() must be called before execute()")
         traj = JointTrajectory.of(trajectory, rate=1.0 / self.config.cycle_time)
+        self._check_length("the trajectory's duration", float(traj.times[-1]))
         unknown = [n for n in traj.joint_names if n not in self.names]
         if unknown:
             raise InvalidInput(f"trajectory names unknown joints {unknown}; joints are {self.names}")
@@ -517,17 +529,55 @@ class Controller:
     def _start_tolerance(self, i: int) -> float:
         return float(self._tolerance[i])
 
-    def move_to(self, targets: Mapping[str, float], duration: float) -> ExecutionLog:
-        """Move the named joints to ``targets`` [u] along a quintic (rest to rest) in ``duration`` [s]."""
-        if not duration > 0:
-            raise InvalidInput(f"duration must be > 0 s, got {duration!r}")
+    def _check_length(self, name: str, seconds: float) -> None:
+        """Refuse (InvalidInput naming ``name``) a motion whose per-cycle arrays would pass
+        :data:`MAX_EXECUTION_BYTES`."""
+        cycles = seconds / self.config.cycle_time + 1
+        need = cycles * len(self.names) * 8 * _ARRAYS_PER_CYCLE
+        if need > MAX_EXECUTION_BYTES:
+            most = (MAX_EXECUTION_BYTES / (len(self.names) * 8 * _ARRAYS_PER_CYCLE) - 1) * self.config.cycle_time
+            raise InvalidInput(f"{name} = {seconds:g} s would need {need / 2**20:,.0f} MiB of per-cycle arrays for "
+                               f"{len(self.names)} joints at {self.config.cycle_time:g} s cycles; at most {most:,.1f} s "
+                               f"(MAX_EXECUTION_BYTES = {MAX_EXECUTION_BYTES / 2**20:,.0f} MiB) per execution")
+
+    def min_move_duration(self, targets: Mapping[str, float]) -> tuple[float, str]:
+        """``(seconds, why)``: the shortest quintic :meth:`move_to` to ``targets`` that stays within
+        every joint's velocity limit and ``config.max_acceleration``, and the joint and limit that set it."""
+        names, q1, q0 = self._move_targets(targets)
+        best, why = 0.0, "no motion"
+        a_max = self.config.max_acceleration
+        for n, d in zip(names, np.abs(q1 - q0)):
+            v_max = self.specs[self.names.index(n)].velocity_limit
+            t_v, t_a = _QUINTIC_PEAK_SPEED * d / v_max, math.sqrt(_QUINTIC_PEAK_ACCEL * d / a_max)
+            if max(t_v, t_a) > best:
+                best = max(t_v, t_a)
+                why = (f"{n!r} moves {d:.4g} u: its velocity limit {v_max:g} u/s" if t_v >= t_a else
+                       f"{n!r} moves {d:.4g} u: max_acceleration {a_max:g} u/s^2")
+        return best, why
+
+    def _move_targets(self, targets: Mapping[str, float]) -> tuple[tuple, np.ndarray, np.ndarray]:
+        """``(names, q1, q0)`` of a move: the named joints, their checked targets and where they are."""
+        if not isinstance(targets, Mapping) or not targets:
+            raise InvalidInput(f"targets must be a non-empty mapping of joint name -> position, got {targets!r}")
         names = tuple(targets)
         unknown = [n for n in names if n not in self.names]
         if unknown:
             raise InvalidInput(f"move_to names unknown joints {unknown}")
-        q1 = np.array([float(targets[n]) for n in names])
-        q0 = self.current_positions()[[self.names.index(n) for n in names]]
+        q1 = np.array([check_number(f"targets[{n!r}]", targets[n]) for n in names])
         self.check_limits(names, q1[None, :])
+        return names, q1, self.current_positions()[[self.names.index(n) for n in names]]
+
+    def move_to(self, targets: Mapping[str, float], duration: float) -> ExecutionLog:
+        """Move the named joints to ``targets`` [u] along a quintic (rest to rest) in ``duration`` [s].
+        A duration shorter than :meth:`min_move_duration` (the velocity and acceleration limits) or
+        longer than :data:`MAX_EXECUTION_BYTES` allows is refused with :class:`InvalidInput`."""
+        duration = check_number("duration", duration, positive=True, unit="s")
+        self._check_length("duration", duration)
+        names, q1, q0 = self._move_targets(targets)
+        shortest, why = self.min_move_duration(targets)
+        if duration < shortest * (1 - 1e-9):
+            raise InvalidInput(f"duration = {duration:g} s is too short for this move: at least {shortest:.4g} s "
+                               f"({why})")
         n = max(int(round(duration / 0.01)), 2) + 1
         t = np.linspace(0.0, duration, n)
         s = t / duration
@@ -535,7 +585,9 @@ class Controller:
         return self.execute(JointTrajectory(names, t, q0 + np.outer(blend, q1 - q0)))
 
     def hold(self, seconds: float) -> ExecutionLog:
-        """Hold every joint where it is for ``seconds``."""
+        """Hold every joint where it is for ``seconds`` (> 0, within :data:`MAX_EXECUTION_BYTES`)."""
+        seconds = check_number("seconds", seconds, positive=True, unit="s")
+        self._check_length("seconds", seconds)
         q = self.current_positions()
         return self.execute(JointTrajectory(self.names, np.array([0.0, seconds]), np.vstack([q, q])))
 
@@ -613,6 +665,7 @@ def reference_input(kind: str, spec: JointSpec, *, q0: float | None = None, dura
 
 
 __all__ = [
+    "MAX_EXECUTION_BYTES",
     "reference_input",
     "ETHERCAT_KINDS",
     "SERVO_KINDS",
