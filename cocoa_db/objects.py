@@ -18,8 +18,9 @@ Bad input gets a typed error: :class:`UnknownObject` for a name not in the libra
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -242,6 +243,86 @@ def check_mesh(name: str, mesh) -> None:
         raise InvalidMesh(f"object {name!r}: mesh faces are not consistently wound outward (volume {mesh.volume:g})")
 
 
+#: the mesh files an object may come from (what trimesh reads)
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".off", ".glb", ".gltf", ".dae")
+#: a user mesh's properties when none are given (``build grasp --mesh``, a scene's mesh entry)
+MESH_DEFAULTS = {"mass": 0.1, "friction": 0.5}
+#: larger meshes are refused: a graspable object needs no more, and the ray casts scale with it
+MAX_MESH_FACES = 200_000
+#: m: larger objects are refused (a mesh in millimetres is 1000x too big: give its scale)
+MAX_OBJECT_EXTENT = 2.0
+#: bytes: larger mesh files are refused before trimesh reads them
+MAX_MESH_FILE_BYTES = 64 * 2 ** 20
+
+
+def _stem_name(path: Path) -> str:
+    """The object name a mesh file gives (its stem), or an error saying to name it."""
+    name = path.stem
+    if not name or any(c in name for c in "/\\ ."):
+        raise InvalidInput(f"mesh file {str(path)!r}: its stem {name!r} is not a valid object name (no '.', '/', "
+                           f"'\\' or spaces); give the object a name (--name NAME, or 'object: NAME' in a scene)")
+    return name
+
+
+def read_mesh(path, *, name: str, scale=1.0, where: str | None = None):
+    """The triangle mesh in file ``path`` (scaled by ``scale``, metres per mesh unit), checked:
+    :class:`InvalidMesh` naming the file when it is missing, unreadable, too large, empty, has
+    non-finite vertices or, for grasping, is not watertight (:func:`check_mesh`)."""
+    import trimesh
+
+    where = where or f"object {name!r}"
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} not found")
+    if path.stat().st_size > MAX_MESH_FILE_BYTES:
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} is {path.stat().st_size / 2 ** 20:.0f} MiB, more than the "
+                          f"{MAX_MESH_FILE_BYTES // 2 ** 20} MiB allowed (simplify it)")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or not scale > 0:
+        raise InvalidInput(f"{where}: scale must be a number > 0 (finite, metres per mesh unit), got {scale!r}")
+    try:
+        # process=False: trimesh's processing drops NaN vertices silently; they are refused below
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many kinds for unreadable files
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} could not be read: {exc}") from None
+    if not isinstance(mesh, trimesh.Trimesh):  # an empty scene comes back as a Scene or list
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} holds no triangles (empty)")
+    if len(mesh.faces) == 0:
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} is empty (0 faces); an object needs a closed surface")
+    if len(mesh.faces) > MAX_MESH_FACES:
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} has {len(mesh.faces)} faces, more than the "
+                          f"{MAX_MESH_FACES} allowed (simplify it, e.g. trimesh's simplify_quadric_decimation)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        bad = int(np.sum(~np.all(np.isfinite(mesh.vertices), axis=1)))
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} has {bad} vertices with NaN or infinite coordinates")
+    mesh.process()   # as trimesh.load(process=True) does: the built-in objects keep their mesh hashes
+    if scale != 1.0:
+        mesh.apply_scale(float(scale))
+    extent = float(np.max(mesh.extents))
+    if extent > MAX_OBJECT_EXTENT:
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r} is {extent:g} m across (scale {scale:g}), more than "
+                          f"the {MAX_OBJECT_EXTENT:g} m a graspable object may be; if it is in millimetres, "
+                          f"give scale: 0.001")
+    try:
+        check_mesh(name, mesh)
+    except InvalidMesh as exc:
+        raise InvalidMesh(f"{where}: mesh file {str(path)!r}: {exc}") from None
+    return mesh
+
+
+def mesh_object(path, *, name: str | None = None, mass=None, friction=None, symmetry=None, scale=1.0,
+                description: str = "", where: str | None = None) -> GraspObject:
+    """A :class:`GraspObject` from a mesh file (its name: ``name`` or the file's stem; mass kg
+    and friction default to :data:`MESH_DEFAULTS`; ``symmetry`` as in :meth:`Symmetry.parse`)."""
+    path = Path(path)
+    name = _stem_name(path) if name is None else name
+    where = where or f"object {name!r}"
+    mesh = read_mesh(path, name=name, scale=scale, where=where)
+    return GraspObject(name=name, mesh=mesh, mass=MESH_DEFAULTS["mass"] if mass is None else mass,
+                       friction=MESH_DEFAULTS["friction"] if friction is None else friction,
+                       symmetry=Symmetry.parse(symmetry, name=f"{where}: symmetry"), description=description,
+                       source=str(path))
+
+
 class ObjectLibrary:
     """A YAML object library and the meshes beside it.
 
@@ -256,8 +337,14 @@ class ObjectLibrary:
         self.path = Path(path) if path is not None else _default_library()
         if self.path.is_dir():
             self.path = self.path / "objects.yaml"
+        if self.path.suffix.lower() in MESH_SUFFIXES:
+            # a mesh file is a library of one object: its stem, with the default properties
+            self._entries = {_stem_name(self.path): dict(MESH_DEFAULTS, mesh=self.path.name)}
+            self._cache: dict[str, GraspObject] = {}
+            return
         if not self.path.is_file():
-            raise InvalidInput(f"library must be an object library YAML file, got {str(self.path)!r} (not found)")
+            raise InvalidInput(f"library must be an object library YAML file or a mesh file "
+                               f"({', '.join(MESH_SUFFIXES)}), got {str(self.path)!r} (not found)")
         try:
             doc = yaml.safe_load(self.path.read_text())
         except yaml.YAMLError as exc:
@@ -304,32 +391,10 @@ class ObjectLibrary:
         """The object ``name`` (cached)."""
         if name in self._cache:
             return self._cache[name]
-        import trimesh
-
         entry = self._entry(name)
-        mesh_path = self.path.parent / str(entry["mesh"])
-        if not mesh_path.is_file():
-            raise InvalidMesh(f"object {name!r}: mesh file {str(mesh_path)!r} not found")
-        try:
-            mesh = trimesh.load(mesh_path, force="mesh", process=True)
-        except Exception as exc:  # trimesh raises many kinds for unreadable files
-            raise InvalidMesh(f"object {name!r}: mesh file {str(mesh_path)!r} could not be read: {exc}") from None
-        if not isinstance(mesh, trimesh.Trimesh):  # an empty scene comes back as a Scene or list
-            raise InvalidMesh(f"object {name!r}: mesh file {str(mesh_path)!r} holds no triangles (empty)")
-        scale = entry.get("scale", 1.0)
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not scale > 0:
-            raise InvalidInput(f"library entry {name!r}: scale must be a number > 0 (metres per mesh unit), got {scale!r}")
-        if scale != 1.0:
-            mesh.apply_scale(float(scale))
-        obj = GraspObject(
-            name=name,
-            mesh=mesh,
-            mass=entry["mass"],
-            friction=entry["friction"],
-            symmetry=Symmetry.parse(entry.get("symmetry"), name=f"library entry {name!r}: symmetry"),
-            description=str(entry.get("description", "")),
-            source=str(mesh_path),
-        )
+        obj = mesh_object(self.path.parent / str(entry["mesh"]), name=name, mass=entry["mass"],
+                          friction=entry["friction"], symmetry=entry.get("symmetry"), scale=entry.get("scale", 1.0),
+                          description=str(entry.get("description", "")), where=f"library entry {name!r}")
         self._cache[name] = obj
         return obj
 
@@ -347,5 +412,65 @@ def object_names(library: str | Path | None = None) -> tuple:
     return ObjectLibrary(library).names
 
 
+# ----- user objects: known by kind to every module (scenes, queries, grasp-store checks) -----
+_USER_OBJECTS: dict = {}
+
+
+@lru_cache(maxsize=1)
+def _builtin_library() -> ObjectLibrary:
+    return ObjectLibrary()
+
+
+def register_object(obj: GraspObject) -> GraspObject:
+    """Make the user object ``obj`` known by its name (its kind in scenes) to :func:`find_object`,
+    for this process. A kind names one mesh: another object of that name (a built-in one or one
+    registered before) with a different mesh or properties is :class:`~cocoa_db.errors.InvalidInput`
+    naming both files. Returns the object registered."""
+    if not isinstance(obj, GraspObject):
+        raise InvalidInput(f"obj must be a GraspObject, got {type(obj).__name__}")
+    known = _USER_OBJECTS.get(obj.name)
+    if known is None and obj.name in _builtin_library().names:
+        known = _builtin_library().load(obj.name)
+    if known is not None:
+        if known.mesh_hash != obj.mesh_hash:
+            raise InvalidInput(f"object kind {obj.name!r} from {obj.source or 'memory'!r} is not the {obj.name!r} already "
+                               f"known (from {known.source or 'memory'!r}: another mesh or other properties); "
+                               f"give the new object another name")
+        return known
+    _USER_OBJECTS[obj.name] = obj
+    return obj
+
+
+def use_library(library) -> ObjectLibrary:
+    """Register every object of a user library (a YAML library or a mesh file; :func:`register_object`)."""
+    lib = library if isinstance(library, ObjectLibrary) else ObjectLibrary(library)
+    for n in lib.names:
+        register_object(lib.load(n))
+    return lib
+
+
+def find_object(kind: str) -> GraspObject:
+    """The object of kind ``kind``: a registered user object, else the built-in library's
+    (:class:`UnknownObject` naming both when neither has it)."""
+    if kind in _USER_OBJECTS:
+        return _USER_OBJECTS[kind]
+    lib = _builtin_library()
+    if kind not in lib.names:
+        raise UnknownObject(f"object kind must be one of the built-in objects {list(lib.names)} or a user object "
+                            f"(a scene's mesh entry, or --library FILE) {sorted(_USER_OBJECTS)}, got {kind!r}")
+    return lib.load(kind)
+
+
+def object_from_config(config: dict) -> GraspObject:
+    """The object a grasp store was built for, from its config (``object``, ``library`` and, for
+    ``build grasp --mesh``, ``object_properties``): what ``verify --robot`` checks against."""
+    props = config.get("object_properties")
+    if props:
+        return mesh_object(config["library"], name=config["object"], mass=props["mass"], friction=props["friction"],
+                           symmetry=props.get("symmetry"), scale=props.get("scale", 1.0))
+    return ObjectLibrary(config.get("library")).load(config["object"])
+
+
 __all__ = ["GraspObject", "ObjectLibrary", "Symmetry", "UnknownObject", "InvalidMesh", "check_mesh", "RayHits", "ray_hits",
-           "load_object", "object_names", "DEFAULT_LIBRARY"]
+           "load_object", "object_names", "DEFAULT_LIBRARY", "MESH_SUFFIXES", "MESH_DEFAULTS", "read_mesh", "mesh_object",
+           "register_object", "use_library", "find_object", "object_from_config"]

@@ -13,9 +13,11 @@ A scene is a YAML file in ``data/scenes/`` (or any path)::
     obstacles:                                   # primitives; z omitted = standing on the floor
       - {name: wall_n, box: [6.0, 0.1, 2.5], xy: [0.0, 3.0]}
       - {name: plant, cylinder: [0.25, 1.0], xyz: [1.0, 1.0, 0.5], rpy: [0, 0, 0]}
+    library: my_objects.yaml                     # optional: user object libraries (a file or a list)
     objects:                                     # library objects (cocoa_db.objects): mug, knife, ...
       - {name: can, object: can, surface: shelf/board_2, xy: [0.75, 0.1], yaw: 0.0}
       - {name: mug_9, object: mug, xyz: [1.0, 0.2, 0.77], rpy: [0, 0, 0]}
+      - {name: part_1, mesh: meshes/part.stl, mass: 0.2, friction: 0.6, surface: table, xy: [0.9, -0.2]}
     targets:                                     # goal poses of objects (same keys as objects)
       - {name: knife, surface: table, xy: [0.9, 0.2], yaw: 0.0}
     poses:                                       # named base poses [x, y, yaw]
@@ -35,6 +37,14 @@ Poses: ``xyz`` (m) and ``rpy`` (rad, URDF convention: R = Rz(yaw) Ry(pitch) Rx(r
 object name must be unique among obstacles and objects; an object's ``object`` names its kind
 in the object library.
 
+User objects. ``library`` names object library files (the YAML of ``build grasp --library``,
+or a mesh file: one object named after its stem); their objects are kinds like the built-in
+ones. An object entry with ``mesh: FILE`` is a user mesh: its kind is ``object`` or the file's
+stem, with ``mass`` (kg), ``friction``, ``symmetry`` and ``scale`` (m per mesh unit), defaults
+:data:`cocoa_db.objects.MESH_DEFAULTS`, as ``cocoa-db build grasp --mesh FILE`` uses. Paths are
+relative to the scene file. User kinds are registered for the process
+(:func:`cocoa_db.objects.register_object`): one kind, one mesh.
+
 Frames, shapes and units follow docs/ARCHITECTURE.md, "Notation"; a base pose ``[x, y, yaw]``
 is the floor pose of :class:`~cocoa_db.spatial.BasePose`.
 """
@@ -44,14 +54,13 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
 from cocoa_db.collision import Obstacle
-from cocoa_db.errors import InvalidInput, MissingDependency
+from cocoa_db.errors import InvalidInput
 from cocoa_db.spatial import BasePose, planar_transform
 
 __all__ = [
@@ -124,54 +133,14 @@ class Surface:
         return bool(abs(p[0]) <= self.size[0] / 2 - margin and abs(p[1]) <= self.size[1] / 2 - margin)
 
 
-@lru_cache(maxsize=None)
 def object_mesh(kind: str):
-    """The collision mesh (``trimesh.Trimesh``, in the object's frame) of a library object.
+    """The collision mesh (``trimesh.Trimesh``, in the object's frame) of an object kind: a
+    built-in library object or a user object a scene or ``--library`` registered
+    (:func:`cocoa_db.objects.find_object`). Raises :class:`~cocoa_db.errors.InvalidInput` for
+    an unknown kind."""
+    from cocoa_db.objects import find_object
 
-    It comes from the object library :mod:`cocoa_db.objects`. Raises
-    :class:`~cocoa_db.errors.InvalidInput` for an unknown name.
-    """
-    try:
-        from cocoa_db import objects as library
-    except ImportError:
-        library = None
-    if library is not None:
-        return _library_mesh(library, kind)
-    return _stand_in_mesh(kind)
-
-
-def _library_mesh(library, kind: str):
-    for fn in ("load_object", "get_object", "object_model"):
-        if hasattr(library, fn):
-            obj = getattr(library, fn)(kind)
-            mesh = getattr(obj, "mesh", obj)
-            return mesh
-    raise MissingDependency("cocoa_db.objects has no load_object(name): cannot read object meshes")  # pragma: no cover
-
-
-def _stand_in_mesh(kind: str):
-    """Primitive stand-ins (frame at the bottom centre, z up) used only while the object library
-    module is not installed: the built-in kinds' bounding shapes."""
-    import trimesh
-
-    if kind not in _BUILTIN_KINDS:
-        raise InvalidInput(f"object kind must be one of {list(_BUILTIN_KINDS)}, got {kind!r}")
-    if kind == "mug":
-        m = trimesh.creation.cylinder(radius=0.04, height=0.10)
-        m.apply_translation([0, 0, 0.05])
-    elif kind == "can":
-        m = trimesh.creation.cylinder(radius=0.033, height=0.12)
-        m.apply_translation([0, 0, 0.06])
-    elif kind == "bowl":
-        m = trimesh.creation.cylinder(radius=0.08, height=0.06)
-        m.apply_translation([0, 0, 0.03])
-    elif kind == "box":
-        m = trimesh.creation.box([0.06, 0.10, 0.16])
-        m.apply_translation([0, 0, 0.08])
-    else:  # knife
-        m = trimesh.creation.box([0.22, 0.025, 0.015])
-        m.apply_translation([0, 0, 0.0075])
-    return m
+    return find_object(kind).mesh
 
 
 @dataclass(frozen=True)
@@ -192,6 +161,7 @@ class Scene:
     base_pose: tuple = (0.0, 0.0, 0.0)            #: default base pose (x, y, yaw), m, m, rad
     description: str = ""                         #: free text
     source: str = ""                              #: the file it came from
+    user_objects: Mapping = field(default_factory=dict)  #: kind -> GraspObject: the scene's meshes and libraries
 
     def __post_init__(self):
         names = [o.name for o in self.obstacles] + [o.name for o in self.objects]
@@ -365,7 +335,9 @@ def load_scene(name_or_path) -> "Scene":
     return parse_scene(doc, source=str(path))
 
 
-_TOP_KEYS = {"name", "description", "bounds", "robot", "furniture", "obstacles", "objects", "targets", "poses"}
+_TOP_KEYS = {"name", "description", "bounds", "robot", "furniture", "obstacles", "objects", "targets", "poses",
+             "library"}
+_MESH_KEYS = {"mesh", "mass", "friction", "symmetry", "scale"}
 _PRIMITIVE_KEYS = {"box", "cylinder", "sphere"}
 
 
@@ -566,19 +538,14 @@ def parse_scene(doc, source: str = "<dict>") -> "Scene":
             Ts[2, 3] += o.size[2] / 2
             surfaces.setdefault(o.name, Surface(o.name, o.name, float(Ts[2, 3]), Ts, (o.size[0], o.size[1])))
 
+    user = _user_libraries(ctx, doc)
     objects = []
     for k, e in enumerate(_list(ctx, doc, "objects")):
         where = f"objects[{k}]"
-        e = ctx.mapping(where, e, {"name", "object", "surface", "xy", "xyz", "rpy", "yaw"})
+        e = ctx.mapping(where, e, {"name", "object", "surface", "xy", "xyz", "rpy", "yaw"} | _MESH_KEYS)
         oname = ctx.name(where, e)
         where = f"object {oname!r}"
-        kind = e.get("object")
-        if not isinstance(kind, str):
-            raise ctx.err(where, f"needs object: KIND (an object-library name such as {list(_BUILTIN_KINDS)}), got {kind!r}")
-        try:
-            object_mesh(kind)
-        except InvalidInput as exc:
-            raise ctx.err(where, str(exc)) from None
+        kind = _object_kind(ctx, where, e, user)
         objects.append(SceneObject(oname, kind, _parse_placed(ctx, where, e, surfaces, kind)))
     kinds = {o.name: o.kind for o in objects}
 
@@ -603,7 +570,7 @@ def parse_scene(doc, source: str = "<dict>") -> "Scene":
     try:
         scene = Scene(name=name, bounds=bounds, obstacles=tuple(obstacles), objects=tuple(objects),
                       surfaces=surfaces, targets=targets, poses=poses, base_pose=base,
-                      description=str(doc.get("description", "")), source=source)
+                      description=str(doc.get("description", "")), source=source, user_objects=user)
     except InvalidInput as exc:
         raise InvalidInput(f"scene {source!r}: {exc}") from None
     for pname, (x, y, _) in list(poses.items()) + [("robot.base", base)]:
@@ -611,6 +578,64 @@ def parse_scene(doc, source: str = "<dict>") -> "Scene":
             raise ctx.err(f"poses.{pname}" if pname != "robot.base" else pname,
                           f"({x}, {y}) lies outside the bounds {bounds.tolist()}")
     return scene
+
+
+def _relative(ctx: _Ctx, value) -> Path:
+    """A path from the scene file: relative ones are from the file's folder."""
+    p = Path(os.fspath(value))
+    if not p.is_absolute() and ctx.source not in ("", "<dict>"):
+        p = Path(ctx.source).parent / p
+    return p
+
+
+def _user_libraries(ctx: _Ctx, doc: dict) -> dict:
+    """The objects of the scene's ``library: FILE`` (or a list of files), registered by kind."""
+    from cocoa_db.objects import register_object, ObjectLibrary
+
+    libs = doc.get("library") or []
+    libs = [libs] if isinstance(libs, str) else libs
+    if not isinstance(libs, list) or not all(isinstance(x, str) and x for x in libs):
+        raise ctx.err("library", f"must be an object library file (YAML or a mesh) or a list of them, got {libs!r}")
+    user = {}
+    for x in libs:
+        try:
+            lib = ObjectLibrary(_relative(ctx, x))
+            for n in lib.names:
+                user[n] = register_object(lib.load(n))
+        except InvalidInput as exc:
+            raise ctx.err("library", str(exc)) from None
+    return user
+
+
+def _object_kind(ctx: _Ctx, where: str, e: dict, user: dict) -> str:
+    """The kind of an object entry: ``object: KIND`` (built-in, or from the scene's libraries), or
+    a user mesh ``mesh: FILE`` (kind: ``object`` or the file's stem) with mass, friction, symmetry
+    and scale; a mesh object joins ``user``."""
+    from cocoa_db.objects import mesh_object, register_object
+
+    kind = e.get("object")
+    if "mesh" not in e:
+        given = sorted(set(e) & (_MESH_KEYS - {"mesh"}))
+        if given:
+            raise ctx.err(where, f"{given} belong to a user mesh (mesh: FILE); a library object's come from its library")
+        if not isinstance(kind, str):
+            raise ctx.err(where, f"needs object: KIND (a built-in object such as {list(_BUILTIN_KINDS)} or one of the "
+                                 f"scene's library), or mesh: FILE (a user mesh), got {kind!r}")
+    elif kind is not None and not isinstance(kind, str):
+        raise ctx.err(where, f"object must be a kind name for the mesh, got {kind!r}")
+    try:
+        if "mesh" in e:
+            if not isinstance(e["mesh"], str) or not e["mesh"]:
+                raise InvalidInput(f"mesh must be a mesh file path (relative to the scene file), got {e['mesh']!r}")
+            obj = register_object(mesh_object(_relative(ctx, e["mesh"]), name=kind, mass=e.get("mass"),
+                                              friction=e.get("friction"), symmetry=e.get("symmetry"),
+                                              scale=e.get("scale", 1.0), where=f"mesh of {where}"))
+            user[obj.name] = obj
+            return obj.name
+        object_mesh(kind)
+    except InvalidInput as exc:
+        raise ctx.err(where, str(exc)) from None
+    return kind
 
 
 def _list(ctx: _Ctx, doc: dict, key: str) -> list:
