@@ -77,13 +77,18 @@ class Planner:
     ``robot``: a :class:`~cocoa_db.robot.RobotModel` (None: the built-in CoCoA); ``db_dir``:
     the folder of the databases (None: only navigation and joint-goal motions); ``scene``: a
     built-in scene name, a YAML path or a :class:`~cocoa_db.scene.Scene`. ``q (nv,)`` and
-    ``base_pose (x, y, yaw)`` set the initial state. The configs set the defaults of each
+    ``base_pose (x, y, yaw)`` set the initial state. ``library``: a user object library (YAML,
+    or a mesh file) whose objects scenes may hold (:func:`cocoa_db.objects.use_library`). The configs set the defaults of each
     query; every query also takes a ``config`` for one call.
     """
 
     def __init__(self, robot=None, db_dir=None, scene="apartment", *, q=None, base_pose=None,
                  navigation: NavigationConfig = NavigationConfig(), arm_motion: ArmMotionConfig = ArmMotionConfig(),
-                 grasp: GraspQueryConfig = GraspQueryConfig(), base: BasePoseConfig = BasePoseConfig()):
+                 grasp: GraspQueryConfig = GraspQueryConfig(), base: BasePoseConfig = BasePoseConfig(), library=None):
+        if library is not None:   # user objects (a library YAML or a mesh file), known by kind to the scene and stores
+            from cocoa_db.objects import use_library
+
+            use_library(library)
         if robot is None:
             from cocoa_db.robot import load_robot
 
@@ -230,11 +235,11 @@ class Planner:
         others = [e.name for e in self.robot.end_effectors if e.name != gripper]
         path = stores.grasp.find(db, gripper, kind, others)
         if path not in self._grasp_tables:
-            from cocoa_db.objects import load_object
+            from cocoa_db.objects import find_object
 
             table = stores.grasp.open(path)
             try:
-                obj = load_object(kind)
+                obj = find_object(kind)
             except InvalidInput:   # an object the library does not hold: nothing to check against
                 obj = None
             if obj is not None:
