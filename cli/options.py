@@ -19,6 +19,7 @@ import click
 from cocoa_db.errors import InvalidInput
 
 __all__ = ["robot_options", "load_robot_options", "robot_option_values", "executor_options", "executor_args", "query_options",
+           "query_library",
            "json_option", "workers_option", "number_list", "EXECUTORS"]
 
 #: the ``--executor`` choices (the job engine's executors, :mod:`cocoa_db.jobs`)
@@ -117,12 +118,35 @@ def executor_args(executor: str, workers, scheduler, resume: bool, quiet: bool) 
 def query_options(f):
     """What every ``cocoa-db query ...`` command takes: the robot (:func:`robot_options`) and
     ``--server URL``, a running ``cocoa-db serve`` to ask instead of loading the stores (its
-    bearer token from ``$COCOA_DB_TOKEN``)."""
-    return _apply(robot_options(f), [
+    bearer token from ``$COCOA_DB_TOKEN``), and ``--library FILE``, user objects the scene may
+    hold (kept like the robot options, read with :func:`query_library`)."""
+    import functools
+
+    @functools.wraps(f)
+    def wrapper(*args, **kwargs):
+        ctx = click.get_current_context(silent=True)
+        library = kwargs.pop("library", None)
+        if ctx is not None:
+            ctx.meta[_LIBRARY_META] = library
+        return f(*args, **kwargs)
+
+    return _apply(robot_options(wrapper), [
         click.option("--server", default=None, metavar="URL",
                      help="Ask a running `cocoa-db serve` at URL instead of loading the stores "
                           "(token: $COCOA_DB_TOKEN; the robot, scene and databases are the service's)."),
+        click.option("--library", type=click.Path(dir_okay=False), default=None,
+                     help="User object library (the YAML of `build grasp --library`, or a mesh file) whose "
+                          "objects the scene may hold."),
     ])
+
+
+_LIBRARY_META = "cocoa_db.library"
+
+
+def query_library():
+    """The current query command's ``--library`` (None: none given)."""
+    ctx = click.get_current_context(silent=True)
+    return None if ctx is None else ctx.meta.get(_LIBRARY_META)
 
 
 def json_option(help: str = "Print JSON."):

@@ -14,7 +14,9 @@ import os
 
 import click
 
-from cocoa_db.cli.options import FigureFile, json_option, load_robot_options, number_list, query_options, robot_option_values
+from cocoa_db.cli.options import (
+    FigureFile, json_option, load_robot_options, number_list, query_library, query_options, robot_option_values,
+)
 
 DB_HELP = "Folder of the databases (default: $COCOA_DB_DIR or ./db)."
 PLANNER_HELP = ("OMPL planner: rrtconnect, or another of the query layer's registry (docs/queries.md lists them; "
@@ -41,7 +43,7 @@ def _planner(scene, db, robot_args=(None, None), need_db=True, **kw):
     if need_db and not os.path.isdir(d):
         raise DatabaseError(f"the database folder {d!r} does not exist: pass --db DIR or build the databases with "
                             f"`cocoa-db build all --out {d}` and `cocoa-db build grasp --object all --out {d}`")
-    return Planner(robot, d if os.path.isdir(d) else None, scene, **kw)
+    return Planner(robot, d if os.path.isdir(d) else None, scene, library=query_library(), **kw)
 
 
 def _remote(server, scene, db, robot_args, base_pose=None):
@@ -58,7 +60,8 @@ def _remote(server, scene, db, robot_args, base_pose=None):
     extra = robot_option_values()
     for name, value in (("--db", db), ("--urdf", robot_args[0]), ("--srdf", robot_args[1]),
                         ("--package-dir", extra["package_dirs"] or None), ("--torso-joint/--no-torso", extra["torso_joint"]),
-                        ("--no-collision-meshes", None if extra["collision_meshes"] else True)):
+                        ("--no-collision-meshes", None if extra["collision_meshes"] else True),
+                        ("--library", query_library())):
         if value is not None:
             raise InvalidInput(f"{name} is the service's with --server (cocoa-db serve {name} ...): give {name} "
                                f"or --server, not both (got {name} {value})")
