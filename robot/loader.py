@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.robot.model_checks import check_srdf, check_urdf
 from cocoa_db.validate import check_array
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -349,13 +350,16 @@ class RobotModel:
         self.package_dirs = tuple(str(Path(d).expanduser().resolve()) for d in package_dirs)  #: --package-dir
         self.collision_meshes = bool(collision_meshes)  #: False: --no-collision-meshes
         text, self.dropped_collision_meshes = resolved_urdf(urdf, self.package_dirs, self.collision_meshes)
+        # a bad model is refused here, naming the file and the element, before pinocchio sees it
+        names = check_urdf(urdf, text)
+        self.srdf = parse_srdf(srdf)
+        check_srdf(srdf, self.srdf, names)
         self.urdf_joints = _urdf_joints(text)  #: joint name -> (type, parent link, child link)
         try:
             self.model = pin.buildModelFromXML(text, mimic=True)
         except (RuntimeError, ValueError) as exc:
             raise RobotModelError(f"urdf {str(urdf)!r} could not be loaded: {exc}") from None
         self.data = self.model.createData()
-        self.srdf = parse_srdf(srdf)
         try:
             self.collision_model = pin.buildGeomFromUrdfString(self.model, text, pin.COLLISION)
         except (RuntimeError, ValueError) as exc:
@@ -781,5 +785,5 @@ def _urdf_joints(text: str) -> dict:
         parent, child = j.find("parent"), j.find("child")
         out[j.get("name")] = {"type": j.get("type"), "parent": parent.get("link") if parent is not None else None,
                               "child": child.get("link") if child is not None else None,
-                              "axis": list(axis / np.linalg.norm(axis)), "mimic": mimic}
+                              "axis": list(axis / (np.linalg.norm(axis) or 1.0)), "mimic": mimic}   # a fixed joint's may be 0
     return out
