@@ -15,8 +15,13 @@ from cocoa_db.validate import check_int
 
 
 @click.command("grasp")
-@click.option("--object", "object_spec", required=True,
-              help="Object name from the library, several separated by commas, or 'all'.")
+@click.option("--object", "object_spec", default=None,
+              help="Object name from the library, several separated by commas, or 'all' (or give --mesh).")
+@click.option("--mesh", type=click.Path(dir_okay=False), default=None,
+              help="A user mesh file (STL, OBJ, PLY, ...; metres) to grasp, instead of --object: its kind is the file's "
+                   "stem or --name, its mass --mass and its friction --friction (defaults 0.1 kg, 0.5).")
+@click.option("--name", "mesh_name", default=None, help="The kind name of the --mesh object (default: the file's stem).")
+@click.option("--mass", type=float, default=None, help="The --mesh object's mass, kg (default 0.1).")
 @click.option("--out", "out_dir", required=True, type=OutputDir(),
               help="Directory for the stores grasp.<gripper>.<object>.h5 (created if missing).")
 @click.option("--library", type=click.Path(), default=None, help="Object library YAML (default: the built-in one).")
@@ -34,9 +39,9 @@ from cocoa_db.validate import check_int
 @click.option("--seed", default=0, show_default=True, type=int, help="Base random seed (each approach ray gets its own seed from it).")
 @executor_options
 @json_option("Print the build summaries as JSON.")
-def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing, box_padding, rolls_deg, standoffs,
-                preshapes_deg, friction, contact_model, robust_samples, seed, executor, workers, scheduler, resume,
-                quiet, as_json):
+def build_grasp(object_spec, mesh, mesh_name, mass, out_dir, library, gripper, urdf, srdf, grid_spacing, box_padding,
+                rolls_deg, standoffs, preshapes_deg, friction, contact_model, robust_samples, seed, executor, workers,
+                scheduler, resume, quiet, as_json):
     """Compute force-closure grasps of library objects and store them best first.
 
     OpenRAVE's sampling (approach rays from a grid on the grown bounding box, along the
@@ -44,10 +49,8 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
     force closure and epsilon with torque scaling, robustness under pose and friction noise.
     """
     from cocoa_db.generators import grasp
-    from cocoa_db.objects import ObjectLibrary
 
-    lib = ObjectLibrary(library)
-    names = lib.resolve(object_spec)
+    objs, library, friction = _objects(object_spec, mesh, mesh_name, mass, friction, library)
     cfg = grasp.GraspConfig(gripper=gripper, grid_spacing=grid_spacing, box_padding=box_padding,
                             rolls=number_list("--rolls-deg", rolls_deg, math.pi / 180),
                             standoffs=number_list("--standoffs", standoffs),
@@ -57,11 +60,12 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
     out.mkdir(parents=True, exist_ok=True)
     robot = load_robot_options(urdf, srdf)
     run = executor_args(executor, workers, scheduler, resume, quiet)
-    extra = "".join(f" --{k} {v}" for k, v in (("library", library), ("urdf", urdf), ("srdf", srdf)) if v)
+    extra = "".join(f" --{k} {v}" for k, v in (("library", library), ("urdf", urdf), ("srdf", srdf)) if v and not mesh)
     results = []
-    for name in names:
-        obj = lib.load(name)
-        cmd = f"cocoa-db build grasp --object {name} --out {out_dir}{extra}"
+    for obj in objs:
+        name = obj.name
+        cmd = _mesh_command(mesh, obj, out_dir, robot) if mesh else \
+            f"cocoa-db build grasp --object {name} --out {out_dir}{extra}"
         res = grasp.build(cfg, out, obj=obj, robot=robot, rebuild_command=cmd,
                           library=None if library is None else str(Path(library).resolve()), **run)
         results.append(res)
@@ -80,6 +84,36 @@ def build_grasp(object_spec, out_dir, library, gripper, urdf, srdf, grid_spacing
                                 "force_closure": r.counts["force_closure"], "seconds": round(r.seconds, 3),
                                 "tested_per_second": round(r.rate("tested"), 2), "workers": r.workers}
                                for r in results], indent=2))
+
+
+def _objects(object_spec, mesh, mesh_name, mass, friction, library):
+    """``(objects, library path, config friction)`` for ``--object [--library]`` or ``--mesh``
+    (one object: the mesh with its name, mass and friction; its library path is the mesh file)."""
+    from cocoa_db.errors import InvalidInput
+    from cocoa_db.objects import ObjectLibrary, mesh_object
+
+    if (object_spec is None) == (mesh is None):
+        raise InvalidInput("give the object as --object NAME[,NAME...] (from the library) or --mesh FILE (one of them)")
+    if mesh is None:
+        for opt, v in (("--name", mesh_name), ("--mass", mass)):
+            if v is not None:
+                raise InvalidInput(f"{opt} belongs to --mesh FILE (a library object's come from its library), got {opt} {v}")
+        lib = ObjectLibrary(library)
+        return [lib.load(n) for n in lib.resolve(object_spec)], library, friction
+    if library is not None:
+        raise InvalidInput(f"give --mesh FILE or --library FILE, not both (got --library {library})")
+    obj = mesh_object(mesh, name=mesh_name, mass=mass, friction=friction)
+    return [obj], str(Path(mesh).resolve()), None     # the object's own friction is the one given
+
+
+def _mesh_command(mesh, obj, out_dir, robot) -> str:
+    """The shell-quoted command that builds the store of a ``--mesh`` object again (with the robot's options)."""
+    import shlex
+
+    cmd = shlex.join(["cocoa-db", "build", "grasp", "--mesh", str(Path(mesh).resolve()), "--name", obj.name,
+                      "--mass", f"{obj.mass:g}", "--friction", f"{obj.friction:g}", "--out", str(out_dir)])
+    extra = robot.cli_args() if robot is not None else ""
+    return f"{cmd} {extra}" if extra else cmd
 
 
 # ----------------------------------------------------------------------------------------

@@ -203,7 +203,8 @@ _WORKER_CACHE: dict = {}
 
 def _simulator(payload: dict):
     """The worker's (gripper, simulator) for a payload, built once per process."""
-    key = (payload["urdf"], payload["srdf"], payload["config"]["gripper"], payload["object"]["mesh_hash"],
+    key = (repr(payload.get("robot_args")), payload["urdf"], payload["srdf"], payload["config"]["gripper"],
+           payload["object"]["mesh_hash"],
            payload["config"]["tolerance"], payload["config"]["contact_margin"])
     if key not in _WORKER_CACHE:
         import trimesh
@@ -211,7 +212,8 @@ def _simulator(payload: dict):
         from cocoa_db.gripper import Gripper, GraspSimulator
         from cocoa_db.robot import load_robot
 
-        robot = load_robot(payload["urdf"], payload["srdf"])
+        # the robot as the driver loaded it: its --package-dir, collision meshes and torso too
+        robot = load_robot(**payload.get("robot_args", {"urdf": payload["urdf"], "srdf": payload["srdf"]}))
         gripper = Gripper.from_robot(robot, payload["config"]["gripper"])
         mesh = trimesh.Trimesh(payload["vertices"], payload["faces"], process=False)
         sim = GraspSimulator(gripper, mesh, tolerance=payload["config"]["tolerance"],
@@ -342,6 +344,7 @@ def plan(obj, config: GraspConfig, robot, rays: ApproachRays | None = None) -> l
     rays = rays if rays is not None else approach_rays(obj.mesh, config.grid_spacing, config.box_padding)
     base = {
         "urdf": str(robot.urdf_path), "srdf": str(robot.srdf_path), "config": asdict(config),
+        "robot_args": getattr(robot, "load_args", {"urdf": str(robot.urdf_path), "srdf": str(robot.srdf_path)}),
         "vertices": np.asarray(obj.mesh.vertices, dtype=float), "faces": np.asarray(obj.mesh.faces, dtype=np.int64),
         "object": {"name": obj.name, "friction": obj.friction, "center_of_mass": obj.center_of_mass.tolist(),
                    "characteristic_length": obj.characteristic_length, "mesh_hash": obj.mesh_hash},
@@ -365,6 +368,17 @@ def merge(w: stores.StoreWriter, chunk, arrays: dict, desc: dict) -> None:
         w.append(f"raw/{name}", arr, units=units, columns=cols if name != "stats" else
                  ["chunk", "tested", "valid", "force_closure"])
     w.mark_done(chunk.id)
+
+
+def _store_config(config: GraspConfig, obj, library) -> dict:
+    """The store's config: the build's, the object's name and library, and for a mesh file
+    (``build grasp --mesh``) the object's properties (:func:`cocoa_db.objects.object_from_config`)."""
+    from cocoa_db.objects import MESH_SUFFIXES
+
+    out = dict(asdict(config), object=obj.name, library=None if library is None else str(library))
+    if library is not None and Path(library).suffix.lower() in MESH_SUFFIXES:
+        out["object_properties"] = {"mass": obj.mass, "friction": obj.friction, "symmetry": obj.symmetry.to_dict()}
+    return out
 
 
 def _resolve_object(obj, library):
@@ -450,7 +464,7 @@ def build(config: GraspConfig, out, *, obj, robot=None, library: str | None = No
     w = stores.create(path(out, gripper.name, obj.name), format=stores.grasp.FORMAT,
                       format_version=stores.grasp.FORMAT_VERSION,
                       robot_hash=stores.grasp.gripper_object_hash(gripper, obj), manipulator=gripper.manipulator,
-                      config=dict(asdict(config), object=obj.name, library=None if library is None else str(library)),
+                      config=_store_config(config, obj, library),
                       generator_version=GENERATOR_VERSION,
                       rebuild_command=rebuild_command or stores.grasp.rebuild_command(obj.name, out), resume=resume)
     with w:
