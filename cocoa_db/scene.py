@@ -633,8 +633,8 @@ def _object_kind(ctx: _Ctx, where: str, e: dict, user: dict) -> str:
             user[obj.name] = obj
             return obj.name
         object_mesh(kind)
-    except InvalidInput as exc:
-        raise ctx.err(where, str(exc)) from None
+    except InvalidInput as exc:   # keeps its type (InvalidMesh, UnknownObject), adds the scene and entry
+        raise type(exc)(str(ctx.err(where, str(exc)))) from None
     return kind
 
 
