@@ -36,7 +36,8 @@ from cocoa_db.ik import solve_on_grid
 from cocoa_db.spatial import invert_transforms, planar_transform
 from cocoa_db.validate import check_fields, check_int, check_positive
 
-__all__ = ["BasePoseConfig", "BasePlacement", "BasePlacementResult", "uniform_candidates", "verify_placements", "spread"]
+__all__ = ["BasePoseConfig", "BasePlacement", "BasePlacementResult", "uniform_candidates", "verify_placements", "spread",
+           "clear_fraction", "cell_values", "Stages"]
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,7 @@ class BasePlacementResult:
     discarded: int = 0               #: candidates the floor map ruled out before any check
     distribution: np.ndarray = field(repr=False, default=None)   #: (K, 4) the candidates proposed
     weights: np.ndarray = field(repr=False, default=None)        #: (K,) their scores
+    stages: dict = field(repr=False, default_factory=dict)       #: stage -> s spent in it (the profile)
 
     @property
     def best(self) -> BasePlacement:
@@ -157,21 +159,73 @@ def uniform_candidates(T_world_tool, rng: np.random.Generator, n: int, torso_ran
 
 def spread(poses: np.ndarray, scores: np.ndarray, k: int, dxy: float, dyaw: float) -> np.ndarray:
     """Indices of up to ``k`` poses ``(N, >=3)`` taken in the given order (best first), each at
-    least ``dxy`` m (x-y) or ``dyaw`` rad (yaw) away from every one taken before."""
+    least ``dxy`` m (x-y) or ``dyaw`` rad (yaw) away from every one taken before.
+
+    A pose that shares a cell of ``dxy / sqrt(2)`` m x ``dyaw`` rad with a better one is within
+    both of it: those are dropped at once (vectorised), the exact test runs on the rest."""
     if dxy <= 0 and dyaw <= 0:
         return np.arange(min(k, len(poses)))
+    cand = np.arange(len(poses))
+    if dxy > 0 and dyaw > 0 and len(poses):
+        s = dxy / math.sqrt(2.0)
+        cell = np.column_stack([np.floor(poses[:, 0] / s), np.floor(poses[:, 1] / s),
+                                np.floor((poses[:, 2] + math.pi) / dyaw)]).astype(np.int64)
+        _, first = np.unique(cell, axis=0, return_index=True)
+        cand = np.sort(first)          # the best pose of each cell, in the given order
     keep = []
-    for i in range(len(poses)):
+    for i in cand:
         if keep:
             P = poses[keep]
             d = np.hypot(P[:, 0] - poses[i, 0], P[:, 1] - poses[i, 1])
-            a = np.abs(np.angle(np.exp(1j * (P[:, 2] - poses[i, 2]))))
+            a = np.abs((P[:, 2] - poses[i, 2] + math.pi) % (2 * math.pi) - math.pi)
             if np.any((d < dxy) & (a < dyaw)):
                 continue
-        keep.append(i)
+        keep.append(int(i))
         if len(keep) >= k:
             break
     return np.array(keep, dtype=int)
+
+
+def clear_fraction(floor_map, footprint_checker) -> np.ndarray:
+    """``(nx, ny)`` per floor-map cell, the share of the base's yaws its footprint is expected to
+    be clear at: 1 where the map proves it clear at every yaw, 0 where the inscribed disc meets an
+    obstacle (or the cell is not free), in between the distance to the nearest blocked cell over
+    the gap between the inscribed and the circumscribed radius (linear: a proxy, the verification
+    stays exact). Weights the database's candidates by the scene (not only masks them)."""
+    from scipy import ndimage
+
+    fp = footprint_checker.footprint
+    gap = max(float(fp.radius) + float(footprint_checker.clearance) - float(np.min(fp.inscribed)), floor_map.cell)
+    d = ndimage.distance_transform_edt(floor_map.labels > 0) * floor_map.cell
+    frac = np.clip(d / gap, 0.0, 1.0)
+    frac[floor_map.clear] = 1.0
+    frac[floor_map.labels == 0] = 0.0
+    return frac
+
+
+def cell_values(floor_map, grid: np.ndarray, x, y) -> np.ndarray:
+    """``grid (nx, ny)`` at the floor-map cells of points ``x``, ``y`` (0 outside the map)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    i = np.floor((x - floor_map.origin[0]) / floor_map.cell).astype(int)
+    j = np.floor((y - floor_map.origin[1]) / floor_map.cell).astype(int)
+    inside = (i >= 0) & (j >= 0) & (i < grid.shape[0]) & (j < grid.shape[1])
+    out = np.zeros(np.shape(x), dtype=float)
+    out[inside] = grid[i[inside], j[inside]]
+    return out
+
+
+class Stages:
+    """Wall time per stage of a query, s (``benchmarks/queries.py --profile``)."""
+
+    def __init__(self):
+        self.times: dict = {}
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        """Charge the time since the last lap to ``stage``."""
+        t = time.perf_counter()
+        self.times[stage] = self.times.get(stage, 0.0) + t - self._t
+        self._t = t
 
 
 @dataclass
@@ -212,65 +266,81 @@ class _Tally:
             self.time_to_first = time.perf_counter() - self.t0
 
 
-def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method: str, target: str) -> BasePlacementResult:
+def verify_placements(ctx, candidates, config: BasePoseConfig, t0: float, method: str, target: str,
+                      stages: Stages | None = None) -> BasePlacementResult:
     """Verify candidates in order. ``candidates``: an iterable of ``(pose (4,), score, target)``
     where ``target`` is ``(T_world_tool (4, 4), grasp_index or None, T_world_pregrasp or None)``.
 
     ``ctx`` carries the robot, arm, IK solver, torso joint index, rest configuration, the
     footprint checker, the arm collision model (built with ``reach_filter=False``), the full
     collision checker and the approach settings (see :meth:`Planner._placement_context`).
+    IK runs in batches that double from 1 to ``config.batch`` (the first verified placement
+    after as little IK as one candidate needs). ``stages``: the time per stage is added to it.
     """
+    st = stages or Stages()
     tally = _Tally(t0)
     batch = []
     done = False
     proposed, weights = [], []
     discarded = 0
     seen = 0          # candidates given a check, in order
+    size = 1          # the next IK batch's size
     floor = ctx.floor_map if config.use_floor_map else None
-    for pose, score, tgt in candidates:
-        if tally.tried + len(batch) >= config.max_candidates or discarded > 50 * config.max_candidates:
+    it = iter(candidates)
+    st.lap("targets")
+    while True:
+        item = next(it, None)
+        st.lap("candidates")
+        if item is None or tally.tried + len(batch) >= config.max_candidates or discarded > 50 * config.max_candidates:
             break
+        pose, score, tgt = item
         proposed.append(pose)
         weights.append(score)
         x, y, yaw, torso = (float(v) for v in pose)
         if floor is not None and not floor.free(x, y, ctx.floor_component):
             discarded += 1
+            st.lap("floor_map")
             continue
+        st.lap("floor_map")
         ordinal = seen
         seen += 1
         if not ctx.footprint.valid(x, y, yaw):
             tally.tried += 1
             tally.rejected["base_in_collision"] += 1
+            st.lap("footprint")
             continue
+        st.lap("footprint")
         q_rest = ctx.q_rest.copy()
         if ctx.torso_index is not None:
             q_rest[ctx.torso_index] = torso
         T_tool, grasp_index, T_pre = tgt
         batch.append(_Candidate(np.array([x, y, yaw, torso]), score, T_tool, grasp_index, T_pre, q_rest,
                                 planar_transform(x, y, yaw), ordinal))
-        if len(batch) >= config.batch:
-            done = _verify_batch(ctx, config, batch, tally)
+        if len(batch) >= size:
+            done = _verify_batch(ctx, config, batch, tally, st)
             batch = []
+            size = min(2 * size, config.batch)
             if done:
                 break
     if batch and not done:
-        _verify_batch(ctx, config, batch, tally)
+        _verify_batch(ctx, config, batch, tally, st)
     return BasePlacementResult(
         target=target, arm=ctx.arm.name, method=method, placements=tally.placements, candidates_tried=tally.tried,
         tried_to_first=tally.tried_to_first, time_to_first=tally.time_to_first, time=time.perf_counter() - t0,
         rejected=tally.rejected, distribution=np.array(proposed).reshape(-1, 4), weights=np.array(weights, dtype=float),
-        discarded=discarded + int(getattr(ctx, "discarded", 0)))
+        discarded=discarded + int(getattr(ctx, "discarded", 0)), stages=dict(st.times))
 
 
-def _verify_batch(ctx, config: BasePoseConfig, batch: list, tally: _Tally) -> bool:
+def _verify_batch(ctx, config: BasePoseConfig, batch: list, tally: _Tally, st: Stages) -> bool:
     """Steps 2-4 for a batch of candidates, in order, until enough are verified; True if enough are."""
-    res, res_pre, pre_rows = _solve_batch_ik(ctx, batch)
+    res, pre_rows = _solve_batch_ik(ctx, batch)
+    st.lap("ik")
     for i, c in enumerate(batch):
         if tally.enough(config):
             return True
         tally.tried += 1
-        pregrasp = None if c.T_world_pregrasp is None else (res_pre, int(pre_rows[i]))
-        verdict = _verify_candidate(ctx, config, c, res.solutions(i), pregrasp)
+        pre = None if pre_rows[i] < 0 else res.solutions(int(pre_rows[i]))
+        verdict = _verify_candidate(ctx, config, c, res.solutions(i), pre, st)
         if isinstance(verdict, str):
             tally.rejected[verdict] += 1
         else:
@@ -279,40 +349,43 @@ def _verify_batch(ctx, config: BasePoseConfig, batch: list, tally: _Tally) -> bo
 
 
 def _solve_batch_ik(ctx, batch: list):
-    """IK for the whole batch at once, each candidate's target in its mount frame: the grasp
-    solutions, the pregrasp solutions (None if no candidate has a pregrasp) and each
-    candidate's row among the pregrasps ``(B,)``."""
-    Ts, pre = [], []
+    """IK of the batch's targets and pregrasps in one call (the solver's cost is mostly per
+    call, not per pose), each in its candidate's mount frame: the result (rows ``0..B-1`` the
+    targets) and each candidate's pregrasp row ``(B,)`` (-1: none)."""
+    Ts, pre_rows = [], []
     for c in batch:
-        T_mount_world = invert_transforms(c.T_world_base @ ctx.T_base_mount(c.q_rest))
-        Ts.append(T_mount_world @ c.T_world_tool)
-        pre.append(T_mount_world @ c.T_world_pregrasp if c.T_world_pregrasp is not None else None)
-    res = solve_on_grid(ctx.ik, np.array(Ts))   # a screen: the first candidate that verifies wins
-    has_pre = [p is not None for p in pre]
-    res_pre = solve_on_grid(ctx.ik, np.array([p for p in pre if p is not None])) if any(has_pre) else None
-    return res, res_pre, np.cumsum(has_pre) - 1
+        Ts.append(invert_transforms(c.T_world_base @ ctx.T_base_mount(c.q_rest)))
+    pre = [(i, Ts[i] @ c.T_world_pregrasp) for i, c in enumerate(batch) if c.T_world_pregrasp is not None]
+    rows = np.full(len(batch), -1)
+    for k, (i, _) in enumerate(pre):
+        rows[i] = len(batch) + k
+    poses = [T @ c.T_world_tool for T, c in zip(Ts, batch)] + [T for _, T in pre]
+    return solve_on_grid(ctx.ik, np.array(poses)), rows   # a screen: the first candidate that verifies wins
 
 
-def _verify_candidate(ctx, config: BasePoseConfig, c: _Candidate, sols: np.ndarray, pregrasp) -> BasePlacement | str:
-    """Steps 2-4 for one candidate with its IK solutions ``sols (S, n)``: the verified placement,
-    or the reason it was rejected. ``pregrasp``: ``(IK result, row)`` of its pregrasp, or None."""
+def _verify_candidate(ctx, config: BasePoseConfig, c: _Candidate, sols: np.ndarray, pre, st: Stages) -> BasePlacement | str:
+    """Steps 2-4 for one candidate with its IK solutions ``sols (S, n)`` and its pregrasp's
+    ``pre (P, n)`` (None: no approach): the verified placement, or the reason it was rejected."""
     if len(sols) == 0:
         return "no_ik"
     checker = ctx.arm_checker
     checker.set_placement(c.T_world_base, c.q_rest)
     sols = sols[np.argsort(np.linalg.norm(sols - ctx.q_ref, axis=1))][: config.max_solutions]
     q_g = next((q for q in sols if not checker.in_collision(q)), None)
+    st.lap("arm_collision")
     if q_g is None:
         return "in_collision"
     q_p = None
-    if pregrasp is not None:
-        res_pre, row = pregrasp
-        q_p = _clear_approach(ctx, config, checker, q_g, res_pre.solutions(row))
+    if pre is not None:
+        q_p = _clear_approach(ctx, config, checker, q_g, pre)
+        st.lap("approach")
         if q_p is None:
             return "approach_blocked"
     q_full = c.q_rest.copy()
     q_full[list(ctx.arm.indices)] = q_g
-    if ctx.full_checker.in_collision(q_full, c.T_world_base):
+    hit = ctx.full_checker.in_collision(q_full, c.T_world_base)
+    st.lap("robot_collision")
+    if hit:
         return "in_collision"
     return BasePlacement(
         pose=np.asarray(c.pose, dtype=float).copy(), score=float(c.score), T_world_base=c.T_world_base,

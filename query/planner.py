@@ -33,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from cocoa_db.errors import DatabaseError, InvalidInput, PlanningFailed
-from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPlan, plan_arm_motion
+from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPlan, load_roadmap, plan_arm_motion
 from cocoa_db.query.base_poses import (
-    BasePlacementResult, BasePoseConfig, raise_if_empty, uniform_candidates, verify_placements,
+    BasePlacementResult, BasePoseConfig, Stages, cell_values, clear_fraction, raise_if_empty, spread, uniform_candidates,
+    verify_placements,
 )
 from cocoa_db import stores
 from cocoa_db.query.grasps import GraspQueryConfig, GraspResult, find_grasps
@@ -48,6 +49,31 @@ from cocoa_db.stores.grasp import GraspTable
 from cocoa_db.validate import check_array, check_choice, check_transforms
 
 __all__ = ["Planner"]
+
+
+class _Replay:
+    """An iterator's items, kept: every iteration replays those produced so far, then draws
+    (and keeps) new ones from the source as far as it is consumed."""
+
+    def __init__(self, source):
+        self._source = source
+        self._items: list = []
+        self._done = False
+
+    def __iter__(self):
+        k = 0
+        while True:
+            if k < len(self._items):
+                yield self._items[k]
+                k += 1
+                continue
+            if self._done:
+                return
+            item = next(self._source, None)
+            if item is None:
+                self._done = True
+                return
+            self._items.append(item)
 
 
 @dataclass
@@ -118,6 +144,7 @@ class Planner:
         self._grasp_tables: dict = {}
         self._irm: dict = {}
         self._ik: dict = {}
+        self._placement_cache: dict = {}   # grasp targets, candidate lists, clear fractions (scene-versioned keys)
 
     # ----- state -----------------------------------------------------------------------------
     @property
@@ -190,6 +217,7 @@ class Planner:
         self._nav = None
         self._arm_checkers.clear()
         self._full_checkers.clear()
+        self._placement_cache.clear()
 
     # ----- helpers ---------------------------------------------------------------------------
     def _arm(self, arm):
@@ -385,7 +413,8 @@ class Planner:
         if full.in_collision(q_rest, T):
             pairs = full.colliding_pairs(q_rest, T)
             raise PlanningFailed(f"the robot's start configuration is in collision: {pairs[:4]}", reason="start_in_collision")
-        return plan_arm_motion(checker, q_start, goals, cfg, seed=seed)
+        roadmap = load_roadmap(self.db_dir, self.robot, arm) if cfg.planner == "roadmap" else None  # roadmap.<arm>.h5
+        return plan_arm_motion(checker, q_start, goals, cfg, seed=seed, roadmap=roadmap)
 
     def _ik_goals(self, arm, T_world_tool, q_rest, T_world_base, checker, q_ref, cfg) -> np.ndarray:
         T_world_mount = T_world_base @ self.robot.frame_poses(q_rest, [arm.base_frame])[0]
@@ -428,47 +457,73 @@ class Planner:
         """Verified base placements ``(x, y, yaw, torso)`` from which ``arm`` reaches ``target``:
         an object name (its best grasps are the targets) or a tool pose ``T_world_tool (4, 4)``
         (:mod:`cocoa_db.query.base_poses`). ``method="uniform"`` samples OpenRAVE's uniform
-        baseline instead of the database (seeded by ``seed``)."""
+        baseline instead of the database (seeded by ``seed``). With the floor map the current
+        base pose must be clear (PlanningFailed ``"start_in_collision"``, as for :meth:`navigate`):
+        the placements must be connected to it. ``result.stages``: the time per stage."""
         check_choice("method", method, ("inverse_reachability", "uniform"))
         cfg = config or self.base_config
         arm = self._arm(arm)
         t0 = time.perf_counter()
+        st = Stages()
+        if cfg.use_floor_map:
+            self._check_start()
         targets, name, touching = self._placement_targets(arm, target, cfg)
         ctx = self._placement_context(arm, touching)
+        st.lap("targets")
         if method == "inverse_reachability":
             irm = self._inverse_reachability(arm)
-            cands = self._irm_candidates(irm, targets, cfg, ctx)
+            cands = self._irm_candidates(irm, targets, cfg, ctx, arm, target)
         else:
             lo, hi = (0.0, 0.0)
             if ctx.torso_index is not None:
                 lo, hi = float(self.robot.lower[ctx.torso_index]), float(self.robot.upper[ctx.torso_index])
             cands = self._uniform_candidates(targets, np.random.default_rng(seed), (lo, hi), cfg)
-        return raise_if_empty(verify_placements(ctx, cands, cfg, t0, method, name))
+        return raise_if_empty(verify_placements(ctx, cands, cfg, t0, method, name, stages=st))
+
+    def _check_start(self) -> None:
+        """PlanningFailed ``"start_in_collision"`` when the robot's current base pose puts its
+        navigation footprint within the clearance of an obstacle (the test :meth:`navigate` makes)."""
+        checker, _ = self.footprint_checker()
+        x, y, yaw = self.base_pose
+        if checker.distance(x, y, yaw) <= checker.clearance:
+            hit = checker.touching(x, y, yaw)
+            raise PlanningFailed(
+                f"the start pose ({x:.3f}, {y:.3f}, {yaw:.3f}) puts the robot's navigation footprint within "
+                f"{checker.clearance:g} m of {', '.join(hit) if hit else 'an obstacle'}", reason="start_in_collision")
 
     def _placement_targets(self, arm, target, cfg):
-        """``[(T_world_tool, grasp_index, T_world_pregrasp), ...]`` best first, a name, the touched object."""
+        """``[(T_world_tool, grasp_index, T_world_pregrasp), ...]`` best first, a name, the touched
+        object. An object's targets depend on the scene and the store only: cached."""
         if isinstance(target, str):
             o = self._scene.object(target)
-            table = self._grasp_table(arm, o.kind)
-            if len(table) == 0:
-                raise PlanningFailed(f"the grasp database {table.path.name} holds no grasp of {o.kind!r}", reason="no_grasp")
-            d = self.grasp_config.approach_distance
-            back = np.eye(4)
-            back[:3, 3] = -d * table.approach_axis_tool / np.linalg.norm(table.approach_axis_tool)
-            out = []
-            for i in range(len(table)):  # the best grasps whose gripper and approach are clear of the scene
-                T = o.T_world_object @ table.Ts_object_gripper[i]
-                if self.gripper_checker(arm, float(table.preshape[i]), o.name).approach_clear(T, table.approach_axis_tool, d):
-                    out.append((T, i, T @ back if d > 0 else None))
-                    if len(out) >= cfg.max_grasps:
-                        break
-            if not out:
-                raise PlanningFailed(f"every stored grasp of {o.name!r} puts the gripper into the scene", reason="no_grasp")
-            return out, o.name, o.name
+            key = ("targets", arm.name, target, self._scene_version, cfg.max_grasps, self.grasp_config.approach_distance)
+            if key not in self._placement_cache:
+                self._placement_cache[key] = self._object_targets(arm, o, cfg)
+            return self._placement_cache[key], o.name, o.name
         T = check_transforms("target", target)
         if T.shape != (4, 4):
             raise InvalidInput(f"target must be an object name or a tool pose T_world_tool (4, 4), got shape {T.shape}")
         return [(T, None, None)], "pose", None
+
+    def _object_targets(self, arm, o, cfg) -> list:
+        """The tool poses of the best grasps of scene object ``o`` whose gripper and approach are
+        clear of the scene, with their pregrasps."""
+        table = self._grasp_table(arm, o.kind)
+        if len(table) == 0:
+            raise PlanningFailed(f"the grasp database {table.path.name} holds no grasp of {o.kind!r}", reason="no_grasp")
+        d = self.grasp_config.approach_distance
+        back = np.eye(4)
+        back[:3, 3] = -d * table.approach_axis_tool / np.linalg.norm(table.approach_axis_tool)
+        out = []
+        for i in range(len(table)):
+            T = o.T_world_object @ table.Ts_object_gripper[i]
+            if self.gripper_checker(arm, float(table.preshape[i]), o.name).approach_clear(T, table.approach_axis_tool, d):
+                out.append((T, i, T @ back if d > 0 else None))
+                if len(out) >= cfg.max_grasps:
+                    break
+        if not out:
+            raise PlanningFailed(f"every stored grasp of {o.name!r} puts the gripper into the scene", reason="no_grasp")
+        return out
 
     def _placement_context(self, arm, touching) -> _PlacementContext:
         tor = self._torso_index()
@@ -485,44 +540,50 @@ class Planner:
                                  footprint, ch, full, self.grasp_config.max_approach_joint_step,
                                  self.grasp_config.resolution, floor, here if here > 0 else None)
 
-    def _irm_candidates(self, irm, targets, cfg, ctx):
-        """The database's base poses for the targets (best grasp first), best score first, spread
-        apart. With the floor map: the poses on unusable floor are dropped (counted as discarded),
-        and a first pass over the targets offers only the poses where the map proves the
-        footprint clear at any yaw, a second pass the rest."""
-        from cocoa_db.query.base_poses import spread
+    def _clear_fraction(self):
+        """The floor map's clear fraction per cell (:func:`~cocoa_db.query.base_poses.clear_fraction`), cached."""
+        checker, floor = self.footprint_checker()
+        key = ("clear_fraction", id(floor))
+        if key not in self._placement_cache:
+            self._placement_cache[key] = (floor, clear_fraction(floor, checker))
+        return self._placement_cache[key][1]
 
-        cache = {}
+    def _irm_candidates(self, irm, targets, cfg, ctx, arm, target):
+        """The database's base poses for the targets (best grasp first), each scored by the
+        database's weight times the floor map's clear fraction at its cell (so the distribution
+        knows the scene, with or without the map's mask), best first, spread apart. With the floor
+        map (``use_floor_map``) the poses on unusable floor are dropped (counted as discarded).
+        The list depends on the scene, the store and the config only: it is kept and replayed
+        (and extended as far as a query needs), so a repeated query starts verifying at once."""
+        T_key = target if isinstance(target, str) else np.asarray(target, dtype=float).tobytes()
+        key = ("irm", arm.name, T_key, self._scene_version, self.base_pose[:2] if cfg.use_floor_map else None,
+               cfg.use_floor_map, cfg.pool, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw, cfg.max_grasps)
+        replay = self._placement_cache.get(key)
+        if replay is None:
+            replay = self._placement_cache[key] = _Replay(self._irm_stream(irm, targets, cfg, ctx))
+        for pose, score, k, discarded in replay:
+            ctx.discarded = discarded
+            yield pose, score, targets[k]
 
-        def poses_of(k):
-            if k not in cache:
-                T_tool = targets[k][0]
-                try:
-                    bp = irm.base_poses(T_tool, n=max(cfg.pool, cfg.candidates_per_target))
-                except PlanningFailed:
-                    cache[k] = (np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=bool))
-                    return cache[k]
-                poses, scores = bp.poses, bp.scores
-                if cfg.use_floor_map:
-                    ok = ctx.floor_map.free(poses[:, 0], poses[:, 1], ctx.floor_component)
-                    ctx.discarded += int((~ok).sum())
-                    poses, scores = poses[ok], scores[ok]
-                    sure = ctx.floor_map.surely_clear(poses[:, 0], poses[:, 1])
-                else:
-                    sure = np.zeros(len(poses), dtype=bool)
-                cache[k] = (poses, scores, sure)
-            return cache[k]
-
-        passes = (True, False) if cfg.use_floor_map else (False,)
-        for first in passes:
-            for k in range(len(targets)):
-                poses, scores, sure = poses_of(k)
-                sel = sure if first else ~sure
-                if not cfg.use_floor_map:
-                    sel = np.ones(len(poses), dtype=bool)
-                P, S = poses[sel], scores[sel]
-                for i in spread(P, S, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw):
-                    yield P[i], float(S[i]), targets[k]
+    def _irm_stream(self, irm, targets, cfg, ctx):
+        """``(pose (4,), score, target index, discarded so far)`` in the order to try them."""
+        frac = self._clear_fraction()
+        discarded = 0
+        for k in range(len(targets)):
+            try:
+                bp = irm.base_poses(targets[k][0], n=max(cfg.pool, cfg.candidates_per_target))
+            except PlanningFailed:
+                continue
+            poses = bp.poses
+            scores = bp.scores * cell_values(ctx.floor_map, frac, poses[:, 0], poses[:, 1])
+            if cfg.use_floor_map:
+                ok = ctx.floor_map.free(poses[:, 0], poses[:, 1], ctx.floor_component)
+                discarded += int((~ok).sum())
+                poses, scores = poses[ok], scores[ok]
+            order = np.argsort(-scores, kind="stable")
+            poses, scores = poses[order], scores[order]
+            for i in spread(poses, scores, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw):
+                yield poses[i], float(scores[i]), k, discarded
 
     def _uniform_candidates(self, targets, rng, torso_range, cfg):
         k = 0

@@ -127,3 +127,81 @@ def test_missing_inverse_reachability(tmp_path, robot, db):
     p = Planner(robot, tmp_path, "apartment")
     with pytest.raises(DatabaseError, match="inverse_reachability.left_arm.h5"):
         p.base_poses("knife")
+
+
+def test_first_only_repeat_and_fresh_agree(planner, db, robot):
+    """The kept candidate list replays the same order: a repeated query and a fresh Planner give
+    the same first placement, verified."""
+    cfg = replace(planner.base_config, first_only=True)
+    a = planner.base_poses("knife", config=cfg)
+    b = planner.base_poses("knife", config=cfg)
+    c = Planner(robot, db, "apartment").base_poses("knife", config=cfg)
+    assert len(a) == 1 and a.tried_to_first == 1 + a.best.candidate
+    assert np.array_equal(a.best.pose, b.best.pose) and np.array_equal(a.best.pose, c.best.pose)
+    assert a.discarded == b.discarded == c.discarded
+    verify_placement(planner, robot, a.best, "knife")
+    assert set(a.stages) >= {"targets", "ik", "arm_collision", "robot_collision"}
+    assert all(v >= 0 for v in a.stages.values())
+
+
+def test_scene_aware_without_floor_map(planner, robot):
+    """Without the floor map's mask the candidates are still weighted by its clear fraction: the
+    first ones over the coffee table stand on clear floor (they used to be all in furniture)."""
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [0, 1, 0], [-1, 0, 0]]
+    T[:3, 3] = (1.5, 3.9, 0.65)
+    res = planner.base_poses(T, config=BasePoseConfig(n=1, use_floor_map=False, max_candidates=50))
+    verify_placement(planner, robot, res.best)
+    assert res.rejected["base_in_collision"] < res.candidates_tried
+    checker, floor = planner.footprint_checker()
+    d = res.distribution[:10]
+    assert floor.free(d[:, 0], d[:, 1]).mean() >= 0.5
+
+
+def test_cache_follows_the_scene(db, robot):
+    """Moving the target object drops the kept candidates: the placement reaches the new pose."""
+    p = Planner(robot, db, "apartment")
+    first = p.base_poses("knife", config=BasePoseConfig(n=1))
+    T = p.scene.object("knife").T_world_object.copy()
+    T[0, 3] -= 0.2                        # along the shelf's top board
+    p.move_object("knife", T)
+    moved = p.base_poses("knife", config=BasePoseConfig(n=1))
+    g = moved.best.grasp_index
+    assert np.allclose(moved.best.T_world_tool, T @ p._grasp_table(robot.manipulator("left_arm"), "knife").Ts_object_gripper[g])
+    assert not np.allclose(first.best.T_world_tool, moved.best.T_world_tool)
+    verify_placement(p, robot, moved.best, "knife")
+
+
+def test_spread_keeps_poses_apart():
+    from cocoa_db.query.base_poses import spread
+
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(0, 1, 2000), rng.uniform(0, 1, 2000), rng.uniform(-np.pi, np.pi, 2000)])
+    keep = spread(P, np.zeros(len(P)), 60, 0.15, 0.5)
+    assert 10 <= len(keep) <= 60 and len(set(keep.tolist())) == len(keep)
+    Q = P[keep]
+    for i in range(len(Q)):
+        for j in range(i):
+            d = np.hypot(*(Q[i, :2] - Q[j, :2]))
+            a = abs((Q[i, 2] - Q[j, 2] + np.pi) % (2 * np.pi) - np.pi)
+            assert d >= 0.15 or a >= 0.5
+    assert keep[0] == 0     # the best first
+
+
+def test_start_in_collision(db, robot):
+    """Standing inside the sofa: the same PlanningFailed as navigate, from Python and the CLI."""
+    from click.testing import CliRunner
+
+    from cocoa_db.cli.main import cli
+
+    p = Planner(robot, db, "apartment", base_pose=(1.6, 5.45, 0.0))
+    with pytest.raises(PlanningFailed) as e:
+        p.base_poses("knife")
+    assert e.value.reason == "start_in_collision"
+    with pytest.raises(PlanningFailed) as e2:
+        p.navigate(None, "at_shelf")
+    assert e2.value.reason == "start_in_collision"
+    r = CliRunner().invoke(cli, ["query", "base-placement", "--scene", "apartment", "--object", "knife", "--db", str(db),
+                                 "--start", "1.6", "5.45", "0"])
+    assert r.exit_code == 2, r.output
+    assert "start pose" in r.output and "Traceback" not in r.output
