@@ -6,7 +6,7 @@ import json
 
 import click
 
-from cocoa_db.cli.options import OutputDir, json_option
+from cocoa_db.cli.options import OutputDir, json_option, number, positive
 
 
 @click.command("pvfc")
@@ -14,14 +14,14 @@ from cocoa_db.cli.options import OutputDir, json_option
               help="'ellipse', 'figure8', or a CSV file of x,y points (m; closed if the last point repeats the first).")
 @click.option("-o", "--output", "out_dir", required=True, type=OutputDir(),
               help="Directory for the PNGs of Figs. 3.24 and 3.26-3.31.")
-@click.option("--duration", default=50.0, show_default=True, type=float, help="Simulated time, s.")
-@click.option("--dt", default=0.002, show_default=True, type=float, help="Integration step, s.")
-@click.option("--damping", default=2.0, show_default=True, type=float,
+@click.option("--duration", default=50.0, show_default=True, type=positive(3600.0), help="Simulated time, s.")
+@click.option("--dt", default=0.002, show_default=True, type=number(1e-6, 0.1), help="Integration step, s.")
+@click.option("--damping", default=2.0, show_default=True, type=number(0.0, 1e4),
               help="Viscous damping of the damped run (Fig. 3.31), N s/m.")
-@click.option("--yaw-damping", default=0.2, show_default=True, type=float,
+@click.option("--yaw-damping", default=0.2, show_default=True, type=number(0.0, 1e4),
               help="Yaw damping of the damped run, N m s/rad.")
-@click.option("--speed", default=0.4, show_default=True, type=float, help="Tangential field speed v, m/s.")
-@click.option("--energy", default=20.0, show_default=True, type=float, help="Augmented field energy E_bar, J.")
+@click.option("--speed", default=0.4, show_default=True, type=positive(100.0), help="Tangential field speed v, m/s.")
+@click.option("--energy", default=20.0, show_default=True, type=positive(1e6), help="Augmented field energy E_bar, J.")
 @click.option("--heading", type=click.Choice(["tangent", "fixed"]), default="tangent", show_default=True,
               help="Base heading reference along the contour.")
 @json_option("Print the run summaries as JSON.")
@@ -60,11 +60,11 @@ def pvfc(contour_spec, out_dir, duration, dt, damping, yaw_damping, speed, energ
 
 
 @click.command("hic")
-@click.option("--m1", required=True, type=float, help="Effective robot mass, kg.")
-@click.option("--m2", default=4.0, show_default=True, type=float, help="Head mass, kg.")
-@click.option("--k", "k", required=True, type=float, help="Contact stiffness, N/m.")
-@click.option("--v", "v", required=True, type=float, help="Robot speed at impact, m/s.")
-@click.option("--dt-max", default=0.015, show_default=True, type=float, help="HIC window bound, s (0.015 = HIC_15).")
+@click.option("--m1", required=True, type=positive(1e4), help="Effective robot mass, kg.")
+@click.option("--m2", default=4.0, show_default=True, type=positive(1e4), help="Head mass, kg.")
+@click.option("--k", "k", required=True, type=positive(1e9), help="Contact stiffness, N/m.")
+@click.option("--v", "v", required=True, type=positive(100.0), help="Robot speed at impact, m/s.")
+@click.option("--dt-max", default=0.015, show_default=True, type=positive(1.0), help="HIC window bound, s (0.015 = HIC_15).")
 @click.option("--numeric/--no-numeric", default=True, show_default=True,
               help="Also simulate the impact and maximise eq. 2.4 numerically.")
 @json_option("Print the result as JSON.")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cocoa_db.cli.options import FigureFile
+from cocoa_db.cli.options import FigureFile, positive
 
 
 @click.command("control-test")
@@ -22,7 +22,7 @@ from cocoa_db.cli.options import FigureFile
 @click.option("--ethercat", default="sim", show_default=True,
               help="EtherCAT master: sim (the in-process segment) or soem:IFACE (SOEM on a network interface: "
                    "`cocoa-db fieldbus emulate` or real EPOS3 drives on the other end)")
-@click.option("--watchdog", "watchdog", type=float, default=0.1, show_default=True,
+@click.option("--watchdog", "watchdog", type=positive(60.0), default=0.1, show_default=True,
               help="the drives' sync-manager watchdog, s (a loaded host running the emulator may need more)")
 @click.option("-o", "--output", "output", type=FigureFile(), default=None, help="write the plot here (PNG)")
 def control_test(joint, input_kind, dual_loop, mode, no_backlash, rigid, transport, ethercat, watchdog, output):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cocoa_db.cli.options import load_robot_options, robot_options
+from cocoa_db.cli.options import count, load_robot_options, number, robot_options
 
 
 @click.group("fieldbus")
@@ -15,8 +15,8 @@ def fieldbus():
 @fieldbus.command("emulate")
 @click.option("--iface", required=True, help="network interface to answer EtherCAT frames on (e.g. one end of a veth pair)")
 @robot_options
-@click.option("--drives", type=int, default=None, help="emulate only the first N EtherCAT drives (default: all of the robot's)")
-@click.option("--period", type=float, default=1e-3, show_default=True,
+@click.option("--drives", type=count(1, 1000), default=None, help="emulate only the first N EtherCAT drives (default: all of the robot's)")
+@click.option("--period", type=number(1e-5, 1.0), default=1e-3, show_default=True,
               help="control period the drives advance per cyclic frame, s (the master's DC SYNC0 cycle overrides it)")
 @click.option("--start", "start", type=click.Choice(["zero", "home", "tuck"]), default="zero", show_default=True,
               help="initial joint positions: 0 clipped into the limits (the controller's default), the robot's home, "

@@ -11,6 +11,7 @@ import click
 from cocoa_db.cli.options import (
     FigureFile, OutputDir, executor_args, executor_options, json_option, load_robot_options, number_list, robot_options,
 )
+from cocoa_db.cli.options import SEED, count, number, positive
 from cocoa_db.validate import check_int
 
 
@@ -21,22 +22,22 @@ from cocoa_db.validate import check_int
               help="A user mesh file (STL, OBJ, PLY, ...; metres) to grasp, instead of --object: its kind is the file's "
                    "stem or --name, its mass --mass and its friction --friction (defaults 0.1 kg, 0.5).")
 @click.option("--name", "mesh_name", default=None, help="The kind name of the --mesh object (default: the file's stem).")
-@click.option("--mass", type=float, default=None, help="The --mesh object's mass, kg (default 0.1).")
+@click.option("--mass", type=positive(1e4), default=None, help="The --mesh object's mass, kg (default 0.1).")
 @click.option("--out", "out_dir", required=True, type=OutputDir(),
               help="Directory for the stores grasp.<gripper>.<object>.h5 (created if missing).")
 @click.option("--library", type=click.Path(), default=None, help="Object library YAML (default: the built-in one).")
 @click.option("--gripper", default="left_gripper", show_default=True, help="SRDF end effector (or its arm).")
 @robot_options
-@click.option("--grid-spacing", default=0.02, show_default=True, type=float, help="Approach-ray grid spacing, m.")
-@click.option("--box-padding", default=0.01, show_default=True, type=float, help="Bounding box growth, m.")
+@click.option("--grid-spacing", default=0.02, show_default=True, type=number(0.001, 1.0), help="Approach-ray grid spacing, m.")
+@click.option("--box-padding", default=0.01, show_default=True, type=number(0.0, 1.0), help="Bounding box growth, m.")
 @click.option("--rolls-deg", default="0,90,180,270", show_default=True, help="Rolls about the approach, degrees.")
 @click.option("--standoffs", default="0,0.025", show_default=True, help="Standoffs, m.")
 @click.option("--preshapes-deg", default="", help="Finger opening(s) to start from, degrees (default: the SRDF 'open' state).")
-@click.option("--friction", type=float, default=None, help="Friction coefficient (default: the object's).")
+@click.option("--friction", type=positive(10.0), default=None, help="Friction coefficient (default: the object's).")
 @click.option("--contact-model", type=click.Choice(["hard", "soft"]), default="hard", show_default=True)
-@click.option("--robust-samples", default=10, show_default=True, type=int,
+@click.option("--robust-samples", default=10, show_default=True, type=count(0, 10**5),
               help="Perturbed re-simulations per force-closure grasp (0: no robustness).")
-@click.option("--seed", default=0, show_default=True, type=int, help="Base random seed (each approach ray gets its own seed from it).")
+@click.option("--seed", default=0, show_default=True, type=SEED, help="Base random seed (each approach ray gets its own seed from it).")
 @executor_options
 @json_option("Print the build summaries as JSON.")
 def build_grasp(object_spec, mesh, mesh_name, mass, out_dir, library, gripper, urdf, srdf, grid_spacing, box_padding,
@@ -240,7 +241,7 @@ def render_grasps(gs, path, count: int = 6, title: str | None = None) -> Path:
 @click.command("grasps")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
 @click.option("-o", "--output", "output", required=True, type=FigureFile(), help="PNG to write.")
-@click.option("--count", default=7, show_default=True, type=int, help="Best distinct grasps to draw.")
+@click.option("--count", default=7, show_default=True, type=count(1, 1000), help="Best distinct grasps to draw.")
 def plot_grasps(file, output, count):
     """Draw the object of a grasp store with its best grasps (like the thesis' Fig. 4.5)."""
     from cocoa_db import stores

@@ -6,7 +6,7 @@ import json
 
 import click
 
-from cocoa_db.cli.options import OutputDir, json_option, load_robot_options, robot_options
+from cocoa_db.cli.options import SEED, OutputDir, count, json_option, load_robot_options, number, robot_options
 
 
 def _stats_lines(st: dict) -> list:
@@ -34,9 +34,9 @@ def _config(manipulator, kind, ik_type, free_index, free_inc, samples, seed):
 
 
 def _common(f):
-    f = click.option("--seed", default=0, show_default=True, type=int, help="IKTest random seed.")(f)
-    f = click.option("--free-inc", default=0.1, show_default=True, type=float, help="Free-joint grid spacing, rad.")(f)
-    f = click.option("--free-index", default=None, type=int,
+    f = click.option("--seed", default=0, show_default=True, type=SEED, help="IKTest random seed.")(f)
+    f = click.option("--free-inc", default=0.1, show_default=True, type=number(0.001, 1.0), help="Free-joint grid spacing, rad.")(f)
+    f = click.option("--free-index", default=None, type=count(0, 63),
                      help="Free joint of a redundant arm (0-based; default: the solver's choice, "
                           "CoCoA's first joint, the Panda's seventh).")(f)
     f = click.option("--ik-type", type=click.Choice(["Transform6D", "Translation3D", "Rotation3D"]),
@@ -49,7 +49,7 @@ def _common(f):
 
 @click.command("ik")
 @_common
-@click.option("--samples", default=100_000, show_default=True, type=int, help="IKTest samples.")
+@click.option("--samples", default=100_000, show_default=True, type=count(1, 10**7), help="IKTest samples.")
 @click.option("--out", "out_dir", required=True, type=OutputDir(), help="Directory for ik.<manip>.h5.")
 @json_option("Print the statistics as JSON.")
 def build_ik(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, samples, out_dir, as_json):
@@ -69,7 +69,7 @@ def build_ik(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed,
 
 @click.command("ik-test")
 @_common
-@click.option("--samples", default=10_000, show_default=True, type=int, help="IKTest samples.")
+@click.option("--samples", default=10_000, show_default=True, type=count(1, 10**7), help="IKTest samples.")
 @json_option("Print the statistics as JSON.")
 def ik_test(urdf, srdf, manipulator, kind, ik_type, free_index, free_inc, seed, samples, as_json):
     """Run IKTest (OpenRAVE's definitions) and print success / wrong / no solution / missing."""

@@ -84,9 +84,65 @@ def load_robot_options(urdf, srdf):
     return load_robot(urdf, srdf, **robot_option_values())
 
 
+# ----------------------------------------------------------------------------------------
+# numbers: every numeric option's type, so a bad value is click's exit 2 before any work
+# ----------------------------------------------------------------------------------------
+class FiniteFloat(click.FloatRange):
+    """A float in ``[min, max]`` (``min_open``/``max_open``: exclusive) that is finite: NaN and
+    inf are refused, which :class:`click.FloatRange` lets through when a bound is open-ended."""
+
+    name = "finite number"
+
+    def convert(self, value, param, ctx):
+        import math
+
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return rv
+
+
+def number(low: float | None = None, high: float | None = None, *, low_open: bool = False,
+           high_open: bool = False) -> FiniteFloat:
+    """A finite float option type in ``[low, high]`` (either end open with ``*_open``)."""
+    return FiniteFloat(low, high, min_open=low_open, max_open=high_open)
+
+
+def positive(high: float) -> FiniteFloat:
+    """A finite float in ``(0, high]``."""
+    return FiniteFloat(0.0, high, min_open=True)
+
+
+def count(low: int = 1, high: int = 10**7) -> click.IntRange:
+    """A whole number option type in ``[low, high]``."""
+    return click.IntRange(low, high)
+
+
+#: a random seed (numpy's generators take any, the stores record it as a 32-bit attribute)
+SEED = click.IntRange(0, 2**32 - 1)
+#: a coordinate of a base pose or a height: x, y (m) or yaw (rad); a scene is at most 10 km across
+COORDINATE = FiniteFloat(-1e4, 1e4)
+#: the most --workers asked for before it is refused; above the CPU count it is capped (a note)
+MAX_WORKERS = 4096
+
+
+def _cap_workers(ctx, param, value):
+    """More workers than CPUs only oversubscribe them (and one process per chunk costs memory):
+    cap ``--workers`` at the CPU count, with a one-line note on stderr."""
+    from cocoa_db.jobs import default_workers
+
+    cpus = default_workers()
+    if value is not None and value > cpus:
+        click.echo(f"note: --workers {value} is more than the {cpus} CPUs here; using {cpus}", err=True)
+        return cpus
+    return value
+
+
 def workers_option(help: str = "Worker processes (default: all CPUs)."):
-    """``--workers N`` (default: all CPUs); ``help`` says what the workers do."""
-    return click.option("--workers", type=int, default=None, help=help)
+    """``--workers N`` in ``[1, MAX_WORKERS]``, capped at the CPU count with a note (default:
+    all CPUs); ``help`` says what the workers do."""
+    return click.option("--workers", type=click.IntRange(1, MAX_WORKERS), default=None, callback=_cap_workers,
+                        help=help + " At most the CPU count.")
 
 
 def executor_options(f):
@@ -155,11 +211,16 @@ def json_option(help: str = "Print JSON."):
 
 
 def number_list(name: str, text: str, scale: float = 1.0) -> tuple:
-    """The numbers in ``text`` ("0,90,180"), each times ``scale``; ``name`` is the option, for the message."""
+    """The finite numbers in ``text`` ("0,90,180"), each times ``scale``; ``name`` is the option, for the message."""
+    import math
+
     try:
-        return tuple(float(x) * scale for x in text.split(",") if x.strip())
+        out = tuple(float(x) * scale for x in text.split(",") if x.strip())
     except ValueError:
         raise InvalidInput(f"{name} must be numbers separated by commas, got {text!r}") from None
+    if not all(math.isfinite(v) for v in out):
+        raise InvalidInput(f"{name} must be finite numbers separated by commas, got {text!r}")
+    return out
 
 
 # ----------------------------------------------------------------------------------------
@@ -272,4 +333,5 @@ class FigureFile(OutputFile):
         return self.extensions
 
 
-__all__ += ["OutputDir", "OutputFile", "FigureFile"]
+__all__ += ["OutputDir", "OutputFile", "FigureFile", "FiniteFloat", "number", "positive", "count", "SEED", "COORDINATE",
+            "MAX_WORKERS"]

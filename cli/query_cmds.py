@@ -17,6 +17,7 @@ import click
 from cocoa_db.cli.options import (
     FigureFile, json_option, load_robot_options, number_list, query_library, query_options, robot_option_values,
 )
+from cocoa_db.cli.options import COORDINATE, SEED, count, positive
 
 DB_HELP = "Folder of the databases (default: $COCOA_DB_DIR or ./db)."
 PLANNER_HELP = ("OMPL planner: rrtconnect, or another of the query layer's registry (docs/queries.md lists them; "
@@ -101,9 +102,9 @@ def query():
 @click.option("--object", "obj", required=True, help="Object name in the scene (or its kind, if unique).")
 @click.option("--arm", default=None, help="Manipulator (default: the first, left_arm).")
 @click.option("--db", default=None, help=DB_HELP)
-@click.option("--base", nargs=3, type=float, default=None, metavar="X Y YAW",
+@click.option("--base", nargs=3, type=COORDINATE, default=None, metavar="X Y YAW",
               help="Base pose (m, m, rad; default: the scene's).")
-@click.option("--max", "max_grasps", default=5, show_default=True, type=int, help="Valid grasps to return.")
+@click.option("--max", "max_grasps", default=5, show_default=True, type=count(1, 10**4), help="Valid grasps to return.")
 @json_option()
 @query_options
 def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf, server):
@@ -138,11 +139,11 @@ def grasp(scene, obj, arm, db, base, max_grasps, as_json, urdf, srdf, server):
 @click.option("--object", "obj", required=True, help="Object to reach (name in the scene).")
 @click.option("--arm", default=None, help="Manipulator (default: the first, left_arm).")
 @click.option("--db", default=None, help=DB_HELP)
-@click.option("-n", "n", default=5, show_default=True, type=int, help="Verified placements to return.")
+@click.option("-n", "n", default=5, show_default=True, type=count(1, 10**4), help="Verified placements to return.")
 @click.option("--method", type=click.Choice(["inverse_reachability", "uniform"]), default="inverse_reachability",
               show_default=True, help="Candidates from the database, or OpenRAVE's uniform sampler (the baseline).")
-@click.option("--seed", default=0, show_default=True, type=int, help="Seed of the uniform sampler.")
-@click.option("--start", nargs=3, type=float, default=None, metavar="X Y YAW",
+@click.option("--seed", default=0, show_default=True, type=SEED, help="Seed of the uniform sampler.")
+@click.option("--start", nargs=3, type=COORDINATE, default=None, metavar="X Y YAW",
               help="Where the robot stands now (placements must be connected to it; default: the scene's).")
 @click.option("-o", "--output", "out", type=FigureFile(), default=None, help="Top-down PNG (like Fig. 4.7).")
 @json_option()
@@ -178,11 +179,11 @@ def base_placement(scene, obj, arm, db, n, method, seed, start, out, as_json, ur
 
 @query.command("navigate")
 @click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
-@click.option("--start", nargs=3, type=float, required=True, metavar="X Y YAW", help="Start base pose (m, m, rad).")
-@click.option("--goal", nargs=3, type=float, required=True, metavar="X Y YAW", help="Goal base pose (m, m, rad).")
+@click.option("--start", nargs=3, type=COORDINATE, required=True, metavar="X Y YAW", help="Start base pose (m, m, rad).")
+@click.option("--goal", nargs=3, type=COORDINATE, required=True, metavar="X Y YAW", help="Goal base pose (m, m, rad).")
 @click.option("--planner", "planner_name", default="rrtconnect", show_default=True, metavar="NAME", help=PLANNER_HELP)
-@click.option("--time-budget", default=1.0, show_default=True, type=float, help="Planner time budget, s.")
-@click.option("--seed", default=0, show_default=True, type=int, help="OMPL seed.")
+@click.option("--time-budget", default=1.0, show_default=True, type=positive(3600.0), help="Planner time budget, s.")
+@click.option("--seed", default=0, show_default=True, type=SEED, help="OMPL seed.")
 @click.option("-o", "--output", "out", type=FigureFile(), default=None, help="Top-down PNG (like Fig. 4.8).")
 @json_option()
 @query_options
@@ -226,11 +227,11 @@ def navigate(scene, start, goal, planner_name, time_budget, seed, out, as_json, 
                    "is a goal, the closest first.")
 @click.option("--start-joints", default=None, metavar="Q1,...,QN",
               help="Start joint values of the arm, rad (default: the navigation configuration, arms tucked).")
-@click.option("--base", nargs=3, type=float, default=None, metavar="X Y YAW",
+@click.option("--base", nargs=3, type=COORDINATE, default=None, metavar="X Y YAW",
               help="Base pose (m, m, rad; default: the scene's).")
 @click.option("--planner", "planner_name", default="rrtconnect", show_default=True, metavar="NAME", help=PLANNER_HELP)
-@click.option("--time-budget", default=None, type=float, help="Planner time budget, s (default: 2).")
-@click.option("--seed", default=0, show_default=True, type=int, help="OMPL seed.")
+@click.option("--time-budget", default=None, type=positive(3600.0), help="Planner time budget, s (default: 2).")
+@click.option("--seed", default=0, show_default=True, type=SEED, help="OMPL seed.")
 @json_option("Print the plan's summary as JSON.")
 @query_options
 def arm_motion(scene, arm, db, goal_joints, goal_pose, start_joints, base, planner_name, time_budget, seed, as_json,

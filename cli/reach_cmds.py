@@ -11,8 +11,8 @@ import click
 
 from cocoa_db.cli.grasp_cmds import build_grasp
 from cocoa_db.cli.ik_cmds import build_ik
-from cocoa_db.cli.options import (FigureFile, OutputDir, executor_args, executor_options, json_option, load_robot_options,
-                                  robot_options)
+from cocoa_db.cli.options import (COORDINATE, FigureFile, OutputDir, count, executor_args, executor_options, json_option,
+                                  load_robot_options, number, robot_options)
 from cocoa_db.errors import InvalidInput
 from cocoa_db.validate import check_choice
 
@@ -51,11 +51,11 @@ def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc,
 @click.option("--manipulator", default="left_arm", show_default=True, help="Arm (SRDF group).")
 @click.option("--out", "out_dir", required=True, type=OutputDir(),
               help="Directory for reachability.<manip>.h5 (created if missing).")
-@click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Voxel size, m.")
-@click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level: 72 * 8**L rotations.")
-@click.option("--free-inc", default=0.1, show_default=True, type=float, help="IK free-joint step, rad.")
+@click.option("--xyz-delta", default=0.04, show_default=True, type=number(0.005, 0.5), help="Voxel size, m.")
+@click.option("--rotation-level", default=0, show_default=True, type=count(0, 3), help="Hopf grid level: 72 * 8**L rotations.")
+@click.option("--free-inc", default=0.1, show_default=True, type=number(0.001, 1.0), help="IK free-joint step, rad.")
 @click.option("--ik-kind", type=click.Choice(["auto", "analytic", "numeric"]), default="auto", show_default=True)
-@click.option("--poses-per-chunk", default=20000, show_default=True, type=int, help="Poses per work chunk.")
+@click.option("--poses-per-chunk", default=20000, show_default=True, type=count(100, 10**7), help="Poses per work chunk.")
 @click.option("--self-collision/--no-self-collision", default=True, show_default=True,
               help="Count only IK solutions free of the arm's own collisions (tabulated pairs of one or two joints).")
 @robot_options
@@ -100,8 +100,8 @@ def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urd
               help="Directory for inverse_reachability.<manip>.h5.")
 @click.option("--reachability", type=click.Path(dir_okay=False), default=None,
               help="Reachability store (default: OUT/reachability.<manip>.h5).")
-@click.option("--height-step", default=0.05, show_default=True, type=float, help="Class height bin, m.")
-@click.option("--tilt-step", default=0.15, show_default=True, type=float, help="Class tilt bin, rad.")
+@click.option("--height-step", default=0.05, show_default=True, type=number(0.005, 1.0), help="Class height bin, m.")
+@click.option("--tilt-step", default=0.15, show_default=True, type=number(0.01, 1.0), help="Class tilt bin, rad.")
 @robot_options
 @executor_options
 @json_option(BUILD_JSON_HELP)
@@ -125,8 +125,8 @@ DATABASES = ("ik", "reachability", "inverse-reachability", "grasp")
 @click.option("--manipulator", "manipulators", multiple=True, default=("left_arm",), show_default=True,
               help="Arm(s); repeat the option for several.")
 @click.option("--out", "out_dir", required=True, type=OutputDir(), help="Directory for the stores.")
-@click.option("--xyz-delta", default=0.04, show_default=True, type=float, help="Reachability voxel size, m.")
-@click.option("--rotation-level", default=0, show_default=True, type=int, help="Hopf grid level.")
+@click.option("--xyz-delta", default=0.04, show_default=True, type=number(0.005, 0.5), help="Reachability voxel size, m.")
+@click.option("--rotation-level", default=0, show_default=True, type=count(0, 3), help="Hopf grid level.")
 @click.option("--skip", "skip", default="", help="Databases to leave out, comma separated: ik,reachability,inverse-reachability,grasp.")
 @robot_options
 @executor_options
@@ -158,11 +158,11 @@ def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf,
 
 @click.command("reachability")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
-@click.option("--z", "z", type=float, required=True, help="Height of the slice, m (in --frame).")
+@click.option("--z", "z", type=COORDINATE, required=True, help="Height of the slice, m (in --frame).")
 @click.option("-o", "--output", "output", required=True, type=FigureFile(), help="PNG to write.")
 @click.option("--frame", type=click.Choice(["robot", "base"]), default="robot", show_default=True,
               help="robot: z above the floor with the torso at --torso; base: the arm's mount frame.")
-@click.option("--torso", type=float, default=None, help="Torso joint value for --frame robot, m (default: lowest).")
+@click.option("--torso", type=COORDINATE, default=None, help="Torso joint value for --frame robot, m (default: lowest).")
 @click.option("--quantity", type=click.Choice(["reachability", "density", "manipulability"]), default="reachability",
               show_default=True)
 @robot_options

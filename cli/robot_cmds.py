@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from cocoa_db.cli.options import OutputFile, json_option, load_robot_options, robot_options
+from cocoa_db.cli.options import SEED, OutputFile, count, json_option, load_robot_options, robot_options
 
 
 def print_robot_summary(summary: dict) -> None:
@@ -71,9 +71,9 @@ def robot(ctx, urdf, srdf, as_json):
 @click.option("--base-link", default=None, help="The arm chain's base link (with --tip-link; default: suggested).")
 @click.option("--tip-link", default=None, help="The arm chain's tip link (default: suggested from the URDF's leaves).")
 @click.option("--gripper-joints", default="", help="Gripper joints, comma separated (default: the joints below a hand).")
-@click.option("--samples", default=20000, show_default=True, type=int,
+@click.option("--samples", default=20000, show_default=True, type=count(1, 10**7),
               help="Random configurations sampled for the disabled collision pairs.")
-@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--seed", default=0, show_default=True, type=SEED)
 @click.option("--package-dir", "package_dirs", multiple=True, type=click.Path(file_okay=False),
               help="Folder holding the packages of package:// mesh paths (repeatable).")
 @click.option("--no-collision-meshes", is_flag=True, help="Use the URDF's primitives only.")

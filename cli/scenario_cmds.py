@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from cocoa_db.cli.options import OutputDir, json_option, workers_option
+from cocoa_db.cli.options import SEED, OutputDir, json_option, number, workers_option
 from cocoa_db.errors import InvalidInput
 from cocoa_db.validate import check_int
 
@@ -83,7 +83,7 @@ def _options(f):
     f = click.option("--quiet", is_flag=True, help="No step log or build progress.")(f)
     f = json_option("Print the report as JSON.")(f)
     f = workers_option("Worker processes for database builds (default: all CPUs).")(f)
-    f = click.option("--cycle-time", type=float, default=0.001, show_default=True,
+    f = click.option("--cycle-time", type=number(1e-4, 0.1), default=0.001, show_default=True,
                      help="Controller cycle, s (1 kHz as in the thesis; 0.005 simulates 5x fewer cycles).")(f)
     f = click.option("--ethercat", default="sim", show_default=True,
                      help="EtherCAT master: sim (in-process) or soem:IFACE (SOEM on a network interface; start "
@@ -93,7 +93,7 @@ def _options(f):
                      help="Folder for the PNG snapshots and report.json (default: scenario-out/NAME).")(f)
     f = click.option("--db", "db_dir", default="db-small", show_default=True, type=click.Path(file_okay=False),
                      help="Folder of the databases; missing small ones are built there first.")(f)
-    f = click.option("--seed", default=0, show_default=True, type=int,
+    f = click.option("--seed", default=0, show_default=True, type=SEED,
                      help="Random seed (mug places, planner seeds; not 0: a jitter of the object's pose).")(f)
     return f
 

@@ -138,4 +138,4 @@ def test_a_command_that_fails_to_import_is_an_error(monkeypatch, target, error):
 
 def test_int_options_are_checked():
     r = CliRunner().invoke(cli, ["plot", "grasps", __file__, "-o", "x.png", "--count", "0"])
-    assert r.exit_code == 2 and "error: InvalidInput: --count must be an integer >= 1, got 0" in r.output
+    assert r.exit_code == 2 and "Invalid value for '--count': 0 is not in the range 1<=x<=1000" in r.output
