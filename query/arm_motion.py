@@ -21,24 +21,33 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, PlanningFailed
-from cocoa_db.query._ompl import Space, check_planner, solve, string_pull
+from cocoa_db.query._ompl import PLANNERS, Space, check_planner, solve, string_pull
 from cocoa_db.trajectory import DEFAULT_ARM_ACCELERATION, BlendedPath, Trajectory, time_parameterize
-from cocoa_db.validate import check_array, check_int, check_positive, check_transforms
+from cocoa_db.validate import check_array, check_choice, check_int, check_positive, check_transforms
 
-__all__ = ["ArmMotionConfig", "ArmPlan", "ArmCollisionModel", "plan_arm_motion"]
+__all__ = ["ARM_PLANNERS", "ArmMotionConfig", "ArmPlan", "ArmCollisionModel", "plan_arm_motion", "load_roadmap",
+           "roadmap_path"]
+
+#: every ``ArmMotionConfig.planner``: the lazy roadmap search, then OMPL's planners
+ARM_PLANNERS = ("roadmap",) + tuple(PLANNERS)
 
 
 @dataclass(frozen=True)
 class ArmMotionConfig:
     """Settings of :func:`plan_arm_motion`."""
 
-    #: OMPL planner: a name in cocoa_db.query._ompl.PLANNERS (default "rrtconnect")
-    planner: str = "rrtconnect"
+    #: "roadmap" (default: the arm's roadmap store searched lazily, :func:`roadmap_path`; without
+    #: a store, the fallback planner) or an OMPL planner, a name in cocoa_db.query._ompl.PLANNERS
+    planner: str = "roadmap"
+    #: OMPL planner used when the roadmap has no clear path (default "rrtconnect")
+    fallback_planner: str = "rrtconnect"
+    #: roadmap nodes the start and each goal are joined to (nearest first; default 12)
+    roadmap_connections: int = 12
     #: time budget of the planner, s (default 2.0); no path by then raises PlanningFailed("timeout")
     time_budget: float = 2.0
     #: RRT*-family: stop once the path is shorter than this factor x the start-goal distance (default 1.2)
@@ -62,7 +71,9 @@ class ArmMotionConfig:
     simplify: bool = True
 
     def __post_init__(self):
-        check_planner("ArmMotionConfig.planner", self.planner)
+        check_choice("ArmMotionConfig.planner", self.planner, ARM_PLANNERS)
+        check_planner("ArmMotionConfig.fallback_planner", self.fallback_planner)
+        check_int("ArmMotionConfig.roadmap_connections", self.roadmap_connections, low=1)
         check_positive("ArmMotionConfig.time_budget", self.time_budget)
         if not self.cost_factor >= 1.0:
             raise InvalidInput(f"ArmMotionConfig.cost_factor must be >= 1, got {self.cost_factor}")
@@ -221,6 +232,8 @@ class ArmCollisionModel:
         self._idx = np.array([iq for iq, _ in self._slots])
         self.n_checks = 0
         self._pin = pin
+        #: what roadmap searches learnt about this scene and placement (:func:`roadmap_path`)
+        self.roadmap_memo: dict = {}
 
     def _attach(self, pin, gm, model, arm, held, link_of, robot) -> None:
         """Add the held object as a geometry of the tool's parent joint, paired with every
@@ -252,6 +265,7 @@ class ArmCollisionModel:
         pin = self._pin
         from cocoa_db.spatial import invert_transforms
 
+        self.roadmap_memo.clear()
         if q_rest is not None:
             self.q_rest = check_array("q_rest", q_rest, (self.robot.nv,)).copy()
             self._q_pin = self.robot.to_pinocchio(self.q_rest)
@@ -336,11 +350,14 @@ def _bisection_order(n: int) -> list[int]:
 
 
 def plan_arm_motion(checker: ArmCollisionModel, q_start, goals, config: ArmMotionConfig = ArmMotionConfig(),
-                    seed: int = 0, full_checker=None) -> ArmPlan:
+                    seed: int = 0, full_checker=None, roadmap=None) -> ArmPlan:
     """A collision-free motion of ``checker.arm`` from ``q_start (n,)`` to one of ``goals (G, n)``
-    (joint goals; the first reachable one is taken, OMPL connects to any).
+    (joint goals; the first reachable one is taken, the planners connect to any).
 
-    ``full_checker``: an optional :class:`~cocoa_db.collision.CollisionChecker` of the whole
+    ``roadmap``: the arm's :class:`~cocoa_db.stores.roadmap.RoadmapTable` (:func:`load_roadmap`),
+    searched first with ``config.planner == "roadmap"`` (:func:`roadmap_path`); the fallback
+    planner gets what is left of ``config.time_budget`` when it has no clear path, or when
+    there is no roadmap. ``full_checker``: an optional :class:`~cocoa_db.collision.CollisionChecker` of the whole
     robot and scene, used to name what the start touches. Raises
     :class:`~cocoa_db.errors.PlanningFailed` with reason ``"start_in_collision"``,
     ``"goal_in_collision"`` or ``"timeout"``, and :class:`~cocoa_db.errors.InvalidInput` for
@@ -380,12 +397,35 @@ def plan_arm_motion(checker: ArmCollisionModel, q_start, goals, config: ArmMotio
             return _finish(checker, W, config, vmax, amax, seed, 0.0, t_begin, arm, "direct")
     free = sorted(free, key=lambda g: float(np.linalg.norm(g - q_start)))[: config.max_goal_solutions]
     planning_time = 0.0
+    deadline = t_begin + config.time_budget
     for res_plan in dict.fromkeys((max(config.planning_resolution, res), res)):
-        W, dt = _plan_once(checker, q_start, free, config, res_plan, seed)
+        W, dt, name = _plan_any(checker, q_start, free, config, res_plan, seed, roadmap, deadline)
         planning_time += dt
-        if checker.first_collision(BlendedPath(W, 0.0).dense_points(res)) < 0:
-            return _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, config.planner)
+        try:  # the blended path is checked every res rad there, down to the corners themselves
+            return _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, name)
+        except PlanningFailed as exc:
+            if exc.reason != "verification_failed":
+                raise  # pragma: no cover
     raise PlanningFailed(f"the path of {arm.name} failed its dense re-check at {res} rad", reason="verification_failed")  # pragma: no cover
+
+
+def _plan_any(checker, q_start, free, config: ArmMotionConfig, res: float, seed: int, roadmap, deadline: float):
+    """The roadmap's path when it has a clear one, else the fallback planner's within what is
+    left of the budget: ``(waypoints (M, n), planning time s, planner name)``."""
+    t0 = time.perf_counter()
+    if config.planner == "roadmap" and roadmap is not None:
+        W = roadmap_path(checker, roadmap, q_start, free, res, deadline, config.roadmap_connections)
+        if W is not None:
+            if config.simplify:
+                W = string_pull(W, lambda qa, qb: checker.segment_valid(qa, qb, res))
+            return W, time.perf_counter() - t0, "roadmap"
+    ompl = config.fallback_planner if config.planner == "roadmap" else config.planner
+    left = deadline - time.perf_counter()
+    if left <= 0.0:
+        raise PlanningFailed(f"no collision-free motion of {checker.arm.name} within the time budget of "
+                             f"{config.time_budget:g} s (the roadmap found no clear path)", reason="timeout")
+    W, dt = _plan_once(checker, q_start, free, replace(config, planner=ompl, time_budget=left), res, seed)
+    return W, time.perf_counter() - t0, ompl
 
 
 def _joint_space(arm) -> Space:
@@ -430,11 +470,11 @@ def _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, p
     dev = config.max_deviation
     while True:
         blended = BlendedPath(W, dev)
-        pts = blended.dense_points(res)
-        if checker.first_collision(pts) < 0 or dev == 0.0:
+        clear = checker.first_collision(blended.dense_points(res)) < 0
+        if clear or dev == 0.0:
             break
         dev = dev / 2 if dev > 0.005 else 0.0
-    if dev == 0.0 and checker.first_collision(blended.dense_points(res)) >= 0:  # pragma: no cover
+    if not clear:
         raise PlanningFailed(f"the simplified path of {arm.name} failed its dense re-check", reason="verification_failed")
     traj = time_parameterize(blended, vmax, amax, grid=min(0.02, res * 2), names=arm.joint_names)
     return ArmPlan(
@@ -444,3 +484,202 @@ def _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, p
         length=float(blended.length), planning_time=planning_time, simplification_time=time.perf_counter() - t1,
         total_time=time.perf_counter() - t_begin, blend_deviation=dev,
     )
+
+
+# ----------------------------------------------------------------------------------------
+# the roadmap, searched lazily (issue 20, item 4)
+# ----------------------------------------------------------------------------------------
+#: A*'s heuristic weight: > 1 expands far fewer nodes for paths at most that factor longer,
+#: which the shortcuts then straighten
+_ASTAR_WEIGHT = 2.0
+_ROADMAPS: dict = {}   # (path, mtime_ns, size, robot hash) -> (RoadmapTable, _RoadmapGraph)
+
+
+def load_roadmap(db_dir, robot, arm):
+    """The roadmap store of ``arm`` in ``db_dir`` (``roadmap.<arm>.h5``), opened once per file
+    version and checked against ``robot``; None without a folder or a store. A store built for
+    another robot model raises :class:`~cocoa_db.errors.StaleDatabase` with its rebuild command."""
+    from pathlib import Path
+
+    from cocoa_db.stores import roadmap as store
+
+    if db_dir is None:
+        return None
+    p = store.path(Path(db_dir), arm.name)
+    try:
+        st = p.stat()
+    except OSError:
+        return None
+    key = (str(p.resolve()), st.st_mtime_ns, st.st_size, id(robot))
+    if key not in _ROADMAPS:
+        table = store.open(p, robot, arm.name)
+        if table.nodes.shape[1:] != (arm.dof,):
+            raise InvalidInput(f"{p} holds configurations of {table.nodes.shape[1]} joints, {arm.name} has {arm.dof}")
+        for k in [k for k in _ROADMAPS if k[0] == key[0]]:
+            del _ROADMAPS[k]
+        _ROADMAPS[key] = (table, _RoadmapGraph(table))
+    return _ROADMAPS[key][0]
+
+
+class _RoadmapGraph:
+    """A roadmap's adjacency lists and nearest-node tree (built once per store)."""
+
+    def __init__(self, table):
+        from scipy.spatial import cKDTree
+
+        self.nodes = np.ascontiguousarray(table.nodes, dtype=float)
+        self.tree = cKDTree(self.nodes)
+        self.n_edges = len(table.edges)
+        adj = [[] for _ in range(len(self.nodes))]
+        for e, ((i, j), w) in enumerate(zip(table.edges.tolist(), table.edge_length.tolist())):
+            adj[i].append((j, e, w))
+            adj[j].append((i, e, w))
+        self.adj = adj
+
+
+def _graph_of(table) -> _RoadmapGraph:
+    for t, g in _ROADMAPS.values():
+        if t is table:
+            return g
+    g = _RoadmapGraph(table)
+    _ROADMAPS[("table", id(table))] = (table, g)
+    return g
+
+
+def _memo(checker, table, res: float) -> dict:
+    """What this checker (one scene and placement) knows of the roadmap's nodes and edges at
+    check spacing ``res``: ``node``/``edge`` int8 arrays (0 unknown, 1 clear, -1 blocked)."""
+    key = (table.checksum, float(res))
+    m = checker.roadmap_memo.get(key)
+    if m is None:
+        m = {"node": np.zeros(len(table.nodes), dtype=np.int8), "edge": np.zeros(len(table.edges), dtype=np.int8)}
+        checker.roadmap_memo[key] = m
+    return m
+
+
+def roadmap_path(checker: ArmCollisionModel, table, q_start, goals, res: float, deadline: float,
+                 connections: int = 12):
+    """A lazy search of the roadmap ``table`` from ``q_start (n,)`` to any of ``goals (G, n)``
+    (both clear): ``(M, n)`` waypoints whose nodes and straight motions ``checker`` found clear
+    at every ``res`` rad, or None when the roadmap holds no clear path (or ``deadline``, a
+    ``time.perf_counter()`` instant, passes).
+
+    The start and each goal are joined to their ``connections`` nearest nodes; A* (path length,
+    the distance to the nearest goal as heuristic) proposes the shortest path over the nodes and
+    edges not yet found blocked; its unchecked nodes, then its unchecked edges are checked, and
+    a blocked one is marked and the search runs again. What a check found is kept on the checker
+    (:attr:`ArmCollisionModel.roadmap_memo`), so the next query in the same scene starts with it.
+    """
+    g = _graph_of(table)
+    memo = _memo(checker, table, res)
+    q_start, goals = np.asarray(q_start, dtype=float), np.atleast_2d(np.asarray(goals, dtype=float))
+    N = len(g.nodes)
+    ends = np.vstack([q_start[None], goals])            # virtual nodes N (start), N+1.. (goals)
+    k = min(connections, N)
+    if k == 0:
+        return None
+    d, idx = g.tree.query(ends, k=k)
+    d, idx = np.atleast_2d(d).reshape(len(ends), k), np.atleast_2d(idx).reshape(len(ends), k)
+    virtual = {}                                        # (end, node) -> state, like memo["edge"]
+    h = np.min(np.linalg.norm(g.nodes[:, None, :] - goals[None], axis=2), axis=1)
+    while time.perf_counter() < deadline:
+        path = _astar(g, memo, virtual, d, idx, _ASTAR_WEIGHT * h, len(goals))
+        if path is None:
+            return None
+        if _check_path(checker, g, memo, virtual, path, ends, res, deadline):
+            return np.array([_point(g, ends, v) for v in path])
+    return None
+
+
+def _point(g, ends, v: int) -> np.ndarray:
+    N = len(g.nodes)
+    return g.nodes[v] if v < N else ends[v - N]
+
+
+def _astar(g, memo, virtual, d, idx, h, n_goals: int):
+    """The shortest start-goal node sequence over edges not known blocked (virtual ids: N the
+    start, N+1+i goal i), or None."""
+    import heapq
+
+    N = len(g.nodes)
+    node_ok = memo["node"]
+    edge_ok = memo["edge"]
+    to_goal = {}                                        # roadmap node -> [(goal id, length)]
+    for gi in range(n_goals):
+        for dist, v in zip(d[gi + 1], idx[gi + 1]):
+            if virtual.get((N + 1 + gi, int(v)), 0) >= 0 and node_ok[v] >= 0:
+                to_goal.setdefault(int(v), []).append((N + 1 + gi, float(dist)))
+    best = {N: 0.0}
+    parent = {N: -1}
+    heap = []
+    for dist, v in zip(d[0], idx[0]):
+        v = int(v)
+        if virtual.get((N, v), 0) >= 0 and node_ok[v] >= 0 and dist < best.get(v, np.inf):
+            best[v] = float(dist)
+            parent[v] = N
+            heapq.heappush(heap, (float(dist) + h[v], float(dist), v))
+    done = set()
+    while heap:
+        f, cost, u = heapq.heappop(heap)
+        if u in done:
+            continue
+        done.add(u)
+        if u > N:                                       # a goal: the path back to the start
+            out = [u]
+            while parent[out[-1]] != -1:
+                out.append(parent[out[-1]])
+            return out[::-1]
+        for gid, w in to_goal.get(u, ()):
+            c = cost + w
+            if c < best.get(gid, np.inf):
+                best[gid], parent[gid] = c, u
+                heapq.heappush(heap, (c, c, gid))
+        for v, e, w in g.adj[u]:
+            if edge_ok[e] < 0 or node_ok[v] < 0 or v in done:
+                continue
+            c = cost + w
+            if c < best.get(v, np.inf):
+                best[v], parent[v] = c, u
+                heapq.heappush(heap, (c + h[v], c, v))
+    return None
+
+
+def _edge_id(g, a: int, b: int) -> int:
+    for v, e, _ in g.adj[a]:
+        if v == b:
+            return e
+    raise KeyError((a, b))  # pragma: no cover - A* only walks stored edges
+
+
+def _check_path(checker, g, memo, virtual, path, ends, res: float, deadline: float) -> bool:
+    """Check ``path``'s unknown nodes, then its unknown edges (cheapest first); mark what is
+    found. True when the whole path is clear."""
+    N = len(g.nodes)
+    node_ok, edge_ok = memo["node"], memo["edge"]
+    for v in path[1:-1]:
+        if node_ok[v] == 0:
+            node_ok[v] = -1 if checker.in_collision(g.nodes[v]) else 1
+            if node_ok[v] < 0:
+                return False
+    legs = []
+    for a, b in zip(path[:-1], path[1:]):
+        if a >= N or b >= N:
+            key = (max(a, b), min(a, b))                # (virtual end, roadmap node)
+            state = virtual.get(key, 0)
+        else:
+            key = _edge_id(g, a, b)
+            state = edge_ok[key]
+        if state == 0:
+            qa, qb = _point(g, ends, a), _point(g, ends, b)
+            legs.append((float(np.linalg.norm(qb - qa)), a >= N or b >= N, key, qa, qb))
+    for _, is_virtual, key, qa, qb in sorted(legs, key=lambda t: t[0]):
+        if time.perf_counter() > deadline:
+            return False
+        ok = checker.segment_valid(qa, qb, res)
+        if is_virtual:
+            virtual[key] = 1 if ok else -1
+        else:
+            edge_ok[key] = 1 if ok else -1
+        if not ok:
+            return False
+    return True
