@@ -54,6 +54,8 @@ from cocoa_db.validate import check_choice, check_int
 GENERATOR_VERSION = "2"
 _COUNT_MAX = np.iinfo(np.uint16).max
 _MANIP_SOLUTIONS = 8    # solutions per pose whose manipulability is evaluated (evenly spread)
+MIN_CHUNKS = 8          # chunks a build is split into at least (when it has that many voxels)
+_SLOW_BATCH = 256       # IK batch of a solver that is not closed-form (~1 ms per pose: a report each < 2 s)
 
 
 @dataclass(frozen=True)
@@ -261,6 +263,9 @@ def plan(arm, config: ReachabilityConfig, *, urdf=None, srdf=None, solver_factor
     prune = prune_geometry(arm)
     voxels = ik_voxels(grid, prune)
     per = max(1, config.poses_per_chunk // config.n_rotations)
+    # a small build still gets MIN_CHUNKS chunks, so the workers share it and the progress line
+    # moves (one chunk of a slow solver showed 0/1 for minutes; issue 18 item 9)
+    per = min(per, max(1, -(-len(voxels) // MIN_CHUNKS)))
     common = {
         "urdf": None if urdf is None else str(urdf), "srdf": None if srdf is None else str(srdf),
         "robot_options": robot_options or {},
@@ -364,11 +369,13 @@ def work(chunk: jobs.Chunk) -> dict:
         keep = np.ones((V, R), dtype=bool)
     counts = np.zeros((V, R), dtype=np.int64)
     vi, ri = np.nonzero(keep)
-    batch = pl["ik_batch"]
+    batch = pl["ik_batch"] if getattr(solver, "kind", None) == "analytic" else min(pl["ik_batch"], _SLOW_BATCH)
     for s in range(0, len(vi), batch):
         v, r = vi[s:s + batch], ri[s:s + batch]
         Ts = make_transforms(Rs[r], P[v])
         counts[v, r] = count_solutions(solver, Ts, ctx["accept"])
+        # poses of this chunk done so far (the pruned ones count as done with the IK ones)
+        jobs.report_progress(V * R * (s + len(v)) // max(len(vi), 1))
     counts = np.minimum(counts, _COUNT_MAX).astype(np.uint16)
     # manipulability: up to m reachable rotations per voxel, evenly spread over the reachable ones
     m = pl["manipulability_rotations"]

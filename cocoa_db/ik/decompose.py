@@ -31,10 +31,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, RobotModelError
+from cocoa_db.ik import _vec as V
 from cocoa_db.ik import free_search
 from cocoa_db.ik.result import IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
-from cocoa_db.ik.structure import Family, choose_free_joint
-from cocoa_db.spatial import axis_angle_rotations, invert_transforms
+from cocoa_db.ik.structure import Family, choose_free_joint, zero_configuration_axes
 from cocoa_db.validate import check_array, check_int, check_positive
 
 TWO_PI = 2.0 * math.pi
@@ -69,43 +69,98 @@ class DecompositionConfig:
                 raise InvalidInput(f"{name} must be True or False, got {getattr(self, name)!r}")
 
 
-# ----- batched subproblems on (M, 3) arrays ----------------------------------------------------
+# ----- component-wise vectors (cocoa_db.ik._vec): a batch vector is a tuple of 3 arrays, a
+# constant one a (3,) array; products with a constant's zero entries are skipped ----------------
+def _c(v) -> bool:
+    return isinstance(v, np.ndarray)
+
+
 def _dot(a, b):
-    return np.einsum("...i,...i->...", a, b) if np.ndim(a) > 1 or np.ndim(b) > 1 else float(np.dot(a, b))
+    """``a . b`` for constant or batch vectors."""
+    if _c(a):
+        return float(a @ b) if _c(b) else V.dot(a, b)
+    if _c(b):
+        return V.dot(b, a)
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _rot(k, th, v):
-    """Rotate ``v (M, 3)`` about the unit axis ``k (3,)`` by ``th (M,)`` (Rodrigues)."""
-    c, s = np.cos(th)[:, None], np.sin(th)[:, None]
-    kv = (v @ k)[:, None]
-    return v * c + np.cross(k, v) * s + k * (kv * (1.0 - c))
+def _sub(a, b):
+    """``a - b`` for constant or batch vectors."""
+    if _c(a) and _c(b):
+        return a - b
+    if _c(b):
+        return tuple(a[i] - b[i] if b[i] != 0.0 else a[i] for i in range(3))
+    if _c(a):
+        return tuple(a[i] - b[i] if a[i] != 0.0 else -b[i] for i in range(3))
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def _add(a, b):
+    """``a + b``, ``b`` constant or batch, ``a`` batch."""
+    if _c(b):
+        return tuple(a[i] + b[i] if b[i] != 0.0 else a[i] for i in range(3))
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+def _kcross(k, v):
+    """``k x v`` for a constant ``k`` and a constant or batch ``v``."""
+    if _c(v):
+        return np.cross(k, v)
+    return (V.lin([(k[1], v[2]), (-k[2], v[1])]), V.lin([(k[2], v[0]), (-k[0], v[2])]),
+            V.lin([(k[0], v[1]), (-k[1], v[0])]))
+
+
+def _rot(k, cs, v, inverse: bool = False):
+    """``Rot(k, +-t) v`` with ``cs = (cos t, sin t)`` arrays; ``v`` constant or batch."""
+    return V.rotate(k, cs[0], cs[1], tuple(v) if _c(v) else v, inverse)
+
+
+def _mat(R, v):
+    """``R v`` for a batch rotation ``R[i][j]`` and a constant or batch ``v``."""
+    if _c(v):
+        return tuple(V.lin([(v[j], R[i][j]) for j in range(3)]) for i in range(3))
+    return tuple(R[i][0] * v[0] + R[i][1] * v[1] + R[i][2] * v[2] for i in range(3))
+
+
+def _mat_t(R, v):
+    """``R^T v`` for a batch rotation and a batch ``v``."""
+    return tuple(R[0][j] * v[0] + R[1][j] * v[1] + R[2][j] * v[2] for j in range(3))
 
 
 def _rot_dot(k, p, q):
     """``q . Rot(k, t) p = K + A cos t + B sin t``: returns ``(K, A, B)``."""
-    kp, kq = _dot(p, k), _dot(q, k)
-    K = kp * kq
-    return K, _dot(p, q) - K, _dot(q, np.cross(k, p))
+    K = _dot(p, k) * _dot(q, k)
+    return K, _dot(p, q) - K, _dot(q, _kcross(k, p))
 
 
 def _trig(A, B, C):
-    """Roots of ``A cos t + B sin t = C``: ``theta (2, M)`` and ``ok (2, M)`` (a double root once)."""
+    """Roots ``t = phi +- a`` of ``A cos t + B sin t = C`` (``phi = atan2(B, A)``, ``cos a = C / rho``):
+    ``(theta, cos, sin)`` each ``(2, M)`` and ``ok (2, M)`` (a double root once). The cosines and
+    sines come from ``A, B, C`` by the angle-sum rule (numpy's cos and sin cost ~25 ns each here)."""
     A, B, C = np.broadcast_arrays(np.asarray(A, float), np.asarray(B, float), np.asarray(C, float))
-    rho = np.hypot(A, B)
+    rho = np.sqrt(A * A + B * B)
     scale = np.maximum(rho, 1e-300)
     x = C / scale
     ok = (rho > 1e-12) & (np.abs(x) <= 1.0 + 1e-12)
-    ac = np.arccos(np.clip(x, -1.0, 1.0))
-    dup = (ac < SNAP) | (ac > math.pi - SNAP)
-    ac = np.where(ac < SNAP, 0.0, np.where(ac > math.pi - SNAP, math.pi, ac))
-    phi = np.arctan2(B, A)
-    return np.stack([phi + ac, phi - ac]), np.stack([ok, ok & ~dup])
+    x = np.clip(x, -1.0, 1.0)
+    sa = np.sqrt((1.0 - x) * (1.0 + x))
+    dup = sa < SNAP            # a within SNAP of 0 or pi: one double root, at a = 0 or pi exactly
+    ca = np.where(dup, np.where(x < 0.0, -1.0, 1.0), x)
+    sa = np.where(dup, 0.0, sa)
+    cp, sp = np.where(rho > 0.0, A / scale, 1.0), B / scale
+    c = np.stack([cp * ca - sp * sa, cp * ca + sp * sa])
+    s = np.stack([sp * ca + cp * sa, sp * ca - cp * sa])
+    return np.arctan2(s, c), c, s, np.stack([ok, ok & ~dup])
 
 
 def _sp1(k, p, q):
-    """``t`` with ``Rot(k, t) p`` along ``q`` (their components across ``k``); 0 where ``p`` is on the axis."""
+    """``(t, cos t, sin t)`` with ``Rot(k, t) p`` along ``q`` (their components across ``k``);
+    ``t = 0`` where ``p`` is on the axis."""
     _, A, B = _rot_dot(k, p, q)
-    return np.arctan2(B, A)
+    h = np.sqrt(A * A + B * B)
+    zero = h == 0.0
+    h = np.where(zero, 1.0, h)
+    return np.arctan2(B, A), np.where(zero, 1.0, A / h), B / h
 
 
 def _sp2(k1, k2, p, q):
@@ -113,8 +168,7 @@ def _sp2(k1, k2, p, q):
     k12 = float(np.dot(k1, k2))
     n = np.cross(k1, k2)
     nn = float(np.dot(n, n))
-    p = np.broadcast_to(p, np.shape(q))
-    P2, Q1 = p @ k2, q @ k1
+    P2, Q1 = _dot(p, k2), _dot(q, k1)
     D = k12 * k12 - 1.0
     alpha = (k12 * P2 - Q1) / D
     beta = (k12 * Q1 - P2) / D
@@ -125,127 +179,128 @@ def _sp2(k1, k2, p, q):
     gamma = np.sqrt(np.where(dup, 0.0, np.maximum(g2, 0.0)))
     t1, t2 = [], []
     for sgn in (1.0, -1.0):
-        c = alpha[:, None] * k1 + beta[:, None] * k2 + (sgn * gamma)[:, None] * n
+        c = tuple(alpha * k1[i] + beta * k2[i] + (sgn * n[i]) * gamma for i in range(3))
         t2.append(_sp1(k2, p, c))
         t1.append(_sp1(k1, c, q))
-    return np.stack(t1), np.stack(t2), np.stack([ok, ok & ~dup])
+    return tuple(np.stack(a) for a in zip(*t1)), tuple(np.stack(a) for a in zip(*t2)), np.stack([ok, ok & ~dup])
 
 
 class _Rows:
-    """Candidates of one chunk: the target each row solves and the angles found so far."""
+    """Candidates of one chunk: the target each row solves, the angles found so far (and their
+    cosines and sines, made when first needed) and per-row arrays carried along."""
 
     def __init__(self, n_targets: int):
         self.src = np.arange(n_targets)
         self.th: dict[int, np.ndarray] = {}
-        self.arrays: dict[str, np.ndarray] = {}
+        self._cs: dict[int, tuple] = {}
+        self.arrays: dict[str, tuple] = {}
 
-    def set(self, j: int, theta: np.ndarray):
-        self.th[j] = theta
+    def cs(self, j: int) -> tuple:
+        return self._cs[j]
+
+    def set(self, j: int, tcs: tuple):
+        """Joint ``j``'s ``(angle, cos, sin)`` per row."""
+        self.th[j], self._cs[j] = tcs[0], (tcs[1], tcs[2])
+
+    def expand(self, ok: np.ndarray, new: dict) -> bool:
+        """Keep one row per (row, branch) where ``ok (2, M)``, in row then branch order, with
+        ``new[j]`` = ``(angle, cos, sin)`` each ``(2, M)`` as joint ``j``'s; False when none is left."""
+        r, br = np.nonzero(ok.T)
+        self.src = self.src[r]
+        self.th = {i: v[r] for i, v in self.th.items()}
+        self._cs = {i: (c[r], s[r]) for i, (c, s) in self._cs.items()}
+        self.arrays = {k: V.take(v, r) for k, v in self.arrays.items()}
+        for j, (th, c, s) in new.items():
+            self.th[j], self._cs[j] = th[br, r], (c[br, r], s[br, r])
+        return len(r) > 0
 
 
-def _Rz(fam: Family, j: int, th):
-    return axis_angle_rotations(fam.omega[j], th)
+def _gather(R, t, idx):
+    """Rows ``idx`` of a batch transform ``(R[i][j], t[i])``."""
+    return [[R[i][j][idx] for j in range(3)] for i in range(3)], tuple(t[i][idx] for i in range(3))
 
 
 # ----- the families -------------------------------------------------------------------------------
-def _position_spherical(fam: Family, W: np.ndarray, rows: _Rows) -> bool:
-    """Joints 0, 1, 2 carry the wrist centre R to ``W (K, 3)`` (per target)."""
+def _sp3(k, p, q, d2):
+    """Subproblem 3 on joint ``k`` (through the origin): ``|Rot(k, t) p - q|^2 = d2``, as
+    ``(A, B, C)`` of ``A cos t + B sin t = C``."""
+    K, A, B = _rot_dot(k, p, q)
+    return A, B, 0.5 * (_dot(p, p) + _dot(q, q) - d2) - K
+
+
+def _position_spherical(fam: Family, W, rows: _Rows) -> bool:
+    """Joints 0, 1, 2 carry the wrist centre R to ``W`` (batch vector per target)."""
     k, p, R = fam.omega, fam.points, fam.point
     v = fam.variant
-    if v in ("01", "12"):
+    if v == "01":        # SP3 on 2 (|Z - N| = |W - N|), SP2 on (0, 1)
         N = fam.centre
-        if v == "01":
-            Wr = W[rows.src]
-            K, A, B = _rot_dot(k[2], R - p[2], np.broadcast_to(N - p[2], Wr.shape))
-            C = 0.5 * (_dot(R - p[2], R - p[2]) + _dot(N - p[2], N - p[2]) - _dot(Wr - N, Wr - N)) - K
-            th, ok = _trig(A, B, C)
-            if not _expand_one(rows, ok, 2, th):
-                return False
-            Z = p[2] + _rot(k[2], rows.th[2], np.broadcast_to(R - p[2], (len(rows.src), 3)))
-            t0, t1, ok = _sp2(k[0], k[1], Z - N, W[rows.src] - N)
-            return _expand_pair(rows, ok, 0, t0, 1, t1)
-        Wr = W[rows.src]
-        K, A, B = _rot_dot(k[0], np.broadcast_to(N - p[0], Wr.shape), Wr - p[0])
-        C = 0.5 * (_dot(N - p[0], N - p[0]) + _dot(Wr - p[0], Wr - p[0]) - _dot(R - N, R - N)) - K
-        th, ok = _trig(A, B, C)
-        if not _expand_one(rows, ok, 0, th):
+        dW = _sub(V.take(W, rows.src), N)
+        *th, ok = _trig(*_sp3(k[2], R - p[2], N - p[2], _dot(dW, dW)))
+        if not rows.expand(ok, {2: th}):
             return False
-        Y = p[0] + _rot(k[0], -rows.th[0], W[rows.src] - p[0])
-        t1, t2, ok = _sp2(k[1], k[2], R - N, Y - N)
-        return _expand_pair(rows, ok, 1, t1, 2, t2)
-    if v == "1|2":
+        Z = _add(_rot(k[2], rows.cs(2), R - p[2]), p[2] - N)
+        t0, t1, ok = _sp2(k[0], k[1], Z, _sub(V.take(W, rows.src), N))
+        return rows.expand(ok, {0: t0, 1: t1})
+    if v == "12":        # SP3 on 0 (|Rot(k0, -t0)(W - p0) - (N - p0)| = |R - N|), SP2 on (1, 2)
+        N = fam.centre
+        Wp = _sub(V.take(W, rows.src), p[0])
+        *th, ok = _trig(*_sp3(k[0], N - p[0], Wp, float(np.dot(R - N, R - N))))
+        if not rows.expand(ok, {0: th}):
+            return False
+        Y = _add(_rot(k[0], rows.cs(0), _sub(V.take(W, rows.src), p[0]), inverse=True), p[0] - N)
+        t1, t2, ok = _sp2(k[1], k[2], R - N, Y)
+        return rows.expand(ok, {1: t1, 2: t2})
+    if v == "1|2":       # SP4 on 0 (height along h = k1), SP3 on 2, SP1 on 1
         h = k[1]
-        Wr = W[rows.src]
-        K, A, B = _rot_dot(k[0], h, Wr - p[0])
-        th, ok = _trig(A, B, float(np.dot(h, R - p[0])) - K)
-        if not _expand_one(rows, ok, 0, th):
+        K, A, B = _rot_dot(k[0], h, _sub(V.take(W, rows.src), p[0]))
+        *th, ok = _trig(A, B, float(np.dot(h, R - p[0])) - K)
+        if not rows.expand(ok, {0: th}):
             return False
-        Y = p[0] + _rot(k[0], -rows.th[0], W[rows.src] - p[0])
-        K, A, B = _rot_dot(k[2], R - p[2], np.broadcast_to(p[1] - p[2], Y.shape))
-        C = 0.5 * (_dot(R - p[2], R - p[2]) + _dot(p[1] - p[2], p[1] - p[2]) - _dot(Y - p[1], Y - p[1])) - K
-        th, ok = _trig(A, B, C)
-        if not _expand_one(rows, ok, 2, th):
+        Y = _add(_rot(k[0], rows.cs(0), _sub(V.take(W, rows.src), p[0]), inverse=True), p[0])
+        Yp = _sub(Y, p[1])
+        *th, ok = _trig(*_sp3(k[2], R - p[2], p[1] - p[2], _dot(Yp, Yp)))
+        rows.arrays["Y"] = Y
+        if not rows.expand(ok, {2: th}):
             return False
-        Y = p[0] + _rot(k[0], -rows.th[0], W[rows.src] - p[0])
-        Z = p[2] + _rot(k[2], rows.th[2], np.broadcast_to(R - p[2], Y.shape))
-        rows.set(1, _sp1(k[1], Z - p[1], Y - p[1]))
+        Z = _add(_rot(k[2], rows.cs(2), R - p[2]), p[2] - p[1])
+        rows.set(1, _sp1(k[1], Z, _sub(rows.arrays["Y"], p[1])))
         return True
-    # "0|1": SP4 on 2 (height along axis 0), SP3 on 1, SP1 on 0
+    # "0|1": SP4 on 2 (height along h = k0), SP3 on 1, SP1 on 0
     h = k[0]
-    Wr = W[rows.src]
-    K, A, B = _rot_dot(k[2], R - p[2], np.broadcast_to(h, Wr.shape))
-    th, ok = _trig(A, B, (Wr - p[2]) @ h - K)
-    if not _expand_one(rows, ok, 2, th):
+    K, A, B = _rot_dot(k[2], R - p[2], h)
+    *th, ok = _trig(A, B, _dot(h, _sub(V.take(W, rows.src), p[2])) - K)
+    if not rows.expand(ok, {2: th}):
         return False
-    Wr = W[rows.src]
-    Z = p[2] + _rot(k[2], rows.th[2], np.broadcast_to(R - p[2], Wr.shape))
-    K, A, B = _rot_dot(k[1], Z - p[1], np.broadcast_to(p[0] - p[1], Wr.shape))
-    C = 0.5 * (_dot(Z - p[1], Z - p[1]) + _dot(p[0] - p[1], p[0] - p[1]) - _dot(Wr - p[0], Wr - p[0])) - K
-    th, ok = _trig(A, B, C)
-    if not _expand_one(rows, ok, 1, th):
+    Wr = V.take(W, rows.src)
+    Z = _add(_rot(k[2], rows.cs(2), R - p[2]), p[2] - p[1])          # Z - p1
+    Wp = _sub(Wr, p[0])
+    *th, ok = _trig(*_sp3(k[1], Z, p[0] - p[1], _dot(Wp, Wp)))
+    rows.arrays["Z"] = Z
+    if not rows.expand(ok, {1: th}):
         return False
-    Wr = W[rows.src]
-    Z = p[2] + _rot(k[2], rows.th[2], np.broadcast_to(R - p[2], Wr.shape))
-    Z1 = p[1] + _rot(k[1], rows.th[1], Z - p[1])
-    rows.set(0, _sp1(k[0], Z1 - p[0], Wr - p[0]))
+    Z1 = _add(_rot(k[1], rows.cs(1), rows.arrays["Z"]), p[1] - p[0])
+    rows.set(0, _sp1(k[0], Z1, _sub(V.take(W, rows.src), p[0])))
     return True
 
 
-def _expand_one(rows: _Rows, ok, j, th) -> bool:
-    br, r = np.nonzero(ok)
-    order = np.argsort(r * 2 + br, kind="stable")
-    br, r = br[order], r[order]
-    rows.src = rows.src[r]
-    rows.th = {i: v[r] for i, v in rows.th.items()}
-    rows.arrays = {n: v[r] for n, v in rows.arrays.items()}
-    rows.th[j] = th[br, r]
-    return len(r) > 0
-
-
-def _expand_pair(rows: _Rows, ok, ja, ta, jb, tb) -> bool:
-    br, r = np.nonzero(ok)
-    order = np.argsort(r * 2 + br, kind="stable")
-    br, r = br[order], r[order]
-    rows.src = rows.src[r]
-    rows.th = {i: v[r] for i, v in rows.th.items()}
-    rows.arrays = {n: v[r] for n, v in rows.arrays.items()}
-    rows.th[ja], rows.th[jb] = ta[br, r], tb[br, r]
-    return len(r) > 0
-
-
-def _wrist_spherical(fam: Family, Rg: np.ndarray, rows: _Rows) -> bool:
+def _wrist_spherical(fam: Family, Rg, rows: _Rows) -> bool:
     """Joints 3, 4, 5 (meeting in R) give the rotation ``(R_0 R_1 R_2)^T R_g``."""
     k = fam.omega
-    R012 = _Rz(fam, 0, rows.th[0]) @ _Rz(fam, 1, rows.th[1]) @ _Rz(fam, 2, rows.th[2])
-    Rw = np.swapaxes(R012, 1, 2) @ Rg[rows.src]
-    t3, t4, ok = _sp2(k[3], k[4], k[5], Rw @ k[5])
-    if not _expand_pair(rows, ok, 3, t3, 4, t4):
+
+    def back(x):   # (R_0 R_1 R_2)^T x
+        for j in (0, 1, 2):
+            x = _rot(k[j], rows.cs(j), x, inverse=True)
+        return x
+
+    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
+    t3, t4, ok = _sp2(k[3], k[4], k[5], back(_mat(Rr, k[5])))
+    if not rows.expand(ok, {3: t3, 4: t4}):
         return False
-    R012 = _Rz(fam, 0, rows.th[0]) @ _Rz(fam, 1, rows.th[1]) @ _Rz(fam, 2, rows.th[2])
-    Rw = np.swapaxes(R012, 1, 2) @ Rg[rows.src]
-    R34 = _Rz(fam, 3, rows.th[3]) @ _Rz(fam, 4, rows.th[4])
     v = _perpendicular(k[5])
-    rows.set(5, _sp1(k[5], np.broadcast_to(v, (len(rows.src), 3)), np.einsum("mji,mj->mi", R34, Rw @ v)))
+    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
+    x = back(_mat(Rr, v))
+    x = _rot(k[4], rows.cs(4), _rot(k[3], rows.cs(3), x, inverse=True), inverse=True)
+    rows.set(5, _sp1(k[5], v, x))
     return True
 
 
@@ -256,45 +311,44 @@ def _perpendicular(k):
     return v / np.linalg.norm(v)
 
 
-def _three_parallel(fam: Family, g: np.ndarray, rows: _Rows) -> bool:
+def _three_parallel(fam: Family, Rg, tg, rows: _Rows) -> bool:
     """UR family: axes 1, 2, 3 parallel to h, axes 4, 5 meeting in X."""
     k, p, X = fam.omega, fam.points, fam.point
     h = k[1]
-    Xt = g[:, :3, :3] @ X + g[:, :3, 3]
-    K, A, B = _rot_dot(k[0], h, Xt - p[0])
-    th, ok = _trig(A, B, float(np.dot(h, X - p[0])) - K)
-    if not _expand_one(rows, ok, 0, th):
+    Xt = _add(_mat(Rg, X), tg)                                    # g X, per target
+    K, A, B = _rot_dot(k[0], h, _sub(Xt, p[0]))                  # SP4 on 0: h . e_0^-1 g X = h . X
+    *th, ok = _trig(A, B, float(np.dot(h, X - p[0])) - K)
+    if not rows.expand(ok, {0: th}):
         return False
-    Rg = g[rows.src, :3, :3]
-    M = np.swapaxes(_Rz(fam, 0, rows.th[0]), 1, 2) @ Rg      # R_1 R_2 R_3 R_4 R_5
-    K, A, B = _rot_dot(k[4], k[5], np.broadcast_to(h, (len(rows.src), 3)))
-    th, ok = _trig(A, B, (M @ k[5]) @ h - K)
-    if not _expand_one(rows, ok, 4, th):
+    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
+    Mk5 = _rot(k[0], rows.cs(0), _mat(Rr, k[5]), inverse=True)   # R_0^T R_g k_5 = R_1..R_5 k_5
+    K, A, B = _rot_dot(k[4], k[5], h)                            # SP4 on 4: h . R_4 k_5 = h . M k_5
+    *th, ok = _trig(A, B, _dot(h, Mk5) - K)
+    if not rows.expand(ok, {4: th}):
         return False
-    n_r = len(rows.src)
-    Rg = g[rows.src, :3, :3]
-    R0 = _Rz(fam, 0, rows.th[0])
-    M = np.swapaxes(R0, 1, 2) @ Rg
-    R4 = _Rz(fam, 4, rows.th[4])
+    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
     # R_5^T R_4^T h = M^T h  ->  Rot(k5, t5) (M^T h) = R_4^T h
-    rows.set(5, _sp1(k[5], np.einsum("mji,j->mi", M, h), np.einsum("mji,j->mi", R4, h)))
-    R5 = _Rz(fam, 5, rows.th[5])
-    S = M @ np.swapaxes(R5, 1, 2) @ np.swapaxes(R4, 1, 2)       # Rot(h, sum of signed parallel angles)
+    MTh = _mat_t(Rr, _rot(k[0], rows.cs(0), h))
+    rows.set(5, _sp1(k[5], MTh, _rot(k[4], rows.cs(4), h, inverse=True)))
     v = _perpendicular(h)
-    ts = _sp1(h, np.broadcast_to(v, (n_r, 3)), S @ v)
-    Y = p[0] + _rot(k[0], -rows.th[0], Xt[rows.src] - p[0])
-    Z = Y - _rot(h, ts, np.broadcast_to(X - p[3], (n_r, 3)))     # = e_1 e_2 (p_3)
+    x = _rot(k[5], rows.cs(5), _rot(k[4], rows.cs(4), v, inverse=True), inverse=True)
+    Sv = _rot(k[0], rows.cs(0), _mat(Rr, x), inverse=True)      # Rot(h, sum of signed parallel angles) v
+    ts = _sp1(h, v, Sv)
+    cts = ts[1:]
+    Y = _rot(k[0], rows.cs(0), _sub(V.take(Xt, rows.src), p[0]), inverse=True)     # e_0^-1 g X - p0
+    Z = _sub(_add(Y, p[0] - p[1]), _rot(h, cts, X - p[3]))      # e_1 e_2 (p_3) - p1
     rows.arrays["ts"], rows.arrays["Z"] = ts, Z
-    K, A, B = _rot_dot(k[2], p[3] - p[2], np.broadcast_to(p[1] - p[2], (n_r, 3)))
-    C = 0.5 * (_dot(p[3] - p[2], p[3] - p[2]) + _dot(p[1] - p[2], p[1] - p[2]) - _dot(Z - p[1], Z - p[1])) - K
-    th, ok = _trig(A, B, C)
-    if not _expand_one(rows, ok, 2, th):
+    *th, ok = _trig(*_sp3(k[2], p[3] - p[2], p[1] - p[2], _dot(Z, Z)))
+    if not rows.expand(ok, {2: th}):
         return False
-    Z = rows.arrays["Z"]
-    Z2 = p[2] + _rot(k[2], rows.th[2], np.broadcast_to(p[3] - p[2], Z.shape))
-    rows.set(1, _sp1(k[1], Z2 - p[1], Z - p[1]))
+    Z2 = _add(_rot(k[2], rows.cs(2), p[3] - p[2]), p[2] - p[1])
+    rows.set(1, _sp1(k[1], Z2, rows.arrays["Z"]))
     s2, s3 = float(np.sign(np.dot(k[2], h))), float(np.sign(np.dot(k[3], h)))
-    rows.set(3, s3 * (rows.arrays["ts"] - rows.th[1] - s2 * rows.th[2]))
+    # the third parallel angle from the sum: its cosine and sine by the angle-sum rule
+    (ts, ct, st), (c1, s1), (c2, s2_) = rows.arrays["ts"], rows.cs(1), rows.cs(2)
+    c12, s12 = c1 * c2 - s1 * s2_ * s2, s1 * c2 + s2 * c1 * s2_          # angle t1 + s2 t2
+    c3, s3_ = ct * c12 + st * s12, st * c12 - ct * s12                   # angle ts - t1 - s2 t2
+    rows.set(3, (s3 * (ts - rows.th[1] - s2 * rows.th[2]), c3, s3 * s3_))
     return True
 
 
@@ -319,9 +373,9 @@ class DecompositionIK(SolverBase):
         self._chain = chain
         self._M_inv = np.linalg.inv(chain.fk(np.zeros(self.n)))
         self._keep = [j for j in range(self.n) if j != self.free_index]
-        from cocoa_db.ik.structure import zero_configuration_axes
-
         om, pts = zero_configuration_axes(chain)
+        self._axes = (om, pts)
+        self._M = chain.fk(np.zeros(self.n))
         self._free_axis = None if self.free_index is None else (om[self.free_index], pts[self.free_index])
         lo, hi = self.lower, self.upper
         self._wide = (lo < -math.pi - 1e-12) | (hi > math.pi + 1e-12)
@@ -367,74 +421,141 @@ class DecompositionIK(SolverBase):
         N = len(T)
         F = fv.shape[-1]
         tpose = np.repeat(np.arange(N), F)
-        tfree = np.broadcast_to(fv, (N, F)).reshape(-1) if fv.ndim == 1 else fv.reshape(-1)
+        flat = lambda a: np.broadcast_to(a, (N, F)).reshape(-1)   # noqa: E731  (F,) shared or (N, F)
+        # the cosines and sines of the free values before a shared grid is repeated per pose
+        tfree, tc, ts = flat(fv), flat(np.cos(fv)), flat(np.sin(fv))
         if self.free_index is not None and self.config.check_limits:
             f, tol = self.free_index, self.config.limit_tol
             inside = (tfree >= self.lower[f] - tol) & (tfree <= self.upper[f] + tol)
-            tpose, tfree = tpose[inside], tfree[inside]
+            tpose, tfree, tc, ts = tpose[inside], tfree[inside], tc[inside], ts[inside]
+        # a free value given twice for a pose repeats its solutions in another target: then the
+        # de-duplication looks across targets (a sort), else only among one target's <= 8 rows
+        srt = np.sort(np.atleast_2d(fv), axis=1)
+        across = bool(np.any(srt[:, 1:] == srt[:, :-1]))
         c = int(self.config.chunk_poses)
-        parts = [self._solve_targets(T, tpose[i:i + c], tfree[i:i + c]) for i in range(0, len(tpose), c)]
+        parts = [self._solve_targets(T, tpose[i:i + c], tfree[i:i + c], (tc[i:i + c], ts[i:i + c]), across)
+                 for i in range(0, len(tpose), c)]
         if not parts:
             return np.zeros(0, np.int64), np.zeros((0, self.n)), np.zeros(0)
+        # already ascending: targets are pose-major and every stage keeps the rows' order
         pose = np.concatenate([p[0] for p in parts])
         q = np.concatenate([p[1] for p in parts])
-        order = np.argsort(pose, kind="stable")
-        return pose[order], q[order], (q[order, self.free_index] if self.free_index is not None else np.zeros(len(pose)))
+        return pose, q, (q[:, self.free_index] if self.free_index is not None else np.zeros(len(pose)))
 
-    def _six_targets(self, T, tpose, tfree):
-        """The 6R targets ``g (K, 4, 4)`` of the family's chain (free joint removed, inverted if so)."""
-        g = T[tpose] @ self._M_inv
+    def _six_targets(self, T, tpose, cs):
+        """The 6R targets ``g`` of the family's chain (free joint removed, inverted if so), as a
+        batch transform ``(R[i][j], t[i])`` of arrays ``(K,)``."""
+        G = T @ self._M_inv                                   # per pose, then per target
+        R = [[np.ascontiguousarray(G[tpose, i, j]) for j in range(3)] for i in range(3)]
+        t = tuple(np.ascontiguousarray(G[tpose, i, 3]) for i in range(3))
         f = self.free_index
         if f is not None:
             w, pt = self._free_axis
-            E = np.tile(np.eye(4), (len(tfree), 1, 1))
-            E[:, :3, :3] = axis_angle_rotations(w, -tfree)
-            E[:, :3, 3] = pt - E[:, :3, :3] @ pt           # e_f(-v) = e_f(v)^-1
-            g = g @ E if f == self.n - 1 else E @ g
+            if f == self.n - 1:     # g e_f(v)^-1: rows rotated by Rot(w, v); t + R (pt - Rot(w, -v) pt)
+                rows = [_rot(w, cs, tuple(R[i]), inverse=False) for i in range(3)]
+                d = _sub(pt, _rot(w, cs, pt, inverse=True))
+                t = tuple(t[i] + R[i][0] * d[0] + R[i][1] * d[1] + R[i][2] * d[2] for i in range(3))
+                R = [list(r) for r in rows]
+            else:                   # e_f(v)^-1 g: columns rotated by Rot(w, -v); pt + Rot(w, -v)(t - pt)
+                cols = [_rot(w, cs, (R[0][j], R[1][j], R[2][j]), inverse=True) for j in range(3)]
+                R = [[cols[j][i] for j in range(3)] for i in range(3)]
+                t = _add(_rot(w, cs, _sub(t, pt), inverse=True), pt)
         if self.family.reversed:
-            g = invert_transforms(g)
-        return g
+            Rt = [[R[j][i] for j in range(3)] for i in range(3)]
+            t = tuple(-(Rt[i][0] * t[0] + Rt[i][1] * t[1] + Rt[i][2] * t[2]) for i in range(3))
+            R = Rt
+        return R, t
 
-    def _solve_targets(self, T, tpose, tfree):
+    def _solve_targets(self, T, tpose, tfree, tcs, across):
         fam = self.family
-        g = self._six_targets(T, tpose, tfree)
-        rows = _Rows(len(g))
+        Rg, tg = self._six_targets(T, tpose, tcs)
+        rows = _Rows(len(tpose))
         if fam.name == "three_parallel":
-            found = _three_parallel(fam, g, rows)
+            found = _three_parallel(fam, Rg, tg, rows)
         else:
-            W = g[:, :3, :3] @ fam.point + g[:, :3, 3]
-            found = _position_spherical(fam, W, rows) and _wrist_spherical(fam, g[:, :3, :3], rows)
+            W = _add(_mat(Rg, fam.point), tg)
+            found = _position_spherical(fam, W, rows) and _wrist_spherical(fam, Rg, rows)
         if not found:
             return np.zeros(0, np.int64), np.zeros((0, self.n))
-        six = np.stack([rows.th[j] for j in range(6)], axis=1)
-        if fam.reversed:
-            six = six[:, ::-1]
-        q = np.empty((len(six), self.n))
-        q[:, self._keep] = six
+        cols, cs, exact = [None] * self.n, [None] * self.n, [True] * self.n
+        for j in range(6):
+            jj = self._keep[5 - j if fam.reversed else j]
+            cols[jj], cs[jj] = rows.th[j], rows.cs(j)
+        if fam.name == "three_parallel":    # the third parallel angle is a sum, not atan2's
+            exact[self._keep[5 - 3 if fam.reversed else 3]] = False
         if self.free_index is not None:
-            q[:, self.free_index] = tfree[rows.src]
-        return self._accept(T, tpose[rows.src], q)
+            cols[self.free_index] = tfree[rows.src]
+            cs[self.free_index] = (tcs[0][rows.src], tcs[1][rows.src])
+            exact[self.free_index] = False
+        return self._accept(T, tpose[rows.src], rows.src, cols, cs, exact, across)
 
-    def _accept(self, T, pose, q):
-        """Angles to the joints' ranges, limits, FK check and de-duplication."""
-        q = wrap_angles(q)
-        q = np.where(self._wide, q + TWO_PI * np.round((self._mid - q) / TWO_PI), q)
-        ok = np.ones(len(q), bool)
+    def _fk_error(self, T, pose, cs):
+        """Position (m) and rotation (``|dR|_F / sqrt 2``) error against ``T[pose]`` of the
+        configurations whose joint ``j`` has cosines and sines ``cs[j] (2, M)``, by the product of
+        exponentials of the chain's zero-configuration axes (``e_0(q_0) ... e_{n-1}(q_{n-1}) M``),
+        component-wise."""
+        om, pts = self._axes
+        M = self._M
+        x = tuple(np.full(len(pose), M[i, 3]) for i in range(3))
+        d = [tuple(np.full(len(pose), M[i, j]) for i in range(3)) for j in range(3)]
+        for j in range(self.n - 1, -1, -1):
+            cs_j = cs[j]
+            x = _add(_rot(om[j], cs_j, _sub(x, pts[j])), pts[j])
+            d = [_rot(om[j], cs_j, dj) for dj in d]
+        Tp = T[pose]
+        dp = np.sqrt(sum((x[i] - Tp[:, i, 3]) ** 2 for i in range(3)))
+        dr = np.sqrt(sum((d[j][i] - Tp[:, i, j]) ** 2 for i in range(3) for j in range(3)) / 2.0)
+        return dp, dr
+
+    def _accept(self, T, pose, src, cols, cs, exact, across):
+        """Angles to the joints' ranges, limits, FK check and de-duplication; ``(pose (M,), q (M, n))``.
+        ``cols[j] (M,)``: joint ``j``'s angles, in ``[-pi, pi]`` where ``exact[j]`` (atan2's)
+        and wrapped otherwise; ``cs[j]``: their cosines and sines, so the FK check needs no
+        trigonometry (where a limit clip moved an angle they are made again from the clipped value)."""
+        tol = self.config.limit_tol
+        ok = None
+        for j in range(self.n):
+            qj = cols[j]
+            qj = np.where(qj <= -math.pi, qj + TWO_PI, qj) if exact[j] else wrap_angles(qj)   # to (-pi, pi]
+            if self._wide[j]:
+                qj = qj + TWO_PI * np.round((self._mid[j] - qj) / TWO_PI)
+            if self.config.check_limits and (self.lower[j] > -math.pi or self.upper[j] < math.pi or self._wide[j]):
+                inside = (qj >= self.lower[j] - tol) & (qj <= self.upper[j] + tol)
+                ok = inside if ok is None else ok & inside
+            cols[j] = qj
+        if ok is not None:
+            pose, src = pose[ok], src[ok]
+            cols = [c[ok] for c in cols]
+            cs = [(c[ok], s[ok]) for c, s in cs]
         if self.config.check_limits:
-            tol = self.config.limit_tol
-            ok = np.all((q >= self.lower - tol) & (q <= self.upper + tol), axis=1)
-            q = np.clip(q, self.lower, self.upper)
-        pose, q = pose[ok], q[ok]
-        Tq = self._chain.fk(q)
-        dp = np.linalg.norm(Tq[:, :3, 3] - T[pose, :3, 3], axis=1)
-        dr = np.linalg.norm(Tq[:, :3, :3] - T[pose, :3, :3], axis=(1, 2)) / math.sqrt(2.0)
-        good = (dp <= self.config.fk_tol) & (dr <= self.config.fk_tol)
-        pose, q = pose[good], q[good]
-        if len(q) > 1:   # double roots met from two sides of a branch: keep one
-            key = np.round(wrap_angles(q) / 1e-6).astype(np.int64)
-            _, first = np.unique(np.column_stack([pose, key]), axis=0, return_index=True)
-            first.sort()
-            pose, q = pose[first], q[first]
+            for j in range(self.n):
+                qc = np.clip(cols[j], self.lower[j], self.upper[j])
+                moved = qc != cols[j]
+                if moved.any():
+                    c, s = cs[j][0].copy(), cs[j][1].copy()
+                    c[moved], s[moved] = np.cos(qc[moved]), np.sin(qc[moved])
+                    cs[j], cols[j] = (c, s), qc
+        dp, dr = self._fk_error(T, pose, cs)
+        good = np.flatnonzero((dp <= self.config.fk_tol) & (dr <= self.config.fk_tol))
+        pose, src = pose[good], src[good]
+        q = np.empty((len(good), self.n))
+        for j in range(self.n):
+            q[:, j] = cols[j][good]
+        if len(q) > 1:   # double roots met from two sides of a branch: keep one (same pose, same angles to 1e-6)
+            h = pose.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+            for j in range(self.n):
+                qj = wrap_angles(q[:, j]) if self._wide[j] else q[:, j]
+                h = (h ^ np.round(qj * 1e6).astype(np.int64).astype(np.uint64)) * np.uint64(0x100000001B3)
+            if across:
+                _, first = np.unique(h, return_index=True)
+                keep = np.zeros(len(q), bool)
+                keep[first] = True
+            else:       # a target's rows are consecutive, at most 8: compare each with the 7 before
+                keep = np.ones(len(q), bool)
+                for d in range(1, 8):
+                    keep[d:] &= ~((h[d:] == h[:-d]) & (src[d:] == src[:-d]))
+            if not keep.all():
+                pose, q = pose[keep], q[keep]
         return pose, q
 
 
