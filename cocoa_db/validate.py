@@ -24,6 +24,8 @@ def check_array(name: str, value, shape: Sequence | None = None, *, finite: bool
     ``shape`` entries: an int (that size), ``None`` (any size), and an optional leading
     ``...`` (any number of leading batch dimensions); ``None`` means any shape and ``()`` a scalar.
     """
+    if np.iscomplexobj(value):   # numpy would drop the imaginary part with only a warning
+        raise InvalidInput(f"{name} must be real numbers, got complex values")
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:

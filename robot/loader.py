@@ -758,6 +758,11 @@ def load_robot(urdf=None, srdf=None, package_dirs=(), collision_meshes: bool = T
     ``collision_meshes=False`` drops the URDF's collision meshes (primitives only);
     ``torso_joint``: the torso joint, ``""`` for none, ``None`` to read it from the SRDF.
     """
+    import os
+
+    for arg, v in (("urdf", urdf), ("srdf", srdf)):
+        if v is not None and not isinstance(v, (str, os.PathLike)):
+            raise InvalidInput(f"{arg} must be a file path (str or os.PathLike), got {type(v).__name__}: {v!r}")
     urdf_path = Path(urdf) if urdf is not None else DEFAULT_URDF
     if srdf is not None:
         srdf_path = Path(srdf)

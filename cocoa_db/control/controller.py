@@ -622,10 +622,14 @@ def reference_input(kind: str, spec: JointSpec, *, q0: float | None = None, dura
     1 s each or longer to stay within 80 % of the velocity limit). ``q0``: start position
     (default: the middle of the limits); ``duration``: total length [s].
     """
+    if not isinstance(spec, JointSpec):
+        raise InvalidInput(f"spec must be a JointSpec, got {type(spec).__name__}")
+    if duration is not None:
+        duration = check_number("duration", duration, positive=True, unit="s")
     lo, hi = spec.lower, spec.upper
     if not (math.isfinite(lo) and math.isfinite(hi)):
         lo, hi = -math.pi, math.pi
-    q0 = 0.5 * (lo + hi) if q0 is None else float(q0)
+    q0 = 0.5 * (lo + hi) if q0 is None else check_number("q0", q0)
     if not lo <= q0 <= hi:
         raise InvalidInput(f"q0 = {q0} is outside the limits [{lo}, {hi}] of {spec.name!r}")
     span = hi - lo

@@ -356,11 +356,21 @@ def forward_kinematics(geometry: WheelBaseGeometry, steer, wheel_rate) -> TwistE
     return TwistEstimate(twist=twist, residual=rms)
 
 
+def _broadcastable(name_a: str, a: np.ndarray, name_b: str, twists: np.ndarray) -> None:
+    """Headings ``a`` must broadcast against the twists' leading dimensions."""
+    try:
+        np.broadcast_shapes(a.shape, twists.shape[:-1])
+    except ValueError:
+        raise InvalidInput(f"{name_a} (shape {a.shape}) must broadcast against the leading dimensions of {name_b} "
+                           f"{twists.shape[:-1]}") from None
+
+
 def body_twists_from_world(yaw, world_twists) -> np.ndarray:
     """Rotate world twists ``[x_dot, y_dot, yaw_rate]`` ``(..., 3)`` into body twists at
     headings ``yaw`` ``(...)`` rad."""
     th = check_array("yaw", yaw, None)
     wt = check_array("world_twists", world_twists, (Ellipsis, 3))
+    _broadcastable("yaw", th, "world_twists", wt)
     c, s = np.cos(th), np.sin(th)
     vx = c * wt[..., 0] + s * wt[..., 1]
     vy = -s * wt[..., 0] + c * wt[..., 1]
@@ -371,6 +381,7 @@ def world_twists_from_body(yaw, body_twists) -> np.ndarray:
     """Inverse of :func:`body_twists_from_world`; ``(..., 3)``."""
     th = check_array("yaw", yaw, None)
     bt = check_array("body_twists", body_twists, (Ellipsis, 3))
+    _broadcastable("yaw", th, "body_twists", bt)
     c, s = np.cos(th), np.sin(th)
     xd = c * bt[..., 0] - s * bt[..., 1]
     yd = s * bt[..., 0] + c * bt[..., 1]
@@ -405,7 +416,10 @@ def integrate_odometry(pose0, body_twists, dt) -> np.ndarray:
     """
     p = BasePose.from_value(pose0, "pose0").as_array()
     tw = check_array("body_twists", body_twists, (None, 3))
-    dts = np.broadcast_to(check_array("dt", dt, None), (tw.shape[0],))
+    dt = check_array("dt", dt, None)
+    if dt.shape not in ((), (tw.shape[0],)):
+        raise InvalidInput(f"dt must be a scalar or have shape ({tw.shape[0]},) like body_twists, got {dt.shape}")
+    dts = np.broadcast_to(dt, (tw.shape[0],))
     if np.any(dts < 0):
         raise InvalidInput(f"dt must be >= 0 s, got {dts.min():g}")
     out = np.empty((tw.shape[0] + 1, 3))
