@@ -26,7 +26,7 @@ representative nearest the middle of the range).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -186,25 +186,38 @@ def _sp2(k1, k2, p, q):
 
 
 class _Rows:
-    """Candidates of one chunk: the target each row solves, the angles found so far (and their
-    cosines and sines, made when first needed) and per-row arrays carried along."""
+    """Candidates of one chunk: the target each row solves, the angles found so far with their
+    cosines and sines, and per-row arrays carried along. ``inside(j, theta)``: None, or where
+    the 6R joint ``j``'s angles ``theta`` are within its limits (rows outside are dropped as soon
+    as the angle is known: the same test as the final one, so nothing changes but the work)."""
 
-    def __init__(self, n_targets: int):
+    def __init__(self, n_targets: int, inside=None):
         self.src = np.arange(n_targets)
         self.th: dict[int, np.ndarray] = {}
         self._cs: dict[int, tuple] = {}
         self.arrays: dict[str, tuple] = {}
+        self.inside = inside or (lambda j, th: None)
 
     def cs(self, j: int) -> tuple:
         return self._cs[j]
 
-    def set(self, j: int, tcs: tuple):
-        """Joint ``j``'s ``(angle, cos, sin)`` per row."""
-        self.th[j], self._cs[j] = tcs[0], (tcs[1], tcs[2])
+    def set(self, j: int, tcs: tuple) -> bool:
+        """Joint ``j``'s ``(angle, cos, sin)`` per row; rows outside its limits are dropped.
+        False when none is left."""
+        ok = self.inside(j, tcs[0])
+        if ok is None:
+            self.th[j], self._cs[j] = tcs[0], (tcs[1], tcs[2])
+            return len(self.src) > 0
+        return self.expand(ok[None], {j: tuple(a[None] for a in tcs)})
 
     def expand(self, ok: np.ndarray, new: dict) -> bool:
-        """Keep one row per (row, branch) where ``ok (2, M)``, in row then branch order, with
-        ``new[j]`` = ``(angle, cos, sin)`` each ``(2, M)`` as joint ``j``'s; False when none is left."""
+        """Keep one row per (row, branch) where ``ok (B, M)``, in row then branch order, with
+        ``new[j]`` = ``(angle, cos, sin)`` each ``(B, M)`` as joint ``j``'s; rows outside a new
+        joint's limits are dropped too. False when none is left."""
+        for j, tcs in new.items():
+            lim = self.inside(j, tcs[0])
+            if lim is not None:
+                ok = ok & lim
         r, br = np.nonzero(ok.T)
         self.src = self.src[r]
         self.th = {i: v[r] for i, v in self.th.items()}
@@ -213,11 +226,6 @@ class _Rows:
         for j, (th, c, s) in new.items():
             self.th[j], self._cs[j] = th[br, r], (c[br, r], s[br, r])
         return len(r) > 0
-
-
-def _gather(R, t, idx):
-    """Rows ``idx`` of a batch transform ``(R[i][j], t[i])``."""
-    return [[R[i][j][idx] for j in range(3)] for i in range(3)], tuple(t[i][idx] for i in range(3))
 
 
 # ----- the families -------------------------------------------------------------------------------
@@ -263,8 +271,7 @@ def _position_spherical(fam: Family, W, rows: _Rows) -> bool:
         if not rows.expand(ok, {2: th}):
             return False
         Z = _add(_rot(k[2], rows.cs(2), R - p[2]), p[2] - p[1])
-        rows.set(1, _sp1(k[1], Z, _sub(rows.arrays["Y"], p[1])))
-        return True
+        return rows.set(1, _sp1(k[1], Z, _sub(rows.arrays["Y"], p[1])))
     # "0|1": SP4 on 2 (height along h = k0), SP3 on 1, SP1 on 0
     h = k[0]
     K, A, B = _rot_dot(k[2], R - p[2], h)
@@ -279,8 +286,7 @@ def _position_spherical(fam: Family, W, rows: _Rows) -> bool:
     if not rows.expand(ok, {1: th}):
         return False
     Z1 = _add(_rot(k[1], rows.cs(1), rows.arrays["Z"]), p[1] - p[0])
-    rows.set(0, _sp1(k[0], Z1, _sub(V.take(W, rows.src), p[0])))
-    return True
+    return rows.set(0, _sp1(k[0], Z1, _sub(V.take(W, rows.src), p[0])))
 
 
 def _wrist_spherical(fam: Family, Rg, rows: _Rows) -> bool:
@@ -300,8 +306,7 @@ def _wrist_spherical(fam: Family, Rg, rows: _Rows) -> bool:
     Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
     x = back(_mat(Rr, v))
     x = _rot(k[4], rows.cs(4), _rot(k[3], rows.cs(3), x, inverse=True), inverse=True)
-    rows.set(5, _sp1(k[5], v, x))
-    return True
+    return rows.set(5, _sp1(k[5], v, x))
 
 
 def _perpendicular(k):
@@ -329,7 +334,9 @@ def _three_parallel(fam: Family, Rg, tg, rows: _Rows) -> bool:
     Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
     # R_5^T R_4^T h = M^T h  ->  Rot(k5, t5) (M^T h) = R_4^T h
     MTh = _mat_t(Rr, _rot(k[0], rows.cs(0), h))
-    rows.set(5, _sp1(k[5], MTh, _rot(k[4], rows.cs(4), h, inverse=True)))
+    if not rows.set(5, _sp1(k[5], MTh, _rot(k[4], rows.cs(4), h, inverse=True))):
+        return False
+    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
     v = _perpendicular(h)
     x = _rot(k[5], rows.cs(5), _rot(k[4], rows.cs(4), v, inverse=True), inverse=True)
     Sv = _rot(k[0], rows.cs(0), _mat(Rr, x), inverse=True)      # Rot(h, sum of signed parallel angles) v
@@ -342,14 +349,14 @@ def _three_parallel(fam: Family, Rg, tg, rows: _Rows) -> bool:
     if not rows.expand(ok, {2: th}):
         return False
     Z2 = _add(_rot(k[2], rows.cs(2), p[3] - p[2]), p[2] - p[1])
-    rows.set(1, _sp1(k[1], Z2, rows.arrays["Z"]))
+    if not rows.set(1, _sp1(k[1], Z2, rows.arrays["Z"])):
+        return False
     s2, s3 = float(np.sign(np.dot(k[2], h))), float(np.sign(np.dot(k[3], h)))
     # the third parallel angle from the sum: its cosine and sine by the angle-sum rule
     (ts, ct, st), (c1, s1), (c2, s2_) = rows.arrays["ts"], rows.cs(1), rows.cs(2)
     c12, s12 = c1 * c2 - s1 * s2_ * s2, s1 * c2 + s2 * c1 * s2_          # angle t1 + s2 t2
     c3, s3_ = ct * c12 + st * s12, st * c12 - ct * s12                   # angle ts - t1 - s2 t2
-    rows.set(3, (s3 * (ts - rows.th[1] - s2 * rows.th[2]), c3, s3 * s3_))
-    return True
+    return rows.set(3, (wrap_angles(s3 * (ts - rows.th[1] - s2 * rows.th[2])), c3, s3 * s3_))
 
 
 class DecompositionIK(SolverBase):
@@ -374,12 +381,22 @@ class DecompositionIK(SolverBase):
         self._M_inv = np.linalg.inv(chain.fk(np.zeros(self.n)))
         self._keep = [j for j in range(self.n) if j != self.free_index]
         om, pts = zero_configuration_axes(chain)
+        # entries within rounding of zero made zero, so the kernels skip their products (the
+        # stock URDFs' rpy leave 2e-16 and, on the UR5, 1e-11 in axes that are coordinate axes)
+        om, pts = _snap_unit(om, 1e-10), _snap(pts, 1e-15)
         self._axes = (om, pts)
+        fam = self.family
+        self._fam = replace(fam, omega=_snap_unit(fam.omega, 1e-10), points=_snap(fam.points, 1e-15),
+                            point=_snap(fam.point, 1e-15), centre=_snap(fam.centre, 1e-15))
         self._M = chain.fk(np.zeros(self.n))
         self._free_axis = None if self.free_index is None else (om[self.free_index], pts[self.free_index])
         lo, hi = self.lower, self.upper
         self._wide = (lo < -math.pi - 1e-12) | (hi > math.pi + 1e-12)
         self._mid = np.where(np.isfinite(lo) & np.isfinite(hi), (lo + hi) / 2, 0.0)
+        # a wide joint centred on 0 keeps every angle of (-pi, pi] (the shift to the middle is 0)
+        self._wide &= self._mid != 0.0
+        #: joints whose limits can reject an angle in (-pi, pi] (after the wide joints' shift)
+        self._limited = cfg.check_limits & ((lo > -math.pi) | (hi < math.pi) | self._wide)
 
     @property
     def ik_type(self) -> str:
@@ -467,9 +484,9 @@ class DecompositionIK(SolverBase):
         return R, t
 
     def _solve_targets(self, T, tpose, tfree, tcs, across):
-        fam = self.family
+        fam = self._fam
         Rg, tg = self._six_targets(T, tpose, tcs)
-        rows = _Rows(len(tpose))
+        rows = _Rows(len(tpose), self._inside)
         if fam.name == "three_parallel":
             found = _three_parallel(fam, Rg, tg, rows)
         else:
@@ -481,8 +498,6 @@ class DecompositionIK(SolverBase):
         for j in range(6):
             jj = self._keep[5 - j if fam.reversed else j]
             cols[jj], cs[jj] = rows.th[j], rows.cs(j)
-        if fam.name == "three_parallel":    # the third parallel angle is a sum, not atan2's
-            exact[self._keep[5 - 3 if fam.reversed else 3]] = False
         if self.free_index is not None:
             cols[self.free_index] = tfree[rows.src]
             cs[self.free_index] = (tcs[0][rows.src], tcs[1][rows.src])
@@ -507,10 +522,22 @@ class DecompositionIK(SolverBase):
         dr = np.sqrt(sum((d[j][i] - Tp[:, i, j]) ** 2 for i in range(3) for j in range(3)) / 2.0)
         return dp, dr
 
+    def _inside(self, j6: int, th):
+        """Where the 6R joint ``j6``'s angles ``th`` (in ``[-pi, pi]``) are within the chain joint's
+        limits, by :meth:`_accept`'s test; None when every angle is (or limits are off)."""
+        j = self._keep[5 - j6 if self.family.reversed else j6]
+        if not self._limited[j]:
+            return None
+        q = np.where(th <= -math.pi, th + TWO_PI, th)
+        if self._wide[j]:
+            q = q + TWO_PI * np.round((self._mid[j] - q) / TWO_PI)
+        tol = self.config.limit_tol
+        return (q >= self.lower[j] - tol) & (q <= self.upper[j] + tol)
+
     def _accept(self, T, pose, src, cols, cs, exact, across):
         """Angles to the joints' ranges, limits, FK check and de-duplication; ``(pose (M,), q (M, n))``.
-        ``cols[j] (M,)``: joint ``j``'s angles, in ``[-pi, pi]`` where ``exact[j]`` (atan2's)
-        and wrapped otherwise; ``cs[j]``: their cosines and sines, so the FK check needs no
+        ``cols[j] (M,)``: joint ``j``'s angles, in ``[-pi, pi]`` where ``exact[j]`` (atan2's, or
+        wrapped already) and wrapped here otherwise; ``cs[j]``: their cosines and sines, so the FK check needs no
         trigonometry (where a limit clip moved an angle they are made again from the clipped value)."""
         tol = self.config.limit_tol
         ok = None
@@ -519,7 +546,7 @@ class DecompositionIK(SolverBase):
             qj = np.where(qj <= -math.pi, qj + TWO_PI, qj) if exact[j] else wrap_angles(qj)   # to (-pi, pi]
             if self._wide[j]:
                 qj = qj + TWO_PI * np.round((self._mid[j] - qj) / TWO_PI)
-            if self.config.check_limits and (self.lower[j] > -math.pi or self.upper[j] < math.pi or self._wide[j]):
+            if self._limited[j]:
                 inside = (qj >= self.lower[j] - tol) & (qj <= self.upper[j] + tol)
                 ok = inside if ok is None else ok & inside
             cols[j] = qj
@@ -557,6 +584,17 @@ class DecompositionIK(SolverBase):
             if not keep.all():
                 pose, q = pose[keep], q[keep]
         return pose, q
+
+
+def _snap(a: np.ndarray, tol: float) -> np.ndarray:
+    return np.where(np.abs(a) < tol, 0.0, a)
+
+
+def _snap_unit(axes: np.ndarray, tol: float) -> np.ndarray:
+    """Unit axes ``(k, 3)`` with entries below ``tol`` made zero (and renormalised: the FK check
+    and the structure tolerance absorb the ~tol change of direction)."""
+    a = _snap(axes, tol)
+    return a / np.linalg.norm(a, axis=1, keepdims=True)
 
 
 def supports(manipulator, free_index=None, tol: float = 1e-9) -> bool:
