@@ -36,7 +36,7 @@ import numpy as np
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.ik import _vec as V
 from cocoa_db.ik import free_search
-from cocoa_db.ik.lean import ScalarSRS, free_floats, rigid_floats
+from cocoa_db.ik.lean import GridSRS, ScalarSRS, free_floats, rigid_floats
 from cocoa_db.ik.result import IK_TYPES, IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import ArmStructure, analyse_structure
 from cocoa_db.validate import check_array, check_choice, check_int, check_positive
@@ -185,14 +185,22 @@ class AnalyticIK(SolverBase):
         self.upper = np.asarray(manipulator.upper, dtype=float)
         self._prepare()
         self._scalar = ScalarSRS(self) if self.ik_type == "Transform6D" else None
+        self._gridsrs = GridSRS(self._scalar) if self._scalar is not None else None
+        self._grid_cs = None
 
     def _lean_one(self, T_base_tool, free_values, q_ref):
-        """One pose with its free values given: :class:`~cocoa_db.ik.lean.ScalarSRS` (None on a
-        self-motion or input the full validation must see)."""
+        """One pose: with its free values given, :class:`~cocoa_db.ik.lean.ScalarSRS` per value;
+        without, :class:`~cocoa_db.ik.lean.GridSRS` over the free grid (a pose the grid leaves
+        without a solution goes to the batched path and its free-joint search). None on a
+        self-motion or input the full validation must see."""
         if self._scalar is None or q_ref is not None:
             return None
         r = rigid_floats(T_base_tool)
-        vals = free_floats(free_values, self.free_index is not None) if r is not None else None
+        if r is None:
+            return None
+        if free_values is None and self.free_index is not None:
+            return self._lean_grid(r)
+        vals = free_floats(free_values, self.free_index is not None)
         if vals is None:
             return None
         sols = []
@@ -202,6 +210,17 @@ class AnalyticIK(SolverBase):
                 return None
             sols.extend(s)
         return np.array(sols, dtype=float).reshape(len(sols), self.n)
+
+    def _lean_grid(self, r: list):
+        """:class:`~cocoa_db.ik.lean.GridSRS` on the free grid (its values, cosines and sines
+        kept: they depend on the configuration only); None for the batched path."""
+        if self._grid_cs is None:
+            grid = self.free_grid()
+            self._grid_cs = (grid, np.cos(grid), np.sin(grid))
+        q = self._gridsrs.solve(r, *self._grid_cs)
+        if q is None or (len(q) == 0 and self.config.free_search and self.config.check_limits):
+            return None
+        return q
 
     # ----- constants -----------------------------------------------------------------------
     def _prepare(self) -> None:

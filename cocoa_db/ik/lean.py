@@ -30,7 +30,7 @@ def rigid_floats(T) -> list | None:
     if type(T) is not np.ndarray or T.shape != (4, 4) or T.dtype != np.float64:
         return None
     r = T.ravel().tolist()
-    if not all(map(math.isfinite, r)):
+    if not math.isfinite(sum(r)):   # a NaN or an infinity makes the sum so (an overflow only sends it to the full path)
         return None
     a, b, c, _, d, e, f, _, g, h, i, _, z0, z1, z2, one = r
     # columns orthonormal (R^T R = I within 1e-6, as validate.check_transforms), det > 0, last row 0 0 0 1
@@ -66,6 +66,23 @@ def _rotator(k: np.ndarray):
         return (c * x + s * (ky * z - kz * y) + t * kx, c * y + s * (kz * x - kx * z) + t * ky,
                 c * z + s * (kx * y - ky * x) + t * kz)
     return rot
+
+
+def _rotator2(k: np.ndarray):
+    """``rot2(c, s, g, h) -> (g', h')``: :func:`_rotator` on two vectors in one call (the
+    wrist's two reference directions go through the same joints), the same arithmetic."""
+    rot = _rotator(k)
+    nz = np.flatnonzero(k)
+    if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15 and int(nz[0]) == 2 and k[2] < 0:
+        return lambda c, s, g, h: ((c * g[0] + s * g[1], c * g[1] - s * g[0], g[2]),
+                                   (c * h[0] + s * h[1], c * h[1] - s * h[0], h[2]))
+    if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15 and int(nz[0]) == 1 and k[1] < 0:
+        return lambda c, s, g, h: ((c * g[0] - s * g[2], g[1], s * g[0] + c * g[2]),
+                                   (c * h[0] - s * h[2], h[1], s * h[0] + c * h[2]))
+    if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15 and int(nz[0]) == 0 and k[0] < 0:
+        return lambda c, s, g, h: ((g[0], c * g[1] + s * g[2], c * g[2] - s * g[1]),
+                                   (h[0], c * h[1] + s * h[2], c * h[2] - s * h[1]))
+    return lambda c, s, g, h: (rot(c, s, *g), rot(c, s, *h))
 
 
 def _floats(v) -> tuple:
@@ -108,13 +125,6 @@ def _sp2(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     return out
 
 
-def _cs(y, x):
-    h = math.hypot(x, y)
-    if h <= 0.0:
-        return 1.0, 0.0
-    return x / h, y / h
-
-
 class ScalarSRS:
     """One pose, one free value of an :class:`~cocoa_db.ik.analytic.AnalyticIK` (Transform6D),
     in Python floats; built from the solver's prepared constants (see the module docstring)."""
@@ -134,6 +144,8 @@ class ScalarSRS:
         self.lo, self.hi = ik.lower.tolist(), ik.upper.tolist()
         self.wide, self.mid = ik._wide.tolist(), ik._mid.tolist()
         self.rot = [_rotator(st.omega[j]) for j in range(self.n)]
+        self.rot_inv = [_rotator(-st.omega[j]) for j in range(self.n)]   # exactly rot(c, -s, ...)
+        self.rot2_inv = [_rotator2(-st.omega[j]) for j in range(self.n)]
         self.om = [_floats(st.omega[j]) for j in range(self.n)]
         self.pts = [_floats(st.points[j]) for j in range(self.n)]
         self.N = _floats(ik._N)
@@ -151,6 +163,12 @@ class ScalarSRS:
         self.vref, self.vref_perp = _floats(ik._vref), _floats(ik._vref_perp)
         self.lims = self._limits(ik)
         self.free_first = self.f is not None and not (self.f == 2 or self.f > self.b)
+        # inline limit tests: None or (cos mid, sin mid, cos^2 half, cos half >= 0)
+        self.L = [None if lim is None else (lim[0], lim[1], lim[2] * lim[2], lim[2] >= 0.0) for lim in self.lims]
+        self.lead_free = self.f == 0 and self.w[0] > 0
+        self.rest = [j for j in range(self.w[0]) if not (self.lead_free and j == self.f)]
+        self.order = (self.a, self.b, self.e) + tuple(self.w)
+        self.cols = [(j, self.lo[j] if self.check else None, self.hi[j], self.wide[j], self.mid[j]) for j in self.order]
 
     def _angle(self, j, th):
         """``(theta, ok)`` as ``AnalyticIK._fit``: the representative of a wide joint, the limit test."""
@@ -159,19 +177,6 @@ class ScalarSRS:
         if not self.check:
             return th, True
         return th, self.lo[j] - self.tol <= th <= self.hi[j] + self.tol
-
-    def _inside(self, j, y, x) -> bool:
-        """``AnalyticIK._inside`` for one angle ``atan2(y, x)``: the cosine-form limit test, so
-        both paths take the same decision at a limit (near +-pi it is looser than 1e-9 rad)."""
-        lim = self.lims[j]
-        if lim is None:
-            return True
-        cm, sm, ch = lim
-        xr = x * cm + y * sm
-        bound = (x * x + y * y) * (ch * ch)
-        if ch >= 0.0:
-            return xr >= 0.0 and xr * xr >= bound
-        return xr >= 0.0 or xr * xr <= bound
 
     def _limits(self, ik):
         """Per joint: None (no test: limits off, or a range of 2 pi) or (cos mid, sin mid, cos half)."""
@@ -187,18 +192,6 @@ class ScalarSRS:
                        (math.cos(mid), math.sin(mid), math.cos(0.5 * (hi - lo) + tol)))
         return out
 
-    def _out(self, j, y, x) -> float:
-        """``AnalyticIK._output_angle``: atan2, and the representative of a wide joint."""
-        th = math.atan2(y, x)
-        if self.wide[j]:
-            th = th + TWO_PI * round((self.mid[j] - th) / TWO_PI)
-        return th
-
-    def _clip(self, j, th):
-        if self.check:
-            return min(max(th, self.lo[j]), self.hi[j])
-        return th
-
     def solve(self, r: list, v: float):
         """Solutions (a list of joint lists) of the pose with entries ``r`` (see
         :func:`rigid_floats`) and free value ``v``; None where the batched path must decide."""
@@ -206,6 +199,28 @@ class ScalarSRS:
         if f is not None and self.check and not (self.lo[f] - self.tol <= v <= self.hi[f] + self.tol):
             return []
         cf, sf = (math.cos(v), math.sin(v)) if f is not None else (1.0, 0.0)
+        pose = self._pose(r)
+        if pose is None:
+            return []
+        W, dW, elbows, g, h = pose
+        if self.lead_free:   # the free joint comes first in Q = ... R_0^T: shared by every branch
+            g = self.rot_inv[f](cf, sf, *g)
+            h = self.rot_inv[f](cf, sf, *h)
+        qv = dW
+        if self.free_first:   # q = e_f^-1 W - N
+            N, pf = self.N, self.pts[f]
+            y = self.rot_inv[f](cf, sf, W[0] - pf[0], W[1] - pf[1], W[2] - pf[2])
+            qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
+        out = []
+        for th in elbows:
+            if self._shoulder(th, qv, (cf, sf), g, h, v, out) is None:
+                return None
+        return out
+
+    def _pose(self, r):
+        """What one pose fixes whatever the free value: the wrist centre ``W``, ``W - N``, the
+        elbow angles within limits (law of cosines), ``R_target M^T k`` for the two wrist
+        reference directions; None if the wrist centre is out of reach."""
         R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz = r[:12]
         rx, ry, rz = self.Rw
         W = (px + R00 * rx + R01 * ry + R02 * rz, py + R10 * rx + R11 * ry + R12 * rz, pz + R20 * rx + R21 * ry + R22 * rz)
@@ -213,30 +228,23 @@ class ScalarSRS:
         dW = (W[0] - N[0], W[1] - N[1], W[2] - N[2])
         xr = (self.elbow_K0 - 0.5 * (dW[0] * dW[0] + dW[1] * dW[1] + dW[2] * dW[2])) / self.elbow_rho
         if abs(xr) > 1.0 + 1e-12:
-            return []
+            return None
         acs = math.acos(min(max(xr, -1.0), 1.0))
         dup = acs < 1e-7 or acs > _PI - 1e-7
         if dup:
             acs = 0.0 if acs < 1e-7 else _PI
-        gk, hk = self.gk, self.hk
-        g = (R00 * gk[0] + R01 * gk[1] + R02 * gk[2], R10 * gk[0] + R11 * gk[1] + R12 * gk[2], R20 * gk[0] + R21 * gk[1] + R22 * gk[2])
-        h = (R00 * hk[0] + R01 * hk[1] + R02 * hk[2], R10 * hk[0] + R11 * hk[1] + R12 * hk[2], R20 * hk[0] + R21 * hk[1] + R22 * hk[2])
-        qv = dW
-        if self.free_first:   # q = e_f^-1 W - N
-            pf = self.pts[f]
-            y = self.rot[f](cf, -sf, W[0] - pf[0], W[1] - pf[1], W[2] - pf[2])
-            qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
-        out = []
+        elbows = []
         for sgn in ((1.0,) if dup else (1.0, -1.0)):
             th = self.elbow_phi + sgn * acs
             th, ok = self._angle(self.e, _PI - (_PI - th) % TWO_PI)
-            if not ok:
-                continue
-            if self._shoulder(th, qv, (cf, sf), W, g, h, v, out) is None:
-                return None
-        return out
+            if ok:
+                elbows.append(th)
+        gk, hk = self.gk, self.hk
+        g = (R00 * gk[0] + R01 * gk[1] + R02 * gk[2], R10 * gk[0] + R11 * gk[1] + R12 * gk[2], R20 * gk[0] + R21 * gk[1] + R22 * gk[2])
+        h = (R00 * hk[0] + R01 * hk[1] + R02 * hk[2], R10 * hk[0] + R11 * hk[1] + R12 * hk[2], R20 * hk[0] + R21 * hk[1] + R22 * hk[2])
+        return W, dW, elbows, g, h
 
-    def _shoulder(self, th_e, qv, csf, W, g, h, v, out):
+    def _shoulder(self, th_e, qv, csf, g, h, v, out):
         """Step 3 for one elbow angle; appends to ``out``; None on a self-motion."""
         ce, se = math.cos(th_e), math.sin(th_e)
         X0, Xc, Xs, N = self.X0, self.Xc, self.Xs, self.N
@@ -264,20 +272,29 @@ class ScalarSRS:
                         Q1, w2[0] * q0 + w2[1] * q1 + w2[2] * q2, kn[0] * q0 + kn[1] * q1 + kn[2] * q2,
                         m1[0] * q0 + m1[1] * q1 + m1[2] * q2, qperp, qq, self.snap)
         a, b, e = self.a, self.b, self.e
-        inside, rot = self._inside, self.rot
+        La, Lb, rot, rest = self.L[a], self.L[b], self.rot2_inv, self.rest
         for y2, x2, y1, x1 in branches:
-            if not (inside(a, y1, x1) and inside(b, y2, x2)):
-                continue
-            cs = [None] * self.n
-            cs[a], cs[b], cs[e] = _cs(y1, x1), _cs(y2, x2), (ce, se)
-            if f is not None:
-                cs[f] = csf
+            if La is not None:   # _inside(a, y1, x1), inline: this loop is the hot one
+                cm, sm, c2, pos = La
+                xr = x1 * cm + y1 * sm
+                bd = (x1 * x1 + y1 * y1) * c2
+                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
+                    continue
+            if Lb is not None:
+                cm, sm, c2, pos = Lb
+                xr = x2 * cm + y2 * sm
+                bd = (x2 * x2 + y2 * y2) * c2
+                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
+                    continue
+            hy = math.hypot(x1, y1)
+            ca, sa = (x1 / hy, y1 / hy) if hy > 0.0 else (1.0, 0.0)
+            hy = math.hypot(x2, y2)
+            cb, sb = (x2 / hy, y2 / hy) if hy > 0.0 else (1.0, 0.0)
             gq, hq = g, h
-            for j in range(self.w[0]):   # Q k = R_{w0-1}^T ... R_0^T (R_target M^T k)
-                c, s = cs[j]
-                gq = rot[j](c, -s, *gq)
-                hq = rot[j](c, -s, *hq)
-            if self._wrist(gq, hq, (self._out(a, y1, x1), self._out(b, y2, x2), th_e), v, out) is None:
+            for j in rest:   # Q k = R_{w0-1}^T ... R_0^T (R_target M^T k), the free joint's turn done if it leads
+                c, s = (ca, sa) if j == a else (cb, sb) if j == b else (ce, se) if j == e else csf
+                gq, hq = rot[j](c, s, gq, hq)
+            if self._wrist(gq, hq, (math.atan2(y1, x1), math.atan2(y2, x2), th_e), v, out) is None:
                 return None
         return out
 
@@ -297,24 +314,47 @@ class ScalarSRS:
                         kn[0] * g0 + kn[1] * g1 + kn[2] * g2, km1[0] * g0 + km1[1] * g1 + km1[2] * g2,
                         qperp, 1.0, self.snap)
         vr, vp = self.vref, self.vref_perp
-        inside, out_angle, clip = self._inside, self._out, self._clip
-        a, b, e, f = self.a, self.b, self.e, self.f
+        L0, L1, L2 = self.L[w0], self.L[w1], self.L[w2]
+        rot0, rot1 = self.rot_inv[w0], self.rot_inv[w1]
         for y2, x2, y1, x1 in branches:
-            if not (inside(w0, y1, x1) and inside(w1, y2, x2)):
-                continue
-            c0, s0 = _cs(y1, x1)
-            c1, s1 = _cs(y2, x2)
-            r = self.rot[w1](c1, -s1, *self.rot[w0](c0, -s0, *hq))
-            y6, x6 = vp[0] * r[0] + vp[1] * r[1] + vp[2] * r[2], vr[0] * r[0] + vr[1] * r[1] + vr[2] * r[2]
-            if not inside(w2, y6, x6):
-                continue
-            q = [0.0] * self.n
-            q[a], q[b], q[e] = clip(a, abe[0]), clip(b, abe[1]), clip(e, abe[2])
-            q[w0], q[w1], q[w2] = clip(w0, out_angle(w0, y1, x1)), clip(w1, out_angle(w1, y2, x2)), clip(w2, out_angle(w2, y6, x6))
-            if f is not None:
-                q[f] = v
-            out.append(q)
+            if L0 is not None:   # _inside, inline
+                cm, sm, c2, pos = L0
+                xr = x1 * cm + y1 * sm
+                bd = (x1 * x1 + y1 * y1) * c2
+                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
+                    continue
+            if L1 is not None:
+                cm, sm, c2, pos = L1
+                xr = x2 * cm + y2 * sm
+                bd = (x2 * x2 + y2 * y2) * c2
+                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
+                    continue
+            hy = math.hypot(x1, y1)
+            c0, s0 = (x1 / hy, y1 / hy) if hy > 0.0 else (1.0, 0.0)
+            hy = math.hypot(x2, y2)
+            c1, s1 = (x2 / hy, y2 / hy) if hy > 0.0 else (1.0, 0.0)
+            r0, r1, r2 = rot1(c1, s1, *rot0(c0, s0, *hq))
+            y6, x6 = vp[0] * r0 + vp[1] * r1 + vp[2] * r2, vr[0] * r0 + vr[1] * r1 + vr[2] * r2
+            if L2 is not None:
+                cm, sm, c2, pos = L2
+                xr = x6 * cm + y6 * sm
+                bd = (x6 * x6 + y6 * y6) * c2
+                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
+                    continue
+            out.append(self._joints(abe, (math.atan2(y1, x1), math.atan2(y2, x2), math.atan2(y6, x6)), v))
         return out
+
+    def _joints(self, abe, wrist, v):
+        """The joint list of one solution: wide joints' representatives, clipped onto the limits
+        (``v`` in the free joint's column)."""
+        q = [v] * self.n
+        for (j, lo, hi, wide, mid), th in zip(self.cols, abe + wrist):
+            if wide:
+                th = th + TWO_PI * round((mid - th) / TWO_PI)
+            if lo is not None:
+                th = lo if th < lo else hi if th > hi else th
+            q[j] = th
+        return q
 
 
 def free_floats(free_values, has_free: bool) -> list | None:
@@ -332,3 +372,235 @@ def free_floats(free_values, has_free: bool) -> list | None:
     if not vals or not all(map(math.isfinite, vals)) or (not has_free and any(vals)):
         return None
     return vals
+
+
+def _dotter(k):
+    """``v -> k . v`` for the constant ``k (3,)``, skipping its zero entries and multiplying by
+    none of its +-1 entries: over arrays every skipped term is an array operation saved (the
+    sum differs from the full one only in the sign of a zero)."""
+    terms = [(i, float(c)) for i, c in enumerate(k) if c != 0.0]
+
+    def dot(v):
+        out = None
+        for i, c in terms:
+            if out is None:
+                out = v[i] if c == 1.0 else -v[i] if c == -1.0 else c * v[i]
+            else:
+                out = out + v[i] if c == 1.0 else out - v[i] if c == -1.0 else out + c * v[i]
+        return 0.0 if out is None else out
+    return dot
+
+
+def _perper(k):
+    """``(v, kv) -> |v - kv k|^2`` for the constant unit ``k``, summed component-wise as
+    :class:`ScalarSRS` does, the components that vanish identically (``k = +-e_i``) skipped."""
+    nz = [i for i, c in enumerate(k) if float(c) != 0.0]
+    if len(nz) == 1 and abs(float(k[nz[0]])) == 1.0:
+        rest = [i for i in range(3) if i != nz[0]]
+        return lambda v, kv: v[rest[0]] * v[rest[0]] + v[rest[1]] * v[rest[1]]
+    k0, k1, k2 = (float(c) for c in k)
+
+    def perp(v, kv):
+        d0, d1, d2 = v[0] - k0 * kv, v[1] - k1 * kv, v[2] - k2 * kv
+        return d0 * d0 + d1 * d1 + d2 * d2
+    return perp
+
+
+def _sp2_arrays(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
+    """:func:`_sp2` over arrays of candidates: ``ok (M,)``, ``second (M,)`` (the second root is
+    distinct) and the atan2 arguments ``(y2, x2, y1, x1)`` of both roots, each ``(2 M,)``."""
+    w12, nn = k.w12, k.nn
+    if w12 == 0.0:
+        alpha, beta, e2 = Q1, P2, P2
+    else:
+        alpha, beta, e2 = (w12 * P2 - Q1) / k.D, (w12 * Q1 - P2) / k.D, P2 - w12 * Q1
+    g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
+    ok = g2 >= -1e-14 * scale
+    dup = g2 <= (snap * snap) * np.minimum(scale, qperp2)
+    gamma = np.sqrt(np.where(dup, 0.0, np.maximum(g2, 0.0)))
+    G = np.stack([gamma, -gamma])   # (2, M): the (M,) terms broadcast, ravel() is branch-major
+    y2 = alpha * Pn + G * Pm2
+    y1 = beta * Qn + G * Qm1
+    if w12 == 0.0:
+        x2 = alpha * P1 + G * Pn
+        x1 = beta * Q2 + G * Qn
+    else:
+        x2 = alpha * P1 + beta * P2 - P2 * P2 + G * Pn
+        x1 = alpha * Q1 + beta * Q2 - Q1 * Q1 + G * Qn
+    y2, x2, y1, x1 = (np.broadcast_to(t, G.shape) if t.shape != G.shape else t for t in (y2, x2, y1, x1))
+    if ok.shape != G.shape[1:]:
+        ok, dup = np.broadcast_to(ok, G.shape[1:]), np.broadcast_to(dup, G.shape[1:])
+    return np.concatenate([ok, ok & ~dup]).ravel(), (y2.ravel(), x2.ravel(), y1.ravel(), x1.ravel())
+
+
+def _inside_arrays(L, y, x):
+    """The inline limit test of :class:`ScalarSRS` over arrays (``L`` not None)."""
+    cm, sm, c2, pos = L
+    xr = x if cm == 1.0 and sm == 0.0 else x * cm + y * sm
+    bd = (x * x + y * y) * c2
+    return ((xr >= 0.0) & (xr * xr >= bd)) if pos else ((xr >= 0.0) | (xr * xr <= bd))
+
+
+def _unit(y, x):
+    """``(cos, sin)`` of ``atan2(y, x)`` without trigonometry ((1, 0) where both vanish)."""
+    h = np.hypot(x, y)
+    zero = h <= 0.0
+    if zero.any():
+        h = np.where(zero, 1.0, h)
+        return np.where(zero, 1.0, x / h), np.where(zero, 0.0, y / h)
+    return x / h, y / h
+
+
+def _any(x) -> bool:
+    return bool(x.any()) if isinstance(x, np.ndarray) else bool(x)
+
+
+def _bcast(v, M: int):
+    """A batch vector with its scalar components made ``(M,)`` arrays."""
+    return tuple(t if isinstance(t, np.ndarray) else np.full(M, t) for t in v)
+
+
+class GridSRS:
+    """One pose over many free values (the free-joint grid) of an S-R-S solver: the elbow in
+    floats (it does not depend on the free value), the shoulder and the wrist as numpy arrays
+    over (free value, branch). The same formulas and tolerances as :class:`ScalarSRS`; None
+    ("use the batched path") on any self-motion. ``tests/test_ik_latency.py`` checks it
+    against the batched solver."""
+
+    def __init__(self, scalar: ScalarSRS):
+        self.s = scalar
+        sh, wr = scalar.sh, scalar.wr
+        self.sh_dots = tuple(_dotter(k) for k in (sh.w1, sh.w2, sh.n, sh.m1, sh.m2))
+        self.wr_dots = tuple(_dotter(k) for k in (wr.w1, wr.w2, wr.n, wr.m1))
+        self.ref_dots = (_dotter(scalar.vref_perp), _dotter(scalar.vref))
+        self.sh_perp = (_perper(sh.w1), _perper(sh.w2))
+        self.wr_perp = _perper(wr.w1)
+        self.order = list(scalar.order)   # the columns of (a, b, e, w0, w1, w2), and their constants
+        self.wide = np.array([scalar.wide[j] for j in self.order], dtype=float)
+        self.mid = np.array([scalar.mid[j] for j in self.order])
+        self.lo, self.hi = np.array([scalar.lo[j] for j in self.order]), np.array([scalar.hi[j] for j in self.order])
+
+    def solve(self, r: list, vals: np.ndarray, cf: np.ndarray, sf: np.ndarray):
+        """``(M, n)`` solutions of the pose with entries ``r`` over the free values ``vals (F,)``
+        (``cf``, ``sf`` their cosines and sines), or None where the batched path must decide."""
+        s = self.s
+        f = s.f
+        if s.check:
+            keep = (vals >= s.lo[f] - s.tol) & (vals <= s.hi[f] + s.tol)
+            if not keep.all():
+                vals, cf, sf = vals[keep], cf[keep], sf[keep]
+        pose = s._pose(r)
+        if pose is None or len(vals) == 0:
+            return np.zeros((0, s.n))
+        W, dW, elbows, g, h = pose
+        rot = s.rot_inv[f]
+        if s.lead_free:
+            g, h = rot(cf, sf, *g), rot(cf, sf, *h)
+        qv = dW
+        if s.free_first:
+            N, pf = s.N, s.pts[f]
+            y = rot(cf, sf, W[0] - pf[0], W[1] - pf[1], W[2] - pf[2])
+            qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
+        if not elbows:
+            return np.zeros((0, s.n))
+        part = self._shoulder(elbows, qv, cf, sf, g, h)
+        if part is None:
+            return None
+        if not part:
+            return np.zeros((0, s.n))
+        return self._wrist(*part, vals)
+
+    def _shoulder(self, elbows, qv, cf, sf, g, h):
+        """Step 3 over (elbow angle, free value), elbow-major as the batched solver orders them:
+        ``(idx, (th_a, th_b, th_e), gq, hq)`` of the surviving branches (``idx`` into the free
+        values), () if none, None on a self-motion."""
+        s = self.s
+        F, E = len(cf), len(elbows)
+
+        def per_elbow(vals):   # one value per elbow angle: a column, broadcast against the (F,) rows
+            return vals[0] if E == 1 else np.array(vals)[:, None]
+        X0, Xc, Xs, N = s.X0, s.Xc, s.Xs, s.N
+        cse = [(math.cos(t), math.sin(t)) for t in elbows]
+        xe = [[X0[i] + Xc[i] * c + Xs[i] * sn for c, sn in cse] for i in range(3)]
+        ce, se, th_e = per_elbow([c for c, _ in cse]), per_elbow([sn for _, sn in cse]), per_elbow(elbows)
+        f = s.f
+        if not s.free_first:   # p = e_f(x_e) - N
+            pf = s.pts[f]
+            y = s.rot[f](cf, sf, *(per_elbow([x - pf[i] for x in xe[i]]) for i in range(3)))
+            p = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
+        else:
+            p = tuple(per_elbow([x - N[i] for x in xe[i]]) for i in range(3))
+        q0, q1, q2 = qv
+        p0, p1, p2 = p
+        dw1, dw2, dn, dm1, dm2 = self.sh_dots
+        P1, P2, Q1 = dw1(p), dw2(p), dw1(qv)
+        qperp = self.sh_perp[0](qv, Q1)
+        qq = q0 * q0 + q1 * q1 + q2 * q2
+        if _any(qperp <= 1e-16 * qq) or _any(self.sh_perp[1](p, P2) <= 1e-16 * (p0 * p0 + p1 * p1 + p2 * p2)):
+            return None
+        ok, (y2, x2, y1, x1) = _sp2_arrays(s.sh, P1, P2, dn(p), dm2(p), Q1, dw2(qv), dn(qv), dm1(qv), qperp, qq, s.snap)
+        a, b, e = s.a, s.b, s.e
+        if s.L[a] is not None:
+            ok &= _inside_arrays(s.L[a], y1, x1)
+        if s.L[b] is not None:
+            ok &= _inside_arrays(s.L[b], y2, x2)
+        EF = ok.size // 2
+        ci, br = np.nonzero(ok.reshape(2, EF).T)   # candidate-major (elbow, free value), as the batched solver
+        if len(ci) == 0:
+            return ()
+        sel = br * EF + ci
+        y1, x1, y2, x2 = y1[sel], x1[sel], y2[sel], x2[sel]
+        M = len(sel)
+        fi, ei = ci % F, ci // F
+
+        def take(t):   # a scalar, a row (F,), a column (E, 1) or (E, F) -> per surviving candidate
+            if not isinstance(t, np.ndarray):
+                return t
+            if t.ndim == 1:
+                return t[fi]
+            return t[ei, 0] if t.shape[1] == 1 else t.ravel()[ci]
+        cs = {a: _unit(y1, x1), b: _unit(y2, x2), e: (take(ce), take(se)), f: (take(cf), take(sf))}
+        gq = tuple(take(t) for t in g)
+        hq = tuple(take(t) for t in h)
+        for j in s.rest:
+            c, sn = cs[j]
+            gq = s.rot_inv[j](c, sn, *gq)
+            hq = s.rot_inv[j](c, sn, *hq)
+        th_e = take(th_e) if isinstance(th_e, np.ndarray) else np.full(M, th_e)
+        return fi, (np.arctan2(y1, x1), np.arctan2(y2, x2), th_e), _bcast(gq, M), _bcast(hq, M)
+
+    def _wrist(self, idx, abe, gq, hq, vals):
+        """Step 4 over the shoulder survivors; ``(M, n)`` solutions or None on a self-motion."""
+        s = self.s
+        w0, w1, w2 = s.w
+        P1, P2, Pn, Pm2 = s.wrP
+        dw1, dw2, dn, dm1 = self.wr_dots
+        Q1 = dw1(gq)
+        qperp = self.wr_perp(gq, Q1)
+        if _any(qperp <= 1e-16):
+            return None
+        ok, (y2, x2, y1, x1) = _sp2_arrays(s.wr, P1, P2, Pn, Pm2, Q1, dw2(gq), dn(gq), dm1(gq), qperp, 1.0, s.snap)
+        if s.L[w0] is not None:
+            ok &= _inside_arrays(s.L[w0], y1, x1)
+        if s.L[w1] is not None:
+            ok &= _inside_arrays(s.L[w1], y2, x2)
+        M = len(idx)
+        src, br = np.nonzero(ok.reshape(2, M).T)
+        sel = br * M + src
+        y1, x1, y2, x2 = y1[sel], x1[sel], y2[sel], x2[sel]
+        c0, s0 = _unit(y1, x1)
+        c1, s1 = _unit(y2, x2)
+        r0, r1, r2 = s.rot_inv[w1](c1, s1, *s.rot_inv[w0](c0, s0, *(t[src] for t in hq)))
+        r = (r0, r1, r2)
+        y6, x6 = self.ref_dots[0](r), self.ref_dots[1](r)
+        if s.L[w2] is not None:
+            keep = _inside_arrays(s.L[w2], y6, x6)
+            src, y1, x1, y2, x2, y6, x6 = (t[keep] for t in (src, y1, x1, y2, x2, y6, x6))
+        q = np.empty((len(src), s.n))
+        th = np.stack([abe[0][src], abe[1][src], abe[2][src], np.arctan2(y1, x1), np.arctan2(y2, x2),
+                       np.arctan2(y6, x6)], axis=1)
+        if self.wide.any():
+            th = th + TWO_PI * np.round((self.mid - th) / TWO_PI) * self.wide
+        q[:, self.order] = np.minimum(np.maximum(th, self.lo), self.hi) if s.check else th
+        q[:, s.f] = vals[idx[src]]
+        return q
