@@ -21,6 +21,7 @@ rejected and why.
 
 from __future__ import annotations
 
+import itertools
 import time
 from dataclasses import dataclass, field
 
@@ -117,6 +118,7 @@ class GraspResult:
                                 #: "approach_no_ik", "approach_blocked"
     time: float                 #: s
     database: str               #: the grasp store read
+    stages: dict = field(default_factory=dict, repr=False)   #: stage -> s spent in it (the profile)
 
     @property
     def best(self) -> Grasp:
@@ -148,7 +150,7 @@ class GripperChecker:
     """The gripper alone (its links' collision primitives at an opening ``preshape``), placed by
     tool poses ``T_world_tool``, against scene obstacles (OpenRAVE's CheckEndEffectorCollision)."""
 
-    def __init__(self, robot, arm, preshape: float, obstacles):
+    def __init__(self, robot, arm, preshape: float, obstacles, robot_checker=None):
         import coal
 
         from cocoa_db.collision import CollisionChecker
@@ -162,7 +164,7 @@ class GripperChecker:
         T_tool_base = invert_transforms(T_base_tool)
         gobjs = robot.collision_model.geometryObjects
         self.shapes, self.T_tool_geom, self.radius = [], [], []
-        for k, (name, shape, T) in enumerate(CollisionChecker(robot).geometry_placements(q)):
+        for k, (name, shape, T) in enumerate((robot_checker or CollisionChecker(robot)).geometry_placements(q)):
             if robot.model.frames[gobjs[k].parentFrame].name in links:
                 self.shapes.append(shape)
                 Tt = T_tool_base @ T
@@ -172,12 +174,18 @@ class GripperChecker:
                 self.radius.append(float(np.linalg.norm(np.abs(np.c_[a.min_, a.max_]).max(axis=1))) + float(np.linalg.norm(Tt[:3, 3])))
         self.reach = max(self.radius) if self.radius else 0.0
         self.obstacles = tuple(obstacles)
-        self._obs = [(o.coal_shape(), coal_transform(o.T_world_obstacle)) for o in self.obstacles]
+        self._obs = [None] * len(self.obstacles)   # coal shapes, built when an obstacle is first near the gripper
         self._aabb = np.array([obstacle_aabb(o) for o in self.obstacles]).reshape(-1, 2, 3)
         self._coal = coal
         self._req = coal.CollisionRequest()
         self._req.enable_contact = True  # coal misses shallow cylinder contacts without it (see cocoa_db.collision)
         self._res = coal.CollisionResult()
+
+    def _obstacle(self, k: int):
+        if self._obs[k] is None:
+            o = self.obstacles[k]
+            self._obs[k] = (o.coal_shape(), coal_transform(o.T_world_obstacle))
+        return self._obs[k]
 
     def in_collision(self, T_world_tool) -> bool:
         """Whether the gripper at ``T_world_tool (4, 4)`` touches an obstacle."""
@@ -190,11 +198,12 @@ class GripperChecker:
         if len(near) == 0:
             return False
         coal = self._coal
+        obs = [self._obstacle(int(k)) for k in near]
         for shape, T in zip(self.shapes, self.T_tool_geom):
             tf = coal_transform(T_world_tool @ T)
-            for k in near:
+            for o_shape, o_tf in obs:
                 self._res.clear()
-                if coal.collide(shape, tf, self._obs[k][0], self._obs[k][1], self._req, self._res):
+                if coal.collide(shape, tf, o_shape, o_tf, self._req, self._res):
                     return True
         return False
 
@@ -232,19 +241,28 @@ def _grasp_poses(robot, arm, table: GraspTable, T_world_object, T_world_base, q_
     return _GraspPoses(Ts_world_tool, Ts_mount_tool, Ts_mount_tool @ back, back)
 
 
+_REACH: dict = {}   # id(arm) -> (arm, shoulder (3,), reach m): FK the arm's geometry once
+
+
 def _within_reach(arm, Ts_mount_tool) -> np.ndarray:
     """``(G,)`` bool, the cheap reach test: the tool within the arm's reach of its shoulder (mount frame)."""
-    shoulder = arm.shoulder_point()
-    centre = np.zeros(3) if shoulder is None else shoulder
-    reach = arm.reach() if shoulder is not None else arm.chain_length() + 0.3
+    hit = _REACH.get(id(arm))
+    if hit is None or hit[0] is not arm:
+        shoulder = arm.shoulder_point()
+        centre = np.zeros(3) if shoulder is None else shoulder
+        reach = arm.reach() if shoulder is not None else arm.chain_length() + 0.3
+        hit = _REACH[id(arm)] = (arm, centre, reach)
+    _, centre, reach = hit
     return np.linalg.norm(Ts_mount_tool[:, :3, 3] - centre, axis=1) <= reach + 1e-6
 
 
-def _grasp_solution(sols, pre, checker, q_ref, config: GraspQueryConfig):
+def _grasp_solution(sols, pre, checker, q_ref, config: GraspQueryConfig, st=None):
     """``(q_grasp, q_pregrasp)`` for one grasp from its IK solutions ``sols (S, n)`` and the
     pregrasp's ``pre (P, n)`` (None: no approach), or the reason it is rejected (a str)."""
     sols = sols[np.argsort(np.linalg.norm(sols - q_ref, axis=1))][: config.max_solutions]
     q_g = next((q for q in sols if not checker.in_collision(q)), None)
+    if st is not None:
+        st.lap("arm_collision")
     if q_g is None:
         return "in_collision"
     if pre is None:
@@ -255,6 +273,8 @@ def _grasp_solution(sols, pre, checker, q_ref, config: GraspQueryConfig):
         return "approach_no_ik"
     pre = pre[np.argsort(np.abs(pre - q_g).max(axis=1))][: config.max_solutions]
     q_p = next((q for q in pre if not checker.in_collision(q) and checker.segment_valid(q, q_g, config.resolution)), None)
+    if st is not None:
+        st.lap("approach")
     if q_p is None:
         return "approach_blocked"
     return q_g, q_p
@@ -270,19 +290,44 @@ def _no_grasp(object_name: str, arm, tested: int, rejected: dict) -> PlanningFai
         ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in rejected.items() if v), reason=reason)
 
 
+def _ranked(poses: _GraspPoses, order: np.ndarray, reach_map, block: int = 64):
+    """The grasps of ``order`` (an iterator), those whose tool pose the reachability map
+    ``reach_map`` holds as reachable from this mount first: looked up ``block`` at a time (nearest
+    voxel and grid rotation), the reachable ones of each block at once, the others deferred to
+    the end, the database's order within each tier. The map is a ranking, not a filter: its grid
+    is coarse, so the others are tested too when the first tier runs out."""
+    if reach_map is None:
+        yield from (int(g) for g in order)
+        return
+    deferred = []
+    for start in range(0, len(order), block):
+        b = order[start:start + block]
+        reachable = reach_map.is_reachable(poses.Ts_mount_tool[b])
+        yield from (int(g) for g in b[reachable])
+        deferred.extend(int(g) for g in b[~reachable])
+    yield from deferred
+
+
 def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object, T_world_base, q_rest, checker_for,
-                config: GraspQueryConfig = GraspQueryConfig(), q_ref=None, ik=None, gripper_for=None) -> GraspResult:
+                config: GraspQueryConfig = GraspQueryConfig(), q_ref=None, ik=None, gripper_for=None,
+                reach_map=None) -> GraspResult:
     """The valid grasps of ``object_name`` (at ``T_world_object (4, 4)``) by ``arm``, the robot at
     ``T_world_base (4, 4)`` in configuration ``q_rest (nv,)`` (torso, other arm).
 
     ``checker_for(preshape) -> ArmCollisionModel``: the arm's collision model with the gripper
     at that opening and the gripper's links allowed to touch the object (the Planner caches
     them); ``gripper_for(preshape) -> GripperChecker`` (optional): the gripper alone against
-    the scene without the object, tested first along the approach (cheap, before any IK). ``q_ref (n,)``: solutions closest to it first (default: the arm in ``q_rest``).
+    the scene without the object, tested first along the approach (cheap, before any IK).
+    ``reach_map`` (optional :class:`~cocoa_db.query.reachability.ReachabilityMap` of ``arm``):
+    the grasps it holds reachable are tested first (:func:`_ranked`). IK runs in chunks that
+    double from ``max_grasps`` to ``chunk``, grasps and pregrasps in one solve, only for the
+    grasps whose gripper is clear. ``q_ref (n,)``: solutions closest to it first (default: the arm in ``q_rest``).
     Raises :class:`~cocoa_db.errors.PlanningFailed` (``"no_grasp"``, ``"no_ik"``,
-    ``"in_collision"``, ``"approach_blocked"``) when none is valid.
+    ``"in_collision"``, ``"approach_blocked"``) when none is valid. ``result.stages``: s per stage.
     """
-    t0 = time.perf_counter()
+    from cocoa_db.query.base_poses import Stages
+
+    st = Stages()
     ik = ik or arm.ik()
     idx_arm = list(arm.indices)
     q_rest = np.asarray(q_rest, dtype=float)
@@ -294,43 +339,63 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
         raise PlanningFailed(f"the grasp database {table.path.name} holds no force-closure grasp of "
                              f"{table.object_name!r}", reason="no_grasp")
     poses = _grasp_poses(robot, arm, table, T_world_object, T_world_base, q_rest, config.approach_distance)
-    ok = _within_reach(arm, poses.Ts_mount_tool)
     order = np.arange(G) if config.max_tested is None else np.arange(G)[: config.max_tested]
-    cand = order[ok[order]]
-    out = []
-    last = -1  # the last stored grasp examined
-    for start in range(0, len(cand), config.chunk):
-        chunk = cand[start:start + config.chunk]
-        res = solve_on_grid(ik, poses.Ts_mount_tool[chunk])   # a screen over the stored grasps
-        res_pre = solve_on_grid(ik, poses.Ts_mount_pregrasp[chunk]) if config.approach_distance > 0 else None
-        for i, g in enumerate(chunk):
-            last = int(g)
-            sols = res.solutions(i)
-            if len(sols) == 0:
-                rejected["no_ik"] += 1
-                continue
-            preshape = float(table.preshape[g])
-            if gripper_for is not None and not gripper_for(preshape).approach_clear(
-                    poses.Ts_world_tool[g], table.approach_axis_tool, config.approach_distance):
-                rejected["gripper_in_collision"] += 1
-                continue
-            checker = checker_for(preshape)
-            found = _grasp_solution(sols, None if res_pre is None else res_pre.solutions(i), checker, q_ref, config)
-            if isinstance(found, str):
-                rejected[found] += 1
-                continue
-            out.append(_grasp(object_name, arm, table, int(g), poses, found, checker.q_rest, idx_arm, T_world_base))
-            if len(out) >= config.max_grasps:
-                break
+    ok = _within_reach(arm, poses.Ts_mount_tool[order])
+    rejected["unreachable"] = int((~ok).sum())
+    cand = _ranked(poses, order[ok], reach_map)
+    out, tested, size = [], rejected["unreachable"], config.max_grasps
+    while len(out) < config.max_grasps:
+        chunk = list(itertools.islice(cand, size))
+        st.lap("rank")
+        if not chunk:
+            break
+        tested += len(chunk)
+        chunk = _clear_gripper(table, poses, chunk, gripper_for, config, rejected)
+        size = min(2 * size, max(config.chunk, config.max_grasps))
+        st.lap("gripper")
+        if len(chunk):
+            _test_chunk(robot, arm, table, object_name, poses, chunk, checker_for, q_ref, config, ik, idx_arm,
+                        T_world_base, out, rejected, st)
+    if not out:
+        raise _no_grasp(object_name, arm, tested, rejected)
+    out.sort(key=lambda g: g.index)     # best first, as stored
+    return GraspResult(object_name, arm.name, out, tested, G, rejected, time.perf_counter() - st.t0, str(table.path),
+                       stages=dict(st.times))
+
+
+def _clear_gripper(table, poses, chunk, gripper_for, config, rejected) -> np.ndarray:
+    """The grasps of ``chunk`` whose gripper alone is clear at the grasp and along the approach."""
+    if gripper_for is None:
+        return np.array(chunk, dtype=int)
+    keep = [g for g in chunk if gripper_for(float(table.preshape[g])).approach_clear(
+        poses.Ts_world_tool[g], table.approach_axis_tool, config.approach_distance)]
+    rejected["gripper_in_collision"] += len(chunk) - len(keep)
+    return np.array(keep, dtype=int)
+
+
+def _test_chunk(robot, arm, table, object_name, poses, chunk, checker_for, q_ref, config, ik, idx_arm, T_world_base,
+                out, rejected, st) -> None:
+    """IK (grasps and pregrasps in one solve) and the collision and approach checks for ``chunk``,
+    appending the valid grasps to ``out`` until it holds ``max_grasps``."""
+    Ts = poses.Ts_mount_tool[chunk]
+    if config.approach_distance > 0:
+        Ts = np.concatenate([Ts, poses.Ts_mount_pregrasp[chunk]])
+    res = solve_on_grid(ik, Ts)   # a screen over the stored grasps
+    st.lap("ik")
+    for i, g in enumerate(chunk):
         if len(out) >= config.max_grasps:
             break
-    if len(out) < config.max_grasps or last < 0:
-        last = int(order[-1])  # everything was examined
-    examined = order[order <= last]
-    rejected["unreachable"] = int((~ok[examined]).sum())
-    if not out:
-        raise _no_grasp(object_name, arm, len(examined), rejected)
-    return GraspResult(object_name, arm.name, out, len(examined), G, rejected, time.perf_counter() - t0, str(table.path))
+        sols = res.solutions(i)
+        if len(sols) == 0:
+            rejected["no_ik"] += 1
+            continue
+        checker = checker_for(float(table.preshape[g]))
+        found = _grasp_solution(sols, res.solutions(len(chunk) + i) if config.approach_distance > 0 else None,
+                                checker, q_ref, config, st)
+        if isinstance(found, str):
+            rejected[found] += 1
+            continue
+        out.append(_grasp(object_name, arm, table, int(g), poses, found, checker.q_rest, idx_arm, T_world_base))
 
 
 def _grasp(object_name: str, arm, table: GraspTable, g: int, poses: _GraspPoses, found, q_rest_full, idx_arm,

@@ -27,11 +27,12 @@ from __future__ import annotations
 
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
+from cocoa_db.collision import Obstacle
 from cocoa_db.errors import DatabaseError, InvalidInput, PlanningFailed
 from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPlan, load_roadmap, plan_arm_motion
 from cocoa_db.query.base_poses import (
@@ -49,6 +50,22 @@ from cocoa_db.stores.grasp import GraspTable
 from cocoa_db.validate import check_array, check_choice, check_transforms
 
 __all__ = ["Planner"]
+
+
+@dataclass(frozen=True)
+class _SharedShapeObstacle(Obstacle):
+    """An :class:`~cocoa_db.collision.Obstacle` whose coal shape comes from its Planner's memo: the
+    scene's copies of one mesh (five mugs) share one BVH, built once per Planner, not once per
+    obstacle and checker (geometry only: the pose is the obstacle's own)."""
+
+    memo: dict = field(default=None, compare=False, repr=False)
+
+    def coal_shape(self):
+        key = (self.kind, tuple(float(v) for v in self.size), id(self.mesh))
+        hit = self.memo.get(key)
+        if hit is None or hit[0] is not self.mesh:
+            hit = self.memo[key] = (self.mesh, super().coal_shape())
+        return hit[1]
 
 
 class _Replay:
@@ -144,6 +161,8 @@ class Planner:
         self._grasp_tables: dict = {}
         self._irm: dict = {}
         self._ik: dict = {}
+        self._reach: dict = {}
+        self._shapes: dict = {}            # (kind, size, id(mesh)) -> (mesh, coal shape): see _SharedShapeObstacle
         self._placement_cache: dict = {}   # grasp targets, candidate lists, clear fractions (scene-versioned keys)
 
     # ----- state -----------------------------------------------------------------------------
@@ -195,7 +214,7 @@ class Planner:
                     q=self.q if q is None else q, base_pose=self.base_pose if base_pose is None else base_pose,
                     navigation=self.navigation_config, arm_motion=self.arm_motion_config,
                     grasp=self.grasp_config, base=self.base_config)
-        p._grasp_tables, p._irm, p._ik = self._grasp_tables, self._irm, self._ik
+        p._grasp_tables, p._irm, p._ik, p._reach = self._grasp_tables, self._irm, self._ik, self._reach
         return p
 
     def move_object(self, name: str, T_world_object) -> None:
@@ -211,6 +230,12 @@ class Planner:
     def add_object(self, name: str, kind: str, T_world_object) -> None:
         self._scene = self._scene.with_object(name, kind, check_transforms("T_world_object", T_world_object))
         self._changed()
+
+    def _obstacles(self, exclude=()) -> list:
+        """The scene's collision obstacles without ``exclude``, sharing coal shapes (:class:`_SharedShapeObstacle`)."""
+        names = [f.name for f in fields(Obstacle)]
+        return [_SharedShapeObstacle(**{k: getattr(o, k) for k in names}, memo=self._shapes)
+                for o in self._scene.collision_obstacles(exclude=exclude)]
 
     def _changed(self) -> None:
         self._scene_version += 1
@@ -265,7 +290,7 @@ class Planner:
         if path not in self._grasp_tables:
             from cocoa_db.objects import find_object
 
-            table = stores.grasp.open(path)
+            table = stores.grasp.open(path, lazy=True)   # a query reads a few of its datasets
             try:
                 obj = find_object(kind)
             except InvalidInput:   # an object the library does not hold: nothing to check against
@@ -319,7 +344,7 @@ class Planner:
             self._arm_checkers.move_to_end(key)
             return self._arm_checkers[key]
         allowed = [(link, touching) for link in _gripper_links(self.robot, arm)] if touching else []
-        ch = ArmCollisionModel(self.robot, arm, self._scene.collision_obstacles(exclude=ignore), q_rest, T,
+        ch = ArmCollisionModel(self.robot, arm, self._obstacles(ignore), q_rest, T,
                                allowed_contacts=allowed, reach_filter=reach_filter, held=held)
         self._arm_checkers[key] = ch
         while len(self._arm_checkers) > 16:
@@ -335,8 +360,17 @@ class Planner:
         key = ("gripper", arm.name, float(preshape), target, self._scene_version)
         if key not in self._full_checkers:
             self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape),
-                                                      self._scene.collision_obstacles(exclude=() if target is None else (target,)))
+                                                      self._obstacles(() if target is None else (target,)),
+                                                      robot_checker=self._robot_checker())
         return self._full_checkers[key]
+
+    def _robot_checker(self):
+        """A :class:`~cocoa_db.collision.CollisionChecker` of the robot alone (its geometry placements), cached."""
+        if "robot" not in self._full_checkers:
+            from cocoa_db.collision import CollisionChecker
+
+            self._full_checkers["robot"] = CollisionChecker(self.robot)
+        return self._full_checkers["robot"]
 
     def full_checker(self, ignore=()):
         """A (cached) :class:`~cocoa_db.collision.CollisionChecker` of the whole robot and the scene
@@ -345,7 +379,7 @@ class Planner:
 
         ignore = tuple(sorted([ignore] if isinstance(ignore, str) else ignore))
         if ignore not in self._full_checkers:
-            self._full_checkers[ignore] = CollisionChecker(self.robot, self._scene.collision_obstacles(exclude=ignore))
+            self._full_checkers[ignore] = CollisionChecker(self.robot, self._obstacles(ignore))
         return self._full_checkers[ignore]
 
     def footprint_checker(self, clearance: float | None = None) -> tuple[FootprintChecker, FloorMap]:
@@ -450,7 +484,22 @@ class Planner:
 
         return find_grasps(self.robot, arm, table, o.name, o.T_world_object, T, q_rest, checker_for, cfg,
                            q_ref=np.asarray(self.robot.q_home)[list(arm.indices)], ik=self._ik_solver(arm),
-                           gripper_for=lambda preshape: self.gripper_checker(arm, preshape, o.name))
+                           gripper_for=lambda preshape: self.gripper_checker(arm, preshape, o.name),
+                           reach_map=self._reachability_map(arm))
+
+    def _reachability_map(self, arm):
+        """The (cached) reachability map of ``arm`` for ranking grasps, or None without its store
+        (the ranking is an optimisation: the grasp query works without it). Opened lazily: the
+        look-ups read the rows of the solution counts they need, not the 2-30 MB store."""
+        if arm.name not in self._reach:
+            path = None if self.db_dir is None else stores.reachability.path(self.db_dir, arm.name)
+            if path is None or not path.is_file():
+                self._reach[arm.name] = None
+            else:
+                from cocoa_db.query.reachability import ReachabilityMap
+
+                self._reach[arm.name] = ReachabilityMap.load(path, arm=arm, lazy=True)
+        return self._reach[arm.name]
 
     def base_poses(self, target, arm=None, *, method: str = "inverse_reachability", seed: int = 0,
                    config: BasePoseConfig | None = None) -> BasePlacementResult:

@@ -86,9 +86,13 @@ class ReachabilityMap:
         self._trees: dict = {}
 
     @classmethod
-    def load(cls, path, *, arm=None, verify: bool = True) -> "ReachabilityMap":
-        """Open ``path`` read-only; with ``arm`` refuse a store built for other kinematics."""
-        return cls(stores.reachability.open(path, arm=arm, verify=verify))
+    def load(cls, path, *, arm=None, verify: bool = True, poses: bool = True, lazy: bool = False) -> "ReachabilityMap":
+        """Open ``path`` read-only; with ``arm`` refuse a store built for other kinematics.
+        ``poses=False``: without the reachable-pose list (no :meth:`nearest_reachable`; the
+        look-ups by voxel and rotation work), ``verify=False``: each dataset checked as it is
+        read; ``lazy=True``: the solution counts read by rows as look-ups need them
+        (:func:`cocoa_db.stores.reachability.open`), for a query's first call."""
+        return cls(stores.reachability.open(path, arm=arm, verify=verify, poses=poses, lazy=lazy))
 
     # --- voxels ----------------------------------------------------------------------------
     def _voxels(self, points) -> tuple[np.ndarray, np.ndarray]:

@@ -126,3 +126,49 @@ def test_stale_grasp_database(db, tmp_path, robot):
     shutil.copy(db / "grasp.left_gripper.mug.h5", tmp_path / "grasp.left_gripper.can.h5")
     with pytest.raises(StaleDatabase, match="cocoa-db build grasp --object can"):
         Planner(robot, tmp_path, "shelf").grasps("can")
+
+
+def test_ranked_by_the_reachability_map(db, knife_db, robot, tmp_path):
+    """With the arm's reachability store in the folder, the grasps it holds reachable are tested
+    first: fewer tested for the same number of valid grasps, each verified as before."""
+    import shutil
+
+    from cocoa_db import stores
+
+    shutil.copy(db / "grasp.left_gripper.mug.h5", tmp_path)
+    shutil.copy(knife_db / "reachability.left_arm.h5", tmp_path)
+    ranked = Planner(robot, tmp_path, "table_mugs")
+    plain = Planner(robot, db, "table_mugs")
+    arm = robot.manipulator("left_arm")
+    assert ranked._reachability_map(arm) is not None and plain._reachability_map(arm) is None
+    for mug in ("mug_1", "mug_3"):
+        a, b = ranked.grasps(mug), plain.grasps(mug)
+        assert len(a) == len(b) and a.tested <= b.tested
+        for g in a:
+            verify_grasp(ranked, robot, g)
+        assert [g.index for g in a] == sorted(g.index for g in a)
+        assert {"rank", "ik", "approach"} <= set(a.stages)
+    # the lazy map answers as the eager one
+    lazy = ranked._reachability_map(arm)
+    from cocoa_db.query.reachability import ReachabilityMap
+
+    eager = ReachabilityMap.load(stores.reachability.path(tmp_path, "left_arm"), arm=arm)
+    rng = np.random.default_rng(1)
+    qs = rng.uniform(arm.lower, arm.upper, size=(40, arm.dof))
+    Ts = arm.fk(qs)
+    assert np.array_equal(lazy.solution_counts(Ts), eager.solution_counts(Ts))
+    assert eager.is_reachable(Ts).mean() > 0.3
+
+
+def test_lazy_grasp_table(db):
+    """The query's grasp table reads a dataset when first used, and gives what the eager read gives."""
+    from cocoa_db import stores
+
+    path = db / "grasp.left_gripper.mug.h5"
+    eager = stores.grasp.open(path)
+    lazy = stores.grasp.open(path, lazy=True)
+    assert "contacts" not in vars(lazy)
+    assert len(lazy) == len(eager) and np.array_equal(lazy.Ts_object_gripper, eager.Ts_object_gripper)
+    assert "contacts" not in vars(lazy) and "epsilon" in vars(lazy)
+    assert np.array_equal(lazy.contacts, eager.contacts, equal_nan=True)
+    assert lazy.object_name == eager.object_name and np.allclose(lazy.approach_axis_tool, eager.approach_axis_tool)

@@ -169,9 +169,44 @@ class GraspTable:
         return trimesh.Trimesh(self.object_vertices, self.object_faces, process=False)
 
 
-def open(path, *, expected_hash: str | None = None, verify: bool = True) -> GraspTable:
+class _LazyGraspTable(GraspTable):
+    """A :class:`GraspTable` over a store kept open: each dataset is read (and checked against its
+    checksum) the first time it is used, so a query reads only what it needs (the poses, the
+    preshapes, the scores; not the contacts or the mesh)."""
+
+    _DATASETS = GRASP_DATASETS + ("object_vertices", "object_faces")
+
+    def __init__(self, store, path: Path, object: dict, gripper: dict, attrs: dict):   # noqa: A002 - the field's name
+        self._store = store
+        self.path, self.object, self.gripper, self.attrs = path, object, gripper, attrs
+
+    def __getattr__(self, name):
+        # only called for attributes not set yet: the datasets, then the transforms made from them
+        if name in _LazyGraspTable._DATASETS:
+            value = self._store[name]
+        elif name == "Ts_object_gripper":
+            from cocoa_db.spatial import rows_to_transforms
+
+            rows = np.asarray(self.T_object_gripper, dtype=float)
+            value = rows_to_transforms(rows) if len(rows) else np.zeros((0, 4, 4))
+        else:
+            raise AttributeError(name)
+        setattr(self, name, value)
+        return value
+
+    def __repr__(self) -> str:
+        return f"GraspTable({str(self.path)!r}, lazy)"
+
+
+def open(path, *, expected_hash: str | None = None, verify: bool = True, lazy: bool = False) -> GraspTable:
     """Read a grasp store (checked: format, version, checksums; and the store's hash against
-    ``expected_hash``, e.g. :func:`gripper_object_hash`, if given)."""
+    ``expected_hash``, e.g. :func:`gripper_object_hash`, if given). ``lazy=True``: keep the file
+    open and read each dataset on first use, checked against its checksum then (for queries:
+    the first one reads a few of the 18 datasets)."""
+    if lazy:
+        s = open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=expected_hash, verify=False)
+        a = s.attrs
+        return _LazyGraspTable(s, Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {}, dict(a))
     with open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=expected_hash, verify=verify) as s:
         a = s.attrs
         return GraspTable(Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {},

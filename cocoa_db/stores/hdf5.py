@@ -938,6 +938,15 @@ class Store:
             arr = np.char.decode(arr, "utf-8")
         return arr
 
+    def rows(self, name) -> "RowReader":
+        """Dataset ``name`` read by rows on demand (:class:`RowReader`), for look-ups that touch a
+        few rows of a large table. The store stays open while the reader is used."""
+        if self._f is None:
+            raise DatabaseError(f"store {self.path} is closed")
+        if name not in self._manifest:
+            raise InvalidInput(f"dataset {name!r} is not in {self.path}; it has {self.names()}")
+        return RowReader(self, name)
+
     def dataset_attrs(self, name) -> dict:
         """``units``, ``columns``, ``shape``, ``dtype``, ``sha256`` of a dataset."""
         if name not in self._manifest:
@@ -971,6 +980,33 @@ class Store:
 
     def __repr__(self) -> str:
         return f"Store({str(self.path)!r}, format={self.format!r} v{self.format_version}, {len(self._manifest)} datasets)"
+
+
+class RowReader:
+    """Rows of a stored dataset read on demand: ``reader[rows, cols]`` with integer arrays reads
+    only the HDF5 chunks holding ``rows``. The whole-dataset checksum cannot be checked on a
+    part: the chunks' Fletcher-32 checksums are (HDF5 checks them on every read of a chunk of a
+    dataset stored with them, which every large dataset is), and a failure raises
+    :class:`CorruptDatabase`."""
+
+    def __init__(self, store: Store, name: str):
+        self._store, self.name = store, name
+        self._ds = store._f[name]
+        self.shape = tuple(self._ds.shape)
+        self.dtype = self._ds.dtype
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, key):
+        rows, cols = key if isinstance(key, tuple) else (key, slice(None))
+        rows = np.asarray(rows, dtype=np.int64)
+        uniq, inv = np.unique(rows, return_inverse=True)
+        try:
+            block = np.asarray(self._ds[uniq.tolist()]) if len(uniq) else np.zeros((0,) + self.shape[1:], self.dtype)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise self._store._corrupt(self.name, f"cannot be read ({exc})") from None
+        return block[inv.reshape(rows.shape), cols]      # cols: a slice, or paired with rows
 
 
 def _rebuild_hint(attrs: dict, rebuild_command: str | None) -> str:
@@ -1118,5 +1154,5 @@ def verify(path, *, format: str | None = None, format_version: int | None = None
                 "robot_hash": s.robot_hash, "datasets": len(s.names()), "bytes_checked": int(nbytes)}
 
 
-__all__ = ["ROOT_ATTRS", "StoreWriter", "Store", "create", "open_store", "info", "verify", "partial_path",
+__all__ = ["ROOT_ATTRS", "StoreWriter", "Store", "RowReader", "create", "open_store", "info", "verify", "partial_path",
            "segments_dir", "check_free_space", "MIN_FREE_BYTES", "array_checksum"]

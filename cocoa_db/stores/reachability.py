@@ -67,22 +67,34 @@ class ReachabilityTable:
     reach_bound_m: float | None = None  #: m, the workspace bound about the first joint the grid used (None: older store)
 
 
-def open(path, *, arm=None, verify: bool = True, poses: bool = True) -> ReachabilityTable:
+def open(path, *, arm=None, verify: bool = True, poses: bool = True, lazy: bool = False) -> ReachabilityTable:
     """Read the reachability store ``path``; with ``arm`` refuse one built for other kinematics
     or another arm. ``poses=False`` leaves ``stats`` empty (the inverse-reachability workers
-    need only the voxel counts); ``verify=False`` checks each dataset as it is read."""
+    need only the voxel counts); ``verify=False`` checks each dataset as it is read.
+    ``lazy=True`` (implies ``verify=False``): ``voxel_counts`` is a
+    :class:`~cocoa_db.stores.hdf5.RowReader` over the store, kept open, that reads the rows a
+    look-up needs (checked by the chunks' Fletcher-32), and ``stats`` is not read."""
     path = Path(path)
     manipulator = None if arm is None else arm.name
-    with open_store(path, format=FORMAT, format_version=FORMAT_VERSION,
-                    robot_hash=None if arm is None else kinematics_hash(arm), verify=verify) as s:
+    s = open_store(path, format=FORMAT, format_version=FORMAT_VERSION,
+                   robot_hash=None if arm is None else kinematics_hash(arm), verify=verify and not lazy)
+    try:
         if manipulator is not None and s.manipulator != manipulator:
             raise InvalidInput(f"{path} is the reachability of {s.manipulator!r}, not of {manipulator!r}")
-        return ReachabilityTable(
-            path=s.path, manipulator=s.manipulator, attrs=s.attrs, config=s.config, checksum=s.attrs["checksum"],
-            origin=s["grid_origin"], delta=float(s["grid_delta"]), shape=tuple(int(k) for k in s["grid_shape"]),
-            reachability=s["reachability"], density=s["density"], manipulability=s["manipulability"],
-            rotations=s["rotations"], voxel_index=s["voxel_index"], voxel_counts=s["voxel_counts"],
-            stats=s["reachability_stats"] if poses else np.zeros((0, 8)), reach_bound_m=s.attrs.get("reach_bound_m"))
+        return _table(s, poses and not lazy, lazy)
+    finally:
+        if not lazy:
+            s.close()
+
+
+def _table(s, poses: bool, lazy: bool) -> ReachabilityTable:
+    return ReachabilityTable(
+        path=s.path, manipulator=s.manipulator, attrs=s.attrs, config=s.config, checksum=s.attrs["checksum"],
+        origin=s["grid_origin"], delta=float(s["grid_delta"]), shape=tuple(int(k) for k in s["grid_shape"]),
+        reachability=s["reachability"], density=s["density"], manipulability=s["manipulability"],
+        rotations=s["rotations"], voxel_index=s["voxel_index"],
+        voxel_counts=s.rows("voxel_counts") if lazy else s["voxel_counts"],
+        stats=s["reachability_stats"] if poses else np.zeros((0, 8)), reach_bound_m=s.attrs.get("reach_bound_m"))
 
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "STATS_COLUMNS", "STATS_UNITS", "path", "kinematics_hash", "expected_hash",
