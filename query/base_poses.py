@@ -219,7 +219,7 @@ class Stages:
 
     def __init__(self):
         self.times: dict = {}
-        self._t = time.perf_counter()
+        self.t0 = self._t = time.perf_counter()
 
     def lap(self, stage: str) -> None:
         """Charge the time since the last lap to ``stage``."""
