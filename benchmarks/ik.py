@@ -232,14 +232,36 @@ def _wrapped(a):
     return np.mod(a + np.pi, 2 * np.pi) - np.pi
 
 
+def tracik_single(arm, urdf_text: str, base_tip, T, idx, mode: str, timeout: float = 0.005):
+    """TRAC-IK (``pytracik``) single calls on poses ``T[idx]`` from the middle of the limits:
+    success (checked by our FK to 1e-5) and ``(median, p95)`` us per call."""
+    import pytracik
+    from scipy.spatial.transform import Rotation
+
+    quat = Rotation.from_matrix(T[:, :3, :3]).as_quat()
+    # the seed inside the limits: the Panda's joint 4 range [-3.07, -0.07] excludes 0, and
+    # KDL's solvers then fail every pose (the cause of the 0% of the first run)
+    q_seed = 0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper))
+    tr = pytracik.TRAC_IK(base_tip[0], base_tip[1], urdf_text, timeout, 1e-5, getattr(pytracik, mode))
+    # pytracik reads the stock Panda's limits as [0, 0] (upper -0.07 on joint 4; see
+    # get_joint_lower_bounds) though its URDF has them: every pose failed (-3). Set them.
+    pytracik.set_joint_limits(tr, np.asarray(arm.lower, float), np.asarray(arm.upper, float))
+    ok, ts = 0, []
+    for i in idx:
+        t0 = time.perf_counter()
+        r = pytracik.ik(tr, q_seed, *T[i, :3, 3], *quat[i])
+        ts.append(time.perf_counter() - t0)
+        qq = np.asarray(r)[-arm.dof:]
+        ok += bool(r[0] >= 0) and errors(arm, qq[None], T[i][None])[0] <= 1e-5
+    return ok / len(idx), (float(np.median(ts) * 1e6), float(np.percentile(ts, 95) * 1e6))
+
+
 def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 200):
     """Per arm, on the same FK-of-random-configuration poses: ours (analytic, numeric), EAIK,
     TRAC-IK (Speed, Distance; 5 ms). Recall = the sampled configuration is returned (free joint
     at its sampled value); counts are compared with EAIK with the limits off (EAIK has none)."""
     import tempfile
     from pathlib import Path
-
-    from scipy.spatial.transform import Rotation
 
     from cocoa_db.ik import make_solver
     from cocoa_db.ik._stock import EaikPeer, stock_arm, stock_urdf
@@ -302,24 +324,10 @@ def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 
             except ImportError:
                 pytracik = None
             if pytracik is not None:
-                quat = Rotation.from_matrix(T[:, :3, :3]).as_quat()
-                # the seed inside the limits: the Panda's joint 4 range [-3.07, -0.07] excludes 0, and
-                # KDL's solvers then fail every pose (the cause of the 0% of the first run)
-                q_seed = 0.5 * (np.asarray(arm.lower) + np.asarray(arm.upper))
                 for mode in ("Speed", "Distance"):
-                    tr = pytracik.TRAC_IK(base_tip[0], base_tip[1], urdf_text, 0.005, 1e-5, getattr(pytracik, mode))
-                    # pytracik reads the stock Panda's limits as [0, 0] (upper -0.07 on joint 4; see
-                    # get_joint_lower_bounds) though its URDF has them: every pose failed (-3). Set them.
-                    pytracik.set_joint_limits(tr, np.asarray(arm.lower, float), np.asarray(arm.upper, float))
-                    ok, ts = 0, []
-                    for i in idx:
-                        t0 = time.perf_counter()
-                        r = pytracik.ik(tr, q_seed, *T[i, :3, 3], *quat[i])
-                        ts.append(time.perf_counter() - t0)
-                        qq = np.asarray(r)[-arm.dof:]
-                        ok += bool(r[0] >= 0) and errors(arm, qq[None], T[i][None])[0] <= 1e-5
-                    row[f"tracik_{mode.lower()}_success"] = ok / len(idx)
-                    row[f"tracik_{mode.lower()}_single_us"] = (float(np.median(ts) * 1e6), float(np.percentile(ts, 95) * 1e6))
+                    ok, med = tracik_single(arm, urdf_text, base_tip, T, idx, mode)
+                    row[f"tracik_{mode.lower()}_success"] = ok
+                    row[f"tracik_{mode.lower()}_single_us"] = med
         rows.append(row)
         print(json.dumps(row))
     return rows
@@ -365,11 +373,100 @@ def free_search_figures(samples: int, seed: int = 5):
     return rows
 
 
+def _eaik_hp(ik, free_value: float):
+    """EAIK's ``HPRobot`` on an S-R-S solver's chain (its axes and points at zero, joint ``f``
+    locked at ``free_value``) and ``M_R``: EAIK's tool has the base's orientation at zero, so
+    its target is ``[R M_R^T, p]``."""
+    from eaik.IK_HP import HPRobot
+
+    st = ik.structure
+    pts = np.asarray(st.points)
+    P = np.vstack([pts[0], np.diff(pts, axis=0), st.M[:3, 3] - pts[-1]])
+    return HPRobot(np.asarray(st.omega), P, [(ik.free_index, float(free_value))]), st.M[:3, :3]
+
+
+def latency(poses: int, seed: int = 1):
+    """Single-call latency, warm, on FK poses within the limits (issue 15): CoCoA's ``solve_one``
+    with the free value given and over the free joint (and the batched call on one pose, the
+    path both took before), EAIK on the same chain with that joint locked; the numeric
+    ``solve_one`` on the Panda and on ``tests/data/skew_arm.urdf`` (a 6R chain no closed-form
+    family covers) against TRAC-IK. Medians and p95 in us; every answer checked by FK."""
+    import tempfile
+    from pathlib import Path
+
+    from cocoa_db.ik._stock import stock_arm, stock_urdf
+    from cocoa_db.robot import load_robot
+
+    out = Path(tempfile.mkdtemp(prefix="ik_lat_"))
+    arm = load_robot().manipulator("left_arm")
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(arm.lower, arm.upper, size=(poses, arm.dof))
+    T = arm.fk(q)
+    ik = arm.ik()
+    f, grid, idx = ik.free_index, ik.free_grid(), range(poses)
+    for i in range(20):   # warm: caches of the single-call paths, the branch predictor
+        ik.solve_one(T[i], free_values=q[i, f:f + 1]), ik.solve_one(T[i])
+    row = {"arm": "left_arm", "poses": poses, "free_values_on_grid": len(grid)}
+    row["given_us"] = _median_p95_us(lambda i: ik.solve_one(T[i], free_values=q[i, f:f + 1]), idx)
+    row["given_batched_us"] = _median_p95_us(lambda i: ik.solve(T[i][None], free_values=q[i, f:f + 1]), idx)
+    row["grid_us"] = _median_p95_us(lambda i: ik.solve_one(T[i]), idx)
+    row["grid_batched_us"] = _median_p95_us(lambda i: ik.solve(T[i][None], free_values=grid), idx)
+    one = [ik.solve_one(T[i], free_values=q[i, f:f + 1]) for i in idx]
+    row["given_recall"] = float(np.mean([np.any(np.abs(_wrapped(s - q[i])).max(axis=-1) < 1e-6) for i, s in zip(idx, one)]))
+    row["given_wrong"] = int(sum((errors(arm, s, np.broadcast_to(T[i], (len(s), 4, 4))) > 1e-6).sum() for i, s in zip(idx, one)))
+    sols = [ik.solve_one(T[i]) for i in idx]
+    row["grid_found"] = float(np.mean([len(s) > 0 for s in sols]))
+    row["grid_wrong"] = int(sum((errors(arm, s, np.broadcast_to(T[i], (len(s), 4, 4))) > 1e-6).sum() for i, s in zip(idx, sols)))
+    try:
+        rob, MR = _eaik_hp(ik, q[0, f])
+        Te = T.copy()
+        Te[:, :3, :3] = T[:, :3, :3] @ MR.T
+        row["eaik_given_us"] = _median_p95_us(lambda i: rob.IK(Te[i]), idx)
+        row["ratio_given_vs_eaik"] = row["given_us"][0] / row["eaik_given_us"][0]
+    except ImportError:
+        row["eaik_given_us"] = None
+    print(json.dumps(row), flush=True)
+    rows = [row]
+    for name in ("panda", "skew_arm"):
+        if name == "panda":
+            narm = stock_arm("panda", out)
+            urdf_text, base_tip = stock_urdf("panda", out)[0].read_text(), (narm.base_frame, narm.tool_frame)
+        else:
+            data = Path(__file__).resolve().parent.parent / "tests" / "data"
+            narm = load_robot(data / "skew_arm.urdf", data / "skew_arm.srdf").manipulator("arm")
+            urdf_text, base_tip = (data / "skew_arm.urdf").read_text(), (narm.base_frame, narm.tool_frame)
+        qn = np.random.default_rng(seed).uniform(narm.lower, narm.upper, size=(poses, narm.dof))
+        Tn = narm.fk(qn)
+        num = narm.ik(kind="numeric")
+        num.solve_one(Tn[0])
+        res = {}
+        nrow = {"arm": name, "poses": poses, "numeric_us": _median_p95_us(lambda i: res.__setitem__(i, num.solve_one(Tn[i])), idx)}
+        good = [len(res[i]) > 0 and errors(narm, res[i], np.broadcast_to(Tn[i], (len(res[i]), 4, 4))).max() <= 1e-6
+                and bool(narm.check_limits(res[i]).all()) for i in idx]
+        nrow["numeric_success"] = float(np.mean(good))
+        try:
+            for mode in ("Speed", "Distance"):
+                ok, med = tracik_single(narm, urdf_text, base_tip, Tn, idx, mode)
+                nrow[f"tracik_{mode.lower()}_success"], nrow[f"tracik_{mode.lower()}_us"] = ok, med
+            nrow["ratio_numeric_vs_tracik_speed"] = nrow["numeric_us"][0] / nrow["tracik_speed_us"][0]
+        except ImportError:
+            nrow["tracik_speed_us"] = None
+        print(json.dumps(nrow), flush=True)
+        rows.append(nrow)
+    return rows
+
+
 if __name__ == "__main__" and "--arms" in __import__("sys").argv:
     # issue 15: .venv/bin/python benchmarks/ik.py --arms [--poses 1000]
     _a = __import__("sys").argv[1:]
     print("load", load())
     compare_arms(int(_a[_a.index("--poses") + 1]) if "--poses" in _a else 1000, 1)
+    print("load", load())
+elif __name__ == "__main__" and "--latency" in __import__("sys").argv:
+    # issue 15: .venv/bin/python benchmarks/ik.py --latency [--poses 300]
+    _a = __import__("sys").argv[1:]
+    print("load", load())
+    latency(int(_a[_a.index("--poses") + 1]) if "--poses" in _a else 300)
     print("load", load())
 elif __name__ == "__main__" and "--free-search" in __import__("sys").argv:
     # issue 15: .venv/bin/python benchmarks/ik.py --free-search [--samples 10000]
