@@ -4,6 +4,13 @@ with the SRDF `robot setup` writes) through the `cocoa-db` command line, at a gi
 Run: ``.venv/bin/python benchmarks/stock_robots.py [--xyz-delta 0.15] [--samples 2000] [--workers 2]``.
 Prints one line per robot and step (seconds, the command's exit code) and the load average
 before and after: the machine is shared, so compare steps within one run.
+
+Issue 15's reachability figure (0.04 m, 72 rotations, every self-collision-free solution counted,
+``cocoa-db build reachability --workers 2``), CoCoA's left arm in the same run as the peer:
+
+    .venv/bin/python benchmarks/stock_robots.py --robots cocoa,ur5,panda --only "build reachability" --xyz-delta 0.04
+
+(the UR5's ``robot setup`` still runs first, untimed in that figure: the stock UR5 SRDF has no groups).
 """
 
 from __future__ import annotations
@@ -21,6 +28,10 @@ CLI = str(Path(sys.executable).with_name("cocoa-db"))
 
 
 def steps(name: str, erd: Path, db: Path, a) -> list[tuple[str, list]]:
+    run = ["--workers", str(a.workers), "--quiet"]
+    if name == "cocoa":      # the built-in robot, the peer of the stock arms' figures
+        return [(f"build reachability {a.xyz_delta} m", ["build", "reachability", "--manipulator", "left_arm",
+                                                         "--out", str(db), "--xyz-delta", str(a.xyz_delta), *run])]
     urdf = {"panda": "panda_description/urdf/panda.urdf", "ur5": "ur_description/urdf/ur5_robot.urdf",
             "pr2": "pr2_description/urdf/pr2.urdf"}[name]
     srdf = {"panda": erd / "panda_description/srdf/panda.srdf", "ur5": db / "ur5.srdf",
@@ -28,7 +39,6 @@ def steps(name: str, erd: Path, db: Path, a) -> list[tuple[str, list]]:
     R = ["--urdf", str(erd / urdf), "--srdf", str(srdf)]
     arm = "left_arm" if name == "pr2" else "arm"
     free = ["--free-index", "6"] if name == "panda" else []
-    run = ["--workers", str(a.workers), "--quiet"]
     out = []
     if name == "ur5":
         out.append(("robot setup", ["robot", "setup", "--urdf", str(erd / urdf), "-o", str(srdf), "--samples", "20000"]))
@@ -50,7 +60,8 @@ def main(argv=None) -> int:
     ap.add_argument("--xyz-delta", type=float, default=0.15)
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--robots", default="panda,ur5,pr2")
+    ap.add_argument("--robots", default="panda,ur5,pr2", help="comma separated: panda, ur5, pr2, cocoa (the built-in arm)")
+    ap.add_argument("--only", default="", help="run only the steps whose label starts with this (the UR5's robot setup always runs)")
     a = ap.parse_args(argv)
     from cocoa_db.ik._stock import robots_dir
 
@@ -60,12 +71,16 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             db = Path(tmp)
             for label, args in steps(name, erd, db, a):
+                if a.only and not label.startswith(a.only) and label != "robot setup":
+                    continue
+                la = os.getloadavg()[0]
                 t = time.perf_counter()
                 p = subprocess.run([CLI, *args], capture_output=True, text=True)
                 dt = time.perf_counter() - t
                 note = "" if p.returncode == 0 else " " + (p.stderr.strip().splitlines() or [""])[-1][:150]
-                print(f"{name:6s} {label:32s} {dt:8.1f} s  exit {p.returncode}{note}", flush=True)
-            for s in sorted(db.glob("*.h5")):
+                print(f"{name:6s} {label:32s} {dt:8.1f} s  exit {p.returncode}  load {la:.1f} -> {os.getloadavg()[0]:.1f}{note}",
+                      flush=True)
+            for s in sorted(db.glob("*.h5")) if not a.only else ():
                 t = time.perf_counter()
                 p = subprocess.run([CLI, "verify", str(s)], capture_output=True, text=True)
                 print(f"{name:6s} verify {s.name:25s} {time.perf_counter() - t:8.1f} s  exit {p.returncode}", flush=True)

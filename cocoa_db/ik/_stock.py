@@ -1,25 +1,27 @@
-"""Stock arms from the ``example-robot-data`` package (UR5, Franka Panda) as manipulators, for
-the IK tests and benchmark, and the EAIK peer built from the same URDF.
+"""Stock arms from the ``example-robot-data`` package (UR5, Franka Panda) for the IK tests and
+benchmark, loaded by :func:`cocoa_db.robot.load_robot` from the package's own files, and the EAIK
+peer built from the same URDF.
 
-A stop-gap until :func:`cocoa_db.robot.load_robot` loads these robots itself (issue 16): their
-URDFs name meshes as ``package://example-robot-data/...`` (which the loader does not resolve)
-and their SRDFs have no groups. So the URDF is copied with those URIs made absolute, next to an
-SRDF holding one group ``arm`` (a chain from the base link to the flange), and loaded through
-the public ``load_robot(urdf, srdf)``.
+The Panda is read with its stock URDF and SRDF (group ``arm``, tool ``panda_hand_tcp``). The
+stock UR5 SRDF has no groups, so its SRDF is written by :func:`cocoa_db.robot.setup.setup_srdf`
+(as ``cocoa-db robot setup`` does; few collision samples: IK does not use them). The stop-gap
+loader that copied the URDFs with absolute mesh URIs is gone: the loader resolves
+``package://`` itself.
 """
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from cocoa_db.errors import RobotModelError
 
-#: arm -> (URDF inside example-robot-data's robots/, base link, tip link)
+#: arm -> (URDF, SRDF inside example-robot-data's robots/; None: written by robot setup)
 STOCK_ARMS = {
-    "ur5": ("ur_description/urdf/ur5_robot.urdf", "base_link", "tool0"),
-    "panda": ("panda_description/urdf/panda.urdf", "panda_link0", "panda_link8"),
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", None),
+    "panda": ("panda_description/urdf/panda.urdf", "panda_description/srdf/panda.srdf"),
 }
 
 
@@ -38,27 +40,28 @@ def robots_dir() -> Path:
 
 
 def stock_urdf(name: str, out_dir) -> tuple[Path, Path]:
-    """Write ``<name>.urdf`` (mesh URIs absolute) and ``<name>.srdf`` (group ``arm``) into
-    ``out_dir``; returns their paths."""
+    """The stock URDF and an SRDF with the group ``arm`` (the stock one, or for the UR5 one
+    written into ``out_dir`` by ``robot setup``)."""
     if name not in STOCK_ARMS:
         raise RobotModelError(f"stock arm {name!r} is not known; allowed: {sorted(STOCK_ARMS)}")
-    rel, base, tip = STOCK_ARMS[name]
+    urdf_rel, srdf_rel = STOCK_ARMS[name]
     root = robots_dir()
-    text = (root / rel).read_text().replace("package://example-robot-data/robots/", f"{root}/")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    urdf, srdf = out / f"{name}.urdf", out / f"{name}.srdf"
-    urdf.write_text(text)
-    srdf.write_text(f'<robot name="{name}"><group name="arm"><chain base_link="{base}" tip_link="{tip}"/></group></robot>')
+    urdf = root / urdf_rel
+    if srdf_rel is not None:
+        return urdf, root / srdf_rel
+    from cocoa_db.robot.setup import setup_srdf
+
+    srdf = Path(out_dir) / f"{name}.srdf"
+    if not srdf.is_file():
+        setup_srdf(urdf, srdf, samples=200)
     return urdf, srdf
 
 
 def stock_arm(name: str, out_dir):
-    """The manipulator ``arm`` of a stock robot (see the module docstring)."""
+    """The manipulator ``arm`` of a stock robot, through :func:`cocoa_db.robot.load_robot`."""
     from cocoa_db.robot import load_robot
 
-    urdf, srdf = stock_urdf(name, out_dir)
-    return load_robot(urdf, srdf).manipulator("arm")
+    return load_robot(*stock_urdf(name, out_dir)).manipulator("arm")
 
 
 class EaikPeer:
@@ -72,7 +75,8 @@ class EaikPeer:
 
     def __init__(self, arm, urdf: Path, free_index: int | None = None, tol: float = 1e-8):
         self.arm, self.free_index, self.tol = arm, free_index, tol
-        self._urdf = urdf.with_name(urdf.stem + "_eaik.urdf")
+        # a copy of its own (the stock URDF lives in site-packages)
+        self._urdf = Path(tempfile.mkdtemp(prefix="eaik_")) / (urdf.stem + "_eaik.urdf")
         self._urdf.write_text(urdf.read_text().replace('type="prismatic"', 'type="fixed"'))
         self._robots: dict = {}
 

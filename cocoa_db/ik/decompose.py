@@ -51,7 +51,7 @@ class DecompositionConfig:
     check_limits: bool = True       #: drop solutions outside the joint limits
     limit_tol: float = 1e-9         #: rad, slack on the limits; accepted values are clipped onto them
     fk_tol: float = 1e-8            #: m and rad: every returned solution reproduces the target to this by FK
-    chunk_poses: int = 2048         #: targets (pose x free value) per vectorised chunk
+    chunk_poses: int = 8192         #: targets (pose x free value) per vectorised chunk (numpy call overhead ~ 1 us: larger amortises it)
     structure_tol: float = 1e-9     #: m, largest offset accepted as zero when reading the structure
     free_search: bool = True        #: solve(T) without free values also brackets the free joint where the grid finds nothing (ik.free_search)
 
