@@ -8,12 +8,34 @@ the module and the import error (exit 2): a broken install is never a silently m
 from __future__ import annotations
 
 import importlib
+import os
+import signal
 import sys
+import threading
+from pathlib import Path
+
+
+def _stop_at_start_up(signum, frame):
+    """SIGINT/SIGTERM before (or after) a command's own handling (jobs.stop_signals): while the
+    interpreter imports the CLI, or while click parses. One line and exit 130 / 143, as a stopped
+    command ends, instead of a KeyboardInterrupt traceback or click's "Aborted!" (exit 1). It
+    exits at once: nothing is being written yet, and an exception raised here could land inside
+    an import (a class body's __set_name__ turns it into a RuntimeError traceback)."""
+    name = "SIGINT" if signum == signal.SIGINT else "SIGTERM"
+    try:
+        sys.stdout.flush()
+        os.write(2, f"interrupted ({name})\n".encode())
+    finally:
+        os._exit(130 if signum == signal.SIGINT else 143)
+
+
+# Only as the program (`cocoa-db`, `python -m cocoa_db.cli.main`), not when a test or a library imports this
+if (__name__ == "__main__" or Path(sys.argv[0]).name == "cocoa-db") and threading.current_thread() is threading.main_thread():
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, _stop_at_start_up)
 
 # Batches here are many small matrix products: BLAS threads only oversubscribe the cores that
 # the job engine's worker processes already use. A user's own setting wins.
-import os
-
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -27,6 +49,7 @@ BUILD_COMMANDS = {
     "reachability": "cocoa_db.cli.reach_cmds:build_reachability",
     "inverse-reachability": "cocoa_db.cli.reach_cmds:build_inverse_reachability",
     "grasp": "cocoa_db.cli.grasp_cmds:build_grasp",
+    "roadmap": "cocoa_db.cli.roadmap_cmds:build_roadmap",
     "all": "cocoa_db.cli.reach_cmds:build_all",
 }
 PLOT_COMMANDS = {
@@ -94,8 +117,9 @@ class LazyGroup(click.Group):
         # command (jobs.stop_signals): one line, with how to resume a build, exit 130 / 143.
         from cocoa_db.jobs import Terminated, stop_signals
 
-        leaf = _leaf_command(self, ctx)
+        leaf = None
         try:
+            leaf = _leaf_command(self, ctx)
             with stop_signals():
                 return super().invoke(ctx)
         except CocoaError as exc:
@@ -106,6 +130,14 @@ class LazyGroup(click.Group):
             sys.exit(2)
         except (KeyboardInterrupt, Terminated) as exc:
             _stopped(exc, resumable=any(p.name == "resume" for p in getattr(leaf, "params", ())))
+
+    def make_context(self, *args, **kwargs):
+        # Ctrl-C while click parses (before stop_signals): exit 130 like a stopped command, not
+        # click's "Aborted!" with exit 1
+        try:
+            return super().make_context(*args, **kwargs)
+        except KeyboardInterrupt as exc:
+            _stopped(exc, resumable=False)
 
 
 def _leaf_command(group: click.Group, ctx):

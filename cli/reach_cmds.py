@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
-from contextlib import contextmanager
 from pathlib import Path
 
 import click
@@ -19,19 +17,6 @@ from cocoa_db.validate import check_choice
 BUILD_JSON_HELP = "Print the build summary as JSON."
 
 
-@contextmanager
-def _resumable(path: Path):
-    """Turn Ctrl-C during the build of ``path`` into a note on how to resume it (exit 130)."""
-    from cocoa_db.stores import partial_path
-
-    try:
-        yield
-    except KeyboardInterrupt:
-        click.echo(f"\ninterrupted: finished chunks are saved in {partial_path(path)}; run the same command with "
-                   "--resume to continue", err=True)
-        sys.exit(130)
-
-
 def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc, ik_kind, poses_per_chunk,
                       urdf, srdf, run: dict, self_collision=True):
     from cocoa_db.generators import reachability as gen
@@ -43,8 +28,9 @@ def _run_reachability(manipulator, out_dir, xyz_delta, rotation_level, free_inc,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = gen.path(out, manipulator)
-    with _resumable(path):
-        return gen.build(cfg, path, robot=robot, urdf=urdf, srdf=srdf, **run)
+    # Ctrl-C / SIGTERM: the store attaches its .partial to the stop exception, and cli/main.py's
+    # one handler prints how to resume
+    return gen.build(cfg, path, robot=robot, urdf=urdf, srdf=srdf, **run)
 
 
 @click.command("reachability")
@@ -90,8 +76,7 @@ def _run_inverse(manipulator, out_dir, reachability, height_step, tilt_step, urd
     out.mkdir(parents=True, exist_ok=True)
     src = Path(reachability) if reachability else reach_gen.path(out, manipulator)
     path = gen.path(out, manipulator)
-    with _resumable(path):
-        return gen.build(cfg, path, reachability=src, robot=robot, **run)
+    return gen.build(cfg, path, reachability=src, robot=robot, **run)
 
 
 @click.command("inverse-reachability")
@@ -118,7 +103,7 @@ def build_inverse_reachability(manipulator, out_dir, reachability, height_step, 
         click.echo(f"{rep.path}: {n['classes']:,} classes, {n['members']:,} base offsets in {rep.seconds:.1f} s")
 
 
-DATABASES = ("ik", "reachability", "inverse-reachability", "grasp")
+DATABASES = ("ik", "reachability", "inverse-reachability", "grasp", "roadmap")
 
 
 @click.command("all")
@@ -127,13 +112,13 @@ DATABASES = ("ik", "reachability", "inverse-reachability", "grasp")
 @click.option("--out", "out_dir", required=True, type=OutputDir(), help="Directory for the stores.")
 @click.option("--xyz-delta", default=0.04, show_default=True, type=number(0.005, 0.5), help="Reachability voxel size, m.")
 @click.option("--rotation-level", default=0, show_default=True, type=count(0, 3), help="Hopf grid level.")
-@click.option("--skip", "skip", default="", help="Databases to leave out, comma separated: ik,reachability,inverse-reachability,grasp.")
+@click.option("--skip", "skip", default="", help="Databases to leave out, comma separated: ik,reachability,inverse-reachability,grasp,roadmap.")
 @robot_options
 @executor_options
 @click.pass_context
 def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf, srdf, executor, workers, scheduler,
               resume, quiet):
-    """Every database for the arm(s): IK, reachability, inverse reachability and grasps."""
+    """Every database for the arm(s): IK, reachability, inverse reachability, grasps and the arm roadmap."""
     skipped = {s.strip() for s in skip.split(",") if s.strip()}
     bad = skipped - set(DATABASES)
     if bad:
@@ -154,6 +139,10 @@ def build_all(ctx, manipulators, out_dir, xyz_delta, rotation_level, skip, urdf,
         gripper = robot.manipulator(m).gripper
         if "grasp" not in skipped and gripper is not None:
             ctx.invoke(build_grasp, object_spec="all", gripper=gripper.name, **common, **run)
+        if "roadmap" not in skipped:
+            from cocoa_db.cli.roadmap_cmds import build_roadmap
+
+            ctx.invoke(build_roadmap, manipulator=m, **common, **run)
 
 
 @click.command("reachability")

@@ -3,7 +3,7 @@
 The small settings (:func:`small_config`) are coarse so that a fresh clone builds them in about
 a minute on two cores: IKTest on 2,000 samples, reachability on 0.1 m voxels and 72 rotations,
 inverse reachability from it, grasps on a 0.02-0.03 m approach-ray grid without robustness
-sampling. A store that exists is used as it is; one that is stale (the robot model or the
+sampling, arm roadmaps of 1,500 samples (:func:`small_roadmap_config`). A store that exists is used as it is; one that is stale (the robot model or the
 object library changed) is rebuilt when it was built with these small settings, and reported
 otherwise (a full-size database is never overwritten).
 """
@@ -17,10 +17,11 @@ from pathlib import Path
 
 from cocoa_db import stores
 from cocoa_db.errors import CocoaError, DatabaseError, InvalidInput, StaleDatabase
+from cocoa_db.stores import roadmap as roadmap_store
 
 #: the kinds of database :func:`build_missing` builds; each is needed as ``(kind, name)`` with
 #: ``name`` an arm (SRDF group), or for ``"grasp"`` an object of the library
-KINDS = ("ik", "reachability", "inverse_reachability", "grasp")
+KINDS = ("ik", "reachability", "inverse_reachability", "grasp", "roadmap")
 
 
 def small_grasp_config(kind: str, gripper: str = "left_gripper"):
@@ -32,6 +33,14 @@ def small_grasp_config(kind: str, gripper: str = "left_gripper"):
     thin = kind == "knife"
     return GraspConfig(gripper=gripper, grid_spacing=0.02 if thin else 0.03, robust_samples=0,
                        standoffs=(0.0, 0.025) if thin else (0.0,))
+
+
+def small_roadmap_config(manipulator: str):
+    """The small roadmap settings: 1,500 samples (about 950 nodes on CoCoA, ~10 s on two cores)
+    and the default neighbours; the query falls back to RRTConnect where it has no clear path."""
+    from cocoa_db.generators.roadmap import RoadmapConfig
+
+    return RoadmapConfig(manipulator=manipulator, samples=1500)
 
 
 def small_config(kind: str, name: str, robot):
@@ -46,6 +55,8 @@ def small_config(kind: str, name: str, robot):
         return ReachabilityConfig(manipulator=name, xyz_delta=0.1, rotation_level=0)
     if kind == "inverse_reachability":
         return InverseReachabilityConfig(manipulator=name)
+    if kind == "roadmap":
+        return small_roadmap_config(name)
     return small_grasp_config(name, _gripper_name(robot))
 
 
@@ -58,6 +69,8 @@ def store_path(db_dir, kind: str, name: str, robot) -> Path:
     """Where database ``kind`` of ``name`` lives in ``db_dir``."""
     if kind == "grasp":
         return stores.grasp.path(db_dir, _gripper_name(robot), name)
+    if kind == "roadmap":
+        return roadmap_store.path(db_dir, name)
     return {"ik": stores.ik, "reachability": stores.reachability,
             "inverse_reachability": stores.inverse_reachability}[kind].path(db_dir, name)
 
@@ -69,6 +82,8 @@ def _check_store(kind: str, name: str, path: Path, robot) -> None:
         stores.ik.open(path, robot.manipulator(name))
     elif kind == "reachability":
         stores.reachability.open(path, arm=robot.manipulator(name), poses=False)
+    elif kind == "roadmap":
+        roadmap_store.open(path, robot, name)
     elif kind == "inverse_reachability":
         want = stores.inverse_reachability.open(path, robot=robot, manipulator=name).config.get("reachability_checksum")
         reach = stores.reachability.path(path.parent, name)
@@ -116,6 +131,11 @@ def _build(kind: str, name: str, db: Path, robot, workers, progress: bool):
         rep = inverse_reachability.build(cfg, db, reachability=stores.reachability.path(db, name), robot=robot,
                                          workers=workers, progress=progress)
         return rep, {"classes": rep.counts["classes"], "members": rep.counts["members"]}
+    if kind == "roadmap":
+        from cocoa_db.generators import roadmap
+
+        rep = roadmap.build(cfg, db, robot=robot, workers=workers, progress=progress)
+        return rep, {"samples": cfg.samples, "nodes": rep.counts["nodes"], "edges": rep.counts["edges"]}
     from cocoa_db.generators import grasp
     from cocoa_db.objects import load_object
 
@@ -175,4 +195,4 @@ def build_missing(robot, db_dir, required, *, workers=None, progress: bool = Tru
     return out
 
 
-__all__ = ["KINDS", "small_config", "small_grasp_config", "store_path", "with_dependencies", "build_missing"]
+__all__ = ["KINDS", "small_config", "small_grasp_config", "small_roadmap_config", "store_path", "with_dependencies", "build_missing"]

@@ -12,7 +12,7 @@ rest uniform in the joint box; a sample is kept when the robot, standing in
 :func:`cocoa_db.stores.roadmap.rest_configuration`, does not touch itself. Edges: each node's
 ``neighbours`` nearest nodes (Euclidean in joint space; ``posture_neighbours`` for the
 postures), kept when the straight motion is free of the robot's body at every
-``edge_resolution`` rad.
+``edge_resolution`` rad (default 0.05).
 
 Both phases run on the job engine (node chunks, then edge chunks, each seeded by its id), so
 the same config writes the same store with any number of workers, and a build resumes.
@@ -48,7 +48,9 @@ class RoadmapConfig:
     near_sigma: float = 0.5             #: rad, per-joint standard deviation of those; default 0.5
     neighbours: int = 10                #: nearest nodes each node is joined to; default 10
     posture_neighbours: int = 40        #: nearest nodes each named posture is joined to; default 40
-    edge_resolution: float = 0.03       #: rad, spacing of the self-collision checks along an edge; default 0.03
+    #: rad, spacing of the self-collision checks along an edge; default 0.05 (the query checks
+    #: every edge it uses again, against the robot and the scene, at its own resolution)
+    edge_resolution: float = 0.05
     samples_per_chunk: int = 500        #: samples per node chunk; default 500
     edges_per_chunk: int = 2000         #: candidate edges per edge chunk; default 2000
     seed: int = 0                       #: base seed of the chunks; default 0
@@ -134,30 +136,47 @@ def plan_edges(nodes: np.ndarray, pairs: np.ndarray, common: dict, config: Roadm
 _CONTEXT: dict = {}
 
 
-def _context(payload: dict):
-    """``(robot, arm, CollisionChecker of the robot alone, rest configuration)``, once per worker."""
+class _SelfCheck:
+    """The robot's own collision pairs behind a dynamic AABB tree (the same verdicts as
+    :meth:`cocoa_db.collision.CollisionChecker.self_collision`, ~1.5x faster one at a time),
+    the rest of the robot at :func:`cocoa_db.stores.roadmap.rest_configuration`."""
+
+    def __init__(self, robot, name: str):
+        import pinocchio as pin
+
+        from cocoa_db.collision import make_geometry_data
+
+        self.robot, self.arm = robot, robot.manipulator(name)
+        self.q_rest = roadmap_store.rest_configuration(robot, name)
+        self._pin, self._model = pin, robot.model
+        self._data = robot.model.createData()
+        self._gm = robot.collision_model.copy()
+        self._gd = make_geometry_data(self._gm)
+        self._bp = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self._model, self._gm, self._gd)
+        self._idx = list(self.arm.indices)
+
+    def free(self, q_arm: np.ndarray) -> np.ndarray:
+        """``(K,)`` bool: arm configurations ``q_arm (K, n)`` leave the robot clear of itself."""
+        full = np.repeat(self.q_rest[None], len(q_arm), axis=0)
+        full[:, self._idx] = q_arm
+        P = self.robot.to_pinocchio(full)
+        return np.array([not self._pin.computeCollisions(self._model, self._data, self._bp, P[i], True)
+                         for i in range(len(P))], dtype=bool)
+
+
+def _context(payload: dict) -> _SelfCheck:
+    """The worker's :class:`_SelfCheck` of the payload's robot and arm, made once."""
     key = (payload["urdf"], payload["srdf"], payload["manipulator"], repr(payload.get("robot_options")))
     if key not in _CONTEXT:
-        from cocoa_db.collision import CollisionChecker
         from cocoa_db.robot import load_robot
 
         robot = load_robot(payload["urdf"], payload["srdf"], **payload.get("robot_options", {}))
-        name = payload["manipulator"]
         _CONTEXT.clear()
-        _CONTEXT[key] = (robot, robot.manipulator(name), CollisionChecker(robot),
-                         roadmap_store.rest_configuration(robot, name))
+        _CONTEXT[key] = _SelfCheck(robot, payload["manipulator"])
     return _CONTEXT[key]
 
 
-def self_free(payload: dict, q_arm: np.ndarray) -> np.ndarray:
-    """``(K,)`` bool: arm configurations ``q_arm (K, n)`` leave the robot clear of itself."""
-    robot, arm, checker, q_rest = _context(payload)
-    full = np.repeat(q_rest[None], len(q_arm), axis=0)
-    full[:, list(arm.indices)] = q_arm
-    return ~checker.self_collision(full)
-
-
-def _edge_free(payload: dict, qa: np.ndarray, qb: np.ndarray, resolution: float) -> bool:
+def _edge_free(check: _SelfCheck, qa: np.ndarray, qb: np.ndarray, resolution: float) -> bool:
     """The straight motion ``qa -> qb`` is self-collision free at every ``resolution`` rad
     (every 8th point first, so a blocked edge fails after few checks)."""
     n = max(1, int(math.ceil(np.linalg.norm(qb - qa) / resolution)))
@@ -167,7 +186,7 @@ def _edge_free(payload: dict, qa: np.ndarray, qb: np.ndarray, resolution: float)
     order = np.concatenate([np.arange(len(t))[k::8] for k in (3, 7, 1, 5, 0, 2, 4, 6)])
     pts = qa + (qb - qa) * t[order, None]
     for s in range(0, len(pts), 8):
-        if not self_free(payload, pts[s:s + 8]).all():
+        if not check.free(pts[s:s + 8]).all():
             return False
     return True
 
@@ -176,7 +195,8 @@ def work(chunk: jobs.Chunk) -> dict:
     """One chunk: the self-collision-free samples (``phase="nodes"``) or the free candidate
     edges (``phase="edges"``)."""
     p = chunk.payload
-    robot, arm, _, _ = _context(p)
+    check = _context(p)
+    arm = check.arm
     if p["phase"] == "nodes":
         rng = np.random.default_rng(chunk.seed)
         n_near = int(round(p["count"] * p["near_fraction"])) if len(p["near"]) else 0
@@ -185,14 +205,14 @@ def work(chunk: jobs.Chunk) -> dict:
         q = np.concatenate([centres + rng.normal(0.0, p["near_sigma"], centres.shape),
                             rng.uniform(arm.lower, arm.upper, (p["count"] - n_near, arm.dof))])
         q = np.clip(q, arm.lower, arm.upper)
-        ok = self_free(p, q)
+        ok = check.free(q)
         jobs.report_progress(len(q))
         return {"samples": q[ok]}
     pos = {int(u): k for k, u in enumerate(p["used"])}
     ends = np.asarray(p["ends"], dtype=float)
     keep = np.zeros(len(p["pairs"]), dtype=bool)
     for e, (i, j) in enumerate(p["pairs"]):
-        keep[e] = _edge_free(p, ends[pos[int(i)]], ends[pos[int(j)]], p["resolution"])
+        keep[e] = _edge_free(check, ends[pos[int(i)]], ends[pos[int(j)]], p["resolution"])
         if e % 200 == 199:
             jobs.report_progress(200)
     return {"edges": np.asarray(p["pairs"], dtype=np.int32)[keep]}
@@ -218,14 +238,8 @@ def _posture_nodes(robot, config: RoadmapConfig) -> tuple[list, np.ndarray]:
     named = roadmap_store.postures(robot, config.manipulator)
     if not named:
         return [], np.zeros((0, robot.manipulator(config.manipulator).dof))
-    from cocoa_db.collision import CollisionChecker
-
-    arm = robot.manipulator(config.manipulator)
-    q_rest = roadmap_store.rest_configuration(robot, config.manipulator)
     Q = np.array(list(named.values()))
-    full = np.repeat(q_rest[None], len(Q), axis=0)
-    full[:, list(arm.indices)] = Q
-    ok = ~CollisionChecker(robot).self_collision(full)
+    ok = _SelfCheck(robot, config.manipulator).free(Q)
     return [n for n, k in zip(named, ok) if k], Q[ok]
 
 

@@ -547,8 +547,10 @@ def _graph_of(table) -> _RoadmapGraph:
 
 
 def _memo(checker, table, res: float) -> dict:
-    """What this checker (one scene and placement) knows of the roadmap's nodes and edges at
-    check spacing ``res``: ``node``/``edge`` int8 arrays (0 unknown, 1 clear, -1 blocked)."""
+    """The roadmap's nodes and edges this checker (one scene and placement) found clear at check
+    spacing ``res``: ``node``/``edge`` int8 arrays (1 clear, 0 not known clear). Only clear
+    verdicts are kept across queries: the blocked ones steer the search, so keeping them would
+    make a query's path depend on the queries before it."""
     key = (table.checksum, float(res))
     m = checker.roadmap_memo.get(key)
     if m is None:
@@ -567,11 +569,14 @@ def roadmap_path(checker: ArmCollisionModel, table, q_start, goals, res: float, 
     The start and each goal are joined to their ``connections`` nearest nodes; A* (path length,
     the distance to the nearest goal as heuristic) proposes the shortest path over the nodes and
     edges not yet found blocked; its unchecked nodes, then its unchecked edges are checked, and
-    a blocked one is marked and the search runs again. What a check found is kept on the checker
-    (:attr:`ArmCollisionModel.roadmap_memo`), so the next query in the same scene starts with it.
+    a blocked one is marked and the search runs again. The nodes and edges found clear are kept
+    on the checker (:attr:`ArmCollisionModel.roadmap_memo`): the next query in the same scene
+    skips their checks and, seeing the same blocked ones again, finds the same path.
     """
     g = _graph_of(table)
-    memo = _memo(checker, table, res)
+    clear = _memo(checker, table, res)
+    # this query's verdicts (0 unknown, 1 clear, -1 blocked), starting from the kept clear ones
+    memo = {"node": clear["node"].copy(), "edge": clear["edge"].copy()}
     q_start, goals = np.asarray(q_start, dtype=float), np.atleast_2d(np.asarray(goals, dtype=float))
     N = len(g.nodes)
     ends = np.vstack([q_start[None], goals])            # virtual nodes N (start), N+1.. (goals)
@@ -586,7 +591,10 @@ def roadmap_path(checker: ArmCollisionModel, table, q_start, goals, res: float, 
         path = _astar(g, memo, virtual, d, idx, _ASTAR_WEIGHT * h, len(goals))
         if path is None:
             return None
-        if _check_path(checker, g, memo, virtual, path, ends, res, deadline):
+        found = _check_path(checker, g, memo, virtual, path, ends, res, deadline)
+        for kind in ("node", "edge"):
+            np.maximum(clear[kind], memo[kind], out=clear[kind])
+        if found:
             return np.array([_point(g, ends, v) for v in path])
     return None
 

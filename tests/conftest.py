@@ -38,6 +38,17 @@ def small_robot():
 
 
 @pytest.fixture(scope="session")
+def roadmap_db(tmp_path_factory, robot):
+    """A coarse roadmap of the left arm (600 samples, ~380 nodes; a few seconds)."""
+    from cocoa_db.generators import roadmap
+
+    out = tmp_path_factory.mktemp("roadmap_db")
+    roadmap.build(roadmap.RoadmapConfig(manipulator="left_arm", samples=600), out, robot=robot, executor="serial",
+                  progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
 def knife_db(tmp_path_factory, robot):
     """Coarse databases for the apartment's knife: reachability at 0.15 m / 72 rotations, its
     inverse, the knife's grasps (about 6 s)."""

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cocoa_db.errors import InvalidInput
+from cocoa_db.errors import InvalidInput, StaleDatabase
 from cocoa_db.stores.hdf5 import open_store
 
 FORMAT = "cocoa-db/roadmap"
@@ -125,10 +125,13 @@ def open(path, robot=None, manipulator: str | None = None, *, verify: bool = Tru
             raise InvalidInput("open(path, robot, manipulator): give the manipulator with the robot")
         want = expected_hash(robot, manipulator, {})
     cmd = rebuild_command(manipulator or "ARM", path.parent)
-    with open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=want, rebuild_command=cmd,
-                    verify=verify) as s:
+    with open_store(path, format=FORMAT, format_version=FORMAT_VERSION, rebuild_command=cmd, verify=verify) as s:
         if manipulator is not None and s.manipulator != manipulator:
             raise InvalidInput(f"{path} is the roadmap of {s.manipulator!r}, not of {manipulator!r}")
+        if want is not None and s.robot_hash != want:
+            raise StaleDatabase(f"{path} was built for another robot model (robot hash {s.robot_hash}, the loaded robot "
+                                f"has {want}): the kinematics, limits, collision geometry or rest posture changed; "
+                                f"rebuild with: {cmd}")
         a = s.attrs
         return RoadmapTable(path=s.path, manipulator=s.manipulator, checksum=a["checksum"], config=dict(s.config),
                             nodes=np.asarray(s["nodes"], dtype=float), edges=np.asarray(s["edges"], dtype=np.int32),

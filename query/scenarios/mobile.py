@@ -22,7 +22,8 @@ __all__ = ["run_mobile", "DATABASES", "SCENE"]
 
 #: the databases the scenario reads: ("ik", arm), ("reachability", arm), ("inverse_reachability", arm),
 #: ("grasp", object kind)
-DATABASES = (("ik", "left_arm"), ("reachability", "left_arm"), ("inverse_reachability", "left_arm"), ("grasp", "knife"))
+DATABASES = (("ik", "left_arm"), ("reachability", "left_arm"), ("inverse_reachability", "left_arm"), ("grasp", "knife"),
+             ("roadmap", "left_arm"))
 SCENE = "apartment"
 
 

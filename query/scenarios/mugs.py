@@ -22,7 +22,7 @@ from cocoa_db.query.scenarios.run import Abort, Run, ScenarioConfig, as_abort, f
 __all__ = ["run_mugs", "place_mugs", "DATABASES", "SCENE"]
 
 #: the databases the scenario reads: ("ik", arm), ("grasp", object kind)
-DATABASES = (("ik", "left_arm"), ("ik", "right_arm"), ("grasp", "mug"))
+DATABASES = (("ik", "left_arm"), ("ik", "right_arm"), ("grasp", "mug"), ("roadmap", "left_arm"), ("roadmap", "right_arm"))
 SCENE = "table_mugs"
 
 

@@ -13,6 +13,8 @@ the planner's state becomes what the controller measured and the odometry estima
 
 from __future__ import annotations
 
+import dataclasses
+
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -242,7 +244,7 @@ class Run:
             try:
                 plan = self.query(name if attempt == 0 else f"{name} (attempt {attempt + 1})", self.planner.arm_motion,
                                   arm, q_start, goal, seed=self.next_seed(), touching=touching, ignore=ignore,
-                                  held=held_arg)
+                                  held=held_arg, config=self._arm_config(attempt))
             except InvalidInput as exc:
                 # the time parameterisation refuses some paths ("the limits allow no motion along
                 # part of it"); another seed plans another path
@@ -270,6 +272,14 @@ class Run:
             last = PlanningFailed(f"{name}: the carried {carrying.object} touches {sweep.touching}",
                                   reason="carried_object_in_collision")
         raise last
+
+    def _arm_config(self, attempt: int):
+        """The arm-motion settings of attempt ``attempt``: the planner's own first; a re-plan
+        after a roadmap path (which no seed changes) asks its fallback planner, with the new seed."""
+        cfg = self.planner.arm_motion_config
+        if attempt == 0 or cfg.planner != "roadmap":
+            return cfg
+        return dataclasses.replace(cfg, planner=cfg.fallback_planner)
 
     def _sweep(self, arm: str, plan, carrying):
         """The dense re-check of ``plan`` with the carried object, logged: a

@@ -18,7 +18,7 @@ from cocoa_db.query.scenarios.run import Abort, Run, ScenarioConfig, as_abort, f
 __all__ = ["run_shelf", "DATABASES", "SCENE"]
 
 #: the databases the scenario reads: ("ik", arm), ("grasp", object kind)
-DATABASES = (("ik", "left_arm"), ("grasp", "can"))
+DATABASES = (("ik", "left_arm"), ("grasp", "can"), ("roadmap", "left_arm"))
 SCENE = "shelf"
 
 
