@@ -287,3 +287,60 @@ def test_full_disk_then_resume_and_a_read_only_output(tmp_path, reference):
     assert out[2].startswith("built, resumed ") and int(out[2].split()[-1]) > 0 and out[3] == "rc=0", r
     assert "error: InvalidInput: --out" in r.stderr and "cannot write in" in r.stderr and out[4] == "rc=2", r
     assert "Traceback" not in r.stderr
+
+
+def test_ctrl_c_while_click_parses_exits_130_not_aborted(monkeypatch):
+    """In-process: a KeyboardInterrupt before a command's stop_signals (click's parse, the lazy
+    import of the command) ends in the one 'interrupted' line and 130, not click's 'Aborted!' (1)."""
+    from click.testing import CliRunner
+
+    from cocoa_db.cli import main
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    for target in ("_leaf_command", "make_context"):
+        with monkeypatch.context() as m:
+            if target == "_leaf_command":
+                m.setattr(main, "_leaf_command", interrupted)
+            else:
+                m.setattr(main.click.Group, "make_context", interrupted)
+            r = CliRunner().invoke(main.cli, ["info", "--help"])
+        assert r.exit_code == 130, (target, r.output)
+        assert "interrupted (SIGINT)" in r.output and "Aborted" not in r.output, (target, r.output)
+
+
+def _catches_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` has a SIGTERM handler (Python has none by default: ours is installed)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            mask = next(int(ln.split()[1], 16) for ln in f if ln.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(mask & (1 << (signal.SIGTERM - 1)))
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="needs /proc to see the handler installed")
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_during_interpreter_start_up_exits_cleanly(sig, code, tmp_path):
+    """SIGINT/SIGTERM while `python -m cocoa_db.cli.main` still imports and parses: one line,
+    130 / 143, no traceback, no 'Aborted!'. The moments step from the instant cli/main.py has
+    installed its handler (seen in /proc; before that Python itself is still importing `site`,
+    where no program can catch a signal) through the imports, click and the command."""
+    codes = []
+    for delay in (0.0, 0.02, 0.08, 0.3):
+        p = subprocess.Popen([sys.executable, "-m", "cocoa_db.cli.main", "build", "reachability", "--xyz-delta", "0.2",
+                              "--out", str(tmp_path / f"o{delay}"), "--executor", "serial", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        t0 = time.monotonic()
+        while not _catches_sigterm(p.pid) and p.poll() is None and time.monotonic() - t0 < 30:
+            time.sleep(0.001)
+        time.sleep(delay)
+        os.killpg(p.pid, sig)
+        _, err = p.communicate(timeout=60)
+        codes.append(p.returncode)
+        assert p.returncode in (code, 0), (delay, p.returncode, err)
+        assert "Traceback" not in err and "Aborted" not in err and "Exception ignored" not in err, (delay, err)
+        if p.returncode == code:
+            assert err.strip().splitlines()[-1].startswith("interrupted (" + sig.name), (delay, err)
+    assert codes.count(code) >= 3, codes     # the build takes seconds: most moments land in it
