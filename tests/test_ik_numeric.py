@@ -138,3 +138,32 @@ def test_single_call_path_pinocchio(left_arm, small_robot):
             assert np.abs(Tq - T[i]).max() < 1e-8 and arm.check_limits(sol)[0]
         warm = num.solve_one(T[3], q_ref=q[3])
         assert np.abs(warm[0] - q[3]).max() < 1e-6
+
+
+def test_skewed_arm_no_family_single_calls():
+    """A 6R chain with skewed axes and offsets (tests/data/skew_arm.urdf) is outside every
+    closed-form family, so ``auto`` gives the numeric solver; its single calls solve >= 99.5% of
+    reachable poses, each exact by FK and within the limits (issue 15's chain; its speed
+    against TRAC-IK is in ``benchmarks/ik.py --latency``)."""
+    from pathlib import Path
+
+    from cocoa_db.errors import RobotModelError
+    from cocoa_db.robot import load_robot
+
+    data = Path(__file__).resolve().parent / "data"
+    arm = load_robot(data / "skew_arm.urdf", data / "skew_arm.srdf").manipulator("arm")
+    with pytest.raises(RobotModelError, match="no family fits"):
+        arm.ik(kind="analytic")
+    ik = arm.ik()
+    assert isinstance(ik, NumericIK)
+    rng = np.random.default_rng(12)
+    q = rng.uniform(arm.lower, arm.upper, size=(200, arm.dof))
+    T = arm.fk(q)
+    solved = 0
+    for i in range(len(T)):
+        sol = ik.solve_one(T[i])
+        assert len(sol) <= 1
+        if len(sol):
+            assert np.abs(arm.fk(sol[0]) - T[i]).max() < 1e-8 and arm.check_limits(sol)[0]
+            solved += 1
+    assert solved / len(T) >= 0.995
