@@ -19,7 +19,10 @@ from the palm along the palm's x axis); the approach direction is the tool's +x.
    invalid (the real ones would have stopped on each other);
 4. collect the contacts: for box primitives the whole contact patch (the part of the object's
    surface within ``contact_margin`` of the box, clipped triangle by triangle, reduced to its
-   extreme points), each with its inward normal; other primitives give coal's nearest point.
+   extreme points), each with its inward normal; for mesh shapes (the PR2's finger pads) the
+   patch is the shape's surface samples (every :data:`MESH_PATCH_SPACING` m) within
+   ``contact_margin`` of the object, at their nearest object points, reduced the same way, with
+   coal's nearest point; other primitives give coal's nearest point.
 
 >>> gripper = Gripper.from_robot(robot, "left_gripper")
 >>> sim = GraspSimulator(gripper, load_object("mug"))
@@ -40,6 +43,8 @@ from cocoa_db.spatial import axis_angle_rotations, cross
 from cocoa_db.validate import check_array, check_int, check_transforms
 
 APPROACH_AXIS_TOOL = np.array([1.0, 0.0, 0.0])  #: the approach direction in the tool frame
+#: m: the spacing of the points sampled on a mesh shape's surface for its contact patch
+MESH_PATCH_SPACING = 0.002
 
 
 # ----------------------------------------------------------------------------------------
@@ -522,6 +527,12 @@ class GraspSimulator:
         boxes = [s.half_extents for s in gripper.shapes if s.kind == "box"]
         #: m, the most a step may go beyond the safe one: a quarter of the thinnest shape
         self.step_cap = 0.5 * float(np.min(boxes)) if boxes else 0.0
+        #: per mesh shape, its surface samples ``(S, 3)`` in the shape frame (the contact patch's candidates)
+        self.mesh_samples = {i: surface_samples(np.asarray(s.shape.vertices(), dtype=float), _bvh_faces(s.shape),
+                                                MESH_PATCH_SPACING)
+                             for i, s in enumerate(gripper.shapes) if s.kind != "box" and hasattr(s.shape, "tri_indices")}
+        #: the fingers' shapes first: a store keeps the first ``max_contacts`` contacts of a grasp
+        self._contact_order = sorted(range(len(gripper.shapes)), key=lambda i: gripper.shapes[i].finger < 0)
         self.queries = 0
 
     # -- geometry queries --------------------------------------------------------------------
@@ -643,7 +654,8 @@ class GraspSimulator:
         ``touching (F,)`` bool, if known, marks the fingers known to touch (their distance query is skipped)."""
         Ts = T_object_tool @ self.gripper.shape_poses(finger_values)
         pts, nrm, who = [], [], []
-        for i, s in enumerate(self.gripper.shapes):
+        for i in self._contact_order:
+            s = self.gripper.shapes[i]
             known = touching is not None and s.finger >= 0 and bool(touching[s.finger]) and s.kind == "box"
             if not known and self.shape_distance(i, Ts[i]) > self.contact_margin:
                 continue
@@ -656,8 +668,13 @@ class GraspSimulator:
                     # coal gives no normal in some mesh-mesh touches: the object's face at the point
                     k = int(np.argmin(np.linalg.norm(self.geometry.triangles.mean(axis=1) - p[0], axis=1)))
                     n = -self.geometry.normals[k][None, :]
+                if i in self.mesh_samples:   # a mesh pad touches along a patch, not at one point
+                    pp, nn = mesh_contact_patch(self.mesh_samples[i], Ts[i], self.geometry, self.contact_margin)
+                    p, n = np.vstack([p, pp]), np.vstack([n, nn])
             if len(p):
-                p, n = reduce_contacts(p, n, self.max_contacts_per_group)
+                # a mesh patch keeps its extreme points whatever their normals (a curved patch
+                # would give a group per 20 degrees), a box patch those of each normal direction
+                p, n = reduce_contacts(p, n, self.max_contacts_per_group, np.pi if i in self.mesh_samples else np.radians(20.0))
                 pts.append(p)
                 nrm.append(n)
                 who.append(np.full(len(p), i))
@@ -856,6 +873,67 @@ def _patch_normals(Q: np.ndarray, tri_normal: np.ndarray, R: np.ndarray, half: n
     return Q[keep], normals[keep]
 
 
+def _bvh_faces(bvh) -> np.ndarray:
+    """The triangles ``(T, 3)`` of a coal BVH model."""
+    return np.array([[t[0], t[1], t[2]] for t in (bvh.tri_indices(k) for k in range(bvh.num_tris))],
+                    dtype=np.int64).reshape(-1, 3)
+
+
+def surface_samples(vertices, faces, spacing: float) -> np.ndarray:
+    """Points ``(S, 3)`` on a triangle mesh's surface at most about ``spacing`` m apart: each
+    triangle's barycentric grid, its corners and edges included (deterministic)."""
+    V, F = np.asarray(vertices, dtype=float), np.asarray(faces, dtype=np.int64)
+    out = [V]
+    for a, b, c in V[F]:
+        n = int(np.ceil(max(np.linalg.norm(b - a), np.linalg.norm(c - a), np.linalg.norm(c - b)) / spacing))
+        if n < 2:
+            continue
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n
+        out.append(a + u[:, None] * (b - a) + v[:, None] * (c - a))
+    return np.unique(np.round(np.vstack(out), 9), axis=0)
+
+
+def mesh_contact_patch(samples, T_object_shape, geometry: ObjectGeometry, margin: float,
+                       block: int = 20_000) -> tuple[np.ndarray, np.ndarray]:
+    """The contact patch of a mesh shape: its surface ``samples (S, 3)`` (shape frame) at
+    ``T_object_shape (4, 4)`` that lie within ``margin`` of the object's surface, as their
+    nearest object points ``(K, 3)`` with the inward unit normals ``(K, 3)`` of those faces
+    (object frame). Samples are checked against the triangles whose bounds come within
+    ``margin``, ``block`` sample-triangle pairs at a time."""
+    from trimesh.triangles import closest_point
+
+    P = np.asarray(samples, dtype=float) @ T_object_shape[:3, :3].T + T_object_shape[:3, 3]
+    lo, hi = geometry.vertices.min(0) - margin, geometry.vertices.max(0) + margin
+    P = P[np.all((P >= lo) & (P <= hi), axis=1)]
+    if len(P) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    plo, phi = P.min(0) - margin, P.max(0) + margin
+    tri = np.flatnonzero(np.all(geometry.tri_hi >= plo, axis=1) & np.all(geometry.tri_lo <= phi, axis=1))
+    if len(tri) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    # keep the samples within margin of some candidate triangle's bounds (cheap), then the exact distance
+    near = np.zeros(len(P), bool)
+    for s in range(0, len(P), max(1, block // len(tri))):
+        Q = P[s:s + max(1, block // len(tri))]
+        gap = np.maximum(np.maximum(geometry.tri_lo[tri][None] - Q[:, None], Q[:, None] - geometry.tri_hi[tri][None]), 0)
+        near[s:s + len(Q)] = np.any(np.all(gap <= margin, axis=2), axis=1)
+    P = P[near]
+    best_d, best_p, best_t = np.full(len(P), np.inf), np.zeros((len(P), 3)), np.zeros(len(P), dtype=np.int64)
+    step = max(1, block // len(tri))
+    for s in range(0, len(P), step):
+        Q = P[s:s + step]
+        pts = closest_point(np.repeat(geometry.triangles[tri][None], len(Q), axis=0).reshape(-1, 3, 3),
+                            np.repeat(Q, len(tri), axis=0)).reshape(len(Q), len(tri), 3)
+        d = np.linalg.norm(pts - Q[:, None], axis=2)
+        k = np.argmin(d, axis=1)
+        r = np.arange(len(Q))
+        best_d[s:s + len(Q)], best_p[s:s + len(Q)], best_t[s:s + len(Q)] = d[r, k], pts[r, k], tri[k]
+    keep = best_d <= margin
+    return best_p[keep], -geometry.normals[best_t[keep]]
+
+
 def reduce_contacts(points, normals, max_per_group: int = 4, angle: float = np.radians(20.0)) -> tuple[np.ndarray, np.ndarray]:
     """Reduce a contact patch ``points, normals (K, 3)`` to its extreme points: points are
     grouped by normal direction (within ``angle``), and each group keeps at most
@@ -885,4 +963,5 @@ def reduce_contacts(points, normals, max_per_group: int = 4, angle: float = np.r
 
 
 __all__ = ["Gripper", "GripperShape", "Finger", "GraspSimulator", "GraspSimulation", "Contacts", "ObjectGeometry",
-           "approach_rotation", "rotation_between", "box_contact_patch", "reduce_contacts", "APPROACH_AXIS_TOOL"]
+           "approach_rotation", "rotation_between", "box_contact_patch", "reduce_contacts", "APPROACH_AXIS_TOOL",
+           "MESH_PATCH_SPACING", "surface_samples", "mesh_contact_patch"]

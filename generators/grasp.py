@@ -38,7 +38,7 @@ from cocoa_db.errors import InvalidInput
 from cocoa_db.generators.report import BuildReport
 from cocoa_db.validate import check_int
 
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"   # 2: mesh finger shapes give contact patches, the fingers' contacts first
 
 _PI = float(np.pi)
 

@@ -262,7 +262,7 @@ def _antipodal(points, normals, fingers, mu) -> bool:
     return False
 
 
-@pytest.mark.parametrize("name, model", [("panda", "hard"), ("pr2", "soft")])
+@pytest.mark.parametrize("name, model", [("panda", "hard"), ("pr2", "hard")])
 def test_stock_grippers_close_in_their_joint_space_and_get_force_closure(name, model, tmp_path):
     from cocoa_db import stores
     from cocoa_db.generators import grasp as gen

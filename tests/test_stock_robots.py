@@ -63,8 +63,7 @@ def test_stock_robot_from_the_command_line(name, erd, tmp_path):
     assert res.exit_code == 0, res.output
     if gripper is not None:
         res = _cli("build", "grasp", *R, "--gripper", arm, "--object", "mug", "--out", db, "--grid-spacing", 0.04,
-                   "--robust-samples", 0, "--rolls-deg", "0,90", "--standoffs", "0", "--executor", "serial", "--quiet",
-                   *(["--contact-model", "soft"] if name == "pr2" else []))
+                   "--robust-samples", 0, "--rolls-deg", "0,90", "--standoffs", "0", "--executor", "serial", "--quiet")
         assert res.exit_code == 0, res.output
         assert (db / f"grasp.{gripper}.mug.h5").is_file()
     stores = sorted(db.glob("*.h5"))
@@ -192,7 +191,7 @@ def test_pr2_base_placement_on_its_mobile_base(erd, tmp_path):
 
     R, arm, _ = _robot_args("pr2", erd, tmp_path)
     db = tmp_path / "db"
-    _builds(R, arm, db, ["--executor", "serial"], "--grid-spacing", 0.03, "--contact-model", "soft")
+    _builds(R, arm, db, ["--executor", "serial"], "--grid-spacing", 0.03)   # hard contacts: the pads' patches
     scene = _pedestal_scene(tmp_path, 0.75)
     placed = _placements_from_the_cli(R, arm, scene, db)
     robot = load_robot(R[1], R[3])
