@@ -13,12 +13,19 @@ Figures (median and 95th percentile, wall-clock, this process, warm caches unles
   seeds each: success rate, total query time (pre-checks, OMPL, simplification, blending,
   verification, time parameterisation); RRT* on the main pair with its cost threshold.
 - grasps(): a mug on the table (table_mugs, mug_1 and mug_3, left arm, base fixed) - the first
-  (cold) call and the warm ones.
+  (cold) call of a fresh Planner and the warm ones; cold / warm.
 - base_poses(): knife on the shelf, mug on the coffee table, bowl on the counter, and tool poses
   (pointing down) over the dining table, the counter and the coffee table (apartment, left
   arm): candidates tried until the first verified placement and the time to it, for the
   inverse reachability database and for the uniform sampler (random yaw, +-1 m; --seeds, 50),
-  each with and without the floor map; the ratios.
+  each with and without the floor map; the ratios of candidates and of median time.
+- ``--profile``: where each grasp and base-placement query spends its time, per stage
+  (targets, candidates, floor map, footprint, IK, arm collision, approach, whole-robot
+  collision; for grasps: rank, gripper, IK, arm collision, approach).
+
+The figures of issue 20 (base placement and grasps), in under a minute on an idle machine:
+
+    .venv/bin/python benchmarks/queries.py --db DIR --only grasps,base_poses --runs 20 --seeds 50 --profile
 - arm_motion(): table_mugs, left arm, from the tucked arm to ``--runs`` free goals above the
   table, with the default planner (RRTConnect) and with KPIECE1 on the same goals and seeds.
 """
@@ -124,21 +131,36 @@ def bench_navigation(robot, runs: int) -> dict:
     return out
 
 
+def _mean_stages(results) -> dict:
+    """Mean s per stage over query results that carry ``stages``."""
+    out: dict = {}
+    for r in results:
+        for k, v in r.stages.items():
+            out[k] = out.get(k, 0.0) + v / len(results)
+    return out
+
+
 def bench_grasps(robot, db, runs: int) -> dict:
+    """Cold: the first call of a fresh Planner (the modules imported and a Planner of another
+    scene used first, so the figure is the query's, not the imports'); warm: ``runs`` repeats."""
     from cocoa_db.query import Planner
 
+    Planner(robot, db, "shelf").grasps("can")   # imports (h5py, coal, the IK), not this query's stores
     out = {}
     for mug in ("mug_1", "mug_3"):
         p = Planner(robot, db, "table_mugs")
         t = time.perf_counter()
         r = p.grasps(mug)
         cold = time.perf_counter() - t
-        times = []
+        cold_stages = dict(r.stages)
+        times, rs = [], []
         for _ in range(runs):
             t = time.perf_counter()
-            r = p.grasps(mug)
+            rs.append(p.grasps(mug))
             times.append(time.perf_counter() - t)
-        out[mug] = {"cold_s": cold, "warm": stats(times), "valid": len(r), "tested": r.tested, "stored": r.stored}
+        w = stats(times)
+        out[mug] = {"cold_s": cold, "warm": w, "cold_over_warm": cold / w["median"], "valid": len(r), "tested": r.tested,
+                    "stored": r.stored, "success": 1.0, "stages_warm": _mean_stages(rs), "stages_cold": cold_stages}
     return out
 
 
@@ -154,7 +176,17 @@ def _targets() -> dict:
             "over_counter": down(7.5, 3.8, 1.05), "over_coffee_table": down(1.5, 3.9, 0.65)}
 
 
+_BASE_RUNS = (("inverse_reachability", "inverse_reachability", True),
+              ("inverse_reachability_no_map", "inverse_reachability", False),
+              ("uniform", "uniform", False), ("uniform_with_map", "uniform", True))
+
+
 def bench_base_poses(robot, db, seeds: int) -> dict:
+    """Per target and method: candidates tried to the first verified placement and the time to
+    it (``first_only``), over ``seeds`` seeds for the uniform sampler and 10 repeats for the
+    database (deterministic: the same candidates every time). Every method is warmed once on the
+    target first (checkers, the object's grasp targets); ``first_query_s``: the database's warm-up
+    call, the first on that target (its candidate list not yet kept)."""
     from cocoa_db.query import Planner
 
     p = Planner(robot, db, "apartment")
@@ -162,30 +194,32 @@ def bench_base_poses(robot, db, seeds: int) -> dict:
     base = replace(p.base_config, first_only=True)
     for obj, target in _targets().items():
         row = {}
-        for label, method, use_map in (("inverse_reachability", "inverse_reachability", True),
-                                       ("inverse_reachability_no_map", "inverse_reachability", False),
-                                       ("uniform", "uniform", False), ("uniform_with_map", "uniform", True)):
+        for label, method, use_map in _BASE_RUNS:
             cfg = replace(base, use_floor_map=use_map, max_candidates=3000)
-            tried, t_first, ok = [], [], 0
-            n = 5 if method == "inverse_reachability" else seeds
-            if method == "inverse_reachability":  # warm the caches (checkers, the database's arrays)
-                try:
-                    p.base_poses(target, method=method, seed=10_000, config=cfg)
-                except Exception:  # noqa: BLE001 - the timed runs below report it
-                    pass
+            tried, t_first, ok, results = [], [], 0, []
+            n = 10 if method == "inverse_reachability" else seeds
+            first = None
+            try:   # warm: checkers, the grasp targets (shared by the methods), the database's arrays
+                first = p.base_poses(target, method=method, seed=10_000, config=cfg).time_to_first
+            except Exception:  # noqa: BLE001 - the timed runs below report it
+                pass
             for seed in range(n):
                 try:
                     r = p.base_poses(target, method=method, seed=seed, config=cfg)
                     tried.append(r.tried_to_first)
                     t_first.append(r.time_to_first)
+                    results.append(r)
                     ok += 1
                 except Exception as e:  # noqa: BLE001 - reported, not hidden
                     row.setdefault("errors", []).append(f"{label}: {type(e).__name__}: {e}")
-            row[label] = {"tried_to_first": stats(tried), "time_to_first": stats(t_first), "success": ok / n}
-        a = row["inverse_reachability"]["tried_to_first"]
-        u = row["uniform"]["tried_to_first"]
-        if a.get("n") and u.get("n"):
-            row["ratio_uniform_over_irm_mean_tried"] = u["mean"] / a["mean"]
+            row[label] = {"tried_to_first": stats(tried), "time_to_first": stats(t_first), "success": ok / n,
+                          "stages": _mean_stages(results) if results else {}}
+            if method == "inverse_reachability" and first is not None:
+                row[label]["first_query_s"] = first
+        a, u = row["inverse_reachability"], row["uniform"]
+        if a["tried_to_first"].get("n") and u["tried_to_first"].get("n"):
+            row["ratio_uniform_over_irm_mean_tried"] = u["tried_to_first"]["mean"] / a["tried_to_first"]["mean"]
+            row["ratio_uniform_over_irm_median_time"] = u["time_to_first"]["median"] / a["time_to_first"]["median"]
         out[obj] = row
     irm = [r["inverse_reachability"]["tried_to_first"].get("mean") for r in out.values()]
     uni = [r["uniform"]["tried_to_first"].get("mean") for r in out.values()]
@@ -194,6 +228,44 @@ def bench_base_poses(robot, db, seeds: int) -> dict:
                               "ratio_of_means": float(np.mean(uni) / np.mean(irm)),
                               "median_of_ratios": float(np.median(np.array(uni) / np.array(irm)))}
     return out
+
+
+def _stage_line(stages: dict) -> str:
+    total = sum(stages.values()) or 1.0
+    return ", ".join(f"{k} {1e3 * v:.2f} ms ({100 * v / total:.0f}%)" for k, v in sorted(stages.items(), key=lambda kv: -kv[1]))
+
+
+def print_grasps(gr: dict, profile: bool) -> None:
+    print("\ngrasps() on table_mugs, left arm, base fixed (cold: a fresh Planner's first call):")
+    for k, v in gr.items():
+        print(f"  {k}: cold {1e3 * v['cold_s']:.1f} ms; warm {ms(v['warm'])}; cold/warm {v['cold_over_warm']:.2f}x; "
+              f"{v['valid']} valid of {v['tested']} tested ({v['stored']} stored), success {100 * v['success']:.0f}%")
+        if profile:
+            print(f"    warm stages: {_stage_line(v['stages_warm'])}")
+            print(f"    cold stages: {_stage_line(v['stages_cold'])} (the rest: opening the stores, building checkers)")
+
+
+def print_base_poses(bp: dict, profile: bool) -> None:
+    print("\nbase_poses() in apartment, left arm, first_only: candidates tried to the first verified placement, time to it")
+    for obj, row in bp.items():
+        if obj == "all_targets":
+            print(f"  all targets: mean candidates tried {row['irm_mean_tried']:.1f} (inverse reachability) vs "
+                  f"{row['uniform_mean_tried']:.1f} (uniform): {row['ratio_of_means']:.1f}x fewer; median of the "
+                  f"per-target ratios {row['median_of_ratios']:.1f}x")
+            continue
+        for label, v in row.items():
+            if isinstance(v, dict):
+                t = v["tried_to_first"]
+                extra = f"  first query {1e3 * v['first_query_s']:.1f} ms" if "first_query_s" in v else ""
+                print(f"  {obj:17s} {label:28s} tried mean {t.get('mean', float('nan')):6.1f} median {t.get('median', float('nan')):5.1f}"
+                      f"  time {ms(v['time_to_first'])}  success {100 * v['success']:.0f}%{extra}")
+                if profile and v.get("stages"):
+                    print(f"  {'':17s}   stages per query: {_stage_line(v['stages'])}")
+        if "ratio_uniform_over_irm_mean_tried" in row:
+            print(f"  {obj:17s} uniform / inverse reachability: {row['ratio_uniform_over_irm_mean_tried']:.1f}x the candidates, "
+                  f"{row['ratio_uniform_over_irm_median_time']:.2f}x the median time to the first")
+        for e in row.get("errors", [])[:3]:
+            print(f"  {obj:17s} error: {e[:160]}")
 
 
 def bench_arm_motion(robot, runs: int) -> dict:
@@ -240,6 +312,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=50, help="seeds of the uniform base sampler")
     ap.add_argument("--json", default=None, help="write the figures as JSON here")
     ap.add_argument("--only", default=None, help="comma list of navigation,grasps,base_poses,arm_motion")
+    ap.add_argument("--profile", action="store_true",
+                    help="also print where each query's time goes, per stage (grasps, base_poses)")
     args = ap.parse_args(argv)
 
     from cocoa_db.robot import load_robot
@@ -260,28 +334,11 @@ def main(argv=None) -> int:
             else:
                 print(f"  {k:28s} -> PlanningFailed({v['reason']}) in {1e3 * v['time_s']:.1f} ms")
     if "grasps" in only:
-        gr = report["grasps"] = bench_grasps(robot, db, args.runs)
-        print("\ngrasps() on table_mugs, left arm, base fixed:")
-        for k, v in gr.items():
-            print(f"  {k}: cold {1e3 * v['cold_s']:.1f} ms; warm {ms(v['warm'])}; {v['valid']} valid of {v['tested']} tested ({v['stored']} stored)")
+        report["grasps"] = bench_grasps(robot, db, args.runs)
+        print_grasps(report["grasps"], args.profile)
     if "base_poses" in only:
-        bp = report["base_poses"] = bench_base_poses(robot, db, args.seeds)
-        print("\nbase_poses() in apartment, left arm: candidates tried to the first verified placement, time to it")
-        for obj, row in bp.items():
-            if obj == "all_targets":
-                print(f"  all targets: mean candidates tried {row['irm_mean_tried']:.1f} (inverse reachability) vs "
-                      f"{row['uniform_mean_tried']:.1f} (uniform): {row['ratio_of_means']:.1f}x fewer; median of the "
-                      f"per-target ratios {row['median_of_ratios']:.1f}x")
-                continue
-            for label, v in row.items():
-                if isinstance(v, dict):
-                    t = v["tried_to_first"]
-                    print(f"  {obj:6s} {label:28s} tried mean {t.get('mean', float('nan')):6.1f} median {t.get('median', float('nan')):5.1f}"
-                          f"  time {ms(v['time_to_first'])}  success {100 * v['success']:.0f}%")
-            if "ratio_uniform_over_irm_mean_tried" in row:
-                print(f"  {obj:6s} uniform / inverse reachability (mean candidates tried): {row['ratio_uniform_over_irm_mean_tried']:.1f}x")
-            for e in row.get("errors", [])[:3]:
-                print(f"  {obj:6s} error: {e[:160]}")
+        report["base_poses"] = bench_base_poses(robot, db, args.seeds)
+        print_base_poses(report["base_poses"], args.profile)
     if "arm_motion" in only:
         am = report["arm_motion"] = bench_arm_motion(robot, args.runs)
         print("\narm_motion() on table_mugs, left arm, from the tucked arm to free goals above the table:")

@@ -470,22 +470,26 @@ class Planner:
         (:class:`~cocoa_db.spatial.BasePose` or ``(x, y, yaw)``; neither: the current pose) and the
         rest of the robot at ``q``."""
         cfg = config or self.grasp_config
+        t0 = time.perf_counter()
         arm = self._arm(arm)
         o = self._scene.object(obj)
         table = self._grasp_table(arm, o.kind)
+        reach_map, ik = self._reachability_map(arm), self._ik_solver(arm)
         q_rest = self.q if q is None else check_array("q", q, (self.robot.nv,))
         T = self._T_base(T_world_base, base_pose)
         grip = self._gripper_index(arm)
+        t_open = time.perf_counter() - t0
 
         def checker_for(preshape):
             qr = q_rest.copy()
             qr[grip] = preshape
             return self.arm_checker(arm, qr, T, touching=o.name)
 
-        return find_grasps(self.robot, arm, table, o.name, o.T_world_object, T, q_rest, checker_for, cfg,
-                           q_ref=np.asarray(self.robot.q_home)[list(arm.indices)], ik=self._ik_solver(arm),
-                           gripper_for=lambda preshape: self.gripper_checker(arm, preshape, o.name),
-                           reach_map=self._reachability_map(arm))
+        res = find_grasps(self.robot, arm, table, o.name, o.T_world_object, T, q_rest, checker_for, cfg,
+                          q_ref=np.asarray(self.robot.q_home)[list(arm.indices)], ik=ik,
+                          gripper_for=lambda preshape: self.gripper_checker(arm, preshape, o.name), reach_map=reach_map)
+        res.stages["open_stores"] = t_open   # the grasp table, the reachability map, the IK solver (once per Planner)
+        return res
 
     def _reachability_map(self, arm):
         """The (cached) reachability map of ``arm`` for ranking grasps, or None without its store

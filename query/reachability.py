@@ -75,15 +75,18 @@ class ReachabilityMap:
         self.origin = table.origin                      #: (3,) m, centre of voxel (0, 0, 0)
         self.delta = table.delta                        #: m
         self.shape = table.shape                        #: (K, K, K)
-        self.reachability = table.reachability          #: (K, K, K) fraction of rotations reachable
-        self.density = table.density                    #: (K, K, K) mean solutions per rotation
-        self.manipulability = table.manipulability      #: (K, K, K)
+        self._table = table                             # its grids: reachability, density, manipulability
         self.rotations = table.rotations                #: (R, 4) [qx qy qz qw]
         self.voxel_index = table.voxel_index            #: (V,) ascending flat indices
         self.voxel_counts = table.voxel_counts          #: (V, R) solution counts
         self.stats = table.stats                        #: (M, 8) reachable poses
         self._rot_tree = None
         self._trees: dict = {}
+
+    #: (K, K, K) fraction of rotations reachable; mean solutions per rotation; manipulability
+    reachability = property(lambda self: self._table.grid("reachability"))
+    density = property(lambda self: self._table.grid("density"))
+    manipulability = property(lambda self: self._table.grid("manipulability"))
 
     @classmethod
     def load(cls, path, *, arm=None, verify: bool = True, poses: bool = True, lazy: bool = False) -> "ReachabilityMap":

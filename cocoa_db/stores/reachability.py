@@ -65,6 +65,13 @@ class ReachabilityTable:
     voxel_counts: np.ndarray     #: (V, R) solution counts
     stats: np.ndarray            #: (M, 8) [x y z qx qy qz qw count] every reachable pose ((0, 8) if not read)
     reach_bound_m: float | None = None  #: m, the workspace bound about the first joint the grid used (None: older store)
+    store: object = None         #: the open store of a lazy table (its grids None until :meth:`grid` reads them)
+
+    def grid(self, name: str) -> np.ndarray:
+        """``reachability``, ``density`` or ``manipulability`` ``(K, K, K)``, read now if the table is lazy."""
+        if getattr(self, name) is None:
+            setattr(self, name, self.store[name])
+        return getattr(self, name)
 
 
 def open(path, *, arm=None, verify: bool = True, poses: bool = True, lazy: bool = False) -> ReachabilityTable:
@@ -73,7 +80,8 @@ def open(path, *, arm=None, verify: bool = True, poses: bool = True, lazy: bool 
     need only the voxel counts); ``verify=False`` checks each dataset as it is read.
     ``lazy=True`` (implies ``verify=False``): ``voxel_counts`` is a
     :class:`~cocoa_db.stores.hdf5.RowReader` over the store, kept open, that reads the rows a
-    look-up needs (checked by the chunks' Fletcher-32), and ``stats`` is not read."""
+    look-up needs (checked by the chunks' Fletcher-32), the three grids are read when first
+    used (:meth:`ReachabilityTable.grid`), and ``stats`` is not read."""
     path = Path(path)
     manipulator = None if arm is None else arm.name
     s = open_store(path, format=FORMAT, format_version=FORMAT_VERSION,
@@ -91,10 +99,12 @@ def _table(s, poses: bool, lazy: bool) -> ReachabilityTable:
     return ReachabilityTable(
         path=s.path, manipulator=s.manipulator, attrs=s.attrs, config=s.config, checksum=s.attrs["checksum"],
         origin=s["grid_origin"], delta=float(s["grid_delta"]), shape=tuple(int(k) for k in s["grid_shape"]),
-        reachability=s["reachability"], density=s["density"], manipulability=s["manipulability"],
+        reachability=None if lazy else s["reachability"], density=None if lazy else s["density"],
+        manipulability=None if lazy else s["manipulability"],
         rotations=s["rotations"], voxel_index=s["voxel_index"],
         voxel_counts=s.rows("voxel_counts") if lazy else s["voxel_counts"],
-        stats=s["reachability_stats"] if poses else np.zeros((0, 8)), reach_bound_m=s.attrs.get("reach_bound_m"))
+        stats=s["reachability_stats"] if poses else np.zeros((0, 8)), reach_bound_m=s.attrs.get("reach_bound_m"),
+        store=s if lazy else None)
 
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "STATS_COLUMNS", "STATS_UNITS", "path", "kinematics_hash", "expected_hash",
