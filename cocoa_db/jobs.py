@@ -364,7 +364,7 @@ def _check_chunks(chunks) -> list:
 
 def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes", workers: int | None = None,
         scheduler=None, skip: Iterable[int] = (), label: str = "job", unit: str = "items",
-        progress: bool = True, max_pending: int | None = None, preload: Iterable[str] = ()) -> JobReport:
+        progress: bool = True, max_pending: int | None = None, preload: Iterable[str] = (), out=None) -> JobReport:
     """Run ``work`` on every chunk not in ``skip`` and ``merge`` the results in ascending chunk id.
 
     ``work(chunk) -> dict`` runs in the workers (it must be importable by name for
@@ -374,7 +374,9 @@ def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes",
     or waiting to be merged (default ``4 * workers``). ``preload``: modules the forkserver
     imports once for all workers. An exception in ``work`` is re-raised once every chunk
     before it is merged (so a resumed build continues right there); one in ``merge`` stops the
-    run at once.
+    run at once. ``out``: the folder the results are stored in; before the first result is merged,
+    it must have room for the whole job (:func:`space_needed` of that result, plus
+    :data:`~cocoa_db.stores.hdf5.MIN_FREE_BYTES`), else :class:`~cocoa_db.errors.DatabaseError`.
     """
     if executor not in EXECUTORS:
         raise InvalidInput(f"executor must be one of {list(EXECUTORS)}, got {executor!r}")
@@ -392,6 +394,8 @@ def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes",
         max_pending = 4 * n_workers
     if max_pending < 1:
         raise InvalidInput(f"max_pending must be >= 1, got {max_pending}")
+    if out is not None:
+        merge = _space_checked(merge, out, todo, label, unit)
     prog = Progress(label, len(all_chunks), sum(c.weight for c in all_chunks), unit,
                     skipped=len(all_chunks) - len(todo), enabled=progress,
                     skipped_items=sum(c.weight for c in all_chunks if c.id in skip))
@@ -413,6 +417,38 @@ def run(chunks, work: Callable, merge: Callable, *, executor: str = "processes",
     return JobReport(executor=executor, workers=n_workers, total=len(all_chunks),
                      skipped=len(all_chunks) - len(todo), done=len(todo),
                      items=sum(c.weight for c in todo), seconds=time.perf_counter() - t0)
+
+
+#: bytes on disk per byte of results until the commit: the chunk files and the committed store
+#: exist together while the store is written (stores/hdf5.py), then the chunk files go
+SPACE_FACTOR = 2.0
+
+
+def space_needed(result: dict, weight: int, items: int) -> int:
+    """Bytes a job of ``items`` needs on disk, from one chunk's ``result`` (a dict of arrays) of
+    ``weight`` items: its bytes per item x ``items`` x :data:`SPACE_FACTOR`."""
+    import numpy as np
+
+    nbytes = sum(int(np.asarray(a).nbytes) for a in result.values()) if isinstance(result, dict) else 0
+    return int(nbytes / max(int(weight), 1) * items * SPACE_FACTOR)
+
+
+def _space_checked(merge: Callable, out, todo, label: str, unit: str) -> Callable:
+    """``merge``, checking before the first result that ``out`` has room for the whole job."""
+    from cocoa_db.stores.hdf5 import check_free_space
+
+    items = sum(c.weight for c in todo)
+    first = [True]
+
+    def checked(chunk, result):
+        if first[0]:
+            first[0] = False
+            need = space_needed(result, chunk.weight, items)
+            check_free_space(out, need, what=f"{label} ({items:,} {unit}, estimated from chunk {chunk.id}'s results "
+                                              f"x {SPACE_FACTOR:g} for the chunk files and the committed store)")
+        merge(chunk, result)
+
+    return checked
 
 
 def _run_serial(todo, work, merge, prog) -> None:
@@ -680,4 +716,4 @@ def _run_dask(todo, work, merge, workers, scheduler, max_pending, prog, label) -
 
 
 __all__ = ["Chunk", "JobReport", "Progress", "run", "default_workers", "EXECUTORS", "Interrupted", "Terminated", "stop_signals",
-           "check_stop", "report_progress"]
+           "check_stop", "report_progress", "space_needed", "SPACE_FACTOR"]

@@ -344,3 +344,31 @@ def test_a_signal_during_interpreter_start_up_exits_cleanly(sig, code, tmp_path)
         if p.returncode == code:
             assert err.strip().splitlines()[-1].startswith("interrupted (" + sig.name), (delay, err)
     assert codes.count(code) >= 3, codes     # the build takes seconds: most moments land in it
+
+
+def test_the_free_space_check_estimates_the_job_from_its_plan(tmp_path, monkeypatch):
+    """jobs.run(out=...): before the first result is merged, the folder must hold the whole job:
+    that result's bytes per item x the job's items x SPACE_FACTOR, plus MIN_FREE_BYTES."""
+    import collections
+
+    chunks = [jobs.Chunk(i, 100 + i, weight=1000) for i in range(N_CHUNKS)]
+    per_chunk = 1000 * 8 * 8 + 1000 * 4                   # _work's poses (float64 x 8) and ids (int32)
+    need = int(per_chunk * N_CHUNKS * jobs.SPACE_FACTOR)
+    assert jobs.space_needed(_work(chunks[0]), 1000, 1000 * N_CHUNKS) == need
+    usage = collections.namedtuple("usage", "total used free")
+    merged = []
+    for free, ok in ((need + hdf5.MIN_FREE_BYTES - 1, False), (need + hdf5.MIN_FREE_BYTES, True)):
+        monkeypatch.setattr(hdf5.shutil, "disk_usage", lambda d, free=free: usage(10 * free, 0, free))
+        merged.clear()
+        if ok:
+            jobs.run(chunks, _work, lambda c, a: merged.append(c.id), executor="serial", progress=False, out=tmp_path)
+            assert merged == list(range(N_CHUNKS))
+        else:
+            with pytest.raises(DatabaseError, match=rf"not enough free space .*{need / 2**20:,.1f} MiB estimated"):
+                jobs.run(chunks, _work, lambda c, a: merged.append(c.id), executor="serial", progress=False,
+                         out=tmp_path)
+            assert merged == []                            # refused before anything was merged
+    # a resumed job needs room only for what is left
+    monkeypatch.setattr(hdf5.shutil, "disk_usage", lambda d: usage(1 << 40, 0, need // 2 + hdf5.MIN_FREE_BYTES))
+    jobs.run(chunks, _work, lambda c, a: merged.append(c.id), executor="serial", progress=False, out=tmp_path,
+             skip=range(N_CHUNKS // 2))
