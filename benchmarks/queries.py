@@ -242,7 +242,7 @@ def print_grasps(gr: dict, profile: bool) -> None:
               f"{v['valid']} valid of {v['tested']} tested ({v['stored']} stored), success {100 * v['success']:.0f}%")
         if profile:
             print(f"    warm stages: {_stage_line(v['stages_warm'])}")
-            print(f"    cold stages: {_stage_line(v['stages_cold'])} (the rest: opening the stores, building checkers)")
+            print(f"    cold stages: {_stage_line(v['stages_cold'])} (checkers built inside the stages that first use them)")
 
 
 def print_base_poses(bp: dict, profile: bool) -> None:

@@ -2,8 +2,10 @@
 
 What OpenRAVE's ``computeValidGrasps`` did, batched: the stored grasps of the object (best
 first) become tool poses in the world (``T_world_tool = T_world_object @ T_object_gripper``),
-then in the arm's mount frame at the robot's base pose and torso height; the analytic IK solves
-a chunk of them at once (all solutions over the free joint), and each grasp is kept when
+then in the arm's mount frame at the robot's base pose and torso height; those the arm's
+reachability map holds reachable are tested first (a look-up, :func:`_ranked`), the gripper
+alone is checked along the approach before any IK, the analytic IK solves a chunk of grasps and
+their pregrasps at once (on the free-joint grid), and each grasp is kept when
 
 1. one of its IK solutions (the closest to the reference arm configuration, by default the
    arm's home posture, first) is free of
