@@ -1,6 +1,7 @@
 """Load test of ``cocoa-db serve`` on loopback against the in-process Planner and the one-shot CLI.
 
     .venv/bin/python benchmarks/service.py --db DIR [--build] [--workers 2] [--requests 400] [--soak 600]
+    .venv/bin/python benchmarks/service.py --db DIR --overhead-only      # the warm overhead only, ~1 min
 
 Runs 1, 16 and 64 concurrent clients (threads, one connection each) with a mixed workload
 (grasps, base poses, navigation, 1,000-pose IK batches), bounded by ``--requests`` per level
@@ -47,13 +48,14 @@ def build_db(out: Path, robot) -> None:
                 robot=robot, executor="serial", progress=False)
 
 
-def start_server(db, workers: int):
+def start_server(db, workers: int, fast: tuple = ("auto", "auto", "loop")):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     state = tempfile.mkdtemp(prefix="bench-state-")
     proc = subprocess.Popen([sys.executable, "-m", "cocoa_db.cli.main", "serve", "--db", str(db), "--port", str(port),
-                             "--workers", str(workers), "--state-dir", state, "--log-level", "warning", "--timeout", "30"],
+                             "--workers", str(workers), "--state-dir", state, "--log-level", "warning", "--timeout", "30",
+                             "--http", fast[0], "--loop", fast[1], "--run-on", fast[2]],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"
     for _ in range(600):
@@ -164,6 +166,12 @@ def load() -> str:
     return "load %.2f %.2f %.2f" % os.getloadavg()
 
 
+def server_run(r, part: str = "run") -> float:
+    """A span of the server's ``server-timing`` header of response ``r``, s (NaN without one)."""
+    spans = dict(p.strip().split(";dur=") for p in r.headers.get("server-timing", "").split(",") if ";dur=" in p)
+    return float(spans[part]) / 1e3 if part in spans else float("nan")
+
+
 def warm_overhead(url, planner, place, scene_id, n: int) -> None:
     """The same query in-process and over HTTP, interleaved (in-process, HTTP, in-process, ...)
     so both see the same load; the overhead is the median of the paired differences. The
@@ -186,33 +194,61 @@ def warm_overhead(url, planner, place, scene_id, n: int) -> None:
              ("/v1/navigate", {"goal": goal, "rate_hz": 50.0}), wire.navigation_from_wire)]
     print(f"\nwarm, one client, {n} interleaved pairs (Client over HTTP vs the in-process Planner), {load()}:")
     print(f"  {'query':<12} {'in-process ms':>14} {'HTTP ms':>9} {'overhead ms':>12} {'client decode ms':>17} "
-          f"{'answer KB':>10} {'server run ms':>14} {'hop ms':>9} {'outside ms':>13}")
-    print("  (server run: on the planner thread, query + wire + plan + encoding; hop: queued for that thread;\n"
+          f"{'answer KB':>10} {'run paired ms':>14} {'run alone':>9} {'hop ms':>9} {'outside ms':>13}")
+    print("  (run: the server's on its planner thread, query + wire + plan + encoding, paired: in the interleaved\n"
+          "   Client calls, alone: in back-to-back raw requests; hop: queued for that thread;\n"
           "   outside: the raw request's round trip minus the run: loopback, HTTP parsing, routing, thread hops)")
+    runs, phases = [], {}     # the server's run of each Client request, and its phases (server-timing)
+
+    def record(r):
+        runs.append(server_run(r))
+        for part in ("scene", "query", "wire", "plan", "app"):
+            phases.setdefault(part, []).append(server_run(r, part))
+
+    for client in (c, cs):
+        client._http.event_hooks["response"].append(record)
     for name, local, remote, (path, body), from_wire in rows:
         local(), remote()
         a, b = [], []
+        runs.clear()
+        phases.clear()
         for _ in range(n):
             for fn, out in ((local, a), (remote, b)):
                 t0 = time.perf_counter()
                 fn()
                 out.append(time.perf_counter() - t0)
+        paired_run = np.median(runs)
+        paired = {k: np.array(v) for k, v in phases.items()}
+        paired_runs = np.array(runs)
         total, run, wait = [], [], []
         for _ in range(n):   # the same request raw: the server's own account (server-timing)
             t0 = time.perf_counter()
             r = c._http.post(path, json=body)
             total.append(time.perf_counter() - t0)
-            timing = dict(part.strip().split(";dur=") for part in r.headers["server-timing"].split(","))
-            run.append(float(timing["run"]) / 1e3)
-            wait.append(float(timing["wait"]) / 1e3)
+            run.append(server_run(r))
+            wait.append(server_run(r, "wait"))
         raw = r.content
         decode = median_time(lambda: from_wire(orjson.loads(raw)), n)
         diff = np.median(np.subtract(b, a))
         print(f"  {name:<12} {np.median(a) * 1e3:>14.2f} {np.median(b) * 1e3:>9.2f} {diff * 1e3:>12.2f} "
-              f"{decode * 1e3:>17.2f} {len(raw) / 1e3:>10.1f} {np.median(run) * 1e3:>14.2f} "
+              f"{decode * 1e3:>17.2f} {len(raw) / 1e3:>10.1f} {paired_run * 1e3:>11.2f} {np.median(run) * 1e3:>9.2f} "
               f"{np.median(wait) * 1e3:>9.2f} {np.median(np.subtract(total, run)) * 1e3:>13.2f}")
+        app = paired.pop("app")
+        print("  " + " " * 12 + "  server phases, paired, median ms: " + ", ".join(
+            f"{k} {1e3 * np.median(v):.2f}" for k, v in paired.items())
+            + f"; the app around the run (body, validation, routing, thread hops) {1e3 * np.median(app - paired_runs):.2f}"
+            + f"; outside the app (loopback, HTTP, client) {1e3 * np.median(np.subtract(b, app)):.2f}")
+    empty_requests(c, n)
     c.close()
     cs.close()
+
+
+def empty_requests(c, n: int) -> None:
+    """Requests that do (almost) nothing: what HTTP itself costs (loopback, parsing, routing, the client)."""
+    rows = {"GET /v1/none (404, no route)": lambda: c._http.get("/v1/none"),
+            "GET /healthz (the planner thread)": lambda: c._http.get("/healthz")}
+    for name, fn in rows.items():
+        print(f"  empty request {name:<36} {median_time(fn, n) * 1e3:>7.2f} ms")
 
 
 def ik_throughput(url, planner, ik_T, repeats: int) -> None:
@@ -257,6 +293,12 @@ def main(argv=None) -> None:
     ap.add_argument("--requests", type=int, default=400, help="requests per concurrency level")
     ap.add_argument("--max-seconds", type=float, default=120.0, help="time cap per level")
     ap.add_argument("--soak", type=float, default=0.0, help="seconds of 16-client load after the levels")
+    ap.add_argument("--overhead-only", action="store_true",
+                    help="only the warm HTTP overhead against in-process and the empty requests (about 1 min)")
+    ap.add_argument("--http", default="auto", choices=["auto", "httptools", "h11"], help="the service's HTTP parser")
+    ap.add_argument("--loop", default="auto", choices=["auto", "uvloop", "asyncio"], help="the service's event loop")
+    ap.add_argument("--run-on", default="loop", choices=["loop", "thread"], help="where the service runs queries")
+    ap.add_argument("--pairs", type=int, default=40, help="interleaved pairs per query in the overhead table")
     args = ap.parse_args(argv)
 
     from cocoa_db.query import Planner
@@ -277,22 +319,27 @@ def main(argv=None) -> None:
     ik_T = np.array([np.linalg.inv(a) @ b for a, b in (robot.frame_poses(qi, [arm.base_frame, arm.tool_frame]) for qi in q)])
     ik_rows = transforms_to_rows(ik_T).tolist()
 
-    proc, url = start_server(db, args.workers)
+    proc, url = start_server(db, args.workers, (args.http, args.loop, args.run_on))
     try:
         with httpx.Client(base_url=url, timeout=30) as c:
             scene_id = c.post("/v1/scenes").json()["scene_id"]
             c.put(f"/v1/scenes/{scene_id}/state", json={"q": place.q.tolist(), "base_pose": list(place.base_pose)})
         pids = worker_pids(proc, args.workers)
-        print(f"cocoa-db serve, {args.workers} workers on {os.cpu_count()} cores, database {db}, {load()}")
+        print(f"cocoa-db serve, {args.workers} workers on {os.cpu_count()} cores, --http {args.http} --loop {args.loop} "
+              f"--run-on {args.run_on}, "
+              f"database {db}, {load()}")
         work = Workload(url, scene_id, place, ik_rows)
         run_level(work, 4, 40, 60)       # warm every worker's stores
+        if args.overhead_only:
+            warm_overhead(url, planner, place, scene_id, args.pairs)
+            return
         before = {p: rss_mib(p) for p in pids}
         for clients in (1, 16, 64):
             print_level(clients, run_level(work, clients, args.requests, args.max_seconds))
         after = {p: rss_mib(p) for p in pids}
         print("\nworker memory (RSS, MiB) before -> after the load test: "
               + ", ".join(f"[{p}] {before[p]:.0f} -> {after[p]:.0f}" for p in pids))
-        warm_overhead(url, planner, place, scene_id, 40)
+        warm_overhead(url, planner, place, scene_id, args.pairs)
         ik_throughput(url, planner, ik_T, 5)
         one_shot_cli(db, place)
         if args.soak > 0:

@@ -23,8 +23,16 @@ from cocoa_db.cli.options import robot_option_values, robot_options
               help="Folder shared by the workers for scene copies, plans and executions (default: a new temporary one).")
 @click.option("--timeout", "timeout_s", default=5.0, show_default=True, type=float, help="Default time budget of a request, s.")
 @click.option("--max-body", "max_body_bytes", default=8 * 1024 * 1024, show_default=True, type=int, help="Largest request body, bytes.")
+@click.option("--http", default="auto", show_default=True, type=click.Choice(["auto", "httptools", "h11"]),
+              help="HTTP parser (auto: httptools when installed).")
+@click.option("--loop", default="auto", show_default=True, type=click.Choice(["auto", "uvloop", "asyncio"]),
+              help="Event loop (auto: uvloop when installed).")
+@click.option("--run-on", default="loop", show_default=True, type=click.Choice(["loop", "thread"]),
+              help="Run queries on the event loop (no thread hops; a late query answers 504 when it ends) "
+                   "or on the planner thread (504 at the budget).")
 @click.option("--log-level", default="info", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
-def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, timeout_s, max_body_bytes, log_level):
+def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, timeout_s, max_body_bytes, http, loop,
+          run_on, log_level):
     """Serve grasp, base-pose, navigation, arm-motion and IK queries over HTTP/JSON, and run plans
     on the simulated controller. The OpenAPI docs are at /docs."""
     from cocoa_db.query.service import ServiceConfig, serve as run
@@ -36,5 +44,5 @@ def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, ti
         os.makedirs(state_dir, exist_ok=True)
     config = ServiceConfig(db_dir=db, scene=scene, urdf=urdf, srdf=srdf, **robot_option_values(), host=host, port=port, workers=workers,
                            token=token or None, cors=cors, state_dir=state_dir, timeout_s=timeout_s,
-                           max_body_bytes=max_body_bytes)
+                           max_body_bytes=max_body_bytes, http=http, loop=loop, run_on=run_on)
     run(config, log_level=log_level)

@@ -8,6 +8,7 @@ budget; the answer is encoded there too, so the event loop only moves bytes.
 from __future__ import annotations
 
 import asyncio
+import threading
 import time
 
 import orjson
@@ -25,6 +26,15 @@ from cocoa_db.query.service.state import SharedState, new_id
 
 NPY = "application/x-npy"
 ERRORS = {s: {"model": m.ErrorBody} for s in (401, 404, 409, 413, 422, 500, 503, 504)}
+_spans = threading.local()   # the planner thread's phases of the running request (:func:`mark`)
+
+
+def mark(phase: str) -> None:
+    """End phase ``phase`` of the request running on this planner thread (``query``, ``wire``,
+    ``plan``, ...): its duration goes into the answer's ``server-timing`` header."""
+    marks = getattr(_spans, "marks", None)
+    if marks is not None:
+        marks.append((phase, time.perf_counter()))
 
 
 class Worker:
@@ -41,34 +51,53 @@ class Worker:
         self.executions = Executions(self.state, load)
 
     async def run(self, fn, timeout_s: float | None):
-        """``fn()`` on the planner thread; past ``timeout_s`` (default: the service's) PlanningFailed 'timeout'.
-        A Response it returns gets the header ``server-timing: wait;dur=MS, run;dur=MS`` (queued
-        for the planner thread, then running there: the query, its wire form, its plan, the encoding)."""
+        """``fn()``, the worker's only user of its Planners, within ``timeout_s`` (default: the
+        service's); past it PlanningFailed 'timeout' (504).
+
+        ``run_on="loop"`` (the default) calls it on the event loop: no thread hops, which cost
+        0.5-5 ms a request on a loaded 2-core machine (two wake-ups and the GIL passed back and
+        forth), but the loop waits for it, so a query past its budget answers 504 when it ends.
+        ``run_on="thread"`` runs it on the planner thread and answers 504 at the budget (the query
+        still finishes there). A Response gets the header ``server-timing: wait;dur=MS, run;dur=MS,
+        PHASE;dur=MS...`` (queued for the thread, running: the query, its wire form, its plan,
+        the encoding; the phases the route marks with :func:`mark`)."""
         budget = self.config.timeout_s if timeout_s is None else timeout_s
         t_submit = time.perf_counter()
         spans = []
 
         def timed():
             t0 = time.perf_counter()
+            _spans.marks = [("", t0)]
             try:
                 return fn()
             finally:
-                spans.append((t0 - t_submit, time.perf_counter() - t0))
+                t1 = time.perf_counter()
+                marks, _spans.marks = _spans.marks, None
+                spans.append((t0 - t_submit, t1 - t0, [(name, t - marks[k][1]) for k, (name, t) in enumerate(marks[1:])]))
 
-        fut = self.planners.executor.submit(timed)
+        late = PlanningFailed(f"the request did not finish within its time budget of {budget:g} s (timeout_s)",
+                              reason="timeout")
+        fut = None
         try:
-            out = await asyncio.wait_for(asyncio.wrap_future(fut), budget)
-            if isinstance(out, Response) and spans:
-                out.headers["server-timing"] = f"wait;dur={1e3 * spans[0][0]:.2f}, run;dur={1e3 * spans[0][1]:.2f}"
-            return out
+            if self.config.run_on == "loop":
+                out = timed()
+                if spans[0][1] > budget:
+                    raise late
+            else:
+                fut = self.planners.executor.submit(timed)
+                out = await asyncio.wait_for(asyncio.wrap_future(fut), budget)
         except CorruptDatabase as exc:
             from cocoa_db.query.service.planners import with_rebuild_command
 
             raise with_rebuild_command(exc, self.config.db_dir) from None
         except asyncio.TimeoutError:
             fut.cancel()
-            raise PlanningFailed(f"the request did not finish within its time budget of {budget:g} s "
-                                 f"(timeout_s)", reason="timeout") from None
+            raise late from None
+        if isinstance(out, Response) and spans:
+            wait, run, phases = spans[0]
+            out.headers["server-timing"] = ", ".join(f"{name};dur={1e3 * dt:.2f}" for name, dt in
+                                                     [("wait", wait), ("run", run), *phases])
+        return out
 
     def scene_doc(self, scene_id):
         return None if scene_id is None else self.state.get("scenes", scene_id)

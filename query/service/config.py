@@ -8,7 +8,7 @@ import os
 from dataclasses import asdict, dataclass
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.validate import check_int, check_positive
+from cocoa_db.validate import check_choice, check_int, check_positive
 
 #: environment variable that carries :class:`ServiceConfig` (JSON) to uvicorn's worker processes
 CONFIG_ENV = "COCOA_DB_SERVICE_CONFIG"
@@ -63,6 +63,13 @@ class ServiceConfig:
     max_age_s: float = 3600.0
     #: largest IK batch, poses
     max_ik_poses: int = 10_000
+    #: uvicorn's HTTP parser: "auto" (httptools when installed), "httptools" or "h11"
+    http: str = "auto"
+    #: uvicorn's event loop: "auto" (uvloop when installed), "uvloop" or "asyncio"
+    loop: str = "auto"
+    #: where queries run: "loop" (on the event loop, no thread hops; 504 when a late query ends)
+    #: or "thread" (the worker's planner thread; 504 at the budget)
+    run_on: str = "loop"
 
     def __post_init__(self):
         object.__setattr__(self, "package_dirs", tuple(str(p) for p in self.package_dirs))  # JSON gives a list
@@ -73,6 +80,9 @@ class ServiceConfig:
         check_int("max_ik_poses", self.max_ik_poses, low=1)
         check_positive("timeout_s", self.timeout_s)
         check_positive("max_age_s", self.max_age_s)
+        check_choice("http", self.http, ("auto", "httptools", "h11"))
+        check_choice("loop", self.loop, ("auto", "uvloop", "asyncio"))
+        check_choice("run_on", self.run_on, ("loop", "thread"))
         if not is_loopback(self.host) and not self.token:
             raise InvalidInput(f"host {self.host!r} is not a loopback address: binding it needs a token "
                                f"(--token T or COCOA_DB_TOKEN)")

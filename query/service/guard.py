@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hmac
 import json
+import time
 
 from cocoa_db.query.service.errors import BodyTooLarge, Unauthorized, error_body, status_of
 
@@ -20,6 +21,20 @@ async def _send_error(send, exc: Exception) -> None:
         headers.append((b"www-authenticate", b"Bearer"))
     await send({"type": "http.response.start", "status": status_of(exc), "headers": headers})
     await send({"type": "http.response.body", "body": body})
+
+
+def _with_app_time(message: dict, seconds: float) -> dict:
+    """``message`` (an ``http.response.start``) with ``app;dur=MS`` in its ``server-timing`` header:
+    from the request's arrival at this middleware to its answer's start."""
+    headers = list(message.get("headers") or [])
+    span = f"app;dur={1e3 * seconds:.2f}".encode()
+    for k, (name, value) in enumerate(headers):
+        if name.lower() == b"server-timing":
+            headers[k] = (name, value + b", " + span)
+            break
+    else:
+        headers.append((b"server-timing", span))
+    return {**message, "headers": headers}
 
 
 class Guard:
@@ -43,6 +58,7 @@ class Guard:
             return await _send_error(send, too_large)
         received = 0
         started = False
+        t0 = time.perf_counter()
 
         async def counted_receive():
             nonlocal received
@@ -55,7 +71,9 @@ class Guard:
 
         async def tracked_send(message):
             nonlocal started
-            started = started or message["type"] == "http.response.start"
+            if message["type"] == "http.response.start":
+                started = True   # the application's whole share, after the route's own spans (server-timing)
+                message = _with_app_time(message, time.perf_counter() - t0)
             await send(message)
 
         try:

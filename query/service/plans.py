@@ -27,7 +27,9 @@ APPROACH_SPEED = 0.3
 
 
 def _start(planner, q=None, base_pose=None) -> dict:
-    objects = {o.name: [o.kind, transforms_to_rows(o.T_world_object).tolist()] for o in planner.scene.objects}
+    objs = list(planner.scene.objects)
+    rows = transforms_to_rows(np.stack([o.T_world_object for o in objs])).tolist() if objs else []   # one conversion
+    objects = {o.name: [o.kind, row] for o, row in zip(objs, rows)}
     return {"q0": np.asarray(planner.q if q is None else q, dtype=float).tolist(),
             "base_pose0": [float(v) for v in (planner.base_pose if base_pose is None else base_pose)],
             "objects": objects}

@@ -20,7 +20,7 @@ from pydantic import ValidationError
 from cocoa_db.errors import InvalidInput
 from cocoa_db.query.service import models as m
 from cocoa_db.query.service import plans, wire
-from cocoa_db.query.service.app import ERRORS, NPY, _json, _validation_message
+from cocoa_db.query.service.app import ERRORS, NPY, _json, _validation_message, mark
 from cocoa_db.query.service.state import new_id
 from cocoa_db.spatial import rows_to_transforms
 from cocoa_db.validate import check_array
@@ -134,11 +134,15 @@ def add_planner_routes(app: FastAPI, w) -> None:
         """The valid grasps of a scene object from a base pose, best first (``Planner.grasps``)."""
         def query():
             planner = w.planners.for_scene(w.scene_doc(req.scene_id))
+            mark("scene")
             base = None if req.base_pose is None else check_array("base_pose", req.base_pose, (3,))
             config = None if req.max_grasps is None else replace(planner.grasp_config, max_grasps=req.max_grasps)
             res = planner.grasps(req.object, arm=req.arm, base_pose=base, config=config)
+            mark("query")
             d = wire.grasps_to_wire(res)
+            mark("wire")
             d["plan_id"] = w.keep_plan(plans.grasp_plan(planner, res, req.scene_id)) if res.grasps else None
+            mark("plan")
             return _json(d)
 
         return await w.run(query, req.timeout_s)
@@ -148,11 +152,15 @@ def add_planner_routes(app: FastAPI, w) -> None:
         """Verified base placements from which an arm reaches an object or a tool pose (``Planner.base_poses``)."""
         def query():
             planner = w.planners.for_scene(w.scene_doc(req.scene_id))
+            mark("scene")
             target = req.target if isinstance(req.target, str) else rows_to_transforms(check_array("target", req.target, (7,)))
             config = planner.base_config if req.n is None else replace(planner.base_config, n=req.n)
             res = planner.base_poses(target, arm=req.arm, method=req.method, seed=req.seed, config=config)
+            mark("query")
             d = wire.placements_to_wire(res)
+            mark("wire")
             d["plan_id"] = w.keep_plan(plans.placement_plan(planner, res, req.scene_id))
+            mark("plan")
             return _json(d)
 
         return await w.run(query, req.timeout_s)
@@ -164,11 +172,15 @@ def add_planner_routes(app: FastAPI, w) -> None:
 
         def query():
             planner = w.planners.for_scene(w.scene_doc(req.scene_id))
+            mark("scene")
             nav = planner.navigation_config
             nav = replace(nav, time_budget=min(req.time_budget or nav.time_budget, 0.8 * budget))
             plan = planner.navigate(req.start, req.goal, seed=req.seed, planner=req.planner, config=nav)
+            mark("query")
             d = wire.navigation_to_wire(plan, req.rate_hz)
+            mark("wire")
             d["plan_id"] = w.keep_plan(plans.navigation_plan(planner, plan, req.scene_id))
+            mark("plan")
             return _json(d)
 
         return await w.run(query, req.timeout_s)
@@ -180,6 +192,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
 
         def query():
             planner = w.planners.for_scene(w.scene_doc(req.scene_id))
+            mark("scene")
             amc = planner.arm_motion_config
             amc = replace(amc, time_budget=min(req.time_budget or amc.time_budget, 0.8 * budget),
                           planner=req.planner or amc.planner)
@@ -187,8 +200,11 @@ def add_planner_routes(app: FastAPI, w) -> None:
                     else check_array("goal", req.goal, (None,)))
             plan = planner.arm_motion(req.arm, req.q_start, goal, seed=req.seed, ignore=tuple(req.ignore),
                                       touching=req.touching, config=amc)
+            mark("query")
             d = wire.arm_motion_to_wire(plan, req.rate_hz)
+            mark("wire")
             d["plan_id"] = w.keep_plan(plans.arm_plan(planner, plan, req.scene_id))
+            mark("plan")
             return _json(d)
 
         return await w.run(query, req.timeout_s)

@@ -14,11 +14,12 @@ def serve(config: ServiceConfig, *, log_level: str = "info") -> None:
     import uvicorn
 
     os.environ[CONFIG_ENV] = config.to_json()
+    fast = {"http": config.http, "loop": config.loop}
     if config.workers == 1:
-        uvicorn.run(create_app(config), host=config.host, port=config.port, log_level=log_level)
+        uvicorn.run(create_app(config), host=config.host, port=config.port, log_level=log_level, **fast)
         return
     uvicorn.run("cocoa_db.query.service.app:app_from_env", factory=True, host=config.host, port=config.port,
-                workers=config.workers, log_level=log_level)
+                workers=config.workers, log_level=log_level, **fast)
 
 
 __all__ = ["create_app", "serve"]

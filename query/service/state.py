@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from cocoa_db.query.service.errors import NotFound
 
@@ -73,7 +74,7 @@ class SharedState:
             buf = io.BytesIO()
             np.savez(buf, **arrays)
             atomic_write(self._path(kind, entry_id, ".npz"), buf.getvalue())
-        atomic_write(self._path(kind, entry_id), json.dumps(doc).encode())
+        atomic_write(self._path(kind, entry_id), orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS))
         now = time.monotonic()
         if now - self._pruned.get(kind, -PRUNE_EVERY_S) >= PRUNE_EVERY_S:
             self._pruned[kind] = now
@@ -83,7 +84,7 @@ class SharedState:
         """The entry's JSON (raises :class:`NotFound`); reading it counts as a use."""
         path = self._path(kind, entry_id)
         try:
-            doc = json.loads(path.read_bytes())
+            doc = orjson.loads(path.read_bytes())
         except FileNotFoundError:
             raise NotFound(f"no {kind[:-1]} {entry_id!r}: unknown, or removed (kept: the last "
                            f"{self.max_entries}, used within {self.max_age_s:g} s)") from None

@@ -24,6 +24,17 @@ def _T(row) -> np.ndarray:
     return rows_to_transforms(np.asarray(row, dtype=float))
 
 
+def _rows_of(Ts) -> list:
+    """Rows of a list of ``(4, 4)`` transforms in one conversion (a call per transform costs
+    ~0.15 ms: the checks and scipy's set-up dominate)."""
+    return _rows(np.stack(Ts)) if len(Ts) else []
+
+
+def _Ts_of(rows) -> np.ndarray:
+    """``(K, 4, 4)`` transforms of ``K`` rows read back, in one conversion."""
+    return _T(np.asarray(rows, dtype=float).reshape(-1, 7))
+
+
 def _vec(v) -> list:
     return np.asarray(v, dtype=float).tolist()
 
@@ -43,23 +54,29 @@ def grasps_to_wire(res) -> dict:
     """A :class:`~cocoa_db.query.grasps.GraspResult` as JSON: ``summary()`` plus, per grasp,
     ``q``/``q_pregrasp`` (nv,), ``T_world_pregrasp``, ``T_object_tool``, ``T_world_base`` rows, ``volume``."""
     d = res.summary()   # T_world_tool at full precision (a rounded quaternion is no longer unit)
-    for g, gd in zip(res.grasps, d["grasps"]):
-        gd.update(T_world_tool=_rows(g.T_world_tool), q=_vec(g.q), q_pregrasp=_vec(g.q_pregrasp), T_world_pregrasp=_rows(g.T_world_pregrasp),
-                  T_object_tool=_rows(g.T_object_tool), T_world_base=_rows(g.T_world_base), volume=float(g.volume))
+    k = len(res.grasps)
+    rows = _rows_of([g.T_world_tool for g in res.grasps] + [g.T_world_pregrasp for g in res.grasps]
+                    + [g.T_object_tool for g in res.grasps] + [g.T_world_base for g in res.grasps])
+    for i, (g, gd) in enumerate(zip(res.grasps, d["grasps"])):
+        gd.update(T_world_tool=rows[i], q=_vec(g.q), q_pregrasp=_vec(g.q_pregrasp), T_world_pregrasp=rows[k + i],
+                  T_object_tool=rows[2 * k + i], T_world_base=rows[3 * k + i], volume=float(g.volume))
     return d
 
 
 def grasps_from_wire(d: dict):
     from cocoa_db.query.grasps import Grasp, GraspResult
 
-    grasps = [Grasp(object=g["object"], arm=g["arm"], index=int(g["index"]), T_world_tool=_T(g["T_world_tool"]),
-                    T_world_pregrasp=_T(g["T_world_pregrasp"]), T_object_tool=_T(g["T_object_tool"]),
+    k = len(d["grasps"])
+    Ts = _Ts_of([g[key] for key in ("T_world_tool", "T_world_pregrasp", "T_object_tool", "T_world_base")
+                 for g in d["grasps"]])
+    grasps = [Grasp(object=g["object"], arm=g["arm"], index=int(g["index"]), T_world_tool=Ts[i],
+                    T_world_pregrasp=Ts[k + i], T_object_tool=Ts[2 * k + i],
                     q_arm=_a(g["q_arm"]), q_pregrasp_arm=_a(g["q_pregrasp_arm"]), q=_a(g["q"]),
                     q_pregrasp=_a(g["q_pregrasp"]), preshape=_f(g["preshape"]),
                     finger_values=_a(g["finger_values"]), epsilon=_f(g["epsilon"]),
                     robustness=_f(g["robustness"]), volume=_f(g["volume"]), standoff=_f(g["standoff"]),
-                    T_world_base=_T(g["T_world_base"]))
-              for g in d["grasps"]]
+                    T_world_base=Ts[3 * k + i])
+              for i, g in enumerate(d["grasps"])]
     return GraspResult(object=d["object"], arm=d["arm"], grasps=grasps, tested=d["tested"], stored=d["stored"],
                        rejected=dict(d["rejected"]), time=d["time_s"], database=d["database"])
 
@@ -70,8 +87,10 @@ def placements_to_wire(res) -> dict:
     of ``cocoa-db base-placement --json``) plus, per placement, ``q`` (nv,), ``T_world_base``,
     ``T_world_tool`` rows and ``q_pregrasp_arm``."""
     d = res.summary()
-    for p, pd in zip(res.placements, d["placements"]):
-        pd.update(q=_vec(p.q), T_world_base=_rows(p.T_world_base), T_world_tool=_rows(p.T_world_tool),
+    k = len(res.placements)
+    rows = _rows_of([p.T_world_base for p in res.placements] + [p.T_world_tool for p in res.placements])
+    for i, (p, pd) in enumerate(zip(res.placements, d["placements"])):
+        pd.update(q=_vec(p.q), T_world_base=rows[i], T_world_tool=rows[k + i],
                   q_pregrasp_arm=None if p.q_pregrasp_arm is None else _vec(p.q_pregrasp_arm))
     return d
 
@@ -79,12 +98,14 @@ def placements_to_wire(res) -> dict:
 def placements_from_wire(d: dict):
     from cocoa_db.query.base_poses import BasePlacement, BasePlacementResult
 
+    k = len(d["placements"])
+    Ts = _Ts_of([p["T_world_base"] for p in d["placements"]] + [p["T_world_tool"] for p in d["placements"]])
     places = [BasePlacement(pose=_a([p["x"], p["y"], p["yaw"], p["torso"]]), score=_f(p["score"]),
-                            T_world_base=_T(p["T_world_base"]), T_world_tool=_T(p["T_world_tool"]), q=_a(p["q"]),
+                            T_world_base=Ts[i], T_world_tool=Ts[k + i], q=_a(p["q"]),
                             q_arm=_a(p["q_arm"]), grasp_index=p["grasp_index"],
                             q_pregrasp_arm=None if p["q_pregrasp_arm"] is None else _a(p["q_pregrasp_arm"]),
                             candidate=int(p["candidate"]))
-              for p in d["placements"]]
+              for i, p in enumerate(d["placements"])]
     first = d["time_to_first_s"]
     return BasePlacementResult(target=d["target"], arm=d["arm"], method=d["method"], placements=places,
                                candidates_tried=d["candidates_tried"], tried_to_first=d["tried_to_first"],
