@@ -35,6 +35,7 @@ from cocoa_db.ik import _vec as V
 from cocoa_db.ik import free_search
 from cocoa_db.ik.result import IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import Family, choose_free_joint, zero_configuration_axes
+from cocoa_db.spatial import invert_transforms
 from cocoa_db.validate import check_array, check_int, check_positive
 
 TWO_PI = 2.0 * math.pi
@@ -289,8 +290,9 @@ def _position_spherical(fam: Family, W, rows: _Rows) -> bool:
     return rows.set(0, _sp1(k[0], Z1, _sub(V.take(W, rows.src), p[0])))
 
 
-def _wrist_spherical(fam: Family, Rg, rows: _Rows) -> bool:
-    """Joints 3, 4, 5 (meeting in R) give the rotation ``(R_0 R_1 R_2)^T R_g``."""
+def _wrist_spherical(fam: Family, Rk5, Rv, rows: _Rows) -> bool:
+    """Joints 3, 4, 5 (meeting in R) give the rotation ``(R_0 R_1 R_2)^T R_g``; ``Rk5``, ``Rv``:
+    ``R_g k_5`` and ``R_g v`` per target (``v`` a unit vector across ``k_5``)."""
     k = fam.omega
 
     def back(x):   # (R_0 R_1 R_2)^T x
@@ -298,13 +300,11 @@ def _wrist_spherical(fam: Family, Rg, rows: _Rows) -> bool:
             x = _rot(k[j], rows.cs(j), x, inverse=True)
         return x
 
-    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
-    t3, t4, ok = _sp2(k[3], k[4], k[5], back(_mat(Rr, k[5])))
+    t3, t4, ok = _sp2(k[3], k[4], k[5], back(V.take(Rk5, rows.src)))
     if not rows.expand(ok, {3: t3, 4: t4}):
         return False
     v = _perpendicular(k[5])
-    Rr = [[Rg[i][j][rows.src] for j in range(3)] for i in range(3)]
-    x = back(_mat(Rr, v))
+    x = back(V.take(Rv, rows.src))
     x = _rot(k[4], rows.cs(4), _rot(k[3], rows.cs(3), x, inverse=True), inverse=True)
     return rows.set(5, _sp1(k[5], v, x))
 
@@ -483,15 +483,53 @@ class DecompositionIK(SolverBase):
             R = Rt
         return R, t
 
+    def _target_vectors(self, T, tpose, cs, point, dirs):
+        """``g point`` and ``R_g d`` for each ``d`` in ``dirs`` per target (batch vectors), ``g``
+        the 6R target of :meth:`_six_targets`, without forming it: ``g`` is ``H`` (``G = T M^-1``
+        or its inverse, per pose) composed with the free joint's motion; what ``H`` does is done
+        once per pose, and only the free rotation per target."""
+        G = T @ self._M_inv
+        f, rev = self.free_index, self.family.reversed
+        if rev:
+            G = invert_transforms(G)
+        # the free motion e_f(-v) (free last) or e_f(-v) on the left (free first); inverted chain:
+        # g = (G e)^-1 = e^-1 G^-1 (free last: outer) or G^-1 e^-1 (free first: inner)
+        outer = f is not None and ((f == 0) != rev)
+        inv_sign = not rev       # the free rotation is Rot(w, -v) (e_f(-v)); on the inverted chain Rot(w, v)
+        vecs = [point] + list(dirs)
+        if f is None or outer:
+            out = []
+            for x, is_pt in zip(vecs, [True] + [False] * len(dirs)):
+                y = G[:, :3, :3] @ x + (G[:, :3, 3] if is_pt else 0.0)       # per pose
+                y = tuple(np.ascontiguousarray(y[tpose, i]) for i in range(3))
+                if f is not None:
+                    w, pt = self._free_axis
+                    y = _add(_rot(w, cs, _sub(y, pt) if is_pt else y, inverse=inv_sign), pt) if is_pt else \
+                        _rot(w, cs, y, inverse=inv_sign)
+                out.append(y)
+            return out
+        # inner: g x = H (p + Rot(w, -+v)(x - p)): H's images of the parts along, across and
+        # normal to w per pose, combined with cos v and sin v per target
+        w, pt = self._free_axis
+        sg = -1.0 if inv_sign else 1.0
+        out = []
+        for x, is_pt in zip(vecs, [True] + [False] * len(dirs)):
+            y = np.asarray(x, float) - (pt if is_pt else 0.0)
+            par, perp, nrm = np.dot(w, y) * w + (pt if is_pt else 0.0), y - np.dot(w, y) * w, np.cross(w, y)
+            A = G[:, :3, :3] @ par + (G[:, :3, 3] if is_pt else 0.0)
+            B, C = G[:, :3, :3] @ perp, G[:, :3, :3] @ nrm
+            out.append(tuple(A[tpose, i] + cs[0] * B[tpose, i] + (sg * cs[1]) * C[tpose, i] for i in range(3)))
+        return out
+
     def _solve_targets(self, T, tpose, tfree, tcs, across):
         fam = self._fam
-        Rg, tg = self._six_targets(T, tpose, tcs)
         rows = _Rows(len(tpose), self._inside)
         if fam.name == "three_parallel":
+            Rg, tg = self._six_targets(T, tpose, tcs)
             found = _three_parallel(fam, Rg, tg, rows)
         else:
-            W = _add(_mat(Rg, fam.point), tg)
-            found = _position_spherical(fam, W, rows) and _wrist_spherical(fam, Rg, rows)
+            W, Rk5, Rv = self._target_vectors(T, tpose, tcs, fam.point, (fam.omega[5], _perpendicular(fam.omega[5])))
+            found = _position_spherical(fam, W, rows) and _wrist_spherical(fam, Rk5, Rv, rows)
         if not found:
             return np.zeros(0, np.int64), np.zeros((0, self.n))
         cols, cs, exact = [None] * self.n, [None] * self.n, [True] * self.n
