@@ -44,21 +44,35 @@ def rigid_floats(T) -> list | None:
     return r
 
 
-def _rotator(k: np.ndarray):
-    """``rot(c, s, x, y, z) -> (x', y', z')``: rotation about the constant unit axis ``k`` by the
-    angle of cosine ``c`` and sine ``s`` (pass ``-s`` for the inverse); coordinate axes get a
-    four-multiplication form."""
+#: Rotation of ``(x, y, z)`` about a coordinate axis ``(index, sign)`` by the angle of cosine
+#: ``c`` and sine ``s``, four multiplications (the same text is compiled for floats and arrays).
+_AXIS_FORMS = {
+    (0, 1.0): ("{x}", "{c} * {y} - {s} * {z}", "{s} * {y} + {c} * {z}"),
+    (0, -1.0): ("{x}", "{c} * {y} + {s} * {z}", "{c} * {z} - {s} * {y}"),
+    (1, 1.0): ("{c} * {x} + {s} * {z}", "{y}", "{c} * {z} - {s} * {x}"),
+    (1, -1.0): ("{c} * {x} - {s} * {z}", "{y}", "{s} * {x} + {c} * {z}"),
+    (2, 1.0): ("{c} * {x} - {s} * {y}", "{s} * {x} + {c} * {y}", "{z}"),
+    (2, -1.0): ("{c} * {x} + {s} * {y}", "{c} * {y} - {s} * {x}", "{z}"),
+}
+
+
+def _axis(k):
+    """``(index, sign)`` if ``k`` is exactly a signed coordinate axis, else None."""
+    k = np.asarray(k, dtype=float)
     nz = np.flatnonzero(k)
     if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15:
-        j, sign = int(nz[0]), float(np.sign(k[nz[0]]))
-        if j == 0:
-            return (lambda c, s, x, y, z: (x, c * y - s * z, s * y + c * z)) if sign > 0 else \
-                (lambda c, s, x, y, z: (x, c * y + s * z, c * z - s * y))
-        if j == 1:
-            return (lambda c, s, x, y, z: (c * x + s * z, y, c * z - s * x)) if sign > 0 else \
-                (lambda c, s, x, y, z: (c * x - s * z, y, s * x + c * z))
-        return (lambda c, s, x, y, z: (c * x - s * y, s * x + c * y, z)) if sign > 0 else \
-            (lambda c, s, x, y, z: (c * x + s * y, c * y - s * x, z))
+        return int(nz[0]), float(np.sign(k[nz[0]]))
+    return None
+
+
+def _rotator(k: np.ndarray):
+    """``rot(c, s, x, y, z) -> (x', y', z')``: rotation about the constant unit axis ``k`` by the
+    angle of cosine ``c`` and sine ``s`` (``_rotator(-k)`` is exactly the inverse,
+    ``rot(c, -s, ...)``); coordinate axes get a four-multiplication form."""
+    al = _axis(k)
+    if al is not None:
+        forms = [t.format(c="c", s="s", x="x", y="y", z="z") for t in _AXIS_FORMS[al]]
+        return eval("lambda c, s, x, y, z: (" + ", ".join(forms) + ")")   # noqa: S307 (our own text)
     kx, ky, kz = (float(t) for t in k)
 
     def rot(c, s, x, y, z):
@@ -68,21 +82,29 @@ def _rotator(k: np.ndarray):
     return rot
 
 
-def _rotator2(k: np.ndarray):
-    """``rot2(c, s, g, h) -> (g', h')``: :func:`_rotator` on two vectors in one call (the
-    wrist's two reference directions go through the same joints), the same arithmetic."""
-    rot = _rotator(k)
-    nz = np.flatnonzero(k)
-    if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15 and int(nz[0]) == 2 and k[2] < 0:
-        return lambda c, s, g, h: ((c * g[0] + s * g[1], c * g[1] - s * g[0], g[2]),
-                                   (c * h[0] + s * h[1], c * h[1] - s * h[0], h[2]))
-    if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15 and int(nz[0]) == 1 and k[1] < 0:
-        return lambda c, s, g, h: ((c * g[0] - s * g[2], g[1], s * g[0] + c * g[2]),
-                                   (c * h[0] - s * h[2], h[1], s * h[0] + c * h[2]))
-    if len(nz) == 1 and abs(abs(k[nz[0]]) - 1.0) < 1e-15 and int(nz[0]) == 0 and k[0] < 0:
-        return lambda c, s, g, h: ((g[0], c * g[1] + s * g[2], c * g[2] - s * g[1]),
-                                   (h[0], c * h[1] + s * h[2], c * h[2] - s * h[1]))
-    return lambda c, s, g, h: (rot(c, s, *g), rot(c, s, *h))
+def _back_chain(omega, joints, names: dict):
+    """``back(ca, sa, cb, sb, ce, se, cf, sf, g, h) -> (g', h')``: the two wrist reference
+    vectors taken back through ``joints`` in order (``R_j^T``; joint ``j``'s cosine and sine are
+    the arguments ``names[j]``), compiled once per arm as straight-line code: a Python call and
+    a tuple per joint and vector are what a loop of :func:`_rotator` calls costs. The same
+    arithmetic, on floats or arrays alike."""
+    lines = ["def back(ca, sa, cb, sb, ce, se, cf, sf, g, h):", "    g0, g1, g2 = g", "    h0, h1, h2 = h"]
+    ns = {}
+    for j in joints:
+        c, s = names[j]
+        k = -np.asarray(omega[j], dtype=float)
+        al = _axis(k)
+        for v in "gh":
+            x, y, z = f"{v}0", f"{v}1", f"{v}2"
+            if al is None:
+                ns[f"rot{j}"] = _rotator(k)
+                lines.append(f"    {x}, {y}, {z} = rot{j}({c}, {s}, {x}, {y}, {z})")
+            else:
+                forms = [t.format(c=c, s=s, x=x, y=y, z=z) for t in _AXIS_FORMS[al]]
+                lines.append(f"    {x}, {y}, {z} = " + ", ".join(forms))
+    lines.append("    return (g0, g1, g2), (h0, h1, h2)")
+    exec("\n".join(lines), ns)   # noqa: S102 (our own text)
+    return ns["back"]
 
 
 def _floats(v) -> tuple:
@@ -125,6 +147,146 @@ def _sp2(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     return out
 
 
+def _num(c: float) -> str:
+    return f"({float(c)!r})"
+
+
+def _dot_text(k, v) -> str:
+    """``k . v`` as text for the constant ``k`` and the variable names ``v``: zero entries
+    skipped, +-1 entries not multiplied (the sum differs from the full one only in the sign of a zero)."""
+    out = ""
+    for c, name in zip(k, v):
+        c = float(c)
+        if c == 0.0:
+            continue
+        if c in (1.0, -1.0):
+            out += (f" + {name}" if out else name) if c == 1.0 else (f" - {name}" if out else f"-{name}")
+        else:
+            out += f" + {_num(c)} * {name}" if out else f"{_num(c)} * {name}"
+    return out or "0.0"
+
+
+def _perp_text(k, v, kv: str) -> str:
+    """``|v - kv k|^2`` as text, component-wise; a component that vanishes identically (``k``
+    a signed coordinate axis) is left out of the sum (exactly: it adds a zero)."""
+    al = _axis(k)
+    if al is not None:
+        rest = [v[i] for i in range(3) if i != al[0]]
+        return f"{rest[0]} * {rest[0]} + {rest[1]} * {rest[1]}"
+    d = [f"({v[i]} - {_num(k[i])} * {kv})" for i in range(3)]
+    return " + ".join(f"{t} * {t}" for t in d)
+
+
+def _inside_text(L, y: str, x: str) -> str:
+    """The limit test of one angle ``atan2(y, x)`` as a condition (``L`` as ``ScalarSRS.L``)."""
+    if L is None:
+        return "True"
+    cm, sm, c2, pos = L
+    xr = x if cm == 1.0 and sm == 0.0 else f"({x} * {_num(cm)} + {y} * {_num(sm)})"
+    bd = f"(({x} * {x} + {y} * {y}) * {_num(c2)})"
+    return f"({xr} >= 0.0 and {xr} * {xr} >= {bd})" if pos else f"({xr} >= 0.0 or {xr} * {xr} <= {bd})"
+
+
+def _angle_text(s, j: int, th: str) -> list:
+    """Lines: joint ``j``'s representative (wide joints) and its clip onto the limits."""
+    lines = []
+    if s.wide[j]:
+        lines.append(f"{th} = {th} + TWO_PI * round(({_num(s.mid[j])} - {th}) / TWO_PI)")
+    if s.check:
+        lo, hi = _num(s.lo[j]), _num(s.hi[j])
+        lines.append(f"{th} = {lo} if {th} < {lo} else {hi} if {th} > {hi} else {th}")
+    return lines
+
+
+def _wrist_text(s) -> list:
+    """Step 4 (subproblem 2 on the first two wrist axes, subproblem 1 on the last) as the
+    lines of ``wrist(gq, hq, ta, tb, te, v, out)``: appends the joint lists, None on a self-motion."""
+    w0, w1, w2 = s.w
+    k = s.wr
+    g = ("g0", "g1", "g2")
+    L = ["def wrist(gq, hq, ta, tb, te, v, out):", "    g0, g1, g2 = gq", f"    Q1 = {_dot_text(k.w1, g)}",
+         f"    qperp = {_perp_text(k.w1, g, 'Q1')}",
+         "    if qperp <= 1e-16:", "        return None   # last wrist axis in line with the first: a self-motion",
+         f"    for y2, x2, y1, x1 in sp2(kwr, {_num(s.wrP[0])}, {_num(s.wrP[1])}, {_num(s.wrP[2])}, {_num(s.wrP[3])}, "
+         f"Q1, {_dot_text(k.w2, g)}, {_dot_text(k.n, g)}, {_dot_text(k.m1, g)}, qperp, 1.0, snap):",
+         f"        if not {_inside_text(s.L[w0], 'y1', 'x1')}:", "            continue",
+         f"        if not {_inside_text(s.L[w1], 'y2', 'x2')}:", "            continue",
+         "        hy = hypot(x1, y1)", "        c0, s0 = (x1 / hy, y1 / hy) if hy > 0.0 else (1.0, 0.0)",
+         "        hy = hypot(x2, y2)", "        c1, s1 = (x2 / hy, y2 / hy) if hy > 0.0 else (1.0, 0.0)",
+         "        r0, r1, r2 = hq"]
+    for j, (c, sn) in ((w0, ("c0", "s0")), (w1, ("c1", "s1"))):
+        forms = _rot_forms(-np.asarray(s.om[j]), c, sn, ("r0", "r1", "r2"))
+        L.append("        r0, r1, r2 = " + ", ".join(forms))
+    r = ("r0", "r1", "r2")
+    L += [f"        y6 = {_dot_text(s.vref_perp, r)}", f"        x6 = {_dot_text(s.vref, r)}",
+          f"        if not {_inside_text(s.L[w2], 'y6', 'x6')}:", "            continue",
+          "        t3, t4, t5 = atan2(y1, x1), atan2(y2, x2), atan2(y6, x6)"]
+    for j, th in zip(s.order, ("ta", "tb", "te", "t3", "t4", "t5")):
+        L += ["        " + t for t in _angle_text(s, j, th)]
+    q = ["v"] * s.n
+    for j, th in zip(s.order, ("ta", "tb", "te", "t3", "t4", "t5")):
+        q[j] = th
+    L += [f"        out.append([{', '.join(q)}])", "    return out"]
+    return L
+
+
+def _rot_forms(k, c: str, sn: str, v) -> list:
+    """The three expressions of a rotation about the constant axis ``k`` (as :func:`_rotator`)."""
+    al = _axis(k)
+    x, y, z = v
+    if al is not None:
+        return [t.format(c=c, s=sn, x=x, y=y, z=z) for t in _AXIS_FORMS[al]]
+    kx, ky, kz = (_num(t) for t in k)
+    t = f"((1.0 - {c}) * ({kx} * {x} + {ky} * {y} + {kz} * {z}))"
+    return [f"{c} * {x} + {sn} * ({ky} * {z} - {kz} * {y}) + {t} * {kx}",
+            f"{c} * {y} + {sn} * ({kz} * {x} - {kx} * {z}) + {t} * {ky}",
+            f"{c} * {z} + {sn} * ({kx} * {y} - {ky} * {x}) + {t} * {kz}"]
+
+
+def _shoulder_text(s) -> list:
+    """Step 3 (subproblem 2 on the shoulder pair) for one elbow angle as the lines of
+    ``shoulder(th_e, qv, cf, sf, g, h, v, out)``; None on a self-motion."""
+    k = s.sh
+    X0, Xc, Xs, N = s.X0, s.Xc, s.Xs, s.N
+    L = ["def shoulder(th_e, qv, cf, sf, g, h, v, out):", "    ce, se = cos(th_e), sin(th_e)"]
+    for i in range(3):
+        L.append(f"    xe{i} = {_num(X0[i])} + {_num(Xc[i])} * ce + {_num(Xs[i])} * se")
+    if s.f is not None and not s.free_first:   # p = e_f(x_e) - N
+        pf = s.pts[s.f]
+        L.append(f"    y0, y1, y2 = xe0 - {_num(pf[0])}, xe1 - {_num(pf[1])}, xe2 - {_num(pf[2])}")
+        L.append("    y0, y1, y2 = " + ", ".join(_rot_forms(np.asarray(s.om[s.f]), "cf", "sf", ("y0", "y1", "y2"))))
+        L += [f"    p{i} = y{i} + {_num(pf[i])} - {_num(N[i])}" for i in range(3)]
+    else:
+        L += [f"    p{i} = xe{i} - {_num(N[i])}" for i in range(3)]
+    p, q = ("p0", "p1", "p2"), ("q0", "q1", "q2")
+    L += ["    q0, q1, q2 = qv", f"    P1 = {_dot_text(k.w1, p)}", f"    P2 = {_dot_text(k.w2, p)}",
+          f"    Q1 = {_dot_text(k.w1, q)}", f"    qperp = {_perp_text(k.w1, q, 'Q1')}",
+          "    qq = q0 * q0 + q1 * q1 + q2 * q2",
+          f"    if qperp <= 1e-16 * qq or {_perp_text(k.w2, p, 'P2')} <= 1e-16 * (p0 * p0 + p1 * p1 + p2 * p2):",
+          "        return None   # q on axis a or p on axis b: a self-motion (batched path)",
+          f"    for y2, x2, y1, x1 in sp2(ksh, P1, P2, {_dot_text(k.n, p)}, {_dot_text(k.m2, p)}, Q1, "
+          f"{_dot_text(k.w2, q)}, {_dot_text(k.n, q)}, {_dot_text(k.m1, q)}, qperp, qq, snap):",
+          f"        if not {_inside_text(s.L[s.a], 'y1', 'x1')}:", "            continue",
+          f"        if not {_inside_text(s.L[s.b], 'y2', 'x2')}:", "            continue",
+          "        hy = hypot(x1, y1)", "        ca, sa = (x1 / hy, y1 / hy) if hy > 0.0 else (1.0, 0.0)",
+          "        hy = hypot(x2, y2)", "        cb, sb = (x2 / hy, y2 / hy) if hy > 0.0 else (1.0, 0.0)",
+          "        gq, hq = back(ca, sa, cb, sb, ce, se, cf, sf, g, h)",
+          "        if wrist(gq, hq, atan2(y1, x1), atan2(y2, x2), th_e, v, out) is None:", "            return None",
+          "    return out"]
+    return L
+
+
+def _compile(s) -> object:
+    """:class:`ScalarSRS`'s steps 3 and 4 as straight-line Python with the arm's constants in
+    the text (zero terms of the constant axes dropped, limit tests and clips inline): one pose
+    pays for the arithmetic, not for attribute look-ups, tuple indexing and calls. The same
+    formulas, in the same order, as the batched solver's; returns ``shoulder``."""
+    ns = {"cos": math.cos, "sin": math.sin, "atan2": math.atan2, "hypot": math.hypot, "TWO_PI": TWO_PI,
+          "sp2": _sp2, "ksh": s.sh, "kwr": s.wr, "snap": s.snap, "back": s.back}
+    exec("\n".join(_wrist_text(s) + [""] + _shoulder_text(s)), ns)   # noqa: S102 (our own text)
+    return ns["shoulder"]
+
+
 class ScalarSRS:
     """One pose, one free value of an :class:`~cocoa_db.ik.analytic.AnalyticIK` (Transform6D),
     in Python floats; built from the solver's prepared constants (see the module docstring)."""
@@ -145,7 +307,6 @@ class ScalarSRS:
         self.wide, self.mid = ik._wide.tolist(), ik._mid.tolist()
         self.rot = [_rotator(st.omega[j]) for j in range(self.n)]
         self.rot_inv = [_rotator(-st.omega[j]) for j in range(self.n)]   # exactly rot(c, -s, ...)
-        self.rot2_inv = [_rotator2(-st.omega[j]) for j in range(self.n)]
         self.om = [_floats(st.omega[j]) for j in range(self.n)]
         self.pts = [_floats(st.points[j]) for j in range(self.n)]
         self.N = _floats(ik._N)
@@ -167,8 +328,12 @@ class ScalarSRS:
         self.L = [None if lim is None else (lim[0], lim[1], lim[2] * lim[2], lim[2] >= 0.0) for lim in self.lims]
         self.lead_free = self.f == 0 and self.w[0] > 0
         self.rest = [j for j in range(self.w[0]) if not (self.lead_free and j == self.f)]
+        names = {self.a: ("ca", "sa"), self.b: ("cb", "sb"), self.e: ("ce", "se")}
+        if self.f is not None:
+            names[self.f] = ("cf", "sf")
+        self.back = _back_chain(st.omega, self.rest, names)
         self.order = (self.a, self.b, self.e) + tuple(self.w)
-        self.cols = [(j, self.lo[j] if self.check else None, self.hi[j], self.wide[j], self.mid[j]) for j in self.order]
+        self.shoulder = _compile(self)
 
     def _angle(self, j, th):
         """``(theta, ok)`` as ``AnalyticIK._fit``: the representative of a wide joint, the limit test."""
@@ -213,7 +378,7 @@ class ScalarSRS:
             qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
         out = []
         for th in elbows:
-            if self._shoulder(th, qv, (cf, sf), g, h, v, out) is None:
+            if self.shoulder(th, qv, cf, sf, g, h, v, out) is None:
                 return None
         return out
 
@@ -243,118 +408,6 @@ class ScalarSRS:
         g = (R00 * gk[0] + R01 * gk[1] + R02 * gk[2], R10 * gk[0] + R11 * gk[1] + R12 * gk[2], R20 * gk[0] + R21 * gk[1] + R22 * gk[2])
         h = (R00 * hk[0] + R01 * hk[1] + R02 * hk[2], R10 * hk[0] + R11 * hk[1] + R12 * hk[2], R20 * hk[0] + R21 * hk[1] + R22 * hk[2])
         return W, dW, elbows, g, h
-
-    def _shoulder(self, th_e, qv, csf, g, h, v, out):
-        """Step 3 for one elbow angle; appends to ``out``; None on a self-motion."""
-        ce, se = math.cos(th_e), math.sin(th_e)
-        X0, Xc, Xs, N = self.X0, self.Xc, self.Xs, self.N
-        xe = (X0[0] + Xc[0] * ce + Xs[0] * se, X0[1] + Xc[1] * ce + Xs[1] * se, X0[2] + Xc[2] * ce + Xs[2] * se)
-        f = self.f
-        if f is not None and not self.free_first:   # p = e_f(x_e) - N
-            pf = self.pts[f]
-            y = self.rot[f](csf[0], csf[1], xe[0] - pf[0], xe[1] - pf[1], xe[2] - pf[2])
-            p0, p1, p2 = y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2]
-        else:
-            p0, p1, p2 = xe[0] - N[0], xe[1] - N[1], xe[2] - N[2]
-        q0, q1, q2 = qv
-        k = self.sh
-        w1, w2, kn, m1, m2 = k.w1, k.w2, k.n, k.m1, k.m2
-        P1 = w1[0] * p0 + w1[1] * p1 + w1[2] * p2
-        P2 = w2[0] * p0 + w2[1] * p1 + w2[2] * p2
-        Q1 = w1[0] * q0 + w1[1] * q1 + w1[2] * q2
-        d0, d1, d2 = q0 - w1[0] * Q1, q1 - w1[1] * Q1, q2 - w1[2] * Q1
-        qperp = d0 * d0 + d1 * d1 + d2 * d2
-        d0, d1, d2 = p0 - w2[0] * P2, p1 - w2[1] * P2, p2 - w2[2] * P2
-        qq = q0 * q0 + q1 * q1 + q2 * q2
-        if qperp <= 1e-16 * qq or d0 * d0 + d1 * d1 + d2 * d2 <= 1e-16 * (p0 * p0 + p1 * p1 + p2 * p2):
-            return None   # q on axis a or p on axis b: a self-motion (batched path)
-        branches = _sp2(k, P1, P2, kn[0] * p0 + kn[1] * p1 + kn[2] * p2, m2[0] * p0 + m2[1] * p1 + m2[2] * p2,
-                        Q1, w2[0] * q0 + w2[1] * q1 + w2[2] * q2, kn[0] * q0 + kn[1] * q1 + kn[2] * q2,
-                        m1[0] * q0 + m1[1] * q1 + m1[2] * q2, qperp, qq, self.snap)
-        a, b, e = self.a, self.b, self.e
-        La, Lb, rot, rest = self.L[a], self.L[b], self.rot2_inv, self.rest
-        for y2, x2, y1, x1 in branches:
-            if La is not None:   # _inside(a, y1, x1), inline: this loop is the hot one
-                cm, sm, c2, pos = La
-                xr = x1 * cm + y1 * sm
-                bd = (x1 * x1 + y1 * y1) * c2
-                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
-                    continue
-            if Lb is not None:
-                cm, sm, c2, pos = Lb
-                xr = x2 * cm + y2 * sm
-                bd = (x2 * x2 + y2 * y2) * c2
-                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
-                    continue
-            hy = math.hypot(x1, y1)
-            ca, sa = (x1 / hy, y1 / hy) if hy > 0.0 else (1.0, 0.0)
-            hy = math.hypot(x2, y2)
-            cb, sb = (x2 / hy, y2 / hy) if hy > 0.0 else (1.0, 0.0)
-            gq, hq = g, h
-            for j in rest:   # Q k = R_{w0-1}^T ... R_0^T (R_target M^T k), the free joint's turn done if it leads
-                c, s = (ca, sa) if j == a else (cb, sb) if j == b else (ce, se) if j == e else csf
-                gq, hq = rot[j](c, s, gq, hq)
-            if self._wrist(gq, hq, (math.atan2(y1, x1), math.atan2(y2, x2), th_e), v, out) is None:
-                return None
-        return out
-
-    def _wrist(self, gq, hq, abe, v, out):
-        """Step 4: subproblem 2 on the first two wrist axes, subproblem 1 on the last."""
-        k = self.wr
-        w0, w1, w2 = self.w
-        P1, P2, Pn, Pm2 = self.wrP
-        g0, g1, g2 = gq
-        kw1, kw2, kn, km1 = k.w1, k.w2, k.n, k.m1
-        Q1 = kw1[0] * g0 + kw1[1] * g1 + kw1[2] * g2
-        d0, d1, d2 = g0 - kw1[0] * Q1, g1 - kw1[1] * Q1, g2 - kw1[2] * Q1
-        qperp = d0 * d0 + d1 * d1 + d2 * d2
-        if qperp <= 1e-16:
-            return None   # last wrist axis in line with the first: a self-motion
-        branches = _sp2(k, P1, P2, Pn, Pm2, Q1, kw2[0] * g0 + kw2[1] * g1 + kw2[2] * g2,
-                        kn[0] * g0 + kn[1] * g1 + kn[2] * g2, km1[0] * g0 + km1[1] * g1 + km1[2] * g2,
-                        qperp, 1.0, self.snap)
-        vr, vp = self.vref, self.vref_perp
-        L0, L1, L2 = self.L[w0], self.L[w1], self.L[w2]
-        rot0, rot1 = self.rot_inv[w0], self.rot_inv[w1]
-        for y2, x2, y1, x1 in branches:
-            if L0 is not None:   # _inside, inline
-                cm, sm, c2, pos = L0
-                xr = x1 * cm + y1 * sm
-                bd = (x1 * x1 + y1 * y1) * c2
-                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
-                    continue
-            if L1 is not None:
-                cm, sm, c2, pos = L1
-                xr = x2 * cm + y2 * sm
-                bd = (x2 * x2 + y2 * y2) * c2
-                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
-                    continue
-            hy = math.hypot(x1, y1)
-            c0, s0 = (x1 / hy, y1 / hy) if hy > 0.0 else (1.0, 0.0)
-            hy = math.hypot(x2, y2)
-            c1, s1 = (x2 / hy, y2 / hy) if hy > 0.0 else (1.0, 0.0)
-            r0, r1, r2 = rot1(c1, s1, *rot0(c0, s0, *hq))
-            y6, x6 = vp[0] * r0 + vp[1] * r1 + vp[2] * r2, vr[0] * r0 + vr[1] * r1 + vr[2] * r2
-            if L2 is not None:
-                cm, sm, c2, pos = L2
-                xr = x6 * cm + y6 * sm
-                bd = (x6 * x6 + y6 * y6) * c2
-                if not ((xr >= 0.0 and xr * xr >= bd) if pos else (xr >= 0.0 or xr * xr <= bd)):
-                    continue
-            out.append(self._joints(abe, (math.atan2(y1, x1), math.atan2(y2, x2), math.atan2(y6, x6)), v))
-        return out
-
-    def _joints(self, abe, wrist, v):
-        """The joint list of one solution: wide joints' representatives, clipped onto the limits
-        (``v`` in the free joint's column)."""
-        q = [v] * self.n
-        for (j, lo, hi, wide, mid), th in zip(self.cols, abe + wrist):
-            if wide:
-                th = th + TWO_PI * round((mid - th) / TWO_PI)
-            if lo is not None:
-                th = lo if th < lo else hi if th > hi else th
-            q[j] = th
-        return q
 
 
 def free_floats(free_values, has_free: bool) -> list | None:
