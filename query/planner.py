@@ -550,9 +550,10 @@ class Planner:
         if isinstance(target, str):
             o = self._scene.object(target)
             key = ("targets", arm.name, target, self._scene_version, cfg.max_grasps, self.grasp_config.approach_distance)
-            if key not in self._placement_cache:
-                self._placement_cache[key] = self._object_targets(arm, o, cfg)
-            return self._placement_cache[key], o.name, o.name
+            hit = self._placement_cache.get(key)
+            if hit is None:
+                hit = self._keep(key, self._object_targets(arm, o, cfg))
+            return hit, o.name, o.name
         T = check_transforms("target", target)
         if T.shape != (4, 4):
             raise InvalidInput(f"target must be an object name or a tool pose T_world_tool (4, 4), got shape {T.shape}")
@@ -597,9 +598,10 @@ class Planner:
         """The floor map's clear fraction per cell (:func:`~cocoa_db.query.base_poses.clear_fraction`), cached."""
         checker, floor = self.footprint_checker()
         key = ("clear_fraction", id(floor))
-        if key not in self._placement_cache:
-            self._placement_cache[key] = (floor, clear_fraction(floor, checker))
-        return self._placement_cache[key][1]
+        hit = self._placement_cache.get(key)
+        if hit is None or hit[0] is not floor:
+            hit = self._keep(key, (floor, clear_fraction(floor, checker)))
+        return hit[1]
 
     def _irm_candidates(self, irm, targets, cfg, ctx, arm, target):
         """The database's base poses for the targets (best grasp first), each scored by the
@@ -609,14 +611,28 @@ class Planner:
         The list depends on the scene, the store and the config only: it is kept and replayed
         (and extended as far as a query needs), so a repeated query starts verifying at once."""
         T_key = target if isinstance(target, str) else np.asarray(target, dtype=float).tobytes()
-        key = ("irm", arm.name, T_key, self._scene_version, self.base_pose[:2] if cfg.use_floor_map else None,
+        key = ("irm", arm.name, T_key, self._scene_version, ctx.floor_component if cfg.use_floor_map else None,
                cfg.use_floor_map, cfg.pool, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw, cfg.max_grasps)
         replay = self._placement_cache.get(key)
         if replay is None:
-            replay = self._placement_cache[key] = _Replay(self._irm_stream(irm, targets, cfg, ctx))
-        for pose, score, k, discarded in replay:
-            ctx.discarded = discarded
-            yield pose, score, targets[k]
+            replay = self._keep(key, _Replay(self._irm_stream(irm, targets, cfg, ctx)))
+        try:
+            for pose, score, k, discarded in replay:
+                ctx.discarded = discarded
+                yield pose, score, targets[k]
+        except GeneratorExit:       # the query stopped drawing: the list stays kept
+            raise
+        except BaseException:
+            self._placement_cache.pop(key, None)   # a list cut short by an error is not kept
+            raise
+
+    def _keep(self, key, value):
+        """Keep ``value`` in the placement cache, the oldest entries dropped beyond 64 (tool-pose
+        targets differ from query to query)."""
+        self._placement_cache[key] = value
+        while len(self._placement_cache) > 64:
+            self._placement_cache.pop(next(iter(self._placement_cache)))
+        return value
 
     def _irm_stream(self, irm, targets, cfg, ctx):
         """``(pose (4,), score, target index, discarded so far)`` in the order to try them."""

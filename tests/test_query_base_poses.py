@@ -139,6 +139,8 @@ def test_first_only_repeat_and_fresh_agree(planner, db, robot):
     assert len(a) == 1 and a.tried_to_first == 1 + a.best.candidate
     assert np.array_equal(a.best.pose, b.best.pose) and np.array_equal(a.best.pose, c.best.pose)
     assert a.discarded == b.discarded == c.discarded
+    kept = [k for k in planner._placement_cache if k[0] == "irm"]
+    assert len(kept) == len(set(kept)) >= 1      # the list is kept after a query that stopped drawing from it
     verify_placement(planner, robot, a.best, "knife")
     assert set(a.stages) >= {"targets", "ik", "arm_collision", "robot_collision"}
     assert all(v >= 0 for v in a.stages.values())
