@@ -879,57 +879,70 @@ def _bvh_faces(bvh) -> np.ndarray:
                     dtype=np.int64).reshape(-1, 3)
 
 
-def surface_samples(vertices, faces, spacing: float) -> np.ndarray:
+def surface_samples(vertices, faces, spacing: float, *, with_faces: bool = False):
     """Points ``(S, 3)`` on a triangle mesh's surface at most about ``spacing`` m apart: each
-    triangle's barycentric grid, its corners and edges included (deterministic)."""
+    triangle's barycentric grid, its corners and edges included (deterministic); with
+    ``with_faces`` also the triangle ``(S,)`` each point lies on (points shared by triangles repeat)."""
     V, F = np.asarray(vertices, dtype=float), np.asarray(faces, dtype=np.int64)
-    out = [V]
-    for a, b, c in V[F]:
-        n = int(np.ceil(max(np.linalg.norm(b - a), np.linalg.norm(c - a), np.linalg.norm(c - b)) / spacing))
-        if n < 2:
-            continue
+    out, tri = [], []
+    for k, (a, b, c) in enumerate(V[F]):
+        n = max(1, int(np.ceil(max(np.linalg.norm(b - a), np.linalg.norm(c - a), np.linalg.norm(c - b)) / spacing)))
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
         keep = i + j <= n
         u, v = i[keep] / n, j[keep] / n
         out.append(a + u[:, None] * (b - a) + v[:, None] * (c - a))
-    return np.unique(np.round(np.vstack(out), 9), axis=0)
+        tri.append(np.full(len(u), k))
+    P = np.vstack(out) if out else np.zeros((0, 3))
+    if with_faces:
+        return P, (np.concatenate(tri) if tri else np.zeros(0, dtype=np.int64))
+    return np.unique(np.round(P, 9), axis=0)
+
+
+def _surface_index(geometry: ObjectGeometry, spacing: float):
+    """The object's surface samples in a k-d tree with their triangles (built once per object)."""
+    from scipy.spatial import cKDTree
+
+    cache = geometry.__dict__.setdefault("_surface_index", {})
+    if spacing not in cache:
+        P, tri = surface_samples(geometry.vertices, geometry.faces, spacing, with_faces=True)
+        cache[spacing] = (cKDTree(P), tri)
+    return cache[spacing]
 
 
 def mesh_contact_patch(samples, T_object_shape, geometry: ObjectGeometry, margin: float,
-                       block: int = 20_000) -> tuple[np.ndarray, np.ndarray]:
+                       spacing: float = MESH_PATCH_SPACING) -> tuple[np.ndarray, np.ndarray]:
     """The contact patch of a mesh shape: its surface ``samples (S, 3)`` (shape frame) at
     ``T_object_shape (4, 4)`` that lie within ``margin`` of the object's surface, as their
     nearest object points ``(K, 3)`` with the inward unit normals ``(K, 3)`` of those faces
-    (object frame). Samples are checked against the triangles whose bounds come within
-    ``margin``, ``block`` sample-triangle pairs at a time."""
+    (object frame). The candidates come from a k-d tree of the object's surface sampled every
+    ``spacing`` m: a point within ``margin`` of a triangle is within ``margin + spacing`` of one
+    of its samples; then the exact distance to those samples' triangles."""
     from trimesh.triangles import closest_point
 
     P = np.asarray(samples, dtype=float) @ T_object_shape[:3, :3].T + T_object_shape[:3, 3]
     lo, hi = geometry.vertices.min(0) - margin, geometry.vertices.max(0) + margin
     P = P[np.all((P >= lo) & (P <= hi), axis=1)]
+    empty = np.zeros((0, 3)), np.zeros((0, 3))
     if len(P) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    plo, phi = P.min(0) - margin, P.max(0) + margin
-    tri = np.flatnonzero(np.all(geometry.tri_hi >= plo, axis=1) & np.all(geometry.tri_lo <= phi, axis=1))
-    if len(tri) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    # keep the samples within margin of some candidate triangle's bounds (cheap), then the exact distance
-    near = np.zeros(len(P), bool)
-    for s in range(0, len(P), max(1, block // len(tri))):
-        Q = P[s:s + max(1, block // len(tri))]
-        gap = np.maximum(np.maximum(geometry.tri_lo[tri][None] - Q[:, None], Q[:, None] - geometry.tri_hi[tri][None]), 0)
-        near[s:s + len(Q)] = np.any(np.all(gap <= margin, axis=2), axis=1)
-    P = P[near]
-    best_d, best_p, best_t = np.full(len(P), np.inf), np.zeros((len(P), 3)), np.zeros(len(P), dtype=np.int64)
-    step = max(1, block // len(tri))
-    for s in range(0, len(P), step):
-        Q = P[s:s + step]
-        pts = closest_point(np.repeat(geometry.triangles[tri][None], len(Q), axis=0).reshape(-1, 3, 3),
-                            np.repeat(Q, len(tri), axis=0)).reshape(len(Q), len(tri), 3)
-        d = np.linalg.norm(pts - Q[:, None], axis=2)
-        k = np.argmin(d, axis=1)
-        r = np.arange(len(Q))
-        best_d[s:s + len(Q)], best_p[s:s + len(Q)], best_t[s:s + len(Q)] = d[r, k], pts[r, k], tri[k]
+        return empty
+    tree, tri_of = _surface_index(geometry, spacing)
+    d, _ = tree.query(P, distance_upper_bound=margin + spacing)
+    P = P[np.isfinite(d)]
+    if len(P) == 0:
+        return empty
+    # (point, triangle) pairs: each candidate point with the triangles of its samples in reach
+    from itertools import chain
+
+    balls = tree.query_ball_point(P, margin + spacing)
+    counts = np.fromiter(map(len, balls), np.int64, len(balls))
+    near = tri_of[np.fromiter(chain.from_iterable(balls), np.int64, int(counts.sum()))]
+    key = np.unique(np.repeat(np.arange(len(P), dtype=np.int64), counts) * len(geometry.faces) + near)
+    pairs = np.c_[key // len(geometry.faces), key % len(geometry.faces)]
+    pts = closest_point(geometry.triangles[pairs[:, 1]], P[pairs[:, 0]])
+    dist = np.linalg.norm(pts - P[pairs[:, 0]], axis=1)
+    order = np.lexsort((dist, pairs[:, 0]))                  # by point, nearest first
+    first = order[np.r_[True, pairs[order[1:], 0] != pairs[order[:-1], 0]]]
+    best_d, best_p, best_t = dist[first], pts[first], pairs[first, 1]
     keep = best_d <= margin
     return best_p[keep], -geometry.normals[best_t[keep]]
 
