@@ -207,6 +207,37 @@ def test_contact_patch_of_a_face_on_a_face_is_the_overlap_rectangle():
     np.testing.assert_allclose(N, np.tile([0, 0, -1.0], (4, 1)), atol=1e-12)
 
 
+def test_mesh_contact_patch_of_a_face_on_a_face_is_the_overlap_rectangle_and_a_curve_a_line():
+    # the same cube as a mesh shape: its surface samples within the margin are its bottom face
+    from cocoa_db.gripper import ObjectGeometry, mesh_contact_patch, surface_samples
+
+    cube = trimesh.creation.box((0.02, 0.02, 0.02))
+    samples = surface_samples(cube.vertices, cube.faces, 0.002)
+    assert len(samples) > 100 and np.abs(samples).max() <= 0.01 + 1e-12
+    big = ObjectGeometry(trimesh.creation.box((0.2, 0.2, 0.1)))
+    T = np.eye(4)
+    T[:3, 3] = [0.03, -0.02, 0.05 + 0.01 + 5e-5]
+    P, N = mesh_contact_patch(samples, T, big, margin=2e-4)
+    assert len(P) >= 36                                      # the bottom face's 11 x 11 grid at least
+    np.testing.assert_allclose(P[:, 2], 0.05, atol=1e-12)    # on the big box's top face
+    P, N = reduce_contacts(P, N, 4, np.pi)
+    np.testing.assert_allclose(sorted(map(tuple, np.round(P[:, :2], 6))),
+                               [(0.02, -0.03), (0.02, -0.01), (0.04, -0.03), (0.04, -0.01)], atol=1e-9)
+    np.testing.assert_allclose(N, np.tile([0, 0, -1.0], (4, 1)), atol=1e-12)
+    # lifted clear by more than the margin: no contact
+    T[2, 3] += 1e-3
+    assert len(mesh_contact_patch(samples, T, big, margin=2e-4)[0]) == 0
+    # a flat pad on a cylinder's side touches along a line parallel to its axis: the extreme points
+    # span the pad's length, at the cylinder's surface, normals pointing into it
+    cyl = ObjectGeometry(trimesh.creation.cylinder(radius=0.04, height=0.2, sections=256))
+    T = np.eye(4)
+    T[:3, 3] = [0.04 + 0.01 + 5e-5, 0.0, 0.0]
+    P, N = mesh_contact_patch(samples, T, cyl, margin=2e-4)
+    np.testing.assert_allclose(np.linalg.norm(P[:, :2], axis=1), 0.04, atol=1e-4)
+    assert np.ptp(P[:, 2]) == pytest.approx(0.02, abs=1e-9) and np.ptp(P[:, 1]) < 0.01
+    assert np.all(N[:, 0] < -0.99)
+
+
 def test_bad_simulation_input_names_the_argument(gripper):
     sim = GraspSimulator(gripper, load_object("box"))
     with pytest.raises(InvalidInput, match="preshape must lie"):
