@@ -186,9 +186,10 @@ def test_build_missing_and_cli(tmp_path, robot, roadmap_db):
     assert "roadmap" in KINDS
     assert store_path(tmp_path, "roadmap", "left_arm", robot) == store.path(tmp_path, "left_arm")
     assert small_config("roadmap", "left_arm", robot).samples == 1500
-    res = CliRunner().invoke(cli, ["verify", str(store.path(roadmap_db, "left_arm")), "--json"])
+    res = CliRunner().invoke(cli, ["verify", str(store.path(roadmap_db, "left_arm")), "--robot", "--json"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.output)["format"] == store.FORMAT
+    out = json.loads(res.output)
+    assert out["format"] == store.FORMAT and out["robot_check"] == "robot hash matches the robot model"
     res = CliRunner().invoke(cli, ["build", "roadmap", "--out", str(tmp_path), "--samples", "0"])
     assert res.exit_code == 2 and "samples" in res.output
     assert asdict(TINY)["samples"] == 240
