@@ -82,19 +82,19 @@ def _rotator(k: np.ndarray):
     return rot
 
 
-def _back_chain(omega, joints, names: dict):
+def _back_chain(omega, joints, names: dict, vectors: str = "gh"):
     """``back(ca, sa, cb, sb, ce, se, cf, sf, g, h) -> (g', h')``: the two wrist reference
     vectors taken back through ``joints`` in order (``R_j^T``; joint ``j``'s cosine and sine are
     the arguments ``names[j]``), compiled once per arm as straight-line code: a Python call and
     a tuple per joint and vector are what a loop of :func:`_rotator` calls costs. The same
     arithmetic, on floats or arrays alike."""
-    lines = ["def back(ca, sa, cb, sb, ce, se, cf, sf, g, h):", "    g0, g1, g2 = g", "    h0, h1, h2 = h"]
+    lines = [f"def back(ca, sa, cb, sb, ce, se, cf, sf, {', '.join(vectors)}):"] + [f"    {v}0, {v}1, {v}2 = {v}" for v in vectors]
     ns = {}
     for j in joints:
         c, s = names[j]
         k = -np.asarray(omega[j], dtype=float)
         al = _axis(k)
-        for v in "gh":
+        for v in vectors:
             x, y, z = f"{v}0", f"{v}1", f"{v}2"
             if al is None:
                 ns[f"rot{j}"] = _rotator(k)
@@ -102,7 +102,7 @@ def _back_chain(omega, joints, names: dict):
             else:
                 forms = [t.format(c=c, s=s, x=x, y=y, z=z) for t in _AXIS_FORMS[al]]
                 lines.append(f"    {x}, {y}, {z} = " + ", ".join(forms))
-    lines.append("    return (g0, g1, g2), (h0, h1, h2)")
+    lines.append("    return " + ", ".join(f"({v}0, {v}1, {v}2)" for v in vectors))
     exec("\n".join(lines), ns)   # noqa: S102 (our own text)
     return ns["back"]
 
@@ -471,7 +471,7 @@ def _sp2_arrays(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     ok = g2 >= -1e-14 * scale
     dup = g2 <= (snap * snap) * np.minimum(scale, qperp2)
     gamma = np.sqrt(np.where(dup, 0.0, np.maximum(g2, 0.0)))
-    G = np.stack([gamma, -gamma])   # (2, M): the (M,) terms broadcast, ravel() is branch-major
+    G = np.array([gamma, -gamma])     # (2, M): the (M,) terms broadcast, ravel() is branch-major
     y2 = alpha * Pn + G * Pm2
     y1 = beta * Qn + G * Qm1
     if w12 == 0.0:
@@ -508,6 +508,10 @@ def _any(x) -> bool:
     return bool(x.any()) if isinstance(x, np.ndarray) else bool(x)
 
 
+def _full(t, M: int) -> np.ndarray:
+    return t if isinstance(t, np.ndarray) and t.shape == (M,) else np.full(M, float(t))
+
+
 def _bcast(v, M: int):
     """A batch vector with its scalar components made ``(M,)`` arrays."""
     return tuple(t if isinstance(t, np.ndarray) else np.full(M, t) for t in v)
@@ -528,6 +532,10 @@ class GridSRS:
         self.ref_dots = (_dotter(scalar.vref_perp), _dotter(scalar.vref))
         self.sh_perp = (_perper(sh.w1), _perper(sh.w2))
         self.wr_perp = _perper(wr.w1)
+        names = {scalar.a: ("ca", "sa"), scalar.b: ("cb", "sb"), scalar.e: ("ce", "se")}
+        if scalar.f is not None:
+            names[scalar.f] = ("cf", "sf")
+        self.back = _back_chain(scalar.om, scalar.rest, names, "g")
         self.order = list(scalar.order)   # the columns of (a, b, e, w0, w1, w2), and their constants
         self.wide = np.array([scalar.wide[j] for j in self.order], dtype=float)
         self.mid = np.array([scalar.mid[j] for j in self.order])
@@ -547,13 +555,19 @@ class GridSRS:
             return np.zeros((0, s.n))
         W, dW, elbows, g, h = pose
         rot = s.rot_inv[f]
-        if s.lead_free:
-            g, h = rot(cf, sf, *g), rot(cf, sf, *h)
         qv = dW
-        if s.free_first:
+        if s.lead_free and s.free_first:   # g, h and W - p_f back through the free joint at once: (3, F)
             N, pf = s.N, s.pts[f]
-            y = rot(cf, sf, W[0] - pf[0], W[1] - pf[1], W[2] - pf[2])
+            Y = rot(cf, sf, *(np.array([[g[i]], [h[i]], [W[i] - pf[i]]]) for i in range(3)))
+            g, h, y = (tuple(t[k] if t.shape[1] > 1 else float(t[k, 0]) for t in Y) for k in range(3))
             qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
+        else:
+            if s.lead_free:
+                g, h = rot(cf, sf, *g), rot(cf, sf, *h)
+            if s.free_first:
+                N, pf = s.N, s.pts[f]
+                y = rot(cf, sf, W[0] - pf[0], W[1] - pf[1], W[2] - pf[2])
+                qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
         if not elbows:
             return np.zeros((0, s.n))
         part = self._shoulder(elbows, qv, cf, sf, g, h)
@@ -612,15 +626,12 @@ class GridSRS:
             if t.ndim == 1:
                 return t[fi]
             return t[ei, 0] if t.shape[1] == 1 else t.ravel()[ci]
-        cs = {a: _unit(y1, x1), b: _unit(y2, x2), e: (take(ce), take(se)), f: (take(cf), take(sf))}
-        gq = tuple(take(t) for t in g)
-        hq = tuple(take(t) for t in h)
-        for j in s.rest:
-            c, sn = cs[j]
-            gq = s.rot_inv[j](c, sn, *gq)
-            hq = s.rot_inv[j](c, sn, *hq)
+        (ca, sa), (cb, sb) = _unit(y1, x1), _unit(y2, x2)
+        # g and h as the two rows of (2, M) components: one set of array operations per joint for both
+        GH = tuple(np.array([_full(take(u), M), _full(take(w), M)]) for u, w in zip(g, h))
+        GH = self.back(ca, sa, cb, sb, take(ce), take(se), take(cf), take(sf), GH)
         th_e = take(th_e) if isinstance(th_e, np.ndarray) else np.full(M, th_e)
-        return fi, (np.arctan2(y1, x1), np.arctan2(y2, x2), th_e), _bcast(gq, M), _bcast(hq, M)
+        return fi, (np.arctan2(y1, x1), np.arctan2(y2, x2), th_e), tuple(t[0] for t in GH), tuple(t[1] for t in GH)
 
     def _wrist(self, idx, abe, gq, hq, vals):
         """Step 4 over the shoulder survivors; ``(M, n)`` solutions or None on a self-motion."""
