@@ -301,3 +301,23 @@ def test_bad_input(tmp_path):
     w.close()
     with pytest.raises(DatabaseError, match="does not exist"):
         stores.open_store(tmp_path / "missing.h5")
+
+
+def test_rows_read_on_demand(built):
+    """Store.rows: the rows asked for, paired with columns, the same as the whole read; the rows
+    read are kept; a flipped byte in a chunk it reads raises CorruptDatabase (Fletcher-32)."""
+    with stores.open_store(built, verify=False) as s:
+        whole = s["stats"]
+        r = s.rows("stats")
+        assert len(r) == len(whole) and r.shape == whole.shape
+        rows = np.array([5, 0, 152, 5, 77])
+        cols = np.array([0, 7, 3, 3, 1])
+        np.testing.assert_array_equal(r[rows, cols], whole[rows, cols])
+        np.testing.assert_array_equal(r[rows], whole[rows])
+        assert r._have.sum() == 4
+        with pytest.raises(InvalidInput, match="nope"):
+            s.rows("nope")
+    _flip(built, _dataset_offset(built, "stats"))
+    with stores.open_store(built, verify=False) as s:
+        with pytest.raises(CorruptDatabase, match="stats"):
+            s.rows("stats")[np.arange(153)]

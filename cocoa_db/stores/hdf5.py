@@ -984,16 +984,18 @@ class Store:
 
 class RowReader:
     """Rows of a stored dataset read on demand: ``reader[rows, cols]`` with integer arrays reads
-    only the HDF5 chunks holding ``rows``. The whole-dataset checksum cannot be checked on a
-    part: the chunks' Fletcher-32 checksums are (HDF5 checks them on every read of a chunk of a
-    dataset stored with them, which every large dataset is), and a failure raises
-    :class:`CorruptDatabase`."""
+    only the HDF5 chunks holding rows not read before (the rows read are kept: a repeated
+    look-up reads nothing). The whole-dataset checksum cannot be checked on a part: the chunks'
+    Fletcher-32 checksums are (HDF5 checks them on every read of a chunk of a dataset stored with
+    them, which every large dataset is), and a failure raises :class:`CorruptDatabase`."""
 
     def __init__(self, store: Store, name: str):
         self._store, self.name = store, name
         self._ds = store._f[name]
         self.shape = tuple(self._ds.shape)
         self.dtype = self._ds.dtype
+        self._rows = None                 # (N, ...) the rows read so far (allocated on first use)
+        self._have = np.zeros(self.shape[0], dtype=bool)
 
     def __len__(self) -> int:
         return self.shape[0]
@@ -1001,12 +1003,16 @@ class RowReader:
     def __getitem__(self, key):
         rows, cols = key if isinstance(key, tuple) else (key, slice(None))
         rows = np.asarray(rows, dtype=np.int64)
-        uniq, inv = np.unique(rows, return_inverse=True)
-        try:
-            block = np.asarray(self._ds[uniq.tolist()]) if len(uniq) else np.zeros((0,) + self.shape[1:], self.dtype)
-        except (OSError, RuntimeError, ValueError) as exc:
-            raise self._store._corrupt(self.name, f"cannot be read ({exc})") from None
-        return block[inv.reshape(rows.shape), cols]      # cols: a slice, or paired with rows
+        if self._rows is None:
+            self._rows = np.empty(self.shape, dtype=self.dtype)
+        missing = np.unique(rows[~self._have[rows]])
+        if len(missing):
+            try:
+                self._rows[missing] = np.asarray(self._ds[missing.tolist()])
+            except (OSError, RuntimeError, ValueError) as exc:
+                raise self._store._corrupt(self.name, f"cannot be read ({exc})") from None
+            self._have[missing] = True
+        return self._rows[rows, cols]      # cols: a slice, or paired with rows
 
 
 def _rebuild_hint(attrs: dict, rebuild_command: str | None) -> str:
