@@ -159,6 +159,8 @@ class Simulation:
         self._sq = np.zeros(n)
         self._count = 0
         self._max = np.zeros(n)
+        self._live = None        # while a motion runs: what live_state() reads (another thread)
+        self._live_base = None   # while a drive runs: its planned (t (T,), poses (T, 3))
 
     # ----- state -------------------------------------------------------------------------
     @property
@@ -178,6 +180,32 @@ class Simulation:
     def true_state(self) -> RobotState:
         """The true joints and base pose (ground truth)."""
         return RobotState(self.names, self.q_true, BasePose.from_array(self.pose_true))
+
+    def live_state(self) -> dict:
+        """The state while a motion runs, for a live view from another thread: ``q (nv,)`` as
+        measured, ``base_pose (3,)`` (the odometry over the joint states of each call so far in
+        this motion; exact again when it ends), and the demand: ``q_command (nv,)`` and
+        ``base_command (3,)``, where the trajectory has the robot now. Between motions the demand
+        is the measured state."""
+        q = self.controller.current_positions()
+        live = self._live
+        if live is None:
+            pose = self.pose_measured.copy()
+            return {"q": q, "base_pose": pose, "q_command": q.copy(), "base_command": pose.copy()}
+        t = self.controller.time - live["t0"]
+        traj = live["traj"]
+        q_cmd = q.copy()
+        for j, name in enumerate(traj.joint_names):
+            q_cmd[self.names.index(name)] = np.interp(t, traj.times, traj.positions[:, j])
+        pose, base_cmd = live["pose"], live["pose"].copy()
+        if self.geometry is not None and t > live["t"]:
+            pose = odometry_from_joint_states(self.geometry, np.vstack([live["q"][self._steer], q[self._steer]]),
+                                              np.vstack([live["q"][self._drive], q[self._drive]]), t - live["t"], pose)[-1]
+            live.update(pose=pose, q=q, t=t)
+        base = self._live_base
+        if base is not None:
+            base_cmd = np.array([np.interp(t, base[0], base[1][:, i]) for i in range(3)])
+        return {"q": q, "base_pose": np.array(pose), "q_command": q_cmd, "base_command": base_cmd}
 
     def correct_odometry(self, base_pose) -> None:
         """Replace the odometry's estimate by ``base_pose (3,)`` ``(x, y, yaw)`` (a localization)."""
@@ -221,7 +249,12 @@ class Simulation:
             traj = JointTrajectory(tuple(moving) + tuple(rest), traj.times,
                                    np.hstack([traj.positions, np.tile(hold, (len(traj.times), 1))]))
         t0 = time.perf_counter()
-        log = ctl.execute(traj)
+        self._live = {"t0": ctl.time, "traj": traj, "pose": self.pose_measured.copy(), "q": before_meas, "t": 0.0}
+        try:
+            log = ctl.execute(traj)
+        except BaseException:
+            self._live = None
+            raise
         wall = time.perf_counter() - t0
         self._q_true = log.true[-1].copy()
         err = np.abs(log.demand - log.true)
@@ -229,6 +262,7 @@ class Simulation:
         self._count += len(err)
         self._max = np.maximum(self._max, err.max(axis=0))
         self._integrate_odometry(log, before_true, before_meas)
+        self._live = None    # after the odometry: a live view never sees the pose from before the motion
         sim = float(len(log.t) * self.config.cycle_time)
         self.sim_time += sim
         self.wall_time += wall
@@ -304,7 +338,11 @@ class Simulation:
                                   steer0=q[self._steer])
         names = tuple(self.names[i] for i in self._steer) + tuple(self.names[i] for i in self._drive)
         pos = np.hstack([bt.steer, bt.wheel_angle + q[self._drive]])
-        return self.execute(JointTrajectory(names, bt.t, pos), label)
+        self._live_base = (bt.t, bt.poses)
+        try:
+            return self.execute(JointTrajectory(names, bt.t, pos), label)
+        finally:
+            self._live_base = None
 
     def execute_navigation_plan(self, plan, label: str, checker=None,
                                 limits: BaseMotionLimits | None = None) -> tuple[ExecutionRecord, np.ndarray]:

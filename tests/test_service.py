@@ -279,9 +279,18 @@ def test_plan_runs_through_executions(server, planner, placement):
     states = [e for e in events if e["type"] == "joint_state"]
     assert len(states) >= 5 and len(states[0]["q"]) == planner.robot.nv
     assert all(b["t"] >= a["t"] for a, b in zip(states, states[1:]))
+    assert all(len(e["q_command"]) == planner.robot.nv and len(e["base_pose"]) == len(e["base_command"]) == 3
+               for e in states)
     info = m.ExecutionInfo.model_validate(c.execution(run["execution_id"]))
     assert info.state == "succeeded" and info.progress == 1.0, info
     assert np.allclose(info.base_pose[:2], place.base_pose[:2], atol=0.05)
+    # live: the base moves along the drive (odometry of the sampled joint states), the demand leads it
+    start, end = np.asarray(nav.start[:2]), np.asarray(info.base_pose[:2])
+    away = [e for e in states if min(np.linalg.norm(np.subtract(e["base_pose"][:2], p)) for p in (start, end)) > 0.1]
+    assert away, [e["base_pose"] for e in states]
+    assert all(np.linalg.norm(np.subtract(e["base_command"][:2], e["base_pose"][:2])) < 0.3 for e in states)
+    assert any(np.max(np.abs(np.subtract(e["q_command"], e["q"]))) > 1e-5 for e in states)   # the wheels' demand leads
+    assert all(np.linalg.norm(np.subtract(b["base_pose"][:2], a["base_pose"][:2])) < 0.5 for a, b in zip(states, states[1:]))
     assert max(info.max_tracking_error.values()) < 0.1
     # stand where the controller brought the robot, torso raised, then grasp
     placed = c.execute(places.plan_id)

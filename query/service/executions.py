@@ -10,7 +10,8 @@ worker reads its progress from the shared state:
 - ``executions/<id>.json``: state (queued, running, succeeded, failed, stopped), progress, the
   finished steps with their tracking errors, the worker's pid;
 - ``executions/<id>.events``: one JSON line per event: ``joint_state`` (simulated time ``t`` s,
-  measured ``q (nv,)``) every 1 / :data:`EVENT_HZ` s of wall time while the controller runs,
+  measured ``q (nv,)`` and ``base_pose [x, y, yaw]``, the demand ``q_command (nv,)`` and
+  ``base_command``: ``Simulation.live_state``) every 1 / :data:`EVENT_HZ` s of wall time while the controller runs,
   ``step_started``, ``step_done`` (its record), ``end`` (the final state);
 - ``executions/<id>.stop``: a quick-stop request, set by ``DELETE`` on any worker. The running
   worker asks every drive for a quick stop (``Simulation.request_quick_stop``): the controller's
@@ -218,7 +219,9 @@ class _Sampler(threading.Thread):
                 self._stopping = True
                 self.sim.request_quick_stop()
                 self.events.write("quick_stop", t=round(ctl.time, 4))
-            self.events.write("joint_state", t=round(ctl.time, 4), q=np.round(ctl.current_positions(), 6).tolist())
+            live = self.sim.live_state()   # measured q and base pose, and the demand (the ghost of a live view)
+            self.events.write("joint_state", t=round(ctl.time, 4),
+                              **{k: np.round(v, 6).tolist() for k, v in live.items()})
 
     def stop(self) -> None:
         self._done.set()
