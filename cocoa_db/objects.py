@@ -10,8 +10,15 @@ object is dropping a mesh in the library's folder and adding one YAML entry.
 >>> mug.mesh.is_watertight, mug.friction, mug.characteristic_length   # (True, 0.4, ~0.06 m)
 >>> [load_object(n) for n in object_names()]                          # the whole library
 
+A user's mesh is an object too: :func:`mesh_object` (``cocoa-db build grasp --mesh FILE``; a
+mesh file is also a library of one object, named after its stem). Scenes and queries find
+objects by kind with :func:`find_object`: the user objects registered in this process
+(:func:`register_object`, :func:`use_library`: a scene's mesh entries and libraries,
+``--library``), then the built-in library; one kind names one mesh.
+
 Bad input gets a typed error: :class:`UnknownObject` for a name not in the library,
-:class:`InvalidMesh` for an empty, unreadable or non-watertight mesh, and
+:class:`InvalidMesh` for a missing, unreadable, empty, non-finite, too large or non-watertight
+mesh (naming the file), and
 :class:`~cocoa_db.errors.InvalidInput` for a bad property. Both subclass ``InvalidInput``.
 """
 
