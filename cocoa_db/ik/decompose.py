@@ -450,7 +450,9 @@ class DecompositionIK(SolverBase):
         srt = np.sort(np.atleast_2d(fv), axis=1)
         across = bool(np.any(srt[:, 1:] == srt[:, :-1]))
         c = int(self.config.chunk_poses)
-        parts = [self._solve_targets(T, tpose[i:i + c], tfree[i:i + c], (tc[i:i + c], ts[i:i + c]), across)
+        G = T @ self._M_inv                                   # g before the free joint, per pose
+        GH = (G, invert_transforms(G) if self.family.reversed else G)
+        parts = [self._solve_targets(T, GH, tpose[i:i + c], tfree[i:i + c], (tc[i:i + c], ts[i:i + c]), across)
                  for i in range(0, len(tpose), c)]
         if not parts:
             return np.zeros(0, np.int64), np.zeros((0, self.n)), np.zeros(0)
@@ -459,10 +461,10 @@ class DecompositionIK(SolverBase):
         q = np.concatenate([p[1] for p in parts])
         return pose, q, (q[:, self.free_index] if self.free_index is not None else np.zeros(len(pose)))
 
-    def _six_targets(self, T, tpose, cs):
+    def _six_targets(self, G, tpose, cs):
         """The 6R targets ``g`` of the family's chain (free joint removed, inverted if so), as a
         batch transform ``(R[i][j], t[i])`` of arrays ``(K,)``."""
-        G = T @ self._M_inv                                   # per pose, then per target
+        # G = T M^-1 per pose (made once per call), then per target
         R = [[np.ascontiguousarray(G[tpose, i, j]) for j in range(3)] for i in range(3)]
         t = tuple(np.ascontiguousarray(G[tpose, i, 3]) for i in range(3))
         f = self.free_index
@@ -483,15 +485,12 @@ class DecompositionIK(SolverBase):
             R = Rt
         return R, t
 
-    def _target_vectors(self, T, tpose, cs, point, dirs):
+    def _target_vectors(self, G, tpose, cs, point, dirs):
         """``g point`` and ``R_g d`` for each ``d`` in ``dirs`` per target (batch vectors), ``g``
         the 6R target of :meth:`_six_targets`, without forming it: ``g`` is ``H`` (``G = T M^-1``
         or its inverse, per pose) composed with the free joint's motion; what ``H`` does is done
-        once per pose, and only the free rotation per target."""
-        G = T @ self._M_inv
+        once per pose, and only the free rotation per target. ``G``: ``H`` per pose."""
         f, rev = self.free_index, self.family.reversed
-        if rev:
-            G = invert_transforms(G)
         # the free motion e_f(-v) (free last) or e_f(-v) on the left (free first); inverted chain:
         # g = (G e)^-1 = e^-1 G^-1 (free last: outer) or G^-1 e^-1 (free first: inner)
         outer = f is not None and ((f == 0) != rev)
@@ -521,14 +520,14 @@ class DecompositionIK(SolverBase):
             out.append(tuple(A[tpose, i] + cs[0] * B[tpose, i] + (sg * cs[1]) * C[tpose, i] for i in range(3)))
         return out
 
-    def _solve_targets(self, T, tpose, tfree, tcs, across):
+    def _solve_targets(self, T, GH, tpose, tfree, tcs, across):
         fam = self._fam
         rows = _Rows(len(tpose), self._inside)
         if fam.name == "three_parallel":
-            Rg, tg = self._six_targets(T, tpose, tcs)
+            Rg, tg = self._six_targets(GH[0], tpose, tcs)
             found = _three_parallel(fam, Rg, tg, rows)
         else:
-            W, Rk5, Rv = self._target_vectors(T, tpose, tcs, fam.point, (fam.omega[5], _perpendicular(fam.omega[5])))
+            W, Rk5, Rv = self._target_vectors(GH[1], tpose, tcs, fam.point, (fam.omega[5], _perpendicular(fam.omega[5])))
             found = _position_spherical(fam, W, rows) and _wrist_spherical(fam, Rk5, Rv, rows)
         if not found:
             return np.zeros(0, np.int64), np.zeros((0, self.n))
