@@ -324,8 +324,11 @@ class ScalarSRS:
         self.vref, self.vref_perp = _floats(ik._vref), _floats(ik._vref_perp)
         self.lims = self._limits(ik)
         self.free_first = self.f is not None and not (self.f == 2 or self.f > self.b)
-        # inline limit tests: None or (cos mid, sin mid, cos^2 half, cos half >= 0)
-        self.L = [None if lim is None else (lim[0], lim[1], lim[2] * lim[2], lim[2] >= 0.0) for lim in self.lims]
+        # inline limit tests: None or (cos mid, sin mid, cos^2 half, cos half >= 0); None also where
+        # the test passes every angle in floating point: mid 0 and cos^2 half == 1 (a range of
+        # 2 pi - 7e-9 as +-3.14159265 with its slack), as x^2 <= fl(x^2 + y^2) always holds
+        self.L = [None if lim is None or (lim[:2] == (1.0, 0.0) and lim[2] < 0.0 and lim[2] * lim[2] >= 1.0)
+                  else (lim[0], lim[1], lim[2] * lim[2], lim[2] >= 0.0) for lim in self.lims]
         self.lead_free = self.f == 0 and self.w[0] > 0
         self.rest = [j for j in range(self.w[0]) if not (self.lead_free and j == self.f)]
         names = {self.a: ("ca", "sa"), self.b: ("cb", "sb"), self.e: ("ce", "se")}
@@ -428,35 +431,14 @@ def free_floats(free_values, has_free: bool) -> list | None:
 
 
 def _dotter(k):
-    """``v -> k . v`` for the constant ``k (3,)``, skipping its zero entries and multiplying by
-    none of its +-1 entries: over arrays every skipped term is an array operation saved (the
-    sum differs from the full one only in the sign of a zero)."""
-    terms = [(i, float(c)) for i, c in enumerate(k) if c != 0.0]
-
-    def dot(v):
-        out = None
-        for i, c in terms:
-            if out is None:
-                out = v[i] if c == 1.0 else -v[i] if c == -1.0 else c * v[i]
-            else:
-                out = out + v[i] if c == 1.0 else out - v[i] if c == -1.0 else out + c * v[i]
-        return 0.0 if out is None else out
-    return dot
+    """``v -> k . v`` for the constant ``k (3,)`` as :func:`_dot_text` compiles it: over arrays
+    every zero or +-1 entry of ``k`` is an array operation saved."""
+    return eval("lambda v: " + _dot_text(k, ("v[0]", "v[1]", "v[2]")))   # noqa: S307 (our own text)
 
 
 def _perper(k):
-    """``(v, kv) -> |v - kv k|^2`` for the constant unit ``k``, summed component-wise as
-    :class:`ScalarSRS` does, the components that vanish identically (``k = +-e_i``) skipped."""
-    nz = [i for i, c in enumerate(k) if float(c) != 0.0]
-    if len(nz) == 1 and abs(float(k[nz[0]])) == 1.0:
-        rest = [i for i in range(3) if i != nz[0]]
-        return lambda v, kv: v[rest[0]] * v[rest[0]] + v[rest[1]] * v[rest[1]]
-    k0, k1, k2 = (float(c) for c in k)
-
-    def perp(v, kv):
-        d0, d1, d2 = v[0] - k0 * kv, v[1] - k1 * kv, v[2] - k2 * kv
-        return d0 * d0 + d1 * d1 + d2 * d2
-    return perp
+    """``(v, kv) -> |v - kv k|^2`` for the constant unit ``k`` as :func:`_perp_text` compiles it."""
+    return eval("lambda v, kv: " + _perp_text(k, ("v[0]", "v[1]", "v[2]"), "kv"))   # noqa: S307 (our own text)
 
 
 def _sp2_arrays(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
