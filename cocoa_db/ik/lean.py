@@ -480,14 +480,14 @@ def _unit(y, x):
     """``(cos, sin)`` of ``atan2(y, x)`` without trigonometry ((1, 0) where both vanish)."""
     h = np.hypot(x, y)
     zero = h <= 0.0
-    if zero.any():
+    if np.count_nonzero(zero):   # a C call: ndarray.any() goes through Python
         h = np.where(zero, 1.0, h)
         return np.where(zero, 1.0, x / h), np.where(zero, 0.0, y / h)
     return x / h, y / h
 
 
 def _any(x) -> bool:
-    return bool(x.any()) if isinstance(x, np.ndarray) else bool(x)
+    return np.count_nonzero(x) > 0 if isinstance(x, np.ndarray) else bool(x)
 
 
 def _full(t, M: int) -> np.ndarray:
@@ -520,6 +520,7 @@ class GridSRS:
         self.back = _back_chain(scalar.om, scalar.rest, names, "g")
         self.order = list(scalar.order)   # the columns of (a, b, e, w0, w1, w2), and their constants
         self.wide = np.array([scalar.wide[j] for j in self.order], dtype=float)
+        self.any_wide = bool(self.wide.any())
         self.mid = np.array([scalar.mid[j] for j in self.order])
         self.lo, self.hi = np.array([scalar.lo[j] for j in self.order]), np.array([scalar.hi[j] for j in self.order])
 
@@ -530,7 +531,7 @@ class GridSRS:
         f = s.f
         if s.check:
             keep = (vals >= s.lo[f] - s.tol) & (vals <= s.hi[f] + s.tol)
-            if not keep.all():
+            if np.count_nonzero(keep) < len(keep):
                 vals, cf, sf = vals[keep], cf[keep], sf[keep]
         pose = s._pose(r)
         if pose is None or len(vals) == 0:
@@ -645,7 +646,7 @@ class GridSRS:
         q = np.empty((len(src), s.n))
         th = np.stack([abe[0][src], abe[1][src], abe[2][src], np.arctan2(y1, x1), np.arctan2(y2, x2),
                        np.arctan2(y6, x6)], axis=1)
-        if self.wide.any():
+        if self.any_wide:
             th = th + TWO_PI * np.round((self.mid - th) / TWO_PI) * self.wide
         q[:, self.order] = np.minimum(np.maximum(th, self.lo), self.hi) if s.check else th
         q[:, s.f] = vals[idx[src]]
