@@ -1,17 +1,21 @@
-"""The single-call path of the S-R-S solver: one pose, one free value, in plain Python floats.
+"""The single-call paths of the S-R-S solver: one pose with its free value in plain Python
+floats (:class:`ScalarSRS`), one pose over the free grid in small numpy arrays (:class:`GridSRS`).
 
 A batched numpy call costs ~1 us per array operation whatever the array's size, and the
 closed form of :mod:`cocoa_db.ik.analytic` takes a few hundred of them, so one pose paid
 ~600 us for work that is ~2,000 floating-point operations. Here the same decomposition
 (elbow by the law of cosines, subproblem 2 on the shoulder pair, subproblem 2 + 1 on the
-wrist) runs on floats with the model's constants read once (:class:`ScalarSRS`); rotations
-about coordinate axes are specialised when the solver is built.
+wrist) runs on floats, its shoulder and wrist steps compiled per arm as straight-line Python
+with the model's constants in the text (:func:`_compile`); over the grid, the elbow stays in
+floats (it does not depend on the free value) and the rest runs on arrays over (elbow branch,
+free value, branch).
 
-It takes exactly the decisions of the batched solver (same formulas, same tolerances, same
-double-root snap) and returns None -- "use the batched path" -- wherever that solver would
+Both take exactly the decisions of the batched solver (same formulas, same tolerances, same
+double-root snap) and return None -- "use the batched path" -- wherever that solver would
 treat a self-motion (an axis in line with another: straight elbow, wrist centre on a
 shoulder axis, wrist axes in line), so degenerate poses keep one implementation.
-``tests/test_ik.py::test_lean_single_call_equals_batch`` checks the two agree.
+``tests/test_ik_latency.py`` and ``tests/test_ik.py::test_lean_single_call_equals_batch``
+check they agree.
 """
 
 from __future__ import annotations
