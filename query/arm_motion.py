@@ -7,11 +7,14 @@ links (and its gripper's) against every other robot link and against the obstacl
 reach. The pairs between parts that do not move are checked once, for the start.
 
 Pipeline of :func:`plan_arm_motion`: the start checked (the whole robot); a joint goal, or
-the collision-free IK solutions of a tool-pose goal as OMPL goal states (the closest first);
-OMPL through the query layer's adapter (:mod:`._ompl`; RRTConnect by default) on the arm's
-joint box with every motion checked every ``resolution`` rad (Euclidean in joint space, so no
-joint moves more between checks); shortcut smoothing (OMPL's vertex reduction and partial
-shortcuts, then a greedy string-pulling pass); corner blending (circular arcs within
+the collision-free IK solutions of a tool-pose goal as goal states (the closest first); by
+default a lazy search of the arm's offline roadmap (``roadmap.<arm>.h5``, :func:`roadmap_path`:
+A* on the graph, the candidate path's nodes and edges checked against the scene, blocked ones
+dropped and the search run again), else, or when the roadmap has no clear path, OMPL through
+the query layer's adapter (:mod:`._ompl`; RRTConnect) on the arm's joint box, within one time
+budget, every motion checked every ``planning_resolution`` rad (Euclidean in joint space, so no
+joint moves more between checks); shortcut smoothing (for OMPL's paths its vertex reduction and
+partial shortcuts, then for every path a greedy string-pulling pass); corner blending (circular arcs within
 ``max_deviation`` rad, the whole blended path re-checked every ``resolution`` rad, the blends
 shrunk where it touches); a rest-to-rest trajectory within the joint velocity limits (2 rad/s for CoCoA, times ``velocity_scale``) and
 acceleration limits (default 3 rad/s^2).
@@ -232,8 +235,7 @@ class ArmCollisionModel:
         self._idx = np.array([iq for iq, _ in self._slots])
         self.n_checks = 0
         self._pin = pin
-        #: what roadmap searches learnt about this scene and placement (:func:`roadmap_path`)
-        self.roadmap_memo: dict = {}
+        self.roadmap_memo: dict = {}   #: the roadmap nodes and edges found clear here (:func:`roadmap_path`)
 
     def _attach(self, pin, gm, model, arm, held, link_of, robot) -> None:
         """Add the held object as a geometry of the tool's parent joint, paired with every
@@ -541,7 +543,9 @@ def _graph_of(table) -> _RoadmapGraph:
     for t, g in _ROADMAPS.values():
         if t is table:
             return g
-    g = _RoadmapGraph(table)
+    g = _RoadmapGraph(table)        # a table not opened by load_roadmap: keep the last few
+    for k in [k for k in _ROADMAPS if k[0] == "table"][:-3]:
+        del _ROADMAPS[k]
     _ROADMAPS[("table", id(table))] = (table, g)
     return g
 
