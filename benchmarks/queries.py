@@ -27,7 +27,8 @@ The figures of issue 20 (base placement and grasps), in under a minute on an idl
 
     .venv/bin/python benchmarks/queries.py --db DIR --only grasps,base_poses --runs 20 --seeds 50 --profile
 - arm_motion(): table_mugs, left arm, from the tucked arm to ``--runs`` free goals above the
-  table, with the default planner (RRTConnect) and with KPIECE1 on the same goals and seeds.
+  table: the default planner (the roadmap, ``roadmap.left_arm.h5`` in ``--db``, built there if
+  missing) against RRTConnect and KPIECE1 on the same goals and seeds (benchmarks/_arm_motion.py).
 """
 
 from __future__ import annotations
@@ -268,42 +269,6 @@ def print_base_poses(bp: dict, profile: bool) -> None:
             print(f"  {obj:17s} error: {e[:160]}")
 
 
-def bench_arm_motion(robot, runs: int) -> dict:
-    """From the tucked arm to ``runs`` free joint goals above the table: the default planner
-    (RRTConnect) and KPIECE1 on the same goals and seeds. KPIECE1 is faster here, but with it as
-    the default (``ArmMotionConfig(planner="kpiece")``) benchmarks/scenarios.py timed out in 4 of
-    10 mugs runs and 8 of 10 mobile runs, so RRTConnect stays the default."""
-    from dataclasses import replace
-
-    from cocoa_db.query import Planner
-
-    p = Planner(robot, None, "table_mugs")
-    arm = robot.manipulator("left_arm")
-    ch = p.arm_checker(arm)
-    rng = np.random.default_rng(0)
-    goals = []
-    while len(goals) < runs:
-        g = rng.uniform(arm.lower, arm.upper)
-        if not ch.in_collision(g) and robot.frame_poses(arm.full_configuration(g, p.q), [arm.tool_frame])[0][2, 3] > 0.85:
-            goals.append(g)
-    out = {}
-    for planner in (p.arm_motion_config.planner, "kpiece"):
-        cfg = replace(p.arm_motion_config, planner=planner)
-        times, durations, lengths, fails = [], [], [], 0
-        for k, g in enumerate(goals):
-            t = time.perf_counter()
-            try:
-                plan = p.arm_motion("left_arm", None, g, seed=k, config=cfg)
-                durations.append(plan.duration)
-                lengths.append(plan.length)
-            except Exception:  # noqa: BLE001 - counted
-                fails += 1
-            times.append(time.perf_counter() - t)
-        out[planner] = {"time": stats(times), "trajectory_duration_s": stats(durations), "length_rad": stats(lengths),
-                        "success": (runs - fails) / runs}
-    return out
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--db", default=os.environ.get("COCOA_DB_DIR", "db"), help="database folder")
@@ -340,16 +305,12 @@ def main(argv=None) -> int:
         report["base_poses"] = bench_base_poses(robot, db, args.seeds)
         print_base_poses(report["base_poses"], args.profile)
     if "arm_motion" in only:
-        am = report["arm_motion"] = bench_arm_motion(robot, args.runs)
-        print("\narm_motion() on table_mugs, left arm, from the tucked arm to free goals above the table:")
-        for planner, v in am.items():
-            print(f"  {planner:10s} {ms(v['time'])}, success {100 * v['success']:.0f}%, trajectory duration median "
-                  f"{v['trajectory_duration_s'].get('median', float('nan')):.2f} s, path median "
-                  f"{v['length_rad'].get('median', float('nan')):.2f} rad")
-        a, b = list(am.values())
-        if a["time"].get("n") and b["time"].get("n") and len(am) == 2:
-            print(f"  kpiece / default: median {b['time']['median'] / a['time']['median']:.2f}x, "
-                  f"p95 {b['time']['p95'] / a['time']['p95']:.2f}x the time")
+        # the roadmap (built in --db if missing) against RRTConnect and KPIECE1: benchmarks/_arm_motion.py
+        from _arm_motion import bench as bench_arm_roadmap, print_report as print_arm_roadmap
+
+        am = report["arm_motion"] = bench_arm_roadmap(robot, db, args.runs)
+        print()
+        print_arm_roadmap(am)
     report["uptime_end"] = uptime()
     print(f"\nload at end: {report['uptime_end']}")
     if args.json:
