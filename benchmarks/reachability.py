@@ -7,6 +7,10 @@ checked with IK; time per query).
     .venv/bin/python benchmarks/reachability.py --configs 0.08:72    # a subset
     .venv/bin/python benchmarks/reachability.py --full-slow          # also build 0.03/576 for real (long)
     .venv/bin/python benchmarks/reachability.py --json
+    # issue 15: where a 0.04 m x 72 build's CPU time goes (IK counting, the self-collision
+    # filter, manipulability, the store writes), CoCoA and the stock arms, nothing built:
+    .venv/bin/python benchmarks/reachability.py --configs "" --no-extrapolate --check-poses 0 --ir-targets 0 \
+        --profile-chunks 6 --profile-robots cocoa,ur5,panda
 
 The peer is the thesis: OpenRAVE's serial loop, about 12 hours for one CoCoA arm at 0.04 m and
 72 rotations. Builds use the default executor (a process pool over all CPUs). The independent
@@ -97,53 +101,105 @@ def extrapolate(robot, delta, level, workers, fraction, seed=0):
     }
 
 
-def cpu_profile(robot, delta, level, n_chunks, seed=0):
-    """CPU seconds of the build's work, split into IK counting, manipulability and the rest,
-    from a sample of chunks run in this process (what bounds the build on an idle machine)."""
-    from cocoa_db import jobs
-    from cocoa_db.generators import reachability as gen
+def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
+    """CPU seconds of the build's work, split into IK counting (the solver alone), the
+    self-collision filter (the tables' lookups on every solution), manipulability, the rest of
+    the work, and the driver's store writes (segments, then the commit's HDF5 file), from a
+    sample of chunks run in this process (what bounds the build on an idle machine)."""
+    import dataclasses
 
-    cfg = gen.ReachabilityConfig(xyz_delta=delta, rotation_level=level)
+    from cocoa_db import jobs, stores
+    from cocoa_db.generators import reachability as gen
+    from cocoa_db.spatial import make_transforms
+
+    cfg = gen.ReachabilityConfig(manipulator=manipulator, xyz_delta=delta, rotation_level=level)
     arm = robot.manipulator(cfg.manipulator)
-    chunks = gen.plan(arm, cfg)
+    urdf, srdf = getattr(robot, "urdf_path", None), getattr(robot, "srdf_path", None)
+    chunks = gen.plan(arm, cfg, urdf=urdf, srdf=srdf)
     rng = np.random.default_rng(seed)
     sample = [chunks[i] for i in sorted(rng.choice(len(chunks), min(n_chunks, len(chunks)), replace=False))]
     gen.work(sample[0])                                     # warm the caches
     ctx = next(iter(gen._CONTEXT.values()))
+    accept, t_accept = ctx["accept"], [0.0]
+
+    def timed_accept(q):
+        t0 = time.process_time()
+        out = accept(q)
+        t_accept[0] += time.process_time() - t0
+        return out
+
     full = no_manip = ik = 0.0
-    n_ik = 0
+    n_ik, outs = 0, []
     for c in sample:
         t = time.process_time()
         a = gen.work(c)
         full += time.process_time() - t
+        outs.append((c, a))
         c0 = jobs.Chunk(c.id, c.seed, dict(c.payload, manipulability_rotations=0), c.weight)
         t = time.process_time()
         gen.work(c0)
         no_manip += time.process_time() - t
-        # the IK calls alone, on the poses the chunk gives to IK
+        # the IK calls alone, on the poses the chunk gives to IK, then with the self-collision filter
         grid = gen._grid_from(c.payload)
         P = grid.centres(c.payload["voxels"])
-        W = P[:, None, :] + np.einsum("rij,j->ri", ctx["Rs"], ctx["prune"].wrist_in_tool)[None]
-        d = np.linalg.norm(W - ctx["prune"].shoulder, axis=-1)
-        vi, ri = np.nonzero((d >= ctx["prune"].wrist_min) & (d <= ctx["prune"].wrist_max))
-        from cocoa_db.spatial import make_transforms
-
+        pr = ctx["prune"]
+        keep = np.ones((len(P), len(ctx["Rs"])), bool)
+        if pr.wrist_in_tool is not None:
+            d = np.linalg.norm(P[:, None, :] + np.einsum("rij,j->ri", ctx["Rs"], pr.wrist_in_tool)[None] - pr.shoulder, axis=-1)
+            keep = (d >= pr.wrist_min) & (d <= pr.wrist_max)
+        vi, ri = np.nonzero(keep)
         Ts = make_transforms(ctx["Rs"][ri], P[vi])
         t = time.process_time()
         for s0 in range(0, len(Ts), 4096):
-            gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], ctx["accept"])
+            gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], None)
         ik += time.process_time() - t
+        if accept is not None:
+            for s0 in range(0, len(Ts), 4096):
+                gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], timed_accept)
         n_ik += a["n_ik"]
+    # the driver's writes: the sample's segments, and a commit (its fixed datasets at full size)
+    with tempfile.TemporaryDirectory() as tmp:
+        w = stores.create(Path(tmp) / "r.h5", format=stores.reachability.FORMAT,
+                          format_version=stores.reachability.FORMAT_VERSION,
+                          robot_hash=stores.reachability.kinematics_hash(arm), manipulator=cfg.manipulator,
+                          config=dataclasses.asdict(cfg), generator_version=gen.GENERATOR_VERSION,
+                          rebuild_command="benchmark", resume=False)
+        with w:
+            t = time.process_time()
+            for c, a in outs:
+                gen.merge(w, c, a, cfg.n_rotations)
+            merge = time.process_time() - t
+            K = gen.make_grid(arm, delta).K
+            t = time.process_time()
+            for name in ("reachability", "density", "manipulability"):
+                w.write(name, np.zeros((K, K, K)), units="1")
+            w.commit()
+            commit = time.process_time() - t
     scale = len(chunks) / len(sample)
-    free = len(ctx["solver"].free_grid()) if hasattr(ctx["solver"], "free_grid") else None
+    solver = ctx["solver"]
+    free = len(solver.free_grid()) if getattr(solver, "free_index", None) is not None else 1
     return {
+        "arm": manipulator if manipulator == "left_arm" else f"{Path(str(urdf)).stem}:{manipulator}",
         "xyz_delta_m": delta, "rotations": cfg.n_rotations, "chunks_sampled": len(sample), "chunks": len(chunks),
+        "solver": type(solver).__name__,
         "cpu_seconds_total_est": round(full * scale, 1), "cpu_seconds_ik_count_est": round(ik * scale, 1),
+        "cpu_seconds_self_collision_est": round(t_accept[0] * scale, 1),
         "cpu_seconds_manipulability_est": round((full - no_manip) * scale, 1),
-        "cpu_seconds_rest_est": round((no_manip - ik) * scale, 1),
+        "cpu_seconds_rest_est": round((no_manip - ik - t_accept[0]) * scale, 1),
+        "cpu_seconds_store_est": round(merge * scale + commit, 1),
         "ik_us_per_pose": round(1e6 * ik / max(n_ik, 1), 2), "free_values_per_pose": free,
-        "ideal_wall_seconds_on_cpus": round(full * scale / (os.cpu_count() or 1), 1),
+        "ik_us_per_pose_x_free": round(1e6 * ik / max(n_ik, 1) / free, 3),
+        "ideal_wall_seconds_on_cpus": round((full * scale + merge * scale + commit) / (os.cpu_count() or 1), 1),
+        "load": load(),
     }
+
+
+def _stock_robot(name, out_dir):
+    """example-robot-data's UR5 or Panda through the loader (cocoa_db.ik._stock)."""
+    from cocoa_db.ik._stock import stock_urdf
+    from cocoa_db.robot import load_robot
+
+    return load_robot(*stock_urdf(name, out_dir))
 
 
 def agreement(robot, path, n, seed=0):
@@ -273,6 +329,8 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
     ap.add_argument("--check-poses", type=int, default=2000, help="poses per side of the independent IK check (0: skip)")
     ap.add_argument("--ir-targets", type=int, default=100, help="inverse reachability targets (0: skip)")
     ap.add_argument("--profile-chunks", type=int, default=12, help="chunks of 0.04:72 profiled for CPU time (0: skip)")
+    ap.add_argument("--profile-robots", default="cocoa", help="arms profiled, comma separated: cocoa, ur5, panda "
+                    "(example-robot-data's stock files)")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all CPUs)")
     ap.add_argument("--out", default=None, help="keep the databases in this directory (default: a temporary one)")
     ap.add_argument("--json", action="store_true")
@@ -304,8 +362,11 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
             print(f"estimate 0.03 m x 576: {e['estimated_build_seconds']:.0f} s from {e['chunks_timed']}/{e['chunks']} "
                   f"chunks in {e['sample_seconds']} s", file=sys.stderr)
         if args.profile_chunks > 0:
-            report["profile"] = cpu_profile(robot, 0.04, 0, args.profile_chunks)
-            print(f"profile 0.04 m x 72: {json.dumps(report['profile'])}", file=sys.stderr)
+            report["profile"] = []
+            for name in args.profile_robots.split(","):
+                rob, man = (robot, "left_arm") if name == "cocoa" else (_stock_robot(name, out_dir), "arm")
+                report["profile"].append(cpu_profile(rob, 0.04, 0, args.profile_chunks, manipulator=man))
+                print(f"profile {name} 0.04 m x 72: {json.dumps(report['profile'][-1])}", file=sys.stderr)
         finest = min(built, key=lambda k: (k[0], -k[1])) if built else None
         if finest is not None and args.check_poses > 0:
             report["agreement"] = agreement(robot, built[finest], args.check_poses)
@@ -331,12 +392,14 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
         e = report["extrapolated"]
         print(f"reachability 0.03 m x 576 rotations (estimated from {e['chunks_timed']} of {e['chunks']} chunks): "
               f"{e['estimated_build_seconds']:.0f} s, {e['estimated_in_sphere_poses_per_second']:,} in-sphere poses/s")
-    if report["profile"]:
-        p = report["profile"]
-        print(f"what bounds 0.04 m x 72 (CPU seconds, from {p['chunks_sampled']} of {p['chunks']} chunks): total "
-              f"{p['cpu_seconds_total_est']}, IK counting {p['cpu_seconds_ik_count_est']} ({p['ik_us_per_pose']} us per pose "
-              f"over {p['free_values_per_pose']} free values), manipulability {p['cpu_seconds_manipulability_est']}, "
-              f"rest {p['cpu_seconds_rest_est']}; on {report['cpus']} idle CPUs >= {p['ideal_wall_seconds_on_cpus']} s")
+    for p in report["profile"] or ():
+        print(f"what bounds {p['arm']} at 0.04 m x 72 (CPU seconds, from {p['chunks_sampled']} of {p['chunks']} chunks, "
+              f"{p['solver']}, load {p['load']}): total {p['cpu_seconds_total_est']}, IK counting "
+              f"{p['cpu_seconds_ik_count_est']} ({p['ik_us_per_pose']} us per pose over {p['free_values_per_pose']} free "
+              f"values = {p['ik_us_per_pose_x_free']} us per pose x free value), self-collision filter "
+              f"{p['cpu_seconds_self_collision_est']}, manipulability {p['cpu_seconds_manipulability_est']}, rest "
+              f"{p['cpu_seconds_rest_est']}, store writes (driver) {p['cpu_seconds_store_est']}; on {report['cpus']} idle "
+              f"CPUs >= {p['ideal_wall_seconds_on_cpus']} s")
     if report["agreement"]:
         a = report["agreement"]
         print(f"independent IK check ({a['checker']}): stored {a['stored_with_numeric_solution']}/{a['stored_poses']} "

@@ -381,15 +381,8 @@ def work(chunk: jobs.Chunk) -> dict:
     m = pl["manipulability_rotations"]
     manip = np.zeros(V)
     if m > 0 and hasattr(solver, "solve"):
-        sel_v, sel_r = [], []
-        for k in range(V):
-            rr = np.flatnonzero(counts[k])
-            if len(rr):
-                pick = rr[np.unique(np.linspace(0, len(rr) - 1, min(m, len(rr))).round().astype(int))]
-                sel_v.append(np.full(len(pick), k))
-                sel_r.append(pick)
-        if sel_v:
-            sv, sr = np.concatenate(sel_v), np.concatenate(sel_r)
+        sv, sr = _manipulability_picks(counts, m)
+        if len(sv):
             best = np.zeros(len(sv))
             for s in range(0, len(sv), 512):
                 res = solver.solve(make_transforms(Rs[sr[s:s + 512]], P[sv[s:s + 512]]))
@@ -416,6 +409,30 @@ def work(chunk: jobs.Chunk) -> dict:
     stats[:, 7] = counts[rv, rr]
     return {"voxels": vox, "counts": counts, "manipulability": manip, "stats": stats,
             "ik_rotations": keep.sum(axis=1).astype(np.uint16), "n_ik": int(len(vi))}
+
+
+def _manipulability_picks(counts: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel and rotation indices ``(sv, sr)`` of up to ``m`` reachable rotations per voxel of
+    ``counts (V, R)``, evenly spread over its reachable ones (``round(linspace(0, n - 1, min(m, n)))``
+    of them, duplicates once), voxel then rotation order; without a loop over voxels."""
+    vk, rk = np.nonzero(counts)                       # reachable pairs, voxel-major
+    n = np.bincount(vk, minlength=len(counts))        # reachable rotations per voxel
+    has = np.flatnonzero(n)
+    if len(has) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    nk = n[has]
+    mk = np.minimum(m, nk)
+    j = np.arange(m)[None, :]
+    # linspace's arithmetic: step = (n - 1) / (num - 1), j * step, the last value exactly n - 1
+    step = np.where(mk > 1, (nk - 1) / np.maximum(mk - 1, 1), 0.0)[:, None]
+    pos = np.round(j * step).astype(np.int64)
+    last = (j == (mk - 1)[:, None]) & (mk > 1)[:, None]   # linspace(a, b, 1) is [a]
+    pos = np.where(last, (nk - 1)[:, None], pos)
+    use = j < mk[:, None]
+    use[:, 1:] &= pos[:, 1:] != pos[:, :-1]          # unique (the positions do not decrease)
+    start = np.concatenate([[0], np.cumsum(n)])[has]
+    idx = (start[:, None] + pos)[use]
+    return vk[idx], rk[idx]
 
 
 def merge(w: stores.StoreWriter, chunk: jobs.Chunk, arrays: dict, n_rotations: int) -> None:

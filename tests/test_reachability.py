@@ -428,3 +428,23 @@ def test_cli_build_info_verify_plot(tmp_path):
         fh.write(bytes([b[0] ^ 0xFF]))
     res = r.invoke(cli, ["verify", str(path)])
     assert res.exit_code == 2 and "CorruptDatabase" in res.output
+
+
+def test_manipulability_picks_equal_the_per_voxel_rule():
+    """The vectorised choice of manipulability rotations is the per-voxel rule it replaced:
+    ``round(linspace(0, n - 1, min(m, n)))`` of each voxel's n reachable rotations, once each."""
+    from cocoa_db.generators.reachability import _manipulability_picks
+
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        V, R, m = int(rng.integers(1, 30)), int(rng.integers(1, 80)), int(rng.integers(1, 9))
+        counts = (rng.random((V, R)) < rng.random()) * rng.integers(1, 5, (V, R))
+        ref_v, ref_r = [], []
+        for k in range(V):
+            rr = np.flatnonzero(counts[k])
+            if len(rr):
+                pick = rr[np.unique(np.linspace(0, len(rr) - 1, min(m, len(rr))).round().astype(int))]
+                ref_v += [k] * len(pick)
+                ref_r += list(pick)
+        sv, sr = _manipulability_picks(counts, m)
+        assert sv.tolist() == ref_v and sr.tolist() == ref_r
