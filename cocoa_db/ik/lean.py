@@ -280,15 +280,56 @@ def _shoulder_text(s) -> list:
     return L
 
 
+def _solve_text(s) -> list:
+    """The whole float path of one pose and one free value (:meth:`ScalarSRS.solve` up to
+    step 3, then ``shoulder``) as the lines of ``solve(r, v)``."""
+    f, e = s.f, s.e
+    L = ["def solve(r, v):"]
+    if f is not None and s.check:
+        L += [f"    if not ({_num(s.lo[f] - s.tol)} <= v <= {_num(s.hi[f] + s.tol)}):", "        return []"]
+    L.append("    cf, sf = cos(v), sin(v)" if f is not None else "    cf, sf = 1.0, 0.0")
+    L.append("    R00, R01, R02, px, R10, R11, R12, py, R20, R21, R22, pz = r[:12]")
+    rows = (("R00", "R01", "R02"), ("R10", "R11", "R12"), ("R20", "R21", "R22"))
+    for i, (p, row) in enumerate(zip(("px", "py", "pz"), rows)):
+        L.append(f"    W{i} = {p} + {_dot_text(s.Rw, row)}")
+        L.append(f"    dW{i} = W{i} - {_num(s.N[i])}")
+    L += [f"    xr = ({_num(s.elbow_K0)} - 0.5 * (dW0 * dW0 + dW1 * dW1 + dW2 * dW2)) / {_num(s.elbow_rho)}",
+          "    if abs(xr) > 1.0 + 1e-12:", "        return []",
+          "    acs = acos(-1.0 if xr < -1.0 else 1.0 if xr > 1.0 else xr)",
+          "    dup = acs < 1e-7 or acs > PI - 1e-7", "    if dup:", "        acs = 0.0 if acs < 1e-7 else PI"]
+    for name, k in (("g", s.gk), ("h", s.hk)):
+        L.append(f"    {name}0, {name}1, {name}2 = " + ", ".join(_dot_text(k, row) for row in rows))
+    if s.lead_free:   # the free joint comes first in Q = ... R_0^T: shared by every branch
+        k = -np.asarray(s.om[f])
+        for name in "gh":
+            L.append(f"    {name}0, {name}1, {name}2 = " + ", ".join(_rot_forms(k, "cf", "sf", tuple(f"{name}{i}" for i in range(3)))))
+    if s.free_first:   # q = e_f^-1 W - N
+        pf, N = s.pts[f], s.N
+        L.append("    y0, y1, y2 = " + ", ".join(f"W{i} - {_num(pf[i])}" for i in range(3)))
+        L.append("    y0, y1, y2 = " + ", ".join(_rot_forms(-np.asarray(s.om[f]), "cf", "sf", ("y0", "y1", "y2"))))
+        L.append("    qv = (" + ", ".join(f"y{i} + {_num(pf[i])} - {_num(N[i])}" for i in range(3)) + ")")
+    else:
+        L.append("    qv = (dW0, dW1, dW2)")
+    L += ["    g, h = (g0, g1, g2), (h0, h1, h2)", "    out = []",
+          "    for sgn in ((1.0,) if dup else (1.0, -1.0)):",
+          f"        th = {_num(s.elbow_phi)} + sgn * acs", "        th = PI - (PI - th) % TWO_PI"]
+    if s.wide[e]:
+        L.append(f"        th = th + TWO_PI * round(({_num(s.mid[e])} - th) / TWO_PI)")
+    if s.check:
+        L += [f"        if not ({_num(s.lo[e] - s.tol)} <= th <= {_num(s.hi[e] + s.tol)}):", "            continue"]
+    L += ["        if shoulder(th, qv, cf, sf, g, h, v, out) is None:", "            return None", "    return out"]
+    return L
+
+
 def _compile(s) -> object:
     """:class:`ScalarSRS`'s steps 3 and 4 as straight-line Python with the arm's constants in
     the text (zero terms of the constant axes dropped, limit tests and clips inline): one pose
     pays for the arithmetic, not for attribute look-ups, tuple indexing and calls. The same
-    formulas, in the same order, as the batched solver's; returns ``shoulder``."""
-    ns = {"cos": math.cos, "sin": math.sin, "atan2": math.atan2, "hypot": math.hypot, "TWO_PI": TWO_PI,
-          "sp2": _sp2, "ksh": s.sh, "kwr": s.wr, "snap": s.snap, "back": s.back}
-    exec("\n".join(_wrist_text(s) + [""] + _shoulder_text(s)), ns)   # noqa: S102 (our own text)
-    return ns["shoulder"]
+    formulas, in the same order, as the batched solver's; returns ``shoulder`` and ``solve``."""
+    ns = {"cos": math.cos, "sin": math.sin, "acos": math.acos, "atan2": math.atan2, "hypot": math.hypot,
+          "TWO_PI": TWO_PI, "PI": _PI, "sp2": _sp2, "ksh": s.sh, "kwr": s.wr, "snap": s.snap, "back": s.back}
+    exec("\n".join(_wrist_text(s) + [""] + _shoulder_text(s) + [""] + _solve_text(s)), ns)   # noqa: S102 (our own text)
+    return ns["shoulder"], ns["solve"]
 
 
 class ScalarSRS:
@@ -340,7 +381,9 @@ class ScalarSRS:
             names[self.f] = ("cf", "sf")
         self.back = _back_chain(st.omega, self.rest, names)
         self.order = (self.a, self.b, self.e) + tuple(self.w)
-        self.shoulder = _compile(self)
+        # solve(r, v) -> solutions (a list of joint lists) of the pose with entries r (see rigid_floats)
+        # and free value v, None where the batched path must decide: compiled (_solve_text)
+        self.shoulder, self.solve = _compile(self)
 
     def _angle(self, j, th):
         """``(theta, ok)`` as ``AnalyticIK._fit``: the representative of a wide joint, the limit test."""
@@ -362,31 +405,6 @@ class ScalarSRS:
             mid = 0.5 * (lo + hi)
             out.append((1.0, 0.0, math.cos(0.5 * (hi - lo) + tol)) if mid == 0.0 else
                        (math.cos(mid), math.sin(mid), math.cos(0.5 * (hi - lo) + tol)))
-        return out
-
-    def solve(self, r: list, v: float):
-        """Solutions (a list of joint lists) of the pose with entries ``r`` (see
-        :func:`rigid_floats`) and free value ``v``; None where the batched path must decide."""
-        f = self.f
-        if f is not None and self.check and not (self.lo[f] - self.tol <= v <= self.hi[f] + self.tol):
-            return []
-        cf, sf = (math.cos(v), math.sin(v)) if f is not None else (1.0, 0.0)
-        pose = self._pose(r)
-        if pose is None:
-            return []
-        W, dW, elbows, g, h = pose
-        if self.lead_free:   # the free joint comes first in Q = ... R_0^T: shared by every branch
-            g = self.rot_inv[f](cf, sf, *g)
-            h = self.rot_inv[f](cf, sf, *h)
-        qv = dW
-        if self.free_first:   # q = e_f^-1 W - N
-            N, pf = self.N, self.pts[f]
-            y = self.rot_inv[f](cf, sf, W[0] - pf[0], W[1] - pf[1], W[2] - pf[2])
-            qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
-        out = []
-        for th in elbows:
-            if self.shoulder(th, qv, cf, sf, g, h, v, out) is None:
-                return None
         return out
 
     def _pose(self, r):
