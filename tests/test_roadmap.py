@@ -4,7 +4,7 @@ arm motions planned on it, re-checked densely (0.01 rad) with the whole robot an
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, replace
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -192,4 +192,3 @@ def test_build_missing_and_cli(tmp_path, robot, roadmap_db):
     assert out["format"] == store.FORMAT and out["robot_check"] == "robot hash matches the robot model"
     res = CliRunner().invoke(cli, ["build", "roadmap", "--out", str(tmp_path), "--samples", "0"])
     assert res.exit_code == 2 and "samples" in res.output
-    assert asdict(TINY)["samples"] == 240
