@@ -662,12 +662,13 @@ class GridSRS:
         r0, r1, r2 = s.rot_inv[w1](c1, s1, *s.rot_inv[w0](c0, s0, *(t[src] for t in hq)))
         r = (r0, r1, r2)
         y6, x6 = self.ref_dots[0](r), self.ref_dots[1](r)
+        th = np.array([abe[0][src], abe[1][src], abe[2][src], np.arctan2(y1, x1), np.arctan2(y2, x2),
+                       np.arctan2(y6, x6)])   # (6, M'): filtered once below
         if s.L[w2] is not None:
             keep = _inside_arrays(s.L[w2], y6, x6)
-            src, y1, x1, y2, x2, y6, x6 = (t[keep] for t in (src, y1, x1, y2, x2, y6, x6))
+            src, th = src[keep], th[:, keep]
+        th = th.T
         q = np.empty((len(src), s.n))
-        th = np.stack([abe[0][src], abe[1][src], abe[2][src], np.arctan2(y1, x1), np.arctan2(y2, x2),
-                       np.arctan2(y6, x6)], axis=1)
         if self.any_wide:
             th = th + TWO_PI * np.round((self.mid - th) / TWO_PI) * self.wide
         q[:, self.order] = np.minimum(np.maximum(th, self.lo), self.hi) if s.check else th
