@@ -101,14 +101,40 @@ def extrapolate(robot, delta, level, workers, fraction, seed=0):
     }
 
 
+def _store_seconds(arm, cfg, outs):
+    """CPU seconds of the driver's writes: the sampled chunks' segments, and a commit (its fixed
+    datasets at the full grid size)."""
+    import dataclasses
+
+    from cocoa_db import stores
+    from cocoa_db.generators import reachability as gen
+
+    with tempfile.TemporaryDirectory() as tmp:
+        w = stores.create(Path(tmp) / "r.h5", format=stores.reachability.FORMAT,
+                          format_version=stores.reachability.FORMAT_VERSION,
+                          robot_hash=stores.reachability.kinematics_hash(arm), manipulator=cfg.manipulator,
+                          config=dataclasses.asdict(cfg), generator_version=gen.GENERATOR_VERSION,
+                          rebuild_command="benchmark", resume=False)
+        with w:
+            t = time.process_time()
+            for c, a in outs:
+                gen.merge(w, c, a, cfg.n_rotations)
+            merge = time.process_time() - t
+            K = gen.make_grid(arm, cfg.xyz_delta).K
+            t = time.process_time()
+            for name in ("reachability", "density", "manipulability"):
+                w.write(name, np.zeros((K, K, K)), units="1")
+            w.commit()
+            commit = time.process_time() - t
+    return merge, commit
+
+
 def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
     """CPU seconds of the build's work, split into IK counting (the solver alone), the
     self-collision filter (the tables' lookups on every solution), manipulability, the rest of
     the work, and the driver's store writes (segments, then the commit's HDF5 file), from a
     sample of chunks run in this process (what bounds the build on an idle machine)."""
-    import dataclasses
-
-    from cocoa_db import jobs, stores
+    from cocoa_db import jobs
     from cocoa_db.generators import reachability as gen
     from cocoa_db.spatial import make_transforms
 
@@ -157,24 +183,7 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
             for s0 in range(0, len(Ts), 4096):
                 gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], timed_accept)
         n_ik += a["n_ik"]
-    # the driver's writes: the sample's segments, and a commit (its fixed datasets at full size)
-    with tempfile.TemporaryDirectory() as tmp:
-        w = stores.create(Path(tmp) / "r.h5", format=stores.reachability.FORMAT,
-                          format_version=stores.reachability.FORMAT_VERSION,
-                          robot_hash=stores.reachability.kinematics_hash(arm), manipulator=cfg.manipulator,
-                          config=dataclasses.asdict(cfg), generator_version=gen.GENERATOR_VERSION,
-                          rebuild_command="benchmark", resume=False)
-        with w:
-            t = time.process_time()
-            for c, a in outs:
-                gen.merge(w, c, a, cfg.n_rotations)
-            merge = time.process_time() - t
-            K = gen.make_grid(arm, delta).K
-            t = time.process_time()
-            for name in ("reachability", "density", "manipulability"):
-                w.write(name, np.zeros((K, K, K)), units="1")
-            w.commit()
-            commit = time.process_time() - t
+    merge, commit = _store_seconds(arm, cfg, outs)
     scale = len(chunks) / len(sample)
     solver = ctx["solver"]
     free = len(solver.free_grid()) if getattr(solver, "free_index", None) is not None else 1

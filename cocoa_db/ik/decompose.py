@@ -17,10 +17,20 @@ a distance), SP4 (one rotation to a height along an axis):
   the three parallel angles, SP3 on 2 and SP1 on 1 in the plane. Up to 8 solutions.
 
 Everything runs on flat numpy arrays of candidates (target x branch), each stage expanding
-the rows that have a root. Near a double root (a discriminant within rounding of zero) the
-two roots are one. Every solution is checked by the chain's FK before it is returned
-(``fk_tol``), and joint limits are applied to the result (joints wider than 2 pi: the
-representative nearest the middle of the range).
+the rows that have a root, component-wise (a vector is three contiguous arrays; products with
+the model's constant axes skip their zero entries, so coordinate axes cost only the terms that
+are not zero). The cosine and sine of every root come from the subproblem's own numbers by the
+angle-sum rule (``t = atan2(B, A) +- acos(C / rho)``: ``cos t = (A C -+ B s) / rho^2`` with ``s``
+the square root of the discriminant), so no cos or sin is evaluated per candidate (numpy's cost
+~25 ns each on this machine, 10x an arithmetic operation); the angle is ``atan2`` of them. A
+joint's limits are applied as soon as its angle is known (the final test, so only work changes).
+Near a double root (a discriminant within rounding of zero) the two roots are one. Every solution
+is checked by FK before it is returned (``fk_tol``): the product of exponentials of the chain's
+zero-configuration axes on the candidate's cosines and sines (made again from the angle where a
+limit clip moved it), against the target pose. Joints wider than 2 pi take the representative
+nearest the middle of their range. The 6R target of a spherical family is not formed per target:
+``g`` is a per-pose transform composed with the free joint's rotation, and only the three vectors
+the stages need (wrist centre, ``R_g k_5``, ``R_g v``) are made, the per-pose part once.
 """
 
 from __future__ import annotations
@@ -36,7 +46,7 @@ from cocoa_db.ik import free_search
 from cocoa_db.ik.result import IKResult, SolverBase, check_targets, pack_solutions, wrap_angles
 from cocoa_db.ik.structure import Family, choose_free_joint, zero_configuration_axes
 from cocoa_db.spatial import invert_transforms
-from cocoa_db.validate import check_array, check_int, check_positive
+from cocoa_db.validate import check_int, check_positive
 
 TWO_PI = 2.0 * math.pi
 SNAP = 1e-7   #: rad: roots closer than this to a double root are one (the equation's error is quadratic)
