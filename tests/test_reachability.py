@@ -448,3 +448,20 @@ def test_manipulability_picks_equal_the_per_voxel_rule():
                 ref_r += list(pick)
         sv, sr = _manipulability_picks(counts, m)
         assert sv.tolist() == ref_v and sr.tolist() == ref_r
+
+
+def test_work_reports_progress_in_poses_and_small_builds_are_split(robot, monkeypatch):
+    """Issue 18 item 9: a chunk reports the poses done as its IK batches finish (cumulative,
+    ending at the chunk's weight), and a build of few voxels still gets MIN_CHUNKS chunks."""
+    from cocoa_db import jobs
+
+    arm = robot.manipulator("left_arm")
+    cfg = gen.ReachabilityConfig(xyz_delta=0.25)
+    chunks = gen.plan(arm, cfg)
+    voxels = sum(len(c.payload["voxels"]) for c in chunks)
+    assert len(chunks) >= min(gen.MIN_CHUNKS, voxels) and voxels * 72 <= cfg.poses_per_chunk * 3
+    seen = []
+    monkeypatch.setattr(jobs, "report_progress", seen.append)
+    c = max(chunks, key=lambda c: c.weight)
+    gen.work(jobs.Chunk(c.id, c.seed, dict(c.payload, ik_batch=100), c.weight))
+    assert len(seen) >= 2 and seen == sorted(seen) and seen[-1] == c.weight
