@@ -94,8 +94,11 @@ def _prepare(viewer, obj, arm, grasps: bool, placement: bool, navigate, at_time)
 @click.option("--camera", default=None, help="Screenshot camera 'x,y,z:tx,ty,tz' (position : point looked at, m).")
 @click.option("--fov-deg", type=float, default=50.0, show_default=True, help="Screenshot vertical field of view, deg.")
 @click.option("--size", default="960x720", show_default=True, help="Screenshot size WIDTHxHEIGHT.")
+@click.option("--follow-executions", "follow_dir", default=None, type=click.Path(file_okay=False, exists=True),
+              help="The state folder of a running `cocoa-db serve` (its --state-dir): every execution it starts "
+                   "drives the robot live, the commanded pose drawn as a ghost (what `serve --viewer` runs).")
 def view(db_dir, scene, urdf, srdf, host, port, allow_remote, arm, no_reachability, color_by, slice_height, slice_mode,
-         threshold, obj, base_placement, grasps, navigate, at_time, hide, screenshot, camera, fov_deg, size):
+         threshold, obj, base_placement, grasps, navigate, at_time, hide, screenshot, camera, fov_deg, size, follow_dir):
     """Open the 3D viewer: robot, scene, reachability, base placements, grasps and plans."""
     from cocoa_db.query import Planner
     from cocoa_db.query.viewer import LAYERS, Camera, Viewer, ViewerConfig
@@ -127,14 +130,24 @@ def view(db_dir, scene, urdf, srdf, host, port, allow_remote, arm, no_reachabili
             viewer.screenshot(screenshot, cam, width, height)
             click.echo(f"wrote {screenshot} ({width}x{height})")
             return
+        follower = None
+        if follow_dir:
+            from cocoa_db.query.viewer.live import follow_service
+
+            follower = follow_service(viewer, follow_dir)
+            click.echo(f"following the executions of the service at {follow_dir}", err=True)
         click.echo(f"open {viewer.url} (Ctrl-C to stop)")
-        # SIGTERM (a service manager, `kill`) stops it as Ctrl-C does: the server closes cleanly
+        # SIGTERM (a service manager, `kill`, `serve --viewer` ending) stops it as Ctrl-C does
         signal.signal(signal.SIGTERM, _interrupt)
         try:
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
             click.echo("stopped", err=True)
+        finally:
+            if follower is not None:
+                follower.stop.set()
+                follower.join(timeout=2.0)   # no drawing after the server stops
 
 
 def _interrupt(signum, frame):
