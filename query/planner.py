@@ -282,7 +282,10 @@ class Planner:
                                 f"(build them with `cocoa-db build all --out FOLDER`)")
         return self.db_dir
 
-    def _grasp_table(self, arm, kind: str) -> GraspTable:
+    def grasp_table(self, arm, kind: str) -> GraspTable:
+        """The (cached) grasp store of ``arm``'s gripper (a name or the manipulator) for object
+        kind ``kind``, opened lazily and checked against the object and the gripper's geometry."""
+        arm = self._arm(arm)
         db = self._need_db("a grasp query")
         gripper = arm.gripper.name if arm.gripper is not None else arm.name
         others = [e.name for e in self.robot.end_effectors if e.name != gripper]
@@ -303,6 +306,8 @@ class Planner:
             table.check_gripper(Gripper.from_robot(self.robot, arm.name), robot=self.robot)
             self._grasp_tables[path] = table
         return self._grasp_tables[path]
+
+    _grasp_table = grasp_table   # the name the query modules and older callers use
 
     def _inverse_reachability(self, arm):
         if arm.name not in self._irm:

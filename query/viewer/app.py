@@ -363,7 +363,7 @@ class Viewer:
 
     def _stored_grasps(self, obj: str, arm: str):
         """The grasp store's table of ``obj`` for ``arm``'s gripper, as the Planner opens it."""
-        return self.planner._grasp_table(self.planner.robot.manipulator(arm), self.planner.scene.object(obj).kind)
+        return self.planner.grasp_table(arm, self.planner.scene.object(obj).kind)
 
     def grasps(self, obj: str | None = None, arm: str | None = None):
         """The stored grasps of ``obj`` and the valid ones at the robot's current base pose."""
