@@ -123,6 +123,13 @@ class Viewer:
         self._nav_armed = False
         self._muted = False                     # panel values set from Python: one redraw, not one per value
         self._playing = threading.Event()
+        with self.server.atomic():   # one wake-up of viser's loop for the whole scene, not ~450 (0.4 s loaded)
+            self._draw_all(planner)
+        self.startup_time = time.perf_counter() - t0      #: s, construction to serving everything
+        if events is not None:
+            self.follow(events)
+
+    def _draw_all(self, planner) -> None:
         self.server.scene.set_up_direction("+z")
         # Lights without the environment image and shadows: decoding that image and drawing
         # shadows cost 10-15 s per page in a software renderer (SwiftShader), the lights ~0.
@@ -139,9 +146,6 @@ class Viewer:
         self.path_layer = PathLayer(self.server)
         self._build_gui()
         self.sync()
-        self.startup_time = time.perf_counter() - t0      #: s, construction to serving everything
-        if events is not None:
-            self.follow(events)
 
     # ----- serving -------------------------------------------------------------------------
     @property
@@ -178,9 +182,9 @@ class Viewer:
         path = stores.reachability.path(db, self.arm)
         if not path.is_file():
             return None
-        # verify=False: each dataset read is still checked against its checksum, the rest (the
-        # 3M-row pose table) is not read at all; a whole-file verify costs ~1 s for a 0.04 m map
-        table = stores.reachability.open(path, arm=self.planner.robot.manipulator(self.arm), poses=False, verify=False)
+        # lazy: only the grid drawn is read (checked against its checksum); the voxel counts
+        # (~30 MB for a 0.04 m map, 0.45 s) and the pose table are not, nor is the whole-file verify (~1 s)
+        table = stores.reachability.open(path, arm=self.planner.robot.manipulator(self.arm), lazy=True)
         return ReachabilityLayer(self.server, table, color_by=self.config.color_by)
 
     def set_arm(self, arm: str) -> None:

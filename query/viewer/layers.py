@@ -148,7 +148,7 @@ class ReachabilityLayer:
     density (mean solutions per rotation, scaled to its maximum)."""
 
     def __init__(self, server, table, name: str = "/reachability", color_by: str = "reachability"):
-        grid = table.reachability if color_by == "reachability" else table.density
+        grid = table.grid("reachability" if color_by == "reachability" else "density")   # read now if lazy
         flat = np.flatnonzero(grid.ravel() > 0)
         ijk = np.column_stack(np.unravel_index(flat, table.shape))
         self.points_mount = table.origin + ijk * table.delta      #: (V, 3) voxel centres, mount frame
