@@ -137,3 +137,32 @@ def test_worker_killed_mid_request(knife_db, tmp_path):
             assert r.status_code == 202, r.text
     finally:
         s.stop()
+
+
+def test_concurrent_edits_of_one_scene_copy_all_land(knife_db, tmp_path):
+    """Two workers, eight clients adding objects to the same scene copy at once: every edit is
+    kept (the copy's lock), and the version counts them all."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from conftest import Server
+
+    s = Server(knife_db, tmp_path, workers=2)
+    try:
+        with httpx.Client(base_url=s.url, timeout=120.0) as c:
+            sid = c.post("/v1/scenes").json()["scene_id"]
+        names = [f"extra_mug_{k}" for k in range(8)]
+
+        def add(k):
+            with httpx.Client(base_url=s.url, timeout=120.0) as c:
+                pose = [1.0 + 0.3 * k, 5.0, 0.8, 0, 0, 0, 1]
+                return c.put(f"/v1/scenes/{sid}/objects/{names[k]}", json={"pose": pose, "kind": "mug"}).status_code
+
+        with ThreadPoolExecutor(8) as pool:
+            codes = list(pool.map(add, range(len(names))))
+        assert codes == [200] * len(names)
+        with httpx.Client(base_url=s.url, timeout=120.0) as c:
+            doc = c.get(f"/v1/scenes/{sid}").json()
+        assert set(names) <= set(doc["objects"]), sorted(doc["objects"])
+        assert doc["version"] == len(names)
+    finally:
+        s.stop()

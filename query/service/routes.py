@@ -221,12 +221,15 @@ def _scene_info(planner, doc: dict) -> dict:
 
 def add_scene_routes(app: FastAPI, w) -> None:
     def edit(scene_id: str, change) -> dict:
-        """Apply ``change(doc)`` to a scene copy, check it by building its Planner, store the new version."""
-        doc = w.state.get("scenes", scene_id)
-        change(doc)
-        doc["version"] += 1
-        planner = w.planners.for_scene(doc)
-        w.state.put("scenes", scene_id, doc)
+        """Apply ``change(doc)`` to a scene copy, check it by building its Planner, store the new
+        version; under the copy's lock, so two edits at once (any workers) both land, one after the other."""
+        w.state.get("scenes", scene_id, touch=False)     # 404 before a lock file is made for an unknown id
+        with w.state.locked("scenes", scene_id):
+            doc = w.state.get("scenes", scene_id)
+            change(doc)
+            doc["version"] += 1
+            planner = w.planners.for_scene(doc)
+            w.state.put("scenes", scene_id, doc)
         return _scene_info(planner, doc)
 
     @app.post("/v1/scenes", response_model=m.SceneInfo, status_code=201, responses=ERRORS, tags=["scenes"])

@@ -10,6 +10,8 @@ share this state only if they share the folder.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import io
 import json
 import os
@@ -107,8 +109,21 @@ class SharedState:
             pass
 
     def delete(self, kind: str, entry_id: str) -> None:
-        for suffix in (".json", ".npz", ".events", ".stop"):
+        for suffix in (".json", ".npz", ".events", ".stop", ".lock"):
             self._path(kind, entry_id, suffix).unlink(missing_ok=True)
+
+    @contextlib.contextmanager
+    def locked(self, kind: str, entry_id: str):
+        """Hold the entry's lock (``flock`` on ``<id>.lock``, across the workers' processes): a
+        read-modify-write of the entry inside it is not lost to another worker's at the same
+        moment (scene edits). Locks are advisory and per machine: replicas on several machines
+        sharing the folder need a file system whose flock spans them."""
+        fd = os.open(self._path(kind, entry_id, ".lock"), os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)       # closing releases the lock
 
     def path(self, kind: str, entry_id: str, suffix: str) -> Path:
         """The path of a side file of an entry (an execution's ``.events`` and ``.stop``)."""
