@@ -491,9 +491,6 @@ def _finish(checker, W, config, vmax, amax, seed, planning_time, t_begin, arm, p
 # ----------------------------------------------------------------------------------------
 # the roadmap, searched lazily (issue 20, item 4)
 # ----------------------------------------------------------------------------------------
-#: A*'s heuristic weight: > 1 expands far fewer nodes for paths at most that factor longer,
-#: which the shortcuts then straighten
-_ASTAR_WEIGHT = 2.0
 _ROADMAPS: dict = {}   # (path, mtime_ns, size, robot hash) -> (RoadmapTable, _RoadmapGraph)
 
 
@@ -524,19 +521,17 @@ def load_roadmap(db_dir, robot, arm):
 
 
 class _RoadmapGraph:
-    """A roadmap's adjacency lists and nearest-node tree (built once per store)."""
+    """A roadmap's edges as arrays and its nearest-node tree (built once per store)."""
 
     def __init__(self, table):
         from scipy.spatial import cKDTree
 
         self.nodes = np.ascontiguousarray(table.nodes, dtype=float)
         self.tree = cKDTree(self.nodes)
-        self.n_edges = len(table.edges)
-        adj = [[] for _ in range(len(self.nodes))]
-        for e, ((i, j), w) in enumerate(zip(table.edges.tolist(), table.edge_length.tolist())):
-            adj[i].append((j, e, w))
-            adj[j].append((i, e, w))
-        self.adj = adj
+        E = np.asarray(table.edges, dtype=np.int64).reshape(-1, 2)
+        self.i, self.j = E[:, 0], E[:, 1]
+        self.length = np.asarray(table.edge_length, dtype=float)
+        self.edge_of = {(int(a), int(b)): e for e, (a, b) in enumerate(E.tolist())}   # (i < j) -> edge id
 
 
 def _graph_of(table) -> _RoadmapGraph:
@@ -551,10 +546,8 @@ def _graph_of(table) -> _RoadmapGraph:
 
 
 def _memo(checker, table, res: float) -> dict:
-    """The roadmap's nodes and edges this checker (one scene and placement) found clear at check
-    spacing ``res``: ``node``/``edge`` int8 arrays (1 clear, 0 not known clear). Only clear
-    verdicts are kept across queries: the blocked ones steer the search, so keeping them would
-    make a query's path depend on the queries before it."""
+    """What this checker (one scene and placement) found of the roadmap's nodes and edges at check
+    spacing ``res``: ``node``/``edge`` int8 arrays (0 unknown, 1 clear, -1 blocked)."""
     key = (table.checksum, float(res))
     m = checker.roadmap_memo.get(key)
     if m is None:
@@ -570,35 +563,40 @@ def roadmap_path(checker: ArmCollisionModel, table, q_start, goals, res: float, 
     at every ``res`` rad, or None when the roadmap holds no clear path (or ``deadline``, a
     ``time.perf_counter()`` instant, passes).
 
-    The start and each goal are joined to their ``connections`` nearest nodes; A* (path length,
-    the distance to the nearest goal as heuristic) proposes the shortest path over the nodes and
-    edges not yet found blocked; its unchecked nodes, then its unchecked edges are checked, and
-    a blocked one is marked and the search runs again. The nodes and edges found clear are kept
-    on the checker (:attr:`ArmCollisionModel.roadmap_memo`): the next query in the same scene
-    skips their checks and, seeing the same blocked ones again, finds the same path.
+    The start and each goal are joined to their ``connections`` nearest nodes; Dijkstra (path
+    length, scipy's) finds the shortest path over the nodes and edges not found blocked; its
+    unchecked nodes, then its unchecked edges are checked, and the search runs again until a
+    path is clear. The verdicts are kept on the
+    checker (:attr:`ArmCollisionModel.roadmap_memo`), so the next query in the same scene skips
+    those checks; since each search is exact, the path found is the shortest clear one of the
+    graph either way (the same with or without the memory).
     """
     g = _graph_of(table)
-    clear = _memo(checker, table, res)
-    # this query's verdicts (0 unknown, 1 clear, -1 blocked), starting from the kept clear ones
-    memo = {"node": clear["node"].copy(), "edge": clear["edge"].copy()}
+    memo = _memo(checker, table, res)
     q_start, goals = np.asarray(q_start, dtype=float), np.atleast_2d(np.asarray(goals, dtype=float))
     N = len(g.nodes)
-    ends = np.vstack([q_start[None], goals])            # virtual nodes N (start), N+1.. (goals)
     k = min(connections, N)
     if k == 0:
         return None
+    ends = np.vstack([q_start[None], goals])            # virtual nodes N (start), N+1.. (goals)
     d, idx = g.tree.query(ends, k=k)
-    d, idx = np.atleast_2d(d).reshape(len(ends), k), np.atleast_2d(idx).reshape(len(ends), k)
-    virtual = {}                                        # (end, node) -> state, like memo["edge"]
-    h = np.min(np.linalg.norm(g.nodes[:, None, :] - goals[None], axis=2), axis=1)
+    d, idx = np.reshape(d, (len(ends), k)), np.reshape(idx, (len(ends), k))
+    # the query's graph: the roadmap's edges, then the virtual ones (end, node)
+    vi = np.repeat(N + np.arange(len(ends)), k)
+    rows, cols = np.concatenate([g.i, vi]), np.concatenate([g.j, idx.ravel()])
+    length = np.concatenate([g.length, d.ravel()])
+    edge_state = np.concatenate([memo["edge"], np.zeros(len(vi), dtype=np.int8)])
+    E = len(g.i)
+    virtual = {(int(a), int(b)): E + m for m, (a, b) in enumerate(zip(vi.tolist(), idx.ravel().tolist()))}
     while time.perf_counter() < deadline:
-        path = _astar(g, memo, virtual, d, idx, _ASTAR_WEIGHT * h, len(goals))
+        path = _shortest(memo["node"], edge_state, rows, cols, length, N, len(goals))
         if path is None:
             return None
-        found = _check_path(checker, g, memo, virtual, path, ends, res, deadline)
-        for kind in ("node", "edge"):
-            np.maximum(clear[kind], memo[kind], out=clear[kind])
-        if found:
+        legs = [g.edge_of[(a, b)] if b < N else virtual[(b, a)] if a < N else virtual[(a, b)]
+                for a, b in (sorted(leg) for leg in zip(path[:-1], path[1:]))]
+        clear = _check_path(checker, g, memo["node"], edge_state, path, legs, rows, cols, ends, res, deadline)
+        memo["edge"][:] = edge_state[:E]
+        if clear:
             return np.array([_point(g, ends, v) for v in path])
     return None
 
@@ -608,90 +606,45 @@ def _point(g, ends, v: int) -> np.ndarray:
     return g.nodes[v] if v < N else ends[v - N]
 
 
-def _astar(g, memo, virtual, d, idx, h, n_goals: int):
-    """The shortest start-goal node sequence over edges not known blocked (virtual ids: N the
-    start, N+1+i goal i), or None."""
-    import heapq
+def _shortest(node_state, edge_state, rows, cols, length, N: int, n_goals: int):
+    """The shortest start-goal path over the edges not known blocked (virtual ids: N the start,
+    N+1+i goal i): its node ids, or None."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
 
+    V = N + 1 + n_goals
+    alive = np.concatenate([node_state, np.zeros(1 + n_goals, dtype=np.int8)]) >= 0
+    ok = (edge_state >= 0) & alive[rows] & alive[cols]
+    eid = np.flatnonzero(ok)
+    A = csr_matrix((length[eid] + 1e-12, (rows[eid], cols[eid])), shape=(V, V))
+    dist, pred = dijkstra(A, directed=False, indices=N, return_predecessors=True)
+    goal_ids = N + 1 + np.arange(n_goals)
+    best = goal_ids[np.argmin(dist[goal_ids])]
+    if not np.isfinite(dist[best]):
+        return None
+    path = [int(best)]
+    while path[-1] != N:
+        path.append(int(pred[path[-1]]))
+    return path[::-1]
+
+
+def _check_path(checker, g, node_state, edge_state, path, legs, rows, cols, ends, res: float, deadline: float) -> bool:
+    """Check ``path``'s unknown nodes, then (when they are clear) its unknown edges, shortest first:
+    all of them, since a blocked path costs a search and a clear edge is kept for later; mark what
+    is found. True when the whole path is clear."""
     N = len(g.nodes)
-    node_ok = memo["node"]
-    edge_ok = memo["edge"]
-    to_goal = {}                                        # roadmap node -> [(goal id, length)]
-    for gi in range(n_goals):
-        for dist, v in zip(d[gi + 1], idx[gi + 1]):
-            if virtual.get((N + 1 + gi, int(v)), 0) >= 0 and node_ok[v] >= 0:
-                to_goal.setdefault(int(v), []).append((N + 1 + gi, float(dist)))
-    best = {N: 0.0}
-    parent = {N: -1}
-    heap = []
-    for dist, v in zip(d[0], idx[0]):
-        v = int(v)
-        if virtual.get((N, v), 0) >= 0 and node_ok[v] >= 0 and dist < best.get(v, np.inf):
-            best[v] = float(dist)
-            parent[v] = N
-            heapq.heappush(heap, (float(dist) + h[v], float(dist), v))
-    done = set()
-    while heap:
-        f, cost, u = heapq.heappop(heap)
-        if u in done:
-            continue
-        done.add(u)
-        if u > N:                                       # a goal: the path back to the start
-            out = [u]
-            while parent[out[-1]] != -1:
-                out.append(parent[out[-1]])
-            return out[::-1]
-        for gid, w in to_goal.get(u, ()):
-            c = cost + w
-            if c < best.get(gid, np.inf):
-                best[gid], parent[gid] = c, u
-                heapq.heappush(heap, (c, c, gid))
-        for v, e, w in g.adj[u]:
-            if edge_ok[e] < 0 or node_ok[v] < 0 or v in done:
-                continue
-            c = cost + w
-            if c < best.get(v, np.inf):
-                best[v], parent[v] = c, u
-                heapq.heappush(heap, (c + h[v], c, v))
-    return None
-
-
-def _edge_id(g, a: int, b: int) -> int:
-    for v, e, _ in g.adj[a]:
-        if v == b:
-            return e
-    raise KeyError((a, b))  # pragma: no cover - A* only walks stored edges
-
-
-def _check_path(checker, g, memo, virtual, path, ends, res: float, deadline: float) -> bool:
-    """Check ``path``'s unknown nodes, then its unknown edges (cheapest first); mark what is
-    found. True when the whole path is clear."""
-    N = len(g.nodes)
-    node_ok, edge_ok = memo["node"], memo["edge"]
+    blocked = False
     for v in path[1:-1]:
-        if node_ok[v] == 0:
-            node_ok[v] = -1 if checker.in_collision(g.nodes[v]) else 1
-            if node_ok[v] < 0:
-                return False
-    legs = []
-    for a, b in zip(path[:-1], path[1:]):
-        if a >= N or b >= N:
-            key = (max(a, b), min(a, b))                # (virtual end, roadmap node)
-            state = virtual.get(key, 0)
-        else:
-            key = _edge_id(g, a, b)
-            state = edge_ok[key]
-        if state == 0:
-            qa, qb = _point(g, ends, a), _point(g, ends, b)
-            legs.append((float(np.linalg.norm(qb - qa)), a >= N or b >= N, key, qa, qb))
-    for _, is_virtual, key, qa, qb in sorted(legs, key=lambda t: t[0]):
+        if node_state[v] == 0:
+            node_state[v] = -1 if checker.in_collision(g.nodes[v]) else 1
+            blocked |= node_state[v] < 0
+    if blocked:
+        return False
+    todo = [e for e in legs if edge_state[e] == 0]
+    pts = {e: (_point(g, ends, int(rows[e])), _point(g, ends, int(cols[e]))) for e in todo}
+    for e in sorted(todo, key=lambda e: float(np.linalg.norm(pts[e][1] - pts[e][0]))):
         if time.perf_counter() > deadline:
             return False
-        ok = checker.segment_valid(qa, qb, res)
-        if is_virtual:
-            virtual[key] = 1 if ok else -1
-        else:
-            edge_ok[key] = 1 if ok else -1
-        if not ok:
-            return False
-    return True
+        edge_state[e] = 1 if checker.segment_valid(pts[e][0], pts[e][1], res) else -1
+        blocked |= edge_state[e] < 0
+    return not blocked
