@@ -10,7 +10,7 @@ import tempfile
 
 import click
 
-from cocoa_db.cli.options import robot_option_values, robot_options
+from cocoa_db.cli.options import count, robot_option_values, robot_options
 
 
 @click.command("serve")
@@ -37,7 +37,7 @@ from cocoa_db.cli.options import robot_option_values, robot_options
               "/v1/executions drive its robot live, the commanded pose as a ghost.")
 @click.option("--viewer-host", default="127.0.0.1", show_default=True,
               help="Address of the viewer (not loopback: needs --viewer-allow-remote; viser has no token check).")
-@click.option("--viewer-port", default=8080, show_default=True, type=int, help="TCP port of the viewer.")
+@click.option("--viewer-port", default=8080, show_default=True, type=count(1, 65535), help="TCP port of the viewer.")
 @click.option("--viewer-allow-remote", is_flag=True, help="Allow a --viewer-host other than loopback (no access control).")
 @click.option("--log-level", default="info", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
 def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, timeout_s, max_body_bytes, http, loop,
