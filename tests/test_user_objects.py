@@ -102,6 +102,27 @@ def test_user_mesh_in_a_scene_gets_placements_and_grasps(user_db, robot, tmp_pat
         verify_grasp(planner, robot, g)
 
 
+def test_query_library_option_and_a_store_for_other_properties(user_db, tmp_path):
+    """`--library` makes a user kind known to the query; a scene giving the block another mass
+    than its store was built with is a StaleDatabase, not a silent answer."""
+    _block(tmp_path / "uo_cli_kind.stl", (0.04, 0.04, 0.06))
+    scene = _apartment_with(tmp_path, {"name": "k_1", "object": "uo_cli_kind"})
+    nav = ["query", "navigate", "--scene", scene, "--start", 1.2, 2.2, 0, "--goal", 1.6, 2.4, 0, "--json"]
+    res = _cli(*nav)
+    assert res.exit_code == 2 and "UnknownObject" in res.output and "uo_cli_kind" in res.output, res.output
+    res = _cli(*nav, "--library", tmp_path / "uo_cli_kind.stl")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output)["goal"][:2] == [1.6, 2.4]
+    db = tmp_path / "db"
+    res = _cli("build", "grasp", "--mesh", user_db / "uo_block.stl", "--name", "uo_stale", "--out", db,
+               "--grid-spacing", 0.05, "--robust-samples", 0, "--standoffs", 0, "--executor", "serial", "--quiet")
+    assert res.exit_code == 0, res.output
+    heavy = _apartment_with(tmp_path, {"name": "block_1", "mesh": str(user_db / "uo_block.stl"), "object": "uo_stale",
+                                       "mass": 0.3})
+    res = _cli("query", "grasp", "--scene", heavy, "--object", "block_1", "--db", db)
+    assert res.exit_code == 2 and "StaleDatabase" in res.output and "another mesh" in res.output, res.output
+
+
 def test_scene_library_and_planner_library(tmp_path):
     """An OBJ in a user library: named by the scene's ``library:``, or given as Planner(library=...)."""
     _block(tmp_path / "prism.obj", (0.04, 0.04, 0.08))
