@@ -411,12 +411,17 @@ def plan_arm_motion(checker: ArmCollisionModel, q_start, goals, config: ArmMotio
     raise PlanningFailed(f"the path of {arm.name} failed its dense re-check at {res} rad", reason="verification_failed")  # pragma: no cover
 
 
+#: the closest goal states the roadmap search joins (the fallback planner gets all): each goal's
+#: connections are tried one blocked leg per search, so a goal in clutter costs up to that many
+_ROADMAP_GOALS = 4
+
+
 def _plan_any(checker, q_start, free, config: ArmMotionConfig, res: float, seed: int, roadmap, deadline: float):
     """The roadmap's path when it has a clear one, else the fallback planner's within what is
     left of the budget: ``(waypoints (M, n), planning time s, planner name)``."""
     t0 = time.perf_counter()
     if config.planner == "roadmap" and roadmap is not None:
-        W = roadmap_path(checker, roadmap, q_start, free, res, deadline, config.roadmap_connections)
+        W = roadmap_path(checker, roadmap, q_start, free[:_ROADMAP_GOALS], res, deadline, config.roadmap_connections)
         if W is not None:
             if config.simplify:
                 W = string_pull(W, lambda qa, qb: checker.segment_valid(qa, qb, res))
@@ -588,8 +593,14 @@ def roadmap_path(checker: ArmCollisionModel, table, q_start, goals, res: float, 
     edge_state = np.concatenate([memo["edge"], np.zeros(len(vi), dtype=np.int8)])
     E = len(g.i)
     virtual = {(int(a), int(b)): E + m for m, (a, b) in enumerate(zip(vi.tolist(), idx.ravel().tolist()))}
+    graph = _QueryGraph(rows, cols, length, N + len(ends))
+    searches = 0
     while time.perf_counter() < deadline:
-        path = _shortest(memo["node"], edge_state, rows, cols, length, N, len(goals))
+        searches += 1
+        if searches == _SCREEN_AFTER:   # a cluttered query: every node's verdict now, in one pass
+            for v in np.flatnonzero(memo["node"] == 0):
+                memo["node"][v] = -1 if checker.in_collision(g.nodes[v]) else 1
+        path = graph.shortest(memo["node"], edge_state, N, len(goals))
         if path is None:
             return None
         legs = [g.edge_of[(a, b)] if b < N else virtual[(b, a)] if a < N else virtual[(a, b)]
@@ -606,26 +617,44 @@ def _point(g, ends, v: int) -> np.ndarray:
     return g.nodes[v] if v < N else ends[v - N]
 
 
-def _shortest(node_state, edge_state, rows, cols, length, N: int, n_goals: int):
-    """The shortest start-goal path over the edges not known blocked (virtual ids: N the start,
-    N+1+i goal i): its node ids, or None."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
+#: searches of one query after which every unchecked node is checked at once (a node check is
+#: one collision check; each node found blocked on a path otherwise costs a search)
+_SCREEN_AFTER = 8
 
-    V = N + 1 + n_goals
-    alive = np.concatenate([node_state, np.zeros(1 + n_goals, dtype=np.int8)]) >= 0
-    ok = (edge_state >= 0) & alive[rows] & alive[cols]
-    eid = np.flatnonzero(ok)
-    A = csr_matrix((length[eid] + 1e-12, (rows[eid], cols[eid])), shape=(V, V))
-    dist, pred = dijkstra(A, directed=False, indices=N, return_predecessors=True)
-    goal_ids = N + 1 + np.arange(n_goals)
-    best = goal_ids[np.argmin(dist[goal_ids])]
-    if not np.isfinite(dist[best]):
-        return None
-    path = [int(best)]
-    while path[-1] != N:
-        path.append(int(pred[path[-1]]))
-    return path[::-1]
+
+class _QueryGraph:
+    """One query's graph (roadmap edges, then the start and goal legs) as a CSR matrix holding
+    both directions, built once; :meth:`shortest` re-weights it (blocked: inf) and runs
+    scipy's Dijkstra from the start."""
+
+    def __init__(self, rows, cols, length, V: int):
+        from scipy.sparse import csr_matrix
+
+        self.rows, self.cols, self.length = rows, cols, length
+        ids = np.arange(1, len(rows) + 1, dtype=float)
+        A = csr_matrix((np.concatenate([ids, ids]), (np.concatenate([rows, cols]), np.concatenate([cols, rows]))),
+                       shape=(V, V))
+        self.edge_at = A.data.astype(np.int64) - 1        # CSR slot -> edge id
+        self.A = A
+
+    def shortest(self, node_state, edge_state, N: int, n_goals: int):
+        """The shortest start-goal path over the edges not known blocked (virtual ids: N the
+        start, N+1+i goal i): its node ids, or None."""
+        from scipy.sparse.csgraph import dijkstra
+
+        alive = np.concatenate([node_state, np.zeros(1 + n_goals, dtype=np.int8)]) >= 0
+        ok = (edge_state >= 0) & alive[self.rows] & alive[self.cols]
+        e = self.edge_at
+        self.A.data = np.where(ok[e], self.length[e] + 1e-12, np.inf)
+        dist, pred = dijkstra(self.A, directed=True, indices=N, return_predecessors=True)
+        goal_ids = N + 1 + np.arange(n_goals)
+        best = goal_ids[np.argmin(dist[goal_ids])]
+        if not np.isfinite(dist[best]):
+            return None
+        path = [int(best)]
+        while path[-1] != N:
+            path.append(int(pred[path[-1]]))
+        return path[::-1]
 
 
 def _check_path(checker, g, node_state, edge_state, path, legs, rows, cols, ends, res: float, deadline: float) -> bool:
