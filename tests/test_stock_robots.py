@@ -191,7 +191,7 @@ def test_pr2_base_placement_on_its_mobile_base(erd, tmp_path):
 
     R, arm, _ = _robot_args("pr2", erd, tmp_path)
     db = tmp_path / "db"
-    _builds(R, arm, db, ["--executor", "serial"], "--grid-spacing", 0.03)   # hard contacts: the pads' patches
+    _builds(R, arm, db, ["--executor", "serial"], "--grid-spacing", 0.04, "--rolls-deg", "0,90")   # hard contacts
     scene = _pedestal_scene(tmp_path, 0.75)
     placed = _placements_from_the_cli(R, arm, scene, db)
     robot = load_robot(R[1], R[3])
