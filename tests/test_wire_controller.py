@@ -37,7 +37,7 @@ def _truth(emu, name):
 
 @pytest.mark.parametrize("mode", ["csp", "ppm"])
 def test_a_move_over_the_wire_ends_where_the_in_process_bus_does(robot, mode):
-    targets = {JOINT: 0.4, "torso_lift": 0.6, "wheel_fl_steer": -0.5}
+    targets = {JOINT: 0.4, "torso_lift": 0.535, "wheel_fl_steer": -0.5}  # the torso within its 0.015 m/s limit in 1 s
     sim = Controller(robot, ControllerConfig(mode=mode))
     sim.start()
     sim.move_to(targets, 1.0)
