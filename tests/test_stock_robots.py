@@ -123,7 +123,7 @@ def verify_stock_placement(planner, arm_name, p, target=None):
     assert np.abs(T_fk - p.T_world_tool).max() < 1e-6
     if target is not None:
         o = planner.scene.object(target)
-        table = planner._grasp_table(arm, o.kind)
+        table = planner.grasp_table(arm, o.kind)
         assert np.abs(o.T_world_object @ table.Ts_object_gripper[p.grasp_index] - p.T_world_tool).max() < 1e-9
     T_world_mount = p.T_world_base @ robot.frame_poses(p.q, [arm.base_frame])[0]
     T_mount_tool = invert_transforms(T_world_mount) @ p.T_world_tool
