@@ -31,10 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cocoa_db.errors import PlanningFailed
+from cocoa_db.errors import InvalidInput, PlanningFailed
 from cocoa_db.ik import solve_on_grid
 from cocoa_db.spatial import invert_transforms, planar_transform
-from cocoa_db.validate import check_fields, check_int, check_positive
+from cocoa_db.validate import check_array, check_fields, check_int, check_number, check_positive, check_transforms
 
 __all__ = ["BasePoseConfig", "BasePlacement", "BasePlacementResult", "uniform_candidates", "verify_placements", "spread",
            "clear_fraction", "cell_values", "Stages"]
@@ -149,20 +149,27 @@ def uniform_candidates(T_world_tool, rng: np.random.Generator, n: int, torso_ran
     position uniform in the square of half-side ``radius`` (m) around the target's xy, the yaw
     uniform in [-pi, pi) and the torso uniform in ``torso_range`` (m)."""
     check_positive("radius", radius)
-    p = np.asarray(T_world_tool, dtype=float)[:2, 3]
+    n = check_int("n", n, low=0)
+    lo, hi = check_array("torso_range", torso_range, (2,))
+    p = check_transforms("T_world_tool", T_world_tool)[:2, 3]
     xy = p + rng.uniform(-radius, radius, size=(n, 2))
     yaw = rng.uniform(-math.pi, math.pi, size=n)
-    lo, hi = torso_range
     torso = rng.uniform(lo, hi, size=n) if hi > lo else np.full(n, lo)
     return np.column_stack([xy, yaw, torso])
 
 
-def spread(poses: np.ndarray, scores: np.ndarray, k: int, dxy: float, dyaw: float) -> np.ndarray:
+def spread(poses: np.ndarray, k: int, dxy: float, dyaw: float) -> np.ndarray:
     """Indices of up to ``k`` poses ``(N, >=3)`` taken in the given order (best first), each at
     least ``dxy`` m (x-y) or ``dyaw`` rad (yaw) away from every one taken before.
 
     A pose that shares a cell of ``dxy / sqrt(2)`` m x ``dyaw`` rad with a better one is within
     both of it: those are dropped at once (vectorised), the exact test runs on the rest."""
+    poses = check_array("poses", poses, (None, None))
+    if poses.shape[1] < 3:
+        raise InvalidInput(f"poses must have shape (N, >=3) [x, y, yaw, ...], got {poses.shape}")
+    k = check_int("k", k, low=0)
+    dxy = check_number("dxy", dxy, nonnegative=True, unit="m")
+    dyaw = check_number("dyaw", dyaw, nonnegative=True, unit="rad")
     if dxy <= 0 and dyaw <= 0:
         return np.arange(min(k, len(poses)))
     cand = np.arange(len(poses))

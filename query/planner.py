@@ -656,7 +656,7 @@ class Planner:
                 poses, scores = poses[ok], scores[ok]
             order = np.argsort(-scores, kind="stable")
             poses, scores = poses[order], scores[order]
-            for i in spread(poses, scores, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw):
+            for i in spread(poses, cfg.candidates_per_target, cfg.spread_xy, cfg.spread_yaw):
                 yield poses[i], float(scores[i]), k, discarded
 
     def _uniform_candidates(self, targets, rng, torso_range, cfg):

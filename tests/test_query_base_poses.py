@@ -179,7 +179,7 @@ def test_spread_keeps_poses_apart():
 
     rng = np.random.default_rng(0)
     P = np.column_stack([rng.uniform(0, 1, 2000), rng.uniform(0, 1, 2000), rng.uniform(-np.pi, np.pi, 2000)])
-    keep = spread(P, np.zeros(len(P)), 60, 0.15, 0.5)
+    keep = spread(P, 60, 0.15, 0.5)
     assert 10 <= len(keep) <= 60 and len(set(keep.tolist())) == len(keep)
     Q = P[keep]
     for i in range(len(Q)):
