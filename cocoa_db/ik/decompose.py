@@ -158,10 +158,18 @@ def _trig(A, B, C):
     dup = sa < SNAP            # a within SNAP of 0 or pi: one double root, at a = 0 or pi exactly
     ca = np.where(dup, np.where(x < 0.0, -1.0, 1.0), x)
     sa = np.where(dup, 0.0, sa)
-    cp, sp = np.where(rho > 0.0, A / scale, 1.0), B / scale
-    c = np.stack([cp * ca - sp * sa, cp * ca + sp * sa])
-    s = np.stack([sp * ca + cp * sa, sp * ca - cp * sa])
-    return np.arctan2(s, c), c, s, np.stack([ok, ok & ~dup])
+    cp, sp = A / scale, B / scale          # rho = 0: both 0 (and ok False)
+    M = np.shape(x)
+    c, s, okk = np.empty((2,) + M), np.empty((2,) + M), np.empty((2,) + M, bool)
+    u, v = cp * ca, sp * sa
+    np.subtract(u, v, out=c[0])
+    np.add(u, v, out=c[1])
+    u, v = sp * ca, cp * sa
+    np.add(u, v, out=s[0])
+    np.subtract(u, v, out=s[1])
+    okk[0] = ok
+    np.logical_and(ok, ~dup, out=okk[1])
+    return np.arctan2(s, c), c, s, okk
 
 
 def _sp1(k, p, q):
@@ -402,7 +410,8 @@ class DecompositionIK(SolverBase):
         self._free_axis = None if self.free_index is None else (om[self.free_index], pts[self.free_index])
         lo, hi = self.lower, self.upper
         self._wide = (lo < -math.pi - 1e-12) | (hi > math.pi + 1e-12)
-        self._mid = np.where(np.isfinite(lo) & np.isfinite(hi), (lo + hi) / 2, 0.0)
+        finite = np.isfinite(lo) & np.isfinite(hi)
+        self._mid = np.where(finite, (np.where(finite, lo, 0.0) + np.where(finite, hi, 0.0)) / 2, 0.0)
         # a wide joint centred on 0 keeps every angle of (-pi, pi] (the shift to the middle is 0)
         self._wide &= self._mid != 0.0
         #: joints whose limits can reject an angle in (-pi, pi] (after the wide joints' shift)
@@ -559,13 +568,16 @@ class DecompositionIK(SolverBase):
         om, pts = self._axes
         M = self._M
         x = tuple(np.full(len(pose), M[i, 3]) for i in range(3))
-        d = [tuple(np.full(len(pose), M[i, j]) for i in range(3)) for j in range(3)]
+        # two columns of the rotation; the third is their cross product (a rotation's)
+        d = [tuple(np.full(len(pose), M[i, j]) for i in range(3)) for j in range(2)]
         for j in range(self.n - 1, -1, -1):
             cs_j = cs[j]
             x = _add(_rot(om[j], cs_j, _sub(x, pts[j])), pts[j])
             d = [_rot(om[j], cs_j, dj) for dj in d]
         Tp = T[pose]
         dp = np.sqrt(sum((x[i] - Tp[:, i, 3]) ** 2 for i in range(3)))
+        a, b = d
+        d.append((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
         dr = np.sqrt(sum((d[j][i] - Tp[:, i, j]) ** 2 for i in range(3) for j in range(3)) / 2.0)
         return dp, dr
 
