@@ -218,3 +218,21 @@ def test_scene_mesh_entry_errors(tmp_path):
 def test_query_library_option_is_refused_with_a_server(tmp_path):
     res = _cli("query", "grasp", "--server", "http://127.0.0.1:9", "--object", "x", "--library", _block(tmp_path / "l.stl"))
     assert res.exit_code == 2 and "--library" in res.output, res.output
+
+
+def test_a_named_mesh_store_with_its_own_properties_verifies_and_hints_its_own_build(tmp_path):
+    from cocoa_db import stores
+    from cocoa_db.errors import StaleDatabase
+    from cocoa_db.objects import load_object
+
+    mesh = _block(tmp_path / "part.stl", size=(0.03, 0.04, 0.08))
+    res = _cli("build", "grasp", "--mesh", mesh, "--name", "widget", "--mass", 0.25, "--friction", 0.7, "--out", tmp_path,
+               "--grid-spacing", 0.05, "--robust-samples", 0, "--standoffs", 0, "--executor", "serial", "--quiet")
+    assert res.exit_code == 0, res.output
+    store = tmp_path / "grasp.left_gripper.widget.h5"
+    res = _cli("verify", "--robot", store)
+    assert res.exit_code == 0 and "matches" in res.output, res.output
+    table = stores.grasp.open(store)
+    with pytest.raises(StaleDatabase) as e:
+        table.check_object(load_object("mug"))      # another object: the hint is the store's own --mesh build
+    assert "--mesh" in str(e.value) and "widget" in str(e.value)

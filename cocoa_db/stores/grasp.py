@@ -61,11 +61,11 @@ def expected_hash(robot, manipulator: str, config: dict) -> str:
     """The hash a grasp store should have for this robot and the library's current object
     (``cocoa-db verify --robot``); ``config`` is the store's config (it names the object)."""
     from cocoa_db.gripper import Gripper
-    from cocoa_db.objects import ObjectLibrary
+    from cocoa_db.objects import object_from_config
 
     if "object" not in config:
         raise InvalidInput("config must name the store's 'object' (a grasp store's config does)")
-    obj = ObjectLibrary(config.get("library")).load(config["object"])
+    obj = object_from_config(config)     # a library object, or a `build grasp --mesh` file with its properties
     return gripper_object_hash(Gripper.from_robot(robot, config.get("gripper")), obj)
 
 
@@ -141,7 +141,7 @@ class GraspTable:
         if (self.mesh_hash and now and self.mesh_hash != now) or name != self.object_name:
             raise StaleDatabase(f"{self.path} holds grasps of {self.object_name!r} computed for another mesh than the "
                                 f"object library's {name!r} (mesh hash {self.mesh_hash}, the library's is {now}); "
-                                f"rebuild it with `{rebuild_command(name, self.path.parent)}`")
+                                f"rebuild it with `{self._rebuild_hint(name)}`")
 
     def check_gripper(self, gripper, robot=None) -> None:
         """Raise :class:`~cocoa_db.errors.StaleDatabase` when ``gripper`` (a
@@ -151,10 +151,18 @@ class GraspTable:
         stored = str(self.gripper.get("geometry_hash", ""))
         now = gripper.geometry_hash()
         if stored != now:
-            cmd = rebuild_command(self.object_name, self.path.parent, gripper=gripper.name, robot=robot)
+            cmd = self._rebuild_hint(self.object_name, gripper=gripper.name, robot=robot)
             raise StaleDatabase(f"{self.path} holds grasps computed for another gripper than {gripper.name!r} "
                                 f"(geometry hash {stored or 'not recorded'}, this gripper's is {now}); "
                                 f"rebuild it with `{cmd}`")
+
+    def _rebuild_hint(self, name: str, *, gripper: str | None = None, robot=None) -> str:
+        """The command that rebuilds this store: a `build grasp --mesh` store's own recorded one
+        (``--object NAME`` would not find a user mesh), else :func:`rebuild_command`."""
+        config = self.attrs.get("config") or {}
+        if isinstance(config, dict) and config.get("object_properties") and self.attrs.get("rebuild_command"):
+            return str(self.attrs["rebuild_command"])
+        return rebuild_command(name, self.path.parent, gripper=gripper, robot=robot)
 
     def gripper_model(self):
         """The :class:`~cocoa_db.gripper.Gripper` the grasps were computed for (from the store)."""
