@@ -27,7 +27,7 @@ import numpy as np
 
 from cocoa_db.errors import InvalidInput
 from cocoa_db.spatial import cross
-from cocoa_db.validate import check_array, check_int
+from cocoa_db.validate import check_array, check_int, check_number
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,7 @@ class GraspQuality:
 
 def tangent_bases(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit tangents ``(C, 3)`` each, orthogonal to unit ``normals (C, 3)`` and to each other."""
-    n = np.asarray(normals, dtype=float)
+    n = check_array("normals", normals, (None, 3))
     ref = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
     t1 = cross(n, ref)
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
@@ -73,6 +73,8 @@ def friction_cone_edges(normals, mu: float, n_edges: int = 8) -> np.ndarray:
     """Edges ``(C, E, 3)`` of the linearised friction cones about unit ``normals (C, 3)``:
     ``n + mu (cos a t1 + sin a t2)``, unit normal component; ``E = 1`` if ``mu == 0``."""
     n = check_array("normals", normals, (None, 3))
+    mu = check_number("mu", mu, nonnegative=True)
+    n_edges = check_int("n_edges", n_edges, low=1)
     if mu == 0:
         return n[:, None, :].copy()
     t1, t2 = tangent_bases(n)
@@ -88,10 +90,8 @@ def contact_wrenches(points, normals, mu: float, center, length: float, config: 
     p = check_array("points", points, (None, 3))
     n = check_array("normals", normals, (len(p), 3))
     c = check_array("center", center, (3,))
-    if not (np.isfinite(length) and length > 0):
-        raise InvalidInput(f"length must be a finite characteristic length > 0, got {length!r}")
-    if not (np.isfinite(mu) and mu >= 0):
-        raise InvalidInput(f"mu must be a friction coefficient >= 0, got {mu!r}")
+    length = check_number("length", length, positive=True, unit="m (the characteristic length)")
+    mu = check_number("mu", mu, nonnegative=True, unit="(the friction coefficient)")
     norms = np.linalg.norm(n, axis=1)
     if len(n) and np.any(np.abs(norms - 1) > 1e-6):
         raise InvalidInput(f"normals must be unit vectors, norms range {norms.min():.6g}..{norms.max():.6g}")

@@ -40,7 +40,7 @@ import numpy as np
 from cocoa_db.collision import coal_transform
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.spatial import axis_angle_rotations, cross
-from cocoa_db.validate import check_array, check_int, check_transforms
+from cocoa_db.validate import check_array, check_int, check_number, check_transforms
 
 APPROACH_AXIS_TOOL = np.array([1.0, 0.0, 0.0])  #: the approach direction in the tool frame
 #: m: the spacing of the points sampled on a mesh shape's surface for its contact patch
@@ -49,11 +49,19 @@ MESH_PATCH_SPACING = 0.002
 
 # ----------------------------------------------------------------------------------------
 # small rotation helpers
+def _unit(name: str, v) -> np.ndarray:
+    """``v (3,)`` checked (finite, not zero) and scaled to unit length."""
+    v = check_array(name, v, (3,))
+    norm = float(np.linalg.norm(v))
+    if norm < 1e-12:
+        raise InvalidInput(f"{name} must be a non-zero 3-vector, got {v.tolist()}")
+    return v / norm
+
+
 def rotation_between(a, b) -> np.ndarray:
     """The smallest rotation ``(3, 3)`` taking unit vector ``a (3,)`` to unit vector ``b (3,)``
     (for opposite vectors: a half turn about a fixed axis perpendicular to ``a``)."""
-    a = np.asarray(a, dtype=float) / np.linalg.norm(a)
-    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
+    a, b = _unit("a", a), _unit("b", b)
     c = float(a @ b)
     v = np.cross(a, b)
     s = np.linalg.norm(v)
@@ -70,9 +78,8 @@ def rotation_between(a, b) -> np.ndarray:
 def approach_rotation(direction, roll: float, approach_axis=APPROACH_AXIS_TOOL) -> np.ndarray:
     """``R_object_tool (3, 3)``: the tool's approach axis along ``direction (3,)`` (object frame),
     then turned by ``roll`` rad about it."""
-    d = np.asarray(direction, dtype=float)
-    d = d / np.linalg.norm(d)
-    return axis_angle_rotations(d, roll) @ rotation_between(approach_axis, d)
+    d = _unit("direction", direction)
+    return axis_angle_rotations(d, check_number("roll", roll, unit="rad")) @ rotation_between(approach_axis, d)
 
 
 # ----------------------------------------------------------------------------------------

@@ -97,9 +97,11 @@ def rpy_transform(xyz, rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
     (URDF convention: ``R = Rz(yaw) Ry(pitch) Rx(roll)``)."""
     from scipy.spatial.transform import Rotation
 
+    from cocoa_db.validate import check_array
+
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", np.asarray(rpy, dtype=float)).as_matrix()
-    T[:3, 3] = np.asarray(xyz, dtype=float)
+    T[:3, :3] = Rotation.from_euler("xyz", check_array("rpy", rpy, (3,))).as_matrix()
+    T[:3, 3] = check_array("xyz", xyz, (3,))
     return T
 
 
