@@ -470,7 +470,7 @@ def build(config: GraspConfig, out, *, obj, robot=None, library: str | None = No
     with w:
         job = jobs.run(chunks, work, lambda c, a: merge(w, c, a, desc), executor=executor, workers=workers,
                        scheduler=scheduler, skip=w.done_chunks(), label=f"grasp {obj.name}", unit="rays",
-                       progress=progress, preload=["cocoa_db.gripper", "cocoa_db.grasp_quality", "coal", "pinocchio",
+                       progress=progress, out=w.path.parent, preload=["cocoa_db.gripper", "cocoa_db.grasp_quality", "coal", "pinocchio",
                                                    "trimesh", "scipy.spatial"])
         stats = _write_sorted(w, desc, gripper, config.max_contacts)
         # the object itself, so that a store can be drawn or checked without the library

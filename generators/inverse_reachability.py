@@ -311,7 +311,7 @@ def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, u
     with w:
         rep = jobs.run(chunks, work, lambda c, a: merge(w, c, a), executor=executor, workers=workers,
                        scheduler=scheduler, skip=w.done_chunks(), label=f"inverse reachability {config.manipulator}",
-                       unit="rotations", progress=progress,
+                       unit="rotations", progress=progress, out=store_path.parent,
                        preload=["scipy.ndimage", "scipy.spatial.transform", "cocoa_db.stores"])
         n_members, n_classes = _write_classes(w, config, _read_scratch(w), R_all)
         _write_rotations(w, config, R_all)
