@@ -75,8 +75,9 @@ class EaikPeer:
 
     def __init__(self, arm, urdf: Path, free_index: int | None = None, tol: float = 1e-8):
         self.arm, self.free_index, self.tol = arm, free_index, tol
-        # a copy of its own (the stock URDF lives in site-packages)
-        self._urdf = Path(tempfile.mkdtemp(prefix="eaik_")) / (urdf.stem + "_eaik.urdf")
+        # a copy of its own (the stock URDF lives in site-packages), removed with the peer
+        self._tmp = tempfile.TemporaryDirectory(prefix="eaik_")
+        self._urdf = Path(self._tmp.name) / (urdf.stem + "_eaik.urdf")
         self._urdf.write_text(urdf.read_text().replace('type="prismatic"', 'type="fixed"'))
         self._robots: dict = {}
 
