@@ -264,7 +264,7 @@ def compare_arms(poses: int, seed: int, single: int = 200, numeric_poses: int = 
     from pathlib import Path
 
     from cocoa_db.ik import make_solver
-    from cocoa_db.ik._stock import EaikPeer, stock_arm, stock_urdf
+    from cocoa_db.robot.stock import EaikPeer, stock_arm, stock_urdf
     from cocoa_db.robot import load_robot
 
     out = Path(tempfile.mkdtemp(prefix="ik_bench_"))
@@ -342,7 +342,7 @@ def free_search_figures(samples: int, seed: int = 5):
 
     from cocoa_db.generators.ik import sample_configurations
     from cocoa_db.ik import make_solver
-    from cocoa_db.ik._stock import stock_arm
+    from cocoa_db.robot.stock import stock_arm
     from cocoa_db.robot import load_robot
 
     out = Path(tempfile.mkdtemp(prefix="ik_bench_"))
@@ -394,7 +394,7 @@ def latency(poses: int, seed: int = 1):
     import tempfile
     from pathlib import Path
 
-    from cocoa_db.ik._stock import stock_arm, stock_urdf
+    from cocoa_db.robot.stock import stock_arm, stock_urdf
     from cocoa_db.robot import load_robot
 
     out = Path(tempfile.mkdtemp(prefix="ik_lat_"))

@@ -204,8 +204,8 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
 
 
 def _stock_robot(name, out_dir):
-    """example-robot-data's UR5 or Panda through the loader (cocoa_db.ik._stock)."""
-    from cocoa_db.ik._stock import stock_urdf
+    """example-robot-data's UR5 or Panda through the loader (cocoa_db.robot.stock)."""
+    from cocoa_db.robot.stock import stock_urdf
     from cocoa_db.robot import load_robot
 
     return load_robot(*stock_urdf(name, out_dir))

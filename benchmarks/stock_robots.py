@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", default="panda,ur5,pr2", help="comma separated: panda, ur5, pr2, cocoa (the built-in arm)")
     ap.add_argument("--only", default="", help="run only the steps whose label starts with this (the UR5's robot setup always runs)")
     a = ap.parse_args(argv)
-    from cocoa_db.ik._stock import robots_dir
+    from cocoa_db.robot.stock import robots_dir
 
     erd = robots_dir()
     print(f"load before: {os.getloadavg()}")

@@ -252,7 +252,7 @@ def _stock(name):
     from cocoa_db.robot import load_robot
 
     try:
-        from cocoa_db.ik._stock import robots_dir
+        from cocoa_db.robot.stock import robots_dir
 
         d = robots_dir()
     except RobotModelError as exc:

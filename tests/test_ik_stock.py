@@ -24,7 +24,7 @@ def wrapped(a):
 @pytest.fixture(scope="module")
 def stock(tmp_path_factory):
     from cocoa_db.errors import RobotModelError
-    from cocoa_db.ik._stock import EaikPeer, stock_arm, stock_urdf
+    from cocoa_db.robot.stock import EaikPeer, stock_arm, stock_urdf
 
     out = tmp_path_factory.mktemp("stock")
     arms = {}

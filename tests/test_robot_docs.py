@@ -34,7 +34,7 @@ def test_the_doc_has_examples_for_the_three_robots():
 
 def test_worked_examples_run_as_written(tmp_path, monkeypatch):
     try:
-        from cocoa_db.ik._stock import robots_dir
+        from cocoa_db.robot.stock import robots_dir
 
         erd = robots_dir()
     except RobotModelError as exc:

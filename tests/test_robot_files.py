@@ -17,7 +17,7 @@ from cocoa_db.robot import load_robot
 
 def _robots_dir() -> Path:
     try:
-        from cocoa_db.ik._stock import robots_dir
+        from cocoa_db.robot.stock import robots_dir
 
         return robots_dir()
     except RobotModelError as exc:

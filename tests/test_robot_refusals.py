@@ -16,7 +16,7 @@ from cocoa_db.robot.model_checks import MAX_LINKS
 def _erd() -> Path:
     """example-robot-data's robots folder (the test extra), or a skip."""
     try:
-        from cocoa_db.ik._stock import robots_dir
+        from cocoa_db.robot.stock import robots_dir
 
         return Path(robots_dir())
     except RobotModelError as exc:

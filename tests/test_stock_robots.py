@@ -17,7 +17,7 @@ from cocoa_db.errors import RobotModelError
 @pytest.fixture(scope="module")
 def erd():
     try:
-        from cocoa_db.ik._stock import robots_dir
+        from cocoa_db.robot.stock import robots_dir
 
         return robots_dir()
     except RobotModelError as exc:

@@ -1,12 +1,10 @@
-"""Stock arms from the ``example-robot-data`` package (UR5, Franka Panda) for the IK tests and
-benchmark, loaded by :func:`cocoa_db.robot.load_robot` from the package's own files, and the EAIK
-peer built from the same URDF.
+"""Stock robots from the ``example-robot-data`` package (a test and benchmark extra): where its
+files are, the UR5 and Franka Panda arms loaded by :func:`cocoa_db.robot.load_robot` from the
+package's own files, and the EAIK peer (the IK tests' and benchmark's oracle) built from the same URDF.
 
 The Panda is read with its stock URDF and SRDF (group ``arm``, tool ``panda_hand_tcp``). The
 stock UR5 SRDF has no groups, so its SRDF is written by :func:`cocoa_db.robot.setup.setup_srdf`
-(as ``cocoa-db robot setup`` does; few collision samples: IK does not use them). The stop-gap
-loader that copied the URDFs with absolute mesh URIs is gone: the loader resolves
-``package://`` itself.
+(as ``cocoa-db robot setup`` does; few collision samples: IK does not use them).
 """
 
 from __future__ import annotations
