@@ -138,11 +138,15 @@ def _cap_workers(ctx, param, value):
     return value
 
 
-def workers_option(help: str = "Worker processes (default: all CPUs)."):
-    """``--workers N`` in ``[1, MAX_WORKERS]``, capped at the CPU count with a note (default:
-    all CPUs); ``help`` says what the workers do."""
-    return click.option("--workers", type=click.IntRange(1, MAX_WORKERS), default=None, callback=_cap_workers,
-                        help=help + " At most the CPU count.")
+def workers_option(help: str = "Worker processes (default: all CPUs).", default: int | None = None):
+    """``--workers N`` in ``[1, MAX_WORKERS]``, capped at the CPU count with a note (``default``
+    None: all CPUs); ``help`` says what the workers do."""
+    return click.option("--workers", type=click.IntRange(1, MAX_WORKERS), default=default, callback=_cap_workers,
+                        show_default=default is not None, help=help + " At most the CPU count.")
+
+
+#: a TCP port; 0 lets the system pick a free one
+PORT = click.IntRange(0, 65535)
 
 
 def executor_options(f):

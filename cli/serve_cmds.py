@@ -10,7 +10,7 @@ import tempfile
 
 import click
 
-from cocoa_db.cli.options import count, robot_option_values, robot_options
+from cocoa_db.cli.options import PORT, count, positive, robot_option_values, robot_options, workers_option
 
 
 @click.command("serve")
@@ -18,14 +18,15 @@ from cocoa_db.cli.options import count, robot_option_values, robot_options
 @click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
 @robot_options
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind (not loopback: needs --token).")
-@click.option("--port", default=8000, show_default=True, type=int, help="TCP port.")
-@click.option("--workers", default=1, show_default=True, type=int, help="Worker processes sharing the socket.")
+@click.option("--port", default=8000, show_default=True, type=PORT, help="TCP port (0: a free one).")
+@workers_option("Worker processes sharing the socket.", default=1)
 @click.option("--token", envvar="COCOA_DB_TOKEN", default=None, help="Bearer token every request needs ($COCOA_DB_TOKEN).")
 @click.option("--cors", default=None, metavar="ORIGIN", help="Allow this origin (CORS; off by default).")
 @click.option("--state-dir", type=click.Path(file_okay=False), default=None,
               help="Folder shared by the workers for scene copies, plans and executions (default: a new temporary one).")
-@click.option("--timeout", "timeout_s", default=5.0, show_default=True, type=float, help="Default time budget of a request, s.")
-@click.option("--max-body", "max_body_bytes", default=8 * 1024 * 1024, show_default=True, type=int, help="Largest request body, bytes.")
+@click.option("--timeout", "timeout_s", default=5.0, show_default=True, type=positive(3600.0), help="Default time budget of a request, s.")
+@click.option("--max-body", "max_body_bytes", default=8 * 1024 * 1024, show_default=True, type=count(1024, 2**31 - 1),
+              help="Largest request body, bytes.")
 @click.option("--http", default="auto", show_default=True, type=click.Choice(["auto", "httptools", "h11"]),
               help="HTTP parser (auto: httptools when installed).")
 @click.option("--loop", default="auto", show_default=True, type=click.Choice(["auto", "uvloop", "asyncio"]),
@@ -37,7 +38,7 @@ from cocoa_db.cli.options import count, robot_option_values, robot_options
               "/v1/executions drive its robot live, the commanded pose as a ghost.")
 @click.option("--viewer-host", default="127.0.0.1", show_default=True,
               help="Address of the viewer (not loopback: needs --viewer-allow-remote; viser has no token check).")
-@click.option("--viewer-port", default=8080, show_default=True, type=count(1, 65535), help="TCP port of the viewer.")
+@click.option("--viewer-port", default=8080, show_default=True, type=PORT, help="TCP port of the viewer (0: a free one).")
 @click.option("--viewer-allow-remote", is_flag=True, help="Allow a --viewer-host other than loopback (no access control).")
 @click.option("--log-level", default="info", show_default=True, type=click.Choice(["critical", "error", "warning", "info", "debug"]))
 def serve(db, scene, urdf, srdf, host, port, workers, token, cors, state_dir, timeout_s, max_body_bytes, http, loop,

@@ -10,7 +10,7 @@ import time
 
 import click
 
-from cocoa_db.cli.options import load_robot_options, robot_options
+from cocoa_db.cli.options import COORDINATE, PORT, load_robot_options, number, robot_options
 from cocoa_db.errors import InvalidInput
 
 __all__ = ["view"]
@@ -74,25 +74,25 @@ def _prepare(viewer, obj, arm, grasps: bool, placement: bool, navigate, at_time)
 @click.option("--scene", default="apartment", show_default=True, help="Built-in scene name or a scene YAML file.")
 @robot_options
 @click.option("--host", default="127.0.0.1", show_default=True, help="Address to serve on.")
-@click.option("--port", default=8080, show_default=True, type=int, help="TCP port (0: a free one).")
+@click.option("--port", default=8080, show_default=True, type=PORT, help="TCP port (0: a free one).")
 @click.option("--allow-remote", is_flag=True, help="Allow a --host other than loopback (no access control).")
 @click.option("--arm", default=None, help="Arm whose reachability, grasps and placements are shown (default: the first).")
 @click.option("--no-reachability", is_flag=True, help="Do not load the reachability map.")
 @click.option("--color-by", type=click.Choice(["reachability", "density"]), default="reachability", show_default=True)
-@click.option("--slice-height", type=float, default=None, help="Height of the reachability cut, m (default: the arm's mount).")
+@click.option("--slice-height", type=COORDINATE, default=None, help="Height of the reachability cut, m (default: the arm's mount).")
 @click.option("--slice-mode", type=click.Choice(["below", "slice"]), default="below", show_default=True,
               help="Draw every voxel below the cut, or one voxel layer at it.")
-@click.option("--threshold", type=float, default=0.0, show_default=True, help="Draw voxels with reachability >= this (0-1).")
+@click.option("--threshold", type=number(0.0, 1.0), default=0.0, show_default=True, help="Draw voxels with reachability >= this (0-1).")
 @click.option("--object", "obj", default=None, help="Object selected in the panel (default: the scene's first).")
 @click.option("--base-placement", is_flag=True, help="Run the base placement query for --object at start.")
 @click.option("--grasps", is_flag=True, help="Run the grasp query for --object at start.")
 @click.option("--navigate", default=None, help="Plan a navigation at start: 'placement', a named pose or 'x,y,yaw'.")
-@click.option("--at", "at_time", type=float, default=None, help="Show the motion at this fraction of it (0-1).")
+@click.option("--at", "at_time", type=number(0.0, 1.0), default=None, help="Show the motion at this fraction of it (0-1).")
 @click.option("--hide", default="", help="Layers to switch off, comma-separated (robot,scene,names,reachability,...).")
 @click.option("--screenshot", type=click.Path(dir_okay=False), default=None,
               help="Render one picture through a headless Chromium, write this PNG and exit.")
 @click.option("--camera", default=None, help="Screenshot camera 'x,y,z:tx,ty,tz' (position : point looked at, m).")
-@click.option("--fov-deg", type=float, default=50.0, show_default=True, help="Screenshot vertical field of view, deg.")
+@click.option("--fov-deg", type=number(1.0, 170.0), default=50.0, show_default=True, help="Screenshot vertical field of view, deg.")
 @click.option("--size", default="960x720", show_default=True, help="Screenshot size WIDTHxHEIGHT.")
 @click.option("--follow-executions", "follow_dir", default=None, type=click.Path(file_okay=False, exists=True),
               help="The state folder of a running `cocoa-db serve` (its --state-dir): every execution it starts "
@@ -104,8 +104,6 @@ def view(db_dir, scene, urdf, srdf, host, port, allow_remote, arm, no_reachabili
     from cocoa_db.query.viewer import LAYERS, Camera, Viewer, ViewerConfig
 
     _check_host(host, allow_remote)
-    if at_time is not None and not 0.0 <= at_time <= 1.0:
-        raise InvalidInput(f"--at must be a fraction of the motion in [0, 1], got {at_time}")
     hidden = [h.strip() for h in hide.split(",") if h.strip()]
     for h in hidden:
         if h not in LAYERS:

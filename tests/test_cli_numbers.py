@@ -26,23 +26,13 @@ STRAY = "STRAY-EXTRA-ARGUMENT"
 #: 0, coordinates (x, y, yaw, heights) of either sign, counts and paddings that may be 0
 LEGAL = {
     ("--seed", "0"), ("--free-index", "0"), ("--rotation-level", "0"), ("--robust-samples", "0"),
-    ("--box-padding", "0"), ("--damping", "0"), ("--yaw-damping", "0"),
-    *((opt, v) for opt in ("--start", "--goal", "--base", "--z", "--torso") for v in ("-1", "0")),
+    ("--box-padding", "0"), ("--damping", "0"), ("--yaw-damping", "0"), ("--port", "0"), ("--viewer-port", "0"),
+    ("--threshold", "0"), ("--at", "0"),
+    *((opt, v) for opt in ("--start", "--goal", "--base", "--z", "--torso", "--slice-height") for v in ("-1", "0")),
 }
 
-#: commands in files this change does not own (cli/serve_cmds.py, cli/view_cmds.py) whose
-#: numbers are still plain click int/float: option -> why it fails (strict xfail)
-NOT_OWNED = {
-    ("serve", "--port"): "cli/serve_cmds.py: --port is a plain int (-1, 0, 10**30 accepted)",
-    ("serve", "--workers"): "cli/serve_cmds.py: --workers is a plain int (-1, 0, 10**30 accepted, no CPU cap)",
-    ("serve", "--timeout"): "cli/serve_cmds.py: --timeout is a plain float (NaN, inf, -1 accepted)",
-    ("serve", "--max-body"): "cli/serve_cmds.py: --max-body is a plain int (-1, 0 accepted)",
-    ("view", "--port"): "cli/view_cmds.py: --port is a plain int (-1, 10**30 accepted)",
-    ("view", "--slice-height"): "cli/view_cmds.py: --slice-height is a plain float (NaN, inf accepted)",
-    ("view", "--threshold"): "cli/view_cmds.py: --threshold is a plain float (NaN, inf, -1 accepted)",
-    ("view", "--at"): "cli/view_cmds.py: --at is a plain float (NaN, inf accepted)",
-    ("view", "--fov-deg"): "cli/view_cmds.py: --fov-deg is a plain float (NaN, inf, -1, 0 accepted)",
-}
+#: options whose bad numbers would still be accepted: option -> why (strict xfail); none left
+NOT_OWNED: dict = {}
 
 
 def _is_number(param) -> bool:
