@@ -96,11 +96,14 @@ class Grasp:
     standoff: float
     T_world_base: np.ndarray = field(repr=False, default=None)
 
-    def summary(self) -> dict:
+    def summary(self, T_world_tool_row=None) -> dict:
+        """The grasp as JSON; ``T_world_tool_row (7,)``: its pose already as a row (a result
+        converts all of its grasps' poses at once: one conversion costs ~0.1 ms)."""
         from cocoa_db.spatial import transforms_to_rows
 
+        row = transforms_to_rows(self.T_world_tool) if T_world_tool_row is None else np.asarray(T_world_tool_row)
         return {"object": self.object, "arm": self.arm, "index": self.index,
-                "T_world_tool": transforms_to_rows(self.T_world_tool).round(5).tolist(),
+                "T_world_tool": row.round(5).tolist(),
                 "q_arm": self.q_arm.round(5).tolist(), "q_pregrasp_arm": self.q_pregrasp_arm.round(5).tolist(),
                 "preshape": round(float(self.preshape), 5), "finger_values": self.finger_values.round(5).tolist(),
                 "epsilon": round(float(self.epsilon), 6), "robustness": round(float(self.robustness), 4),
@@ -135,7 +138,15 @@ class GraspResult:
     def summary(self) -> dict:
         return {"object": self.object, "arm": self.arm, "valid": len(self.grasps), "tested": self.tested,
                 "stored": self.stored, "rejected": dict(self.rejected), "time_s": round(self.time, 4),
-                "database": self.database, "grasps": [g.summary() for g in self.grasps]}
+                "database": self.database, "grasps": [g.summary(row) for g, row in zip(self.grasps, self._rows())]}
+
+    def _rows(self) -> np.ndarray:
+        """``(G, 7)`` every grasp's ``T_world_tool`` as a row, in one conversion."""
+        from cocoa_db.spatial import transforms_to_rows
+
+        if not self.grasps:
+            return np.zeros((0, 7))
+        return transforms_to_rows(np.stack([g.T_world_tool for g in self.grasps]))
 
 
 def _gripper_links(robot, arm) -> tuple:
