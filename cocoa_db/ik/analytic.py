@@ -94,17 +94,13 @@ def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, 
     Returns ``ok`` (a solution exists), ``dup`` (the branches coincide) and the atan2 arguments
     ``(y2, x2)`` of ``t2`` and ``(y1, x1)`` of ``t1``, each ``(2, M)`` for ``gamma = +-|gamma|``.
     """
-    w12, D, nn = k["w12"], k["D"], k["nn"]
+    w12, D = k["w12"], k["D"]
     if w12 == 0.0:
         alpha, beta = Q1, P2
-        e2 = P2
     else:
         alpha = (w12 * P2 - Q1) / D
         beta = (w12 * Q1 - P2) / D
-        e2 = P2 - w12 * Q1
-    g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
-    # near tangency the error of gamma := 0 is sqrt(-g2): accept only rounding (1e-7 |q|)
-    ok = g2 >= -1e-14 * scale
+    g2, ok = _sp2_exists(k, P2, Q1, qperp2, scale)
     # gamma <= snap |q|: one (double) root; and within snap of the part of q across w1, else
     # near q || w1 (a wrist close to singular) t1 = atan2 of that small part turns by O(1)
     dup = g2 <= (snap * snap) * np.minimum(scale, qperp2)
@@ -134,6 +130,16 @@ def _sp2(k: dict, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap: float, 
     shape = G.shape
     y2, x2, y1, x1 = (np.broadcast_to(v, shape) for v in (y2, x2, y1, x1))
     return ok, dup, (y2, x2), (y1, x1)
+
+
+def _sp2_exists(k: dict, P2, Q1, qperp2, scale):
+    """``(gamma^2 nn, ok)`` of :func:`_sp2` (its existence test alone, element-wise, so it can
+    run on every candidate before the rest runs on the survivors)."""
+    w12, nn = k["w12"], k["nn"]
+    e2 = P2 if w12 == 0.0 else P2 - w12 * Q1
+    g2 = qperp2 - e2 * e2 if nn == 1.0 else (qperp2 - e2 * e2 / nn) / nn
+    # near tangency the error of gamma := 0 is sqrt(-g2): accept only rounding (1e-7 |q|)
+    return g2, g2 >= -1e-14 * scale
 
 
 class _FreeValues(NamedTuple):
@@ -447,11 +453,10 @@ class AnalyticIK(SolverBase):
         elbow = self._elbow_stage(W, u_pt)
         if elbow is None:
             return self._empty(n_p, want)
-        cand = self._candidates(elbow.pose, free)
+        cand = self._shoulder_candidates(W, elbow, free)
         if cand is None:
             return self._empty(n_p, want)
-        c_e, c_pose, c_key = cand
-        p, qv = self._shoulder_vectors(W, elbow, free, c_e, c_pose, c_key)
+        c_e, c_pose, c_key, p, qv = cand
         shoulder = self._shoulder_stage(p, qv, want)
         if shoulder is None:
             return self._empty(n_p, want)
@@ -571,6 +576,73 @@ class AnalyticIK(SolverBase):
         if len(c_e) == 0:
             return None
         return c_e, c_pose, c_key
+
+    def _shoulder_candidates(self, W, elbow: _ElbowSolutions, free: _FreeValues):
+        """The ``(elbow row, free value)`` pairs that may have a shoulder solution, with their
+        subproblem-2 vectors. On CoCoA's reachability grid ~80% of the pairs have none, so
+        :meth:`_shoulder_exists` screens the ``(E, F)`` product first, in a few operations
+        and with a margin (a superset of :func:`_sp2_exists`, which then decides exactly on
+        the survivors). Returns None or ``(c_e, c_pose, c_key, p, qv)``, elbow-row major,
+        ``c_key`` the index into ``free.values``."""
+        E, F = len(elbow.pose), free.count
+        if free.shared:
+            cos, sin = free.cos[None, :], free.sin[None, :]
+            ok = None if free.ok is None or free.ok.all() else free.ok[None, :]
+        else:
+            keys = elbow.pose[:, None] * F + np.arange(F)
+            cos, sin = free.cos[keys], free.sin[keys]
+            ok = None if free.ok is None else free.ok[keys]
+        mask = self._shoulder_exists(elbow, cos, sin)
+        if ok is not None:
+            mask = mask & ok
+        idx = np.flatnonzero(np.broadcast_to(mask, (E, F)))
+        if len(idx) == 0:
+            return None
+        c_e = idx // F
+        c_key = idx - c_e * F
+        c_pose = elbow.pose[c_e]
+        if not free.shared:
+            c_key = c_key + c_pose * F
+        p, qv = self._shoulder_vectors(W, elbow, free, c_e, c_pose, c_key)
+        return c_e, c_pose, c_key, p, qv
+
+    def _shoulder_exists(self, elbow: _ElbowSolutions, cos, sin):
+        """``(E, F)`` (or broadcasting to it) bool, True where subproblem 2 on the shoulder
+        pair may have a root for elbow row x free value (``cos``, ``sin``: ``(1, F)`` or
+        ``(E, F)``). The free axis passes through N, so it keeps ``|q| = |W - N|`` and only
+        one scalar product varies with the free value, as ``S = K + A cos v + B sin v``:
+        ``w1 . q`` when the free joint precedes the pair, ``w2 . p`` when it follows it. The
+        test is ``_sp2_exists``'s ``gamma^2 nn >= 0`` written on S, with a margin of 1e-9 of
+        the squared lengths (rounding is ~1e-16 of them): it never drops a pair that
+        :func:`_sp2_exists` keeps."""
+        st, sh = self.structure, self._sh
+        f = self.free_index
+        d = np.stack([dw[elbow.pose] for dw in elbow.dW], axis=1)          # (E, 3) W - N
+        u = np.stack([x - n for x, n in zip(elbow.xe, self._N)], axis=1)  # (E, 3) x_e - N
+        dd, uu = np.einsum("ij,ij->i", d, d), np.einsum("ij,ij->i", u, u)
+        w1, w2, w12, nn = sh["w1"], sh["w2"], sh["w12"], sh["nn"]
+        margin = (1e-9 * (1.0 + 1.0 / nn)) * (dd + uu)
+        if f is None:
+            Q1, P2 = d @ w1, u @ w2
+            return ((dd - Q1 * Q1) - (P2 - w12 * Q1) ** 2 / nn >= -margin)[:, None]
+        wf = st.omega[f]
+        first = not (f == 2 or f > st.pair[1])
+        # S(v) = w . Rot(wf, -+v) x: A cos v + B sin v + K
+        w, x = (w1, d) if first else (w2, u)
+        K = (wf @ w) * (x @ wf)
+        A = x @ w - K
+        B = -(x @ np.cross(w, wf)) if first else x @ np.cross(w, wf)
+        S = A[:, None] * cos + B[:, None] * sin
+        if np.any(K != 0.0):
+            S = S + K[:, None]
+        if first:
+            P2 = (u @ w2)[:, None]
+            if w12 == 0.0:   # CoCoA: |w1 . q| <= sqrt(|q|^2 - (w2 . p)^2 / nn), two passes
+                return S * S <= dd[:, None] - P2 * P2 / nn + margin[:, None]
+            return (dd[:, None] - S * S) - (P2 - w12 * S) ** 2 / nn >= -margin[:, None]
+        Q1 = d @ w1
+        e2 = S - (w12 * Q1)[:, None]
+        return (dd - Q1 * Q1)[:, None] - e2 * e2 / nn >= -margin[:, None]
 
     def _shoulder_vectors(self, W, elbow: _ElbowSolutions, free: _FreeValues, c_e, c_pose, c_key):
         """The subproblem-2 vectors of each candidate, relative to N: ``p`` (the point after
