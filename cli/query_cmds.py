@@ -229,15 +229,17 @@ def navigate(scene, start, goal, planner_name, time_budget, seed, out, as_json, 
               help="Start joint values of the arm, rad (default: the navigation configuration, arms tucked).")
 @click.option("--base", nargs=3, type=COORDINATE, default=None, metavar="X Y YAW",
               help="Base pose (m, m, rad; default: the scene's).")
-@click.option("--planner", "planner_name", default="rrtconnect", show_default=True, metavar="NAME", help=PLANNER_HELP)
+@click.option("--planner", "planner_name", default="roadmap", show_default=True, metavar="NAME",
+              help="roadmap (the arm's roadmap store, searched lazily; RRTConnect when it has no clear path or "
+                   "there is no store), or an OMPL planner of the query layer's registry (docs/queries.md).")
 @click.option("--time-budget", default=None, type=positive(3600.0), help="Planner time budget, s (default: 2).")
 @click.option("--seed", default=0, show_default=True, type=SEED, help="OMPL seed.")
 @json_option("Print the plan's summary as JSON.")
 @query_options
 def arm_motion(scene, arm, db, goal_joints, goal_pose, start_joints, base, planner_name, time_budget, seed, as_json,
                urdf, srdf, server):
-    """A collision-free motion of one arm in joint space with OMPL, the rest of the robot and the
-    base fixed: simplified, blended, time-parameterised within the joint limits."""
+    """A collision-free motion of one arm in joint space (the arm's roadmap, else OMPL), the rest of
+    the robot and the base fixed: shortcut, blended, time-parameterised within the joint limits."""
     from dataclasses import replace
 
     from cocoa_db.errors import InvalidInput

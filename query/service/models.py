@@ -188,7 +188,8 @@ class ArmMotionRequest(Query):
     goal: Union[Joints, PoseGoal] = Field(description="arm joints (n,), or {\"pose\": T_world_tool row}")
     q_start: Optional[Joints] = None
     seed: int = 0
-    planner: Optional[str] = None
+    planner: Optional[str] = Field(None, description="roadmap (default: the arm's roadmap store, RRTConnect when it has "
+                                                     "no clear path), or rrtconnect, rrt, rrtstar, kpiece1, ...")
     time_budget: Optional[float] = Field(None, gt=0)
     ignore: list[str] = []
     touching: Optional[str] = None
