@@ -478,7 +478,8 @@ class AnalyticIK(SolverBase):
             return self._empty(n_p, want)
         ci, rot_a, rot_b, th_a, th_b, deg_b, sing = shoulder
         s_pose, s_key, s_e = c_pose[ci], c_key[ci], c_e[ci]
-        cols = {a: th_a, b: th_b, e: elbow.theta[s_e]}
+        # counting needs only joint b's angle (a straight elbow's self-motion moves it)
+        cols = {a: th_a, b: th_b, e: elbow.theta[s_e]} if want else {b: th_b}
         if self.ik_type == "Translation3D":
             return self._finish_translation(n_p, qr, s_pose, s_key, free.values, cols, sing, want)
         rots = {a: rot_a, b: rot_b, e: (elbow.cos[s_e], elbow.sin[s_e])}
@@ -812,7 +813,7 @@ class AnalyticIK(SolverBase):
         y6, x6 = self._last_wrist_arguments(hq, si, y1, x1, y2, x2, d0)
         keep = self._inside(w2, y6, x6)
         mv = movable[si]
-        out = {j: col[si] for j, col in cols.items()}
+        out = {j: col[si] for j, col in cols.items()} if want or np.any(mv) else {}
         th0 = th1 = th2 = None
         if want:
             th0 = self._output_angle(w0, y1, x1, d0)
@@ -823,6 +824,8 @@ class AnalyticIK(SolverBase):
                 np.flatnonzero(mv), si, (y1, x1), (y6, x6), d0, Q1, deg_b, rots, out, keep, th0, th2, want)
         if want:
             out[w0], out[w1], out[w2] = th0, th1, th2
+        if not want:
+            return self._finish(n_p, s_pose[si], None, fvf, out, None, keep, want)
         return self._finish(n_p, s_pose[si], s_key[si], fvf, out, sing[si] | d0, keep, want)
 
     def _wrist_frame_vectors(self, T, s_pose, rots):
@@ -892,11 +895,11 @@ class AnalyticIK(SolverBase):
         return keep, th0, th2
 
     def _finish(self, n_p, pose, key, fvf, cols, sing, keep, want):
+        if not want:   # counting: the kept solutions' poses only
+            return np.bincount(pose if keep is None or keep.all() else pose[keep], minlength=n_p)
         if keep is not None and not keep.all():
             pose, key, sing = pose[keep], key[keep], sing[keep]
             cols = {j: c[keep] for j, c in cols.items()}
-        if not want:
-            return np.bincount(pose, minlength=n_p)
         f = self.free_index
         M = len(pose)
         q = np.empty((M, self.n))
