@@ -247,6 +247,44 @@ def test_batch_equals_loop_and_count_equals_solve(left_arm, ik):
     assert np.array_equal(small_chunks.count_solutions(Tr), ik.count_solutions(Tr))
 
 
+
+@pytest.mark.parametrize("free_index", [0, 2])
+def test_shoulder_screen_keeps_every_pair_with_a_root(left_arm, free_index):
+    """count_solutions' screen of the (elbow row x free value) product (AnalyticIK._shoulder_exists)
+    keeps every pair whose shoulder subproblem 2 has a root by the exact test, including
+    tangencies (shoulder pitch at its +-pi/2 limit, at the pose's own free value) and straight
+    elbows, and drops the rest but for a margin."""
+    from cocoa_db.ik import _vec as V
+    from cocoa_db.ik.analytic import _sp2_exists
+
+    solver = left_arm.ik(free_index=free_index)
+    rng = np.random.default_rng(11)
+    q = rng.uniform(left_arm.lower, left_arm.upper, size=(400, 7))
+    q[:100, 1] = np.where(np.arange(100) % 2 == 0, np.pi / 2, -np.pi / 2)   # tangent
+    q[100:150, 3] = 0.0                                                     # straight elbow
+    T = left_arm.fk(q)
+    T[200:, :3, 3] += rng.normal(0.0, 0.2, size=(200, 3))                   # many without a root
+    fi = solver.free_index
+    for fv in (solver.free_grid(), q[:, fi:fi + 1], np.concatenate([q[:, fi:fi + 1], rng.uniform(-3, 3, (400, 6))], 1)):
+        W, _ = solver._position_target(T, None)
+        elbow = solver._elbow_stage(W, None)
+        free = solver._free_values(fv)
+        c_e, c_pose, c_key = solver._candidates(elbow.pose, free)
+        p, qv = solver._shoulder_vectors(W, elbow, free, c_e, c_pose, c_key)
+        sh = solver._sh
+        Q1 = V.dot(sh["w1"], qv)
+        _, exact = _sp2_exists(sh, V.dot(sh["w2"], p), Q1, V.perp2(sh["w1"], qv, Q1), V.norm2(qv))
+        F = free.count
+        if free.shared:
+            cos, sin, col = free.cos[None, :], free.sin[None, :], c_key
+        else:
+            keys = elbow.pose[:, None] * F + np.arange(F)
+            cos, sin, col = free.cos[keys], free.sin[keys], c_key - c_pose * F
+        screen = np.broadcast_to(solver._shoulder_exists(elbow, cos, sin), (len(elbow.pose), F))[c_e, col]
+        assert exact.sum() > 50
+        assert not np.any(exact & ~screen)
+        assert screen.sum() <= exact.sum() + 0.01 * len(screen)
+
 def test_free_joint_three(left_arm):
     """The upper-arm roll as the free joint (structure check: axes 1 and 2 meet at N)."""
     ik3 = left_arm.ik(free_index=2)
