@@ -59,7 +59,7 @@ class AnalyticConfig:
     ik_type: str = "Transform6D"    #: "Transform6D", "Translation3D" (tool position) or "Rotation3D" (tool orientation)
     check_limits: bool = True       #: drop solutions outside the joint limits (IKTest sets False)
     limit_tol: float = 1e-9         #: rad, slack on the limits; accepted values are clipped onto them
-    chunk_poses: int = 1024         #: poses per vectorised chunk: ~100k (elbow row, free value) pairs screened, ~20k kept (10% faster than 256, 2048)
+    chunk_poses: int = 1024         #: poses per vectorised chunk: ~75k (elbow row, free value) pairs screened (up to 10% faster than 256, 2048)
     structure_tol: float = 1e-9     #: m, largest offset accepted as zero when reading the structure
     free_search: bool = True        #: solve(T) without free values also brackets the free joint where the grid finds nothing (ik.free_search)
 
