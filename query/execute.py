@@ -44,6 +44,9 @@ from cocoa_db.fieldbus.cia402 import Cw
 from cocoa_db.spatial import BasePose, planar_transform
 from cocoa_db.validate import check_positive
 
+#: control cycles between two steps of the live odometry (:meth:`Simulation.live_state`): 10 ms at 1 kHz
+LIVE_ODOMETRY_CYCLES = 10
+
 __all__ = ["ExecutionConfig", "ExecutionRecord", "RobotState", "Simulation", "build_simulation"]
 
 
@@ -183,29 +186,46 @@ class Simulation:
 
     def live_state(self) -> dict:
         """The state while a motion runs, for a live view from another thread: ``q (nv,)`` as
-        measured, ``base_pose (3,)`` (the odometry over the joint states of each call so far in
-        this motion; exact again when it ends), and the demand: ``q_command (nv,)`` and
-        ``base_command (3,)``, where the trajectory has the robot now. Between motions the demand
-        is the measured state."""
-        q = self.controller.current_positions()
+        measured, ``base_pose (3,)`` (the odometry the control loop integrates every
+        :data:`LIVE_ODOMETRY_CYCLES` cycles; the every-cycle odometry when the motion ends), and
+        the demand: ``q_command (nv,)`` and ``base_command (3,)``, where the trajectory has the
+        robot now; ``time`` (s, the controller's clock) is when all of it held: one snapshot taken
+        by the control loop, so a reader that runs late never pairs a new time with an old pose.
+        Between motions the demand is the measured state."""
         live = self._live
         if live is None:
-            pose = self.pose_measured.copy()
-            return {"q": q, "base_pose": pose, "q_command": q.copy(), "base_command": pose.copy()}
-        t = self.controller.time - live["t0"]
+            q, pose = self.controller.current_positions(), self.pose_measured.copy()
+            return {"time": self.controller.time, "q": q, "base_pose": pose, "q_command": q.copy(),
+                    "base_command": pose.copy()}
+        t, q = live["t"], live["q"]
         traj = live["traj"]
         q_cmd = q.copy()
         for j, name in enumerate(traj.joint_names):
             q_cmd[self.names.index(name)] = np.interp(t, traj.times, traj.positions[:, j])
-        pose, base_cmd = live["pose"], live["pose"].copy()
-        if self.geometry is not None and t > live["t"]:
-            pose = odometry_from_joint_states(self.geometry, np.vstack([live["q"][self._steer], q[self._steer]]),
-                                              np.vstack([live["q"][self._drive], q[self._drive]]), t - live["t"], pose)[-1]
-            live.update(pose=pose, q=q, t=t)
+        pose = live["pose"]
+        base_cmd = pose.copy()
         base = self._live_base
         if base is not None:
             base_cmd = np.array([np.interp(t, base[0], base[1][:, i]) for i in range(3)])
-        return {"q": q, "base_pose": np.array(pose), "q_command": q_cmd, "base_command": base_cmd}
+        return {"time": live["t0"] + t, "q": q.copy(), "base_pose": np.array(pose), "q_command": q_cmd,
+                "base_command": base_cmd}
+
+    def _live_odometry(self) -> None:
+        """In the control loop: the measured joints and the odometry since the last call (a known
+        simulated spacing, so a loaded machine does not coarsen it), for :meth:`live_state`."""
+        live = self._live
+        if live is None:
+            return
+        t = self.controller.time - live["t0"]
+        if t <= live["t"]:
+            return
+        q = self.controller.current_positions()
+        pose = live["pose"]
+        if self.geometry is not None:
+            pose = odometry_from_joint_states(self.geometry, np.vstack([live["q"][self._steer], q[self._steer]]),
+                                              np.vstack([live["q"][self._drive], q[self._drive]]), t - live["t"],
+                                              pose)[-1]
+        self._live = {**live, "pose": pose, "q": q, "t": t}    # one reference swap: readers see a whole state
 
     def correct_odometry(self, base_pose) -> None:
         """Replace the odometry's estimate by ``base_pose (3,)`` ``(x, y, yaw)`` (a localization)."""
@@ -251,7 +271,7 @@ class Simulation:
         t0 = time.perf_counter()
         self._live = {"t0": ctl.time, "traj": traj, "pose": self.pose_measured.copy(), "q": before_meas, "t": 0.0}
         try:
-            log = ctl.execute(traj)
+            log = ctl.execute(traj, monitor=self._live_odometry, monitor_every=LIVE_ODOMETRY_CYCLES)
         except BaseException:
             self._live = None
             raise

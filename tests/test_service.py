@@ -19,6 +19,7 @@ from cocoa_db.query import Planner  # noqa: E402
 from cocoa_db.query.client import Client  # noqa: E402
 from cocoa_db.query.service import models as m  # noqa: E402
 from cocoa_db.spatial import transforms_to_rows  # noqa: E402
+from cocoa_db.trajectory import BaseLimits  # noqa: E402
 
 TOKEN = "test-token-0123456789"
 
@@ -290,7 +291,12 @@ def test_plan_runs_through_executions(server, planner, placement):
     assert away, [e["base_pose"] for e in states]
     assert all(np.linalg.norm(np.subtract(e["base_command"][:2], e["base_pose"][:2])) < 0.3 for e in states)
     assert any(np.max(np.abs(np.subtract(e["q_command"], e["q"]))) > 1e-5 for e in states)   # the wheels' demand leads
-    assert all(np.linalg.norm(np.subtract(b["base_pose"][:2], a["base_pose"][:2])) < 0.5 for a, b in zip(states, states[1:]))
+    # consecutive live poses no farther apart than the base can drive between them (the events are
+    # sampled in wall time: a loaded machine spaces them out, so the bound is in simulated time)
+    v_max = BaseLimits().max_speed
+    jumps = [(a["t"], a["base_pose"], b["t"], b["base_pose"]) for a, b in zip(states, states[1:])
+             if np.linalg.norm(np.subtract(b["base_pose"][:2], a["base_pose"][:2])) > v_max * (b["t"] - a["t"]) + 0.05]
+    assert not jumps, jumps
     assert max(info.max_tracking_error.values()) < 0.1
     # stand where the controller brought the robot, torso raised, then grasp
     placed = c.execute(places.plan_id)

@@ -448,10 +448,14 @@ class Controller:
             q[:, col] = np.interp(t, traj.times, traj.positions[:, j])
         return t, q
 
-    def execute(self, trajectory) -> ExecutionLog:
+    def execute(self, trajectory, *, monitor=None, monitor_every: int = 10) -> ExecutionLog:
         """Run ``trajectory`` (a :class:`JointTrajectory` or anything with ``joint_names``,
         ``times``, ``positions``) and return the log. Raises InvalidInput before sending
-        anything if a sample is outside the joint limits, BusFault on a fault."""
+        anything if a sample is outside the joint limits, BusFault on a fault. ``monitor()``,
+        if given, is called in the control loop every ``monitor_every`` cycles (a live view's
+        odometry: it reads :meth:`current_positions` at a known simulated spacing)."""
+        if monitor is not None:
+            monitor_every = check_int("monitor_every", monitor_every, low=1)
         if not self.started:
             raise InvalidInput("Controller.start() must be called before execute()")
         traj = JointTrajectory.of(trajectory, rate=1.0 / self.config.cycle_time)
@@ -476,9 +480,9 @@ class Controller:
         samples[:, idx] = traj.positions
         for b in self.buses:
             b.prepare(t, q[:, b.idx], traj.times, samples[:, b.idx])
-        return self._loop(t, q)
+        return self._loop(t, q, monitor, monitor_every)
 
-    def _loop(self, t: np.ndarray, q: np.ndarray) -> ExecutionLog:
+    def _loop(self, t: np.ndarray, q: np.ndarray, monitor=None, monitor_every: int = 10) -> ExecutionLog:
         nan = np.full(q.shape, np.nan)
         log = ExecutionLog(self.names, t, q, nan.copy(), nan.copy(), nan.copy())
         buses = self.buses
@@ -491,6 +495,8 @@ class Controller:
                     b.cycle()
                 for b in buses:
                     b.read(k)
+                if monitor is not None and k % monitor_every == monitor_every - 1:
+                    monitor()
         except BusFault as exc:
             for b in buses:
                 b.record(log, k)

@@ -220,8 +220,8 @@ class _Sampler(threading.Thread):
                 self.sim.request_quick_stop()
                 self.events.write("quick_stop", t=round(ctl.time, 4))
             live = self.sim.live_state()   # measured q and base pose, and the demand (the ghost of a live view)
-            self.events.write("joint_state", t=round(ctl.time, 4),
-                              **{k: np.round(v, 6).tolist() for k, v in live.items()})
+            t = live.pop("time")           # when that snapshot held (the sampler may run late)
+            self.events.write("joint_state", t=round(t, 4), **{k: np.round(v, 6).tolist() for k, v in live.items()})
 
     def stop(self) -> None:
         self._done.set()
