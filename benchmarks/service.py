@@ -206,7 +206,7 @@ def warm_overhead(url, planner, place, scene_id, n: int) -> None:
             phases.setdefault(part, []).append(server_run(r, part))
 
     for client in (c, cs):
-        client._http.event_hooks["response"].append(record)
+        client._conns.hooks.append(record)
     for name, local, remote, (path, body), from_wire in rows:
         local(), remote()
         a, b = [], []
@@ -223,7 +223,7 @@ def warm_overhead(url, planner, place, scene_id, n: int) -> None:
         total, run, wait = [], [], []
         for _ in range(n):   # the same request raw: the server's own account (server-timing)
             t0 = time.perf_counter()
-            r = c._http.post(path, json=body)
+            r = c._conns.request("POST", path, orjson.dumps(body))
             total.append(time.perf_counter() - t0)
             run.append(server_run(r))
             wait.append(server_run(r, "wait"))
@@ -245,8 +245,9 @@ def warm_overhead(url, planner, place, scene_id, n: int) -> None:
 
 def empty_requests(c, n: int) -> None:
     """Requests that do (almost) nothing: what HTTP itself costs (loopback, parsing, routing, the client)."""
-    rows = {"GET /v1/none (404, no route)": lambda: c._http.get("/v1/none"),
-            "GET /healthz (the planner thread)": lambda: c._http.get("/healthz")}
+    rows = {"GET /v1/none (404, no route)": lambda: c._conns.request("GET", "/v1/none", None),
+            "GET /healthz (the planner thread)": lambda: c._conns.request("GET", "/healthz", None),
+            "GET /v1/none, httpx (for comparison)": lambda: c._http.get("/v1/none")}
     for name, fn in rows.items():
         print(f"  empty request {name:<36} {median_time(fn, n) * 1e3:>7.2f} ms")
 

@@ -16,7 +16,12 @@ with its ``reason``, ``InvalidInput``, ``DatabaseError``, ...).
 
 from __future__ import annotations
 
+import http.client
 import json
+import select
+import socket
+import threading
+import urllib.parse
 
 import numpy as np
 import orjson
@@ -48,6 +53,122 @@ def _raise_for(resp) -> None:
     raise exc
 
 
+class Reply:
+    """One answer of :class:`_Connections`: ``status_code``, ``headers`` (lower-case names),
+    ``content`` (bytes); the part of an ``httpx.Response`` the client reads."""
+
+    def __init__(self, status_code: int, headers: dict, content: bytes):
+        self.status_code, self.headers, self.content = status_code, headers, content
+
+    def json(self):
+        return orjson.loads(self.content)
+
+    @property
+    def text(self) -> str:
+        return self.content.decode("utf-8", "replace")
+
+
+#: errors of a keep-alive connection the service closed meanwhile (its idle timeout, a restart)
+_STALE = (http.client.RemoteDisconnected, ConnectionResetError, BrokenPipeError)
+
+
+class _Connections:
+    """Keep-alive HTTP/1.1 connections to the service, one per thread, for the JSON requests.
+
+    Why not httpx here: its request costs ~0.7 ms more on loopback (headers and body go out in
+    two writes, each waking the server, and h11's per-event work); ``http.client`` writes the
+    request in one ``send`` with TCP_NODELAY. A connection the server closed while idle (its
+    keep-alive timeout) is replaced before use; a request failing on a reused connection is sent
+    once more on a new one, except ``POST /v1/executions`` (it would start the plan twice)."""
+
+    def __init__(self, url: str, headers: dict, timeout_s: float, connect_timeout_s: float):
+        u = urllib.parse.urlsplit(url)
+        if u.scheme not in ("http", "https") or not u.hostname:
+            raise errors.InvalidInput(f"url must be http://HOST[:PORT] or https://HOST[:PORT], got {url!r}")
+        self.url, self.https, self.host = url, u.scheme == "https", u.hostname
+        self.port = u.port or (443 if self.https else 80)
+        self.prefix = u.path.rstrip("/")
+        self.headers = {"host": u.netloc, "accept": "application/json", **headers}
+        self.timeout_s, self.connect_timeout_s = timeout_s, connect_timeout_s
+        self._local = threading.local()
+        self._all: list = []
+        self._lock = threading.Lock()
+        self.hooks: list = []      #: callables of each Reply (the benchmark reads server-timing)
+
+    def _new(self):
+        cls = http.client.HTTPSConnection if self.https else http.client.HTTPConnection
+        conn = cls(self.host, self.port, timeout=self.connect_timeout_s)
+        conn.connect()
+        conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.sock.settimeout(self.timeout_s)
+        with self._lock:
+            self._all.append(conn)
+        return conn
+
+    def _get(self):
+        """This thread's connection and whether it was used before (None: none yet, or closed by the server)."""
+        conn = getattr(self._local, "conn", None)
+        if conn is not None and (conn.sock is None or select.select([conn.sock], [], [], 0)[0]):
+            self._drop(conn)    # readable while idle: the server closed it (or broke the protocol)
+            conn = None
+        if conn is None:
+            conn = self._local.conn = self._new()
+            return conn, False
+        return conn, True
+
+    def _drop(self, conn) -> None:
+        conn.close()
+        self._local.conn = None
+        with self._lock:
+            if conn in self._all:
+                self._all.remove(conn)
+
+    def request(self, method: str, path: str, body: bytes | None) -> Reply:
+        headers = dict(self.headers)
+        if body is not None:
+            headers["content-type"] = "application/json"
+        for attempt in (0, 1):
+            try:
+                conn, reused = self._get()
+                conn.request(method, self.prefix + path, body=body, headers=headers)
+                resp = conn.getresponse()
+                reply = Reply(resp.status, {k.lower(): v for k, v in resp.getheaders()}, resp.read())
+            except _STALE as exc:
+                self._drop(conn)
+                if attempt == 0 and reused and not (method == "POST" and path == "/v1/executions"):
+                    continue
+                raise _unreachable(self.url, exc) from None
+            except (OSError, http.client.HTTPException) as exc:
+                if getattr(self._local, "conn", None) is not None:
+                    self._drop(self._local.conn)
+                raise _unreachable(self.url, exc) from None
+            if resp.will_close:
+                self._drop(conn)
+            for hook in self.hooks:
+                hook(reply)
+            return reply
+
+    def close(self) -> None:
+        with self._lock:
+            conns, self._all = self._all, []
+        for conn in conns:
+            conn.close()
+
+
+def _encode(body: dict) -> bytes:
+    """``body`` as strict JSON (what httpx's ``json=`` sent): NaN and infinity are refused here."""
+    try:
+        return json.dumps(body, ensure_ascii=False, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError as exc:
+        raise errors.InvalidInput(f"body: JSON has no NaN or infinity ({exc})") from None
+
+
+def _unreachable(url: str, exc: Exception) -> errors.CocoaError:
+    err = errors.CocoaError(f"the service at {url} did not answer: {type(exc).__name__}: {exc}")
+    err.reason = "unreachable"
+    return err
+
+
 def _rows(T) -> list | None:
     return None if T is None else transforms_to_rows(np.asarray(T, dtype=float)).tolist()
 
@@ -77,9 +198,11 @@ class Client:
         self.timeout_s = timeout_s
         self.scene_id = scene_id        #: queries see this scene copy (None: the service's scene)
         self._http = httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=httpx.Timeout(60.0, connect=5.0))
+        self._conns = _Connections(url.rstrip("/"), headers, 60.0, 5.0)   # the JSON requests (see there why)
         self._robot = None
 
     def close(self) -> None:
+        self._conns.close()
         self._http.close()
 
     def __enter__(self):
@@ -91,7 +214,7 @@ class Client:
     # ----- plumbing ---------------------------------------------------------------------------
     def request(self, method: str, path: str, body: dict | None = None) -> dict:
         """One JSON request; returns the decoded answer or raises the service's error."""
-        resp = self._http.request(method, path, json=body)
+        resp = self._conns.request(method, path, None if body is None else _encode(body))
         _raise_for(resp)
         return orjson.loads(resp.content) if resp.content else {}
 

@@ -353,3 +353,48 @@ def test_cli_server_option(server, planner, placement, monkeypatch):
     assert r.exit_code != 0 and "--db" in r.output and "Traceback" not in r.output
     r = run(cli, ["query", "grasp", "--object", "knife", "--scene", "shelf", "--server", server.url])
     assert r.exit_code != 0 and "apartment" in r.output and "Traceback" not in r.output
+
+
+def test_client_connection_rules(client):
+    """The Client's keep-alive connection: a connection the server closed while idle is replaced,
+    NaN is refused before sending, a service that is not there is a typed error."""
+    import http.server
+    import socket
+    import threading
+
+    from cocoa_db.errors import CocoaError
+
+    class OneShot(http.server.BaseHTTPRequestHandler):
+        protocol_version = "HTTP/1.1"
+
+        def do_GET(self):   # answers keep-alive, then closes: the client must notice before reusing it
+            body = b'{"n": %d}' % self.server.count
+            self.server.count += 1
+            self.send_response(200)
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+            self.close_connection = True
+
+        def log_message(self, *args):
+            pass
+
+    srv = http.server.HTTPServer(("127.0.0.1", 0), OneShot)
+    srv.count = 0
+    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread.start()
+    try:
+        c = Client(f"http://127.0.0.1:{srv.server_address[1]}")
+        assert [c.request("GET", "/x")["n"] for _ in range(3)] == [0, 1, 2]
+        c.close()
+    finally:
+        srv.shutdown()
+        srv.server_close()
+    with pytest.raises(InvalidInput, match="NaN"):
+        client.request("POST", "/v1/grasps", {"object": "knife", "base_pose": [float("nan"), 0.0, 0.0]})
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]     # nothing listens there once closed
+    with pytest.raises(CocoaError, match="did not answer") as exc:
+        Client(f"http://127.0.0.1:{port}").request("GET", "/healthz")
+    assert exc.value.reason == "unreachable"
