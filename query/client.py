@@ -72,6 +72,27 @@ class Reply:
 _STALE = (http.client.RemoteDisconnected, ConnectionResetError, BrokenPipeError)
 
 
+class _OneWrite:
+    """http.client sends the headers and the body in two writes: each wakes the server, which
+    parses the headers and waits for the body. Here a ``bytes`` body goes out with them."""
+
+    def _send_output(self, message_body=None, encode_chunked=False):
+        if not isinstance(message_body, bytes):
+            return super()._send_output(message_body, encode_chunked)
+        self._buffer.extend((b"", message_body))
+        msg = b"\r\n".join(self._buffer)
+        del self._buffer[:]
+        self.send(msg)
+
+
+class _HTTP(_OneWrite, http.client.HTTPConnection):
+    pass
+
+
+class _HTTPS(_OneWrite, http.client.HTTPSConnection):
+    pass
+
+
 class _Connections:
     """Keep-alive HTTP/1.1 connections to the service, one per thread, for the JSON requests.
 
@@ -96,7 +117,7 @@ class _Connections:
         self.hooks: list = []      #: callables of each Reply (the benchmark reads server-timing)
 
     def _new(self):
-        cls = http.client.HTTPSConnection if self.https else http.client.HTTPConnection
+        cls = _HTTPS if self.https else _HTTP
         conn = cls(self.host, self.port, timeout=self.connect_timeout_s)
         conn.connect()
         conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

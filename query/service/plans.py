@@ -26,10 +26,30 @@ STORED_RATE = 1000.0
 APPROACH_SPEED = 0.3
 
 
-def _start(planner, q=None, base_pose=None) -> dict:
+#: the scene objects of recent plans, by their names, kinds and poses' bytes (see :func:`_objects`)
+_OBJECTS: dict = {}
+#: at most this many scenes' object lists are kept
+_OBJECTS_KEPT = 64
+
+
+def _objects(planner) -> dict:
+    """``{name: [kind, pose row]}`` of the scene's objects. The rows' conversion (~0.1 ms, scipy's
+    checks) is done once per set of object poses: every plan of an unchanged scene reuses it."""
     objs = list(planner.scene.objects)
-    rows = transforms_to_rows(np.stack([o.T_world_object for o in objs])).tolist() if objs else []   # one conversion
-    objects = {o.name: [o.kind, row] for o, row in zip(objs, rows)}
+    if not objs:
+        return {}
+    T = np.stack([o.T_world_object for o in objs])
+    key = (tuple((o.name, o.kind) for o in objs), T.tobytes())
+    rows = _OBJECTS.get(key)
+    if rows is None:
+        if len(_OBJECTS) >= _OBJECTS_KEPT:
+            _OBJECTS.clear()
+        rows = _OBJECTS[key] = transforms_to_rows(T).tolist()   # one conversion
+    return {o.name: [o.kind, list(row)] for o, row in zip(objs, rows)}
+
+
+def _start(planner, q=None, base_pose=None) -> dict:
+    objects = _objects(planner)
     return {"q0": np.asarray(planner.q if q is None else q, dtype=float).tolist(),
             "base_pose0": [float(v) for v in (planner.base_pose if base_pose is None else base_pose)],
             "objects": objects}
@@ -54,9 +74,10 @@ def arm_plan(planner, plan, scene_id) -> tuple[dict, dict]:
     return doc, {"arm_t": pts.t, "arm_q": pts.q}
 
 
-def grasp_plan(planner, res, scene_id) -> tuple[dict, dict]:
+def grasp_plan(planner, res, scene_id, T_object_tool_row=None) -> tuple[dict, dict]:
     """The plan doc of a GraspResult's best grasp: from its pregrasp (gripper open), the straight
-    approach to the grasp, then the gripper closed on the object."""
+    approach to the grasp, then the gripper closed on the object. ``T_object_tool_row``: the best
+    grasp's row when the caller has it already (the answer's), else converted here."""
     g = res.best
     arm = planner.robot.manipulator(g.arm)
     dq = np.abs(np.asarray(g.q_arm) - np.asarray(g.q_pregrasp_arm))
@@ -69,7 +90,8 @@ def grasp_plan(planner, res, scene_id) -> tuple[dict, dict]:
         j = planner.robot.active_joint_names.index(grip[0])
         value = float(np.clip(np.mean(g.finger_values), planner.robot.lower[j], planner.robot.upper[j]))
         steps.append({"op": "close", "label": f"{g.arm}: close the gripper on {g.object}", "arm": g.arm, "value": value,
-                      "object": g.object, "T_object_tool": transforms_to_rows(g.T_object_tool).tolist()})
+                      "object": g.object, "T_object_tool": (transforms_to_rows(g.T_object_tool).tolist()
+                                                             if T_object_tool_row is None else list(T_object_tool_row))})
     doc["steps"] = steps
     return doc, {}
 

@@ -141,7 +141,8 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.grasps_to_wire(res)
             mark("wire")
-            d["plan_id"] = w.keep_plan(plans.grasp_plan(planner, res, req.scene_id)) if res.grasps else None
+            d["plan_id"] = (w.keep_plan(plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
+                            if res.grasps else None)
             mark("plan")
             return _json(d)
 
