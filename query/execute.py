@@ -44,8 +44,9 @@ from cocoa_db.fieldbus.cia402 import Cw
 from cocoa_db.spatial import BasePose, planar_transform
 from cocoa_db.validate import check_positive
 
-#: control cycles between two steps of the live odometry (:meth:`Simulation.live_state`): 10 ms at 1 kHz
-LIVE_ODOMETRY_CYCLES = 10
+#: control cycles between two steps of the live odometry (:meth:`Simulation.live_state`): 50 ms at 1 kHz
+#: (a step costs ~1 ms: every 10 cycles made a drive 1.85x slower in wall time)
+LIVE_ODOMETRY_CYCLES = 50
 
 __all__ = ["ExecutionConfig", "ExecutionRecord", "RobotState", "Simulation", "build_simulation"]
 
