@@ -16,6 +16,7 @@ import orjson
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from starlette.background import BackgroundTask
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from cocoa_db.errors import CocoaError, CorruptDatabase, InvalidInput, PlanningFailed
@@ -102,18 +103,22 @@ class Worker:
     def scene_doc(self, scene_id):
         return None if scene_id is None else self.state.get("scenes", scene_id)
 
-    def keep_plan(self, made: tuple) -> str:
+    def keep_plan(self, made: tuple) -> tuple[str, BackgroundTask]:
+        """A new plan id for the plan ``made`` (its doc and arrays), and the task that stores it,
+        for the answer's ``background``: the files are written just after the answer is sent
+        (0.3-0.6 ms off each query's latency on a loaded machine); a worker asked for the plan
+        in that window waits for it (:meth:`~.executions.Executions.start`)."""
         doc, arrays = made
         plan_id = new_id("plan")
-        self.state.put("plans", plan_id, doc, arrays)
-        return plan_id
+        return plan_id, BackgroundTask(self.state.put, "plans", plan_id, doc, arrays)
 
 
-def _json(d: dict, status: int = 200) -> Response:
+def _json(d: dict, status: int = 200, background: BackgroundTask | None = None) -> Response:
     """``d`` encoded once, here, by orjson (numpy arrays too; NaN as null: strict JSON): the
-    routes declare their ``response_model`` for the schema and skip FastAPI's re-validation."""
+    routes declare their ``response_model`` for the schema and skip FastAPI's re-validation.
+    ``background``: run after the answer is sent."""
     return Response(orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY), status_code=status,
-                    media_type="application/json")
+                    media_type="application/json", background=background)
 
 
 def _error(exc: Exception) -> JSONResponse:

@@ -23,6 +23,7 @@ report it ``failed`` with reason ``worker_died``.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import threading
@@ -41,6 +42,8 @@ from cocoa_db.spatial import rows_to_transforms
 #: joint-state events per second of wall time while a plan runs
 EVENT_HZ = 50.0
 FINAL = ("succeeded", "failed", "stopped")
+#: a plan asked for within this time of its answer is waited for (its files are written just after the answer), s
+PLAN_WAIT_S = 0.25
 
 
 class _StoredTrajectory:
@@ -95,6 +98,16 @@ class Executions:
         self._load_robot = robot_loader
         self._robot = None
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="execution")
+
+    async def wait_for_plan(self, plan_id: str) -> None:
+        """Return once the plan is stored, or after :data:`PLAN_WAIT_S` (then :meth:`start` answers 404).
+        A query's answer is sent just before its plan is stored (:meth:`~.app.Worker.keep_plan`): a
+        client that starts it at once may arrive first, on another worker or on this one (whose
+        event loop writes it: so this waits on the loop, never blocking it)."""
+        path = self.state.path("plans", plan_id, ".json")
+        deadline = time.monotonic() + PLAN_WAIT_S
+        while not path.exists() and time.monotonic() < deadline:
+            await asyncio.sleep(0.002)
 
     def start(self, execution_id: str, plan_id: str) -> dict:
         plan = self.state.get("plans", plan_id)

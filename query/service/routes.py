@@ -141,10 +141,10 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.grasps_to_wire(res)
             mark("wire")
-            d["plan_id"] = (w.keep_plan(plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
-                            if res.grasps else None)
+            d["plan_id"], store = (w.keep_plan(plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
+                                   if res.grasps else (None, None))
             mark("plan")
-            return _json(d)
+            return _json(d, background=store)
 
         return await w.run(query, req.timeout_s)
 
@@ -160,9 +160,9 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.placements_to_wire(res)
             mark("wire")
-            d["plan_id"] = w.keep_plan(plans.placement_plan(planner, res, req.scene_id))
+            d["plan_id"], store = w.keep_plan(plans.placement_plan(planner, res, req.scene_id))
             mark("plan")
-            return _json(d)
+            return _json(d, background=store)
 
         return await w.run(query, req.timeout_s)
 
@@ -180,9 +180,9 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.navigation_to_wire(plan, req.rate_hz)
             mark("wire")
-            d["plan_id"] = w.keep_plan(plans.navigation_plan(planner, plan, req.scene_id))
+            d["plan_id"], store = w.keep_plan(plans.navigation_plan(planner, plan, req.scene_id))
             mark("plan")
-            return _json(d)
+            return _json(d, background=store)
 
         return await w.run(query, req.timeout_s)
 
@@ -204,9 +204,9 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.arm_motion_to_wire(plan, req.rate_hz)
             mark("wire")
-            d["plan_id"] = w.keep_plan(plans.arm_plan(planner, plan, req.scene_id))
+            d["plan_id"], store = w.keep_plan(plans.arm_plan(planner, plan, req.scene_id))
             mark("plan")
-            return _json(d)
+            return _json(d, background=store)
 
         return await w.run(query, req.timeout_s)
 
@@ -305,6 +305,7 @@ def add_execution_routes(app: FastAPI, w) -> None:
     @app.post("/v1/executions", response_model=m.ExecutionRef, status_code=202, responses=ERRORS, tags=["executions"])
     async def start(req: m.ExecutionCreate):
         """Run a plan on the simulated controller; 202 with the execution's id."""
+        await w.executions.wait_for_plan(req.plan_id)
         doc = w.executions.start(new_id("exec"), req.plan_id)
         return _json({"execution_id": doc["execution_id"], "plan_id": req.plan_id, "state": doc["state"]}, 202)
 

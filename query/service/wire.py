@@ -39,6 +39,12 @@ def _vec(v) -> list:
     return np.asarray(v, dtype=float).tolist()
 
 
+def _arr(v) -> np.ndarray:
+    """A float64 array left for the answer's encoder (orjson's numpy mode: the same bytes as its
+    list, a third faster, and no Python float per sample; the trajectories are most of an answer)."""
+    return np.ascontiguousarray(v, dtype=np.float64)
+
+
 def _f(v) -> float:
     """A float read back: the service's JSON (orjson, strict JSON) writes NaN as null."""
     return float("nan") if v is None else float(v)
@@ -118,8 +124,8 @@ def trajectory_to_wire(traj, rate_hz: float) -> dict:
     """A :class:`~cocoa_db.trajectory.Trajectory` sampled every ``1 / rate_hz`` s: ``t (T,)`` s,
     ``q``, ``qd`` ``(T, n)``, the coordinate ``names``."""
     pts = traj.at_rate(rate_hz)
-    return {"rate_hz": float(rate_hz), "names": list(traj.names), "t": _vec(pts.t), "q": _vec(pts.q),
-            "qd": _vec(pts.qd)}
+    return {"rate_hz": float(rate_hz), "names": list(traj.names), "t": _arr(pts.t), "q": _arr(pts.q),
+            "qd": _arr(pts.qd)}
 
 
 def trajectory_from_wire(d: dict):
