@@ -64,17 +64,16 @@ def test_serve_viewer_follows_an_execution_with_its_ghost(knife_db, tmp_path):
         nav = c.navigate(None, (start[0] + 1.0, start[1], 0.3))     # a short drive: the test's time is the sim's
         run = c.execute(nav.plan_id)
         eid = run["execution_id"]
-        seen = []    # the viewer's robot while the drive runs
-        for event in c.events(eid):
-            st = read_status(state)
-            if st["execution_id"] == eid and st["ghost"] is not None:
-                seen.append(np.array(st["robot"]["position"][:2]))
+        events = list(c.events(eid))             # the service's own stream, to its end
+        assert events[-1]["type"] == "end"
         end = _wait(lambda: (lambda s: s if s["state"] == "succeeded" else None)(read_status(state)), 30)
         assert end is not None and end["execution_id"] == eid and end["events"] >= 5, read_status(state)
         goal = np.asarray(nav.goal[:2])
         robot_xy = np.array(end["robot"]["position"][:2])
         assert np.linalg.norm(robot_xy - goal) < 0.05, (robot_xy, goal)      # moved to where the drive ended
-        assert any(min(np.linalg.norm(p - start), np.linalg.norm(p - goal)) > 0.2 for p in seen), seen  # live, on the way
+        trail = np.asarray(end["trail"])         # where the viewer drew the robot, event by event
+        assert len(trail) == end["events"] and np.linalg.norm(trail[-1] - robot_xy) < 1e-6
+        assert any(min(np.linalg.norm(p - start), np.linalg.norm(p - goal)) > 0.2 for p in trail), trail  # live, on the way
         ghost = end["ghost"]
         assert ghost["visible"] and len(ghost["q"]) == len(end["robot"]["q"])
         assert np.linalg.norm(np.array(ghost["position"][:2]) - robot_xy) < 0.05   # the demand, where the robot is at rest

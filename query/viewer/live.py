@@ -35,6 +35,8 @@ RENDER_REQUEST = "viewer.render.json"
 RENDER_DONE = "viewer.render.done.json"
 #: the status is rewritten at most this often while events come, s (and at each execution's end)
 STATUS_EVERY_S = 0.1
+#: robot positions kept in the status's ``trail`` (where the followed robot was drawn), the newest
+TRAIL_LENGTH = 500
 
 
 def _node(view) -> dict | None:
@@ -134,17 +136,20 @@ def follow_service(viewer, state_dir, stop: threading.Event | None = None) -> th
     the status file says what it shows."""
     stop = stop or threading.Event()
     path = Path(state_dir) / STATUS_FILE
-    status = {"execution_id": None, "events": 0, "state": "waiting"}
+    status = {"execution_id": None, "events": 0, "state": "waiting", "trail": []}
     _write_status(viewer, path, status)
 
     def events():
         last = 0.0
         for ev in follow_executions(state_dir, stop):
             if ev["execution_id"] != status["execution_id"]:
-                status.update(execution_id=ev["execution_id"], events=0, state="running")
+                status.update(execution_id=ev["execution_id"], events=0, state="running", trail=[])
             yield ev          # the viewer draws it before asking for the next one
             kind = ev.get("type")
-            status["events"] += kind == "joint_state"
+            if kind == "joint_state":
+                status["events"] += 1
+                # where the robot was drawn, kept between status writes (they are at most every STATUS_EVERY_S)
+                status["trail"] = (status["trail"] + [_node(viewer.robot_view)["position"][:2]])[-TRAIL_LENGTH:]
             if kind == "end":
                 status["state"] = ev.get("state")
             if kind == "end" or time.monotonic() - last >= STATUS_EVERY_S:
