@@ -57,22 +57,8 @@ __all__ = [
 def navigation_configuration(robot) -> np.ndarray:
     """The configuration ``(nv,)`` the robot drives in: SRDF group states named ``tuck`` (or
     ``nav``/``navigation``) where the SRDF has them (CoCoA's: robot/build_cocoa_urdf.py),
-    else ``q_home``; the torso at its lowest."""
-    q = np.array(robot.q_home, dtype=float)
-    names = list(robot.active_joint_names)
-    found = set()
-    for (group, state), values in robot.srdf.group_states.items():
-        if state in ("tuck", "tucked", "nav", "navigation"):
-            for j, v in values.items():
-                if j in names:
-                    q[names.index(j)] = v
-            found.add(group)
-    if "torso" in robot.srdf.groups and "torso" not in found:
-        for j in robot.group_joint_names("torso"):
-            k = names.index(j)
-            if np.isfinite(robot.lower[k]):
-                q[k] = robot.lower[k]
-    return q
+    else ``q_home``; the torso at its lowest (:meth:`RobotModel.driving_configuration`)."""
+    return robot.driving_configuration()
 
 
 @dataclass(frozen=True)

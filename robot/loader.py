@@ -669,6 +669,29 @@ class RobotModel:
         q.setflags(write=False)
         return q
 
+    #: SRDF group-state names of the posture the robot drives in (arms tucked)
+    DRIVING_STATES = ("tuck", "tucked", "nav", "navigation")
+
+    def driving_configuration(self, except_group: str | None = None) -> np.ndarray:
+        """The configuration ``(nv,)`` the robot drives in: ``q_home`` with the SRDF group states
+        named in :attr:`DRIVING_STATES` (every group's but ``except_group``'s) and the torso at its
+        lowest unless a torso state is given."""
+        q = np.array(self.q_home, dtype=float)
+        names = list(self.active_joint_names)
+        set_groups = set()
+        for (group, state), values in self.srdf.group_states.items():
+            if group != except_group and state in self.DRIVING_STATES:
+                for j, v in values.items():
+                    if j in names:
+                        q[names.index(j)] = v
+                set_groups.add(group)
+        if "torso" in self.srdf.groups and "torso" not in set_groups:
+            for j in self.group_joint_names("torso"):
+                k = names.index(j)
+                if np.isfinite(self.lower[k]):
+                    q[k] = self.lower[k]
+        return q
+
     def to_pinocchio(self, qs) -> np.ndarray:
         """Active vectors ``(..., nv)`` -> pinocchio configurations ``(..., nq)``."""
         qs = check_array("qs", qs, (Ellipsis, self.nv))

@@ -29,8 +29,6 @@ from cocoa_db.stores.hdf5 import open_store
 
 FORMAT = "cocoa-db/roadmap"
 FORMAT_VERSION = 1
-#: SRDF group-state names of the other arms that make the rest configuration (their tuck)
-REST_STATES = ("tuck", "tucked", "nav", "navigation")
 
 
 def path(db_dir, manipulator: str) -> Path:
@@ -39,25 +37,11 @@ def path(db_dir, manipulator: str) -> Path:
 
 
 def rest_configuration(robot, manipulator: str) -> np.ndarray:
-    """``(nv,)`` the rest of the robot while the roadmap of ``manipulator`` is built: ``q_home``
-    with the other groups' tuck states (:data:`REST_STATES`) and the torso at its lowest, the
-    robot's driving posture (the rule of :func:`cocoa_db.query.navigation.navigation_configuration`,
-    which generators cannot import); the arm's own joints are overwritten by each node."""
-    q = np.array(robot.q_home, dtype=float)
-    names = list(robot.active_joint_names)
-    tucked = set()
-    for (group, state), values in robot.srdf.group_states.items():
-        if group != manipulator and state in REST_STATES:
-            for j, v in values.items():
-                if j in names:
-                    q[names.index(j)] = v
-            tucked.add(group)
-    if "torso" in robot.srdf.groups and "torso" not in tucked:
-        for j in robot.group_joint_names("torso"):
-            k = names.index(j)
-            if np.isfinite(robot.lower[k]):
-                q[k] = robot.lower[k]
-    return q
+    """``(nv,)`` the rest of the robot while the roadmap of ``manipulator`` is built: the
+    robot's driving posture with every other group tucked
+    (:meth:`~cocoa_db.robot.RobotModel.driving_configuration`); the arm's own joints are
+    overwritten by each node."""
+    return robot.driving_configuration(except_group=manipulator)
 
 
 def postures(robot, manipulator: str) -> dict:
@@ -140,5 +124,5 @@ def open(path, robot=None, manipulator: str | None = None, *, verify: bool = Tru
                             q_rest=np.asarray(a.get("q_rest", []), dtype=float), components=list(a.get("components", [])))
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "REST_STATES", "path", "rest_configuration", "postures", "roadmap_hash",
+__all__ = ["FORMAT", "FORMAT_VERSION", "path", "rest_configuration", "postures", "roadmap_hash",
            "expected_hash", "rebuild_command", "RoadmapTable", "open"]
