@@ -35,6 +35,7 @@ import numpy as np
 
 from cocoa_db import stores
 from cocoa_db.errors import InvalidInput
+from cocoa_db.generators.inputs import build_robot
 from cocoa_db.generators.report import BuildReport
 from cocoa_db.validate import check_choice, check_int, check_positive
 
@@ -331,12 +332,9 @@ def build(config: IKBuildConfig, out, *, robot=None, urdf=None, srdf=None, progr
     report's ``details`` are the :class:`IKTestStats`.
     """
     from cocoa_db.ik import make_solver
-    from cocoa_db.robot import load_robot
 
     t0 = time.perf_counter()
-    robot = robot if robot is not None else load_robot(urdf, srdf)
-    if config.manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
+    robot, _, _ = build_robot(config.manipulator, robot, urdf, srdf)
     arm = robot.manipulator(config.manipulator)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -40,6 +40,7 @@ import numpy as np
 
 from cocoa_db import jobs, stores
 from cocoa_db.errors import InvalidInput, StaleDatabase
+from cocoa_db.generators.inputs import build_robot, store_file
 from cocoa_db.generators.report import BuildReport
 from cocoa_db.reach_geometry import TorsoModel, torso_model, yaw_to_align
 from cocoa_db.stores.inverse_reachability import MEMBER_COLUMNS, MEMBER_UNITS
@@ -286,19 +287,12 @@ def build(config: InverseReachabilityConfig, out, *, reachability, robot=None, u
     """
     from scipy.spatial.transform import Rotation
 
-    from cocoa_db.robot import load_robot
-
     t0 = time.perf_counter()
-    if robot is None:
-        robot = load_robot(urdf, srdf)
-    if config.manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
+    robot, _, _ = build_robot(config.manipulator, robot, urdf, srdf)
     arm = robot.manipulator(config.manipulator)
     torso = torso_model(robot, arm, config.torso_joint)
     reach_path, reach = _open_reachability(robot, arm, config, reachability)
-    out = Path(out)
-    store_path = path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
-    store_path.parent.mkdir(parents=True, exist_ok=True)
+    store_path = store_file(out, lambda d: path(d, config.manipulator))
     R_all = torso.R @ Rotation.from_quat(reach.rotations).as_matrix()     # tool rotations in the root frame
     chunks = plan(config, torso, reach_path, reach)
     cfg = asdict(config)

@@ -44,6 +44,7 @@ import numpy as np
 
 from cocoa_db import jobs, stores
 from cocoa_db.errors import InvalidInput
+from cocoa_db.generators.inputs import build_robot, store_file
 from cocoa_db.generators.report import BuildReport
 from cocoa_db.ik.structure import common_point
 from cocoa_db.self_collision import arm_self_collision
@@ -461,19 +462,10 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
     workers load the robot from ``urdf``/``srdf``, so pass those for a custom robot.
     ``solver_factory``: ``"module:function(arm, kind=, free_inc=)"`` returning a solver (tests).
     """
-    from cocoa_db.robot import load_robot
-
     t0 = time.perf_counter()
-    if robot is None:
-        robot = load_robot(urdf, srdf)
-    elif urdf is None:
-        urdf, srdf = getattr(robot, "urdf_path", None), getattr(robot, "srdf_path", None)
-    if config.manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
+    robot, urdf, srdf = build_robot(config.manipulator, robot, urdf, srdf)
     arm = robot.manipulator(config.manipulator)
-    out = Path(out)
-    store_path = path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
-    store_path.parent.mkdir(parents=True, exist_ok=True)
+    store_path = store_file(out, lambda d: path(d, config.manipulator))
     grid = make_grid(arm, config.xyz_delta)
     prune = prune_geometry(arm)
     # fail early, in the driver, if the solver cannot be made for this arm

@@ -30,6 +30,7 @@ import numpy as np
 from cocoa_db import jobs, stores
 from cocoa_db.stores import roadmap as roadmap_store
 from cocoa_db.errors import InvalidInput
+from cocoa_db.generators.inputs import build_robot, store_file
 from cocoa_db.generators.report import BuildReport
 from cocoa_db.validate import check_int, check_number, check_positive
 
@@ -251,18 +252,9 @@ def build(config: RoadmapConfig, out, *, robot=None, urdf=None, srdf=None, execu
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from cocoa_db.robot import load_robot
-
     t0 = time.perf_counter()
-    if robot is None:
-        robot = load_robot(urdf, srdf)
-    elif urdf is None:
-        urdf, srdf = getattr(robot, "urdf_path", None), getattr(robot, "srdf_path", None)
-    if config.manipulator not in robot.manipulator_names:
-        raise InvalidInput(f"manipulator must be one of {list(robot.manipulator_names)}, got {config.manipulator!r}")
-    out = Path(out)
-    store_path = path(out, config.manipulator) if out.is_dir() or out.suffix != ".h5" else out
-    store_path.parent.mkdir(parents=True, exist_ok=True)
+    robot, urdf, srdf = build_robot(config.manipulator, robot, urdf, srdf)
+    store_path = store_file(out, lambda d: path(d, config.manipulator))
     names, P = _posture_nodes(robot, config)
     run = dict(executor=executor, workers=workers, scheduler=scheduler, progress=progress, preload=["cocoa_db.robot"])
     w = stores.create(store_path, format=roadmap_store.FORMAT, format_version=roadmap_store.FORMAT_VERSION,
