@@ -13,6 +13,7 @@ from cocoa_db.errors import InvalidInput, PlanningFailed, StaleDatabase
 from cocoa_db.generators import roadmap as gen
 from cocoa_db.query import ArmMotionConfig, Planner
 from cocoa_db.stores import roadmap as store
+from test_arm_motion import assert_motion_ok as assert_plan_clear
 
 TINY = gen.RoadmapConfig(manipulator="left_arm", samples=240, neighbours=6, posture_neighbours=12,
                          samples_per_chunk=80, edges_per_chunk=300)
@@ -20,17 +21,10 @@ TINY = gen.RoadmapConfig(manipulator="left_arm", samples=240, neighbours=6, post
 
 def assert_motion_ok(plan, robot, exact, arm_name, resolution=0.01):
     """The plan's blended path every ``resolution`` rad is clear of the robot and the scene
-    (the whole-robot checker, not the arm's), within the limits, and its trajectory follows it."""
-    arm = robot.manipulator(arm_name)
-    q = plan.path.dense_points(resolution)
-    assert np.abs(np.diff(q, axis=0)).max() <= resolution * (1 + 1e-9)
-    full = plan.full_configurations(q)
-    hits = exact.in_collision(full, plan.T_world_base)
-    assert not hits.any(), exact.colliding_pairs(full[np.argmax(hits)], plan.T_world_base)
-    assert np.all(q >= arm.lower - 1e-9) and np.all(q <= arm.upper + 1e-9)
+    (the whole-robot checker, not the arm's), within the limits, and its trajectory follows it,
+    from rest to rest."""
+    assert_plan_clear(plan, robot, exact, arm_name, resolution)
     pts = plan.trajectory.at_rate(1000.0)
-    assert np.abs(plan.path.positions(pts.u) - pts.q).max() < 1e-9
-    assert np.all(np.abs(pts.qd) <= arm.velocity_limit)
     assert np.allclose(pts.qd[[0, -1]], 0.0)
 
 
