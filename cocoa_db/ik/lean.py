@@ -124,6 +124,16 @@ class _SP2:
         self.w12, self.D, self.nn = float(k["w12"]), float(k["D"]), float(k["nn"])
 
 
+def _sp2_rows(G, alpha, beta, w12, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1):
+    """``(y2, x2, y1, x1)``: the arguments of the two angles of subproblem 2 for the branch
+    ``G`` (floats, or arrays that broadcast): one formula for the float and the array paths."""
+    y2 = alpha * Pn + G * Pm2
+    y1 = beta * Qn + G * Qm1
+    if w12 == 0.0:
+        return y2, alpha * P1 + G * Pn, y1, beta * Q2 + G * Qn
+    return y2, alpha * P1 + beta * P2 - P2 * P2 + G * Pn, y1, alpha * Q1 + beta * Q2 - Q1 * Q1 + G * Qn
+
+
 def _sp2(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     """Subproblem 2 as ``analytic._sp2`` for one candidate: the branches ``(y2, x2, y1, x1)``
     (atan2 arguments of the second and the first angle), one for a double root, none if no root."""
@@ -139,15 +149,7 @@ def _sp2(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     gamma = 0.0 if dup else math.sqrt(max(g2, 0.0))
     out = []
     for G in ((gamma,) if dup else (gamma, -gamma)):
-        y2 = alpha * Pn + G * Pm2
-        y1 = beta * Qn + G * Qm1
-        if w12 == 0.0:
-            x2 = alpha * P1 + G * Pn
-            x1 = beta * Q2 + G * Qn
-        else:
-            x2 = alpha * P1 + beta * P2 - P2 * P2 + G * Pn
-            x1 = alpha * Q1 + beta * Q2 - Q1 * Q1 + G * Qn
-        out.append((y2, x2, y1, x1))
+        out.append(_sp2_rows(G, alpha, beta, w12, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1))
     return out
 
 
@@ -476,14 +478,7 @@ def _sp2_arrays(k: _SP2, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1, qperp2, scale, snap):
     dup = g2 <= (snap * snap) * np.minimum(scale, qperp2)
     gamma = np.sqrt(np.where(dup, 0.0, np.maximum(g2, 0.0)))
     G = np.array([gamma, -gamma])     # (2, M): the (M,) terms broadcast, ravel() is branch-major
-    y2 = alpha * Pn + G * Pm2
-    y1 = beta * Qn + G * Qm1
-    if w12 == 0.0:
-        x2 = alpha * P1 + G * Pn
-        x1 = beta * Q2 + G * Qn
-    else:
-        x2 = alpha * P1 + beta * P2 - P2 * P2 + G * Pn
-        x1 = alpha * Q1 + beta * Q2 - Q1 * Q1 + G * Qn
+    y2, x2, y1, x1 = _sp2_rows(G, alpha, beta, w12, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1)
     y2, x2, y1, x1 = (np.broadcast_to(t, G.shape) if t.shape != G.shape else t for t in (y2, x2, y1, x1))
     if ok.shape != G.shape[1:]:
         ok, dup = np.broadcast_to(ok, G.shape[1:]), np.broadcast_to(dup, G.shape[1:])
