@@ -307,7 +307,6 @@ class Planner:
             self._grasp_tables[path] = table
         return self._grasp_tables[path]
 
-    _grasp_table = grasp_table   # the name the query modules and older callers use
 
     def _inverse_reachability(self, arm):
         if arm.name not in self._irm:
@@ -478,7 +477,7 @@ class Planner:
         t0 = time.perf_counter()
         arm = self._arm(arm)
         o = self._scene.object(obj)
-        table = self._grasp_table(arm, o.kind)
+        table = self.grasp_table(arm, o.kind)
         reach_map, ik = self._reachability_map(arm), self._ik_solver(arm)
         q_rest = self.q if q is None else check_array("q", q, (self.robot.nv,))
         T = self._T_base(T_world_base, base_pose)
@@ -567,7 +566,7 @@ class Planner:
     def _object_targets(self, arm, o, cfg) -> list:
         """The tool poses of the best grasps of scene object ``o`` whose gripper and approach are
         clear of the scene, with their pregrasps."""
-        table = self._grasp_table(arm, o.kind)
+        table = self.grasp_table(arm, o.kind)
         if len(table) == 0:
             raise PlanningFailed(f"the grasp database {table.path.name} holds no grasp of {o.kind!r}", reason="no_grasp")
         d = self.grasp_config.approach_distance

@@ -169,7 +169,7 @@ def test_cache_follows_the_scene(db, robot):
     p.move_object("knife", T)
     moved = p.base_poses("knife", config=BasePoseConfig(n=1))
     g = moved.best.grasp_index
-    assert np.allclose(moved.best.T_world_tool, T @ p._grasp_table(robot.manipulator("left_arm"), "knife").Ts_object_gripper[g])
+    assert np.allclose(moved.best.T_world_tool, T @ p.grasp_table(robot.manipulator("left_arm"), "knife").Ts_object_gripper[g])
     assert not np.allclose(first.best.T_world_tool, moved.best.T_world_tool)
     verify_placement(p, robot, moved.best, "knife")
 
