@@ -264,7 +264,7 @@ def main() -> None:
         w = wire_figures(args.wire_cycles, args.wire_seconds)
         print(json.dumps(w, indent=2)) if args.json else print_wire(w)
         return
-    from cocoa_db.fieldbus import _accel
+    from cocoa_db import accel as _accel
 
     figures = {"numba_kernels": _accel.ENABLED}
     figures["speed_loopback"] = speed(args.seconds, args.repeats, "loopback")

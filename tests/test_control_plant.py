@@ -16,7 +16,7 @@ from cocoa_db.control.joint_plant import (
     tune_gains,
 )
 from cocoa_db.errors import InvalidInput
-from cocoa_db.fieldbus import _accel
+from cocoa_db import accel as _accel
 
 
 def test_parameters_from_chapter_2():

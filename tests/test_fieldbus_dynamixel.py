@@ -9,7 +9,7 @@ import pytest
 
 sdk = pytest.importorskip("dynamixel_sdk")
 
-from cocoa_db.fieldbus import _accel  # noqa: E402
+from cocoa_db import accel as _accel  # noqa: E402
 from cocoa_db.fieldbus.dynamixel import (  # noqa: E402
     ADDR,
     ERR_ANGLE,

@@ -40,7 +40,7 @@ from typing import Sequence
 import numpy as np
 
 from cocoa_db.errors import InvalidInput
-from cocoa_db.fieldbus._accel import njit
+from cocoa_db.accel import njit
 from cocoa_db.validate import check_fields, check_int, check_number
 
 #: End-effector stiffness of the Bowden-cable transmission (Section 2.1.4) [N/m].

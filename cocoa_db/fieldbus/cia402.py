@@ -46,7 +46,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from cocoa_db.fieldbus._accel import njit
+from cocoa_db.accel import njit
 from cocoa_db.fieldbus.coe import RO, RW, DataType, ObjectDictionary, ODEntry
 from cocoa_db.fieldbus.pdo import EPOS3_RXPDO_1604, EPOS3_TXPDO_1A04, SIM_TXPDO_1A05, PdoTables
 from cocoa_db.validate import check_positive

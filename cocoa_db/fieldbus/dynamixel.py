@@ -43,7 +43,7 @@ from typing import Sequence
 import numpy as np
 
 from cocoa_db.errors import InvalidInput, MissingDependency
-from cocoa_db.fieldbus._accel import njit
+from cocoa_db.accel import njit
 from cocoa_db.fieldbus.faults import ServoFault
 from cocoa_db.validate import check_positive
 

@@ -1,4 +1,5 @@
-"""Optional numba compilation of the per-cycle kernels (plant, position loop, servo).
+"""Optional numba compilation: the one home for the project's compiled kernels (the fieldbus
+simulation's per-cycle plant, position loop and servo; the IK's single-call and counting loops).
 
 Every kernel has a numpy implementation next to it, which is the reference; when numba is
 importable (and the environment variable ``COCOA_DB_NUMBA`` is not ``0``) the same
