@@ -10,30 +10,58 @@ check both paths against each other).
 
 from __future__ import annotations
 
+import importlib.util
 import os
 
+#: True when the kernels are compiled with numba (numba is installed and ``COCOA_DB_NUMBA`` is
+#: not ``0``). numba itself is imported only when a kernel is first needed: ~0.4 s that a command
+#: which runs no kernel should not pay.
+ENABLED = os.environ.get("COCOA_DB_NUMBA", "1") != "0" and importlib.util.find_spec("numba") is not None
 
-def _load():
-    if os.environ.get("COCOA_DB_NUMBA", "1") == "0":
-        return None
-    try:
+_KERNELS: list = []
+
+
+class Kernel:
+    """A function compiled with ``numba.njit(cache=True)`` on its first call (or by
+    :func:`warm_up`); calling it calls the compiled function."""
+
+    def __init__(self, fn, example):
+        self.fn, self.example, self._compiled = fn, example, None
+
+    def __call__(self, *args):
+        compiled = self._compiled or self._compile()
+        return compiled(*args)
+
+    def _compile(self):
         import numba
-    except ImportError:
+
+        self._compiled = numba.njit(cache=True)(self.fn)
+        return self._compiled
+
+    def warm_up(self) -> None:
+        """Compile now (or load numba's cache: ~0.1-0.4 s a kernel), on the example's argument
+        types, so that the first real call does not stall a loop that runs against a clock."""
+        compiled = self._compiled or self._compile()
+        if self.example is not None and not compiled.signatures:
+            compiled(*self.example())
+
+
+def njit(fn, example=None) -> Kernel | None:
+    """``fn`` as a :class:`Kernel`, or ``None`` without numba (callers then use numpy).
+    ``example``: a function returning arguments of the types the callers pass (each array
+    C-contiguous, as theirs are), for :func:`warm_up`."""
+    if not ENABLED:
         return None
-    return numba
+    kernel = Kernel(fn, example)
+    _KERNELS.append(kernel)
+    return kernel
 
 
-_numba = _load()
-
-#: True when the kernels are compiled with numba.
-ENABLED = _numba is not None
-
-
-def njit(fn):
-    """``numba.njit(cache=True)(fn)``, or ``None`` without numba (callers use numpy)."""
-    if _numba is None:
-        return None
-    return _numba.njit(cache=True)(fn)
+def warm_up() -> None:
+    """Compile every kernel defined so far that has an example: call it before a real-time loop
+    (the EtherCAT emulator, the controller) starts, where a first-call stall would miss cycles."""
+    for kernel in _KERNELS:
+        kernel.warm_up()
 
 
-__all__ = ["ENABLED", "njit"]
+__all__ = ["ENABLED", "Kernel", "njit", "warm_up"]

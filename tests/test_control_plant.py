@@ -49,7 +49,7 @@ def test_config_validation():
 @pytest.mark.parametrize("use_kernel", [False, True])
 def test_static_deflection_is_load_over_stiffness_plus_half_backlash(use_kernel):
     if use_kernel and not _accel.ENABLED:
-        pytest.skip("numba not installed")
+        pytest.skip("numba not installed (or COCOA_DB_NUMBA=0)")
     c = JointPlantConfig(joint_coulomb=0.0, motor_coulomb=0.0)
     plant = JointPlant([c, c.with_(backlash=0.0)], substeps=4)
     plant.use_kernel = use_kernel
@@ -98,7 +98,7 @@ def test_torso_starts_in_equilibrium_against_gravity():
     assert abs(plant.q_joint[0] - 0.7) < 1e-4
 
 
-@pytest.mark.skipif(not _accel.ENABLED, reason="numba not installed: only the numpy path exists")
+@pytest.mark.skipif(not _accel.ENABLED, reason="numba not installed (or COCOA_DB_NUMBA=0): only the numpy path exists")
 def test_compiled_plant_matches_numpy():
     cfgs = [default_plant_config(k) for k in ("bowden", "torso", "wheel_steer", "wheel_drive")] * 3
     q0 = np.tile([0.1, 0.6, -0.2, 3.0], 3)
@@ -122,3 +122,20 @@ def test_tune_gains_pole_placement():
     assert g.kd == pytest.approx(2 * 0.8 * J * 40.0)
     assert g.ki == pytest.approx(g.kp * 40.0 * 0.25)
     assert g.kaff == pytest.approx(J)
+
+
+@pytest.mark.skipif(not _accel.ENABLED, reason="numba not installed (or COCOA_DB_NUMBA=0): only the numpy path exists")
+def test_warm_up_compiles_the_types_a_controller_run_uses(robot):
+    """After ``accel.warm_up`` a controller run compiles nothing more: the warm-up examples have
+    the callers' argument types, so no cycle (on a wire: no mailbox exchange) waits for numba."""
+    from cocoa_db.control.controller import Controller, ControllerConfig
+
+    _accel.warm_up()
+    kernels = [k for k in _accel._KERNELS if k.example is not None]
+    assert len(kernels) >= 3 and all(len(k._compiled.signatures) == 1 for k in kernels)
+    for mode in ("csp", "ppm"):
+        sim = Controller(robot, ControllerConfig(mode=mode))
+        sim.start()
+        sim.move_to({"left_elbow": 0.3, "torso_lift": 0.53}, 0.5)
+        sim.close()
+    assert all(len(k._compiled.signatures) == 1 for k in kernels)

@@ -160,7 +160,7 @@ def test_bus_client_faults_name_the_joint():
     assert exc.value.axis == "left_wrist_pitch" and exc.value.error_bits == ERR_RANGE
 
 
-@pytest.mark.skipif(not _accel.ENABLED, reason="numba not installed: only the numpy path exists")
+@pytest.mark.skipif(not _accel.ENABLED, reason="numba not installed (or COCOA_DB_NUMBA=0): only the numpy path exists")
 def test_compiled_servo_kernel_matches_numpy():
     a, b = ServoChain([1, 2, 3]), ServoChain([1, 2, 3])
     b.use_kernel = False

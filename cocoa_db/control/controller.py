@@ -36,6 +36,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from cocoa_db import accel
 from cocoa_db.control.actuators import actuators_of
 from cocoa_db.control.buses import ADAPTERS, BusAdapter, adapter_for_plant, ethercat_drives
 from cocoa_db.control.joint_plant import JointPlantConfig
@@ -381,6 +382,7 @@ class Controller:
     def start(self) -> None:
         """Bring every bus up (EtherCAT: OP and every drive enabled; servos: pinged, torque on);
         on a wire, check that the drives are where ``q0`` said."""
+        accel.warm_up()   # the kernels compiled before the first cycle, not during it
         for b in self.buses:
             b.start(self._tick)
         self.started = True

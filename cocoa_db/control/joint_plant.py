@@ -322,7 +322,13 @@ def _plant_loop(state, params, motor_torque, external, scale, mc, jc, h, substep
         jc[i] = np.int64(np.floor(ql * scale[1, i]))
 
 
-_plant_kernel = njit(_plant_loop)
+def _plant_example():
+    """Arguments of :func:`_plant_loop`'s types (one axis), for :func:`cocoa_db.accel.warm_up`."""
+    return (np.zeros((4, 1)), np.ones((11, 1)), np.zeros(1), np.zeros(1), np.ones((2, 1)),
+            np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), 1e-3, 1)
+
+
+_plant_kernel = njit(_plant_loop, _plant_example)
 
 
 __all__ = [

@@ -796,7 +796,13 @@ def _pid_loop(p, fb, v, vel, a, integral, G, inv_gear, dt, powered, tau):  # pra
         tau[i] = min(max(u * inv_gear[i], -tau_max), tau_max)
 
 
-_pid_kernel = njit(_pid_loop)
+def _pid_example():
+    """Arguments of :func:`_pid_loop`'s types (one drive), for :func:`cocoa_db.accel.warm_up`."""
+    z = [np.zeros(1) for _ in range(6)]
+    return (*z, np.ones((7, 1)), np.ones(1), 1e-3, np.ones(1, dtype=bool), np.zeros(1))
+
+
+_pid_kernel = njit(_pid_loop, _pid_example)
 
 
 def trapezoid_step(p, v, target, vmax, acc, dec, dt, halt=None):

@@ -541,7 +541,12 @@ def _servo_loop(q, w, setpoint, torque, goal, external, P, dt):  # pragma: no co
         q[i] = q[i] + wn * dt
 
 
-_servo_kernel = njit(_servo_loop)
+def _servo_example():
+    """Arguments of :func:`_servo_loop`'s types (one servo), for :func:`cocoa_db.accel.warm_up`."""
+    return (*[np.zeros(1) for _ in range(6)], np.ones((12, 1)), 1e-3)
+
+
+_servo_kernel = njit(_servo_loop, _servo_example)
 
 
 class LoopbackPort:

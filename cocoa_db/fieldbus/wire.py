@@ -34,6 +34,7 @@ import uuid
 
 import numpy as np
 
+from cocoa_db import accel
 from cocoa_db.errors import FieldbusFault, InvalidInput, MissingDependency
 from cocoa_db.fieldbus.esc import ETHERTYPE, EscSegment
 
@@ -54,6 +55,7 @@ class WireEmulator:
             raise InvalidInput(f"poll must be 'block' or 'busy', got {poll!r}")
         self.segment, self.iface, self.poll = segment, iface, poll
         self.plants = list(plants or [])
+        accel.warm_up()   # a kernel compiled during the first frames would stall the master's mailbox
         self._commands: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         try:
