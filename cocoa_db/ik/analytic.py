@@ -211,35 +211,41 @@ class AnalyticIK(SolverBase):
         self._grid_cs = None
 
     def _lean_one(self, T_base_tool, free_values, q_ref):
-        """One pose: with its free values given, :class:`~cocoa_db.ik.lean.ScalarSRS` per value;
-        without, :class:`~cocoa_db.ik.lean.GridSRS` over the free grid (a pose the grid leaves
-        without a solution goes to the batched path and its free-joint search). None on a
-        self-motion or input the full validation must see."""
+        """One pose: with its free values given, the compiled kernel
+        (:mod:`~cocoa_db.ik.srs_kernel`; without numba :class:`~cocoa_db.ik.lean.ScalarSRS` for
+        one value, :class:`~cocoa_db.ik.lean.GridSRS` for several: the batched order); without,
+        the free grid (:meth:`_lean_grid`). None on a self-motion or input the full validation
+        must see."""
         if self._scalar is None or q_ref is not None:
             return None
         r = rigid_floats(T_base_tool)
         if r is None:
             return None
         if free_values is None and self.free_index is not None:
-            return self._lean_grid(r)
+            return self._lean_grid(r, T_base_tool)
         vals = free_floats(free_values, self.free_index is not None)
         if vals is None:
             return None
-        sols = []
-        for v in vals:
-            s = self._scalar.solve(r, v)
-            if s is None:
-                return None
-            sols.extend(s)
-        return np.array(sols, dtype=float).reshape(len(sols), self.n)
+        kernel = self._gridsrs.kernel()
+        if kernel is not None:
+            return kernel.given(T_base_tool, np.array(vals))
+        if len(vals) == 1:
+            s = self._scalar.solve(r, vals[0])
+            return None if s is None else np.array(s, dtype=float).reshape(len(s), self.n)
+        if self.free_index is None:
+            return None
+        v = np.array(vals)
+        return self._gridsrs.solve(r, v, np.cos(v), np.sin(v))
 
-    def _lean_grid(self, r: list):
-        """:class:`~cocoa_db.ik.lean.GridSRS` on the free grid (its values, cosines and sines
-        kept: they depend on the configuration only); None for the batched path."""
+    def _lean_grid(self, r: list, T: np.ndarray):
+        """The free grid (its values, cosines and sines kept: they depend on the configuration
+        only) for the target ``T`` (``r`` its entries): the compiled kernel, or without numba
+        :class:`~cocoa_db.ik.lean.GridSRS`; None for the batched path."""
         if self._grid_cs is None:
             grid = self.free_grid()
             self._grid_cs = (grid, np.cos(grid), np.sin(grid))
-        q = self._gridsrs.solve(r, *self._grid_cs)
+        kernel = self._gridsrs.kernel()
+        q = self._gridsrs.solve(r, *self._grid_cs) if kernel is None else kernel.grid(T, *self._grid_cs)
         if q is None or (len(q) == 0 and self.config.free_search and self.config.check_limits):
             return None
         return q

@@ -540,6 +540,17 @@ class GridSRS:
         self.any_wide = bool(self.wide.any())
         self.mid = np.array([scalar.mid[j] for j in self.order])
         self.lo, self.hi = np.array([scalar.lo[j] for j in self.order]), np.array([scalar.hi[j] for j in self.order])
+        self._kernel = None
+
+    def kernel(self):
+        """The compiled form of this solve and of :class:`ScalarSRS`'s
+        (:class:`cocoa_db.ik.srs_kernel.SRSKernel`), built at the first call (that imports numba:
+        a single call's business, not ``import cocoa_db.ik``'s); None without numba."""
+        if self._kernel is None:
+            from cocoa_db.ik.srs_kernel import kernel_for
+
+            self._kernel = kernel_for(self.s) or False
+        return self._kernel or None
 
     def solve(self, r: list, vals: np.ndarray, cf: np.ndarray, sf: np.ndarray):
         """``(M, n)`` solutions of the pose with entries ``r`` over the free values ``vals (F,)``
