@@ -68,6 +68,56 @@ class _SharedShapeObstacle(Obstacle):
         return hit[1]
 
 
+#: coal shapes of obstacle geometry shared by every Planner of the process: (kind, size, id(mesh))
+#: -> (mesh, shape); the entry holds the mesh, so its id is not reused while it is kept
+_SHAPES: OrderedDict = OrderedDict()
+_MAX_SHAPES = 256
+
+
+class _ShapeMemo(dict):
+    """The Planners' :data:`_SHAPES` behind the dict interface :class:`_SharedShapeObstacle` uses
+    (geometry only, immutable once built: a BVH of a mesh costs ~1-2 ms, a primitive µs)."""
+
+    def get(self, key, default=None):
+        hit = _SHAPES.get(key)
+        if hit is None:
+            return default
+        _SHAPES.move_to_end(key)
+        return hit
+
+    def __setitem__(self, key, value):
+        _SHAPES[key] = value
+        while len(_SHAPES) > _MAX_SHAPES:
+            _SHAPES.popitem(last=False)
+
+
+_NO_FILE = ()   # the identity of what depends on the robot alone (no store)
+
+
+def _robot_shared(robot) -> dict:
+    """What every Planner of one robot model object shares (docs/queries.md, "Cold start"). Kept
+    on the robot object itself, so it goes when the robot goes (in a WeakKeyDictionary the IK
+    solvers and checkers, which hold the robot, would keep it alive)."""
+    d = robot.__dict__.get("_planner_shared")
+    if d is None:
+        d = robot.__dict__.setdefault("_planner_shared", {})
+    return d
+
+
+def _shared(robot, key, ident, build):
+    """``build()``, once per robot model object, ``key`` and ``ident``: the file identity of the
+    store it is built from (:func:`cocoa_db.stores.hdf5.file_identity`: a rebuild or an in-place
+    write changes it, so the next Planner opens the new file), or :data:`_NO_FILE`. ``ident``
+    None (a file changed in the last seconds, or missing): built for the caller alone."""
+    if ident is None:
+        return build()
+    cache = _robot_shared(robot)
+    hit = cache.get(key)
+    if hit is None or hit[0] != ident:
+        hit = cache[key] = (ident, build())
+    return hit[1]
+
+
 class _Replay:
     """An iterator's items, kept: every iteration replays those produced so far, then draws
     (and keeps) new ones from the source as far as it is consumed."""
@@ -162,7 +212,7 @@ class Planner:
         self._irm: dict = {}
         self._ik: dict = {}
         self._reach: dict = {}
-        self._shapes: dict = {}            # (kind, size, id(mesh)) -> (mesh, coal shape): see _SharedShapeObstacle
+        self._shapes = _ShapeMemo()       # (kind, size, id(mesh)) -> (mesh, coal shape), process-wide: _SHAPES
         self._placement_cache: dict = {}   # grasp targets, candidate lists, clear fractions (scene-versioned keys)
 
     # ----- state -----------------------------------------------------------------------------
@@ -268,12 +318,15 @@ class Planner:
         return T
 
     def _ik_solver(self, arm):
+        """The IK solver of ``arm``, shared by the robot's Planners (it depends on the arm and the
+        ``ik.<arm>.h5`` settings only, and keeps no state between solves)."""
         if arm.name not in self._ik:
             path = None if self.db_dir is None else stores.ik.path(self.db_dir, arm.name)
             if path is not None and path.is_file():
-                self._ik[arm.name] = stores.ik.open(path, arm).solver(arm)
+                self._ik[arm.name] = _shared(self.robot, ("ik", arm, str(path)), stores.hdf5.file_identity(path),
+                                             lambda: stores.ik.open(path, arm).solver(arm))
             else:
-                self._ik[arm.name] = arm.ik()
+                self._ik[arm.name] = _shared(self.robot, ("ik", arm, None), _NO_FILE, arm.ik)
         return self._ik[arm.name]
 
     def _need_db(self, what: str):
@@ -293,19 +346,26 @@ class Planner:
         if path not in self._grasp_tables:
             from cocoa_db.objects import find_object
 
-            table = stores.grasp.open(path, lazy=True)   # a query reads a few of its datasets
+            # shared by the robot's Planners (a lazy table reads each dataset once), checked
+            # against this robot's gripper geometry when opened
+            table = _shared(self.robot, ("grasp", arm, str(path)), stores.hdf5.file_identity(path),
+                            lambda: self._open_grasp_table(path, arm))
             try:
                 obj = find_object(kind)
             except InvalidInput:   # an object the library does not hold: nothing to check against
                 obj = None
-            if obj is not None:
+            if obj is not None:    # per Planner: the object library may change (Planner(library=...))
                 table.check_object(obj)
-            from cocoa_db.gripper import Gripper
-
-            # the geometry decides, not the name: another robot's "left_gripper" is refused
-            table.check_gripper(Gripper.from_robot(self.robot, arm.name), robot=self.robot)
             self._grasp_tables[path] = table
         return self._grasp_tables[path]
+
+    def _open_grasp_table(self, path, arm) -> GraspTable:
+        from cocoa_db.gripper import Gripper
+
+        table = stores.grasp.open(path, lazy=True)   # a query reads a few of its datasets
+        # the geometry decides, not the name: another robot's "left_gripper" is refused
+        table.check_gripper(Gripper.from_robot(self.robot, arm.name), robot=self.robot)
+        return table
 
 
     def _inverse_reachability(self, arm):
@@ -317,7 +377,8 @@ class Planner:
                                     f"{path.name}); build it with `cocoa-db build all --manipulator {arm.name} --out {db}`")
             from cocoa_db.query.reachability import InverseReachabilityMap
 
-            self._irm[arm.name] = InverseReachabilityMap.load(path, robot=self.robot, manipulator=arm.name)
+            self._irm[arm.name] = _shared(self.robot, ("irm", arm, str(path)), stores.hdf5.file_identity(path),
+                                          lambda: InverseReachabilityMap.load(path, robot=self.robot, manipulator=arm.name))
         return self._irm[arm.name]
 
     def _gripper_index(self, arm):
@@ -369,11 +430,13 @@ class Planner:
         return self._full_checkers[key]
 
     def _robot_checker(self):
-        """A :class:`~cocoa_db.collision.CollisionChecker` of the robot alone (its geometry placements), cached."""
+        """A :class:`~cocoa_db.collision.CollisionChecker` of the robot alone (its geometry
+        placements), shared by the robot's Planners (no obstacles: nothing of the scene)."""
         if "robot" not in self._full_checkers:
             from cocoa_db.collision import CollisionChecker
 
-            self._full_checkers["robot"] = CollisionChecker(self.robot)
+            self._full_checkers["robot"] = _shared(self.robot, ("robot_checker",), _NO_FILE,
+                                                   lambda: CollisionChecker(self.robot))
         return self._full_checkers["robot"]
 
     def full_checker(self, ignore=()):
@@ -506,7 +569,9 @@ class Planner:
             else:
                 from cocoa_db.query.reachability import ReachabilityMap
 
-                self._reach[arm.name] = ReachabilityMap.load(path, arm=arm, lazy=True)
+                # shared by the robot's Planners: the rows one has read serve the others
+                self._reach[arm.name] = _shared(self.robot, ("reach", arm, str(path)), stores.hdf5.file_identity(path),
+                                                lambda: ReachabilityMap.load(path, arm=arm, lazy=True))
         return self._reach[arm.name]
 
     def base_poses(self, target, arm=None, *, method: str = "inverse_reachability", seed: int = 0,

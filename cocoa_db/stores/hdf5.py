@@ -46,6 +46,7 @@ Example::
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import errno
 import fcntl
@@ -55,7 +56,9 @@ import os
 import shutil
 import struct
 import sys
+import time
 import zlib
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -227,6 +230,29 @@ def _write_dataset_attrs(ds, units, columns) -> None:
 def _manifest_entry(ds, sha: str) -> dict:
     return {"dtype": ds.dtype.str, "shape": list(ds.shape), "units": _read_units(ds),
             "columns": _read_columns(ds), "sha256": sha}
+
+
+def _stored_manifest_entry(ds) -> dict:
+    """:func:`_manifest_entry` of a committed dataset, its ``sha256`` as stored, in one pass over
+    its attributes (an open reads this for every dataset: ~0.1 ms per attribute read saved)."""
+    a = ds.attrs
+    got = {}
+    for k in ("units", "columns", "sha256"):
+        try:
+            got[k] = a[k]
+        except KeyError:
+            pass
+    u = got.get("units", "")
+    units = [_attr_str(x) for x in u.tolist()] if isinstance(u, np.ndarray) else _attr_str(u)
+    c = got.get("columns")
+    if c is None:
+        columns = []
+    elif isinstance(c, (str, bytes)):
+        columns = [_attr_str(c)] if _attr_str(c) else []
+    else:
+        columns = [_attr_str(x) for x in np.asarray(c).tolist()]
+    return {"dtype": ds.dtype.str, "shape": list(ds.shape), "units": units, "columns": columns,
+            "sha256": _attr_str(got.get("sha256", ""))}
 
 
 def _root_checksum(root: dict, manifest: dict) -> str:
@@ -889,13 +915,14 @@ class Store:
     values decoded from JSON, the latter also at top level); ``s[name]`` reads a whole dataset.
     """
 
-    def __init__(self, path: Path, f, attrs: dict, manifest: dict, verified: bool):
+    def __init__(self, path: Path, f, attrs: dict, manifest: dict, verified: bool, checked: _Checked | None = None):
         self.path = Path(path)
         self._f = f
         self.attrs = attrs                   #: dict of root attributes (decoded)
         self.config = attrs["config"]        #: dict: the generator config
         self._manifest = manifest
         self._verified = verified
+        self._checked = checked              # this file version's memo entry (_open_checked), or None
 
     format = property(lambda self: self.attrs["format"])
     format_version = property(lambda self: self.attrs["format_version"])
@@ -931,9 +958,11 @@ class Store:
         except (OSError, RuntimeError, ValueError) as exc:
             raise self._corrupt(name, f"cannot be read ({exc})") from None
         arr = np.asarray(arr)
-        if not self._verified:
+        if not self._verified and not (self._checked is not None and name in self._checked.datasets):
             if array_checksum(arr) != self._manifest[name]["sha256"]:
                 raise self._corrupt(name, "fails its checksum")
+            if self._checked is not None:
+                self._checked.datasets.add(name)
         if arr.dtype.kind == "S" and _attr_str(ds.attrs.get("encoding", "")) == "utf-8":
             arr = np.char.decode(arr, "utf-8")
         return arr
@@ -955,8 +984,12 @@ class Store:
         return {"units": m["units"], "columns": list(m["columns"]), "shape": tuple(m["shape"]),
                 "dtype": m["dtype"], "sha256": m["sha256"]}
 
-    def verify(self) -> None:
-        """Recompute every dataset's checksum (raises :class:`CorruptDatabase`)."""
+    def verify(self, *, recheck: bool = True) -> None:
+        """Recompute every dataset's checksum (raises :class:`CorruptDatabase`). ``recheck=False``:
+        not those this process verified in this version of the file (:func:`open_store`)."""
+        if not recheck and self._checked is not None and self._checked.datasets.issuperset(self._manifest):
+            self._verified = True
+            return
         for name in self.names():
             try:
                 sha = _dataset_checksum(self._f[name])
@@ -964,6 +997,8 @@ class Store:
                 raise self._corrupt(name, f"cannot be read ({exc})") from None
             if sha != self._manifest[name]["sha256"]:
                 raise self._corrupt(name, "fails its checksum")
+        if self._checked is not None:
+            self._checked.datasets.update(self._manifest)
         self._verified = True
 
     def close(self) -> None:
@@ -1020,10 +1055,67 @@ def _rebuild_hint(attrs: dict, rebuild_command: str | None) -> str:
     return f"; rebuild with: {cmd}" if cmd else "; rebuild it"
 
 
-def _open_checked(path):
+#: ns a store file must have been left unchanged (its mtime and its ctime) before the open memo
+#: trusts its identity: two writes within one file-system timestamp granule carry the same times
+STABLE_NS = 2_000_000_000
+_MEMO_SIZE = 64                 # files remembered (LRU); a rebuild is a new inode, so a new entry
+
+
+class _Checked:
+    """What this process verified of one version of a store file: the header (attributes and
+    manifest, the store checksum matched) and the names of the datasets whose content checksum
+    matched. Read-only once made, except ``datasets`` (grows)."""
+
+    __slots__ = ("attrs", "manifest", "datasets")
+
+    def __init__(self, attrs: dict, manifest: dict):
+        self.attrs, self.manifest, self.datasets = attrs, manifest, set()
+
+
+_CHECKED: "OrderedDict[tuple, _Checked]" = OrderedDict()   # file identity -> _Checked
+
+
+def _identity(st) -> tuple | None:
+    """``(st_dev, st_ino, st_size, st_mtime_ns, st_ctime_ns)`` of ``os.stat`` result ``st``, or None
+    while the file changed less than :data:`STABLE_NS` ago (a write in the same timestamp
+    granule as a later one could leave all five equal: such a file is not memoised)."""
+    if time.time_ns() - max(st.st_mtime_ns, st.st_ctime_ns) < STABLE_NS:
+        return None
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+
+
+def file_identity(path) -> tuple | None:
+    """The identity of the store file ``path`` as the open memo keys it (:func:`_identity`): a
+    rebuild (a rename: a new inode) or an in-place write (new mtime and ctime) changes it. None
+    for a missing file or one changed in the last :data:`STABLE_NS`: callers that share what
+    they built from a store (the Planner's opened tables) share nothing then."""
+    try:
+        return _identity(os.stat(path))
+    except OSError:
+        return None
+
+
+def _opened_identity(f) -> tuple | None:
+    """:func:`_identity` of the file ``f`` has open (its descriptor: a rename between a stat of
+    the path and the open cannot mix two versions), None for a driver without a descriptor."""
+    try:
+        return _identity(os.fstat(f.id.get_vfd_handle()))
+    except (OSError, ValueError, TypeError, AttributeError, RuntimeError):
+        return None
+
+
+def forget_checked() -> None:
+    """Drop the open memo: every store is checked in full at its next open."""
+    _CHECKED.clear()
+
+
+def _open_checked(path, *, memo: bool = True):
     """Open ``path`` read-only and check its structure and header checksum.
 
-    Returns ``(h5py.File, attrs, manifest)``; raises :class:`CorruptDatabase`.
+    Returns ``(h5py.File, attrs, manifest, checked)``; raises :class:`CorruptDatabase`.
+    ``checked``: the memo entry of this version of the file (:class:`_Checked`), or None. With
+    ``memo``, a file this process checked before and that is unchanged since (the same
+    :func:`_identity`) is not read again: its header as checked then is returned.
     """
     h5py = _h5py()
     path = Path(path)
@@ -1036,56 +1128,73 @@ def _open_checked(path):
         f = h5py.File(path, "r", locking=False)
     except OSError as exc:
         raise CorruptDatabase(f"{path} cannot be opened as HDF5 (truncated or damaged: {exc}); rebuild it") from None
+    ident = _opened_identity(f)
+    hit = _CHECKED.get(ident) if memo and ident is not None else None
+    if hit is not None:
+        _CHECKED.move_to_end(ident)
+        return f, copy.deepcopy(hit.attrs), hit.manifest, hit
     ok = False
     try:
-        try:
-            raw = _decode_root(f.attrs)
-        except (OSError, RuntimeError, ValueError, TypeError) as exc:
-            raise CorruptDatabase(f"{path}: root attributes cannot be read ({exc}); rebuild it") from None
-        missing = [k for k in ROOT_ATTRS + ("datasets", "checksum", "user_attrs") if k not in raw]
-        if missing:
-            raise CorruptDatabase(
-                f"{path} is not a complete cocoa-db store: root attributes {missing} are missing"
-                + _rebuild_hint(raw, None)
-            )
-        try:
-            names = json.loads(raw["datasets"])
-            config = json.loads(raw["config"])
-            user = json.loads(raw["user_attrs"])
-        except (TypeError, ValueError) as exc:
-            raise CorruptDatabase(f"{path}: a JSON root attribute cannot be parsed ({exc})" + _rebuild_hint(raw, None)) from None
-        manifest = {}
-        try:
-            present = set(_walk_datasets(f))
-            for name in names:
-                if name not in present:
-                    raise CorruptDatabase(f"{path}: dataset {name!r} is missing" + _rebuild_hint(raw, None))
-                ds = f[name]
-                manifest[name] = _manifest_entry(ds, _attr_str(ds.attrs.get("sha256", "")))
-        except (OSError, RuntimeError, KeyError, ValueError) as exc:
-            raise CorruptDatabase(f"{path}: the file structure cannot be read ({exc})" + _rebuild_hint(raw, None)) from None
-        root = {k: v for k, v in raw.items() if k != "checksum"}
-        if _root_checksum(root, manifest) != raw["checksum"]:
-            raise CorruptDatabase(
-                f"{path}: attributes or dataset layout fail the store checksum (the file was modified or damaged)"
-                + _rebuild_hint(raw, None)
-            )
-        attrs = dict(raw)
-        attrs["datasets"] = names
-        attrs["config"] = config
-        attrs["user_attrs"] = user
-        for k, v in user.items():
-            attrs.setdefault(k, v)
+        attrs, manifest = _check_header(path, f)
+        checked = None
+        if ident is not None:
+            checked = _CHECKED[ident] = _Checked(copy.deepcopy(attrs), manifest)
+            while len(_CHECKED) > _MEMO_SIZE:
+                _CHECKED.popitem(last=False)
         ok = True
-        return f, attrs, manifest
+        return f, attrs, manifest, checked
     finally:
         if not ok:
             f.close()
 
 
+def _check_header(path: Path, f) -> tuple:
+    """``(attrs, manifest)`` of the open store ``f``: its root attributes decoded and every
+    listed dataset present, the store checksum matching; raises :class:`CorruptDatabase`."""
+    h5py = _h5py()
+    try:
+        raw = _decode_root(f.attrs)
+    except (OSError, RuntimeError, ValueError, TypeError) as exc:
+        raise CorruptDatabase(f"{path}: root attributes cannot be read ({exc}); rebuild it") from None
+    missing = [k for k in ROOT_ATTRS + ("datasets", "checksum", "user_attrs") if k not in raw]
+    if missing:
+        raise CorruptDatabase(
+            f"{path} is not a complete cocoa-db store: root attributes {missing} are missing"
+            + _rebuild_hint(raw, None)
+        )
+    try:
+        names = json.loads(raw["datasets"])
+        config = json.loads(raw["config"])
+        user = json.loads(raw["user_attrs"])
+    except (TypeError, ValueError) as exc:
+        raise CorruptDatabase(f"{path}: a JSON root attribute cannot be parsed ({exc})" + _rebuild_hint(raw, None)) from None
+    manifest = {}
+    try:
+        for name in names:
+            ds = f.get(name) if isinstance(name, str) and name.split("/")[0] != _INTERNAL else None
+            if not isinstance(ds, h5py.Dataset):
+                raise CorruptDatabase(f"{path}: dataset {name!r} is missing" + _rebuild_hint(raw, None))
+            manifest[name] = _stored_manifest_entry(ds)
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+        raise CorruptDatabase(f"{path}: the file structure cannot be read ({exc})" + _rebuild_hint(raw, None)) from None
+    root = {k: v for k, v in raw.items() if k != "checksum"}
+    if _root_checksum(root, manifest) != raw["checksum"]:
+        raise CorruptDatabase(
+            f"{path}: attributes or dataset layout fail the store checksum (the file was modified or damaged)"
+            + _rebuild_hint(raw, None)
+        )
+    attrs = dict(raw)
+    attrs["datasets"] = names
+    attrs["config"] = config
+    attrs["user_attrs"] = user
+    for k, v in user.items():
+        attrs.setdefault(k, v)
+    return attrs, manifest
+
+
 def open_store(path, *, format: str | None = None, format_version: int | None = None,
                robot_hash: str | None = None, rebuild_command: str | None = None,
-               verify: bool = True) -> Store:
+               verify: bool = True, recheck: bool = False) -> Store:
     """Open a committed store read-only and check it.
 
     ``format``, ``format_version`` and ``robot_hash`` are what the caller expects (``None``: not
@@ -1093,8 +1202,13 @@ def open_store(path, *, format: str | None = None, format_version: int | None = 
     ``verify=True`` recomputes every dataset's checksum now; with ``False`` each dataset is
     checked when it is read. Raises :class:`CorruptDatabase` (truncated, damaged, checksum
     mismatch) or :class:`StaleDatabase` (other format, version or robot hash).
+
+    What this process has checked of a file is not checked again while the file is unchanged
+    (its :func:`file_identity`: device, inode, size, mtime and ctime; a rebuild is a rename, a new
+    inode, and an in-place write changes the times): the header as checked then, and the
+    datasets whose checksum matched. ``recheck=True`` checks everything again (:func:`verify`).
     """
-    f, attrs, manifest = _open_checked(path)
+    f, attrs, manifest, checked = _open_checked(path, memo=not recheck)
     ok = False
     try:
         hint = _rebuild_hint(attrs, rebuild_command)
@@ -1110,9 +1224,9 @@ def open_store(path, *, format: str | None = None, format_version: int | None = 
                 f"{path} was built for another robot model (robot hash {attrs['robot_hash']}, the loaded robot "
                 f"has {robot_hash}): the kinematics, limits or geometry changed{hint}"
             )
-        s = Store(Path(path), f, attrs, manifest, verified=False)
+        s = Store(Path(path), f, attrs, manifest, verified=False, checked=checked)
         if verify:
-            s.verify()
+            s.verify(recheck=recheck)
         ok = True
         return s
     finally:
@@ -1126,7 +1240,7 @@ def info(path) -> dict:
     Checks the structure and header checksum (raises :class:`CorruptDatabase`), not the
     dataset checksums (use :func:`verify`).
     """
-    f, attrs, manifest = _open_checked(path)
+    f, attrs, manifest, _ = _open_checked(path)
     try:
         datasets = {}
         for name, m in manifest.items():
@@ -1152,13 +1266,16 @@ def verify(path, *, format: str | None = None, format_version: int | None = None
     """Check everything :func:`open_store` checks, all dataset checksums included.
 
     Returns ``{"path", "format", "format_version", "datasets", "bytes_checked"}``; raises
-    :class:`CorruptDatabase` or :class:`StaleDatabase`.
+    :class:`CorruptDatabase` or :class:`StaleDatabase`. Always reads the whole file, even one
+    this process checked before (``recheck``: the disk is what is verified).
     """
-    with open_store(path, format=format, format_version=format_version, robot_hash=robot_hash, verify=True) as s:
+    with open_store(path, format=format, format_version=format_version, robot_hash=robot_hash, verify=True,
+                    recheck=True) as s:
         nbytes = sum(int(np.prod(m["shape"], dtype=np.int64)) * np.dtype(m["dtype"]).itemsize for m in s._manifest.values())
         return {"path": str(path), "format": s.format, "format_version": s.format_version,
                 "robot_hash": s.robot_hash, "datasets": len(s.names()), "bytes_checked": int(nbytes)}
 
 
 __all__ = ["ROOT_ATTRS", "StoreWriter", "Store", "RowReader", "create", "open_store", "info", "verify", "partial_path",
-           "segments_dir", "check_free_space", "MIN_FREE_BYTES", "array_checksum"]
+           "segments_dir", "check_free_space", "MIN_FREE_BYTES", "array_checksum", "file_identity", "forget_checked",
+           "STABLE_NS"]
