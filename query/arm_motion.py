@@ -235,6 +235,7 @@ class ArmCollisionModel:
         self._idx = np.array([iq for iq, _ in self._slots])
         self.n_checks = 0
         self._pin = pin
+        self._pairs = None             # the batched checks' cull (:class:`~cocoa_db.collision.ArmPairs`), built when first used
         self.roadmap_memo: dict = {}   #: the roadmap nodes and edges found clear here (:func:`roadmap_path`)
 
     def _attach(self, pin, gm, model, arm, held, link_of, robot) -> None:
@@ -276,6 +277,8 @@ class ArmCollisionModel:
             T_base_world = invert_transforms(self.T_world_base)
             for o, gid in zip(self.obstacles, self._obstacle_ids):
                 self.geom_model.geometryObjects[gid].placement = pin.SE3(T_base_world @ o.T_world_obstacle)
+        if self._pairs:
+            self._pairs.refresh(self._q_pin)
 
     def _q(self, q_arm) -> np.ndarray:
         q = self._q_pin.copy()
@@ -296,30 +299,56 @@ class ArmCollisionModel:
 
     def in_collision_batch(self, qs_arm) -> np.ndarray:
         """``(K,)`` bool for arm configurations ``qs_arm (K, n)``."""
-        return np.array([self.in_collision(q) for q in np.asarray(qs_arm, dtype=float)], dtype=bool)
+        qs = np.atleast_2d(np.asarray(qs_arm, dtype=float))
+        out = np.zeros(len(qs), dtype=bool)
+        for i in self._hits(qs, np.arange(len(qs))):
+            out[i] = True
+        return out
 
     def first_collision(self, qs_arm) -> int:
         """Index of the first colliding configuration of ``qs_arm (K, n)``, or -1."""
-        for i, q in enumerate(np.asarray(qs_arm, dtype=float)):
-            if self.in_collision(q):
-                return i
-        return -1
+        qs = np.atleast_2d(np.asarray(qs_arm, dtype=float))
+        return next(self._hits(qs, np.arange(len(qs))), -1)
 
     def valid(self, q_arm) -> bool:
         q_arm = np.asarray(q_arm, dtype=float)
         return bool(np.all(q_arm >= self.arm.lower) and np.all(q_arm <= self.arm.upper)) and not self.in_collision(q_arm)
 
     def segment_valid(self, qa, qb, resolution: float) -> bool:
-        """The straight joint-space motion ``qa -> qb`` is clear at every ``resolution`` rad
+        """The straight joint-space motion ``qa -> qb`` is clear at every ``resolution`` rad of
+        the joint that moves most (the tests' criterion: no joint moves more than
+        ``resolution`` between two checked configurations), ``qb`` included, ``qa`` not
         (checked middle first, then the halves)."""
         qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
-        n = max(1, int(math.ceil(np.linalg.norm(qb - qa) / resolution)))
+        n = max(1, int(math.ceil(float(np.abs(qb - qa).max()) / resolution)))
         # bisection order: coarse samples first, so a blocked motion fails early
-        order = _bisection_order(n)
+        t = np.array(_bisection_order(n), dtype=float) / n
+        return next(self._hits(qa + (qb - qa) * t[:, None], np.arange(n)), -1) < 0
+
+    def _hits(self, qs, order):
+        """The indices of the colliding configurations of ``qs (K, n)`` in ``order``, lazily (a
+        caller wanting the first stops there): at each, only the pairs
+        :class:`~cocoa_db.collision.ArmPairs` finds live there, each by pinocchio's narrowphase
+        (the verdicts of checking every pair). Without the cull (a joint it does not model),
+        one whole-model check per configuration."""
+        pin = self._pin
+        if self._pairs is None:
+            from cocoa_db.collision import ArmPairs
+
+            ap = ArmPairs(self.model, self.geom_model, self.geom_data, self.arm.joint_names, self._q_pin)
+            self._pairs = ap if ap.supported else False
+        self.n_checks += len(order)
+        if not self._pairs:
+            yield from (int(i) for i in order if self.in_collision(qs[i]))
+            return
+        ids, hit = self._pairs.live(*self._pairs.boxes(qs))
+        model, data, gm, gd = self.model, self.data, self.geom_model, self.geom_data
         for i in order:
-            if self.in_collision(qa + (qb - qa) * (i / n)):
-                return False
-        return True
+            pairs = ids[hit[i]]
+            if len(pairs):
+                pin.updateGeometryPlacements(model, data, gm, gd, self._q(qs[i]))
+                if any(pin.computeCollision(gm, gd, int(k)) for k in pairs):
+                    yield int(i)
 
     def colliding_pairs(self, q_arm) -> list[tuple[str, str]]:
         """Names of the colliding pairs at ``q_arm (n,)`` (for messages)."""
