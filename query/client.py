@@ -68,36 +68,116 @@ class Reply:
         return self.content.decode("utf-8", "replace")
 
 
-#: errors of a keep-alive connection the service closed meanwhile (its idle timeout, a restart)
-_STALE = (http.client.RemoteDisconnected, ConnectionResetError, BrokenPipeError)
+class _Stale(Exception):
+    """The service closed a kept-open connection before answering (its idle timeout, a restart)."""
 
 
-class _OneWrite:
-    """http.client sends the headers and the body in two writes: each wakes the server, which
-    parses the headers and waits for the body. Here a ``bytes`` body goes out with them."""
-
-    def _send_output(self, message_body=None, encode_chunked=False):
-        if not isinstance(message_body, bytes):
-            return super()._send_output(message_body, encode_chunked)
-        self._buffer.extend((b"", message_body))
-        msg = b"\r\n".join(self._buffer)
-        del self._buffer[:]
-        self.send(msg)
+#: errors of a keep-alive connection the service closed meanwhile
+_STALE = (_Stale, ConnectionResetError, BrokenPipeError)
+_NO_BODY = (204, 304)
 
 
-class _HTTP(_OneWrite, http.client.HTTPConnection):
-    pass
+class _Conn:
+    """One HTTP/1.1 connection: a request is one ``sendall`` (request line, headers and body
+    together: two writes would each wake the server), the answer is read with ``recv_into`` and
+    parsed here (status line, headers, a ``Content-Length`` or chunked body). ``http.client``
+    did the same work through ``email.parser`` and a buffered file, about 0.1 ms more a request
+    after the client sat idle in its own query (cold caches triple every per-request cost)."""
 
+    def __init__(self, host: str, port: int, https: bool, timeout_s: float, connect_timeout_s: float):
+        sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+        try:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if https:
+                import ssl
 
-class _HTTPS(_OneWrite, http.client.HTTPSConnection):
-    pass
+                sock = ssl.create_default_context().wrap_socket(sock, server_hostname=host)
+            sock.settimeout(timeout_s)
+        except BaseException:
+            sock.close()
+            raise
+        self.sock = sock
+        self._buf = bytearray()
+
+    def close(self) -> None:
+        if self.sock is not None:
+            self.sock.close()
+            self.sock = None
+
+    def idle_readable(self) -> bool:
+        """True when the server sent something (its close) while nothing was asked: not reusable."""
+        return bool(self._buf) or bool(select.select([self.sock], [], [], 0)[0])
+
+    def _more(self) -> None:
+        chunk = self.sock.recv(262144)
+        if not chunk:
+            raise http.client.IncompleteRead(bytes(self._buf))
+        self._buf += chunk
+
+    def _take(self, n: int) -> bytes:
+        while len(self._buf) < n:
+            self._more()
+        out = bytes(self._buf[:n])
+        del self._buf[:n]
+        return out
+
+    def _line(self) -> bytes:
+        while (i := self._buf.find(b"\r\n")) < 0:
+            self._more()
+        return self._take(i + 2)[:-2]
+
+    def request(self, data: bytes, head_only: bool = False) -> tuple:
+        """Send ``data`` (a whole request); ``(status, headers, body, will_close)``."""
+        self.sock.sendall(data)
+        while True:
+            try:
+                while (end := self._buf.find(b"\r\n\r\n")) < 0:
+                    self._more()
+            except http.client.IncompleteRead:
+                if not self._buf:
+                    raise _Stale("the service closed the connection before answering") from None
+                raise
+            lines = self._take(end + 4)[:-4].split(b"\r\n")
+            version, _, rest = lines[0].partition(b" ")
+            status = int(rest[:3])
+            if not 100 <= status < 200 or status == 101:
+                break                      # 1xx (e.g. 100 Continue): the answer follows
+        headers = {}
+        for line in lines[1:]:
+            name, _, value = line.partition(b":")
+            headers[name.strip().lower().decode("latin-1")] = value.strip().decode("latin-1")
+        will_close = version != b"HTTP/1.1" or "close" in headers.get("connection", "").lower()
+        if status in _NO_BODY or head_only:
+            body = b""
+        elif "chunked" in headers.get("transfer-encoding", "").lower():
+            body = self._chunked()
+        elif "content-length" in headers:
+            body = self._take(int(headers["content-length"]))
+        else:                              # until the server closes
+            will_close = True
+            try:
+                while True:
+                    self._more()
+            except http.client.IncompleteRead:
+                pass
+            body, self._buf = bytes(self._buf), bytearray()
+        return status, headers, body, will_close
+
+    def _chunked(self) -> bytes:
+        parts = []
+        while (size := int(self._line().split(b";", 1)[0], 16)) > 0:
+            parts.append(self._take(size))
+            self._take(2)
+        while self._line():                # trailers, up to the empty line
+            pass
+        return b"".join(parts)
 
 
 class _Connections:
     """Keep-alive HTTP/1.1 connections to the service, one per thread, for the JSON requests.
 
     Why not httpx here: its request costs ~0.7 ms more on loopback (headers and body go out in
-    two writes, each waking the server, and h11's per-event work); ``http.client`` writes the
+    two writes, each waking the server, and h11's per-event work); :class:`_Conn` writes the
     request in one ``send`` with TCP_NODELAY. A connection the server closed while idle (its
     keep-alive timeout) is replaced before use; a request failing on a reused connection is sent
     once more on a new one, except ``POST /v1/executions`` (it would start the plan twice)."""
@@ -109,19 +189,16 @@ class _Connections:
         self.url, self.https, self.host = url, u.scheme == "https", u.hostname
         self.port = u.port or (443 if self.https else 80)
         self.prefix = u.path.rstrip("/")
-        self.headers = {"host": u.netloc, "accept": "application/json", **headers}
+        fixed = {"host": u.netloc, "accept": "application/json", **headers}
+        self._head = "".join(f"{k}: {v}\r\n" for k, v in fixed.items()).encode("latin-1")   # the same on every request
         self.timeout_s, self.connect_timeout_s = timeout_s, connect_timeout_s
         self._local = threading.local()
         self._all: list = []
         self._lock = threading.Lock()
         self.hooks: list = []      #: callables of each Reply (the benchmark reads server-timing)
 
-    def _new(self):
-        cls = _HTTPS if self.https else _HTTP
-        conn = cls(self.host, self.port, timeout=self.connect_timeout_s)
-        conn.connect()
-        conn.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.sock.settimeout(self.timeout_s)
+    def _new(self) -> _Conn:
+        conn = _Conn(self.host, self.port, self.https, self.timeout_s, self.connect_timeout_s)
         with self._lock:
             self._all.append(conn)
         return conn
@@ -129,7 +206,7 @@ class _Connections:
     def _get(self):
         """This thread's connection and whether it was used before (None: none yet, or closed by the server)."""
         conn = getattr(self._local, "conn", None)
-        if conn is not None and (conn.sock is None or select.select([conn.sock], [], [], 0)[0]):
+        if conn is not None and (conn.sock is None or conn.idle_readable()):
             self._drop(conn)    # readable while idle: the server closed it (or broke the protocol)
             conn = None
         if conn is None:
@@ -144,27 +221,33 @@ class _Connections:
             if conn in self._all:
                 self._all.remove(conn)
 
+    def _message(self, method: str, path: str, body: bytes | None) -> bytes:
+        line = f"{method} {self.prefix}{path} HTTP/1.1\r\n".encode("latin-1")
+        if body is None:
+            return line + self._head + b"\r\n"
+        return b"".join((line, self._head, b"content-type: application/json\r\ncontent-length: ",
+                         str(len(body)).encode(), b"\r\n\r\n", body))
+
     def request(self, method: str, path: str, body: bytes | None) -> Reply:
-        headers = dict(self.headers)
-        if body is not None:
-            headers["content-type"] = "application/json"
+        data = self._message(method, path, body)
         for attempt in (0, 1):
+            conn = None
             try:
                 conn, reused = self._get()
-                conn.request(method, self.prefix + path, body=body, headers=headers)
-                resp = conn.getresponse()
-                reply = Reply(resp.status, {k.lower(): v for k, v in resp.getheaders()}, resp.read())
+                status, headers, content, will_close = conn.request(data, head_only=method == "HEAD")
             except _STALE as exc:
-                self._drop(conn)
+                if conn is not None:
+                    self._drop(conn)
                 if attempt == 0 and reused and not (method == "POST" and path == "/v1/executions"):
                     continue
                 raise _unreachable(self.url, exc) from None
-            except (OSError, http.client.HTTPException) as exc:
+            except (OSError, ValueError, http.client.HTTPException) as exc:
                 if getattr(self._local, "conn", None) is not None:
                     self._drop(self._local.conn)
                 raise _unreachable(self.url, exc) from None
-            if resp.will_close:
+            if will_close:
                 self._drop(conn)
+            reply = Reply(status, headers, content)
             for hook in self.hooks:
                 hook(reply)
             return reply

@@ -22,6 +22,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from cocoa_db.errors import CocoaError, CorruptDatabase, InvalidInput, PlanningFailed
 from cocoa_db.query.service import models as m
 from cocoa_db.query.service.errors import NotFound, error_body, status_of
+from cocoa_db.query.service.fastpath import JSONBodyRoutes
 from cocoa_db.query.service.guard import Guard
 from cocoa_db.query.service.state import SharedState, new_id
 
@@ -103,14 +104,15 @@ class Worker:
     def scene_doc(self, scene_id):
         return None if scene_id is None else self.state.get("scenes", scene_id)
 
-    def keep_plan(self, made: tuple) -> tuple[str, BackgroundTask]:
-        """A new plan id for the plan ``made`` (its doc and arrays), and the task that stores it,
-        for the answer's ``background``: the files are written just after the answer is sent
-        (0.3-0.6 ms off each query's latency on a loaded machine); a worker asked for the plan
-        in that window waits for it (:meth:`~.executions.Executions.start`)."""
-        doc, arrays = made
+    def keep_plan(self, make) -> tuple[str, BackgroundTask]:
+        """A new plan id, and the task that stores the plan ``make()`` gives (its doc and arrays),
+        for the answer's ``background``: the plan is built and its files written just after the
+        answer is sent (0.1-0.6 ms off each query's latency); a worker asked for the plan in that
+        window waits for it (:meth:`~.executions.Executions.start`). ``make`` reads only what
+        does not change under it: the query's result and the Planner it ran on (a scene copy's
+        Planner is per version, the service's is replaced, not changed, when a store changes)."""
         plan_id = new_id("plan")
-        return plan_id, BackgroundTask(self.state.put, "plans", plan_id, doc, arrays)
+        return plan_id, BackgroundTask(lambda: self.state.put("plans", plan_id, *make()))
 
 
 def _json(d: dict, status: int = 200, background: BackgroundTask | None = None) -> Response:
@@ -133,25 +135,40 @@ def _validation_message(errors) -> str:
     return "; ".join(parts)
 
 
+def error_response(exc: Exception) -> JSONResponse:
+    """The answer to a failure (the application's exception handlers and :mod:`.fastpath`):
+    a CocoaError's status, 422 for a request that fails its model, 404 for no route, 500 with the
+    class name for anything unexpected; never a traceback."""
+    if isinstance(exc, CocoaError):
+        return _error(exc)
+    if isinstance(exc, RequestValidationError):
+        return _error(InvalidInput(_validation_message(exc.errors())))
+    if isinstance(exc, StarletteHTTPException):
+        if exc.status_code == 404:
+            return _error(NotFound(f"no route {exc.detail}"))
+        body = {"error": "InvalidInput", "reason": f"http_{exc.status_code}", "message": str(exc.detail)}
+        return JSONResponse(body, status_code=exc.status_code)
+    return JSONResponse({"error": type(exc).__name__, "reason": "internal", "message": str(exc)}, status_code=500)
+
+
 def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(CocoaError)
     async def cocoa_error(request, exc):
-        return _error(exc)
+        return error_response(exc)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request, exc):
-        return _error(InvalidInput(_validation_message(exc.errors())))
+        return error_response(exc)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request, exc):
         if exc.status_code == 404:
             return _error(NotFound(f"no route {request.method} {request.url.path}"))
-        body = {"error": "InvalidInput", "reason": f"http_{exc.status_code}", "message": str(exc.detail)}
-        return JSONResponse(body, status_code=exc.status_code)
+        return error_response(exc)
 
     @app.exception_handler(Exception)
     async def unexpected(request, exc):
-        return JSONResponse({"error": type(exc).__name__, "reason": "internal", "message": str(exc)}, status_code=500)
+        return error_response(exc)
 
 
 def create_app(config) -> FastAPI:
@@ -160,6 +177,7 @@ def create_app(config) -> FastAPI:
                   "over the cocoa-db databases, and plans executed on the simulated controller (docs/service.md).")
     app.state.worker = Worker(config)
     install_error_handlers(app)
+    app.add_middleware(JSONBodyRoutes, routes=lambda: app.routes)   # inside the Guard and CORS
     if config.cors:
         from fastapi.middleware.cors import CORSMiddleware
 

@@ -141,7 +141,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.grasps_to_wire(res)
             mark("wire")
-            d["plan_id"], store = (w.keep_plan(plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
+            d["plan_id"], store = (w.keep_plan(lambda: plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
                                    if res.grasps else (None, None))
             mark("plan")
             return _json(d, background=store)
@@ -160,7 +160,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.placements_to_wire(res)
             mark("wire")
-            d["plan_id"], store = w.keep_plan(plans.placement_plan(planner, res, req.scene_id))
+            d["plan_id"], store = w.keep_plan(lambda: plans.placement_plan(planner, res, req.scene_id))
             mark("plan")
             return _json(d, background=store)
 
@@ -180,7 +180,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.navigation_to_wire(plan, req.rate_hz)
             mark("wire")
-            d["plan_id"], store = w.keep_plan(plans.navigation_plan(planner, plan, req.scene_id))
+            d["plan_id"], store = w.keep_plan(lambda: plans.navigation_plan(planner, plan, req.scene_id))
             mark("plan")
             return _json(d, background=store)
 
@@ -204,7 +204,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.arm_motion_to_wire(plan, req.rate_hz)
             mark("wire")
-            d["plan_id"], store = w.keep_plan(plans.arm_plan(planner, plan, req.scene_id))
+            d["plan_id"], store = w.keep_plan(lambda: plans.arm_plan(planner, plan, req.scene_id))
             mark("plan")
             return _json(d, background=store)
 

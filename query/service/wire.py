@@ -11,6 +11,8 @@ sampled :class:`~cocoa_db.trajectory.TrajectoryPoints`.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from cocoa_db.spatial import rows_to_transforms, transforms_to_rows
@@ -53,6 +55,20 @@ def _f(v) -> float:
 def _a(v) -> np.ndarray:
     """A float array read back (null -> NaN)."""
     return np.array(v, dtype=float)
+
+
+def _table(rows) -> np.ndarray:
+    """A ``(T, n)`` float array of rows read back: one pass over the flattened numbers (half the
+    time of ``np.array`` on the nested lists, which checks each row's shape and type; a
+    trajectory is most of an answer); rows with a null (NaN) or of unequal lengths go the general way."""
+    if not len(rows) or len(set(map(len, rows))) > 1:
+        return _a(rows)
+    n = len(rows[0])
+    try:
+        flat = np.fromiter(itertools.chain.from_iterable(rows), dtype=float, count=len(rows) * n)
+    except (TypeError, ValueError):
+        return _a(rows)
+    return flat.reshape(len(rows), n)
 
 
 # ----- grasps ---------------------------------------------------------------------------------
@@ -131,7 +147,7 @@ def trajectory_to_wire(traj, rate_hz: float) -> dict:
 def trajectory_from_wire(d: dict):
     from cocoa_db.trajectory import TrajectoryPoints
 
-    t, q, qd = _a(d["t"]), _a(d["q"]), _a(d["qd"])
+    t, q, qd = _a(d["t"]), _table(d["q"]), _table(d["qd"])
     return TrajectoryPoints(t=t, q=q, qd=qd, qdd=np.full_like(q, np.nan), u=np.full(len(t), np.nan))
 
 
