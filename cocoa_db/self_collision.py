@@ -42,10 +42,15 @@ class PairTable:
 
     def lookup(self, q_arm: np.ndarray) -> np.ndarray:
         """``(N,)`` bool for arm configurations ``q_arm (N, n)``."""
+        return self.lookup_columns({j: q_arm[:, j] for j in self.joints})
+
+    def lookup_columns(self, cols: dict) -> np.ndarray:
+        """``(N,)`` bool from the values ``cols[j] (N,)`` of its joints alone (the IK counts
+        with a table as soon as its joints are solved)."""
         idx = []
         for k, j in enumerate(self.joints):
             size = self.colliding.shape[k]
-            x = (q_arm[:, j] - self.lower[k]) / self.steps[k]
+            x = (cols[j] - self.lower[k]) / self.steps[k]
             i = np.rint(x).astype(np.int64)
             i = np.mod(i, size) if self.wrap[k] else np.clip(i, 0, size - 1)
             idx.append(i)
@@ -75,6 +80,30 @@ class ArmSelfCollision:
     def free(self, q_arm) -> np.ndarray:
         """``(N,)`` bool, the complement of :meth:`colliding` (the IK counting filter)."""
         return ~self.colliding(q_arm)
+
+    def __call__(self, q_arm) -> np.ndarray:
+        """:meth:`free`: the object is itself an ``accept`` filter. Passed as one, it lets
+        the analytic IK apply each table as soon as the table's joints are solved."""
+        return self.free(q_arm)
+
+    def packed(self, tables) -> tuple:
+        """``tables`` (some of :attr:`tables`) as flat arrays for a compiled lookup: joints
+        ``(T, 2)`` (-1: none), lower ``(T, 2)``, steps ``(T, 2)``, wrap ``(T, 2)``, sizes
+        ``(T, 2)``, offsets ``(T,)`` into the C-order cells ``(sum of sizes,)`` bool."""
+        T = len(tables)
+        joints = np.full((T, 2), -1, dtype=np.int64)
+        lower, steps = np.zeros((T, 2)), np.ones((T, 2))
+        wrap, sizes = np.zeros((T, 2), dtype=bool), np.ones((T, 2), dtype=np.int64)
+        offsets = np.zeros(T, dtype=np.int64)
+        cells = []
+        for t, tab in enumerate(tables):
+            k = len(tab.joints)
+            joints[t, :k], lower[t, :k], steps[t, :k] = tab.joints, tab.lower, tab.steps
+            wrap[t, :k], sizes[t, :k] = tab.wrap, tab.colliding.shape
+            offsets[t] = sum(len(c) for c in cells)
+            cells.append(np.ascontiguousarray(tab.colliding, dtype=bool).ravel())
+        flat = np.concatenate(cells) if cells else np.zeros(0, dtype=bool)
+        return joints, lower, steps, wrap, sizes, offsets, flat
 
     def digest(self) -> str:
         """Hash of the tables (stored with a database built with them)."""

@@ -341,7 +341,9 @@ def _context(payload: dict) -> dict:
         step = payload["self_collision_step"]
         ctx = {"arm": arm, "solver": make_solver(arm, payload["ik_kind"], payload["free_inc"], payload["solver_factory"]),
                "quats": quats, "Rs": Rotation.from_quat(quats).as_matrix(), "prune": prune_geometry(arm),
-               "accept": None if step is None else arm_self_collision(robot, arm, step).free}
+               # the tables themselves (callable as the filter): the analytic IK applies each as
+               # soon as its joints are solved
+               "accept": None if step is None else arm_self_collision(robot, arm, step)}
         _CONTEXT.clear()
         _CONTEXT[key] = ctx
     return ctx

@@ -465,3 +465,36 @@ def test_work_reports_progress_in_poses_and_small_builds_are_split(robot, monkey
     c = max(chunks, key=lambda c: c.weight)
     gen.work(jobs.Chunk(c.id, c.seed, dict(c.payload, ik_batch=100), c.weight))
     assert len(seen) >= 2 and seen == sorted(seen) and seen[-1] == c.weight
+
+
+def test_compiled_staged_count_equals_the_numpy_filter(robot, left_arm):
+    """count_solutions(accept=ArmSelfCollision) (the tables applied stage by stage, the wrist
+    in cocoa_db.ik.wrist_count) equals the numpy path (every joint vector, then the filter) on
+    the build's grid poses and on FK poses with a straight elbow, a wrist singularity and a
+    free joint at its limit."""
+    from cocoa_db.ik import wrist_count
+    from cocoa_db.self_collision import arm_self_collision
+
+    if wrist_count.kernel() is None:
+        pytest.skip("numba missing or COCOA_DB_NUMBA=0: only the numpy path runs")
+    sc = arm_self_collision(robot, left_arm, 0.02)
+    solver = left_arm.ik(kind="analytic", free_inc=0.1)
+    rng = np.random.default_rng(3)
+    chunks = gen.plan(left_arm, gen.ReachabilityConfig(xyz_delta=0.06))
+    chunk = chunks[len(chunks) // 2]
+    P = gen._grid_from(chunk.payload).centres(chunk.payload["voxels"])
+    from scipy.spatial.transform import Rotation
+
+    from cocoa_db.spatial import hopf_rotation_grid
+
+    Rs = Rotation.from_quat(hopf_rotation_grid(0)).as_matrix()
+    v, r = rng.integers(0, len(P), 3000), rng.integers(0, len(Rs), 3000)
+    q = rng.uniform(left_arm.lower, left_arm.upper, (400, 7))
+    q[:100, 3] = 0.0              # straight elbow
+    q[100:200, 5] = 0.0           # wrist axes in line
+    q[200:260, 0] = left_arm.upper[0]
+    Ts = np.concatenate([make_transforms(Rs[r], P[v]), left_arm.fk(q)])
+    ref = solver.count_solutions(Ts, accept=sc.free)
+    got = solver.count_solutions(Ts, accept=sc)
+    assert solver._staged_cache is not None and solver._staged_cache[0] is sc
+    assert ref.sum() > 1000 and ref[3000:].sum() > 100 and np.array_equal(got, ref)

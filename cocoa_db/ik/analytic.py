@@ -370,17 +370,101 @@ class AnalyticIK(SolverBase):
         values (None: the grid, without :mod:`~cocoa_db.ik.free_search`), exactly
         ``solve(..., free_values=free_grid())`` ``.valid.sum(-1)`` but without assembling the joint vectors
         (the reachability database's fast path). ``accept``: a function ``q (M, n) -> (M,)
-        bool``; only the solutions it accepts are counted (then the joint vectors are made)."""
+        bool``; only the solutions it accepts are counted (then the joint vectors are made).
+        An :class:`~cocoa_db.self_collision.ArmSelfCollision` as ``accept`` counts the same,
+        faster: each table is applied once its joints are solved, the wrist step in a
+        compiled loop (:mod:`cocoa_db.ik.wrist_count`; without numba, the path above)."""
         T, fv, qr = self._inputs(Ts_base_tool, free_values, q_ref)
         out = np.zeros(len(T), dtype=np.int64)
+        staged = self._staged(accept)
         for s in self._chunks(len(T)):
             args = (T[s], fv[s] if fv.ndim == 2 else fv, None if qr is None else qr[s])
             if accept is None:
                 out[s] = self._run(*args, False)
+            elif staged is not None:
+                out[s] = self._count_staged(*args, staged)
             else:
                 pose, q = self._run(*args, True)[:2]
                 out[s] = np.bincount(pose[np.asarray(accept(q), dtype=bool)], minlength=s.stop - s.start)
         return out
+
+    def _staged(self, accept):
+        """For an :class:`~cocoa_db.self_collision.ArmSelfCollision` ``accept`` (Transform6D,
+        numba present): ``(tables, the tables over joints solved before the wrist, the others
+        packed for the kernel, the kernel's constants)``, cached per tables; else None."""
+        from cocoa_db.self_collision import ArmSelfCollision
+
+        if not isinstance(accept, ArmSelfCollision) or self.ik_type != "Transform6D":
+            return None
+        cache = getattr(self, "_staged_cache", None)
+        if cache is not None and cache[0] is accept:
+            return cache
+        from cocoa_db.ik import wrist_count
+
+        kernel = wrist_count.kernel()
+        if kernel is None:
+            return None
+        st = self.structure
+        before = {*st.pair, st.elbow} | ({st.free_index} if st.free_index is not None else set())
+        early = tuple(t for t in accept.tables if set(t.joints) <= before)
+        late = tuple(t for t in accept.tables if not set(t.joints) <= before)
+        self._staged_cache = (accept, early, accept.packed(late), wrist_count.pack(self), kernel)
+        return self._staged_cache
+
+    def _count_staged(self, T, fv, qr, staged):
+        """:meth:`count_solutions` of one chunk with self-collision tables ``staged``
+        (:meth:`_staged`): numpy to the shoulder step, the tables over those joints, then the
+        compiled wrist step; rows on a self-motion take the numpy wrist and the whole filter."""
+        sc, early, packed, (C, K), kernel = staged
+        n_p = len(T)
+        st = self.structure
+        f, (a, b), e = self.free_index, st.pair, st.elbow
+        counts = np.zeros(n_p, dtype=np.int64)
+        free = self._free_values(fv)
+        W, u_pt = self._position_target(T, qr)
+        elbow = self._elbow_stage(W, u_pt)
+        cand = None if elbow is None else self._shoulder_candidates(W, elbow, free)
+        shoulder = None if cand is None else self._shoulder_stage(cand[3], cand[4], True)
+        if shoulder is None:
+            return counts
+        c_e, c_pose, c_key = cand[:3]
+        ci, rot_a, rot_b, th_a, th_b, deg_b, sing = shoulder
+        s_pose, s_key, s_e = c_pose[ci], c_key[ci], c_e[ci]
+        th_e = elbow.theta[s_e]
+        pre = {a: self._clip(a, th_a), b: self._clip(b, th_b), e: self._clip(e, th_e)}
+        if f is not None:
+            pre[f] = free.values[s_key]
+        ok = np.ones(len(ci), dtype=bool)
+        for t in early:
+            ok &= ~t.lookup_columns(pre)
+        ok |= deg_b     # joint b still moves along a straight elbow's self-motion: decided below
+        rows = np.flatnonzero(ok)
+        s_pose, s_key, s_e, th_a, th_b, th_e, deg_b, sing = (x[rows] for x in (s_pose, s_key, s_e, th_a, th_b, th_e,
+                                                                               deg_b, sing))
+        rots = {a: (rot_a[0][rows], rot_a[1][rows]), b: (rot_b[0][rows], rot_b[1][rows]),
+                e: (elbow.cos[s_e], elbow.sin[s_e])}
+        if f is not None:
+            rots[f] = (free.cos[s_key], free.sin[s_key])
+        handback = deg_b.copy()
+        kr = np.flatnonzero(~deg_b)
+        if len(kr):
+            w0 = st.wrist[0]
+            CS = np.empty((w0, 2, len(kr)))
+            for j in range(w0):
+                CS[j, 0], CS[j, 1] = rots[j][0][kr], rots[j][1][kr]
+            Rt = T[:, :3, :3]
+            qpre = np.zeros((len(kr), self.n))
+            for j, col in pre.items():
+                qpre[:, j] = col[rows[kr]]
+            hb = np.zeros(len(kr), dtype=bool)
+            kernel(C, K, s_pose[kr], CS, Rt @ self._MRt_pw, Rt @ self._MRt_v, qpre, *packed, counts, hb)
+            handback[kr] = hb
+        if handback.any():
+            h = np.flatnonzero(handback)
+            pose, q = self._wrist(T, n_p, s_pose[h], s_key[h], free.values, {j: (c[h], s[h]) for j, (c, s) in rots.items()},
+                                  {a: th_a[h], b: th_b[h], e: th_e[h]}, sing[h], True, deg_b=deg_b[h])[:2]
+            counts += np.bincount(pose[sc.free(q)], minlength=n_p)
+        return counts
 
     def _chunks(self, n: int):
         c = int(self.config.chunk_poses)

@@ -1,0 +1,323 @@
+"""The S-R-S solver's wrist step and the self-collision lookup as one compiled counting loop
+(numba), for the reachability build's ``count_solutions(..., accept=ArmSelfCollision)``.
+
+The batched solver (:mod:`cocoa_db.ik.analytic`) counts a pose's self-collision-free
+solutions by assembling every joint vector and looking the tables up afterwards, ~100 numpy
+array operations per (shoulder solution, wrist branch). Here the elbow, the free value and the
+shoulder pair stay in numpy (they are a small part); the tables over joints known by then
+are applied right after the shoulder step, and this loop does the rest per shoulder solution:
+the target's directions taken back through the joints before the wrist, subproblem 2 on the
+wrist, the limit tests, the last wrist angle's arguments and the remaining tables, adding one
+to its pose's count per accepted solution.
+
+It is the numpy code's arithmetic operation for operation (:mod:`cocoa_db.ik._vec`'s
+products skipping the constants' zero and +-1 entries, rotations about signed coordinate axes
+in four multiplications, ``_sp2``'s term order, ``_inside``'s test), so the decisions are the
+same; only ``atan2`` of the angles the tables look up is libm's here and numpy's SIMD one there
+(they differ by at most an ulp, which moves a lookup only on a grid cell's edge). A shoulder
+solution whose wrist axes are in line (a self-motion) is handed back, flagged, to the numpy
+path. ``tests/test_reachability.py`` checks the counts against the numpy path.
+
+numba is imported (through :mod:`cocoa_db.accel`) at the first :func:`kernel` call, the
+solver's first such count. Without numba :func:`kernel` returns None and the numpy path runs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cocoa_db import accel
+from cocoa_db.ik import _vec as V
+
+# ----- layout of the float constants C --------------------------------------------------------
+# per joint j (MAXJ of them) at J0 + 12 j: axis (3), inside test (mode-free floats: cm, sm, chch),
+# limits (lo, hi), wide (mid), 3 spare
+MAXJ = 7
+WR = 0            # wrist subproblem 2: w1 (3) w2 (3) n (3) m1 (3) w12 D nn
+WRP = 15          # P1 P2 Pn Pm2 of the last wrist axis
+VREF, VPERP = 19, 22
+J0 = 25
+JW = 12
+NC = J0 + JW * MAXJ
+# ----- int constants K: per joint at 12 + 3 j: axis code, inside mode, flags (1 wide, 2 clip)
+KN, KW0, KW1, KW2 = 0, 1, 2, 3
+KJ0 = 12
+NK = KJ0 + 3 * MAXJ
+
+
+def _code(k) -> int:
+    """-1 for a general unit axis, else ``3 (sign < 0) + index`` of a signed coordinate axis."""
+    al = V.axis_aligned(np.asarray(k, dtype=float))
+    return -1 if al is None else al[0] + (3 if al[1] < 0 else 0)
+
+
+def pack(ik) -> tuple[np.ndarray, np.ndarray]:
+    """The float and int constants of an :class:`~cocoa_db.ik.analytic.AnalyticIK` the loop needs."""
+    st = ik.structure
+    C = np.zeros(NC)
+    K = np.zeros(NK, dtype=np.int64)
+    kw = ik._wr
+    C[WR:WR + 12] = np.concatenate([kw["w1"], kw["w2"], kw["n"], kw["m1"]])
+    C[WR + 12:WR + 15] = (kw["w12"], kw["D"], kw["nn"])
+    C[WRP:WRP + 4] = ik._wrP
+    C[VREF:VREF + 3], C[VPERP:VPERP + 3] = ik._vref, ik._vref_perp
+    K[KN], (K[KW0], K[KW1], K[KW2]) = st.n, st.wrist
+    check = ik.config.check_limits
+    tol = ik.config.limit_tol
+    for j in range(st.n):
+        o, ko = J0 + JW * j, KJ0 + 3 * j
+        C[o:o + 3] = st.omega[j]
+        K[ko] = _code(st.omega[j])
+        lo, hi = float(ik.lower[j]), float(ik.upper[j])
+        C[o + 6:o + 8] = (lo, hi)
+        C[o + 8] = ik._mid[j]
+        K[ko + 2] = (1 if ik._wide[j] else 0) | (2 if check else 0)
+        # _inside's test: mode 0 none, 1 (ch >= 0), 2 (ch < 0); +4 when mid == 0
+        if not check or not (np.isfinite(lo) and np.isfinite(hi)) or hi - lo + 2 * tol >= 2 * math.pi:
+            continue
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo) + tol
+        if half >= math.pi:
+            continue
+        ch = math.cos(half)
+        C[o + 3:o + 6] = (math.cos(mid), math.sin(mid), ch * ch)
+        K[ko + 1] = (1 if ch >= 0.0 else 2) + (4 if mid == 0.0 else 0)
+    return C, K
+
+
+def _scaled(k, a):
+    if k == 1.0:
+        return a
+    if k == -1.0:
+        return -a
+    return k * a
+
+
+def _lin(k0, a0, k1, a1, k2, a2):
+    """:func:`cocoa_db.ik._vec.lin` of three terms (a zero ``k`` drops its term)."""
+    out = 0.0
+    started = False
+    for k, a in ((k0, a0), (k1, a1), (k2, a2)):
+        if k == 0.0:
+            continue
+        if not started:
+            out = _scaled(k, a)
+            started = True
+        elif k == 1.0:
+            out = out + a
+        elif k == -1.0:
+            out = out - a
+        else:
+            out = out + k * a
+    return out
+
+
+def _dot(C, o, x, y, z):
+    return _lin(C[o], x, C[o + 1], y, C[o + 2], z)
+
+
+def _perp2(C, o, x, y, z, kv):
+    """:func:`cocoa_db.ik._vec.perp2`."""
+    out = 0.0
+    for i, v in ((0, x), (1, y), (2, z)):
+        k = C[o + i]
+        r = v if k == 0.0 else v - _scaled(k, kv)
+        out = r * r if i == 0 else out + r * r
+    return out
+
+
+def _rot_inv(C, K, j, c, s, x, y, z):
+    """:func:`cocoa_db.ik._vec.rotate` about joint ``j``'s axis, ``inverse=True``."""
+    code = K[KJ0 + 3 * j]
+    if code >= 0:
+        ax = code % 3
+        pos = code < 3            # the axis' sign, flipped by the inverse
+        v = (x, y, z)
+        a, b = v[(ax + 1) % 3], v[(ax + 2) % 3]
+        if not pos:               # sign > 0 after the flip
+            n1, n2 = c * a - s * b, s * a + c * b
+        else:
+            n1, n2 = c * a + s * b, c * b - s * a
+        if ax == 0:
+            return x, n1, n2
+        if ax == 1:
+            return n2, y, n1
+        return n1, n2, z
+    o = J0 + JW * j
+    k0, k1, k2 = C[o], C[o + 1], C[o + 2]
+    kv = _lin(k0, x, k1, y, k2, z)
+    kx0 = _lin(k1, z, -k2, y, 0.0, 0.0)
+    kx1 = _lin(k2, x, -k0, z, 0.0, 0.0)
+    kx2 = _lin(k0, y, -k1, x, 0.0, 0.0)
+    t = kv - c * kv
+    o0, o1, o2 = c * x - s * kx0, c * y - s * kx1, c * z - s * kx2
+    if k0 != 0.0:
+        o0 = o0 + _scaled(k0, t)
+    if k1 != 0.0:
+        o1 = o1 + _scaled(k1, t)
+    if k2 != 0.0:
+        o2 = o2 + _scaled(k2, t)
+    return o0, o1, o2
+
+
+def _inside(C, K, j, y, x):
+    """``AnalyticIK._inside`` for joint ``j`` (True where it returns None)."""
+    mode = K[KJ0 + 3 * j + 1]
+    if mode == 0:
+        return True
+    o = J0 + JW * j
+    xr = x if mode >= 4 else x * C[o + 3] + y * C[o + 4]
+    lim = (x * x + y * y) * C[o + 5]
+    if (mode & 3) == 1:
+        return xr >= 0.0 and xr * xr >= lim
+    return xr >= 0.0 or xr * xr <= lim
+
+
+def _unit(y, x):
+    """``AnalyticIK._cos_sin`` without a degenerate row."""
+    h = math.hypot(x, y)
+    if not h > 0.0:
+        h = 1.0
+    return x / h, y / h
+
+
+def _angle(C, K, j, y, x):
+    """The joint value the tables see: ``_output_angle`` then ``_clip``."""
+    o = J0 + JW * j
+    flags = K[KJ0 + 3 * j + 2]
+    th = math.atan2(y, x)
+    if flags & 1:
+        th = th + 2.0 * math.pi * np.rint((C[o + 8] - th) / (2.0 * math.pi))
+    if flags & 2:
+        th = min(max(th, C[o + 6]), C[o + 7])
+    return th
+
+
+def _collides(q, tj, tlo, tst, twrap, tsize, toff, cells):
+    """Any table of the packed set calls ``q (n,)`` colliding (:meth:`PairTable.lookup`)."""
+    for t in range(tj.shape[0]):
+        flat = 0
+        for k in range(2):
+            j = tj[t, k]
+            if j < 0:
+                continue
+            size = tsize[t, k]
+            i = np.int64(np.rint((q[j] - tlo[t, k]) / tst[t, k]))
+            if twrap[t, k]:
+                i = i % size
+            else:
+                i = min(max(i, 0), size - 1)
+            flat = flat * size + i
+        if cells[toff[t] + flat]:
+            return True
+    return False
+
+
+def _sp2_args(C, G, alpha, beta, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1):
+    """``analytic._sp2``'s atan2 arguments ``(y2, x2, y1, x1)`` for one sign of gamma, its terms
+    in its order (``comb``: a term with a constant factor 0 dropped)."""
+    w12 = C[WR + 12]
+    y2 = _lin(Pn, alpha, Pm2, G, 0.0, 0.0)
+    y1 = _lin(1.0, beta * Qn, 1.0, G * Qm1, 0.0, 0.0) if w12 != 0.0 or P2 != 0.0 else G * Qm1
+    if w12 == 0.0:
+        x2 = _lin(P1, alpha, Pn, G, 0.0, 0.0)
+        x1 = _lin(1.0, beta * Q2, 1.0, G * Qn, 0.0, 0.0) if P2 != 0.0 else G * Qn
+    else:
+        if P1 == 0.0 and P2 == 0.0:
+            x2 = _scaled(Pn, G) if Pn != 0.0 else 0.0
+        else:
+            x2 = _lin(P1, alpha, P2, beta, 0.0, 0.0)
+            if P2 != 0.0:
+                m = -1.0 * P2 if P2 != 1.0 else -1.0
+                m = m * P2 if P2 != 1.0 else m
+                x2 = x2 + m
+            if Pn != 0.0:
+                x2 = x2 + _scaled(Pn, G)
+        x1 = alpha * Q1 + beta * Q2 + (-1.0 * Q1) * Q1 + G * Qn
+    return y2, x2, y1, x1
+
+
+def _count(C, K, pose, CS, g, h, qpre, tj, tlo, tst, twrap, tsize, toff, cells, counts, handback):
+    """Add each shoulder row's accepted solutions to ``counts[pose[row]]``; flag the rows with
+    the wrist axes in line in ``handback`` (the numpy path solves them)."""
+    n, w0, w1, w2 = K[KN], K[KW0], K[KW1], K[KW2]
+    w12, D, nn = C[WR + 12], C[WR + 13], C[WR + 14]
+    P1, P2, Pn, Pm2 = C[WRP], C[WRP + 1], C[WRP + 2], C[WRP + 3]
+    snap2 = 1e-7 * 1e-7
+    q = np.zeros(n)
+    need = np.zeros(n, dtype=np.bool_)   # the wrist angles some table looks up
+    for t in range(tj.shape[0]):
+        for k in range(2):
+            if tj[t, k] >= 0:
+                need[tj[t, k]] = True
+    for r in range(pose.shape[0]):
+        p = pose[r]
+        gx, gy, gz = g[p, 0], g[p, 1], g[p, 2]
+        hx, hy, hz = h[p, 0], h[p, 1], h[p, 2]
+        for j in range(w0):       # back through the joints before the wrist, in order
+            c, s = CS[j, 0, r], CS[j, 1, r]
+            gx, gy, gz = _rot_inv(C, K, j, c, s, gx, gy, gz)
+            hx, hy, hz = _rot_inv(C, K, j, c, s, hx, hy, hz)
+        Q1 = _dot(C, WR, gx, gy, gz)
+        Q2 = _dot(C, WR + 3, gx, gy, gz)
+        Qn = _dot(C, WR + 6, gx, gy, gz)
+        Qm1 = _dot(C, WR + 9, gx, gy, gz)
+        qperp = _perp2(C, WR, gx, gy, gz, Q1)
+        if qperp <= 1e-16:
+            handback[r] = True
+            continue
+        e2 = P2 if w12 == 0.0 else P2 - w12 * Q1
+        g2 = qperp - e2 * e2 if nn == 1.0 else (qperp - e2 * e2 / nn) / nn
+        if not g2 >= -1e-14:
+            continue
+        dup = g2 <= snap2 * min(1.0, qperp)
+        gamma = math.sqrt(0.0 if dup else max(g2, 0.0))
+        if w12 == 0.0:
+            alpha, beta = Q1, P2
+        else:
+            alpha, beta = (w12 * P2 - Q1) / D, (w12 * Q1 - P2) / D
+        for j in range(n):
+            q[j] = qpre[r, j]
+        for br in range(1 if dup else 2):
+            G = gamma if br == 0 else -gamma
+            y2, x2, y1, x1 = _sp2_args(C, G, alpha, beta, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1)
+            if not (_inside(C, K, w0, y1, x1) and _inside(C, K, w1, y2, x2)):
+                continue
+            c0, s0 = _unit(y1, x1)
+            c1, s1 = _unit(y2, x2)
+            rx, ry, rz = _rot_inv(C, K, w0, c0, s0, hx, hy, hz)
+            rx, ry, rz = _rot_inv(C, K, w1, c1, s1, rx, ry, rz)
+            y6 = _dot(C, VPERP, rx, ry, rz)
+            x6 = _dot(C, VREF, rx, ry, rz)
+            if not _inside(C, K, w2, y6, x6):
+                continue
+            if tj.shape[0]:
+                if need[w0]:
+                    q[w0] = _angle(C, K, w0, y1, x1)
+                if need[w1]:
+                    q[w1] = _angle(C, K, w1, y2, x2)
+                if need[w2]:
+                    q[w2] = _angle(C, K, w2, y6, x6)
+                if _collides(q, tj, tlo, tst, twrap, tsize, toff, cells):
+                    continue
+            counts[p] += 1
+
+
+_NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_inside", "_unit", "_angle", "_collides", "_sp2_args",
+          "_count")
+_loaded = False
+
+
+def kernel():
+    """The compiled counting loop (compiled, or loaded from numba's cache, at the first call:
+    the helpers first, the module's names bound to them, as the loop calls them as globals),
+    or None without numba (``COCOA_DB_NUMBA=0``): the caller uses numpy."""
+    global _loaded
+    if not accel.ENABLED:
+        return None
+    if not _loaded:
+        for name in _NAMES:
+            globals()[name] = accel.njit(globals()[name])._compile()   # a numba dispatcher
+        _loaded = True
+    return _count
