@@ -364,7 +364,8 @@ class Planner:
 
         table = stores.grasp.open(path, lazy=True)   # a query reads a few of its datasets
         # the geometry decides, not the name: another robot's "left_gripper" is refused
-        table.check_gripper(Gripper.from_robot(self.robot, arm.name), robot=self.robot)
+        gripper = _shared(self.robot, ("gripper", arm), _NO_FILE, lambda: Gripper.from_robot(self.robot, arm.name))
+        table.check_gripper(gripper, robot=self.robot)
         return table
 
 

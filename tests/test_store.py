@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import stat
+import time
 
 import h5py
 import numpy as np
@@ -321,3 +322,124 @@ def test_rows_read_on_demand(built):
     with stores.open_store(built, verify=False) as s:
         with pytest.raises(CorruptDatabase, match="stats"):
             s.rows("stats")[np.arange(153)]
+
+
+# ----- the open memo and the root manifest (issue 20: a query's first call) ------------------
+def _spy_headers(monkeypatch):
+    """Count the full header checks (the memo skips them)."""
+    from cocoa_db.stores import hdf5
+
+    calls = []
+    real = hdf5._check_header
+    monkeypatch.setattr(hdf5, "_check_header", lambda path, f: (calls.append(path), real(path, f))[1])
+    return calls
+
+
+def _settle():
+    time.sleep(0.05)   # past the file system's timestamp granule (a jiffy), as STABLE_NS would be
+
+
+def test_open_memo_skips_an_unchanged_file_and_sees_in_place_writes_and_rebuilds(tmp_path, monkeypatch):
+    from cocoa_db.stores import hdf5
+
+    hdf5.forget_checked()
+    path = _build(tmp_path / "m.h5")
+    assert hdf5.file_identity(path) is None              # just written: not trusted for 2 s
+    monkeypatch.setattr(hdf5, "STABLE_NS", 20_000_000)   # 20 ms instead: the test waits _settle()
+    _settle()
+    calls = _spy_headers(monkeypatch)
+    with stores.open_store(path) as s:                   # the first open checks everything
+        small = s["small"]
+    with stores.open_store(path) as s:                   # the second reads nothing of the header
+        np.testing.assert_array_equal(s["small"], small)
+        assert s.attrs["config"]["xyz_delta"] == 0.04
+        s.attrs["config"]["xyz_delta"] = 9.0             # a caller's edit does not reach the memo
+    with stores.open_store(path) as s:
+        assert s.attrs["config"]["xyz_delta"] == 0.04
+    assert len(calls) == 1
+    # a byte flipped in place after a clean open: new mtime and ctime, the next open checks again
+    _settle()
+    _flip(path, _dataset_offset(path, "small"))
+    with pytest.raises(CorruptDatabase, match="small.*rebuild it with: cocoa-db build test"):
+        stores.open_store(path)
+    with stores.open_store(path, verify=False) as s, pytest.raises(CorruptDatabase, match="small"):
+        s["small"]
+    assert len(calls) == 3
+    # ... also with the modification time put back (ctime cannot be)
+    clean = _build(tmp_path / "clean.h5")
+    _settle()
+    with stores.open_store(clean) as s:
+        s["small"]
+    st = os.stat(clean)
+    _settle()
+    _flip(clean, _dataset_offset(clean, "small"))
+    os.utime(clean, ns=(st.st_atime_ns, st.st_mtime_ns))
+    _settle()
+    with pytest.raises(CorruptDatabase, match="small"):
+        stores.open_store(clean)
+    # a rebuild (another file renamed onto the path) is seen
+    first = _build(tmp_path / "first.h5")
+    _settle()
+    with stores.open_store(first) as s:
+        stats_0 = s["stats"]
+    other = _build(tmp_path / "other.h5", rng_seed=1)
+    with h5py.File(other, "r") as f:
+        stats_1 = f["stats"][()]
+    assert not np.array_equal(stats_0, stats_1)
+    os.replace(other, first)
+    with stores.open_store(first) as s:
+        np.testing.assert_array_equal(s["stats"], stats_1)
+    # cocoa-db verify always reads the file again
+    _settle()
+    n = len(calls)
+    stores.verify(first)
+    stores.verify(first)
+    assert len(calls) == n + 2
+
+
+def test_store_without_a_root_manifest_reads_the_datasets_attributes(built):
+    """Stores written before the root manifest: opened, read and checked as before."""
+    from cocoa_db.stores import hdf5
+
+    with h5py.File(built, "r+") as f:                    # the layout of a pre-issue-20 build
+        del f.attrs["manifest"]
+        names = json.loads(f.attrs["datasets"])
+        manifest = {n: hdf5._stored_manifest_entry(f[n]) for n in names}
+        root = {k: v for k, v in hdf5._decode_root(f.attrs).items() if k != "checksum"}
+        f.attrs["checksum"] = hdf5._root_checksum(root, manifest)
+    with stores.open_store(built, format="cocoa-db/test", format_version=3) as s:
+        assert s.dataset_attrs("small")["columns"] == ["a", "b", "c"] and s["small"].shape == (2, 3)
+        assert "manifest" not in s.attrs
+    assert stores.verify(built)["datasets"] == 6
+    with h5py.File(built, "r+") as f:
+        f["small"].attrs["units"] = "mm"
+    with pytest.raises(CorruptDatabase, match="checksum"):
+        stores.open_store(built)
+
+
+def test_root_manifest_covers_every_dataset(built):
+    """A store with the root manifest: the open reads no dataset attribute; a dataset removed or
+    an attribute changed is refused when the dataset is used, and by verify; the manifest itself
+    is under the store checksum."""
+    with h5py.File(built, "r") as f:
+        man = json.loads(f.attrs["manifest"])
+        assert sorted(man) == json.loads(f.attrs["datasets"]) and man["small"]["columns"] == ["a", "b", "c"]
+    with h5py.File(built, "r+") as f:
+        del f["small"]
+        f["grid/delta"].attrs["units"] = "mm"
+    with stores.open_store(built, verify=False) as s:
+        assert s["stats"].shape == (153, 8)              # the others still read
+        with pytest.raises(CorruptDatabase, match="'small' is missing; rebuild with: cocoa-db build test"):
+            s["small"]
+    with pytest.raises(CorruptDatabase, match="'grid/delta' does not match the store's manifest"):
+        stores.open_store(built)                          # verify=True checks every dataset, attributes too
+    with pytest.raises(CorruptDatabase):
+        stores.verify(built)
+    with pytest.raises(CorruptDatabase, match="small"):
+        stores.info(built)
+    with h5py.File(built, "r+") as f:
+        m = json.loads(f.attrs["manifest"])
+        m["stats"]["units"] = ["mm"] * 8
+        f.attrs["manifest"] = json.dumps(m)
+    with pytest.raises(CorruptDatabase, match="checksum"):
+        stores.open_store(built, verify=False)

@@ -18,8 +18,10 @@ Root attributes (native HDF5 types, readable by any HDF5 tool):
 ``format`` (str, e.g. ``cocoa-db/reachability``), ``format_version`` (int), ``robot_hash`` (str),
 ``manipulator`` (str), ``config`` (JSON str), ``generator_version`` (str), ``created`` (ISO 8601
 UTC), ``rebuild_command`` (str), ``user_attrs`` (JSON: what :meth:`StoreWriter.set_attr` set),
-``datasets`` (JSON list of dataset names) and ``checksum`` (SHA-256 over all of the above and
-every dataset's name, dtype, shape, units, columns and content checksum).
+``datasets`` (JSON list of dataset names), ``manifest`` (JSON: each dataset's dtype, shape,
+units, columns and sha256, what an open reads instead of every dataset's attributes; stores
+written before issue 20 have none and are read the old way) and ``checksum`` (SHA-256 over all
+of the above and every dataset's name, dtype, shape, units, columns and content checksum).
 
 Datasets carry ``units`` (str, or one str per column), ``columns`` (str array, may be empty) and
 ``sha256`` (of dtype, shape and the C-order little-endian bytes). Datasets of 1024 elements and
@@ -688,6 +690,7 @@ class StoreWriter:
                 ds.attrs["sha256"] = sha
                 manifest[name] = _manifest_entry(ds, sha)
             f.attrs["datasets"] = _canonical_json(names)
+            f.attrs["manifest"] = _canonical_json(manifest)   # an open reads it, not 3 attributes per dataset
             f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
             root = {k: v for k, v in _decode_root(f.attrs).items() if k != "checksum"}
             f.attrs["checksum"] = _root_checksum(root, manifest)
@@ -915,7 +918,8 @@ class Store:
     values decoded from JSON, the latter also at top level); ``s[name]`` reads a whole dataset.
     """
 
-    def __init__(self, path: Path, f, attrs: dict, manifest: dict, verified: bool, checked: _Checked | None = None):
+    def __init__(self, path: Path, f, attrs: dict, manifest: dict, verified: bool, checked: _Checked | None = None,
+                 deferred: bool = False):
         self.path = Path(path)
         self._f = f
         self.attrs = attrs                   #: dict of root attributes (decoded)
@@ -923,6 +927,17 @@ class Store:
         self._manifest = manifest
         self._verified = verified
         self._checked = checked              # this file version's memo entry (_open_checked), or None
+        self._deferred = deferred            # the layouts are checked on first use (_check_layout)
+        self._laid_out: set = set()          # the datasets whose layout was checked
+
+    def _dataset(self, name: str):
+        """The h5py dataset ``name``, its layout checked against the manifest the first time in
+        a store whose header holds the manifest (:func:`_check_header`)."""
+        if self._deferred and name not in self._laid_out:
+            ds = _check_layout(self._f, self.path, name, self._manifest[name], self.attrs)
+            self._laid_out.add(name)
+            return ds
+        return self._f[name]
 
     format = property(lambda self: self.attrs["format"])
     format_version = property(lambda self: self.attrs["format_version"])
@@ -952,7 +967,7 @@ class Store:
             raise DatabaseError(f"store {self.path} is closed")
         if name not in self._manifest:
             raise InvalidInput(f"dataset {name!r} is not in {self.path}; it has {self.names()}")
-        ds = self._f[name]
+        ds = self._dataset(name)
         try:
             arr = ds[()]
         except (OSError, RuntimeError, ValueError) as exc:
@@ -991,8 +1006,10 @@ class Store:
             self._verified = True
             return
         for name in self.names():
+            ds = (_check_layout(self._f, self.path, name, self._manifest[name], self.attrs, full=True)
+                  if self._deferred else self._f[name])
             try:
-                sha = _dataset_checksum(self._f[name])
+                sha = _dataset_checksum(ds)
             except (OSError, RuntimeError, ValueError) as exc:
                 raise self._corrupt(name, f"cannot be read ({exc})") from None
             if sha != self._manifest[name]["sha256"]:
@@ -1026,7 +1043,7 @@ class RowReader:
 
     def __init__(self, store: Store, name: str):
         self._store, self.name = store, name
-        self._ds = store._f[name]
+        self._ds = store._dataset(name)
         self.shape = tuple(self._ds.shape)
         self.dtype = self._ds.dtype
         self._rows = None                 # (N, ...) the rows read so far (allocated on first use)
@@ -1066,10 +1083,10 @@ class _Checked:
     manifest, the store checksum matched) and the names of the datasets whose content checksum
     matched. Read-only once made, except ``datasets`` (grows)."""
 
-    __slots__ = ("attrs", "manifest", "datasets")
+    __slots__ = ("attrs", "manifest", "deferred", "datasets")
 
-    def __init__(self, attrs: dict, manifest: dict):
-        self.attrs, self.manifest, self.datasets = attrs, manifest, set()
+    def __init__(self, attrs: dict, manifest: dict, deferred: bool):
+        self.attrs, self.manifest, self.deferred, self.datasets = attrs, manifest, deferred, set()
 
 
 _CHECKED: "OrderedDict[tuple, _Checked]" = OrderedDict()   # file identity -> _Checked
@@ -1112,10 +1129,12 @@ def forget_checked() -> None:
 def _open_checked(path, *, memo: bool = True):
     """Open ``path`` read-only and check its structure and header checksum.
 
-    Returns ``(h5py.File, attrs, manifest, checked)``; raises :class:`CorruptDatabase`.
-    ``checked``: the memo entry of this version of the file (:class:`_Checked`), or None. With
-    ``memo``, a file this process checked before and that is unchanged since (the same
-    :func:`_identity`) is not read again: its header as checked then is returned.
+    Returns ``(h5py.File, attrs, manifest, deferred, checked)``; raises :class:`CorruptDatabase`.
+    ``deferred``: the manifest came from the root attribute (:func:`_check_header`), each
+    dataset's layout is checked when it is first used (:func:`_check_layout`). ``checked``: the
+    memo entry of this version of the file (:class:`_Checked`), or None. With ``memo``, a file
+    this process checked before and that is unchanged since (the same :func:`_identity`) is not
+    read again: its header as checked then is returned.
     """
     h5py = _h5py()
     path = Path(path)
@@ -1132,25 +1151,29 @@ def _open_checked(path, *, memo: bool = True):
     hit = _CHECKED.get(ident) if memo and ident is not None else None
     if hit is not None:
         _CHECKED.move_to_end(ident)
-        return f, copy.deepcopy(hit.attrs), hit.manifest, hit
+        return f, copy.deepcopy(hit.attrs), hit.manifest, hit.deferred, hit
     ok = False
     try:
-        attrs, manifest = _check_header(path, f)
+        attrs, manifest, deferred = _check_header(path, f)
         checked = None
         if ident is not None:
-            checked = _CHECKED[ident] = _Checked(copy.deepcopy(attrs), manifest)
+            checked = _CHECKED[ident] = _Checked(copy.deepcopy(attrs), manifest, deferred)
             while len(_CHECKED) > _MEMO_SIZE:
                 _CHECKED.popitem(last=False)
         ok = True
-        return f, attrs, manifest, checked
+        return f, attrs, manifest, deferred, checked
     finally:
         if not ok:
             f.close()
 
 
 def _check_header(path: Path, f) -> tuple:
-    """``(attrs, manifest)`` of the open store ``f``: its root attributes decoded and every
-    listed dataset present, the store checksum matching; raises :class:`CorruptDatabase`."""
+    """``(attrs, manifest, deferred)`` of the open store ``f``: its root attributes decoded, the
+    store checksum matching; raises :class:`CorruptDatabase`. The manifest (every dataset's
+    dtype, shape, units, columns and sha256) is the root attribute ``manifest`` when the store
+    has one (``deferred``: each dataset's layout is checked against it when the dataset is first
+    used, :func:`_check_layout`; one attribute read instead of three per dataset), else it is
+    read from the datasets, every listed one present."""
     h5py = _h5py()
     try:
         raw = _decode_root(f.attrs)
@@ -1168,15 +1191,19 @@ def _check_header(path: Path, f) -> tuple:
         user = json.loads(raw["user_attrs"])
     except (TypeError, ValueError) as exc:
         raise CorruptDatabase(f"{path}: a JSON root attribute cannot be parsed ({exc})" + _rebuild_hint(raw, None)) from None
-    manifest = {}
-    try:
-        for name in names:
-            ds = f.get(name) if isinstance(name, str) and name.split("/")[0] != _INTERNAL else None
-            if not isinstance(ds, h5py.Dataset):
-                raise CorruptDatabase(f"{path}: dataset {name!r} is missing" + _rebuild_hint(raw, None))
-            manifest[name] = _stored_manifest_entry(ds)
-    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
-        raise CorruptDatabase(f"{path}: the file structure cannot be read ({exc})" + _rebuild_hint(raw, None)) from None
+    deferred = "manifest" in raw
+    if deferred:
+        manifest = _root_manifest(path, raw, names)
+    else:
+        manifest = {}
+        try:
+            for name in names:
+                ds = f.get(name) if isinstance(name, str) and name.split("/")[0] != _INTERNAL else None
+                if not isinstance(ds, h5py.Dataset):
+                    raise CorruptDatabase(f"{path}: dataset {name!r} is missing" + _rebuild_hint(raw, None))
+                manifest[name] = _stored_manifest_entry(ds)
+        except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+            raise CorruptDatabase(f"{path}: the file structure cannot be read ({exc})" + _rebuild_hint(raw, None)) from None
     root = {k: v for k, v in raw.items() if k != "checksum"}
     if _root_checksum(root, manifest) != raw["checksum"]:
         raise CorruptDatabase(
@@ -1184,12 +1211,48 @@ def _check_header(path: Path, f) -> tuple:
             + _rebuild_hint(raw, None)
         )
     attrs = dict(raw)
+    attrs.pop("manifest", None)
     attrs["datasets"] = names
     attrs["config"] = config
     attrs["user_attrs"] = user
     for k, v in user.items():
         attrs.setdefault(k, v)
-    return attrs, manifest
+    return attrs, manifest, deferred
+
+
+def _root_manifest(path: Path, raw: dict, names) -> dict:
+    """The ``manifest`` root attribute parsed: one entry per listed dataset (its content is
+    covered by the store checksum, checked by the caller)."""
+    try:
+        manifest = json.loads(raw["manifest"])
+    except (TypeError, ValueError) as exc:
+        raise CorruptDatabase(f"{path}: the manifest attribute cannot be parsed ({exc})" + _rebuild_hint(raw, None)) from None
+    ok = (isinstance(manifest, dict) and isinstance(names, list) and all(isinstance(n, str) for n in names)
+          and sorted(manifest) == sorted(names)
+          and all(isinstance(e, dict) and {"dtype", "shape", "sha256"} <= set(e) for e in manifest.values()))
+    if not ok:
+        raise CorruptDatabase(f"{path}: the manifest attribute does not list the datasets" + _rebuild_hint(raw, None))
+    return manifest
+
+
+def _check_layout(f, path: Path, name: str, entry: dict, attrs: dict, *, full: bool = False):
+    """The h5py dataset ``name`` of a store with a root manifest, checked against its ``entry``:
+    present, with its dtype and shape (``full``: its units, columns and sha256 attributes too);
+    raises :class:`CorruptDatabase`."""
+    h5py = _h5py()
+    hint = _rebuild_hint(attrs, None)
+    try:
+        ds = f.get(name) if name.split("/")[0] != _INTERNAL else None
+        if not isinstance(ds, h5py.Dataset):
+            raise CorruptDatabase(f"{path}: dataset {name!r} is missing{hint}")
+        now = _stored_manifest_entry(ds) if full else {"dtype": ds.dtype.str, "shape": list(ds.shape)}
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+        raise CorruptDatabase(f"{path}: dataset {name!r} cannot be read ({exc}){hint}") from None
+    if any(now[k] != entry.get(k) for k in now):
+        diff = {k: (now[k], entry.get(k)) for k in now if now[k] != entry.get(k)}
+        raise CorruptDatabase(f"{path}: dataset {name!r} does not match the store's manifest (stored, manifest: "
+                              f"{diff}): the file was modified or damaged{hint}")
+    return ds
 
 
 def open_store(path, *, format: str | None = None, format_version: int | None = None,
@@ -1208,7 +1271,7 @@ def open_store(path, *, format: str | None = None, format_version: int | None = 
     inode, and an in-place write changes the times): the header as checked then, and the
     datasets whose checksum matched. ``recheck=True`` checks everything again (:func:`verify`).
     """
-    f, attrs, manifest, checked = _open_checked(path, memo=not recheck)
+    f, attrs, manifest, deferred, checked = _open_checked(path, memo=not recheck)
     ok = False
     try:
         hint = _rebuild_hint(attrs, rebuild_command)
@@ -1224,7 +1287,7 @@ def open_store(path, *, format: str | None = None, format_version: int | None = 
                 f"{path} was built for another robot model (robot hash {attrs['robot_hash']}, the loaded robot "
                 f"has {robot_hash}): the kinematics, limits or geometry changed{hint}"
             )
-        s = Store(Path(path), f, attrs, manifest, verified=False, checked=checked)
+        s = Store(Path(path), f, attrs, manifest, verified=False, checked=checked, deferred=deferred)
         if verify:
             s.verify(recheck=recheck)
         ok = True
@@ -1240,11 +1303,11 @@ def info(path) -> dict:
     Checks the structure and header checksum (raises :class:`CorruptDatabase`), not the
     dataset checksums (use :func:`verify`).
     """
-    f, attrs, manifest, _ = _open_checked(path)
+    f, attrs, manifest, deferred, _ = _open_checked(path)
     try:
         datasets = {}
         for name, m in manifest.items():
-            ds = f[name]
+            ds = _check_layout(f, Path(path), name, m, attrs) if deferred else f[name]
             datasets[name] = {
                 "shape": m["shape"], "dtype": np.dtype(m["dtype"]).name, "units": m["units"], "columns": m["columns"],
                 "chunks": list(ds.chunks) if ds.chunks else None, "compression": ds.compression,
