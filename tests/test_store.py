@@ -155,7 +155,7 @@ def _flip(path, offset):
 
 
 def _dataset_offset(path, name, middle=True):
-    with h5py.File(path, "r") as f:
+    with h5py.File(path, "r", locking=False) as f:   # the same process may hold it open (locking=False)
         ds = f[name]
         if ds.chunks:
             info = ds.id.get_chunk_info(0)
@@ -443,3 +443,43 @@ def test_root_manifest_covers_every_dataset(built):
         f.attrs["manifest"] = json.dumps(m)
     with pytest.raises(CorruptDatabase, match="checksum"):
         stores.open_store(built, verify=False)
+
+
+def test_planners_of_one_robot_share_opened_stores_and_see_rebuilds(robot, knife_db, tmp_path, monkeypatch):
+    """What depends on the robot and a store file only is opened once for all the robot's
+    Planners; a rebuilt store (renamed onto the path) and one damaged in place after a clean
+    open are seen by the next Planner."""
+    import shutil
+
+    from cocoa_db.query import Planner
+    from cocoa_db.stores import hdf5
+
+    monkeypatch.setattr(hdf5, "STABLE_NS", 20_000_000)
+    db = tmp_path / "db"
+    db.mkdir()
+    name = "grasp.left_gripper.knife.h5"
+    for n in (name, "reachability.left_arm.h5"):
+        shutil.copy2(knife_db / n, db / n)
+    _settle()
+    p1, p2 = Planner(robot, db, "apartment"), Planner(robot, db, "apartment")
+    arm = robot.manipulator("left_arm")
+    t1 = p1.grasp_table("left_arm", "knife")
+    assert p2.grasp_table("left_arm", "knife") is t1 and len(t1.Ts_object_gripper) > 0
+    assert p2.ik_solver("left_arm") is p1.ik_solver("left_arm")
+    assert p2._reachability_map(arm) is p1._reachability_map(arm) is not None
+    assert p2._robot_checker() is p1._robot_checker()
+    assert Planner(robot, db, "shelf").grasp_table("left_arm", "knife") is t1   # the scene does not matter
+    # a rebuild: the next Planner opens the new file
+    shutil.copy2(knife_db / name, db / "next.h5")
+    os.replace(db / "next.h5", db / name)
+    _settle()
+    t3 = Planner(robot, db, "apartment").grasp_table("left_arm", "knife")
+    assert t3 is not t1 and os.fstat(t3._store._f.id.get_vfd_handle()).st_ino == os.stat(db / name).st_ino
+    np.testing.assert_array_equal(t3.Ts_object_gripper, t1.Ts_object_gripper)
+    # damaged in place after that clean open: the next Planner refuses it, naming the rebuild
+    _flip(db / name, _dataset_offset(db / name, "T_object_gripper"))
+    _settle()
+    p4 = Planner(robot, db, "apartment")
+    with pytest.raises(CorruptDatabase, match="T_object_gripper.*rebuild"):
+        p4.grasps("knife")
+    assert p1.grasp_table("left_arm", "knife") is t1     # a Planner keeps what it opened

@@ -48,7 +48,6 @@ Example::
 
 from __future__ import annotations
 
-import copy
 import datetime as _dt
 import errno
 import fcntl
@@ -1083,10 +1082,11 @@ class _Checked:
     manifest, the store checksum matched) and the names of the datasets whose content checksum
     matched. Read-only once made, except ``datasets`` (grows)."""
 
-    __slots__ = ("attrs", "manifest", "deferred", "datasets")
+    __slots__ = ("raw", "manifest", "deferred", "datasets")
 
-    def __init__(self, attrs: dict, manifest: dict, deferred: bool):
-        self.attrs, self.manifest, self.deferred, self.datasets = attrs, manifest, deferred, set()
+    def __init__(self, raw: dict, manifest: dict, deferred: bool):
+        # raw: the root attributes as read (str and numbers: nothing a caller can change)
+        self.raw, self.manifest, self.deferred, self.datasets = raw, manifest, deferred, set()
 
 
 _CHECKED: "OrderedDict[tuple, _Checked]" = OrderedDict()   # file identity -> _Checked
@@ -1151,13 +1151,14 @@ def _open_checked(path, *, memo: bool = True):
     hit = _CHECKED.get(ident) if memo and ident is not None else None
     if hit is not None:
         _CHECKED.move_to_end(ident)
-        return f, copy.deepcopy(hit.attrs), hit.manifest, hit.deferred, hit
+        return f, _decoded_attrs(hit.raw), hit.manifest, hit.deferred, hit
     ok = False
     try:
-        attrs, manifest, deferred = _check_header(path, f)
+        raw, manifest, deferred = _check_header(path, f)
+        attrs = _decoded_attrs(raw)
         checked = None
         if ident is not None:
-            checked = _CHECKED[ident] = _Checked(copy.deepcopy(attrs), manifest, deferred)
+            checked = _CHECKED[ident] = _Checked(raw, manifest, deferred)
             while len(_CHECKED) > _MEMO_SIZE:
                 _CHECKED.popitem(last=False)
         ok = True
@@ -1168,8 +1169,9 @@ def _open_checked(path, *, memo: bool = True):
 
 
 def _check_header(path: Path, f) -> tuple:
-    """``(attrs, manifest, deferred)`` of the open store ``f``: its root attributes decoded, the
-    store checksum matching; raises :class:`CorruptDatabase`. The manifest (every dataset's
+    """``(raw, manifest, deferred)`` of the open store ``f``: its root attributes as read (their
+    JSON ones parse: :func:`_decoded_attrs`), the store checksum matching; raises
+    :class:`CorruptDatabase`. The manifest (every dataset's
     dtype, shape, units, columns and sha256) is the root attribute ``manifest`` when the store
     has one (``deferred``: each dataset's layout is checked against it when the dataset is first
     used, :func:`_check_layout`; one attribute read instead of three per dataset), else it is
@@ -1186,10 +1188,8 @@ def _check_header(path: Path, f) -> tuple:
             + _rebuild_hint(raw, None)
         )
     try:
-        names = json.loads(raw["datasets"])
-        config = json.loads(raw["config"])
-        user = json.loads(raw["user_attrs"])
-    except (TypeError, ValueError) as exc:
+        names = _decoded_attrs(raw)["datasets"]
+    except (TypeError, ValueError, AttributeError) as exc:
         raise CorruptDatabase(f"{path}: a JSON root attribute cannot be parsed ({exc})" + _rebuild_hint(raw, None)) from None
     deferred = "manifest" in raw
     if deferred:
@@ -1210,14 +1210,20 @@ def _check_header(path: Path, f) -> tuple:
             f"{path}: attributes or dataset layout fail the store checksum (the file was modified or damaged)"
             + _rebuild_hint(raw, None)
         )
+    return raw, manifest, deferred
+
+
+def _decoded_attrs(raw: dict) -> dict:
+    """A store's ``attrs`` from its root attributes as read: the JSON ones parsed (``config``,
+    ``user_attrs``, ``datasets``), the user attributes also at top level; a new dict each call."""
     attrs = dict(raw)
     attrs.pop("manifest", None)
-    attrs["datasets"] = names
-    attrs["config"] = config
-    attrs["user_attrs"] = user
+    attrs["datasets"] = json.loads(raw["datasets"])
+    attrs["config"] = json.loads(raw["config"])
+    user = attrs["user_attrs"] = json.loads(raw["user_attrs"])
     for k, v in user.items():
         attrs.setdefault(k, v)
-    return attrs, manifest, deferred
+    return attrs
 
 
 def _root_manifest(path: Path, raw: dict, names) -> dict:
