@@ -227,8 +227,8 @@ def warm_overhead(url, planner, place, scene_id, n: int) -> None:
             total.append(time.perf_counter() - t0)
             run.append(server_run(r))
             wait.append(server_run(r, "wait"))
-        raw = r.content
-        decode = median_time(lambda: from_wire(orjson.loads(raw)), n)
+        raw = r.content     # in the Client's encoding (msgpack; JSON without msgpack)
+        decode = median_time(lambda: from_wire(r.json()), n)
         diff = np.median(np.subtract(b, a))
         print(f"  {name:<12} {np.median(a) * 1e3:>14.2f} {np.median(b) * 1e3:>9.2f} {diff * 1e3:>12.2f} "
               f"{decode * 1e3:>17.2f} {len(raw) / 1e3:>10.1f} {paired_run * 1e3:>11.2f} {np.median(run) * 1e3:>9.2f} "

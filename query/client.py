@@ -24,7 +24,6 @@ import threading
 import urllib.parse
 
 import numpy as np
-import orjson
 
 from cocoa_db import errors
 from cocoa_db.query.service import wire
@@ -39,7 +38,7 @@ def _raise_for(resp) -> None:
     try:
         body = resp.json()
         cls_name, reason, message = body["error"], body["reason"], body["message"]
-    except (ValueError, KeyError):
+    except (ValueError, KeyError, TypeError):
         raise errors.CocoaError(f"HTTP {resp.status_code}: {resp.text[:200]}") from None
     if cls_name == "PlanningFailed":
         raise errors.PlanningFailed(message, reason=reason)
@@ -61,11 +60,24 @@ class Reply:
         self.status_code, self.headers, self.content = status_code, headers, content
 
     def json(self):
-        return orjson.loads(self.content)
+        """The decoded answer: msgpack or JSON, as its ``content-type`` says (:func:`~.service.wire.decode`)."""
+        return wire.decode(self.content, self.headers.get("content-type", wire.JSON)) if self.content else {}
 
     @property
     def text(self) -> str:
         return self.content.decode("utf-8", "replace")
+
+
+def _accept() -> str:
+    """msgpack answers when msgpack is importable (arrays as raw bytes: :mod:`~.service.wire`), else JSON."""
+    try:
+        import msgpack  # noqa: F401
+    except ImportError:
+        return wire.JSON
+    return f"{wire.MSGPACK}, {wire.JSON};q=0.5"
+
+
+_ACCEPT = _accept()
 
 
 class _Stale(Exception):
@@ -189,7 +201,7 @@ class _Connections:
         self.url, self.https, self.host = url, u.scheme == "https", u.hostname
         self.port = u.port or (443 if self.https else 80)
         self.prefix = u.path.rstrip("/")
-        fixed = {"host": u.netloc, "accept": "application/json", **headers}
+        fixed = {"host": u.netloc, "accept": _ACCEPT, **headers}
         self._head = "".join(f"{k}: {v}\r\n" for k, v in fixed.items()).encode("latin-1")   # the same on every request
         self.timeout_s, self.connect_timeout_s = timeout_s, connect_timeout_s
         self._local = threading.local()
@@ -320,7 +332,7 @@ class Client:
         """One JSON request; returns the decoded answer or raises the service's error."""
         resp = self._conns.request(method, path, None if body is None else _encode(body))
         _raise_for(resp)
-        return orjson.loads(resp.content) if resp.content else {}
+        return resp.json()
 
     def _query(self, path: str, body: dict) -> dict:
         body = {k: v for k, v in body.items() if v is not None}

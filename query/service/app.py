@@ -11,8 +11,6 @@ import asyncio
 import threading
 import time
 
-import orjson
-
 from fastapi import FastAPI
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
@@ -21,6 +19,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from cocoa_db.errors import CocoaError, CorruptDatabase, InvalidInput, PlanningFailed
 from cocoa_db.query.service import models as m
+from cocoa_db.query.service import wire
 from cocoa_db.query.service.errors import NotFound, error_body, status_of
 from cocoa_db.query.service.fastpath import JSONBodyRoutes
 from cocoa_db.query.service.guard import Guard
@@ -115,12 +114,35 @@ class Worker:
         return plan_id, BackgroundTask(lambda: self.state.put("plans", plan_id, *make()))
 
 
-def _json(d: dict, status: int = 200, background: BackgroundTask | None = None) -> Response:
-    """``d`` encoded once, here, by orjson (numpy arrays too; NaN as null: strict JSON): the
-    routes declare their ``response_model`` for the schema and skip FastAPI's re-validation.
-    ``background``: run after the answer is sent."""
-    return Response(orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY), status_code=status,
-                    media_type="application/json", background=background)
+class Answer(Response):
+    """A route's answer ``content`` (a dict; numpy arrays allowed), encoded when it is sent, in
+    what the request's ``Accept`` asks for: :data:`~.wire.MSGPACK` (the Client: arrays as raw
+    bytes) or JSON (everyone else). Routes declare their ``response_model`` for the schema and
+    skip FastAPI's re-validation of the answer."""
+
+    def __init__(self, content: dict, status_code: int = 200, background: BackgroundTask | None = None):
+        self.content, self.status_code, self.background = content, status_code, background
+        self.body = b""
+        self.raw_headers = [(b"vary", b"accept")]
+
+    async def __call__(self, scope, receive, send):
+        media = wire.JSON
+        for name, value in scope.get("headers", ()):
+            if name == b"accept":
+                if _MSGPACK in value:
+                    media = wire.MSGPACK
+                break
+        self.body = wire.encode(self.content, media)
+        self.raw_headers[:0] = [(b"content-type", media.encode()), (b"content-length", str(len(self.body)).encode())]
+        await super().__call__(scope, receive, send)
+
+
+_MSGPACK = wire.MSGPACK.encode()
+
+
+def _json(d: dict, status: int = 200, background: BackgroundTask | None = None) -> Answer:
+    """The answer ``d`` (:class:`Answer`); ``background``: run after the answer is sent."""
+    return Answer(d, status, background)
 
 
 def _error(exc: Exception) -> JSONResponse:
