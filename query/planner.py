@@ -213,6 +213,7 @@ class Planner:
         self._ik: dict = {}
         self._reach: dict = {}
         self._shapes = _ShapeMemo()       # (kind, size, id(mesh)) -> (mesh, coal shape), process-wide: _SHAPES
+        self._obstacle_lists: dict = {}   # sorted excluded names -> the obstacles (_obstacles), this scene version
         self._placement_cache: dict = {}   # grasp targets, candidate lists, clear fractions (scene-versioned keys)
 
     # ----- state -----------------------------------------------------------------------------
@@ -282,13 +283,21 @@ class Planner:
         self._changed()
 
     def _obstacles(self, exclude=()) -> list:
-        """The scene's collision obstacles without ``exclude``, sharing coal shapes (:class:`_SharedShapeObstacle`)."""
-        names = [f.name for f in fields(Obstacle)]
-        return [_SharedShapeObstacle(**{k: getattr(o, k) for k in names}, memo=self._shapes)
-                for o in self._scene.collision_obstacles(exclude=exclude)]
+        """The scene's collision obstacles without ``exclude``, sharing coal shapes
+        (:class:`_SharedShapeObstacle`); kept per ``exclude`` until the scene changes (a grasp
+        query's arm and gripper checkers ask for the same list)."""
+        key = tuple(sorted([exclude] if isinstance(exclude, str) else exclude))
+        hit = self._obstacle_lists.get(key)
+        if hit is None:
+            names = [f.name for f in fields(Obstacle)]
+            hit = self._obstacle_lists[key] = tuple(
+                _SharedShapeObstacle(**{k: getattr(o, k) for k in names}, memo=self._shapes)
+                for o in self._scene.collision_obstacles(exclude=key))
+        return list(hit)
 
     def _changed(self) -> None:
         self._scene_version += 1
+        self._obstacle_lists.clear()
         self._nav = None
         self._arm_checkers.clear()
         self._full_checkers.clear()
