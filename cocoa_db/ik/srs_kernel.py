@@ -8,11 +8,13 @@ subproblem 2 on the shoulder pair, subproblem 2 + 1 on the wrist) run as nested 
 The kernels are generic: a chain enters as two constant vectors (``C`` floats, ``K`` ints,
 built once per solver by :func:`pack` from its :class:`~cocoa_db.ik.lean.ScalarSRS`), so one
 compiled and cached (``cache=True``) machine code serves every arm and nothing is compiled per
-chain. The arithmetic is :class:`~cocoa_db.ik.lean.ScalarSRS`'s, operation for operation
-(rotations about signed coordinate axes in four multiplications, dot products skipping the
-zero and +-1 entries of the constants, inline limit tests, the double-root snap), so the
-decisions are the batched solver's; as there, a self-motion (straight elbow, wrist centre on
-a shoulder axis, wrist axes in line) returns -1: "use the batched path".
+chain. The formulas, tolerances and order of the decisions are
+:class:`~cocoa_db.ik.lean.ScalarSRS`'s (inline limit tests, the double-root snap); the
+arithmetic is branch-free where that text specialises on the constants (full dot products and
+Rodrigues rotations, not the coordinate-axis shortcuts: branches on the constants cost the
+compiled loop more than the multiplications they save), so the results differ from it by
+rounding only (~1e-13 rad). As there, a self-motion (straight elbow, wrist centre on a shoulder
+axis, wrist axes in line) returns -1: "use the batched path".
 
 This module imports numba (through :mod:`cocoa_db.accel`) when it is imported: the solver
 imports it at its first single call, not at ``import cocoa_db.ik``. Without numba (or with
@@ -30,7 +32,6 @@ import math
 import numpy as np
 
 from cocoa_db import accel
-from cocoa_db.ik.lean import _axis
 
 TWO_PI = 2.0 * math.pi
 PI = math.pi
@@ -47,15 +48,8 @@ OM, LO, HI, MID, LIM = 75, 96, 103, 110, 117   # axes (MAXJ x 3), limits, range 
 NC = 138
 # ----- layout of the int constants K ---------------------------------------------------------
 KN, KF, KA, KB, KE, KW0, KW1, KW2, KCHECK, KLEAD, KFIRST, KNREST = range(12)
-KREST, KROLE, KCODE, KWIDE, KLIM = 12, 19, 26, 33, 40     # MAXJ each
-KSH1, KSH2, KWR1 = 47, 48, 49                   # axis codes of the subproblems' first/second axes
-NK = 50
-
-
-def _code(k) -> int:
-    """-1 for a general unit axis, else ``2 index + (sign < 0)`` of a signed coordinate axis."""
-    al = _axis(k)
-    return -1 if al is None else 2 * al[0] + (1 if al[1] < 0 else 0)
+KREST, KROLE, KWIDE, KLIM = 12, 19, 26, 33     # MAXJ each
+NK = 40
 
 
 def pack(s):
@@ -89,64 +83,31 @@ def pack(s):
     for j in range(s.n):
         C[OM + 3 * j:OM + 3 * j + 3] = s.om[j]
         C[LO + j], C[HI + j], C[MID + j] = s.lo[j], s.hi[j], s.mid[j]
-        K[KCODE + j], K[KWIDE + j] = _code(s.om[j]), s.wide[j]
+        K[KWIDE + j] = s.wide[j]
         if s.L[j] is not None:
             cm, sm, c2, pos = s.L[j]
             C[LIM + 3 * j:LIM + 3 * j + 3] = cm, sm, c2
             K[KLIM + j] = 1 if pos else 2
-    K[KSH1], K[KSH2], K[KWR1] = _code(s.sh.w1), _code(s.sh.w2), _code(s.wr.w1)
     return C, K
 
 
-# ----- the arithmetic, as lean's compiled text ---------------------------------------------------
-def _term(acc, first, c, v):
-    t = v if c == 1.0 else (-v if c == -1.0 else c * v)
-    return t if first else acc + t
-
-
+# ----- the arithmetic ---------------------------------------------------------------------------
 def _dot(C, o, x, y, z):
-    """``k . (x, y, z)`` for ``k = C[o:o+3]`` as ``lean._dot_text``: zero entries skipped, +-1 not multiplied."""
-    acc, first = 0.0, True
-    if C[o] != 0.0:
-        acc, first = _term(acc, first, C[o], x), False
-    if C[o + 1] != 0.0:
-        acc, first = _term(acc, first, C[o + 1], y), False
-    if C[o + 2] != 0.0:
-        acc, first = _term(acc, first, C[o + 2], z), False
-    return acc
+    """``k . (x, y, z)`` for ``k = C[o:o+3]`` (``lean._dot_text`` skips the zero terms: the sums
+    differ in the sign of a zero only)."""
+    return C[o] * x + C[o + 1] * y + C[o + 2] * z
 
 
-def _perp(C, o, code, x, y, z, kv):
-    """``|v - kv k|^2`` as ``lean._perp_text`` (a coordinate axis: the other two squares)."""
-    if code >= 0:
-        i = code // 2
-        if i == 0:
-            return y * y + z * z
-        if i == 1:
-            return x * x + z * z
-        return x * x + y * y
+def _perp(C, o, x, y, z, kv):
+    """``|v - kv k|^2`` for the unit ``k = C[o:o+3]`` and ``kv = k . v`` (for a coordinate axis
+    exactly ``lean._perp_text``'s sum of the other two squares)."""
     d0, d1, d2 = x - C[o] * kv, y - C[o + 1] * kv, z - C[o + 2] * kv
     return d0 * d0 + d1 * d1 + d2 * d2
 
 
 def _rot(C, K, j, inv, c, s, x, y, z):
-    """Rotation about joint ``j``'s axis (``inv``: about its negation) as ``lean._AXIS_FORMS`` /
-    ``lean._rotator``, by the angle of cosine ``c`` and sine ``s``."""
-    code = K[KCODE + j]
-    if code >= 0:
-        if inv:
-            code = code ^ 1
-        if code == 0:
-            return x, c * y - s * z, s * y + c * z
-        if code == 1:
-            return x, c * y + s * z, c * z - s * y
-        if code == 2:
-            return c * x + s * z, y, c * z - s * x
-        if code == 3:
-            return c * x - s * z, y, s * x + c * z
-        if code == 4:
-            return c * x - s * y, s * x + c * y, z
-        return c * x + s * y, c * y - s * x, z
+    """Rotation about joint ``j``'s axis (``inv``: about its negation, the inverse) by the angle
+    of cosine ``c`` and sine ``s`` (``lean._rotator``'s Rodrigues form)."""
     o = OM + 3 * j
     kx, ky, kz = (-C[o], -C[o + 1], -C[o + 2]) if inv else (C[o], C[o + 1], C[o + 2])
     t = (1.0 - c) * (kx * x + ky * y + kz * z)
@@ -179,8 +140,12 @@ def _angle(C, K, j, th):
 
 
 def _unit(y, x):
-    hy = math.hypot(x, y)
-    return (x / hy, y / hy) if hy > 0.0 else (1.0, 0.0)
+    """``(cos, sin)`` of ``atan2(y, x)`` ((1, 0) where both vanish)."""
+    hh = x * x + y * y
+    if hh > 0.0:
+        inv = 1.0 / math.sqrt(hh)
+        return x * inv, y * inv
+    return 1.0, 0.0
 
 
 def _sp2(C, b, P1, P2, Q1, qperp2, scale, snap):
@@ -214,7 +179,7 @@ def _wrist(C, K, g0, g1, g2, h0, h1, h2, ta, tb, te, v, out, cnt, want):
     shoulder branch: writes its solutions to ``out[cnt:]`` (``want``); their number, -1 on a
     self-motion (the last wrist axis in line with the first)."""
     Q1 = _dot(C, WR + W1, g0, g1, g2)
-    qperp = _perp(C, WR + W1, K[KWR1], g0, g1, g2, Q1)
+    qperp = _perp(C, WR + W1, g0, g1, g2, Q1)
     if qperp <= 1e-16:
         return -1
     P1, P2, Pn, Pm2 = C[WRP], C[WRP + 1], C[WRP + 2], C[WRP + 3]
@@ -268,9 +233,9 @@ def _shoulder(C, K, th_e, ce, se, p0, p1, p2, q0, q1, q2, cf, sf, g, h, v, out, 
     wrist of each branch within the limits: the number of solutions written, -1 on a self-motion."""
     P1, P2 = _dot(C, SH + W1, p0, p1, p2), _dot(C, SH + W2, p0, p1, p2)
     Q1 = _dot(C, SH + W1, q0, q1, q2)
-    qperp = _perp(C, SH + W1, K[KSH1], q0, q1, q2, Q1)
+    qperp = _perp(C, SH + W1, q0, q1, q2, Q1)
     qq = q0 * q0 + q1 * q1 + q2 * q2
-    if qperp <= 1e-16 * qq or _perp(C, SH + W2, K[KSH2], p0, p1, p2, P2) <= 1e-16 * (p0 * p0 + p1 * p1 + p2 * p2):
+    if qperp <= 1e-16 * qq or _perp(C, SH + W2, p0, p1, p2, P2) <= 1e-16 * (p0 * p0 + p1 * p1 + p2 * p2):
         return -1   # q on axis a or p on axis b: a self-motion
     Pn, Pm2 = _dot(C, SH + NN_, p0, p1, p2), _dot(C, SH + M2, p0, p1, p2)
     Q2, Qn, Qm1 = _dot(C, SH + W2, q0, q1, q2), _dot(C, SH + NN_, q0, q1, q2), _dot(C, SH + M1, q0, q1, q2)
@@ -426,7 +391,7 @@ def _solve_many(Ts, C, K, vals, cfs, sfs):
 # ----- compilation and the entry points ---------------------------------------------------------
 #: True when the kernels can be compiled (numba installed, ``COCOA_DB_NUMBA`` not ``0``).
 ENABLED = accel.ENABLED
-_NAMES = ("_term", "_dot", "_perp", "_rot", "_inside", "_angle", "_unit", "_sp2", "_sp2_row", "_wrist", "_back",
+_NAMES = ("_dot", "_perp", "_rot", "_inside", "_angle", "_unit", "_sp2", "_sp2_row", "_wrist", "_back",
           "_shoulder", "_elbows", "_pose", "_grid", "_given", "_count", "_solve_many")
 _loaded = False
 
