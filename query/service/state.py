@@ -28,6 +28,9 @@ from cocoa_db.query.service.errors import NotFound
 KINDS = ("scenes", "plans", "executions")
 #: a worker prunes each kind at most this often, s
 PRUNE_EVERY_S = 0.5
+#: a worker marks an entry used (its mtime) at most this often, s: a use is one ``utime`` (a
+#: metadata write) that a scene copy's every query would pay; ages are kept in hours
+TOUCH_EVERY_S = 1.0
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -62,6 +65,7 @@ class SharedState:
         self.max_entries = int(max_entries)
         self.max_age_s = float(max_age_s)
         self._pruned: dict = {}      # kind -> time.monotonic() of this process's last prune
+        self._touched: dict = {}     # (kind, id) -> time.monotonic() of this process's last touch
         for kind in KINDS:
             (self.root / kind).mkdir(parents=True, exist_ok=True)
 
@@ -83,7 +87,8 @@ class SharedState:
             self.prune(kind)
 
     def get(self, kind: str, entry_id: str, *, touch: bool = True) -> dict:
-        """The entry's JSON (raises :class:`NotFound`); reading it counts as a use."""
+        """The entry's JSON (raises :class:`NotFound`); reading it counts as a use (marked at most
+        every :data:`TOUCH_EVERY_S` by this process)."""
         path = self._path(kind, entry_id)
         try:
             doc = orjson.loads(path.read_bytes())
@@ -91,7 +96,12 @@ class SharedState:
             raise NotFound(f"no {kind[:-1]} {entry_id!r}: unknown, or removed (kept: the last "
                            f"{self.max_entries}, used within {self.max_age_s:g} s)") from None
         if touch:
-            self.touch(kind, entry_id)
+            now = time.monotonic()
+            if now - self._touched.get((kind, entry_id), -TOUCH_EVERY_S) >= TOUCH_EVERY_S:
+                if len(self._touched) > 4 * self.max_entries:
+                    self._touched.clear()
+                self._touched[(kind, entry_id)] = now
+                self.touch(kind, entry_id)
         return doc
 
     def arrays(self, kind: str, entry_id: str) -> dict:
