@@ -385,6 +385,33 @@ def _eaik_hp(ik, free_value: float):
     return HPRobot(np.asarray(st.omega), P, [(ik.free_index, float(free_value))]), st.M[:3, :3]
 
 
+def _kernel_vs_numpy(ik, T, q, idx) -> dict:
+    """The compiled single-call kernel (``ik.srs_kernel``, what ``solve_one`` runs with numba)
+    against the numpy reference it replaces (``ik.lean``: what runs with ``COCOA_DB_NUMBA=0``) on
+    the same poses, and the kernel's counting entry point against ``count_solutions`` (batched
+    numpy) in ns per pose x free value; medians."""
+    gs, f, grid = ik._gridsrs, ik.free_index, ik.free_grid()
+    kernel = gs.kernel()
+    row = {"kernel": kernel is not None}
+    if kernel is None:
+        return row
+    gs._kernel = False
+    try:
+        ik.solve_one(T[0]), ik.solve_one(T[0], free_values=q[0, f:f + 1])
+        row["grid_numpy_us"] = _median_p95_us(lambda i: ik.solve_one(T[i]), idx)
+        row["given_numpy_us"] = _median_p95_us(lambda i: ik.solve_one(T[i], free_values=q[i, f:f + 1]), idx)
+    finally:
+        gs._kernel = kernel
+    kernel.count(T[:2], grid)
+    per = 1e9 / (len(T) * len(grid))
+    (tk, counts), (tn, ref) = timed(lambda: kernel.count(T, grid)), timed(lambda: ik.count_solutions(T))
+    row["count_kernel_ns"], row["count_numpy_ns"] = tk * per, tn * per
+    own = ~(counts < 0).any(axis=1)   # -1: a self-motion, which count_solutions decides in numpy
+    row["count_equal"] = bool(np.array_equal(counts[own].sum(axis=1), ref[own]))
+    row["count_poses_to_numpy"] = int((~own).sum())
+    return row
+
+
 def latency(poses: int, seed: int = 1):
     """Single-call latency, warm, on FK poses within the limits (issue 15): CoCoA's ``solve_one``
     with the free value given and over the free joint (and the batched call on one pose, the
@@ -417,12 +444,14 @@ def latency(poses: int, seed: int = 1):
     sols = [ik.solve_one(T[i]) for i in idx]
     row["grid_found"] = float(np.mean([len(s) > 0 for s in sols]))
     row["grid_wrong"] = int(sum((errors(arm, s, np.broadcast_to(T[i], (len(s), 4, 4))) > 1e-6).sum() for i, s in zip(idx, sols)))
+    row.update(_kernel_vs_numpy(ik, T, q, idx))
     try:
         rob, MR = _eaik_hp(ik, q[0, f])
         Te = T.copy()
         Te[:, :3, :3] = T[:, :3, :3] @ MR.T
         row["eaik_given_us"] = _median_p95_us(lambda i: rob.IK(Te[i]), idx)
         row["ratio_given_vs_eaik"] = row["given_us"][0] / row["eaik_given_us"][0]
+        row["ratio_grid_vs_eaik_one_value"] = row["grid_us"][0] / row["eaik_given_us"][0]
     except ImportError:
         row["eaik_given_us"] = None
     print(json.dumps(row), flush=True)
