@@ -202,19 +202,19 @@ _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
 
 class ArmPairs:
-    """Which collision pairs of one arm's model can touch anywhere in a batch of arm
+    """Which collision pairs of one arm's model can touch at each of a batch of arm
     configurations: a cull in numpy, before pinocchio checks the survivors one pair at a time.
 
     ``model``/``geom_model``/``geom_data``: pinocchio's (the obstacles already in the root
     frame); ``arm_joint_names``: the moving joints (revolute about x, y or z: ``supported`` is
     False otherwise, and the caller keeps its own path). :meth:`boxes` runs the forward
-    kinematics of ``K`` configurations ``(K, n)`` at once (only the arm's joints and those
-    below them) and boxes each moving geometry (its local box, rotated, ``margin`` m wider);
-    :meth:`live` keeps the pairs whose boxes overlap somewhere in a group of configurations
-    (moving against static: the static geometry's box at the rest configuration; moving
-    against moving). A culled pair cannot touch at any configuration of the group, so checking
-    only the live ones gives the verdicts of checking them all. :meth:`refresh` re-reads the
-    static placements (rest configuration, obstacle poses)."""
+    kinematics of ``K`` configurations ``(K, n)`` at once (the arm's joints; the joints below
+    them, such as the gripper's, stay where the rest configuration puts them) and boxes each
+    moving geometry (its local box rotated, ``margin`` m wider); :meth:`live` keeps, per
+    configuration, the pairs whose boxes overlap (moving against static: the static
+    geometry's box at the rest configuration; moving against moving). A culled pair cannot
+    touch, so checking only the live ones gives the verdicts of checking them all.
+    :meth:`refresh` re-reads the static placements (rest configuration, obstacle poses)."""
 
     def __init__(self, model, geom_model, geom_data, arm_joint_names, q_pin_rest, margin: float = 1e-4):
         arm_ids = [model.getJointId(j) for j in arm_joint_names]
@@ -224,28 +224,13 @@ class ArmPairs:
         for jid in range(1, model.njoints):   # pinocchio's order: parents first
             if jid in arm_ids or model.parents[jid] in moving:
                 moving.append(jid)
-        self._joints = moving
-        self._parent = np.array([moving.index(model.parents[j]) if model.parents[j] in moving else -1 for j in moving])
-        self._q_of = np.array([arm_ids.index(j) if j in arm_ids else -1 for j in moving])
-        self._axis = np.array([_AXES.get(model.joints[j].shortname(), -1) if j in arm_ids else -1 for j in moving])
-        self._P = np.array([model.jointPlacements[j].homogeneous for j in moving]).reshape(-1, 4, 4)
-        arm_k = np.flatnonzero(self._axis >= 0)
-        ax = self._axis[arm_k]
-        self._rot = (arm_k, (ax + 1) % 3, (ax + 2) % 3, self._q_of[arm_k])   # R_a(q): e_u -> c e_u + s e_v
+        self._arm_ids, self._moving_joints = arm_ids, moving
+        self._axis = [_AXES.get(model.joints[j].shortname(), 0) for j in arm_ids]
         gobjs = geom_model.geometryObjects
-        slot = {j: k for k, j in enumerate(moving)}
-        self._moving = [g for g, o in enumerate(gobjs) if o.parentJoint in slot]
+        self._moving = [g for g, o in enumerate(gobjs) if o.parentJoint in moving]
         mslot = {g: k for k, g in enumerate(self._moving)}
         self._static = [g for g in range(len(gobjs)) if g not in mslot]
         sslot = {g: k for k, g in enumerate(self._static)}
-        self._gjoint = np.array([slot[gobjs[g].parentJoint] for g in self._moving], dtype=int)
-        place = np.array([gobjs[g].placement.homogeneous for g in self._moving]).reshape(-1, 4, 4)
-        box = np.array([_local_box(gobjs[g].geometry) for g in self._moving]).reshape(-1, 2, 3)
-        # each geometry's box in its joint's frame: centre (Gm, 4, 1), half extents (Gm, 3, 1); |R| h boxes
-        # the rotated box, so the products below only widen it
-        centre = np.concatenate([(box[:, 0] + box[:, 1]) / 2, np.ones((len(box), 1))], axis=1)
-        self._gc = place @ centre[:, :, None]
-        self._gh = np.abs(place[:, :3, :3]) @ ((box[:, 1] - box[:, 0]) / 2 + self.margin)[:, :, None]
         ms, mm = [], []
         for k, cp in enumerate(geom_model.collisionPairs):
             if not geom_data.activeCollisionPairs[k]:
@@ -265,57 +250,80 @@ class ArmPairs:
         configuration) and the obstacles' current placements in ``geom_model``."""
         import pinocchio as pin
 
-        data = self.model.createData()
-        pin.forwardKinematics(self.model, data, np.asarray(q_pin_rest, dtype=float))
-        P = self._P.copy()
-        for k, j in enumerate(self._joints):
-            if self._q_of[k] < 0:      # moved by the arm, not an arm joint: its own motion is fixed
-                P[k] = data.liMi[j].homogeneous
-        self._Pfix = P
-        self._root = np.array([data.oMi[self.model.parents[j]].homogeneous for j in self._joints]).reshape(-1, 4, 4)
-        gobjs = self.geom_model.geometryObjects
+        model, gobjs = self.model, self.geom_model.geometryObjects
+        data = model.createData()
+        pin.forwardKinematics(model, data, np.asarray(q_pin_rest, dtype=float))
+        arm = {j: k for k, j in enumerate(self._arm_ids)}
+        anchor, fixed = {}, {}   # moving joint -> (arm joint index or -1, its pose in that joint's frame)
+        for j in self._moving_joints:
+            p = model.parents[j]
+            if p in arm:
+                up, F = arm[p], np.eye(4)
+            elif p in anchor:
+                up, F = anchor[p], fixed[p]
+            else:
+                up, F = -1, data.oMi[p].homogeneous
+            anchor[j] = up
+            fixed[j] = F @ (model.jointPlacements[j].homogeneous if j in arm else data.liMi[j].homogeneous)
+        self._chain = [(anchor[j], fixed[j]) for j in self._arm_ids]   # T_j = T_anchor @ C_j @ R_axis(q_j)
+        self.supported &= all(up < k for k, (up, _) in enumerate(self._chain))   # parents first
+        place, box, self._ganchor = [], [], []
+        for g in self._moving:
+            j = gobjs[g].parentJoint
+            k, F = (arm[j], np.eye(4)) if j in arm else (anchor[j], fixed[j])
+            self._ganchor.append(k)
+            place.append(F @ gobjs[g].placement.homogeneous)
+            box.append(_local_box(gobjs[g].geometry))
+        place, box = np.array(place).reshape(-1, 4, 4), np.array(box).reshape(-1, 2, 3)
+        # each geometry's box in its anchor joint's frame: centre, half extents (|R| h boxes the rotated box)
+        self._gc = np.einsum("gij,gj->gi", place[:, :3, :3], (box[:, 0] + box[:, 1]) / 2) + place[:, :3, 3]
+        self._gh = np.einsum("gij,gj->gi", np.abs(place[:, :3, :3]), (box[:, 1] - box[:, 0]) / 2) + self.margin
+        self._ganchor = np.array(self._ganchor, dtype=int)
         boxes = [_world_box(_local_box(gobjs[g].geometry), data.oMi[gobjs[g].parentJoint].homogeneous @
                             gobjs[g].placement.homogeneous) for g in self._static]
         self._sbox = np.array(boxes).reshape(-1, 2, 3)
 
     def joint_poses(self, qs) -> np.ndarray:
-        """``(K, J, 4, 4)`` the moving joints' placements in the root frame for arm
-        configurations ``qs (K, n)``: every joint's rotation at once, then one product per joint."""
-        K, J = len(qs), len(self._joints)
-        R = np.broadcast_to(np.eye(4), (K, J, 4, 4)).copy()
-        kk, uu, vv, qi = self._rot
-        c, s = np.cos(qs[:, qi]), np.sin(qs[:, qi])
-        R[:, kk, uu, uu] = c
-        R[:, kk, vv, vv] = c
-        R[:, kk, vv, uu] = s
-        R[:, kk, uu, vv] = -s
-        PR = self._Pfix @ R
-        out = np.empty((K, J, 4, 4))
-        for k in range(J):
-            par = self._parent[k]
-            out[:, k] = (self._root[k] if par < 0 else out[:, par]) @ PR[:, k]
+        """``(n, K, 4, 4)`` the arm joints' placements in the root frame at arm configurations
+        ``qs (K, n)``: down the chain, one product and one rotation about the joint's axis each."""
+        qs = np.atleast_2d(np.asarray(qs, dtype=float))
+        c, s = np.cos(qs.T)[:, :, None], np.sin(qs.T)[:, :, None]
+        out = np.empty((len(self._chain), len(qs), 4, 4))
+        for k, (up, C) in enumerate(self._chain):
+            M = C if up < 0 else out[up] @ C
+            a = self._axis[k]
+            u, v = (a + 1) % 3, (a + 2) % 3       # R_a(q): e_u -> c e_u + s e_v, e_v -> -s e_u + c e_v
+            Mu, Mv = M[..., u], M[..., v]
+            out[k, :, :, u] = c[k] * Mu + s[k] * Mv
+            out[k, :, :, v] = c[k] * Mv - s[k] * Mu
+            out[k, :, :, a] = M[..., a]
+            out[k, :, :, 3] = M[..., 3]
         return out
 
     def boxes(self, qs) -> tuple[np.ndarray, np.ndarray]:
-        """``lo, hi (K, Gm, 3)``: the moving geometries' boxes at arm configurations ``qs (K, n)``."""
-        A = self.joint_poses(np.atleast_2d(np.asarray(qs, dtype=float)))[:, self._gjoint]
-        centre = (A[..., :3, :] @ self._gc)[..., 0]
-        half = (np.abs(A[..., :3, :3]) @ self._gh)[..., 0]
+        """``lo, hi (Gm, K, 3)``: the moving geometries' boxes at arm configurations ``qs (K, n)``."""
+        T = self.joint_poses(qs)
+        A = T[self._ganchor]                                 # (Gm, K, 4, 4)
+        c, h = self._gc[:, None], self._gh[:, None]          # (Gm, 1, 3)
+        R = A[..., :3, :3]
+        centre = A[..., :3, 3] + R[..., 0] * c[..., 0:1] + R[..., 1] * c[..., 1:2] + R[..., 2] * c[..., 2:3]
+        R = np.abs(R)
+        half = R[..., 0] * h[..., 0:1] + R[..., 1] * h[..., 1:2] + R[..., 2] * h[..., 2:3]
         return centre - half, centre + half
 
     def live(self, lo, hi) -> tuple[np.ndarray, np.ndarray]:
-        """The pairs that can touch in the configurations boxed by ``lo, hi (K, Gm, 3)``:
+        """The pairs that can touch at the configurations boxed by ``lo, hi (Gm, K, 3)``:
         ``ids (L,)`` rows of ``geom_model.collisionPairs`` and ``(K, L)`` bool, where their
         boxes overlap (moving against static: the batch's union per geometry first)."""
-        ulo, uhi = lo.min(axis=0), hi.max(axis=0)
+        ulo, uhi = lo.min(axis=1), hi.max(axis=1)
         sb = self._sbox
-        rows = self._ms[np.all((ulo[self._ms[:, 0]] <= sb[self._ms[:, 1], 1]) & (uhi[self._ms[:, 0]] >= sb[self._ms[:, 1], 0]),
-                               axis=1)]
+        m, s = self._ms[:, 0], self._ms[:, 1]
+        rows = self._ms[np.all((ulo[m] <= sb[s, 1]) & (uhi[m] >= sb[s, 0]), axis=1)]
         m, s = rows[:, 0], rows[:, 1]
-        hit_ms = np.all((lo[:, m] <= sb[s, 1]) & (hi[:, m] >= sb[s, 0]), axis=2)
+        hit_ms = np.all((lo[m] <= sb[s, None, 1]) & (hi[m] >= sb[s, None, 0]), axis=2)      # (L1, K)
         a, b = self._mm[:, 0], self._mm[:, 1]
-        hit_mm = np.all((lo[:, a] <= hi[:, b]) & (hi[:, a] >= lo[:, b]), axis=2)
-        return np.concatenate([rows[:, 2], self._mm[:, 2]]), np.concatenate([hit_ms, hit_mm], axis=1)
+        hit_mm = np.all((lo[a] <= hi[b]) & (hi[a] >= lo[b]), axis=2)                           # (L2, K)
+        return np.concatenate([rows[:, 2], self._mm[:, 2]]), np.ascontiguousarray(np.concatenate([hit_ms, hit_mm]).T)
 
 
 def _local_box(shape) -> np.ndarray:

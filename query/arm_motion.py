@@ -12,8 +12,8 @@ default a lazy search of the arm's offline roadmap (``roadmap.<arm>.h5``, :func:
 A* on the graph, the candidate path's nodes and edges checked against the scene, blocked ones
 dropped and the search run again), else, or when the roadmap has no clear path, OMPL through
 the query layer's adapter (:mod:`._ompl`; RRTConnect) on the arm's joint box, within one time
-budget, every motion checked every ``planning_resolution`` rad (Euclidean in joint space, so no
-joint moves more between checks); shortcut smoothing (for OMPL's paths its vertex reduction and
+budget, every straight motion checked every ``planning_resolution`` rad of the joint that moves
+most (:func:`segment_points`: the dense re-check's own criterion); shortcut smoothing (for OMPL's paths its vertex reduction and
 partial shortcuts, then for every path a greedy string-pulling pass); corner blending (circular arcs within
 ``max_deviation`` rad, the whole blended path re-checked every ``resolution`` rad, the blends
 shrunk where it touches); a rest-to-rest trajectory within the joint velocity limits (2 rad/s for CoCoA, times ``velocity_scale``) and
@@ -34,7 +34,7 @@ from cocoa_db.trajectory import DEFAULT_ARM_ACCELERATION, BlendedPath, Trajector
 from cocoa_db.validate import check_array, check_choice, check_int, check_positive, check_transforms
 
 __all__ = ["ARM_PLANNERS", "ArmMotionConfig", "ArmPlan", "ArmCollisionModel", "plan_arm_motion", "load_roadmap",
-           "roadmap_path"]
+           "roadmap_path", "segment_points"]
 
 #: every ``ArmMotionConfig.planner``: the lazy roadmap search, then OMPL's planners
 ARM_PLANNERS = ("roadmap",) + tuple(PLANNERS)
@@ -57,8 +57,9 @@ class ArmMotionConfig:
     cost_factor: float = 1.2
     #: spacing of the collision checks along the returned path, rad (Euclidean in joint space; default 0.01)
     resolution: float = 0.01
-    #: spacing of the checks while planning and shortcutting, rad (default 0.03); the result is
-    #: re-checked at ``resolution`` and re-planned at ``resolution`` if that finds a contact
+    #: spacing of the checks while planning and shortcutting, rad of the joint that moves most
+    #: (default 0.03); the result is re-checked at ``resolution`` and re-planned at
+    #: ``resolution`` if that finds a contact
     planning_resolution: float = 0.03
     #: largest distance between a corner of the simplified path and its blend, rad (default 0.1)
     max_deviation: float = 0.1
@@ -144,7 +145,9 @@ class ArmPlan:
 
 
 class ArmCollisionModel:
-    """Collision checks of one arm's configurations ``(n,)`` with the rest of the robot fixed.
+    """Collision checks of one arm's configurations ``(n,)`` with the rest of the robot fixed:
+    one at a time with pinocchio's broadphase (:meth:`in_collision`), many at once by
+    :meth:`screen` (segments, batches, dense paths: the same verdicts).
 
     ``robot``: a RobotModel; ``arm``: its Manipulator; ``obstacles``: scene
     :class:`~cocoa_db.collision.Obstacle` objects; ``q_rest (nv,)``; ``T_world_base (4, 4)``.
@@ -318,37 +321,46 @@ class ArmCollisionModel:
         """The straight joint-space motion ``qa -> qb`` is clear at every ``resolution`` rad of
         the joint that moves most (the tests' criterion: no joint moves more than
         ``resolution`` between two checked configurations), ``qb`` included, ``qa`` not
-        (checked middle first, then the halves)."""
-        qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
-        n = max(1, int(math.ceil(float(np.abs(qb - qa).max()) / resolution)))
-        # bisection order: coarse samples first, so a blocked motion fails early
-        t = np.array(_bisection_order(n), dtype=float) / n
-        return next(self._hits(qa + (qb - qa) * t[:, None], np.arange(n)), -1) < 0
+        (:func:`segment_points`, coarse first)."""
+        pts = segment_points(qa, qb, resolution)
+        return next(self._hits(pts, np.arange(len(pts))), -1) < 0
 
     def _hits(self, qs, order):
         """The indices of the colliding configurations of ``qs (K, n)`` in ``order``, lazily (a
-        caller wanting the first stops there): at each, only the pairs
-        :class:`~cocoa_db.collision.ArmPairs` finds live there, each by pinocchio's narrowphase
-        (the verdicts of checking every pair). Without the cull (a joint it does not model),
-        one whole-model check per configuration."""
-        pin = self._pin
+        caller wanting the first stops there)."""
+        verdict = self.screen(qs)
+        return (int(i) for i in order if verdict(int(i)))
+
+    def screen(self, qs_arm):
+        """``verdict(i) -> bool``, whether configuration ``qs_arm[i]`` (``(K, n)``) collides: the
+        cull of all K done at once (:class:`~cocoa_db.collision.ArmPairs`), each verdict's
+        narrowphase when asked, on only the pairs live there (pinocchio's, so the verdicts of
+        checking every pair). Without the cull (a joint it does not model), one whole-model
+        check per verdict."""
+        qs = np.atleast_2d(np.asarray(qs_arm, dtype=float))
         if self._pairs is None:
             from cocoa_db.collision import ArmPairs
 
             ap = ArmPairs(self.model, self.geom_model, self.geom_data, self.arm.joint_names, self._q_pin)
             self._pairs = ap if ap.supported else False
-        self.n_checks += len(order)
         if not self._pairs:
-            yield from (int(i) for i in order if self.in_collision(qs[i]))
-            return
-        ids, hit = self._pairs.live(*self._pairs.boxes(qs))
-        model, data, gm, gd = self.model, self.data, self.geom_model, self.geom_data
-        for i in order:
-            pairs = ids[hit[i]]
-            if len(pairs):
-                pin.updateGeometryPlacements(model, data, gm, gd, self._q(qs[i]))
-                if any(pin.computeCollision(gm, gd, int(k)) for k in pairs):
-                    yield int(i)
+            return lambda i: self.in_collision(qs[i])
+        pin, model, data, gm, gd = self._pin, self.model, self.data, self.geom_model, self.geom_data
+        parts: dict = {}   # block of _SCREEN_BLOCK configurations -> (pair ids, (B, L) live), culled when first asked
+
+        def verdict(i: int) -> bool:
+            self.n_checks += 1
+            b, r = divmod(i, _SCREEN_BLOCK)
+            if b not in parts:
+                parts[b] = self._pairs.live(*self._pairs.boxes(qs[b * _SCREEN_BLOCK:(b + 1) * _SCREEN_BLOCK]))
+            ids, hit = parts[b]
+            pairs = ids[hit[r]]
+            if len(pairs) == 0:
+                return False
+            pin.updateGeometryPlacements(model, data, gm, gd, self._q(qs[i]))
+            return any(pin.computeCollision(gm, gd, int(k)) for k in pairs)
+
+        return verdict
 
     def colliding_pairs(self, q_arm) -> list[tuple[str, str]]:
         """Names of the colliding pairs at ``q_arm (n,)`` (for messages)."""
@@ -360,6 +372,21 @@ class ArmCollisionModel:
             if self.geom_data.collisionResults[k].isCollision():
                 out.append((g[cp.first].name, g[cp.second].name))
         return out
+
+
+#: configurations culled together by :meth:`ArmCollisionModel.screen` (long dense paths in blocks)
+_SCREEN_BLOCK = 256
+
+
+def segment_points(qa, qb, resolution: float) -> np.ndarray:
+    """``(n, d)`` the configurations :meth:`ArmCollisionModel.segment_valid` checks on the straight
+    motion ``qa -> qb`` (``(d,)`` each), in its order: ``n`` equal steps, no joint moving more than
+    ``resolution`` in one, ``qb`` included and ``qa`` not; ``qb`` first, then the middle, the
+    quarters... (so a blocked motion fails early)."""
+    qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
+    n = max(1, int(math.ceil(float(np.abs(qb - qa).max()) / resolution)))
+    t = np.array(_bisection_order(n), dtype=float) / n
+    return qa + (qb - qa) * t[:, None]
 
 
 def _bisection_order(n: int) -> list[int]:

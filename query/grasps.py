@@ -193,6 +193,7 @@ class GripperChecker:
         self._req = coal.CollisionRequest()
         self._req.enable_contact = True  # coal misses shallow cylinder contacts without it (see cocoa_db.collision)
         self._res = coal.CollisionResult()
+        self._sweep: dict = {}   # (axis, distance) -> the parts' sweeps (:meth:`_sweeps`)
 
     def _obstacle(self, k: int):
         if self._obs[k] is None:
@@ -202,12 +203,7 @@ class GripperChecker:
 
     def in_collision(self, T_world_tool) -> bool:
         """Whether the gripper at ``T_world_tool (4, 4)`` touches an obstacle."""
-        p = T_world_tool[:3, 3]
-        a = self._aabb
-        if len(a) == 0:
-            return False
-        gap = np.linalg.norm(np.maximum(np.maximum(a[:, 0] - p, p - a[:, 1]), 0.0), axis=1)
-        near = np.flatnonzero(gap <= self.reach)
+        near = self._near(T_world_tool[:3, 3])
         if len(near) == 0:
             return False
         coal = self._coal
@@ -220,17 +216,67 @@ class GripperChecker:
                     return True
         return False
 
-    def approach_clear(self, T_world_tool, approach_axis, distance: float, step: float = 0.01) -> bool:
+    def approach_clear(self, T_world_tool, approach_axis, distance: float, step: float = 0.01,
+                       sweep: bool = True) -> bool:
         """The gripper clear at the grasp and at every ``step`` m back along ``approach_axis (3,)``
-        (tool frame) up to ``distance``."""
+        (tool frame) up to ``distance``.
+
+        First (``sweep``) each part's sweep (a box translated along a line sweeps exactly the
+        convex hull of its two ends) against the obstacles near the path, one check per part and
+        obstacle: when none touches, no step can. Only when one does are the steps checked one by
+        one, so the verdict is the steps' either way."""
+        T_world_tool = np.asarray(T_world_tool, dtype=float)
         n = max(1, int(np.ceil(distance / step))) if distance > 0 else 0
         axis = np.asarray(approach_axis, dtype=float) / np.linalg.norm(approach_axis)
+        sweeps = self._sweeps(axis, distance) if n and sweep else None
+        if sweeps is not None:
+            near = self._near(T_world_tool[:3, 3] - (T_world_tool[:3, :3] @ axis) * (distance / 2), distance / 2)
+            if len(near) == 0 or not self._touches(sweeps, coal_transform(T_world_tool), near):
+                return True
         for i in [0] + list(range(n, 0, -1)):
-            T = np.asarray(T_world_tool, dtype=float).copy()
+            T = T_world_tool.copy()
             T[:3, 3] -= (T[:3, :3] @ axis) * (distance * i / n if n else 0.0)
             if self.in_collision(T):
                 return False
         return True
+
+    def _near(self, p, extra: float = 0.0) -> np.ndarray:
+        """Indices of the obstacles whose box is within the gripper's reach (+ ``extra`` m) of ``p (3,)``."""
+        a = self._aabb
+        gap = np.linalg.norm(np.maximum(np.maximum(a[:, 0] - p, p - a[:, 1]), 0.0), axis=1)
+        return np.flatnonzero(gap <= self.reach + extra)
+
+    def _touches(self, shapes, tf, near) -> bool:
+        """Whether one of ``shapes`` (placed by the coal transform ``tf``) touches an obstacle of ``near``."""
+        coal = self._coal
+        for k in near:
+            o_shape, o_tf = self._obstacle(int(k))
+            for shape in shapes:
+                self._res.clear()
+                if coal.collide(shape, tf, o_shape, o_tf, self._req, self._res):
+                    return True
+        return False
+
+    def _sweeps(self, axis, distance: float):
+        """The parts' sweeps in the tool frame back along ``axis (3,)`` by ``distance`` m: each
+        box's convex hull at both ends (corners 0.1 mm out, so rounding cannot make a sweep miss
+        what a step touches); None when a part is not a box (then the steps are checked)."""
+        key = (axis.tobytes(), float(distance))
+        if key not in self._sweep:
+            coal = self._coal
+            out = []
+            for shape, T in zip(self.shapes, self.T_tool_geom):
+                if not isinstance(shape, coal.Box):
+                    out = None
+                    break
+                h = np.asarray(shape.halfSide, dtype=float) + 1e-4
+                corners = np.array(list(itertools.product(*[(-v, v) for v in h]))) @ T[:3, :3].T + T[:3, 3]
+                pts = coal.StdVec_Vec3s()
+                for c in np.vstack([corners, corners - distance * axis]):
+                    pts.append(c)
+                out.append(coal.Convex.convexHull(pts, False, ""))
+            self._sweep[key] = out
+        return self._sweep[key]
 
 
 @dataclass
@@ -267,30 +313,6 @@ def _within_reach(arm, Ts_mount_tool) -> np.ndarray:
         hit = _REACH[id(arm)] = (arm, centre, reach)
     _, centre, reach = hit
     return np.linalg.norm(Ts_mount_tool[:, :3, 3] - centre, axis=1) <= reach + 1e-6
-
-
-def _grasp_solution(sols, pre, checker, q_ref, config: GraspQueryConfig, st=None):
-    """``(q_grasp, q_pregrasp)`` for one grasp from its IK solutions ``sols (S, n)`` and the
-    pregrasp's ``pre (P, n)`` (None: no approach), or the reason it is rejected (a str)."""
-    sols = sols[np.argsort(np.linalg.norm(sols - q_ref, axis=1))][: config.max_solutions]
-    q_g = next((q for q in sols if not checker.in_collision(q)), None)
-    if st is not None:
-        st.lap("arm_collision")
-    if q_g is None:
-        return "in_collision"
-    if pre is None:
-        return q_g, q_g
-    if len(pre):
-        pre = pre[np.abs(pre - q_g).max(axis=1) <= config.max_approach_joint_step]
-    if len(pre) == 0:
-        return "approach_no_ik"
-    pre = pre[np.argsort(np.abs(pre - q_g).max(axis=1))][: config.max_solutions]
-    q_p = next((q for q in pre if not checker.in_collision(q) and checker.segment_valid(q, q_g, config.resolution)), None)
-    if st is not None:
-        st.lap("approach")
-    if q_p is None:
-        return "approach_blocked"
-    return q_g, q_p
 
 
 def _no_grasp(object_name: str, arm, tested: int, rejected: dict) -> PlanningFailed:
@@ -351,6 +373,13 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
     if G == 0:
         raise PlanningFailed(f"the grasp database {table.path.name} holds no force-closure grasp of "
                              f"{table.object_name!r}", reason="no_grasp")
+    memo: dict = {}
+
+    def checker_of(preshape: float):   # one look-up per opening and query
+        if preshape not in memo:
+            memo[preshape] = checker_for(preshape)
+        return memo[preshape]
+
     poses = _grasp_poses(robot, arm, table, T_world_object, T_world_base, q_rest, config.approach_distance)
     order = np.arange(G) if config.max_tested is None else np.arange(G)[: config.max_tested]
     ok = _within_reach(arm, poses.Ts_mount_tool[order])
@@ -367,7 +396,7 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
         size = min(2 * size, max(config.chunk, config.max_grasps))
         st.lap("gripper")
         if len(chunk):
-            _test_chunk(robot, arm, table, object_name, poses, chunk, checker_for, q_ref, config, ik, idx_arm,
+            _test_chunk(robot, arm, table, object_name, poses, chunk, checker_of, q_ref, config, ik, idx_arm,
                         T_world_base, out, rejected, st)
     if not out:
         raise _no_grasp(object_name, arm, tested, rejected)
@@ -389,26 +418,99 @@ def _clear_gripper(table, poses, chunk, gripper_for, config, rejected) -> np.nda
 def _test_chunk(robot, arm, table, object_name, poses, chunk, checker_for, q_ref, config, ik, idx_arm, T_world_base,
                 out, rejected, st) -> None:
     """IK (grasps and pregrasps in one solve) and the collision and approach checks for ``chunk``,
-    appending the valid grasps to ``out`` until it holds ``max_grasps``."""
+    appending the valid grasps to ``out`` until it holds ``max_grasps``: of each grasp, its IK
+    solution closest to ``q_ref`` free of collisions, then its pregrasp solution within
+    ``max_approach_joint_step`` of that (the closest first) free of collisions and joined to it
+    by a clear straight motion. The chunk's candidates are culled together; the rejections are
+    counted for the grasps tested before ``out`` is full."""
+    n, approach = len(chunk), config.approach_distance > 0
     Ts = poses.Ts_mount_tool[chunk]
-    if config.approach_distance > 0:
+    if approach:
         Ts = np.concatenate([Ts, poses.Ts_mount_pregrasp[chunk]])
     res = solve_on_grid(ik, Ts)   # a screen over the stored grasps
     st.lap("ik")
+    checkers = {i: checker_for(float(table.preshape[g])) for i, g in enumerate(chunk)}
+    sols = {}
+    for i in range(n):
+        q = res.solutions(i)
+        if len(q):
+            sols[i] = q[np.argsort(np.linalg.norm(q - q_ref, axis=1))][: config.max_solutions]
+    q_grasp = {}
+    for i, (verdict, start) in _screens(sols, checkers).items():
+        j = next((j for j in range(len(sols[i])) if not verdict(start + j)), None)
+        if j is not None:
+            q_grasp[i] = sols[i][j]
+    st.lap("arm_collision")
+    pre = {}
+    for i, q_g in q_grasp.items():
+        q = res.solutions(n + i) if approach else q_g[None]
+        if len(q):
+            q = q[np.abs(q - q_g).max(axis=1) <= config.max_approach_joint_step]
+        pre[i] = q[np.argsort(np.abs(q - q_g).max(axis=1))][: config.max_solutions]
+    approaches = _approaches(pre, q_grasp, checkers, config.resolution) if approach else {}
     for i, g in enumerate(chunk):
         if len(out) >= config.max_grasps:
             break
-        sols = res.solutions(i)
-        if len(sols) == 0:
-            rejected["no_ik"] += 1
+        reason = ("no_ik" if i not in sols else "in_collision" if i not in q_grasp else
+                  "approach_no_ik" if len(pre[i]) == 0 else None)
+        q_p = (next(approaches[i], None) if approach else q_grasp[i]) if reason is None else None
+        if reason is None and q_p is None:
+            reason = "approach_blocked"
+        if reason is not None:
+            rejected[reason] += 1
             continue
-        checker = checker_for(float(table.preshape[g]))
-        found = _grasp_solution(sols, res.solutions(len(chunk) + i) if config.approach_distance > 0 else None,
-                                checker, q_ref, config, st)
-        if isinstance(found, str):
-            rejected[found] += 1
-            continue
-        out.append(_grasp(object_name, arm, table, int(g), poses, found, checker.q_rest, idx_arm, T_world_base))
+        out.append(_grasp(object_name, arm, table, int(g), poses, (q_grasp[i], q_p), checkers[i].q_rest, idx_arm,
+                          T_world_base))
+    st.lap("approach")
+
+
+def _approaches(pre: dict, q_grasp: dict, checkers: dict, resolution: float) -> dict:
+    """``i -> iterator`` over the pregrasp solutions ``pre[i] (P_i, n)`` (best first) that are
+    free of collisions and joined to ``q_grasp[i] (n,)`` by a clear straight motion
+    (:meth:`~cocoa_db.query.arm_motion.ArmCollisionModel.segment_valid`'s configurations): every
+    grasp's candidates in one screen per checker, then the motions from each grasp's first free
+    candidate in another (the usual answer); the motions of later candidates when needed."""
+    from cocoa_db.query.arm_motion import segment_points
+
+    pre = {i: p for i, p in pre.items() if len(p)}
+    screens = _screens(pre, checkers)
+    free = {}
+    for i, (verdict, start) in screens.items():
+        free[i] = [q for j, q in enumerate(pre[i]) if not verdict(start + j)]
+    segs = {i: segment_points(f[0], q_grasp[i], resolution) for i, f in free.items() if f}
+    motions = _screens(segs, checkers)
+    return {i: _clear_pregrasps(free[i], q_grasp[i], checkers[i], resolution, motions.get(i), len(segs.get(i, ())))
+            for i in free}
+
+
+def _clear_pregrasps(free, q_g, checker, resolution: float, first, n_first: int):
+    """The rows of ``free`` (collision-free pregrasp solutions, best first) joined to ``q_g`` by a
+    clear motion, lazily; ``first = (verdict, start)``: the screen holding the first one's motion
+    (``n_first`` configurations) from ``start``."""
+    for j, q in enumerate(free):
+        if j == 0:
+            verdict, start = first
+            clear = not any(verdict(start + k) for k in range(n_first))
+        else:
+            clear = checker.segment_valid(q, q_g, resolution)
+        if clear:
+            yield q
+
+
+def _screens(cands: dict, checkers: dict) -> dict:
+    """``i -> (verdict, start)``: one :meth:`~cocoa_db.query.arm_motion.ArmCollisionModel.screen`
+    per checker over all of its grasps' candidates ``cands[i] (S_i, n)``, ``cands[i][j]``
+    being its configuration ``start + j``."""
+    out, groups = {}, {}
+    for i in cands:
+        groups.setdefault(id(checkers[i]), []).append(i)
+    for members in groups.values():
+        verdict = checkers[members[0]].screen(np.concatenate([cands[i] for i in members]))
+        start = 0
+        for i in members:
+            out[i] = (verdict, start)
+            start += len(cands[i])
+    return out
 
 
 def _grasp(object_name: str, arm, table: GraspTable, g: int, poses: _GraspPoses, found, q_rest_full, idx_arm,

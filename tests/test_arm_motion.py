@@ -133,3 +133,73 @@ def test_held_object_is_checked(planner, robot):
     assert not planner.arm_checker("left_arm").in_collision(free.q_goal)
     with pytest.raises(PlanningFailed):
         planner.arm_motion("left_arm", None, free.q_goal, held=("can", T_tool_object))
+
+
+def _near_contact(checker, rng, n=60):
+    """Configurations 1e-3 and 1e-4 rad (along a line) from a collision boundary, bisected between a
+    free and a colliding configuration, on both sides, and random ones: ``(M, dof)``. (Not on
+    the boundary itself: there coal's verdicts depend on its tolerances and even differ between
+    pinocchio's broadphase and its pairwise loop.)"""
+    arm = checker.arm
+    qs = rng.uniform(arm.lower, arm.upper, size=(400, arm.dof))
+    hit = np.array([checker.in_collision(q) for q in qs])
+    free, blocked = qs[~hit], qs[hit]
+    out = [qs[:120]]
+    for a, b in zip(free[:n], blocked[:n]):
+        for _ in range(22):
+            m = (a + b) / 2
+            a, b = (a, m) if checker.in_collision(m) else (m, b)
+        d = (b - a) / np.linalg.norm(b - a)
+        out.append(np.array([a - 1e-3 * d, b + 1e-3 * d, a - 1e-4 * d, b + 1e-4 * d]))
+    return np.clip(np.concatenate(out), arm.lower, arm.upper)
+
+
+@pytest.mark.parametrize("case", ["touching", "held", "moved"])
+def test_batched_checks_agree_with_the_whole_model(planner, robot, case):
+    """The batched checks (the arm's poses in numpy, only the pairs whose boxes overlap, each by
+    pinocchio's narrowphase) give the whole-model check's verdict at every configuration,
+    near contacts included: with the gripper allowed to touch a mug, carrying a can, and after
+    the robot moved (set_placement)."""
+    arm = robot.manipulator("left_arm")
+    rng = np.random.default_rng({"touching": 1, "held": 2, "moved": 3}[case])
+    if case == "touching":
+        checker = planner.arm_checker(arm, touching="mug_1")
+    elif case == "held":
+        T_tool_object = np.eye(4)
+        T_tool_object[:3, 3] = (0.05, 0.0, -0.1)
+        checker = planner.arm_checker(arm, held=("can", T_tool_object))
+    else:
+        from cocoa_db.query import ArmCollisionModel
+
+        checker = ArmCollisionModel(robot, arm, planner.scene.collision_obstacles(), planner.q, planner.T_world_base,
+                                    reach_filter=False)
+        checker.in_collision_batch(np.zeros((1, arm.dof)))         # the cull built, then moved with the robot
+        T = planner.T_world_base.copy()
+        T[:3, 3] += (0.08, -0.05, 0.0)
+        q_rest = planner.q.copy()
+        q_rest[list(robot.manipulator("right_arm").indices)] += 0.3
+        checker.set_placement(T, q_rest)
+    qs = _near_contact(checker, rng)
+    whole = np.array([checker.in_collision(q) for q in qs])
+    assert 0.1 < whole.mean() < 0.9                                   # both verdicts, many at contact
+    np.testing.assert_array_equal(checker.in_collision_batch(qs), whole)
+    k = int(np.argmax(whole))
+    assert checker.first_collision(qs) == k
+    assert checker.screen(qs)(k) and not checker.screen(qs)(int(np.argmin(whole)))
+
+
+def test_segment_points_follow_the_tests_criterion():
+    """segment_valid's configurations: no joint moves more than the resolution between two of
+    them (the dense re-check's criterion), the goal included, the start not, coarse first."""
+    from cocoa_db.query.arm_motion import segment_points
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        qa, qb = rng.uniform(-2, 2, 7), rng.uniform(-2, 2, 7)
+        pts = segment_points(qa, qb, 0.01)
+        n = int(np.ceil(np.abs(qb - qa).max() / 0.01))
+        assert len(pts) == n and np.allclose(pts[0], qb)
+        t = np.sort(np.linalg.norm(pts - qa, axis=1)) / np.linalg.norm(qb - qa)
+        ordered = qa + np.outer(t, qb - qa)
+        assert np.abs(np.diff(np.vstack([qa, ordered]), axis=0)).max() <= 0.01 + 1e-12
+        assert np.abs(pts[1] - (qa + qb) / 2).max() < 0.01   # the middle right after the goal

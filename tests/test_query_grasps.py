@@ -172,3 +172,22 @@ def test_lazy_grasp_table(db):
     assert "contacts" not in vars(lazy) and "epsilon" in vars(lazy)
     assert np.array_equal(lazy.contacts, eager.contacts, equal_nan=True)
     assert lazy.object_name == eager.object_name and np.allclose(lazy.approach_axis_tool, eager.approach_axis_tool)
+
+
+def test_gripper_sweep_agrees_with_the_steps(mugs, robot):
+    """The gripper's approach check tries each part's sweep first (one check instead of one per
+    0.01 m); its verdict is the step-by-step check's on every stored grasp of three mugs, both
+    verdicts occurring."""
+    from cocoa_db.query.grasps import _grasp_poses
+
+    arm = robot.manipulator("left_arm")
+    fast, steps = [], []
+    for mug in ("mug_1", "mug_2", "mug_3"):
+        o = mugs.scene.object(mug)
+        table = mugs.grasp_table(arm, o.kind)
+        poses = _grasp_poses(robot, arm, table, o.T_world_object, mugs.T_world_base, mugs.q, 0.08)
+        for g in range(len(table)):
+            gc = mugs.gripper_checker(arm, float(table.preshape[g]), o.name)
+            for sweep, out in ((True, fast), (False, steps)):
+                out.append(gc.approach_clear(poses.Ts_world_tool[g], table.approach_axis_tool, 0.08, sweep=sweep))
+    assert fast == steps and 0 < sum(fast) < len(fast)
