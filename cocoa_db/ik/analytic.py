@@ -218,6 +218,11 @@ class AnalyticIK(SolverBase):
         must see."""
         if self._scalar is None or q_ref is not None:
             return None
+        kernel = self._gridsrs.kernel()
+        if kernel is not None and (free_values is not None or self.free_index is None):
+            q = kernel.one(T_base_tool, free_values)   # one value: validated in the kernel
+            if q is not None:
+                return q
         r = rigid_floats(T_base_tool)
         if r is None:
             return None
@@ -226,7 +231,6 @@ class AnalyticIK(SolverBase):
         vals = free_floats(free_values, self.free_index is not None)
         if vals is None:
             return None
-        kernel = self._gridsrs.kernel()
         if kernel is not None:
             return kernel.given(T_base_tool, np.array(vals))
         if len(vals) == 1:

@@ -352,6 +352,33 @@ def _given(T, C, K, vals):
     return _grid(T, C, K, vals, np.cos(vals), np.sin(vals))
 
 
+def _rigid(T):
+    """``lean.rigid_floats``'s test of a finite rigid transform ``T (4, 4)``, the same arithmetic."""
+    tot = 0.0
+    for i in range(4):
+        for j in range(4):
+            tot += T[i, j]
+    if not math.isfinite(tot):   # a NaN or an infinity makes the sum so
+        return False
+    a, b, c, d, e, f, g, h, i = T[0, 0], T[0, 1], T[0, 2], T[1, 0], T[1, 1], T[1, 2], T[2, 0], T[2, 1], T[2, 2]
+    for u in (a * a + d * d + g * g - 1.0, b * b + e * e + h * h - 1.0, c * c + f * f + i * i - 1.0,
+              a * b + d * e + g * h, a * c + d * f + g * i, b * c + e * f + h * i):
+        if abs(u) > 1e-6:
+            return False
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return det > 0.0 and abs(T[3, 0]) <= 1e-6 and abs(T[3, 1]) <= 1e-6 and abs(T[3, 2]) <= 1e-6 and abs(T[3, 3] - 1.0) <= 1e-6
+
+
+def _one(T, C, K, v):
+    """:func:`_given` for one free value ``v`` (0 without a free joint), validating here what
+    the numpy path's ``rigid_floats`` / ``free_floats`` do: count -2 for input the full path must see."""
+    vals = np.empty(1)
+    vals[0] = v
+    if not _rigid(T) or not math.isfinite(v) or (K[KF] < 0 and v != 0.0):
+        return -2, np.empty((0, K[KN]))
+    return _grid(T, C, K, vals, np.cos(vals), np.sin(vals))
+
+
 def _count(Ts, C, K, vals, cfs, sfs):
     """``(N, F)`` int: the number of solutions of each target ``Ts (N, 4, 4)`` per free value, -1
     where a candidate is a self-motion (the batched solver decides those)."""
@@ -392,7 +419,7 @@ def _solve_many(Ts, C, K, vals, cfs, sfs):
 #: True when the kernels can be compiled (numba installed, ``COCOA_DB_NUMBA`` not ``0``).
 ENABLED = accel.ENABLED
 _NAMES = ("_dot", "_perp", "_rot", "_inside", "_angle", "_unit", "_sp2", "_sp2_row", "_wrist", "_back",
-          "_shoulder", "_elbows", "_pose", "_grid", "_given", "_count", "_solve_many")
+          "_shoulder", "_elbows", "_pose", "_grid", "_given", "_rigid", "_one", "_count", "_solve_many")
 _loaded = False
 
 
@@ -427,6 +454,25 @@ class SRSKernel:
     def given(self, T: np.ndarray, vals: np.ndarray):
         """As :meth:`grid` for a few given free values ``vals (F,)``."""
         cnt, q = _given(_f64(T), self.C, self.K, _f64(vals))
+        return None if cnt < 0 else q
+
+    def one(self, T, free_value):
+        """``solve_one(T, free_values=free_value)``'s answer for one free value (a number or a
+        1-element float array; None for a chain without a free joint), or None where the full
+        path must decide: a self-motion, or input that is not a finite rigid ``(4, 4)`` float
+        transform and a finite value (the full path then raises the typed error)."""
+        if type(T) is not np.ndarray or T.shape != (4, 4) or T.dtype != np.float64:
+            return None
+        if free_value is None:
+            v = 0.0
+        elif type(free_value) is np.ndarray and free_value.size == 1 and free_value.ndim <= 1 \
+                and free_value.dtype.kind in "fi":
+            v = float(free_value.item())
+        elif isinstance(free_value, (float, int)) and not isinstance(free_value, bool):
+            v = float(free_value)
+        else:
+            return None
+        cnt, q = _one(_f64(T), self.C, self.K, v)
         return None if cnt < 0 else q
 
     def count(self, Ts: np.ndarray, vals: np.ndarray) -> np.ndarray:
