@@ -398,3 +398,73 @@ def test_client_connection_rules(client):
     with pytest.raises(CocoaError, match="did not answer") as exc:
         Client(f"http://127.0.0.1:{port}").request("GET", "/healthz")
     assert exc.value.reason == "unreachable"
+
+
+def test_msgpack_answer_is_the_json_answer(http, planner, placement):
+    """The Client's encoding (Accept: application/x-msgpack) carries the same answer as JSON,
+    the arrays as raw float64 (a navigation's trajectory), and the result rebuilt from either is the same."""
+    from cocoa_db.query.service import wire
+
+    body = {"goal": list(placement.base_pose), "seed": 2, "rate_hz": 25}
+    js = http.post("/v1/navigate", json=body)
+    mp = http.post("/v1/navigate", json=body, headers={"accept": wire.MSGPACK})
+    assert js.headers["content-type"] == wire.JSON and mp.headers["content-type"] == wire.MSGPACK
+    assert "accept" in mp.headers["vary"].lower()
+    a, b = js.json(), wire.decode(mp.content, mp.headers["content-type"])
+    assert len(mp.content) < 0.6 * len(js.content)
+    assert isinstance(b["trajectory"]["q"], np.ndarray) and b["trajectory"]["q"].dtype == np.float64
+    a.pop("plan_id"), b.pop("plan_id")
+    for key in ("planning_time_s", "simplification_time_s", "total_time_s"):   # the two queries' own timings
+        a.pop(key), b.pop(key)
+    assert set(a) == set(b)
+    for key in a:
+        if key == "trajectory":
+            for k in a[key]:
+                assert np.array_equal(np.asarray(a[key][k]), np.asarray(b[key][k])), k
+        else:
+            assert np.array_equal(np.asarray(a[key]), np.asarray(b[key])), key
+    ra, rb = wire.navigation_from_wire(js.json()), wire.navigation_from_wire(wire.decode(mp.content, wire.MSGPACK))
+    assert np.array_equal(ra.trajectory.q, rb.trajectory.q) and np.array_equal(ra.waypoints, rb.waypoints)
+    assert rb.trajectory.q.flags.writeable                    # rebuilt arrays are the caller's own
+    # errors stay JSON whatever the client asks
+    r = http.post("/v1/navigate", json={"goal": [5.9, 1.5]}, headers={"accept": wire.MSGPACK})
+    assert_error(r, 422, "InvalidInput", field="goal")
+
+
+def test_json_body_routes_path(http):
+    """The JSON-body routes answer without FastAPI's request handling (query/service/fastpath.py):
+    the same routes, schema and errors; a body that is not JSON is left to FastAPI (422)."""
+    from cocoa_db.query.service.fastpath import body_model_routes
+
+    schema = http.get("/openapi.json").json()
+    for path, model in (("/v1/grasps", "GraspsRequest"), ("/v1/base-poses", "BasePosesRequest"),
+                        ("/v1/navigate", "NavigateRequest"), ("/v1/arm-motion", "ArmMotionRequest")):
+        op = schema["paths"][path]["post"]
+        assert op["requestBody"]["content"]["application/json"]["schema"]["$ref"].endswith("/" + model)
+        assert op["responses"]["200"]["content"]["application/json"]["schema"]["$ref"].endswith(
+            model.replace("Request", "Response"))
+        assert wire_media(op) >= {"application/json", "application/x-msgpack"}
+    from fastapi.routing import APIRoute
+
+    async def one(req: m.GraspsRequest):
+        return None
+
+    async def with_query(req: m.GraspsRequest, n: int = 0):
+        return None
+
+    table = body_model_routes([APIRoute("/a", one, methods=["POST"]), APIRoute("/b", with_query, methods=["POST"]),
+                               APIRoute("/c/{x}", one, methods=["POST"]), APIRoute("/d", one, methods=["GET"])])
+    assert set(table) == {"/a"} and table["/a"][0] is m.GraspsRequest
+    # charset parameter: still the JSON path; no content type: FastAPI's strict rule, a typed 422
+    ok = http.post("/v1/base-poses", content=b'{"target": "knife", "n": 1}',
+                   headers={"content-type": "application/json; charset=utf-8"})
+    assert ok.status_code == 200 and len(ok.json()["placements"]) == 1
+    assert_error(http.post("/v1/base-poses", content=b'{"target": "knife"}', headers={"content-type": "text/plain"}),
+                 422, "InvalidInput")
+    assert_error(http.post("/v1/base-poses", content=b"", headers={"content-type": "application/json"}), 422, "InvalidInput")
+    assert_error(http.post("/v1/base-poses", json={"target": "knife", "n": 0}), 422, "InvalidInput", field="n")
+    assert_error(http.post("/v1/base-poses", json=[1, 2]), 422, "InvalidInput")
+
+
+def wire_media(op) -> set:
+    return set(op["responses"]["200"]["content"])

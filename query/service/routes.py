@@ -126,10 +126,17 @@ def add_ik_route(app: FastAPI, w) -> None:
         return await w.run(solve, req.timeout_s)
 
 
+#: the planner routes' answers: JSON (the response model), or msgpack for a client that asks (:mod:`.wire`)
+PACKED = {**ERRORS, 200: {"content": {wire.MSGPACK: {"schema": {"type": "string", "format": "binary", "description":
+    "with 'Accept: application/x-msgpack': the same answer in msgpack, each numeric array (a trajectory's t, q, qd) "
+    "as extension type 1: 1 byte len(dtype), the numpy dtype string ('<f8'), 1 byte ndim, ndim little-endian "
+    "uint64 sizes, the C-order data"}}}}}
+
+
 def add_planner_routes(app: FastAPI, w) -> None:
     cfg = w.config
 
-    @app.post("/v1/grasps", response_model=m.GraspsResponse, responses=ERRORS, tags=["queries"])
+    @app.post("/v1/grasps", response_model=m.GraspsResponse, responses=PACKED, tags=["queries"])
     async def grasps(req: m.GraspsRequest):
         """The valid grasps of a scene object from a base pose, best first (``Planner.grasps``)."""
         def query():
@@ -148,7 +155,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
 
         return await w.run(query, req.timeout_s)
 
-    @app.post("/v1/base-poses", response_model=m.BasePosesResponse, responses=ERRORS, tags=["queries"])
+    @app.post("/v1/base-poses", response_model=m.BasePosesResponse, responses=PACKED, tags=["queries"])
     async def base_poses(req: m.BasePosesRequest):
         """Verified base placements from which an arm reaches an object or a tool pose (``Planner.base_poses``)."""
         def query():
@@ -166,7 +173,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
 
         return await w.run(query, req.timeout_s)
 
-    @app.post("/v1/navigate", response_model=m.NavigateResponse, responses=ERRORS, tags=["queries"])
+    @app.post("/v1/navigate", response_model=m.NavigateResponse, responses=PACKED, tags=["queries"])
     async def navigate(req: m.NavigateRequest):
         """A collision-free base motion, simplified, blended and time-parameterised (``Planner.navigate``)."""
         budget = cfg.timeout_s if req.timeout_s is None else req.timeout_s
@@ -186,7 +193,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
 
         return await w.run(query, req.timeout_s)
 
-    @app.post("/v1/arm-motion", response_model=m.ArmMotionResponse, responses=ERRORS, tags=["queries"])
+    @app.post("/v1/arm-motion", response_model=m.ArmMotionResponse, responses=PACKED, tags=["queries"])
     async def arm_motion(req: m.ArmMotionRequest):
         """A collision-free motion of one arm to joints or a tool pose (``Planner.arm_motion``)."""
         budget = cfg.timeout_s if req.timeout_s is None else req.timeout_s

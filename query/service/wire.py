@@ -120,7 +120,15 @@ def encode(d: dict, media_type: str = JSON) -> bytes:
         return msgpack.packb(d, default=_pack_default)
     import orjson
 
-    return orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY)
+    return orjson.dumps(d, option=orjson.OPT_SERIALIZE_NUMPY, default=_json_default)
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):      # what orjson's numpy mode leaves: not C-contiguous, other dtypes
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"{type(obj).__name__} has no JSON form")
 
 
 def decode(data: bytes, media_type: str = JSON) -> dict:

@@ -1,0 +1,141 @@
+"""The service's two answer encodings (query/service/wire.py) and the Client's own HTTP/1.1
+reader (query/client.py), without a running service: a stdlib HTTP server answers the shapes
+an HTTP/1.1 server may send (chunked, no body, 100 Continue, close-delimited)."""
+
+from __future__ import annotations
+
+import http.server
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("msgpack", reason="msgpack is not installed (it comes with distributed, a runtime dependency)")
+
+from cocoa_db.query.client import _Connections  # noqa: E402
+from cocoa_db.query.service import wire  # noqa: E402
+
+
+def test_encode_decode_both_ways():
+    rng = np.random.default_rng(3)
+    d = {"a": rng.normal(size=(5, 3)), "b": np.arange(4, dtype=np.int32), "c": np.float64("nan"), "d": [1, "x", None],
+         "e": {"f": rng.normal(size=0), "g": np.int64(7), "h": True}, "i": rng.normal(size=(2, 3, 2))[:, ::2]}
+    back = wire.decode(wire.encode(d, wire.MSGPACK), wire.MSGPACK + "; q=1")
+    for key in ("a", "b", "i"):
+        assert back[key].dtype == np.asarray(d[key]).dtype and np.array_equal(back[key], d[key])
+    assert np.isnan(back["c"]) and back["d"] == [1, "x", None] and back["e"]["g"] == 7 and back["e"]["h"] is True
+    assert back["e"]["f"].shape == (0,)
+    js = wire.decode(wire.encode(d))                      # JSON: lists, NaN as null (strict JSON)
+    assert js["a"] == d["a"].tolist() and js["c"] is None and js["i"] == d["i"].tolist()
+    with pytest.raises(TypeError, match="msgpack"):
+        wire.encode({"x": object()}, wire.MSGPACK)
+    import msgpack
+
+    evil = msgpack.packb({"x": msgpack.ExtType(wire.NDARRAY_EXT, bytes((3,)) + b"|O8" + bytes((1,)) + bytes(8))})
+    with pytest.raises(ValueError, match="only numbers"):
+        wire.decode(evil, wire.MSGPACK)
+
+
+def test_table_reads_rows_like_numpy():
+    rows = np.random.default_rng(0).normal(size=(7, 3)).tolist()
+    assert np.array_equal(wire._table(rows), np.array(rows))
+    assert np.isnan(wire._table([[1.0, None], [2.0, 3.0]])[0, 1])
+    for ragged in ([[1.0, 2.0], [3.0], [4.0, 5.0, 6.0]], [[1.0], [2.0, 3.0]]):   # never silently cut or padded
+        with pytest.raises(ValueError):
+            wire._table(ragged)
+
+
+class _Shapes(http.server.BaseHTTPRequestHandler):
+    protocol_version = "HTTP/1.1"
+
+    def do_GET(self):
+        w = self.wfile.write
+        if self.path == "/chunked":
+            w(b"HTTP/1.1 200 OK\r\ntransfer-encoding: chunked\r\ncontent-type: application/json\r\n\r\n"
+              b"4\r\n{\"a\"\r\n6;ext=1\r\n: [1, \r\n3\r\n2]}\r\n0\r\nx-trailer: 1\r\n\r\n")
+        elif self.path == "/empty":
+            w(b"HTTP/1.1 204 No Content\r\ncontent-length: 0\r\n\r\n")
+        elif self.path == "/continue":
+            w(b"HTTP/1.1 100 Continue\r\n\r\nHTTP/1.1 200 OK\r\ncontent-length: 9\r\n\r\n{\"b\": 2}\n")
+        elif self.path == "/until-close":
+            w(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\n\r\n{\"c\": 3}")
+            self.close_connection = True
+        elif self.path == "/truncated":
+            w(b"HTTP/1.1 200 OK\r\ncontent-length: 100\r\n\r\n{\"d\"")
+            self.close_connection = True
+        self.wfile.flush()
+
+    def log_message(self, *args):
+        pass
+
+
+@pytest.fixture()
+def shapes():
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Shapes)
+    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{srv.server_address[1]}"
+    srv.shutdown()
+    srv.server_close()
+
+
+def test_client_reads_every_answer_shape(shapes):
+    from cocoa_db.errors import CocoaError
+
+    c = _Connections(shapes, {}, 10.0, 5.0)
+    try:
+        for _ in range(2):   # and again on the kept-open connection
+            r = c.request("GET", "/chunked", None)
+            assert r.status_code == 200 and r.json() == {"a": [1, 2]}
+            r = c.request("GET", "/empty", None)
+            assert r.status_code == 204 and r.content == b""
+            r = c.request("GET", "/continue", None)
+            assert r.status_code == 200 and r.json() == {"b": 2}
+        conn = c._local.conn
+        assert c.request("GET", "/until-close", None).json() == {"c": 3}
+        assert c._local.conn is None and conn.sock is None          # not reused after a close-delimited body
+        with pytest.raises(CocoaError, match="did not answer") as exc:
+            c.request("GET", "/truncated", None)
+        assert exc.value.reason == "unreachable"
+        assert c.request("GET", "/empty", None).status_code == 204  # a new connection after the failure
+    finally:
+        c.close()
+
+
+def test_client_request_is_one_write():
+    """Request line, headers and body leave in one send (two writes each wake the server)."""
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        c = _Connections(f"http://127.0.0.1:{srv.getsockname()[1]}", {"authorization": "Bearer t"}, 10.0, 5.0)
+        sent = []
+        real = socket.socket.sendall
+
+        def spy(sock, data, *a):
+            sent.append(bytes(data))
+            return real(sock, data, *a)
+
+        done = threading.Event()
+
+        def answer():
+            conn, _ = srv.accept()
+            with conn:
+                data = b""
+                while not data.endswith(b'{"x":1}'):
+                    data += conn.recv(4096)
+                conn.send(b"HTTP/1.1 200 OK\r\ncontent-length: 2\r\n\r\n{}")   # not the spied sendall
+                done.wait(5)
+
+        t = threading.Thread(target=answer)
+        t.start()
+        socket.socket.sendall = spy
+        try:
+            assert c.request("POST", "/v1/x", b'{"x":1}').json() == {}
+        finally:
+            socket.socket.sendall = real
+            done.set()
+            t.join()
+            c.close()
+    assert len(sent) == 1 and sent[0].startswith(b"POST /v1/x HTTP/1.1\r\n") and sent[0].endswith(b'\r\n\r\n{"x":1}')
+    assert b"authorization: Bearer t\r\n" in sent[0] and b"content-length: 7\r\n" in sent[0]
