@@ -14,7 +14,8 @@ def serve(config: ServiceConfig, *, log_level: str = "info") -> None:
     import uvicorn
 
     os.environ[CONFIG_ENV] = config.to_json()
-    fast = {"http": config.http, "loop": config.loop}
+    # below info, no access log at all: uvicorn builds each line's arguments (the path quoted) before its level check
+    fast = {"http": config.http, "loop": config.loop, "access_log": log_level in ("trace", "debug", "info")}
     if config.workers == 1:
         uvicorn.run(create_app(config), host=config.host, port=config.port, log_level=log_level, **fast)
         return
