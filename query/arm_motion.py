@@ -335,15 +335,15 @@ class ArmCollisionModel:
         """``verdict(i) -> bool``, whether configuration ``qs_arm[i]`` (``(K, n)``) collides: the
         cull of all K done at once (:class:`~cocoa_db.collision.ArmPairs`), each verdict's
         narrowphase when asked, on only the pairs live there (pinocchio's, so the verdicts of
-        checking every pair). Without the cull (a joint it does not model), one whole-model
-        check per verdict."""
+        checking every pair). Fewer than ``_SCREEN_MIN`` configurations, or without the cull (a
+        joint it does not model): one whole-model check per verdict."""
         qs = np.atleast_2d(np.asarray(qs_arm, dtype=float))
         if self._pairs is None:
             from cocoa_db.collision import ArmPairs
 
             ap = ArmPairs(self.model, self.geom_model, self.geom_data, self.arm.joint_names, self._q_pin)
             self._pairs = ap if ap.supported else False
-        if not self._pairs:
+        if not self._pairs or len(qs) < _SCREEN_MIN:
             return lambda i: self.in_collision(qs[i])
         pin, model, data, gm, gd = self._pin, self.model, self.data, self.geom_model, self.geom_data
         parts: dict = {}   # block of _SCREEN_BLOCK configurations -> (pair ids, (B, L) live), culled when first asked
@@ -376,6 +376,8 @@ class ArmCollisionModel:
 
 #: configurations culled together by :meth:`ArmCollisionModel.screen` (long dense paths in blocks)
 _SCREEN_BLOCK = 256
+#: fewer configurations than this are checked one by one (the cull's numpy costs ~8 broadphase checks)
+_SCREEN_MIN = 10
 
 
 def segment_points(qa, qb, resolution: float) -> np.ndarray:
