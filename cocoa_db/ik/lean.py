@@ -568,9 +568,10 @@ class GridSRS:
         rot = s.rot_inv[f]
         qv = dW
         if s.lead_free and s.free_first:   # g, h and W - p_f back through the free joint at once: (3, F)
-            N, pf = s.N, s.pts[f]
+            N, pf, F = s.N, s.pts[f], len(cf)
             Y = rot(cf, sf, *(np.array([[g[i]], [h[i]], [W[i] - pf[i]]]) for i in range(3)))
-            g, h, y = (tuple(t[k] if t.shape[1] > 1 else float(t[k, 0]) for t in Y) for k in range(3))
+            # a component the rotation leaves alone stays (3, 1): a float (one free value: all (1,) rows)
+            g, h, y = (tuple(t[k] if t.shape[1] > 1 or F == 1 else float(t[k, 0]) for t in Y) for k in range(3))
             qv = (y[0] + pf[0] - N[0], y[1] + pf[1] - N[1], y[2] + pf[2] - N[2])
         else:
             if s.lead_free:
