@@ -346,19 +346,22 @@ class ArmCollisionModel:
         if not self._pairs or len(qs) < _SCREEN_MIN:
             return lambda i: self.in_collision(qs[i])
         pin, model, data, gm, gd = self._pin, self.model, self.data, self.geom_model, self.geom_data
-        parts: dict = {}   # block of _SCREEN_BLOCK configurations -> (pair ids, (B, L) live), culled when first asked
+        parts: dict = {}   # block of _SCREEN_BLOCK configurations -> (pair ids, (B, L) live, (B,) any live)
 
         def verdict(i: int) -> bool:
             self.n_checks += 1
             b, r = divmod(i, _SCREEN_BLOCK)
-            if b not in parts:
-                parts[b] = self._pairs.live(*self._pairs.boxes(qs[b * _SCREEN_BLOCK:(b + 1) * _SCREEN_BLOCK]))
-            ids, hit = parts[b]
-            pairs = ids[hit[r]]
-            if len(pairs) == 0:
+            part = parts.get(b)
+            if part is None:
+                ids, hit = self._pairs.live(*self._pairs.boxes(qs[b * _SCREEN_BLOCK:(b + 1) * _SCREEN_BLOCK]))
+                part = parts[b] = (ids, hit, hit.any(axis=1).tolist())
+            if not part[2][r]:
                 return False
             pin.updateGeometryPlacements(model, data, gm, gd, self._q(qs[i]))
-            return any(pin.computeCollision(gm, gd, int(k)) for k in pairs)
+            for k in part[0][part[1][r]].tolist():
+                if pin.computeCollision(gm, gd, k):
+                    return True
+            return False
 
         return verdict
 
