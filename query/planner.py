@@ -71,7 +71,7 @@ class _SharedShapeObstacle(Obstacle):
 #: coal shapes of obstacle geometry shared by every Planner of the process: (kind, size, id(mesh))
 #: -> (mesh, shape); the entry holds the mesh, so its id is not reused while it is kept
 _SHAPES: OrderedDict = OrderedDict()
-_MAX_SHAPES = 256
+_MAX_SHAPES = 64           # a long-lived process (the service) keeps at most this many beyond its Planners
 
 
 class _ShapeMemo(dict):
