@@ -218,24 +218,26 @@ class ArmPairs:
 
     def __init__(self, model, geom_model, geom_data, arm_joint_names, q_pin_rest, margin: float = 1e-4):
         arm_ids = [model.getJointId(j) for j in arm_joint_names]
-        self.supported = all(model.joints[j].shortname() in _AXES for j in arm_ids)
+        joints, self._parents = model.joints, list(model.parents)   # (each access converts the whole vector)
+        kinds = [joints[j].shortname() for j in arm_ids]
+        self.supported = all(k in _AXES for k in kinds)
         self.model, self.geom_model, self.margin = model, geom_model, float(margin)
         moving = []
         for jid in range(1, model.njoints):   # pinocchio's order: parents first
-            if jid in arm_ids or model.parents[jid] in moving:
+            if jid in arm_ids or self._parents[jid] in moving:
                 moving.append(jid)
         self._arm_ids, self._moving_joints = arm_ids, moving
-        self._axis = [_AXES.get(model.joints[j].shortname(), 0) for j in arm_ids]
+        self._axis = [_AXES.get(k, 0) for k in kinds]
         gobjs = geom_model.geometryObjects
         self._moving = [g for g, o in enumerate(gobjs) if o.parentJoint in moving]
         mslot = {g: k for k, g in enumerate(self._moving)}
         self._static = [g for g in range(len(gobjs)) if g not in mslot]
         sslot = {g: k for k, g in enumerate(self._static)}
         ms, mm = [], []
-        for k, cp in enumerate(geom_model.collisionPairs):
-            if not geom_data.activeCollisionPairs[k]:
+        active = list(geom_data.activeCollisionPairs)
+        for k, (a, b) in enumerate([(cp.first, cp.second) for cp in geom_model.collisionPairs]):
+            if not active[k]:
                 continue
-            a, b = cp.first, cp.second
             if a in mslot and b in mslot:
                 mm.append((mslot[a], mslot[b], k))
             elif a in mslot or b in mslot:
@@ -253,18 +255,19 @@ class ArmPairs:
         model, gobjs = self.model, self.geom_model.geometryObjects
         data = model.createData()
         pin.forwardKinematics(model, data, np.asarray(q_pin_rest, dtype=float))
+        placements, oMi, liMi = model.jointPlacements, data.oMi, data.liMi
         arm = {j: k for k, j in enumerate(self._arm_ids)}
         anchor, fixed = {}, {}   # moving joint -> (arm joint index or -1, its pose in that joint's frame)
         for j in self._moving_joints:
-            p = model.parents[j]
+            p = self._parents[j]
             if p in arm:
                 up, F = arm[p], np.eye(4)
             elif p in anchor:
                 up, F = anchor[p], fixed[p]
             else:
-                up, F = -1, data.oMi[p].homogeneous
+                up, F = -1, oMi[p].homogeneous
             anchor[j] = up
-            fixed[j] = F @ (model.jointPlacements[j].homogeneous if j in arm else data.liMi[j].homogeneous)
+            fixed[j] = F @ (placements[j].homogeneous if j in arm else liMi[j].homogeneous)
         self._chain = [(anchor[j], fixed[j]) for j in self._arm_ids]   # T_j = T_anchor @ C_j @ R_axis(q_j)
         self.supported &= all(up < k for k, (up, _) in enumerate(self._chain))   # parents first
         place, box, self._ganchor = [], [], []
@@ -279,7 +282,7 @@ class ArmPairs:
         self._gc = np.einsum("gij,gj->gi", place[:, :3, :3], (box[:, 0] + box[:, 1]) / 2) + place[:, :3, 3]
         self._gh = np.einsum("gij,gj->gi", np.abs(place[:, :3, :3]), (box[:, 1] - box[:, 0]) / 2) + self.margin
         self._ganchor = np.array(self._ganchor, dtype=int)
-        boxes = [_world_box(_local_box(gobjs[g].geometry), data.oMi[gobjs[g].parentJoint].homogeneous @
+        boxes = [_world_box(_local_box(gobjs[g].geometry), oMi[gobjs[g].parentJoint].homogeneous @
                             gobjs[g].placement.homogeneous) for g in self._static]
         self._sbox = np.array(boxes).reshape(-1, 2, 3)
 
