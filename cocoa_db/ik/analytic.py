@@ -394,8 +394,8 @@ class AnalyticIK(SolverBase):
 
     def _staged(self, accept):
         """For an :class:`~cocoa_db.self_collision.ArmSelfCollision` ``accept`` (Transform6D,
-        numba present): ``(tables, the tables over joints solved before the wrist, the others
-        packed for the kernel, the kernel's constants)``, cached per tables; else None."""
+        numba present): ``(tables, the joints they look up, the kernel's constants, the
+        kernel)``, cached per tables; else None."""
         from cocoa_db.self_collision import ArmSelfCollision
 
         if not isinstance(accept, ArmSelfCollision) or self.ik_type != "Transform6D":
@@ -408,66 +408,49 @@ class AnalyticIK(SolverBase):
         kernel = wrist_count.kernel()
         if kernel is None:
             return None
-        st = self.structure
-        before = {*st.pair, st.elbow} | ({st.free_index} if st.free_index is not None else set())
-        early = tuple(t for t in accept.tables if set(t.joints) <= before)
-        late = tuple(t for t in accept.tables if not set(t.joints) <= before)
-        self._staged_cache = (accept, early, accept.packed(late), wrist_count.pack(self), kernel)
+        need = {j for t in accept.tables for j in t.joints}
+        self._staged_cache = (accept, need, wrist_count.pack(self), kernel)
         return self._staged_cache
 
     def _count_staged(self, T, fv, qr, staged):
         """:meth:`count_solutions` of one chunk with self-collision tables ``staged``
-        (:meth:`_staged`): numpy to the shoulder step, the tables over those joints, then the
-        compiled wrist step; rows on a self-motion take the numpy wrist and the whole filter."""
-        sc, early, packed, (C, K), kernel = staged
+        (:meth:`_staged`): numpy to the shoulder candidates, the compiled loop
+        (:mod:`cocoa_db.ik.wrist_count`) for the shoulder pair and the wrist, then numpy for the
+        angles the tables look up; candidates on a self-motion take the numpy path."""
+        sc, need, (C, K), kernel = staged
         n_p = len(T)
-        st = self.structure
-        f, (a, b), e = self.free_index, st.pair, st.elbow
         counts = np.zeros(n_p, dtype=np.int64)
         free = self._free_values(fv)
         W, u_pt = self._position_target(T, qr)
         elbow = self._elbow_stage(W, u_pt)
         cand = None if elbow is None else self._shoulder_candidates(W, elbow, free)
-        shoulder = None if cand is None else self._shoulder_stage(cand[3], cand[4], True)
-        if shoulder is None:
+        if cand is None:
             return counts
-        c_e, c_pose, c_key = cand[:3]
-        ci, rot_a, rot_b, th_a, th_b, deg_b, sing = shoulder
-        s_pose, s_key, s_e = c_pose[ci], c_key[ci], c_e[ci]
-        th_e = elbow.theta[s_e]
-        pre = {a: self._clip(a, th_a), b: self._clip(b, th_b), e: self._clip(e, th_e)}
-        if f is not None:
-            pre[f] = free.values[s_key]
-        ok = np.ones(len(ci), dtype=bool)
-        for t in early:
-            ok &= ~t.lookup_columns(pre)
-        ok |= deg_b     # joint b still moves along a straight elbow's self-motion: decided below
-        rows = np.flatnonzero(ok)
-        s_pose, s_key, s_e, th_a, th_b, th_e, deg_b, sing = (x[rows] for x in (s_pose, s_key, s_e, th_a, th_b, th_e,
-                                                                               deg_b, sing))
-        rots = {a: (rot_a[0][rows], rot_a[1][rows]), b: (rot_b[0][rows], rot_b[1][rows]),
-                e: (elbow.cos[s_e], elbow.sin[s_e])}
-        if f is not None:
-            rots[f] = (free.cos[s_key], free.sin[s_key])
-        handback = deg_b.copy()
-        kr = np.flatnonzero(~deg_b)
-        if len(kr):
-            w0 = st.wrist[0]
-            CS = np.empty((w0, 2, len(kr)))
-            for j in range(w0):
-                CS[j, 0], CS[j, 1] = rots[j][0][kr], rots[j][1][kr]
-            Rt = T[:, :3, :3]
-            qpre = np.zeros((len(kr), self.n))
-            for j, col in pre.items():
-                qpre[:, j] = col[rows[kr]]
-            hb = np.zeros(len(kr), dtype=bool)
-            kernel(C, K, s_pose[kr], CS, Rt @ self._MRt_pw, Rt @ self._MRt_v, qpre, *packed, counts, hb)
-            handback[kr] = hb
+        c_e, c_pose, c_key, p, qv = cand
+        Rt = T[:, :3, :3]
+        flat = [np.ascontiguousarray(x, dtype=float) for x in (*p, *qv)]
+        handback = np.zeros(len(c_e), dtype=bool)
+        out = np.empty((11, 4 * len(c_e)))
+        S = kernel(C, K, c_pose, c_key, c_e, *flat, free.cos, free.sin, elbow.cos, elbow.sin,
+                   Rt @ self._MRt_pw, Rt @ self._MRt_v, out, handback)
+        # the joint values the tables look up, by numpy's atan2 as in solve(), then the lookups
+        r = out[10, :S].astype(np.int64)
+        (a, b), (w0, w1, w2) = self.structure.pair, self.structure.wrist
+        cols = {j: self._clip(j, self._output_angle(j, out[2 * k, :S], out[2 * k + 1, :S]))
+                for k, j in enumerate((a, b, w0, w1, w2)) if j in need}
+        if self.free_index in need:
+            cols[self.free_index] = free.values[c_key[r]]
+        if self.structure.elbow in need:
+            cols[self.structure.elbow] = self._clip(self.structure.elbow, elbow.theta[c_e[r]])
+        ok = np.ones(S, dtype=bool)
+        for t in sc.tables:
+            ok &= ~t.lookup_columns(cols)
+        counts = np.bincount(c_pose[r[ok]], minlength=n_p)
         if handback.any():
             h = np.flatnonzero(handback)
-            pose, q = self._wrist(T, n_p, s_pose[h], s_key[h], free.values, {j: (c[h], s[h]) for j, (c, s) in rots.items()},
-                                  {a: th_a[h], b: th_b[h], e: th_e[h]}, sing[h], True, deg_b=deg_b[h])[:2]
-            counts += np.bincount(pose[sc.free(q)], minlength=n_p)
+            sub = (c_e[h], c_pose[h], c_key[h], V.take(p, h), V.take(qv, h))
+            res = self._from_candidates(T, n_p, qr, elbow, free, sub, True)
+            counts += np.bincount(res[0][sc.free(res[1])], minlength=n_p)
         return counts
 
     def _chunks(self, n: int):
@@ -554,10 +537,6 @@ class AnalyticIK(SolverBase):
         if self.ik_type == "Rotation3D":
             return self._run_rotation(T, fv, qr, want)
         n_p = len(T)
-        st = self.structure
-        f = self.free_index
-        a, b = st.pair
-        e = st.elbow
         free = self._free_values(fv)
         W, u_pt = self._position_target(T, qr)
         elbow = self._elbow_stage(W, u_pt)
@@ -566,6 +545,15 @@ class AnalyticIK(SolverBase):
         cand = self._shoulder_candidates(W, elbow, free)
         if cand is None:
             return self._empty(n_p, want)
+        return self._from_candidates(T, n_p, qr, elbow, free, cand, want)
+
+    def _from_candidates(self, T, n_p, qr, elbow: _ElbowSolutions, free: _FreeValues, cand, want: bool):
+        """Steps 3 and 4 of :meth:`_run` for the shoulder candidates ``cand`` (of
+        :meth:`_shoulder_candidates`)."""
+        st = self.structure
+        f = self.free_index
+        a, b = st.pair
+        e = st.elbow
         c_e, c_pose, c_key, p, qv = cand
         shoulder = self._shoulder_stage(p, qv, want)
         if shoulder is None:

@@ -32,17 +32,16 @@ from cocoa_db import accel
 from cocoa_db.ik import _vec as V
 
 # ----- layout of the float constants C --------------------------------------------------------
-# per joint j (MAXJ of them) at J0 + 12 j: axis (3), inside test (mode-free floats: cm, sm, chch),
-# limits (lo, hi), wide (mid), 3 spare
 MAXJ = 7
 WR = 0            # wrist subproblem 2: w1 (3) w2 (3) n (3) m1 (3) w12 D nn
 WRP = 15          # P1 P2 Pn Pm2 of the last wrist axis
 VREF, VPERP = 19, 22
-J0 = 25
+SH = 25           # shoulder subproblem 2: w1 (3) w2 (3) n (3) m1 (3) m2 (3) w12 D nn
+J0 = 43           # per joint j at J0 + JW j: axis (3), inside test (cos mid, sin mid, cos^2 half), lo, hi, mid
 JW = 12
 NC = J0 + JW * MAXJ
-# ----- int constants K: per joint at 12 + 3 j: axis code, inside mode, flags (1 wide, 2 clip)
-KN, KW0, KW1, KW2 = 0, 1, 2, 3
+# ----- int constants K: joints, then per joint at KJ0 + 3 j: axis code, inside mode, flags (1 wide, 2 clip)
+KN, KW0, KW1, KW2, KF, KA, KB, KE = range(8)
 KJ0 = 12
 NK = KJ0 + 3 * MAXJ
 
@@ -63,7 +62,11 @@ def pack(ik) -> tuple[np.ndarray, np.ndarray]:
     C[WR + 12:WR + 15] = (kw["w12"], kw["D"], kw["nn"])
     C[WRP:WRP + 4] = ik._wrP
     C[VREF:VREF + 3], C[VPERP:VPERP + 3] = ik._vref, ik._vref_perp
+    sh = ik._sh
+    C[SH:SH + 15] = np.concatenate([sh["w1"], sh["w2"], sh["n"], sh["m1"], sh["m2"]])
+    C[SH + 15:SH + 18] = (sh["w12"], sh["D"], sh["nn"])
     K[KN], (K[KW0], K[KW1], K[KW2]) = st.n, st.wrist
+    K[KF], (K[KA], K[KB]), K[KE] = -1 if st.free_index is None else st.free_index, st.pair, st.elbow
     check = ik.config.check_limits
     tol = ik.config.limit_tol
     for j in range(st.n):
@@ -176,42 +179,10 @@ def _inside(C, K, j, y, x):
 
 def _unit(y, x):
     """``AnalyticIK._cos_sin`` without a degenerate row."""
-    h = math.hypot(x, y)
+    h = math.sqrt(x * x + y * y)    # hypot's result to an ulp, at a quarter of its cost
     if not h > 0.0:
         h = 1.0
     return x / h, y / h
-
-
-def _angle(C, K, j, y, x):
-    """The joint value the tables see: ``_output_angle`` then ``_clip``."""
-    o = J0 + JW * j
-    flags = K[KJ0 + 3 * j + 2]
-    th = math.atan2(y, x)
-    if flags & 1:
-        th = th + 2.0 * math.pi * np.rint((C[o + 8] - th) / (2.0 * math.pi))
-    if flags & 2:
-        th = min(max(th, C[o + 6]), C[o + 7])
-    return th
-
-
-def _collides(q, tj, tlo, tst, twrap, tsize, toff, cells):
-    """Any table of the packed set calls ``q (n,)`` colliding (:meth:`PairTable.lookup`)."""
-    for t in range(tj.shape[0]):
-        flat = 0
-        for k in range(2):
-            j = tj[t, k]
-            if j < 0:
-                continue
-            size = tsize[t, k]
-            i = np.int64(np.rint((q[j] - tlo[t, k]) / tst[t, k]))
-            if twrap[t, k]:
-                i = i % size
-            else:
-                i = min(max(i, 0), size - 1)
-            flat = flat * size + i
-        if cells[toff[t] + flat]:
-            return True
-    return False
 
 
 def _sp2_args(C, G, alpha, beta, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1):
@@ -238,74 +209,114 @@ def _sp2_args(C, G, alpha, beta, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1):
     return y2, x2, y1, x1
 
 
-def _count(C, K, pose, CS, g, h, qpre, tj, tlo, tst, twrap, tsize, toff, cells, counts, handback):
-    """Add each shoulder row's accepted solutions to ``counts[pose[row]]``; flag the rows with
-    the wrist axes in line in ``handback`` (the numpy path solves them)."""
-    n, w0, w1, w2 = K[KN], K[KW0], K[KW1], K[KW2]
+def _wrist_row(C, K, cs, gx, gy, gz, hx, hy, hz, out, cnt):
+    """Step 4 for one shoulder solution (``cs (n, 2)``: cosine and sine of each joint before the
+    wrist; ``g``, ``h``: the target's two directions, ``AnalyticIK._wrist_frame_vectors``):
+    each wrist solution within the limits writes the atan2 arguments of its three angles to
+    rows 4-9 of column ``cnt`` of ``out``. Returns the next free column, or -1 when the wrist
+    axes are in line (a self-motion: the numpy path decides)."""
+    w0, w1, w2 = K[KW0], K[KW1], K[KW2]
+    for j in range(w0):       # back through the joints before the wrist, in order
+        gx, gy, gz = _rot_inv(C, K, j, cs[j, 0], cs[j, 1], gx, gy, gz)
+        hx, hy, hz = _rot_inv(C, K, j, cs[j, 0], cs[j, 1], hx, hy, hz)
     w12, D, nn = C[WR + 12], C[WR + 13], C[WR + 14]
     P1, P2, Pn, Pm2 = C[WRP], C[WRP + 1], C[WRP + 2], C[WRP + 3]
-    snap2 = 1e-7 * 1e-7
-    q = np.zeros(n)
-    need = np.zeros(n, dtype=np.bool_)   # the wrist angles some table looks up
-    for t in range(tj.shape[0]):
-        for k in range(2):
-            if tj[t, k] >= 0:
-                need[tj[t, k]] = True
-    for r in range(pose.shape[0]):
-        p = pose[r]
-        gx, gy, gz = g[p, 0], g[p, 1], g[p, 2]
-        hx, hy, hz = h[p, 0], h[p, 1], h[p, 2]
-        for j in range(w0):       # back through the joints before the wrist, in order
-            c, s = CS[j, 0, r], CS[j, 1, r]
-            gx, gy, gz = _rot_inv(C, K, j, c, s, gx, gy, gz)
-            hx, hy, hz = _rot_inv(C, K, j, c, s, hx, hy, hz)
-        Q1 = _dot(C, WR, gx, gy, gz)
-        Q2 = _dot(C, WR + 3, gx, gy, gz)
-        Qn = _dot(C, WR + 6, gx, gy, gz)
-        Qm1 = _dot(C, WR + 9, gx, gy, gz)
-        qperp = _perp2(C, WR, gx, gy, gz, Q1)
-        if qperp <= 1e-16:
+    Q1 = _dot(C, WR, gx, gy, gz)
+    Q2 = _dot(C, WR + 3, gx, gy, gz)
+    Qn = _dot(C, WR + 6, gx, gy, gz)
+    Qm1 = _dot(C, WR + 9, gx, gy, gz)
+    qperp = _perp2(C, WR, gx, gy, gz, Q1)
+    if qperp <= 1e-16:
+        return -1
+    e2 = P2 if w12 == 0.0 else P2 - w12 * Q1
+    g2 = qperp - e2 * e2 if nn == 1.0 else (qperp - e2 * e2 / nn) / nn
+    if not g2 >= -1e-14:
+        return cnt
+    dup = g2 <= (1e-7 * 1e-7) * min(1.0, qperp)
+    gamma = math.sqrt(0.0 if dup else max(g2, 0.0))
+    if w12 == 0.0:
+        alpha, beta = Q1, P2
+    else:
+        alpha, beta = (w12 * P2 - Q1) / D, (w12 * Q1 - P2) / D
+    for br in range(1 if dup else 2):
+        G = gamma if br == 0 else -gamma
+        y2, x2, y1, x1 = _sp2_args(C, G, alpha, beta, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1)
+        if not (_inside(C, K, w0, y1, x1) and _inside(C, K, w1, y2, x2)):
+            continue
+        c0, s0 = _unit(y1, x1)
+        c1, s1 = _unit(y2, x2)
+        rx, ry, rz = _rot_inv(C, K, w0, c0, s0, hx, hy, hz)
+        rx, ry, rz = _rot_inv(C, K, w1, c1, s1, rx, ry, rz)
+        y6 = _dot(C, VPERP, rx, ry, rz)
+        x6 = _dot(C, VREF, rx, ry, rz)
+        if not _inside(C, K, w2, y6, x6):
+            continue
+        out[4, cnt], out[5, cnt], out[6, cnt], out[7, cnt], out[8, cnt], out[9, cnt] = y1, x1, y2, x2, y6, x6
+        cnt += 1
+    return cnt
+
+
+def _solve(C, K, c_pose, c_key, c_e, px, py, pz, qx, qy, qz, fcos, fsin, ecos, esin, g, h, out, handback):
+    """Steps 3 and 4 for each shoulder candidate (row ``r``: pose ``c_pose[r]``, free value
+    ``c_key[r]``, elbow row ``c_e[r]``; ``p``, ``q`` from ``_shoulder_vectors``): subproblem 2 on
+    the shoulder pair within its limits (``AnalyticIK._shoulder_stage``), then
+    :func:`_wrist_row`. Each solution within the limits is a column of ``out (11, 4 M)``: the
+    atan2 arguments ``(y, x)`` of joints a, b, w0, w1, w2 (rows 0-9), then its candidate row.
+    Returns the number of columns; a candidate on a self-motion (an axis in line with another)
+    writes none and is flagged in ``handback``."""
+    f, a, b, e = K[KF], K[KA], K[KB], K[KE]
+    w12, D, nn = C[SH + 15], C[SH + 16], C[SH + 17]
+    cs = np.zeros((K[KN], 2))
+    cnt = 0
+    for r in range(c_pose.shape[0]):
+        X, Y, Z, U, V, W = px[r], py[r], pz[r], qx[r], qy[r], qz[r]
+        P1, P2, Pn, Pm2 = _dot(C, SH, X, Y, Z), _dot(C, SH + 3, X, Y, Z), _dot(C, SH + 6, X, Y, Z), _dot(C, SH + 12, X, Y, Z)
+        Q1, Q2, Qn, Qm1 = _dot(C, SH, U, V, W), _dot(C, SH + 3, U, V, W), _dot(C, SH + 6, U, V, W), _dot(C, SH + 9, U, V, W)
+        pp, qq = X * X + Y * Y + Z * Z, U * U + V * V + W * W
+        qperp = _perp2(C, SH, U, V, W, Q1)
+        if _perp2(C, SH + 3, X, Y, Z, P2) <= 1e-16 * pp or qperp <= 1e-16 * qq:
             handback[r] = True
             continue
         e2 = P2 if w12 == 0.0 else P2 - w12 * Q1
         g2 = qperp - e2 * e2 if nn == 1.0 else (qperp - e2 * e2 / nn) / nn
-        if not g2 >= -1e-14:
+        if not g2 >= -1e-14 * qq:
             continue
-        dup = g2 <= snap2 * min(1.0, qperp)
+        dup = g2 <= (1e-7 * 1e-7) * min(qq, qperp)
         gamma = math.sqrt(0.0 if dup else max(g2, 0.0))
-        if w12 == 0.0:
-            alpha, beta = Q1, P2
-        else:
-            alpha, beta = (w12 * P2 - Q1) / D, (w12 * Q1 - P2) / D
-        for j in range(n):
-            q[j] = qpre[r, j]
+        alpha, beta = (Q1, P2) if w12 == 0.0 else ((w12 * P2 - Q1) / D, (w12 * Q1 - P2) / D)
+        if f >= 0:
+            cs[f, 0], cs[f, 1] = fcos[c_key[r]], fsin[c_key[r]]
+        cs[e, 0], cs[e, 1] = ecos[c_e[r]], esin[c_e[r]]
+        start, p = cnt, c_pose[r]
         for br in range(1 if dup else 2):
             G = gamma if br == 0 else -gamma
-            y2, x2, y1, x1 = _sp2_args(C, G, alpha, beta, P1, P2, Pn, Pm2, Q1, Q2, Qn, Qm1)
-            if not (_inside(C, K, w0, y1, x1) and _inside(C, K, w1, y2, x2)):
+            y2, y1 = alpha * Pn + G * Pm2, beta * Qn + G * Qm1
+            if w12 == 0.0:
+                x2, x1 = alpha * P1 + G * Pn, beta * Q2 + G * Qn
+            else:
+                x2 = alpha * P1 + beta * P2 + (-1.0 * P2) * P2 + G * Pn
+                x1 = alpha * Q1 + beta * Q2 + (-1.0 * Q1) * Q1 + G * Qn
+            if not (_inside(C, K, a, y1, x1) and _inside(C, K, b, y2, x2)):
                 continue
-            c0, s0 = _unit(y1, x1)
-            c1, s1 = _unit(y2, x2)
-            rx, ry, rz = _rot_inv(C, K, w0, c0, s0, hx, hy, hz)
-            rx, ry, rz = _rot_inv(C, K, w1, c1, s1, rx, ry, rz)
-            y6 = _dot(C, VPERP, rx, ry, rz)
-            x6 = _dot(C, VREF, rx, ry, rz)
-            if not _inside(C, K, w2, y6, x6):
-                continue
-            if tj.shape[0]:
-                if need[w0]:
-                    q[w0] = _angle(C, K, w0, y1, x1)
-                if need[w1]:
-                    q[w1] = _angle(C, K, w1, y2, x2)
-                if need[w2]:
-                    q[w2] = _angle(C, K, w2, y6, x6)
-                if _collides(q, tj, tlo, tst, twrap, tsize, toff, cells):
-                    continue
-            counts[p] += 1
+            cs[a, 0], cs[a, 1] = _unit(y1, x1)
+            cs[b, 0], cs[b, 1] = _unit(y2, x2)
+            end = _wrist_row(C, K, cs, g[p, 0], g[p, 1], g[p, 2], h[p, 0], h[p, 1], h[p, 2], out, cnt)
+            if end < 0:
+                cnt = -1
+                break
+            for k in range(cnt, end):
+                out[0, k], out[1, k], out[2, k], out[3, k] = y1, x1, y2, x2
+            cnt = end
+        if cnt < 0:
+            handback[r] = True
+            cnt = start
+        else:
+            for k in range(start, cnt):
+                out[10, k] = r
+    return cnt
 
 
-_NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_inside", "_unit", "_angle", "_collides", "_sp2_args",
-          "_count")
+_NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_inside", "_unit", "_sp2_args", "_wrist_row", "_solve")
 _loaded = False
 
 
@@ -320,4 +331,4 @@ def kernel():
         for name in _NAMES:
             globals()[name] = accel.njit(globals()[name])._compile()   # a numba dispatcher
         _loaded = True
-    return _count
+    return _solve
