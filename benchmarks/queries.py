@@ -161,8 +161,17 @@ def bench_grasps(robot, db, runs: int) -> dict:
             times.append(time.perf_counter() - t)
         w = stats(times)
         out[mug] = {"cold_s": cold, "warm": w, "cold_over_warm": cold / w["median"], "valid": len(r), "tested": r.tested,
-                    "stored": r.stored, "success": 1.0, "stages_warm": _mean_stages(rs), "stages_cold": cold_stages}
+                    "stored": r.stored, "success": 1.0, "stages_warm": _mean_stages(rs), "stages_cold": cold_stages,
+                    "root_manifest": _has_root_manifest(r.database)}
     return out
+
+
+def _has_root_manifest(path) -> bool:
+    """Whether the store was written with the root manifest (issue 20: a faster first open; a rebuild adds it)."""
+    import h5py
+
+    with h5py.File(path, "r", locking=False) as f:
+        return "manifest" in f.attrs
 
 
 def _targets() -> dict:
@@ -241,6 +250,8 @@ def print_grasps(gr: dict, profile: bool) -> None:
     for k, v in gr.items():
         print(f"  {k}: cold {1e3 * v['cold_s']:.1f} ms; warm {ms(v['warm'])}; cold/warm {v['cold_over_warm']:.2f}x; "
               f"{v['valid']} valid of {v['tested']} tested ({v['stored']} stored), success {100 * v['success']:.0f}%")
+        if not v.get("root_manifest", True):
+            print("    (its grasp store predates the root manifest: its first open reads every dataset's attributes)")
         if profile:
             print(f"    warm stages: {_stage_line(v['stages_warm'])}")
             print(f"    cold stages: {_stage_line(v['stages_cold'])} (checkers built inside the stages that first use them)")
