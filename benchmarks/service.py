@@ -300,6 +300,9 @@ def main(argv=None) -> None:
     ap.add_argument("--loop", default="auto", choices=["auto", "uvloop", "asyncio"], help="the service's event loop")
     ap.add_argument("--run-on", default="loop", choices=["loop", "thread"], help="where the service runs queries")
     ap.add_argument("--pairs", type=int, default=40, help="interleaved pairs per query in the overhead table")
+    ap.add_argument("--levels", default="1,16,64", help="concurrent clients of the load test, comma-separated")
+    ap.add_argument("--load-only", action="store_true",
+                    help="only the load test's levels (no overhead table, IK batches or one-shot CLI)")
     args = ap.parse_args(argv)
 
     from cocoa_db.query import Planner
@@ -335,11 +338,13 @@ def main(argv=None) -> None:
             warm_overhead(url, planner, place, scene_id, args.pairs)
             return
         before = {p: rss_mib(p) for p in pids}
-        for clients in (1, 16, 64):
+        for clients in (int(v) for v in args.levels.split(",")):
             print_level(clients, run_level(work, clients, args.requests, args.max_seconds))
         after = {p: rss_mib(p) for p in pids}
         print("\nworker memory (RSS, MiB) before -> after the load test: "
               + ", ".join(f"[{p}] {before[p]:.0f} -> {after[p]:.0f}" for p in pids))
+        if args.load_only:
+            return
         warm_overhead(url, planner, place, scene_id, args.pairs)
         ik_throughput(url, planner, ik_T, 5)
         one_shot_cli(db, place)
