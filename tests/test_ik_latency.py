@@ -178,3 +178,31 @@ def test_import_does_not_load_numba():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", str(srs_kernel.ENABLED)]
+
+
+@needs_numba
+@pytest.mark.parametrize("n", [7, 6])
+def test_kernel_on_a_tilted_srs_arm(tmp_path, n):
+    """On an S-R-S arm with tilted frames and non-coordinate axes (and with 6 joints: no free
+    joint), the kernel's single calls and counts are the batched solver's."""
+    from test_ik import _srs_urdf
+
+    arm = _srs_urdf(tmp_path, f"srs{n}", n=n)
+    ik = arm.ik()
+    kernel = ik._gridsrs.kernel()
+    rng = np.random.default_rng(31)
+    q = rng.uniform(arm.lower, arm.upper, size=(300, n))
+    T = arm.fk(q)
+    grid = ik.free_grid() if n == 7 else np.zeros(1)
+    ref = ik.solve(T, free_values=grid if n == 7 else None)
+    given = ik.solve(T, free_values=q[:, :1]) if n == 7 else ref
+    counts = kernel.count(T, grid)
+    own = ~(counts < 0).any(axis=1)
+    assert own.mean() > 0.95 and np.array_equal(counts[own].sum(axis=1), ref.valid[own].sum(axis=1))
+    for i in range(len(T)):
+        one = ik.solve_one(T[i], free_values=q[i, :1] if n == 7 else None)
+        assert same(one, given.solutions(i)), i
+        assert len(one) and fk_ok(arm, one, T[i]).all(), i
+        if n == 7:
+            k = kernel.grid(T[i], grid, np.cos(grid), np.sin(grid))
+            assert (k is None) == (not own[i]) and (k is None or same(k, ref.solutions(i))), i

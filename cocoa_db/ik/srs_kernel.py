@@ -148,7 +148,7 @@ def _unit(y, x):
     return 1.0, 0.0
 
 
-def _sp2(C, b, P1, P2, Q1, qperp2, scale, snap):
+def _sp2(C, b, P2, Q1, qperp2, scale, snap):
     """Subproblem 2's roots as ``lean._sp2``: ``(count, alpha, beta, gamma)``, count 0, 1 (a
     double root) or 2 (``gamma``, then ``-gamma``)."""
     w12, nn = C[b + W12], C[b + NNV]
@@ -184,7 +184,7 @@ def _wrist(C, K, g0, g1, g2, h0, h1, h2, ta, tb, te, v, out, cnt, want):
         return -1
     P1, P2, Pn, Pm2 = C[WRP], C[WRP + 1], C[WRP + 2], C[WRP + 3]
     Q2, Qn, Qm1 = _dot(C, WR + W2, g0, g1, g2), _dot(C, WR + NN_, g0, g1, g2), _dot(C, WR + M1, g0, g1, g2)
-    nb, alpha, beta, gamma = _sp2(C, WR, P1, P2, Q1, qperp, 1.0, C[SNAP])
+    nb, alpha, beta, gamma = _sp2(C, WR, P2, Q1, qperp, 1.0, C[SNAP])
     w0, w1, w2 = K[KW0], K[KW1], K[KW2]
     k = 0
     for ib in range(nb):
@@ -230,22 +230,31 @@ def _back(C, K, ca, sa, cb, sb, ce, se, cf, sf, x, y, z):
 
 def _shoulder(C, K, th_e, ce, se, p0, p1, p2, q0, q1, q2, cf, sf, g, h, v, out, cnt, want):
     """Step 3 (subproblem 2 on the shoulder pair) for one elbow angle and free value, then the
-    wrist of each branch within the limits: the number of solutions written, -1 on a self-motion."""
-    P1, P2 = _dot(C, SH + W1, p0, p1, p2), _dot(C, SH + W2, p0, p1, p2)
+    wrist of each branch within the limits: the number of solutions written, -1 on a self-motion.
+    Most candidates end at the existence test or the limit tests, so what only a surviving
+    branch needs (the other scalar products; ``g`` and ``h`` through a leading free joint) waits."""
+    P2 = _dot(C, SH + W2, p0, p1, p2)
     Q1 = _dot(C, SH + W1, q0, q1, q2)
     qperp = _perp(C, SH + W1, q0, q1, q2, Q1)
     qq = q0 * q0 + q1 * q1 + q2 * q2
     if qperp <= 1e-16 * qq or _perp(C, SH + W2, p0, p1, p2, P2) <= 1e-16 * (p0 * p0 + p1 * p1 + p2 * p2):
         return -1   # q on axis a or p on axis b: a self-motion
-    Pn, Pm2 = _dot(C, SH + NN_, p0, p1, p2), _dot(C, SH + M2, p0, p1, p2)
+    nb, alpha, beta, gamma = _sp2(C, SH, P2, Q1, qperp, qq, C[SNAP])
+    if nb == 0:
+        return 0
+    P1, Pn, Pm2 = _dot(C, SH + W1, p0, p1, p2), _dot(C, SH + NN_, p0, p1, p2), _dot(C, SH + M2, p0, p1, p2)
     Q2, Qn, Qm1 = _dot(C, SH + W2, q0, q1, q2), _dot(C, SH + NN_, q0, q1, q2), _dot(C, SH + M1, q0, q1, q2)
-    nb, alpha, beta, gamma = _sp2(C, SH, P1, P2, Q1, qperp, qq, C[SNAP])
+    lead = K[KLEAD] != 0   # the free joint comes first in Q = ... R_0^T: g, h through it once
     k = 0
     for ib in range(nb):
         y2, x2, y1, x1 = _sp2_row(C[SH + W12], gamma if ib == 0 else -gamma, alpha, beta, P1, P2, Pn, Pm2,
                                   Q1, Q2, Qn, Qm1)
         if not _inside(C, K, K[KA], y1, x1) or not _inside(C, K, K[KB], y2, x2):
             continue
+        if lead:
+            g = _rot(C, K, K[KF], True, cf, sf, g[0], g[1], g[2])
+            h = _rot(C, K, K[KF], True, cf, sf, h[0], h[1], h[2])
+            lead = False
         ca, sa = _unit(y1, x1)
         cb, sb = _unit(y2, x2)
         g0, g1, g2 = _back(C, K, ca, sa, cb, sb, ce, se, cf, sf, g[0], g[1], g[2])
@@ -313,10 +322,6 @@ def _pose(T, C, K, vals, cfs, sfs, out, cnt, want, row):
             if f >= 0 and check and not (C[LO + f] - tol <= v <= C[HI + f] + tol):
                 continue
             cf, sf = cfs[iv], sfs[iv]
-            gv, hv = g, h
-            if K[KLEAD]:   # the free joint comes first in Q = ... R_0^T: shared by every branch
-                gv = _rot(C, K, f, True, cf, sf, g[0], g[1], g[2])
-                hv = _rot(C, K, f, True, cf, sf, h[0], h[1], h[2])
             q0, q1, q2 = dW0, dW1, dW2
             if K[KFIRST]:   # q = e_f^-1 W - N
                 y0, y1, y2 = _rot(C, K, f, True, cf, sf, W0 - pf0, W1_ - pf1, W2_ - pf2)
@@ -326,7 +331,7 @@ def _pose(T, C, K, vals, cfs, sfs, out, cnt, want, row):
                 p0, p1, p2 = y0 + pf0 - N0, y1 + pf1 - N1, y2 + pf2 - N2
             else:
                 p0, p1, p2 = xe0 - N0, xe1 - N1, xe2 - N2
-            m = _shoulder(C, K, th_e, ce, se, p0, p1, p2, q0, q1, q2, cf, sf, gv, hv, v, out, cnt, want)
+            m = _shoulder(C, K, th_e, ce, se, p0, p1, p2, q0, q1, q2, cf, sf, g, h, v, out, cnt, want)
             if m < 0:
                 row[iv] = -1
             elif row[iv] >= 0:
