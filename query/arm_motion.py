@@ -22,6 +22,7 @@ acceleration limits (default 3 rad/s^2).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -390,8 +391,15 @@ def segment_points(qa, qb, resolution: float) -> np.ndarray:
     quarters... (so a blocked motion fails early)."""
     qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
     n = max(1, int(math.ceil(float(np.abs(qb - qa).max()) / resolution)))
-    t = np.array(_bisection_order(n), dtype=float) / n
-    return qa + (qb - qa) * t[:, None]
+    return qa + (qb - qa) * _bisection_fractions(n)
+
+
+@functools.lru_cache(maxsize=512)
+def _bisection_fractions(n: int) -> np.ndarray:
+    """``(n, 1)`` :func:`_bisection_order` ``/ n`` (read-only: shared by every segment of ``n`` steps)."""
+    t = (np.array(_bisection_order(n), dtype=float) / n)[:, None]
+    t.flags.writeable = False
+    return t
 
 
 def _bisection_order(n: int) -> list[int]:

@@ -380,6 +380,11 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
             memo[preshape] = checker_for(preshape)
         return memo[preshape]
 
+    def gripper_of(preshape: float):
+        if ("gripper", preshape) not in memo:
+            memo["gripper", preshape] = gripper_for(preshape)
+        return memo["gripper", preshape]
+
     poses = _grasp_poses(robot, arm, table, T_world_object, T_world_base, q_rest, config.approach_distance)
     order = np.arange(G) if config.max_tested is None else np.arange(G)[: config.max_tested]
     ok = _within_reach(arm, poses.Ts_mount_tool[order])
@@ -392,7 +397,7 @@ def find_grasps(robot, arm, table: GraspTable, object_name: str, T_world_object,
         if not chunk:
             break
         tested += len(chunk)
-        chunk = _clear_gripper(table, poses, chunk, gripper_for, config, rejected)
+        chunk = _clear_gripper(table, poses, chunk, gripper_of if gripper_for else None, config, rejected)
         size = min(2 * size, max(config.chunk, config.max_grasps))
         st.lap("gripper")
         if len(chunk):
