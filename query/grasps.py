@@ -15,7 +15,13 @@ their pregrasps at once (on the free-joint grid), and each grasp is kept when
 2. the *approach* is clear: the pregrasp pose, ``approach_distance`` back along the tool's
    approach axis, has a collision-free IK solution close to the grasp's (every joint within
    ``max_approach_joint_step``), and the straight joint-space motion between the two is clear
-   at every ``resolution`` rad.
+   at every ``resolution`` rad of the joint that moves most (no joint moves more between two
+   checked configurations: the dense re-check's criterion).
+
+The arm's checks of a chunk are batched (:meth:`~cocoa_db.query.arm_motion.ArmCollisionModel.screen`):
+its grasp solutions in one screen, its pregrasp candidates in another, the motions from each
+grasp's first free candidate in a third; the gripper's approach is checked as each part's sweep
+first (:meth:`GripperChecker.approach_clear`).
 
 It stops after ``max_grasps`` valid grasps. Every result names the counts of what was
 rejected and why.
@@ -53,7 +59,7 @@ class GraspQueryConfig:
     max_solutions: int = 16
     #: largest joint change between the pregrasp and the grasp solutions, rad (default 0.6)
     max_approach_joint_step: float = 0.6
-    #: spacing of the approach motion's collision checks, rad (default 0.01)
+    #: spacing of the approach motion's collision checks, rad of the joint that moves most (default 0.01)
     resolution: float = 0.01
     #: grasps solved per IK batch (default 32)
     chunk: int = 32

@@ -191,3 +191,12 @@ def test_gripper_sweep_agrees_with_the_steps(mugs, robot):
             for sweep, out in ((True, fast), (False, steps)):
                 out.append(gc.approach_clear(poses.Ts_world_tool[g], table.approach_axis_tool, 0.08, sweep=sweep))
     assert fast == steps and 0 < sum(fast) < len(fast)
+
+
+def test_without_approach(mugs, robot):
+    """approach_distance 0: each grasp's pregrasp is the grasp itself, verified as any other."""
+    res = mugs.grasps("mug_1", config=GraspQueryConfig(approach_distance=0.0, max_grasps=2))
+    assert len(res) == 2
+    for g in res:
+        assert np.array_equal(g.q_pregrasp_arm, g.q_arm)
+        verify_grasp(mugs, robot, g)
