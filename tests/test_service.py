@@ -468,3 +468,21 @@ def test_json_body_routes_path(http):
 
 def wire_media(op) -> set:
     return set(op["responses"]["200"]["content"])
+
+
+def test_answer_in_one_segment(server):
+    """An answer's head and body leave together (query/service/http.py): the client's first read
+    holds all of it, so it wakes once (uvicorn writes them apart; on its own, the body of a 404
+    came in a second read every time)."""
+    import socket
+
+    with socket.create_connection(("127.0.0.1", server.port)) as s:
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        request = (f"GET /v1/none HTTP/1.1\r\nhost: x\r\nauthorization: Bearer {TOKEN}\r\n\r\n").encode()
+        for _ in range(10):
+            s.sendall(request)
+            first = s.recv(65536)
+            head, _, body = first.partition(b"\r\n\r\n")
+            length = int(next(v for k, _, v in (h.partition(b": ") for h in head.split(b"\r\n")[1:])
+                              if k.lower() == b"content-length"))
+            assert head.startswith(b"HTTP/1.1 404") and len(body) == length, first

@@ -1,0 +1,60 @@
+"""uvicorn's httptools protocol with each answer leaving in one TCP segment.
+
+uvicorn writes an answer's head (status line and headers) and its body in two ``transport.write``
+calls, and with ``TCP_NODELAY`` each is a segment of its own: the client wakes for the head,
+finds no body yet and sleeps again (the Client's ``recv`` calls per answer: 2 for 40-60% of
+the base-pose and navigation answers and for every 404). A worker here sets
+``TCP_CORK`` at the first write of an event-loop step and clears it from a callback of the next
+iteration, so the head and the body of an answer go out together (the kernel sends a corked
+socket's full segments as they fill, and everything within 200 ms at the latest).
+
+``cocoa-db serve --http auto`` (the default, with httptools installed) and ``--http httptools``
+use :class:`CorkedHttpTools`; ``--http h11`` is uvicorn's own, for comparison.
+"""
+
+from __future__ import annotations
+
+import socket
+
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+class _CorkedTransport:
+    """``transport`` whose writes within one event-loop step leave together (module docstring);
+    everything else is the transport's own."""
+
+    __slots__ = ("_transport", "_sock", "_loop", "_corked")
+
+    def __init__(self, transport, sock, loop):
+        self._transport, self._sock, self._loop, self._corked = transport, sock, loop, False
+
+    def write(self, data) -> None:
+        if not self._corked:
+            try:
+                self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 1)
+            except OSError:
+                return self._transport.write(data)
+            self._corked = True
+            self._loop.call_soon(self._uncork)
+        self._transport.write(data)
+
+    def _uncork(self) -> None:
+        self._corked = False
+        try:
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 0)
+        except OSError:
+            pass          # closed meanwhile: closing sent what was corked
+
+    def __getattr__(self, name):
+        return getattr(self._transport, name)
+
+
+class CorkedHttpTools(HttpToolsProtocol):
+    """:class:`~uvicorn.protocols.http.httptools_impl.HttpToolsProtocol` over a
+    :class:`_CorkedTransport` (TCP sockets on Linux; any other transport as it is)."""
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        sock = transport.get_extra_info("socket")
+        if (hasattr(socket, "TCP_CORK") and sock is not None
+                and getattr(sock, "family", None) in (socket.AF_INET, socket.AF_INET6)):
+            self.transport = _CorkedTransport(transport, sock, self.loop)
