@@ -198,25 +198,20 @@ def warm_overhead(url, planner, place, scene_id, n: int) -> None:
     print("  (run: the server's on its planner thread, query + wire + plan + encoding, paired: in the interleaved\n"
           "   Client calls, alone: in back-to-back raw requests; hop: queued for that thread;\n"
           "   outside: the raw request's round trip minus the run: loopback, HTTP parsing, routing, thread hops)")
-    runs, phases = [], {}     # the server's run of each Client request, and its phases (server-timing)
-
-    def record(r):
-        runs.append(server_run(r))
-        for part in ("scene", "query", "wire", "plan", "app"):
-            phases.setdefault(part, []).append(server_run(r, part))
-
+    replies = []     # each Client request's reply, read after the timed loop (parsing inside it would be timed)
     for client in (c, cs):
-        client._conns.hooks.append(record)
+        client._conns.hooks.append(replies.append)
     for name, local, remote, (path, body), from_wire in rows:
         local(), remote()
         a, b = [], []
-        runs.clear()
-        phases.clear()
+        replies.clear()
         for _ in range(n):
             for fn, out in ((local, a), (remote, b)):
                 t0 = time.perf_counter()
                 fn()
                 out.append(time.perf_counter() - t0)
+        runs = [server_run(r) for r in replies]      # the server's run of each, and its phases (server-timing)
+        phases = {part: [server_run(r, part) for r in replies] for part in ("scene", "query", "wire", "plan", "app")}
         paired_run = np.median(runs)
         paired = {k: np.array(v) for k, v in phases.items()}
         paired_runs = np.array(runs)
