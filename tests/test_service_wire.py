@@ -139,3 +139,21 @@ def test_client_request_is_one_write():
             c.close()
     assert len(sent) == 1 and sent[0].startswith(b"POST /v1/x HTTP/1.1\r\n") and sent[0].endswith(b'\r\n\r\n{"x":1}')
     assert b"authorization: Bearer t\r\n" in sent[0] and b"content-length: 7\r\n" in sent[0]
+
+
+def test_shared_state_doc_follows_its_file(tmp_path):
+    """``get(shared=True)`` returns the doc read last while the file is the same, and the new one
+    as soon as any worker rewrites it (every write is a new file)."""
+    from cocoa_db.query.service.errors import NotFound
+    from cocoa_db.query.service.state import SharedState
+
+    a, b = SharedState(tmp_path), SharedState(tmp_path)      # two workers
+    a.put("scenes", "scene-1", {"version": 0, "q": [0.0]})
+    first = b.get("scenes", "scene-1", shared=True)
+    assert b.get("scenes", "scene-1", shared=True) is first and first["version"] == 0
+    for v in range(1, 6):     # quick rewrites, same size: still seen at once
+        a.put("scenes", "scene-1", {"version": v, "q": [0.0]})
+        assert b.get("scenes", "scene-1", shared=True)["version"] == v
+    a.delete("scenes", "scene-1")
+    with pytest.raises(NotFound):
+        b.get("scenes", "scene-1", shared=True)

@@ -101,7 +101,8 @@ class Worker:
         return out
 
     def scene_doc(self, scene_id):
-        return None if scene_id is None else self.state.get("scenes", scene_id)
+        """The scene copy's doc for a query (read-only: edits read their own, under the copy's lock)."""
+        return None if scene_id is None else self.state.get("scenes", scene_id, shared=True)
 
     def keep_plan(self, make) -> tuple[str, BackgroundTask]:
         """A new plan id, and the task that stores the plan ``make()`` gives (its doc and arrays),

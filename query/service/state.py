@@ -66,6 +66,7 @@ class SharedState:
         self.max_age_s = float(max_age_s)
         self._pruned: dict = {}      # kind -> time.monotonic() of this process's last prune
         self._touched: dict = {}     # (kind, id) -> time.monotonic() of this process's last touch
+        self._docs: dict = {}        # (kind, id) -> (file key, doc) of get(shared=True)
         for kind in KINDS:
             (self.root / kind).mkdir(parents=True, exist_ok=True)
 
@@ -86,13 +87,29 @@ class SharedState:
             self._pruned[kind] = now
             self.prune(kind)
 
-    def get(self, kind: str, entry_id: str, *, touch: bool = True) -> dict:
+    def get(self, kind: str, entry_id: str, *, touch: bool = True, shared: bool = False) -> dict:
         """The entry's JSON (raises :class:`NotFound`); reading it counts as a use (marked at most
-        every :data:`TOUCH_EVERY_S` by this process)."""
+        every :data:`TOUCH_EVERY_S` by this process). ``shared``: the caller does not change the
+        doc, so the one this process read last is returned while the file is the same (its
+        inode, size, mtime and ctime: every write is a new file, :func:`atomic_write`): one
+        ``stat`` instead of reading and parsing it."""
         path = self._path(kind, entry_id)
         try:
-            doc = orjson.loads(path.read_bytes())
+            if shared:
+                st = os.stat(path)
+                key = (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+                hit = self._docs.get((kind, entry_id))
+                if hit is not None and hit[0] == key:
+                    doc = hit[1]
+                else:
+                    doc = orjson.loads(path.read_bytes())
+                    if len(self._docs) >= self.max_entries:
+                        self._docs.clear()
+                    self._docs[(kind, entry_id)] = (key, doc)
+            else:
+                doc = orjson.loads(path.read_bytes())
         except FileNotFoundError:
+            self._docs.pop((kind, entry_id), None)
             raise NotFound(f"no {kind[:-1]} {entry_id!r}: unknown, or removed (kept: the last "
                            f"{self.max_entries}, used within {self.max_age_s:g} s)") from None
         if touch:
