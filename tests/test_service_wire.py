@@ -149,6 +149,7 @@ def test_shared_state_doc_follows_its_file(tmp_path):
 
     a, b = SharedState(tmp_path), SharedState(tmp_path)      # two workers
     a.put("scenes", "scene-1", {"version": 0, "q": [0.0]})
+    b.get("scenes", "scene-1", shared=True)      # read, and marked used: its mtime is new, so read again once
     first = b.get("scenes", "scene-1", shared=True)
     assert b.get("scenes", "scene-1", shared=True) is first and first["version"] == 0
     for v in range(1, 6):     # quick rewrites, same size: still seen at once
