@@ -410,8 +410,13 @@ def work(chunk: jobs.Chunk) -> dict:
     stats[:, :3] = P[rv]
     stats[:, 3:7] = quats[rr]
     stats[:, 7] = counts[rv, rr]
-    return {"voxels": vox, "counts": counts, "manipulability": manip, "stats": stats,
-            "ik_rotations": keep.sum(axis=1).astype(np.uint16), "n_ik": int(len(vi))}
+    out = {"voxels": vox, "counts": counts, "manipulability": manip, "stats": stats,
+           "ik_rotations": keep.sum(axis=1).astype(np.uint16), "n_ik": int(len(vi))}
+    if ctx["accept"] is not None:   # the tables' summary for the store, so the driver need not build them
+        if "accept_summary" not in ctx:
+            ctx["accept_summary"] = ctx["accept"].summary()
+        out["self_collision"] = ctx["accept_summary"]
+    return out
 
 
 def _manipulability_picks(counts: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -481,8 +486,14 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
     w = stores.create(store_path, format=stores.reachability.FORMAT, format_version=stores.reachability.FORMAT_VERSION,
                       robot_hash=stores.reachability.kinematics_hash(arm), manipulator=config.manipulator,
                       config=asdict(config), generator_version=GENERATOR_VERSION, rebuild_command=cmd, resume=resume)
+    tables = {}   # the self-collision summary the workers report (they built the tables)
+
+    def merge_chunk(c, a):
+        tables.setdefault("summary", a.get("self_collision"))
+        merge(w, c, a, R)
+
     with w:
-        rep = jobs.run(chunks, work, lambda c, a: merge(w, c, a, R), executor=executor, workers=workers,
+        rep = jobs.run(chunks, work, merge_chunk, executor=executor, workers=workers,
                        scheduler=scheduler, skip=w.done_chunks(), label=f"reachability {config.manipulator}",
                        unit="poses", progress=progress, preload=["cocoa_db.robot", "scipy.spatial.transform"])
         vox = w.read("voxel_index") if chunks else np.zeros(0, dtype=np.int64)
@@ -510,8 +521,9 @@ def build(config: ReachabilityConfig, out, *, robot=None, urdf=None, srdf=None, 
                             "in_sphere_voxels": in_sphere_count(grid), "ik_voxels": int(len(vox))})
         w.set_attr("prune", prune.summary())
         w.set_attr("reach_bound_m", reach_bound(arm))
-        if config.self_collision:
-            w.set_attr("self_collision", arm_self_collision(robot, arm, config.self_collision_step).summary())
+        if config.self_collision:   # built here only when every chunk was merged by an earlier run
+            w.set_attr("self_collision", tables.get("summary")
+                       or arm_self_collision(robot, arm, config.self_collision_step).summary())
         w.set_attr("solver", {"kind": config.ik_kind, "class": type(solver).__name__,
                               "module": type(solver).__module__, "factory": solver_factory})
         poses_total = in_sphere_count(grid) * R

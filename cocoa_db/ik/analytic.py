@@ -414,44 +414,63 @@ class AnalyticIK(SolverBase):
 
     def _count_staged(self, T, fv, qr, staged):
         """:meth:`count_solutions` of one chunk with self-collision tables ``staged``
-        (:meth:`_staged`): numpy to the shoulder candidates, the compiled loop
-        (:mod:`cocoa_db.ik.wrist_count`) for the shoulder pair and the wrist, then numpy for the
-        angles the tables look up; candidates on a self-motion take the numpy path."""
-        sc, need, (C, K), kernel = staged
+        (:meth:`_staged`): numpy for the elbow, the compiled loops (:mod:`cocoa_db.ik.wrist_count`)
+        for the shoulder candidates, the shoulder pair and the wrist, then numpy for the angles
+        the tables look up (:meth:`_count_accepted`); candidates on a self-motion take the
+        numpy path."""
+        sc, need, (C, K), (solve, solve_grid) = staged
         n_p = len(T)
-        counts = np.zeros(n_p, dtype=np.int64)
         free = self._free_values(fv)
         W, u_pt = self._position_target(T, qr)
         elbow = self._elbow_stage(W, u_pt)
-        cand = None if elbow is None else self._shoulder_candidates(W, elbow, free)
-        if cand is None:
-            return counts
-        c_e, c_pose, c_key, p, qv = cand
+        if elbow is None:
+            return np.zeros(n_p, dtype=np.int64)
         Rt = T[:, :3, :3]
-        flat = [np.ascontiguousarray(x, dtype=float) for x in (*p, *qv)]
-        handback = np.zeros(len(c_e), dtype=bool)
-        out = np.empty((11, 4 * len(c_e)))
-        S = kernel(C, K, c_pose, c_key, c_e, *flat, free.cos, free.sin, elbow.cos, elbow.sin,
-                   Rt @ self._MRt_pw, Rt @ self._MRt_v, out, handback)
-        # the joint values the tables look up, by numpy's atan2 as in solve(), then the lookups
-        r = out[10, :S].astype(np.int64)
-        (a, b), (w0, w1, w2) = self.structure.pair, self.structure.wrist
+        g, h = Rt @ self._MRt_pw, Rt @ self._MRt_v
+        f = self.free_index
+        if free.shared and f is not None and not (f == 2 or f > self.structure.pair[1]):
+            # the free joint before the pair, one grid: the loop makes the candidates itself
+            E, F = len(elbow.pose), free.count
+            pE = np.stack([x - n for x, n in zip(elbow.xe, self._N)], axis=1)
+            out, hb = np.empty((12, 4 * E * F)), np.empty((E * F, 2), dtype=np.int64)
+            fok = np.ones(F, dtype=bool) if free.ok is None else free.ok
+            S, nhb = solve_grid(C, K, elbow.pose, pE, np.stack(W, axis=1), np.stack(elbow.dW, axis=1), elbow.cos,
+                                elbow.sin, free.cos, free.sin, fok, g, h, out, hb)
+            back = (hb[:nhb, 0], hb[:nhb, 1])
+        else:
+            cand = self._shoulder_candidates(W, elbow, free)
+            if cand is None:
+                return np.zeros(n_p, dtype=np.int64)
+            c_e, c_pose, c_key, p, qv = cand
+            flat = [np.ascontiguousarray(x, dtype=float) for x in (*p, *qv)]
+            out, handback = np.empty((12, 4 * len(c_e))), np.zeros(len(c_e), dtype=bool)
+            S = solve(C, K, c_pose, c_key, c_e, *flat, free.cos, free.sin, elbow.cos, elbow.sin, g, h, out, handback)
+            back = (c_e[handback], c_key[handback])
+        counts = self._count_accepted(sc, need, out, S, elbow, free, n_p)
+        if len(back[0]):
+            c_e, c_key = back
+            c_pose = elbow.pose[c_e]
+            p, qv = self._shoulder_vectors(W, elbow, free, c_e, c_pose, c_key)
+            res = self._from_candidates(T, n_p, qr, elbow, free, (c_e, c_pose, c_key, p, qv), True)
+            counts += np.bincount(res[0][sc.free(res[1])], minlength=n_p)
+        return counts
+
+    def _count_accepted(self, sc, need, out, S: int, elbow: _ElbowSolutions, free: _FreeValues, n_p: int):
+        """``(n_p,)`` the solutions in the first ``S`` columns of a compiled loop's ``out`` that
+        the tables ``sc`` call free: the joint values they look up (``need``) as :meth:`solve`
+        makes them (numpy's atan2 on the loop's arguments, the range representative, the clip)."""
+        e_row, key = out[10, :S].astype(np.int64), out[11, :S].astype(np.int64)
+        (a, b), (w0, w1, w2), e = self.structure.pair, self.structure.wrist, self.structure.elbow
         cols = {j: self._clip(j, self._output_angle(j, out[2 * k, :S], out[2 * k + 1, :S]))
                 for k, j in enumerate((a, b, w0, w1, w2)) if j in need}
         if self.free_index in need:
-            cols[self.free_index] = free.values[c_key[r]]
-        if self.structure.elbow in need:
-            cols[self.structure.elbow] = self._clip(self.structure.elbow, elbow.theta[c_e[r]])
+            cols[self.free_index] = free.values[key]
+        if e in need:
+            cols[e] = self._clip(e, elbow.theta[e_row])
         ok = np.ones(S, dtype=bool)
         for t in sc.tables:
             ok &= ~t.lookup_columns(cols)
-        counts = np.bincount(c_pose[r[ok]], minlength=n_p)
-        if handback.any():
-            h = np.flatnonzero(handback)
-            sub = (c_e[h], c_pose[h], c_key[h], V.take(p, h), V.take(qv, h))
-            res = self._from_candidates(T, n_p, qr, elbow, free, sub, True)
-            counts += np.bincount(res[0][sc.free(res[1])], minlength=n_p)
-        return counts
+        return np.bincount(elbow.pose[e_row[ok]], minlength=n_p)
 
     def _chunks(self, n: int):
         c = int(self.config.chunk_poses)

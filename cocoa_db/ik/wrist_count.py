@@ -37,7 +37,8 @@ WR = 0            # wrist subproblem 2: w1 (3) w2 (3) n (3) m1 (3) w12 D nn
 WRP = 15          # P1 P2 Pn Pm2 of the last wrist axis
 VREF, VPERP = 19, 22
 SH = 25           # shoulder subproblem 2: w1 (3) w2 (3) n (3) m1 (3) m2 (3) w12 D nn
-J0 = 43           # per joint j at J0 + JW j: axis (3), inside test (cos mid, sin mid, cos^2 half), lo, hi, mid
+PF, PFN = 43, 46  # the free joint's axis point p_f, and p_f - N
+J0 = 49           # per joint j at J0 + JW j: axis (3), inside test (cos mid, sin mid, cos^2 half), lo, hi, mid
 JW = 12
 NC = J0 + JW * MAXJ
 # ----- int constants K: joints, then per joint at KJ0 + 3 j: axis code, inside mode, flags (1 wide, 2 clip)
@@ -67,6 +68,10 @@ def pack(ik) -> tuple[np.ndarray, np.ndarray]:
     C[SH + 15:SH + 18] = (sh["w12"], sh["D"], sh["nn"])
     K[KN], (K[KW0], K[KW1], K[KW2]) = st.n, st.wrist
     K[KF], (K[KA], K[KB]), K[KE] = -1 if st.free_index is None else st.free_index, st.pair, st.elbow
+    if st.free_index is not None:
+        pf = st.points[st.free_index]
+        C[PF:PF + 3] = pf
+        C[PFN:PFN + 3] = [pf[i] - ik._N[i] for i in range(3)]
     check = ik.config.check_limits
     tol = ik.config.limit_tol
     for j in range(st.n):
@@ -116,8 +121,25 @@ def _lin(k0, a0, k1, a1, k2, a2):
     return out
 
 
+def _term(out, started, k, a):
+    """One step of :func:`_lin`: ``out`` with the term ``k a`` added (``started``: a term before)."""
+    if k == 0.0:
+        return out
+    if not started:
+        return a if k == 1.0 else (-a if k == -1.0 else k * a)
+    if k == 1.0:
+        return out + a
+    if k == -1.0:
+        return out - a
+    return out + k * a
+
+
 def _dot(C, o, x, y, z):
-    return _lin(C[o], x, C[o + 1], y, C[o + 2], z)
+    """:func:`cocoa_db.ik._vec.dot` with the constant ``C[o:o + 3]``."""
+    k0, k1 = C[o], C[o + 1]
+    out = _term(0.0, False, k0, x)
+    out = _term(out, k0 != 0.0, k1, y)
+    return _term(out, k0 != 0.0 or k1 != 0.0, C[o + 2], z)
 
 
 def _perp2(C, o, x, y, z, kv):
@@ -133,20 +155,18 @@ def _perp2(C, o, x, y, z, kv):
 def _rot_inv(C, K, j, c, s, x, y, z):
     """:func:`cocoa_db.ik._vec.rotate` about joint ``j``'s axis, ``inverse=True``."""
     code = K[KJ0 + 3 * j]
-    if code >= 0:
-        ax = code % 3
-        pos = code < 3            # the axis' sign, flipped by the inverse
-        v = (x, y, z)
-        a, b = v[(ax + 1) % 3], v[(ax + 2) % 3]
-        if not pos:               # sign > 0 after the flip
-            n1, n2 = c * a - s * b, s * a + c * b
-        else:
-            n1, n2 = c * a + s * b, c * b - s * a
-        if ax == 0:
-            return x, n1, n2
-        if ax == 1:
-            return n2, y, n1
-        return n1, n2, z
+    if code == 0:      # +x, turned by minus the angle
+        return x, c * y + s * z, c * z - s * y
+    if code == 3:      # -x
+        return x, c * y - s * z, s * y + c * z
+    if code == 1:      # +y: (j1, j2) = (z, x)
+        return c * x - s * z, y, c * z + s * x
+    if code == 4:
+        return s * z + c * x, y, c * z - s * x
+    if code == 2:      # +z: (j1, j2) = (x, y)
+        return c * x + s * y, c * y - s * x, z
+    if code == 5:
+        return c * x - s * y, s * x + c * y, z
     o = J0 + JW * j
     k0, k1, k2 = C[o], C[o + 1], C[o + 2]
     kv = _lin(k0, x, k1, y, k2, z)
@@ -256,67 +276,129 @@ def _wrist_row(C, K, cs, gx, gy, gz, hx, hy, hz, out, cnt):
     return cnt
 
 
-def _solve(C, K, c_pose, c_key, c_e, px, py, pz, qx, qy, qz, fcos, fsin, ecos, esin, g, h, out, handback):
-    """Steps 3 and 4 for each shoulder candidate (row ``r``: pose ``c_pose[r]``, free value
-    ``c_key[r]``, elbow row ``c_e[r]``; ``p``, ``q`` from ``_shoulder_vectors``): subproblem 2 on
-    the shoulder pair within its limits (``AnalyticIK._shoulder_stage``), then
-    :func:`_wrist_row`. Each solution within the limits is a column of ``out (11, 4 M)``: the
-    atan2 arguments ``(y, x)`` of joints a, b, w0, w1, w2 (rows 0-9), then its candidate row.
-    Returns the number of columns; a candidate on a self-motion (an axis in line with another)
-    writes none and is flagged in ``handback``."""
-    f, a, b, e = K[KF], K[KA], K[KB], K[KE]
+def _candidate(C, K, cs, X, Y, Z, U, V, W, g, h, p, out, cnt):
+    """Steps 3 and 4 for one shoulder candidate (``p``, ``q`` the subproblem-2 vectors of
+    ``AnalyticIK._shoulder_vectors``; ``cs (n, 2)`` with the free joint's and the elbow's cosine
+    and sine set; ``p`` its pose, the row of ``g``, ``h``): subproblem 2 on the shoulder pair
+    within its limits (``AnalyticIK._shoulder_stage``), then :func:`_wrist_row`. Each solution
+    within the limits fills column ``cnt`` of ``out`` rows 0-9 with the atan2 arguments
+    ``(y, x)`` of joints a, b, w0, w1, w2. Returns the next free column, or -1 (nothing
+    written) for a candidate on a self-motion (an axis in line with another)."""
+    a, b = K[KA], K[KB]
     w12, D, nn = C[SH + 15], C[SH + 16], C[SH + 17]
-    cs = np.zeros((K[KN], 2))
-    cnt = 0
-    for r in range(c_pose.shape[0]):
-        X, Y, Z, U, V, W = px[r], py[r], pz[r], qx[r], qy[r], qz[r]
-        P1, P2, Pn, Pm2 = _dot(C, SH, X, Y, Z), _dot(C, SH + 3, X, Y, Z), _dot(C, SH + 6, X, Y, Z), _dot(C, SH + 12, X, Y, Z)
-        Q1, Q2, Qn, Qm1 = _dot(C, SH, U, V, W), _dot(C, SH + 3, U, V, W), _dot(C, SH + 6, U, V, W), _dot(C, SH + 9, U, V, W)
-        pp, qq = X * X + Y * Y + Z * Z, U * U + V * V + W * W
-        qperp = _perp2(C, SH, U, V, W, Q1)
-        if _perp2(C, SH + 3, X, Y, Z, P2) <= 1e-16 * pp or qperp <= 1e-16 * qq:
-            handback[r] = True
-            continue
-        e2 = P2 if w12 == 0.0 else P2 - w12 * Q1
-        g2 = qperp - e2 * e2 if nn == 1.0 else (qperp - e2 * e2 / nn) / nn
-        if not g2 >= -1e-14 * qq:
-            continue
-        dup = g2 <= (1e-7 * 1e-7) * min(qq, qperp)
-        gamma = math.sqrt(0.0 if dup else max(g2, 0.0))
-        alpha, beta = (Q1, P2) if w12 == 0.0 else ((w12 * P2 - Q1) / D, (w12 * Q1 - P2) / D)
-        if f >= 0:
-            cs[f, 0], cs[f, 1] = fcos[c_key[r]], fsin[c_key[r]]
-        cs[e, 0], cs[e, 1] = ecos[c_e[r]], esin[c_e[r]]
-        start, p = cnt, c_pose[r]
-        for br in range(1 if dup else 2):
-            G = gamma if br == 0 else -gamma
-            y2, y1 = alpha * Pn + G * Pm2, beta * Qn + G * Qm1
-            if w12 == 0.0:
-                x2, x1 = alpha * P1 + G * Pn, beta * Q2 + G * Qn
-            else:
-                x2 = alpha * P1 + beta * P2 + (-1.0 * P2) * P2 + G * Pn
-                x1 = alpha * Q1 + beta * Q2 + (-1.0 * Q1) * Q1 + G * Qn
-            if not (_inside(C, K, a, y1, x1) and _inside(C, K, b, y2, x2)):
-                continue
-            cs[a, 0], cs[a, 1] = _unit(y1, x1)
-            cs[b, 0], cs[b, 1] = _unit(y2, x2)
-            end = _wrist_row(C, K, cs, g[p, 0], g[p, 1], g[p, 2], h[p, 0], h[p, 1], h[p, 2], out, cnt)
-            if end < 0:
-                cnt = -1
-                break
-            for k in range(cnt, end):
-                out[0, k], out[1, k], out[2, k], out[3, k] = y1, x1, y2, x2
-            cnt = end
-        if cnt < 0:
-            handback[r] = True
-            cnt = start
+    P1, P2, Pn, Pm2 = _dot(C, SH, X, Y, Z), _dot(C, SH + 3, X, Y, Z), _dot(C, SH + 6, X, Y, Z), _dot(C, SH + 12, X, Y, Z)
+    Q1, Q2, Qn, Qm1 = _dot(C, SH, U, V, W), _dot(C, SH + 3, U, V, W), _dot(C, SH + 6, U, V, W), _dot(C, SH + 9, U, V, W)
+    pp, qq = X * X + Y * Y + Z * Z, U * U + V * V + W * W
+    qperp = _perp2(C, SH, U, V, W, Q1)
+    if _perp2(C, SH + 3, X, Y, Z, P2) <= 1e-16 * pp or qperp <= 1e-16 * qq:
+        return -1
+    e2 = P2 if w12 == 0.0 else P2 - w12 * Q1
+    g2 = qperp - e2 * e2 if nn == 1.0 else (qperp - e2 * e2 / nn) / nn
+    if not g2 >= -1e-14 * qq:
+        return cnt
+    dup = g2 <= (1e-7 * 1e-7) * min(qq, qperp)
+    gamma = math.sqrt(0.0 if dup else max(g2, 0.0))
+    alpha, beta = (Q1, P2) if w12 == 0.0 else ((w12 * P2 - Q1) / D, (w12 * Q1 - P2) / D)
+    start = cnt
+    for br in range(1 if dup else 2):
+        G = gamma if br == 0 else -gamma
+        y2, y1 = alpha * Pn + G * Pm2, beta * Qn + G * Qm1
+        if w12 == 0.0:
+            x2, x1 = alpha * P1 + G * Pn, beta * Q2 + G * Qn
         else:
-            for k in range(start, cnt):
-                out[10, k] = r
+            x2 = alpha * P1 + beta * P2 + (-1.0 * P2) * P2 + G * Pn
+            x1 = alpha * Q1 + beta * Q2 + (-1.0 * Q1) * Q1 + G * Qn
+        if not (_inside(C, K, a, y1, x1) and _inside(C, K, b, y2, x2)):
+            continue
+        cs[a, 0], cs[a, 1] = _unit(y1, x1)
+        cs[b, 0], cs[b, 1] = _unit(y2, x2)
+        end = _wrist_row(C, K, cs, g[p, 0], g[p, 1], g[p, 2], h[p, 0], h[p, 1], h[p, 2], out, cnt)
+        if end < 0:
+            return -1
+        for k in range(cnt, end):
+            out[0, k], out[1, k], out[2, k], out[3, k] = y1, x1, y2, x2
+        cnt = end
     return cnt
 
 
-_NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_inside", "_unit", "_sp2_args", "_wrist_row", "_solve")
+def _solve(C, K, c_pose, c_key, c_e, px, py, pz, qx, qy, qz, fcos, fsin, ecos, esin, g, h, out, handback):
+    """:func:`_candidate` for each shoulder candidate ``r`` (pose ``c_pose[r]``, free value
+    ``c_key[r]``, elbow row ``c_e[r]``; ``p``, ``q`` from ``_shoulder_vectors``). Each solution
+    is a column of ``out (12, 4 M)``: :func:`_candidate`'s rows, then its elbow row and free
+    value's index (rows 10, 11). Returns the number of columns; a candidate on a self-motion
+    writes none and is flagged in ``handback``."""
+    f, e = K[KF], K[KE]
+    cs = np.zeros((K[KN], 2))
+    cnt = 0
+    for r in range(c_pose.shape[0]):
+        if f >= 0:
+            cs[f, 0], cs[f, 1] = fcos[c_key[r]], fsin[c_key[r]]
+        cs[e, 0], cs[e, 1] = ecos[c_e[r]], esin[c_e[r]]
+        end = _candidate(C, K, cs, px[r], py[r], pz[r], qx[r], qy[r], qz[r], g, h, c_pose[r], out, cnt)
+        if end < 0:
+            handback[r] = True
+            continue
+        for k in range(cnt, end):
+            out[10, k], out[11, k] = c_e[r], c_key[r]
+        cnt = end
+    return cnt
+
+
+def _solve_grid(C, K, e_pose, pE, Wp, dW, ecos, esin, fcos, fsin, fok, g, h, out, hb):
+    """As :func:`_solve` for a free joint before the shoulder pair on one grid of free values
+    (``fcos``, ``fsin`` ``(F,)``, ``fok`` within its limits) shared by every pose, the
+    candidates made here: each elbow row ``i`` (pose ``e_pose[i]``, ``pE[i]`` = x_e - N) x free
+    value, screened as ``AnalyticIK._shoulder_exists`` (a superset with a margin: the exact
+    test is subproblem 2's), its vector ``q`` = ``Rot(w_f)^T (W - p_f) + p_f - N`` as
+    ``_shoulder_vectors``'. Returns ``(columns, handed-back candidates)``, those as rows
+    ``(elbow row, free index)`` of ``hb``. ``Wp``, ``dW`` ``(P, 3)``: the wrist centre W and W - N."""
+    f, e = K[KF], K[KE]
+    o = J0 + JW * f
+    nn, w12 = C[SH + 17], C[SH + 15]
+    wf0, wf1, wf2 = C[o], C[o + 1], C[o + 2]
+    w10, w11, w12_ = C[SH], C[SH + 1], C[SH + 2]
+    # w1 x wf, for the screen's sinusoid
+    cx0, cx1, cx2 = w11 * wf2 - w12_ * wf1, w12_ * wf0 - w10 * wf2, w10 * wf1 - w11 * wf0
+    pf0, pf1, pf2, pn0, pn1, pn2 = C[PF], C[PF + 1], C[PF + 2], C[PFN], C[PFN + 1], C[PFN + 2]
+    cs = np.zeros((K[KN], 2))
+    cnt, nhb = 0, 0
+    for i in range(e_pose.shape[0]):
+        p = e_pose[i]
+        d0, d1, d2 = dW[p, 0], dW[p, 1], dW[p, 2]
+        u0, u1, u2 = pE[i, 0], pE[i, 1], pE[i, 2]
+        dd, uu = d0 * d0 + d1 * d1 + d2 * d2, u0 * u0 + u1 * u1 + u2 * u2
+        margin = (1e-9 * (1.0 + 1.0 / nn)) * (dd + uu)
+        Kc = (wf0 * w10 + wf1 * w11 + wf2 * w12_) * (d0 * wf0 + d1 * wf1 + d2 * wf2)
+        A = d0 * w10 + d1 * w11 + d2 * w12_ - Kc
+        B = -(d0 * cx0 + d1 * cx1 + d2 * cx2)
+        P2 = _dot(C, SH + 3, u0, u1, u2)
+        cs[e, 0], cs[e, 1] = ecos[i], esin[i]
+        # W - p_f, taken back through the free joint per value
+        y0, y1, y2 = Wp[p, 0] - pf0, Wp[p, 1] - pf1, Wp[p, 2] - pf2
+        for k in range(fcos.shape[0]):
+            if not fok[k]:
+                continue
+            S = A * fcos[k] + B * fsin[k] + Kc
+            if w12 == 0.0:
+                if S * S > dd - P2 * P2 / nn + margin:
+                    continue
+            elif (dd - S * S) - (P2 - w12 * S) ** 2 / nn < -margin:
+                continue
+            cs[f, 0], cs[f, 1] = fcos[k], fsin[k]
+            r0, r1, r2 = _rot_inv(C, K, f, fcos[k], fsin[k], y0, y1, y2)
+            end = _candidate(C, K, cs, u0, u1, u2, r0 + pn0, r1 + pn1, r2 + pn2, g, h, p, out, cnt)
+            if end < 0:
+                hb[nhb, 0], hb[nhb, 1] = i, k
+                nhb += 1
+                continue
+            for j in range(cnt, end):
+                out[10, j], out[11, j] = i, k
+            cnt = end
+    return cnt, nhb
+
+
+_NAMES = ("_scaled", "_lin", "_term", "_dot", "_perp2", "_rot_inv", "_inside", "_unit", "_sp2_args", "_wrist_row", "_candidate",
+          "_solve", "_solve_grid")
 _loaded = False
 
 
@@ -331,4 +413,4 @@ def kernel():
         for name in _NAMES:
             globals()[name] = accel.njit(globals()[name])._compile()   # a numba dispatcher
         _loaded = True
-    return _solve
+    return _solve, _solve_grid
