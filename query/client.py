@@ -68,16 +68,8 @@ class Reply:
         return self.content.decode("utf-8", "replace")
 
 
-def _accept() -> str:
-    """msgpack answers when msgpack is importable (arrays as raw bytes: :mod:`~.service.wire`), else JSON."""
-    try:
-        import msgpack  # noqa: F401
-    except ImportError:
-        return wire.JSON
-    return f"{wire.MSGPACK}, {wire.JSON};q=0.5"
-
-
-_ACCEPT = _accept()
+#: msgpack answers when msgpack is importable (arrays as raw bytes: :mod:`~.service.wire`), else JSON
+_ACCEPT = f"{wire.MSGPACK}, {wire.JSON};q=0.5" if wire.has_msgpack() else wire.JSON
 
 
 class _Stale(Exception):

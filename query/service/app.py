@@ -130,7 +130,7 @@ class Answer(Response):
         media = wire.JSON
         for name, value in scope.get("headers", ()):
             if name == b"accept":
-                if _MSGPACK in value:
+                if _MSGPACK in value and wire.has_msgpack():
                     media = wire.MSGPACK
                 break
         self.body = wire.encode(self.content, media)

@@ -111,6 +111,22 @@ def _unpack_ext(code: int, data: bytes):
     return np.frombuffer(data, dtype=dtype, offset=2 + n + 8 * ndim).reshape(shape)
 
 
+def has_msgpack() -> bool:
+    """Whether msgpack is importable (it comes with distributed, a runtime dependency): without
+    it the service answers JSON to everyone and the Client asks for JSON."""
+    global _HAS_MSGPACK
+    if _HAS_MSGPACK is None:
+        try:
+            import msgpack  # noqa: F401
+            _HAS_MSGPACK = True
+        except ImportError:
+            _HAS_MSGPACK = False
+    return _HAS_MSGPACK
+
+
+_HAS_MSGPACK = None
+
+
 def encode(d: dict, media_type: str = JSON) -> bytes:
     """An answer ``d`` (numpy arrays allowed anywhere) as ``media_type``: JSON (orjson; NaN as
     null: strict JSON) or :data:`MSGPACK` (arrays as :data:`NDARRAY_EXT`)."""
