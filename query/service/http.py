@@ -4,9 +4,10 @@ uvicorn writes an answer's head (status line and headers) and its body in two ``
 calls, and with ``TCP_NODELAY`` each is a segment of its own: the client wakes for the head,
 finds no body yet and sleeps again (the Client's ``recv`` calls per answer: 2 for 40-60% of
 the base-pose and navigation answers and for every 404). A worker here sets
-``TCP_CORK`` at the first write of an event-loop step and clears it from a callback of the next
-iteration, so the head and the body of an answer go out together (the kernel sends a corked
-socket's full segments as they fill, and everything within 200 ms at the latest).
+``TCP_CORK`` at the first write of an event-loop step and clears it when the answer is complete
+(or, for a stream, from a callback of the loop's next iteration), so the head and the body of an
+answer go out together (the kernel sends a corked socket's full segments as they fill, and
+everything within 200 ms at the latest).
 
 ``cocoa-db serve --http auto`` (the default, with httptools installed) and ``--http httptools``
 use :class:`CorkedHttpTools`; ``--http h11`` is uvicorn's own, for comparison.
@@ -38,6 +39,8 @@ class _CorkedTransport:
         self._transport.write(data)
 
     def _uncork(self) -> None:
+        if not self._corked:
+            return        # sent already (:meth:`CorkedHttpTools.on_response_complete`)
         self._corked = False
         try:
             self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 0)
@@ -58,3 +61,10 @@ class CorkedHttpTools(HttpToolsProtocol):
         if (hasattr(socket, "TCP_CORK") and sock is not None
                 and getattr(sock, "family", None) in (socket.AF_INET, socket.AF_INET6)):
             self.transport = _CorkedTransport(transport, sock, self.loop)
+
+    def on_response_complete(self) -> None:
+        """The answer's last byte is written: send it now, not at the loop's next iteration (the
+        route's background task, its plan record, starts before that)."""
+        if isinstance(self.transport, _CorkedTransport):
+            self.transport._uncork()
+        super().on_response_complete()
