@@ -1,8 +1,9 @@
 """The HTTP application: ``create_app(config)`` (one per worker process) and its routes.
 
-Every route answers JSON (``/v1/ik`` also ``application/x-npy``); every failure the body of
-:mod:`.errors`. Queries run on the worker's planner thread (:mod:`.planners`) within a time
-budget; the answer is encoded there too, so the event loop only moves bytes.
+Every route answers JSON, or msgpack to a client that asks (:class:`Answer`; ``/v1/ik`` also
+``application/x-npy``); every failure the body of :mod:`.errors`, in JSON. Queries run within a
+time budget on the event loop or the worker's planner thread (:meth:`Worker.run`); the routes
+with one JSON body skip FastAPI's request handling (:mod:`.fastpath`).
 """
 
 from __future__ import annotations
