@@ -57,6 +57,15 @@ def njit(fn, example=None) -> Kernel | None:
     return kernel
 
 
+def compile_functions(namespace: dict, names) -> None:
+    """Compile the functions ``namespace[name]`` (a module's ``globals()``) in the order given,
+    helpers first, and bind each name to its numba dispatcher: compiled functions call each other
+    through their module's globals, so the helpers must be dispatchers before their callers
+    compile. Needs :data:`ENABLED`."""
+    for name in names:
+        namespace[name] = Kernel(namespace[name], None)._compile()
+
+
 def warm_up() -> None:
     """Compile every kernel defined so far that has an example: call it before a real-time loop
     (the EtherCAT emulator, the controller) starts, where a first-call stall would miss cycles."""
@@ -64,4 +73,4 @@ def warm_up() -> None:
         kernel.warm_up()
 
 
-__all__ = ["ENABLED", "Kernel", "njit", "warm_up"]
+__all__ = ["ENABLED", "Kernel", "compile_functions", "njit", "warm_up"]

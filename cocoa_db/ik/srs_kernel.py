@@ -434,8 +434,7 @@ def _load() -> None:
     is where numba is imported (at the solver's first single call, ~0.5-1 s from the cache)."""
     global _loaded
     if not _loaded:
-        for name in _NAMES:
-            globals()[name] = accel.njit(globals()[name])._compile()   # a numba dispatcher
+        accel.compile_functions(globals(), _NAMES)
         _loaded = True
 
 
