@@ -177,7 +177,6 @@ class ArmCollisionModel:
         self.model = model
         self.data = model.createData()
         gm = robot.collision_model.copy()
-        n_robot = len(gm.geometryObjects)
         # joints moved by the arm: the arm's joints and everything below them
         arm_joints = {model.getJointId(j) for j in arm.joint_names}
         moving_joints = set()

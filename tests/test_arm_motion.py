@@ -186,6 +186,14 @@ def test_batched_checks_agree_with_the_whole_model(planner, robot, case):
     k = int(np.argmax(whole))
     assert checker.first_collision(qs) == k
     assert checker.screen(qs)(k) and not checker.screen(qs)(int(np.argmin(whole)))
+    # segments between neighbouring near-contact configurations: segment_valid is the verdict of
+    # its configurations one by one, clear and blocked segments both occurring
+    from cocoa_db.query.arm_motion import segment_points
+
+    segs = [(qs[i], qs[i + 4]) for i in range(120, len(qs) - 4, 4)]
+    fast = [checker.segment_valid(a, b, 0.01) for a, b in segs]
+    slow = [not any(checker.in_collision(q) for q in segment_points(a, b, 0.01)) for a, b in segs]
+    assert fast == slow and 0 < sum(fast) < len(fast)
 
 
 def test_segment_points_follow_the_tests_criterion():
