@@ -125,6 +125,7 @@ class BlendedPath:
         self.length = self.segments[-1].u0 + self.segments[-1].length if self.segments else 0.0
         self.boundaries = np.array([s.u0 for s in self.segments] + [self.length])
         self._starts = np.array([s.u0 for s in self.segments])
+        self._arrays = None
 
     def _build(self, P: np.ndarray) -> None:
         M = len(P)
@@ -192,24 +193,31 @@ class BlendedPath:
             return q, np.zeros_like(q), np.zeros_like(q)
         u = np.clip(u, 0.0, self.length)
         idx = self._locate(u, side)
-        q = np.empty((len(u), self.n))
-        d1 = np.empty_like(q)
-        d2 = np.empty_like(q)
-        for k in np.unique(idx):
-            sel = idx == k
-            seg = self.segments[k]
-            s = u[sel] - seg.u0
-            if seg.kind == "line":
-                q[sel] = seg.p0 + s[:, None] * seg.d
-                d1[sel] = seg.d
-                d2[sel] = 0.0
-            else:
-                a = s / seg.r
-                ca, sa = np.cos(a)[:, None], np.sin(a)[:, None]
-                q[sel] = seg.c + seg.r * (seg.x * ca + seg.y * sa)
-                d1[sel] = -seg.x * sa + seg.y * ca
-                d2[sel] = -(seg.x * ca + seg.y * sa) / seg.r
+        arc, u0, r, P0, X, Y = (a[idx] for a in self._segment_arrays())
+        s = u - u0
+        # every sample in one pass (a loop over segments cost ~10 us each): lines p0 + s d
+        # (d stored in X), arcs c + r (x cos a + y sin a), a = s / r
+        a = s / r
+        ca, sa = np.cos(a)[:, None], np.sin(a)[:, None]
+        radial = X * ca + Y * sa
+        line = ~arc[:, None]
+        q = np.where(line, P0 + s[:, None] * X, P0 + r[:, None] * radial)
+        d1 = np.where(line, X, -X * sa + Y * ca)
+        d2 = np.where(line, 0.0, -radial / r[:, None])
         return q / self.scale, d1 / self.scale, d2 / self.scale
+
+    def _segment_arrays(self) -> tuple:
+        """The segments as arrays ``(S,)``/``(S, n)``: is-arc, start length, radius (1 for lines),
+        origin (a line's start, an arc's centre), X (a line's direction, an arc's x), Y (0, y)."""
+        if self._arrays is None:
+            segs = self.segments
+            arc = np.array([g.kind == "arc" for g in segs])
+            zero = np.zeros(self.n)
+            self._arrays = (arc, np.array([g.u0 for g in segs]), np.array([g.r if g.kind == "arc" else 1.0 for g in segs]),
+                            np.array([g.c if g.kind == "arc" else g.p0 for g in segs]),
+                            np.array([g.x if g.kind == "arc" else g.d for g in segs]),
+                            np.array([g.y if g.kind == "arc" else zero for g in segs]))
+        return self._arrays
 
     def positions(self, u) -> np.ndarray:
         """``q(u)`` ``(K, n)``."""
