@@ -216,23 +216,29 @@ class ArmPairs:
     touch, so checking only the live ones gives the verdicts of checking them all.
     :meth:`refresh` re-reads the static placements (rest configuration, obstacle poses)."""
 
-    def __init__(self, model, geom_model, geom_data, arm_joint_names, q_pin_rest, margin: float = 1e-4):
-        arm_ids = [model.getJointId(j) for j in arm_joint_names]
-        joints, self._parents = model.joints, list(model.parents)   # (each access converts the whole vector)
-        kinds = [joints[j].shortname() for j in arm_ids]
-        self.supported = all(k in _AXES for k in kinds)
+    def __init__(self, model, geom_model, geom_data, arm_joint_names, q_pin_rest, margin: float = 1e-4,
+                 shared: dict | None = None, n_robot: int = 0):
+        # ``shared``: a dict the caller keeps for one robot model, arm and margin whose first
+        # ``n_robot`` geometries are always the same robot geometries (ArmTemplate): what depends on
+        # them alone (joint chain, their local boxes, their boxes per rest configuration) is computed
+        # there once; the rest (obstacles, a held object) per instance
+        self._memo = shared if shared is not None else {}
+        self._n_robot = int(n_robot) if shared is not None else 0
         self.model, self.geom_model, self.margin = model, geom_model, float(margin)
-        moving = []
-        for jid in range(1, model.njoints):   # pinocchio's order: parents first
-            if jid in arm_ids or self._parents[jid] in moving:
-                moving.append(jid)
-        self._arm_ids, self._moving_joints = arm_ids, moving
-        self._axis = [_AXES.get(k, 0) for k in kinds]
+        joints_key = ("joints", tuple(arm_joint_names))
+        if joints_key not in self._memo:
+            self._memo[joints_key] = self._joint_structure(model, arm_joint_names)
+        self._arm_ids, self._parents, self._axis, self.supported, self._moving_joints = self._memo[joints_key]
+        moving = set(self._moving_joints)
         gobjs = geom_model.geometryObjects
         self._moving = [g for g, o in enumerate(gobjs) if o.parentJoint in moving]
         mslot = {g: k for k, g in enumerate(self._moving)}
         self._static = [g for g in range(len(gobjs)) if g not in mslot]
         sslot = {g: k for k, g in enumerate(self._static)}
+        if ("local", self._n_robot) not in self._memo:
+            self._memo["local", self._n_robot] = [_local_box(gobjs[g].geometry) for g in range(self._n_robot)]
+        robot_boxes = self._memo["local", self._n_robot]
+        self._local = robot_boxes + [_local_box(gobjs[g].geometry) for g in range(self._n_robot, len(gobjs))]
         ms, mm = [], []
         active = list(geom_data.activeCollisionPairs)
         for k, (a, b) in enumerate([(cp.first, cp.second) for cp in geom_model.collisionPairs]):
@@ -245,46 +251,89 @@ class ArmPairs:
                 ms.append((mslot[mv], sslot[st], k))
         self._ms = np.array(ms, dtype=int).reshape(-1, 3)
         self._mm = np.array(mm, dtype=int).reshape(-1, 3)
+        self._supported_joints = self.supported
         self.refresh(q_pin_rest)
+
+    @staticmethod
+    def _joint_structure(model, arm_joint_names):
+        """The arm's joint ids, the model's parents, each arm joint's axis, whether all are
+        revolute about x, y or z, and the joints the arm moves (parents first)."""
+        arm_ids = [model.getJointId(j) for j in arm_joint_names]
+        joints, parents = model.joints, list(model.parents)   # (each access converts the whole vector)
+        kinds = [joints[j].shortname() for j in arm_ids]
+        moving = []
+        for jid in range(1, model.njoints):   # pinocchio's order: parents first
+            if jid in arm_ids or parents[jid] in moving:
+                moving.append(jid)
+        return arm_ids, parents, [_AXES.get(k, 0) for k in kinds], all(k in _AXES for k in kinds), moving
 
     def refresh(self, q_pin_rest) -> None:
         """Re-read what does not move with the arm at ``q_pin_rest (nq,)`` (pinocchio's
         configuration) and the obstacles' current placements in ``geom_model``."""
+        q_pin_rest = np.asarray(q_pin_rest, dtype=float)
+        n = self._n_robot
+        key = ("rest", q_pin_rest.tobytes())
+        hit = self._memo.get(key)
+        if hit is None:
+            hit = self._rest_part(q_pin_rest, [g for g in self._moving if g < n], [g for g in self._static if g < n])
+            if n:
+                rest = [k for k in self._memo if k[0] == "rest"]
+                for k in rest[: max(0, len(rest) - 31)]:   # at most 32 rest configurations kept
+                    del self._memo[k]
+                self._memo[key] = hit
+        chain, supported, oMi, (ganchor, gc, gh), sbox = hit
+        self._chain = chain
+        self.supported = self._supported_joints and supported   # parents first
+        if len(self._moving) > len(ganchor) or len(self._static) > len(sbox):   # obstacles, a held object
+            extra = self._rest_part(q_pin_rest, [g for g in self._moving if g >= n], [g for g in self._static if g >= n],
+                                    chain_oMi=(chain, oMi))
+            ganchor, gc, gh = (np.concatenate([a, b]) for a, b in zip((ganchor, gc, gh), extra[3]))
+            sbox = np.concatenate([sbox, extra[4]])
+        self._ganchor, self._gc, self._gh, self._sbox = ganchor, gc, gh, sbox
+
+    def _rest_part(self, q_pin_rest, moving, static, chain_oMi=None):
+        """The chain (T_j = T_anchor @ C_j @ R_axis(q_j)), whether it runs parents first, the
+        joints' rest placements, and of geometries ``moving`` their anchor joint, box centre and
+        half extents in its frame, of ``static`` their boxes in the root frame, at ``q_pin_rest``."""
         import pinocchio as pin
 
         model, gobjs = self.model, self.geom_model.geometryObjects
-        data = model.createData()
-        pin.forwardKinematics(model, data, np.asarray(q_pin_rest, dtype=float))
-        placements, oMi, liMi = model.jointPlacements, data.oMi, data.liMi
         arm = {j: k for k, j in enumerate(self._arm_ids)}
-        anchor, fixed = {}, {}   # moving joint -> (arm joint index or -1, its pose in that joint's frame)
-        for j in self._moving_joints:
-            p = self._parents[j]
-            if p in arm:
-                up, F = arm[p], np.eye(4)
-            elif p in anchor:
-                up, F = anchor[p], fixed[p]
-            else:
-                up, F = -1, oMi[p].homogeneous
-            anchor[j] = up
-            fixed[j] = F @ (placements[j].homogeneous if j in arm else liMi[j].homogeneous)
-        self._chain = [(anchor[j], fixed[j]) for j in self._arm_ids]   # T_j = T_anchor @ C_j @ R_axis(q_j)
-        self.supported &= all(up < k for k, (up, _) in enumerate(self._chain))   # parents first
-        place, box, self._ganchor = [], [], []
-        for g in self._moving:
+        if chain_oMi is None:
+            data = model.createData()
+            pin.forwardKinematics(model, data, q_pin_rest)
+            placements, liMi = model.jointPlacements, data.liMi
+            oMi = [M.homogeneous for M in data.oMi]
+            anchor, fixed = {}, {}   # moving joint -> (arm joint index or -1, its pose in that joint's frame)
+            for j in self._moving_joints:
+                p = self._parents[j]
+                if p in arm:
+                    up, F = arm[p], np.eye(4)
+                elif p in anchor:
+                    up, F = anchor[p], fixed[p]
+                else:
+                    up, F = -1, oMi[p]
+                anchor[j] = up
+                fixed[j] = F @ (placements[j].homogeneous if j in arm else liMi[j].homogeneous)
+            chain = [(anchor[j], fixed[j]) for j in self._arm_ids]
+            links = (anchor, fixed)
+        else:
+            chain, (oMi, links) = chain_oMi[0], chain_oMi[1]
+        anchor, fixed = links
+        supported = all(up < k for k, (up, _) in enumerate(chain))
+        place, box, ganchor = [], [], []
+        for g in moving:
             j = gobjs[g].parentJoint
             k, F = (arm[j], np.eye(4)) if j in arm else (anchor[j], fixed[j])
-            self._ganchor.append(k)
+            ganchor.append(k)
             place.append(F @ gobjs[g].placement.homogeneous)
-            box.append(_local_box(gobjs[g].geometry))
+            box.append(self._local[g])
         place, box = np.array(place).reshape(-1, 4, 4), np.array(box).reshape(-1, 2, 3)
         # each geometry's box in its anchor joint's frame: centre, half extents (|R| h boxes the rotated box)
-        self._gc = np.einsum("gij,gj->gi", place[:, :3, :3], (box[:, 0] + box[:, 1]) / 2) + place[:, :3, 3]
-        self._gh = np.einsum("gij,gj->gi", np.abs(place[:, :3, :3]), (box[:, 1] - box[:, 0]) / 2) + self.margin
-        self._ganchor = np.array(self._ganchor, dtype=int)
-        boxes = [_world_box(_local_box(gobjs[g].geometry), oMi[gobjs[g].parentJoint].homogeneous @
-                            gobjs[g].placement.homogeneous) for g in self._static]
-        self._sbox = np.array(boxes).reshape(-1, 2, 3)
+        gc = np.einsum("gij,gj->gi", place[:, :3, :3], (box[:, 0] + box[:, 1]) / 2) + place[:, :3, 3]
+        gh = np.einsum("gij,gj->gi", np.abs(place[:, :3, :3]), (box[:, 1] - box[:, 0]) / 2) + self.margin
+        boxes = [_world_box(self._local[g], oMi[gobjs[g].parentJoint] @ gobjs[g].placement.homogeneous) for g in static]
+        return chain, supported, (oMi, links), (np.array(ganchor, dtype=int), gc, gh), np.array(boxes).reshape(-1, 2, 3)
 
     def joint_poses(self, qs) -> np.ndarray:
         """``(n, K, 4, 4)`` the arm joints' placements in the root frame at arm configurations

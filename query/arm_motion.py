@@ -145,6 +145,49 @@ class ArmPlan:
         }
 
 
+class ArmTemplate:
+    """What an :class:`ArmCollisionModel` of one arm takes from the robot alone, built once per
+    robot model and arm (the Planner shares it between its Planners): the robot's geometry with
+    only the self pairs that have a member moved by the arm, which geometries move, each
+    geometry's link, the arm joints' slots in pinocchio's configuration, and ``pairs_memo``
+    (:class:`~cocoa_db.collision.ArmPairs`' robot-only parts). A model copies the geometry and
+    adds only the scene's obstacles."""
+
+    def __init__(self, robot, arm):
+        import pinocchio as pin
+
+        model = robot.model
+        self.robot, self.arm_name = robot, arm.name
+        gm = robot.collision_model.copy()
+        # joints moved by the arm: the arm's joints and everything below them
+        arm_joints = {model.getJointId(j) for j in arm.joint_names}
+        moving_joints = set()
+        for jid in range(1, model.njoints):
+            k = jid
+            while k > 0:
+                if k in arm_joints:
+                    moving_joints.add(jid)
+                    break
+                k = model.parents[k]
+        moving = np.array([g.parentJoint in moving_joints for g in gm.geometryObjects])
+        self.moving, self.moving_geometries = moving, tuple(g.name for g, m in zip(gm.geometryObjects, moving) if m)
+        # keep the self pairs with at least one moving member
+        for k in reversed(range(len(gm.collisionPairs))):
+            cp = gm.collisionPairs[k]
+            if not (moving[cp.first] or moving[cp.second]):
+                gm.removeCollisionPair(pin.CollisionPair(cp.first, cp.second))
+        self.geom_model = gm
+        self.n_robot = len(gm.geometryObjects)
+        self.link_of = [model.frames[g.parentFrame].name for g in gm.geometryObjects]
+        self.slots = []
+        for j in arm.joint_names:
+            jm = model.joints[model.getJointId(j)]
+            self.slots.append((jm.idx_q, jm.nq))
+        self.simple = all(nq == 1 for _, nq in self.slots)
+        self.idx = np.array([iq for iq, _ in self.slots])
+        self.pairs_memo: dict = {}
+
+
 class ArmCollisionModel:
     """Collision checks of one arm's configurations ``(n,)`` with the rest of the robot fixed:
     one at a time with pinocchio's broadphase (:meth:`in_collision`), many at once by
@@ -162,7 +205,7 @@ class ArmCollisionModel:
     """
 
     def __init__(self, robot, arm, obstacles, q_rest, T_world_base, margin: float = 0.1,
-                 allowed_contacts=(), reach_filter: bool = True, held=None):
+                 allowed_contacts=(), reach_filter: bool = True, held=None, template: "ArmTemplate | None" = None):
         import pinocchio as pin
 
         from cocoa_db.collision import make_geometry_data
@@ -176,24 +219,13 @@ class ArmCollisionModel:
         model = robot.model
         self.model = model
         self.data = model.createData()
-        gm = robot.collision_model.copy()
-        # joints moved by the arm: the arm's joints and everything below them
-        arm_joints = {model.getJointId(j) for j in arm.joint_names}
-        moving_joints = set()
-        for jid in range(1, model.njoints):
-            k = jid
-            while k > 0:
-                if k in arm_joints:
-                    moving_joints.add(jid)
-                    break
-                k = model.parents[k]
-        moving = np.array([g.parentJoint in moving_joints for g in gm.geometryObjects])
-        self.moving_geometries = tuple(g.name for g, m in zip(gm.geometryObjects, moving) if m)
-        # keep the self pairs with at least one moving member
-        for k in reversed(range(len(gm.collisionPairs))):
-            cp = gm.collisionPairs[k]
-            if not (moving[cp.first] or moving[cp.second]):
-                gm.removeCollisionPair(pin.CollisionPair(cp.first, cp.second))
+        t = template if template is not None else ArmTemplate(robot, arm)
+        if t.robot is not robot or t.arm_name != arm.name:
+            raise InvalidInput(f"template must be the ArmTemplate of this robot and {arm.name!r}, got one of {t.arm_name!r}")
+        self.template = t
+        gm = t.geom_model.copy()
+        moving = t.moving
+        self.moving_geometries = t.moving_geometries
         self.n_self_pairs = len(gm.collisionPairs)
         # obstacles near the arm, placed in the robot's root frame
         T_base_world = invert_transforms(self.T_world_base)
@@ -205,7 +237,7 @@ class ArmCollisionModel:
         allowed = {}
         for link, obstacle in allowed_contacts:
             allowed.setdefault(obstacle, set()).add(link)
-        link_of = [model.frames[g.parentFrame].name for g in gm.geometryObjects]
+        link_of = t.link_of
         self.obstacles = []
         self._obstacle_ids = []
         for o in obstacles:
@@ -230,12 +262,7 @@ class ArmCollisionModel:
         # a dynamic AABB tree culls the far pairs (same verdicts as the pairwise loop, ~4x faster)
         self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(model, gm, self.geom_data)
         self._q_pin = q_pin.copy()
-        self._slots = []
-        for j in arm.joint_names:
-            jm = model.joints[model.getJointId(j)]
-            self._slots.append((jm.idx_q, jm.nq))
-        self._simple = all(nq == 1 for _, nq in self._slots)
-        self._idx = np.array([iq for iq, _ in self._slots])
+        self._slots, self._simple, self._idx = t.slots, t.simple, t.idx
         self.n_checks = 0
         self._pin = pin
         self._pairs = None             # the batched checks' cull (:class:`~cocoa_db.collision.ArmPairs`), built when first used
@@ -341,7 +368,8 @@ class ArmCollisionModel:
         if self._pairs is None:
             from cocoa_db.collision import ArmPairs
 
-            ap = ArmPairs(self.model, self.geom_model, self.geom_data, self.arm.joint_names, self._q_pin)
+            ap = ArmPairs(self.model, self.geom_model, self.geom_data, self.arm.joint_names, self._q_pin,
+                          shared=self.template.pairs_memo, n_robot=self.template.n_robot)
             self._pairs = ap if ap.supported else False
         if not self._pairs or len(qs) < _SCREEN_MIN:
             return lambda i: self.in_collision(qs[i])

@@ -34,7 +34,9 @@ import numpy as np
 
 from cocoa_db.collision import Obstacle
 from cocoa_db.errors import DatabaseError, InvalidInput, PlanningFailed
-from cocoa_db.query.arm_motion import ArmCollisionModel, ArmMotionConfig, ArmPlan, load_roadmap, plan_arm_motion
+from cocoa_db.query.arm_motion import (
+    ArmCollisionModel, ArmMotionConfig, ArmPlan, ArmTemplate, load_roadmap, plan_arm_motion,
+)
 from cocoa_db.query.base_poses import (
     BasePlacementResult, BasePoseConfig, Stages, cell_values, clear_fraction, raise_if_empty, spread, uniform_candidates,
     verify_placements,
@@ -419,8 +421,10 @@ class Planner:
             self._arm_checkers.move_to_end(key)
             return self._arm_checkers[key]
         allowed = [(link, touching) for link in _gripper_links(self.robot, arm)] if touching else []
+        # the robot's part (its trimmed geometry, the cull's robot boxes) is the robot's Planners' own
+        template = _shared(self.robot, ("arm_template", arm.name), _NO_FILE, lambda: ArmTemplate(self.robot, arm))
         ch = ArmCollisionModel(self.robot, arm, self._obstacles(ignore), q_rest, T,
-                               allowed_contacts=allowed, reach_filter=reach_filter, held=held)
+                               allowed_contacts=allowed, reach_filter=reach_filter, held=held, template=template)
         self._arm_checkers[key] = ch
         while len(self._arm_checkers) > 16:
             self._arm_checkers.popitem(last=False)
