@@ -277,9 +277,9 @@ class ArmPairs:
         if hit is None:
             hit = self._rest_part(q_pin_rest, [g for g in self._moving if g < n], [g for g in self._static if g < n])
             if n:
-                rest = [k for k in self._memo if k[0] == "rest"]
+                rest = [k for k in list(self._memo) if k[0] == "rest"]
                 for k in rest[: max(0, len(rest) - 31)]:   # at most 32 rest configurations kept
-                    del self._memo[k]
+                    self._memo.pop(k, None)
                 self._memo[key] = hit
         chain, supported, oMi, (ganchor, gc, gh), sbox = hit
         self._chain = chain

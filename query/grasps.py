@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cocoa_db.collision import coal_transform
-from cocoa_db.errors import PlanningFailed
+from cocoa_db.errors import InvalidInput, PlanningFailed
 from cocoa_db.ik import solve_on_grid
 from cocoa_db.spatial import invert_transforms
 from cocoa_db.stores.grasp import GraspTable
@@ -165,16 +165,17 @@ def _gripper_links(robot, arm) -> tuple:
     return tuple(links)
 
 
-class GripperChecker:
-    """The gripper alone (its links' collision primitives at an opening ``preshape``), placed by
-    tool poses ``T_world_tool``, against scene obstacles (OpenRAVE's CheckEndEffectorCollision)."""
+class GripperParts:
+    """The gripper's links at an opening ``preshape`` in the tool frame, from the robot alone:
+    their coal shapes, ``T_tool_geom (4, 4)`` each, each one's radius about the tool point and
+    the largest (``reach``, m), and their approach sweeps (:meth:`GripperChecker._sweeps`, kept
+    as asked). Built once per robot, arm and opening (the Planner shares them between its
+    Planners); a :class:`GripperChecker` adds a scene's obstacles."""
 
-    def __init__(self, robot, arm, preshape: float, obstacles, robot_checker=None):
-        import coal
-
+    def __init__(self, robot, arm, preshape: float, robot_checker=None):
         from cocoa_db.collision import CollisionChecker
-        from cocoa_db.scene import obstacle_aabb
 
+        self.robot, self.arm_name, self.preshape = robot, arm.name, float(preshape)
         links = set(_gripper_links(robot, arm))
         q = np.array(robot.q_home, dtype=float)
         for j in getattr(arm, "gripper_joint_names", ()):
@@ -192,6 +193,25 @@ class GripperChecker:
                 a = shape.aabb_local
                 self.radius.append(float(np.linalg.norm(np.abs(np.c_[a.min_, a.max_]).max(axis=1))) + float(np.linalg.norm(Tt[:3, 3])))
         self.reach = max(self.radius) if self.radius else 0.0
+        self.sweeps: dict = {}
+
+
+class GripperChecker:
+    """The gripper alone (its links' collision primitives at an opening ``preshape``), placed by
+    tool poses ``T_world_tool``, against scene obstacles (OpenRAVE's CheckEndEffectorCollision).
+    ``parts``: the robot's :class:`GripperParts` at that opening (built here when not given)."""
+
+    def __init__(self, robot, arm, preshape: float, obstacles, robot_checker=None, parts: "GripperParts | None" = None):
+        import coal
+
+        from cocoa_db.scene import obstacle_aabb
+
+        parts = parts if parts is not None else GripperParts(robot, arm, preshape, robot_checker)
+        if parts.robot is not robot or parts.arm_name != arm.name or parts.preshape != float(preshape):
+            raise InvalidInput(f"parts must be the GripperParts of this robot, {arm.name!r} and preshape {float(preshape)}, "
+                               f"got those of {parts.arm_name!r} at {parts.preshape}")
+        self.parts = parts
+        self.shapes, self.T_tool_geom, self.radius, self.reach = parts.shapes, parts.T_tool_geom, parts.radius, parts.reach
         self.obstacles = tuple(obstacles)
         self._obs = [None] * len(self.obstacles)   # coal shapes, built when an obstacle is first near the gripper
         self._aabb = np.array([obstacle_aabb(o) for o in self.obstacles]).reshape(-1, 2, 3)
@@ -199,7 +219,7 @@ class GripperChecker:
         self._req = coal.CollisionRequest()
         self._req.enable_contact = True  # coal misses shallow cylinder contacts without it (see cocoa_db.collision)
         self._res = coal.CollisionResult()
-        self._sweep: dict = {}   # (axis, distance) -> the parts' sweeps (:meth:`_sweeps`)
+        self._sweep = parts.sweeps   # (axis, distance) -> the parts' sweeps (:meth:`_sweeps`)
 
     def _obstacle(self, k: int):
         if self._obs[k] is None:

@@ -70,6 +70,16 @@ class _SharedShapeObstacle(Obstacle):
         return hit[1]
 
 
+def _shares_shape(o: Obstacle, memo) -> _SharedShapeObstacle:
+    """``o`` (validated when it was made) as a :class:`_SharedShapeObstacle` of ``memo``, its
+    fields as they are (not validated again: the copy is in the cold path of every query)."""
+    out = object.__new__(_SharedShapeObstacle)
+    for f in fields(Obstacle):
+        object.__setattr__(out, f.name, getattr(o, f.name))
+    object.__setattr__(out, "memo", memo)
+    return out
+
+
 #: coal shapes of obstacle geometry shared by every Planner of the process: (kind, size, id(mesh))
 #: -> (mesh, shape); the entry holds the mesh, so its id is not reused while it is kept
 _SHAPES: OrderedDict = OrderedDict()
@@ -287,14 +297,18 @@ class Planner:
     def _obstacles(self, exclude=()) -> list:
         """The scene's collision obstacles without ``exclude``, sharing coal shapes
         (:class:`_SharedShapeObstacle`); kept per ``exclude`` until the scene changes (a grasp
-        query's arm and gripper checkers ask for the same list)."""
+        query's arm and gripper checkers ask for the same list). The scene's obstacles are made
+        once per scene version; a list without some is a filter of them."""
         key = tuple(sorted([exclude] if isinstance(exclude, str) else exclude))
         hit = self._obstacle_lists.get(key)
         if hit is None:
-            names = [f.name for f in fields(Obstacle)]
-            hit = self._obstacle_lists[key] = tuple(
-                _SharedShapeObstacle(**{k: getattr(o, k) for k in names}, memo=self._shapes)
-                for o in self._scene.collision_obstacles(exclude=key))
+            full = self._obstacle_lists.get(())
+            if full is None:
+                full = self._obstacle_lists[()] = tuple(_shares_shape(o, self._shapes)
+                                                        for o in self._scene.collision_obstacles())
+            if set(key) - set(self._scene.obstacle_names) - set(self._scene.object_names):
+                self._scene.collision_obstacles(exclude=key)   # raises, naming the unknown ones
+            hit = self._obstacle_lists[key] = tuple(o for o in full if o.name not in key)
         return list(hit)
 
     def _changed(self) -> None:
@@ -433,14 +447,16 @@ class Planner:
     def gripper_checker(self, arm, preshape: float, target: str | None):
         """The (cached) gripper-only checker of ``arm``'s gripper at opening ``preshape`` against
         the scene without ``target``."""
-        from cocoa_db.query.grasps import GripperChecker
+        from cocoa_db.query.grasps import GripperChecker, GripperParts
 
         arm = self._arm(arm)
         key = ("gripper", arm.name, float(preshape), target, self._scene_version)
         if key not in self._full_checkers:
+            # the gripper's links at this opening (and their sweeps) are the robot's Planners' own
+            parts = _shared(self.robot, ("gripper_parts", arm.name, float(preshape)), _NO_FILE,
+                            lambda: GripperParts(self.robot, arm, float(preshape), self._robot_checker()))
             self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape),
-                                                      self._obstacles(() if target is None else (target,)),
-                                                      robot_checker=self._robot_checker())
+                                                      self._obstacles(() if target is None else (target,)), parts=parts)
         return self._full_checkers[key]
 
     def _robot_checker(self):
