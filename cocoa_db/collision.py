@@ -232,25 +232,24 @@ class ArmPairs:
         moving = set(self._moving_joints)
         gobjs = geom_model.geometryObjects
         self._moving = [g for g, o in enumerate(gobjs) if o.parentJoint in moving]
-        mslot = {g: k for k, g in enumerate(self._moving)}
-        self._static = [g for g in range(len(gobjs)) if g not in mslot]
-        sslot = {g: k for k, g in enumerate(self._static)}
+        moving_g = np.zeros(len(gobjs), dtype=bool)
+        moving_g[self._moving] = True
+        self._static = np.flatnonzero(~moving_g).tolist()
+        slot = np.empty(len(gobjs), dtype=int)   # each geometry's row among the moving or the static ones
+        slot[self._moving], slot[self._static] = np.arange(len(self._moving)), np.arange(len(self._static))
         if ("local", self._n_robot) not in self._memo:
             self._memo["local", self._n_robot] = [_local_box(gobjs[g].geometry) for g in range(self._n_robot)]
         robot_boxes = self._memo["local", self._n_robot]
         self._local = robot_boxes + [_local_box(gobjs[g].geometry) for g in range(self._n_robot, len(gobjs))]
-        ms, mm = [], []
-        active = list(geom_data.activeCollisionPairs)
-        for k, (a, b) in enumerate([(cp.first, cp.second) for cp in geom_model.collisionPairs]):
-            if not active[k]:
-                continue
-            if a in mslot and b in mslot:
-                mm.append((mslot[a], mslot[b], k))
-            elif a in mslot or b in mslot:
-                mv, st = (a, b) if a in mslot else (b, a)
-                ms.append((mslot[mv], sslot[st], k))
-        self._ms = np.array(ms, dtype=int).reshape(-1, 3)
-        self._mm = np.array(mm, dtype=int).reshape(-1, 3)
+        # the active pairs, in their order: moving against moving, moving against static
+        ab = np.array([(cp.first, cp.second) for cp in geom_model.collisionPairs], dtype=int).reshape(-1, 2)
+        k = np.flatnonzero(np.array(geom_data.activeCollisionPairs, dtype=bool).reshape(-1))
+        a, b = ab[k, 0], ab[k, 1]
+        ma, mb = moving_g[a], moving_g[b]
+        both, one = ma & mb, ma ^ mb
+        mv, st = np.where(ma, a, b)[one], np.where(ma, b, a)[one]
+        self._ms = np.stack([slot[mv], slot[st], k[one]], axis=1).reshape(-1, 3)
+        self._mm = np.stack([slot[a[both]], slot[b[both]], k[both]], axis=1).reshape(-1, 3)
         self._supported_joints = self.supported
         self.refresh(q_pin_rest)
 

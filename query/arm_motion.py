@@ -202,10 +202,14 @@ class ArmCollisionModel:
     an object-library object carried in the gripper: it moves with the tool and is checked
     against the scene and the robot (not against the gripper holding it).
     :meth:`set_placement` moves the robot (base pose and rest configuration) without rebuilding.
+    ``template``: the robot's :class:`ArmTemplate` of ``arm`` (built here when not given);
+    ``aabbs (K, 2, 3)``: the obstacles' world boxes (:func:`cocoa_db.scene.obstacle_aabb` of each),
+    when the caller keeps them.
     """
 
     def __init__(self, robot, arm, obstacles, q_rest, T_world_base, margin: float = 0.1,
-                 allowed_contacts=(), reach_filter: bool = True, held=None, template: "ArmTemplate | None" = None):
+                 allowed_contacts=(), reach_filter: bool = True, held=None, template: "ArmTemplate | None" = None,
+                 aabbs=None):
         import pinocchio as pin
 
         from cocoa_db.collision import make_geometry_data
@@ -240,8 +244,9 @@ class ArmCollisionModel:
         link_of = t.link_of
         self.obstacles = []
         self._obstacle_ids = []
-        for o in obstacles:
-            lo, hi = obstacle_aabb(o)
+        obstacles = list(obstacles)
+        aabbs = [obstacle_aabb(o) for o in obstacles] if aabbs is None else check_array("aabbs", aabbs, (len(obstacles), 2, 3))
+        for o, (lo, hi) in zip(obstacles, aabbs):
             if reach_filter and np.linalg.norm(np.maximum(np.maximum(lo - anchor, anchor - hi), 0.0)) > reach + margin:
                 continue
             gobj = pin.GeometryObject(f"obstacle:{o.name}", 0, 0, pin.SE3(T_base_world @ o.T_world_obstacle), o.coal_shape())

@@ -40,7 +40,7 @@ from cocoa_db.errors import InvalidInput, PlanningFailed
 from cocoa_db.ik import solve_on_grid
 from cocoa_db.spatial import invert_transforms
 from cocoa_db.stores.grasp import GraspTable
-from cocoa_db.validate import check_int, check_positive
+from cocoa_db.validate import check_array, check_int, check_positive
 
 __all__ = ["GraspQueryConfig", "Grasp", "GraspResult", "GripperChecker", "find_grasps"]
 
@@ -199,9 +199,11 @@ class GripperParts:
 class GripperChecker:
     """The gripper alone (its links' collision primitives at an opening ``preshape``), placed by
     tool poses ``T_world_tool``, against scene obstacles (OpenRAVE's CheckEndEffectorCollision).
-    ``parts``: the robot's :class:`GripperParts` at that opening (built here when not given)."""
+    ``parts``: the robot's :class:`GripperParts` at that opening (built here when not given);
+    ``aabbs (K, 2, 3)``: the obstacles' world boxes (:func:`cocoa_db.scene.obstacle_aabb`), when the caller keeps them."""
 
-    def __init__(self, robot, arm, preshape: float, obstacles, robot_checker=None, parts: "GripperParts | None" = None):
+    def __init__(self, robot, arm, preshape: float, obstacles, robot_checker=None, parts: "GripperParts | None" = None,
+                 aabbs=None):
         import coal
 
         from cocoa_db.scene import obstacle_aabb
@@ -214,7 +216,8 @@ class GripperChecker:
         self.shapes, self.T_tool_geom, self.radius, self.reach = parts.shapes, parts.T_tool_geom, parts.radius, parts.reach
         self.obstacles = tuple(obstacles)
         self._obs = [None] * len(self.obstacles)   # coal shapes, built when an obstacle is first near the gripper
-        self._aabb = np.array([obstacle_aabb(o) for o in self.obstacles]).reshape(-1, 2, 3)
+        self._aabb = (np.array([obstacle_aabb(o) for o in self.obstacles]).reshape(-1, 2, 3) if aabbs is None else
+                      check_array("aabbs", aabbs, (len(self.obstacles), 2, 3)))
         self._coal = coal
         self._req = coal.CollisionRequest()
         self._req.enable_contact = True  # coal misses shallow cylinder contacts without it (see cocoa_db.collision)

@@ -226,6 +226,7 @@ class Planner:
         self._reach: dict = {}
         self._shapes = _ShapeMemo()       # (kind, size, id(mesh)) -> (mesh, coal shape), process-wide: _SHAPES
         self._obstacle_lists: dict = {}   # sorted excluded names -> the obstacles (_obstacles), this scene version
+        self._obstacle_boxes: dict = {}   # obstacle name -> (2, 3) its world box (_aabbs), this scene version
         self._placement_cache: dict = {}   # grasp targets, candidate lists, clear fractions (scene-versioned keys)
 
     # ----- state -----------------------------------------------------------------------------
@@ -311,9 +312,20 @@ class Planner:
             hit = self._obstacle_lists[key] = tuple(o for o in full if o.name not in key)
         return list(hit)
 
+    def _aabbs(self, obstacles) -> np.ndarray:
+        """``(K, 2, 3)`` the world boxes of ``obstacles`` (of :meth:`_obstacles`), each computed
+        once per scene version (a mesh's are its vertices placed)."""
+        from cocoa_db.scene import obstacle_aabb
+
+        for o in obstacles:
+            if o.name not in self._obstacle_boxes:
+                self._obstacle_boxes[o.name] = obstacle_aabb(o)
+        return np.array([self._obstacle_boxes[o.name] for o in obstacles]).reshape(-1, 2, 3)
+
     def _changed(self) -> None:
         self._scene_version += 1
         self._obstacle_lists.clear()
+        self._obstacle_boxes.clear()
         self._nav = None
         self._arm_checkers.clear()
         self._full_checkers.clear()
@@ -437,8 +449,9 @@ class Planner:
         allowed = [(link, touching) for link in _gripper_links(self.robot, arm)] if touching else []
         # the robot's part (its trimmed geometry, the cull's robot boxes) is the robot's Planners' own
         template = _shared(self.robot, ("arm_template", arm.name), _NO_FILE, lambda: ArmTemplate(self.robot, arm))
-        ch = ArmCollisionModel(self.robot, arm, self._obstacles(ignore), q_rest, T,
-                               allowed_contacts=allowed, reach_filter=reach_filter, held=held, template=template)
+        obstacles = self._obstacles(ignore)
+        ch = ArmCollisionModel(self.robot, arm, obstacles, q_rest, T, allowed_contacts=allowed, reach_filter=reach_filter,
+                               held=held, template=template, aabbs=self._aabbs(obstacles))
         self._arm_checkers[key] = ch
         while len(self._arm_checkers) > 16:
             self._arm_checkers.popitem(last=False)
@@ -455,8 +468,9 @@ class Planner:
             # the gripper's links at this opening (and their sweeps) are the robot's Planners' own
             parts = _shared(self.robot, ("gripper_parts", arm.name, float(preshape)), _NO_FILE,
                             lambda: GripperParts(self.robot, arm, float(preshape), self._robot_checker()))
-            self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape),
-                                                      self._obstacles(() if target is None else (target,)), parts=parts)
+            obstacles = self._obstacles(() if target is None else (target,))
+            self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape), obstacles, parts=parts,
+                                                      aabbs=self._aabbs(obstacles))
         return self._full_checkers[key]
 
     def _robot_checker(self):
