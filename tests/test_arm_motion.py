@@ -211,3 +211,37 @@ def test_segment_points_follow_the_tests_criterion():
         ordered = qa + np.outer(t, qb - qa)
         assert np.abs(np.diff(np.vstack([qa, ordered]), axis=0)).max() <= 0.01 + 1e-12
         assert np.abs(pts[1] - (qa + qb) / 2).max() < 0.01   # the middle right after the goal
+
+
+def test_shared_template_culls_as_a_checker_built_alone(planner, robot):
+    """The arm's template (shared by the robot's Planners) keeps the cull's robot-only parts
+    from one scene to the next: a checker from it, after another scene's checker filled its
+    memo, holds the cull arrays of one built alone (with a held object, and after moving)."""
+    from cocoa_db.query import ArmCollisionModel
+
+    arm = robot.manipulator("left_arm")
+    other = Planner(robot, None, "shelf")
+    other.arm_checker(arm).in_collision_batch(np.zeros((12, arm.dof)))      # the memo filled in another scene
+    T_tool_object = np.eye(4)
+    T_tool_object[:3, 3] = (0.05, 0.0, -0.1)
+    kw = dict(held=("can", T_tool_object), reach_filter=False)
+    shared = ArmCollisionModel(robot, arm, planner.scene.collision_obstacles(), planner.q, planner.T_world_base,
+                               template=other.arm_checker(arm).template, **kw)
+    alone = ArmCollisionModel(robot, arm, planner.scene.collision_obstacles(), planner.q, planner.T_world_base, **kw)
+    assert shared.template is other.arm_checker(arm).template and alone.template is not shared.template
+    T = planner.T_world_base.copy()
+    T[:3, 3] += (0.05, 0.02, 0.0)
+    for move in (False, True):
+        qs = np.random.default_rng(4).uniform(arm.lower, arm.upper, size=(64, arm.dof))
+        np.testing.assert_array_equal(shared.in_collision_batch(qs), alone.in_collision_batch(qs))
+        for name in ("_ms", "_mm", "_sbox", "_gc", "_gh", "_ganchor"):
+            np.testing.assert_array_equal(getattr(shared._pairs, name), getattr(alone._pairs, name), err_msg=name)
+        assert len(shared._pairs._chain) == len(alone._pairs._chain)
+        for (ua, Ca), (ub, Cb) in zip(shared._pairs._chain, alone._pairs._chain):
+            assert ua == ub and np.array_equal(Ca, Cb)
+        if not move:
+            for ch in (shared, alone):
+                ch.set_placement(T, planner.q)
+    with pytest.raises(InvalidInput, match="template"):
+        ArmCollisionModel(robot, robot.manipulator("right_arm"), (), planner.q, planner.T_world_base,
+                          template=shared.template)

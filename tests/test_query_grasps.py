@@ -200,3 +200,51 @@ def test_without_approach(mugs, robot):
     for g in res:
         assert np.array_equal(g.q_pregrasp_arm, g.q_arm)
         verify_grasp(mugs, robot, g)
+
+
+def test_cold_planner_shares_the_robot_parts_and_answers_the_same(db, mugs, robot):
+    """A second Planner of the robot (issue 20, cold start) reuses the first's robot-only parts:
+    the arm's collision template (its trimmed geometry, the cull's robot boxes) and the gripper's
+    links at the opening; what it builds itself holds the scene alone. Its grasps equal those of
+    a Planner whose checkers are each built from scratch (no shared part)."""
+    from cocoa_db.query.arm_motion import ArmCollisionModel
+    from cocoa_db.query.grasps import GripperChecker
+
+    first = mugs.grasps("mug_1")
+    cold = Planner(robot, db, "table_mugs")
+    again = cold.grasps("mug_1")
+    arm = robot.manipulator("left_arm")
+    preshape = float(cold.grasp_table(arm, "mug").preshape[first.best.index])
+    assert cold.gripper_checker(arm, preshape, "mug_1").parts is mugs.gripper_checker(arm, preshape, "mug_1").parts
+    a, b = cold.arm_checker(arm, touching="mug_1"), mugs.arm_checker(arm, touching="mug_1")
+    assert a is not b and a.template is b.template
+    assert [g.index for g in again] == [g.index for g in first]
+    for g, h in zip(again, first):
+        np.testing.assert_array_equal(g.q, h.q)
+        np.testing.assert_array_equal(g.q_pregrasp, h.q_pregrasp)
+    # from scratch: checkers without the shared parts (and so without their memos)
+    scratch, built = Planner(robot, db, "table_mugs"), []
+
+    def arm_checker(arm_, q_rest=None, T_world_base=None, *, touching=None, **kw):
+        built.append("arm")
+        return ArmCollisionModel(robot, arm_, scratch._obstacles(()), q_rest, T_world_base,
+                                 allowed_contacts=[(link, touching) for link in _links(robot, arm_)])
+
+    def gripper_checker(arm_, p, target):
+        built.append("gripper")
+        return GripperChecker(robot, arm_, p, scratch._obstacles((target,)))
+
+    scratch.arm_checker, scratch.gripper_checker = arm_checker, gripper_checker
+    alone = scratch.grasps("mug_1")
+    assert {"arm", "gripper"} <= set(built)
+    assert scratch.arm_checker(arm, cold.q, cold.T_world_base, touching="mug_1").template is not a.template
+    assert [g.index for g in alone] == [g.index for g in first]
+    for g, h in zip(alone, first):
+        np.testing.assert_array_equal(g.q, h.q)
+        np.testing.assert_array_equal(g.q_pregrasp, h.q_pregrasp)
+
+
+def _links(robot, arm):
+    from cocoa_db.query.grasps import _gripper_links
+
+    return _gripper_links(robot, arm)
