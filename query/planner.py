@@ -104,6 +104,7 @@ class _ShapeMemo(dict):
 
 
 _NO_FILE = ()   # the identity of what depends on the robot alone (no store)
+_MAX_OPENINGS = 64   # gripper openings whose GripperParts a robot keeps (stores with many distinct preshapes)
 
 
 def _robot_shared(robot) -> dict:
@@ -468,6 +469,10 @@ class Planner:
             # the gripper's links at this opening (and their sweeps) are the robot's Planners' own
             parts = _shared(self.robot, ("gripper_parts", arm.name, float(preshape)), _NO_FILE,
                             lambda: GripperParts(self.robot, arm, float(preshape), self._robot_checker()))
+            shared = _robot_shared(self.robot)
+            kept = [k for k in list(shared) if k[0] == "gripper_parts"]
+            for k in kept[: max(0, len(kept) - _MAX_OPENINGS)]:   # the oldest openings beyond the bound
+                shared.pop(k, None)
             obstacles = self._obstacles(() if target is None else (target,))
             self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape), obstacles, parts=parts,
                                                       aabbs=self._aabbs(obstacles))
