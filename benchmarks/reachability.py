@@ -130,10 +130,11 @@ def _store_seconds(arm, cfg, outs):
 
 
 def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
-    """CPU seconds of the build's work, split into IK counting (the solver alone), the
-    self-collision filter (the tables' lookups on every solution), manipulability, the rest of
-    the work, and the driver's store writes (segments, then the commit's HDF5 file), from a
-    sample of chunks run in this process (what bounds the build on an idle machine)."""
+    """CPU seconds of the build's work, split into IK counting as the build calls it (with the
+    self-collision tables; for CoCoA: the compiled loop, the tables' lookups with the angles they
+    need, and numpy's part), manipulability, the rest of the work, and the driver's store writes
+    (segments, then the commit's HDF5 file), from a sample of chunks run in this process (what
+    bounds the build on an idle machine)."""
     from cocoa_db import jobs
     from cocoa_db.generators import reachability as gen
     from cocoa_db.spatial import make_transforms
@@ -144,17 +145,30 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
     chunks = gen.plan(arm, cfg, urdf=urdf, srdf=srdf)
     rng = np.random.default_rng(seed)
     sample = [chunks[i] for i in sorted(rng.choice(len(chunks), min(n_chunks, len(chunks)), replace=False))]
-    gen.work(sample[0])                                     # warm the caches
+    gen.work(sample[0])                                     # warm the caches (and compile)
     ctx = next(iter(gen._CONTEXT.values()))
-    accept, t_accept = ctx["accept"], [0.0]
+    accept, t_accept, t_loop = ctx["accept"], [0.0], [0.0]
+    solver = ctx["solver"]
 
-    def timed_accept(q):
-        t0 = time.process_time()
-        out = accept(q)
-        t_accept[0] += time.process_time() - t0
-        return out
+    def timed(fn, acc):
+        def run(*a, **k):
+            t0 = time.process_time()
+            out = fn(*a, **k)
+            acc[0] += time.process_time() - t0
+            return out
+        return run
 
-    full = no_manip = ik = 0.0
+    # the build's count with the tables (cocoa_db.ik.wrist_count for CoCoA): time its compiled
+    # loops and its table lookups (with the angles they need); any other solver: the filter calls
+    staged = getattr(solver, "_staged_cache", None)
+    if staged is not None:
+        solver._staged_cache = (*staged[:3], tuple(timed(k, t_loop) for k in staged[3]))
+        solver._count_accepted = timed(solver._count_accepted, t_accept)
+        build_accept = accept
+    else:
+        build_accept = None if accept is None else timed(accept, t_accept)
+
+    full = no_manip = ik = loop_ik = accept_ik = 0.0
     n_ik, outs = 0, []
     for c in sample:
         t = time.process_time()
@@ -175,26 +189,31 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
             keep = (d >= pr.wrist_min) & (d <= pr.wrist_max)
         vi, ri = np.nonzero(keep)
         Ts = make_transforms(ctx["Rs"][ri], P[vi])
-        t = time.process_time()
+        t, l0, a0 = time.process_time(), t_loop[0], t_accept[0]
         for s0 in range(0, len(Ts), 4096):
-            gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], None)
+            gen.count_solutions(solver, Ts[s0:s0 + 4096], build_accept)
         ik += time.process_time() - t
-        if accept is not None:
-            for s0 in range(0, len(Ts), 4096):
-                gen.count_solutions(ctx["solver"], Ts[s0:s0 + 4096], timed_accept)
+        loop_ik += t_loop[0] - l0        # (the work() calls above ran the timed parts too)
+        accept_ik += t_accept[0] - a0
         n_ik += a["n_ik"]
+    if staged is not None:
+        solver._staged_cache = staged
+        del solver._count_accepted
     merge, commit = _store_seconds(arm, cfg, outs)
     scale = len(chunks) / len(sample)
-    solver = ctx["solver"]
     free = len(solver.free_grid()) if getattr(solver, "free_index", None) is not None else 1
     return {
         "arm": manipulator if manipulator == "left_arm" else f"{Path(str(urdf)).stem}:{manipulator}",
         "xyz_delta_m": delta, "rotations": cfg.n_rotations, "chunks_sampled": len(sample), "chunks": len(chunks),
         "solver": type(solver).__name__,
         "cpu_seconds_total_est": round(full * scale, 1), "cpu_seconds_ik_count_est": round(ik * scale, 1),
-        "cpu_seconds_self_collision_est": round(t_accept[0] * scale, 1),
+        # of the IK count: the compiled loop (shoulder candidates, shoulder pair, wrist), the tables
+        # (their lookups and the angles they need), numpy's elbow step and validation (the rest)
+        "cpu_seconds_ik_compiled_loop_est": round(loop_ik * scale, 1),
+        "cpu_seconds_self_collision_est": round(accept_ik * scale, 1),
+        "cpu_seconds_ik_numpy_est": round((ik - loop_ik - accept_ik) * scale, 1),
         "cpu_seconds_manipulability_est": round((full - no_manip) * scale, 1),
-        "cpu_seconds_rest_est": round((no_manip - ik - t_accept[0]) * scale, 1),
+        "cpu_seconds_rest_est": round((no_manip - ik) * scale, 1),
         "cpu_seconds_store_est": round(merge * scale + commit, 1),
         "ik_us_per_pose": round(1e6 * ik / max(n_ik, 1), 2), "free_values_per_pose": free,
         "ik_us_per_pose_x_free": round(1e6 * ik / max(n_ik, 1) / free, 3),
@@ -405,8 +424,9 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
         print(f"what bounds {p['arm']} at 0.04 m x 72 (CPU seconds, from {p['chunks_sampled']} of {p['chunks']} chunks, "
               f"{p['solver']}, load {p['load']}): total {p['cpu_seconds_total_est']}, IK counting "
               f"{p['cpu_seconds_ik_count_est']} ({p['ik_us_per_pose']} us per pose over {p['free_values_per_pose']} free "
-              f"values = {p['ik_us_per_pose_x_free']} us per pose x free value), self-collision filter "
-              f"{p['cpu_seconds_self_collision_est']}, manipulability {p['cpu_seconds_manipulability_est']}, rest "
+              f"values = {p['ik_us_per_pose_x_free']} us per pose x free value; of it compiled loop "
+              f"{p['cpu_seconds_ik_compiled_loop_est']}, self-collision tables {p['cpu_seconds_self_collision_est']}, "
+              f"numpy {p['cpu_seconds_ik_numpy_est']}), manipulability {p['cpu_seconds_manipulability_est']}, rest "
               f"{p['cpu_seconds_rest_est']}, store writes (driver) {p['cpu_seconds_store_est']}; on {report['cpus']} idle "
               f"CPUs >= {p['ideal_wall_seconds_on_cpus']} s")
     if report["agreement"]:

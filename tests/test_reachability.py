@@ -495,6 +495,10 @@ def test_compiled_staged_count_equals_the_numpy_filter(robot, left_arm):
     q[200:260, 0] = left_arm.upper[0]
     Ts = np.concatenate([make_transforms(Rs[r], P[v]), left_arm.fk(q)])
     ref = solver.count_solutions(Ts, accept=sc.free)
-    got = solver.count_solutions(Ts, accept=sc)
+    got = solver.count_solutions(Ts, accept=sc)       # the free grid: the loop makes the candidates
     assert solver._staged_cache is not None and solver._staged_cache[0] is sc
     assert ref.sum() > 1000 and ref[3000:].sum() > 100 and np.array_equal(got, ref)
+    # free values per pose: numpy makes the candidates, the other loop takes them
+    fv = rng.uniform(left_arm.lower[0], left_arm.upper[0], (len(Ts), 6))
+    ref = solver.count_solutions(Ts, free_values=fv, accept=sc.free)
+    assert ref.sum() > 100 and np.array_equal(solver.count_solutions(Ts, free_values=fv, accept=sc), ref)

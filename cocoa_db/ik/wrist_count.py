@@ -1,22 +1,29 @@
-"""The S-R-S solver's wrist step and the self-collision lookup as one compiled counting loop
-(numba), for the reachability build's ``count_solutions(..., accept=ArmSelfCollision)``.
+"""Steps 3 and 4 of the S-R-S solver (the shoulder pair and the wrist) as compiled counting
+loops (numba), for the reachability build's ``count_solutions(..., accept=ArmSelfCollision)``.
 
 The batched solver (:mod:`cocoa_db.ik.analytic`) counts a pose's self-collision-free
 solutions by assembling every joint vector and looking the tables up afterwards, ~100 numpy
-array operations per (shoulder solution, wrist branch). Here the elbow, the free value and the
-shoulder pair stay in numpy (they are a small part); the tables over joints known by then
-are applied right after the shoulder step, and this loop does the rest per shoulder solution:
-the target's directions taken back through the joints before the wrist, subproblem 2 on the
-wrist, the limit tests, the last wrist angle's arguments and the remaining tables, adding one
-to its pose's count per accepted solution.
+array operations per (elbow row, free value) candidate. Here numpy keeps the elbow step (per
+pose, a small part); :func:`_solve_grid` makes the candidates of a free joint before the
+shoulder pair on a grid shared by every pose (the build's case: the screen of
+``AnalyticIK._shoulder_exists``, then ``_shoulder_vectors``' q), :func:`_solve` takes them
+from numpy otherwise, and both run :func:`_candidate` on each: subproblem 2 on the shoulder
+pair within its limits, the target's directions taken back through the joints before the
+wrist, subproblem 2 on the wrist, the limit tests and the last wrist angle's arguments. Each
+solution within the limits leaves the atan2 arguments of its angles; numpy then makes the
+angles the tables look up exactly as :meth:`AnalyticIK.solve` does (its atan2, the range
+representative, the clip) and counts the solutions the tables call free
+(``AnalyticIK._count_accepted``).
 
-It is the numpy code's arithmetic operation for operation (:mod:`cocoa_db.ik._vec`'s
+The loops are the numpy code's arithmetic operation for operation (:mod:`cocoa_db.ik._vec`'s
 products skipping the constants' zero and +-1 entries, rotations about signed coordinate axes
-in four multiplications, ``_sp2``'s term order, ``_inside``'s test), so the decisions are the
-same; only ``atan2`` of the angles the tables look up is libm's here and numpy's SIMD one there
-(they differ by at most an ulp, which moves a lookup only on a grid cell's edge). A shoulder
-solution whose wrist axes are in line (a self-motion) is handed back, flagged, to the numpy
-path. ``tests/test_reachability.py`` checks the counts against the numpy path.
+in four multiplications, ``_sp2``'s term order, ``_inside``'s test), with one exception: a
+cosine and sine are ``x / sqrt(x^2 + y^2)`` here and ``x / hypot(x, y)`` there (an ulp apart
+at most, at a quarter of the cost), which can move a limit decision only within an ulp of the
+limit. A candidate on a self-motion (an axis in line with another: straight elbow, wrist
+centre on a shoulder axis, wrist axes in line) is handed back to the numpy path.
+``tests/test_reachability.py`` checks the counts against the numpy path; on CoCoA's whole
+0.04 m build every dataset of the store is the same, bit for bit.
 
 numba is imported (through :mod:`cocoa_db.accel`) at the first :func:`kernel` call, the
 solver's first such count. Without numba :func:`kernel` returns None and the numpy path runs.
@@ -121,25 +128,23 @@ def _lin(k0, a0, k1, a1, k2, a2):
     return out
 
 
-def _term(out, started, k, a):
-    """One step of :func:`_lin`: ``out`` with the term ``k a`` added (``started``: a term before)."""
-    if k == 0.0:
-        return out
-    if not started:
-        return a if k == 1.0 else (-a if k == -1.0 else k * a)
-    if k == 1.0:
-        return out + a
-    if k == -1.0:
-        return out - a
-    return out + k * a
-
-
 def _dot(C, o, x, y, z):
-    """:func:`cocoa_db.ik._vec.dot` with the constant ``C[o:o + 3]``."""
-    k0, k1 = C[o], C[o + 1]
-    out = _term(0.0, False, k0, x)
-    out = _term(out, k0 != 0.0, k1, y)
-    return _term(out, k0 != 0.0 or k1 != 0.0, C[o + 2], z)
+    """:func:`cocoa_db.ik._vec.dot` with the constant ``C[o:o + 3]``: the first term whose
+    factor is not 0 starts the sum (``k a``, ``a`` or ``-a``), the others are added to it."""
+    k0, k1, k2 = C[o], C[o + 1], C[o + 2]
+    out = 0.0
+    started = False
+    if k0 != 0.0:
+        out = x if k0 == 1.0 else (-x if k0 == -1.0 else k0 * x)
+        started = True
+    if k1 != 0.0:
+        t = y if k1 == 1.0 else (-y if k1 == -1.0 else k1 * y)
+        out = out + t if started else t
+        started = True
+    if k2 != 0.0:
+        t = z if k2 == 1.0 else (-z if k2 == -1.0 else k2 * z)
+        out = out + t if started else t
+    return out
 
 
 def _perp2(C, o, x, y, z, kv):
@@ -182,6 +187,30 @@ def _rot_inv(C, K, j, c, s, x, y, z):
     if k2 != 0.0:
         o2 = o2 + _scaled(k2, t)
     return o0, o1, o2
+
+
+def _back(C, K, cs, w0, gx, gy, gz, hx, hy, hz):
+    """``g`` and ``h`` taken back through joints ``0 .. w0 - 1`` in order (``cs (n, 2)``: their
+    cosines and sines; :func:`_rot_inv` each, in one call)."""
+    for j in range(w0):
+        c, s = cs[j, 0], cs[j, 1]
+        code = K[KJ0 + 3 * j]
+        if code == 0:
+            gy, gz, hy, hz = c * gy + s * gz, c * gz - s * gy, c * hy + s * hz, c * hz - s * hy
+        elif code == 3:
+            gy, gz, hy, hz = c * gy - s * gz, s * gy + c * gz, c * hy - s * hz, s * hy + c * hz
+        elif code == 1:
+            gx, gz, hx, hz = c * gx - s * gz, c * gz + s * gx, c * hx - s * hz, c * hz + s * hx
+        elif code == 4:
+            gx, gz, hx, hz = s * gz + c * gx, c * gz - s * gx, s * hz + c * hx, c * hz - s * hx
+        elif code == 2:
+            gx, gy, hx, hy = c * gx + s * gy, c * gy - s * gx, c * hx + s * hy, c * hy - s * hx
+        elif code == 5:
+            gx, gy, hx, hy = c * gx - s * gy, s * gx + c * gy, c * hx - s * hy, s * hx + c * hy
+        else:
+            gx, gy, gz = _rot_inv(C, K, j, c, s, gx, gy, gz)
+            hx, hy, hz = _rot_inv(C, K, j, c, s, hx, hy, hz)
+    return gx, gy, gz, hx, hy, hz
 
 
 def _inside(C, K, j, y, x):
@@ -236,9 +265,7 @@ def _wrist_row(C, K, cs, gx, gy, gz, hx, hy, hz, out, cnt):
     rows 4-9 of column ``cnt`` of ``out``. Returns the next free column, or -1 when the wrist
     axes are in line (a self-motion: the numpy path decides)."""
     w0, w1, w2 = K[KW0], K[KW1], K[KW2]
-    for j in range(w0):       # back through the joints before the wrist, in order
-        gx, gy, gz = _rot_inv(C, K, j, cs[j, 0], cs[j, 1], gx, gy, gz)
-        hx, hy, hz = _rot_inv(C, K, j, cs[j, 0], cs[j, 1], hx, hy, hz)
+    gx, gy, gz, hx, hy, hz = _back(C, K, cs, w0, gx, gy, gz, hx, hy, hz)
     w12, D, nn = C[WR + 12], C[WR + 13], C[WR + 14]
     P1, P2, Pn, Pm2 = C[WRP], C[WRP + 1], C[WRP + 2], C[WRP + 3]
     Q1 = _dot(C, WR, gx, gy, gz)
@@ -397,15 +424,15 @@ def _solve_grid(C, K, e_pose, pE, Wp, dW, ecos, esin, fcos, fsin, fok, g, h, out
     return cnt, nhb
 
 
-_NAMES = ("_scaled", "_lin", "_term", "_dot", "_perp2", "_rot_inv", "_inside", "_unit", "_sp2_args", "_wrist_row", "_candidate",
+_NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_back", "_inside", "_unit", "_sp2_args", "_wrist_row", "_candidate",
           "_solve", "_solve_grid")
 _loaded = False
 
 
 def kernel():
-    """The compiled counting loop (compiled, or loaded from numba's cache, at the first call:
-    the helpers first, the module's names bound to them, as the loop calls them as globals),
-    or None without numba (``COCOA_DB_NUMBA=0``): the caller uses numpy."""
+    """``(_solve, _solve_grid)`` compiled (or loaded from numba's cache) at the first call, the
+    helpers first and the module's names bound to them (the loops call them as globals); or
+    None without numba (``COCOA_DB_NUMBA=0``): the caller uses numpy."""
     global _loaded
     if not accel.ENABLED:
         return None
