@@ -21,6 +21,7 @@ so a socket opened there (a SOEM master's) stays bound to that namespace's inter
 from __future__ import annotations
 
 import contextlib
+import gc
 import ctypes
 import json
 import os
@@ -56,6 +57,9 @@ class WireEmulator:
         self.segment, self.iface, self.poll = segment, iface, poll
         self.plants = list(plants or [])
         accel.warm_up()   # a kernel compiled during the first frames would stall the master's mailbox
+        # and a full garbage collection over what is loaded by now (numba: ~117k objects, ~45 ms)
+        # would stall a frame past the master's timeout: later collections skip those objects
+        gc.freeze()
         self._commands: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         try:
