@@ -25,8 +25,8 @@ class Kernel:
     """A function compiled with ``numba.njit(cache=True)`` on its first call (or by
     :func:`warm_up`); calling it calls the compiled function."""
 
-    def __init__(self, fn, example):
-        self.fn, self.example, self._compiled = fn, example, None
+    def __init__(self, fn, example, options=None):
+        self.fn, self.example, self._compiled, self.options = fn, example, None, dict(options or {})
 
     def __call__(self, *args):
         compiled = self._compiled or self._compile()
@@ -35,7 +35,7 @@ class Kernel:
     def _compile(self):
         import numba
 
-        self._compiled = numba.njit(cache=True)(self.fn)
+        self._compiled = numba.njit(cache=True, **self.options)(self.fn)
         return self._compiled
 
     def warm_up(self) -> None:
@@ -57,13 +57,15 @@ def njit(fn, example=None) -> Kernel | None:
     return kernel
 
 
-def compile_functions(namespace: dict, names) -> None:
+def compile_functions(namespace: dict, names, inline=()) -> None:
     """Compile the functions ``namespace[name]`` (a module's ``globals()``) in the order given,
     helpers first, and bind each name to its numba dispatcher: compiled functions call each other
     through their module's globals, so the helpers must be dispatchers before their callers
-    compile. Needs :data:`ENABLED`."""
+    compile. Those named in ``inline`` are compiled into their callers (numba's
+    ``inline="always"``: no call per use, at the price of a longer first compile). Needs
+    :data:`ENABLED`."""
     for name in names:
-        namespace[name] = Kernel(namespace[name], None)._compile()
+        namespace[name] = Kernel(namespace[name], None, {"inline": "always"} if name in inline else None)._compile()
 
 
 def warm_up() -> None:

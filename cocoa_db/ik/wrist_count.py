@@ -437,7 +437,6 @@ def kernel():
     if not accel.ENABLED:
         return None
     if not _loaded:
-        for name in _NAMES:
-            globals()[name] = accel.njit(globals()[name])._compile()   # a numba dispatcher
+        accel.compile_functions(globals(), _NAMES, inline=_NAMES[:8])
         _loaded = True
     return _solve, _solve_grid
