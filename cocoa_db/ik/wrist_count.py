@@ -37,6 +37,7 @@ import numpy as np
 
 from cocoa_db import accel
 from cocoa_db.ik import _vec as V
+from cocoa_db.ik._vec import _scaled   # compiled here by kernel(), as this module's own helper
 
 # ----- layout of the float constants C --------------------------------------------------------
 MAXJ = 7
@@ -101,14 +102,6 @@ def pack(ik) -> tuple[np.ndarray, np.ndarray]:
     return C, K
 
 
-def _scaled(k, a):
-    if k == 1.0:
-        return a
-    if k == -1.0:
-        return -a
-    return k * a
-
-
 def _lin(k0, a0, k1, a1, k2, a2):
     """:func:`cocoa_db.ik._vec.lin` of three terms (a zero ``k`` drops its term)."""
     out = 0.0
@@ -129,22 +122,8 @@ def _lin(k0, a0, k1, a1, k2, a2):
 
 
 def _dot(C, o, x, y, z):
-    """:func:`cocoa_db.ik._vec.dot` with the constant ``C[o:o + 3]``: the first term whose
-    factor is not 0 starts the sum (``k a``, ``a`` or ``-a``), the others are added to it."""
-    k0, k1, k2 = C[o], C[o + 1], C[o + 2]
-    out = 0.0
-    started = False
-    if k0 != 0.0:
-        out = x if k0 == 1.0 else (-x if k0 == -1.0 else k0 * x)
-        started = True
-    if k1 != 0.0:
-        t = y if k1 == 1.0 else (-y if k1 == -1.0 else k1 * y)
-        out = out + t if started else t
-        started = True
-    if k2 != 0.0:
-        t = z if k2 == 1.0 else (-z if k2 == -1.0 else k2 * z)
-        out = out + t if started else t
-    return out
+    """:func:`cocoa_db.ik._vec.dot` with the constant ``C[o:o + 3]``."""
+    return _lin(C[o], x, C[o + 1], y, C[o + 2], z)
 
 
 def _perp2(C, o, x, y, z, kv):
