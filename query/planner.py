@@ -117,17 +117,23 @@ def _robot_shared(robot) -> dict:
     return d
 
 
-def _shared(robot, key, ident, build):
+def _shared(robot, key, ident, build, keep: int | None = None):
     """``build()``, once per robot model object, ``key`` and ``ident``: the file identity of the
     store it is built from (:func:`cocoa_db.stores.hdf5.file_identity`: a rebuild or an in-place
     write changes it, so the next Planner opens the new file), or :data:`_NO_FILE`. ``ident``
-    None (a file changed in the last seconds, or missing): built for the caller alone."""
+    None (a file changed in the last seconds, or missing): built for the caller alone.
+    ``keep``: at most that many entries of this key's kind (``key[0]``), the oldest dropped."""
     if ident is None:
         return build()
     cache = _robot_shared(robot)
     hit = cache.get(key)
     if hit is None or hit[0] != ident:
+        cache.pop(key, None)                  # re-inserted: the newest of its kind
         hit = cache[key] = (ident, build())
+        if keep is not None:
+            kind = [k for k in cache if k[0] == key[0]]
+            for k in kind[: max(0, len(kind) - keep)]:
+                del cache[k]
     return hit[1]
 
 
@@ -468,11 +474,8 @@ class Planner:
         if key not in self._full_checkers:
             # the gripper's links at this opening (and their sweeps) are the robot's Planners' own
             parts = _shared(self.robot, ("gripper_parts", arm.name, float(preshape)), _NO_FILE,
-                            lambda: GripperParts(self.robot, arm, float(preshape), self._robot_checker()))
-            shared = _robot_shared(self.robot)
-            kept = [k for k in list(shared) if k[0] == "gripper_parts"]
-            for k in kept[: max(0, len(kept) - _MAX_OPENINGS)]:   # the oldest openings beyond the bound
-                shared.pop(k, None)
+                            lambda: GripperParts(self.robot, arm, float(preshape), self._robot_checker()),
+                            keep=_MAX_OPENINGS)
             obstacles = self._obstacles(() if target is None else (target,))
             self._full_checkers[key] = GripperChecker(self.robot, arm, float(preshape), obstacles, parts=parts,
                                                       aabbs=self._aabbs(obstacles))
