@@ -141,10 +141,13 @@ class GraspResult:
     def __iter__(self):
         return iter(self.grasps)
 
-    def summary(self) -> dict:
+    def summary(self, rows=None) -> dict:
+        """The result as JSON; ``rows (G, 7)``: the grasps' ``T_world_tool`` already as rows (the
+        service converts all of an answer's poses at once), None: converted here."""
+        rows = self._rows() if rows is None else rows
         return {"object": self.object, "arm": self.arm, "valid": len(self.grasps), "tested": self.tested,
                 "stored": self.stored, "rejected": dict(self.rejected), "time_s": round(self.time, 4),
-                "database": self.database, "grasps": [g.summary(row) for g, row in zip(self.grasps, self._rows())]}
+                "database": self.database, "grasps": [g.summary(row) for g, row in zip(self.grasps, rows)]}
 
     def _rows(self) -> np.ndarray:
         """``(G, 7)`` every grasp's ``T_world_tool`` as a row, in one conversion."""
