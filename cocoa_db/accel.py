@@ -1,8 +1,8 @@
-"""Optional numba compilation: the one home for the project's compiled kernels (the fieldbus
+"""numba compilation: the one home for the project's compiled kernels (the fieldbus
 simulation's per-cycle plant, position loop and servo; the IK's single-call and counting loops).
 
-Every kernel has a numpy implementation next to it, which is the reference; when numba is
-importable (and the environment variable ``COCOA_DB_NUMBA`` is not ``0``) the same
+Every kernel has a numpy implementation next to it, which is the reference. numba is a runtime
+dependency; unless the environment variable ``COCOA_DB_NUMBA`` is ``0``, the same
 arithmetic runs as a compiled loop over axes instead, which removes numpy's per-call
 overhead that dominates arrays of 19 or 25 elements. Results agree to rounding (the tests
 check both paths against each other).
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import threading
 
 #: True when the kernels are compiled with numba (numba is installed and ``COCOA_DB_NUMBA`` is
 #: not ``0``). numba itself is imported only when a kernel is first needed: ~0.4 s that a command
@@ -19,6 +20,8 @@ import os
 ENABLED = os.environ.get("COCOA_DB_NUMBA", "1") != "0" and importlib.util.find_spec("numba") is not None
 
 _KERNELS: list = []
+#: Held while a module's functions are compiled and rebound (two threads' first calls at once).
+_COMPILING = threading.Lock()
 
 
 class Kernel:
@@ -63,9 +66,13 @@ def compile_functions(namespace: dict, names, inline=()) -> None:
     through their module's globals, so the helpers must be dispatchers before their callers
     compile. Those named in ``inline`` are compiled into their callers (numba's
     ``inline="always"``: no call per use, at the price of a longer first compile). Needs
-    :data:`ENABLED`."""
-    for name in names:
-        namespace[name] = Kernel(namespace[name], None, {"inline": "always"} if name in inline else None)._compile()
+    :data:`ENABLED`. Thread-safe and idempotent: a name already bound to a dispatcher (another
+    thread compiled it first) is left as it is, since numba refuses to compile a dispatcher."""
+    with _COMPILING:
+        for name in names:
+            if not hasattr(namespace[name], "py_func"):
+                options = {"inline": "always"} if name in inline else None
+                namespace[name] = Kernel(namespace[name], None, options)._compile()
 
 
 def warm_up() -> None:
