@@ -360,6 +360,7 @@ def test_open_memo_skips_an_unchanged_file_and_sees_in_place_writes_and_rebuilds
     # a byte flipped in place after a clean open: new mtime and ctime, the next open checks again
     _settle()
     _flip(path, _dataset_offset(path, "small"))
+    _settle()                                             # the memo's key sees it, not the 2 s bypass
     with pytest.raises(CorruptDatabase, match="small.*rebuild it with: cocoa-db build test"):
         stores.open_store(path)
     with stores.open_store(path, verify=False) as s, pytest.raises(CorruptDatabase, match="small"):
@@ -387,6 +388,7 @@ def test_open_memo_skips_an_unchanged_file_and_sees_in_place_writes_and_rebuilds
         stats_1 = f["stats"][()]
     assert not np.array_equal(stats_0, stats_1)
     os.replace(other, first)
+    _settle()
     with stores.open_store(first) as s:
         np.testing.assert_array_equal(s["stats"], stats_1)
     # cocoa-db verify always reads the file again
