@@ -5,6 +5,9 @@ reachable poses (FK of random configurations within the joint limits).
     .venv/bin/python benchmarks/ik.py --poses 500     # a quick run
     .venv/bin/python benchmarks/ik.py --throughput-only
     .venv/bin/python benchmarks/ik.py --urdf tests/data/small_arm.urdf --manipulator arm   # numeric only
+    .venv/bin/python benchmarks/ik.py --arms [--poses 1000]        # issue 15: CoCoA, UR5, Panda, EAIK, TRAC-IK
+    .venv/bin/python benchmarks/ik.py --latency [--poses 300]      # issue 15: single calls
+    .venv/bin/python benchmarks/ik.py --free-search [--samples N]  # issue 15: solve(T) on IKTest poses
 
 Per method: success (>= 1 returned solution within the joint limits whose FK is within 1e-6 m
 and rad of the target), wrong (a returned solution off by more), microseconds per pose,
@@ -107,9 +110,10 @@ def pinocchio_clik(arm, T_base_tool, it_max=1000, eps=1e-4, dt=1e-1, damp=1e-12)
     return out_q, conv
 
 
-def main(argv=None):  # over 80 lines: one flat script of argument parsing, measurements and printing
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--poses", type=int, default=10_000, help="benchmark poses (FK of random configurations)")
+    ap.add_argument("--poses", type=int, default=None,
+                    help="benchmark poses (FK of random configurations); default 10,000, 1,000 with --arms, 300 with --latency")
     ap.add_argument("--peer-poses", type=int, default=None, help="poses for the pinocchio CLIK peer (default: all)")
     ap.add_argument("--manipulator", default="left_arm")
     ap.add_argument("--urdf", default=None, help="another robot (default: CoCoA)")
@@ -117,72 +121,61 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--throughput-only", action="store_true")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON at the end")
-    args = ap.parse_args(argv)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--arms", action="store_true",
+                      help="issue 15: CoCoA, UR5 and Panda side by side with EAIK and TRAC-IK (recall, counts, times)")
+    mode.add_argument("--latency", action="store_true",
+                      help="issue 15: single-call latency, compiled kernel against the numpy path and EAIK")
+    mode.add_argument("--free-search", action="store_true",
+                      help="issue 15: solve(T) without free values on IKTest poses (CoCoA and the Panda)")
+    ap.add_argument("--samples", type=int, default=10_000, help="IKTest poses per arm with --free-search")
+    return ap
 
-    from cocoa_db.robot import load_robot
+
+def throughput(arm, ana, rng, poses: int) -> dict:
+    """Batched Transform6D evaluations per second (solve, count_solutions) and solve_one over
+    the free grid, on poses from FK and on random poses in a 2.6 m cube."""
     from cocoa_db.spatial import random_rotations
 
-    print(f"load average at start: {load()}")
-    robot = load_robot(args.urdf, args.srdf)
-    arm = robot.manipulator(args.manipulator)
-    rng = np.random.default_rng(args.seed)
-    q_true = rng.uniform(arm.lower, arm.upper, size=(args.poses, arm.dof))
-    T = arm.fk(q_true)
-    ana = arm.ik()
-    num = arm.ik(kind="numeric")
-    out = {"poses": args.poses, "manipulator": arm.name, "analytic_solver": ana.kind}
+    F = len(ana.free_grid())
+    n_tp = max(2000, min(16000, poses * 2))
+    T_tp = arm.fk(rng.uniform(arm.lower, arm.upper, size=(n_tp, arm.dof)))
+    T_rand = np.zeros((n_tp, 4, 4))
+    T_rand[:, :3, :3] = random_rotations(n_tp, rng)
+    T_rand[:, :3, 3] = rng.uniform(-1.3, 1.3, size=(n_tp, 3))
+    T_rand[:, 3, 3] = 1.0
+    ana.solve(T_tp[:100])
+    t_solve, _ = timed(lambda: ana.solve(T_tp))
+    t_count, _ = timed(lambda: ana.count_solutions(T_tp))
+    t_count_r, _ = timed(lambda: ana.count_solutions(T_rand))
+    one = [timed(lambda: ana.solve_one(T_tp[i]), repeat=1)[0] for i in range(200)]
+    tp = {"free_values": F, "solve_evals_per_s_reachable": n_tp * F / t_solve,
+          "count_evals_per_s_reachable": n_tp * F / t_count, "count_evals_per_s_random_poses": n_tp * F / t_count_r,
+          "solve_one_ms_median": 1e3 * statistics.median(one), "solve_one_ms_p95": 1e3 * float(np.percentile(one, 95))}
+    print(f"batched Transform6D, {n_tp} poses x {F} free values, all solutions, limits checked:")
+    print(f"  solve            {tp['solve_evals_per_s_reachable'] / 1e6:.2f} M pose x free-value evaluations/s "
+          f"(poses from FK: every wrist centre reachable)")
+    print(f"  count_solutions  {tp['count_evals_per_s_reachable'] / 1e6:.2f} M/s (same poses), "
+          f"{tp['count_evals_per_s_random_poses'] / 1e6:.2f} M/s (random poses in a 2.6 m cube)")
+    print(f"  solve_one over all {F} free values: median {tp['solve_one_ms_median']:.3f} ms, "
+          f"p95 {tp['solve_one_ms_p95']:.3f} ms")
+    return tp
 
-    # ---- throughput of the batched analytic solver -------------------------------------
-    if ana.kind == "analytic":
-        F = len(ana.free_grid())
-        n_tp = max(2000, min(16000, args.poses * 2))
-        q_tp = rng.uniform(arm.lower, arm.upper, size=(n_tp, arm.dof))
-        T_tp = arm.fk(q_tp)
-        p = rng.uniform(-1.3, 1.3, size=(n_tp, 3))
-        T_rand = np.zeros((n_tp, 4, 4))
-        T_rand[:, :3, :3] = random_rotations(n_tp, rng)
-        T_rand[:, :3, 3] = p
-        T_rand[:, 3, 3] = 1.0
-        ana.solve(T_tp[:100])
-        t_solve, _ = timed(lambda: ana.solve(T_tp))
-        t_count, _ = timed(lambda: ana.count_solutions(T_tp))
-        t_count_r, _ = timed(lambda: ana.count_solutions(T_rand))
-        one = [timed(lambda: ana.solve_one(T_tp[i]), repeat=1)[0] for i in range(200)]
-        out["throughput"] = {
-            "free_values": F,
-            "solve_evals_per_s_reachable": n_tp * F / t_solve,
-            "count_evals_per_s_reachable": n_tp * F / t_count,
-            "count_evals_per_s_random_poses": n_tp * F / t_count_r,
-            "solve_one_ms_median": 1e3 * statistics.median(one),
-            "solve_one_ms_p95": 1e3 * float(np.percentile(one, 95)),
-        }
-        tp = out["throughput"]
-        print(f"batched Transform6D, {n_tp} poses x {F} free values, all solutions, limits checked:")
-        print(f"  solve            {tp['solve_evals_per_s_reachable'] / 1e6:.2f} M pose x free-value evaluations/s "
-              f"(poses from FK: every wrist centre reachable)")
-        print(f"  count_solutions  {tp['count_evals_per_s_reachable'] / 1e6:.2f} M/s (same poses), "
-              f"{tp['count_evals_per_s_random_poses'] / 1e6:.2f} M/s (random poses in a 2.6 m cube)")
-        print(f"  solve_one over all {F} free values: median {tp['solve_one_ms_median']:.3f} ms, "
-              f"p95 {tp['solve_one_ms_p95']:.3f} ms")
-    if args.throughput_only:
-        print(f"load average at end: {load()}")
-        if args.json:
-            print(json.dumps(out, indent=2))
-        return out
 
+def _row(arm, T, fn) -> dict:
+    t, res = timed(fn, repeat=1)
+    s, w, n = score(arm, res, T)
+    return {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T), "solutions_per_pose": n}
+
+
+def methods(arm, ana, num, T, q_true, peer_poses) -> dict:
+    """Success, wrong, time and solutions per pose of each method, the pinocchio CLIK peer last."""
     rows = {}
     if ana.kind == "analytic":
-        t, res = timed(lambda: ana.solve(T), repeat=1)
-        s, w, n = score(arm, res, T)
-        rows["analytic (free grid)"] = {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T), "solutions_per_pose": n}
-        t, res = timed(lambda: ana.solve(T, free_values=q_true[:, [ana.free_index]]), repeat=1)
-        s, w, n = score(arm, res, T)
-        rows["analytic (free joint given)"] = {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T),
-                                               "solutions_per_pose": n}
-    t, res = timed(lambda: num.solve(T), repeat=1)
-    s, w, n = score(arm, res, T)
-    rows["numeric (DLS, multi-seed)"] = {"success": s, "wrong": w, "us_per_pose": 1e6 * t / len(T), "solutions_per_pose": n}
-    n_peer = len(T) if args.peer_poses is None else min(args.peer_poses, len(T))
+        rows["analytic (free grid)"] = _row(arm, T, lambda: ana.solve(T))
+        rows["analytic (free joint given)"] = _row(arm, T, lambda: ana.solve(T, free_values=q_true[:, [ana.free_index]]))
+    rows["numeric (DLS, multi-seed)"] = _row(arm, T, lambda: num.solve(T))
+    n_peer = len(T) if peer_poses is None else min(peer_poses, len(T))
     print(f"pinocchio CLIK on {n_peer} poses (up to 1000 iterations each) ...", flush=True)
     t0 = time.perf_counter()
     q_peer, conv = pinocchio_clik(arm, T[:n_peer])
@@ -193,8 +186,12 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
         "success": float(np.mean(conv & inside)), "success@1e-6": float(np.mean(conv & inside & (err <= 1e-6))),
         "wrong": float(np.mean(conv & (err > 1e-6))), "converged": float(np.mean(conv)),
         "us_per_pose": 1e6 * t_peer / n_peer, "solutions_per_pose": float(np.mean(conv)), "poses": n_peer}
-    out["methods"] = rows
-    print(f"\n{len(T)} reachable poses of {arm.name} (FK of random configurations within the limits)")
+    return rows
+
+
+def print_methods(arm, rows: dict, n_poses: int) -> dict:
+    """The table of :func:`methods` and each method's ratios against the peer."""
+    print(f"\n{n_poses} reachable poses of {arm.name} (FK of random configurations within the limits)")
     print(f"{'method':<38}{'success':>10}{'wrong':>9}{'us/pose':>12}{'sol/pose':>10}")
     for name, r in rows.items():
         print(f"{name:<38}{100 * r['success']:>9.2f}%{100 * r['wrong']:>8.2f}%{r['us_per_pose']:>12.1f}"
@@ -210,7 +207,37 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
                         "success_vs_peer": r["success"] / max(peer["success"], 1e-12)}
         print(f"ratio {name}: {ratios[name]['speedup_vs_peer']:.1f}x faster per pose, "
               f"{ratios[name]['success_vs_peer']:.2f}x the success rate of the peer")
-    out["ratios"] = ratios
+    return ratios
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
+    print(f"load average at start: {load()}")
+    if args.arms or args.latency or args.free_search:
+        if args.arms:
+            compare_arms(args.poses or 1000, 1)
+        elif args.latency:
+            latency(args.poses or 300)
+        else:
+            free_search_figures(args.samples)
+        print(f"load average at end: {load()}")
+        return None
+
+    from cocoa_db.robot import load_robot
+
+    robot = load_robot(args.urdf, args.srdf)
+    arm = robot.manipulator(args.manipulator)
+    rng = np.random.default_rng(args.seed)
+    poses = args.poses or 10_000
+    q_true = rng.uniform(arm.lower, arm.upper, size=(poses, arm.dof))
+    T = arm.fk(q_true)
+    ana = arm.ik()
+    out = {"poses": poses, "manipulator": arm.name, "analytic_solver": ana.kind}
+    if ana.kind == "analytic":
+        out["throughput"] = throughput(arm, ana, rng, poses)
+    if not args.throughput_only:
+        out["methods"] = methods(arm, ana, arm.ik(kind="numeric"), T, q_true, args.peer_poses)
+        out["ratios"] = print_methods(arm, out["methods"], len(T))
     print(f"load average at end: {load()}")
     if args.json:
         print(json.dumps(out, indent=2))
@@ -485,23 +512,5 @@ def latency(poses: int, seed: int = 1):
     return rows
 
 
-if __name__ == "__main__" and "--arms" in __import__("sys").argv:
-    # issue 15: .venv/bin/python benchmarks/ik.py --arms [--poses 1000]
-    _a = __import__("sys").argv[1:]
-    print("load", load())
-    compare_arms(int(_a[_a.index("--poses") + 1]) if "--poses" in _a else 1000, 1)
-    print("load", load())
-elif __name__ == "__main__" and "--latency" in __import__("sys").argv:
-    # issue 15: .venv/bin/python benchmarks/ik.py --latency [--poses 300]
-    _a = __import__("sys").argv[1:]
-    print("load", load())
-    latency(int(_a[_a.index("--poses") + 1]) if "--poses" in _a else 300)
-    print("load", load())
-elif __name__ == "__main__" and "--free-search" in __import__("sys").argv:
-    # issue 15: .venv/bin/python benchmarks/ik.py --free-search [--samples 10000]
-    _a = __import__("sys").argv[1:]
-    print("load", load())
-    free_search_figures(int(_a[_a.index("--samples") + 1]) if "--samples" in _a else 10_000)
-    print("load", load())
-elif __name__ == "__main__":
+if __name__ == "__main__":
     main()
