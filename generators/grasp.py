@@ -38,7 +38,8 @@ from cocoa_db.errors import InvalidInput
 from cocoa_db.generators.report import BuildReport
 from cocoa_db.validate import check_int
 
-GENERATOR_VERSION = "2"   # 2: mesh finger shapes give contact patches, the fingers' contacts first
+GENERATOR_VERSION = "3"   # 2: mesh finger shapes give contact patches, the fingers' contacts first;
+                          # 3: the query table (grasp store format 2)
 
 _PI = float(np.pi)
 
@@ -412,6 +413,16 @@ def _write_sorted(w: stores.StoreWriter, desc: dict, gripper, C: int) -> np.ndar
     return stats
 
 
+def _write_query_table(w: stores.StoreWriter, F: int) -> None:
+    """What a query's first call reads, in one read: the query table (the sorted grasps'
+    transforms and scores, :func:`cocoa_db.stores.grasp.pack_query_table`), stored contiguous."""
+    sg = stores.grasp
+    table = sg.pack_query_table(w.read("T_object_gripper"), w.read("finger_values").reshape(-1, F),
+                                **{k: w.read(k) for k in sg.QUERY_COLUMNS})
+    names, units = sg.query_table_columns(F)
+    w.write(sg.QUERY_TABLE, table, units=units, columns=names, compress=False)
+
+
 def _set_grasp_attrs(w: stores.StoreWriter, obj, gripper, config: GraspConfig, rays: ApproachRays, counts: dict,
                      seconds: float, job) -> None:
     """The object, the gripper, the pose convention and what the build counted."""
@@ -476,6 +487,7 @@ def build(config: GraspConfig, out, *, obj, robot=None, library: str | None = No
         # the object itself, so that a store can be drawn or checked without the library
         w.write("object_vertices", np.asarray(obj.mesh.vertices, dtype=float), units="m", columns=["x", "y", "z"])
         w.write("object_faces", np.asarray(obj.mesh.faces, dtype=np.int64), units="1")
+        _write_query_table(w, len(gripper.fingers))
         n_tested, n_valid, n_fc = (int(x) for x in stats[:, 1:].sum(axis=0)) if len(stats) else (0, 0, 0)
         counts = {"rays": len(rays), "rays_cast": rays.n_cast, "tested": n_tested, "valid": n_valid,
                   "force_closure": n_fc}

@@ -478,10 +478,11 @@ def test_planners_of_one_robot_share_opened_stores_and_see_rebuilds(robot, knife
     t3 = Planner(robot, db, "apartment").grasp_table("left_arm", "knife")
     assert t3 is not t1 and os.fstat(t3._store._f.id.get_vfd_handle()).st_ino == os.stat(db / name).st_ino
     np.testing.assert_array_equal(t3.Ts_object_gripper, t1.Ts_object_gripper)
-    # damaged in place after that clean open: the next Planner refuses it, naming the rebuild
-    _flip(db / name, _dataset_offset(db / name, "T_object_gripper"))
+    # damaged in place after that clean open (in what a query reads: format 2's query table):
+    # the next Planner refuses it, naming the rebuild
+    _flip(db / name, _dataset_offset(db / name, stores.grasp.QUERY_TABLE))
     _settle()
     p4 = Planner(robot, db, "apartment")
-    with pytest.raises(CorruptDatabase, match="T_object_gripper.*rebuild"):
+    with pytest.raises(CorruptDatabase, match="query_table.*rebuild"):
         p4.grasps("knife")
     assert p1.grasp_table("left_arm", "knife") is t1     # a Planner keeps what it opened

@@ -25,12 +25,55 @@ from cocoa_db.errors import DatabaseError, InvalidInput, StaleDatabase
 from cocoa_db.stores.hdf5 import open_store
 
 FORMAT = "cocoa-db/grasp"
-FORMAT_VERSION = 1
+#: 2: adds ``query_table`` (what a query's first call reads, in one read); version 1 stores are
+#: still read (dataset by dataset)
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)
 
 #: the per-grasp datasets, in the order of :class:`GraspTable`'s fields
 GRASP_DATASETS = ("T_object_gripper", "approach_direction", "approach_point", "roll", "standoff", "preshape",
                   "finger_values", "contacts", "contact_normals", "contact_links", "epsilon", "volume", "robustness",
                   "finger_touching", "n_contacts", "ray_index")
+
+#: format 2: the per-grasp values a query reads, packed ``(G, 21 + F)`` float64 and stored
+#: contiguous (one read, no inflating): each grasp's ``Ts_object_gripper`` (16, row-major, as
+#: :func:`~cocoa_db.spatial.rows_to_transforms` makes them of ``T_object_gripper``), then these
+#: columns, then ``finger_values`` (F)
+QUERY_TABLE = "query_table"
+QUERY_COLUMNS = ("preshape", "epsilon", "robustness", "volume", "standoff")
+
+
+def pack_query_table(T_object_gripper, finger_values, **columns) -> np.ndarray:
+    """``(G, 21 + F)`` the :data:`QUERY_TABLE` of the rows ``T_object_gripper (G, 7)``, the
+    ``finger_values (G, F)`` and the :data:`QUERY_COLUMNS` ``(G,)`` each (keywords)."""
+    from cocoa_db.spatial import rows_to_transforms
+
+    rows = np.asarray(T_object_gripper, dtype=float).reshape(-1, 7)
+    G = len(rows)
+    Ts = rows_to_transforms(rows) if G else np.zeros((0, 4, 4))
+    missing = set(QUERY_COLUMNS) - set(columns)
+    if missing:
+        raise InvalidInput(f"pack_query_table needs the columns {list(QUERY_COLUMNS)}, missing {sorted(missing)}")
+    cols = [np.asarray(columns[k], dtype=float).reshape(G, 1) for k in QUERY_COLUMNS]
+    fingers = np.asarray(finger_values, dtype=float)
+    return np.hstack([Ts.reshape(G, 16)] + cols + [fingers.reshape(G, fingers.shape[-1] if fingers.ndim == 2 else -1)])
+
+
+def query_table_columns(F: int) -> tuple:
+    """``(names, units)`` of the :data:`QUERY_TABLE` columns for ``F`` fingers."""
+    names = [f"T_{i}{j}" for i in range(4) for j in range(4)] + list(QUERY_COLUMNS) + [f"finger_{k}" for k in range(F)]
+    units = ["m" if j == 3 and i < 3 else "1" for i in range(4) for j in range(4)] + ["rad", "1", "1", "1", "m"] + ["rad"] * F
+    return names, units
+
+
+def _unpack_query_table(table: np.ndarray) -> dict:
+    """The :class:`GraspTable` fields held in a :data:`QUERY_TABLE` (contiguous copies)."""
+    G = len(table)
+    out = {"Ts_object_gripper": np.ascontiguousarray(table[:, :16]).reshape(G, 4, 4),
+           "finger_values": np.ascontiguousarray(table[:, 16 + len(QUERY_COLUMNS):])}
+    for k, name in enumerate(QUERY_COLUMNS):
+        out[name] = np.ascontiguousarray(table[:, 16 + k])
+    return out
 
 
 def path(db_dir, gripper: str, object_name: str) -> Path:
@@ -183,13 +226,19 @@ class _LazyGraspTable(GraspTable):
     preshapes, the scores; not the contacts or the mesh)."""
 
     _DATASETS = GRASP_DATASETS + ("object_vertices", "object_faces")
+    _PACKED = ("Ts_object_gripper", "finger_values") + QUERY_COLUMNS   # in the query table (format 2)
 
     def __init__(self, store, path: Path, object: dict, gripper: dict, attrs: dict):   # noqa: A002 - the field's name
         self._store = store
         self.path, self.object, self.gripper, self.attrs = path, object, gripper, attrs
+        self._packed = QUERY_TABLE in store
 
     def __getattr__(self, name):
         # only called for attributes not set yet: the datasets, then the transforms made from them
+        if name in _LazyGraspTable._PACKED and self.__dict__.get("_packed"):
+            for k, v in _unpack_query_table(self._store[QUERY_TABLE]).items():   # one read for all of them
+                self.__dict__.setdefault(k, v)
+            return self.__dict__[name]
         if name in _LazyGraspTable._DATASETS:
             value = self._store[name]
         elif name == "Ts_object_gripper":
@@ -212,14 +261,29 @@ def open(path, *, expected_hash: str | None = None, verify: bool = True, lazy: b
     open and read each dataset on first use, checked against its checksum then (for queries:
     the first one reads a few of the 18 datasets)."""
     if lazy:
-        s = open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=expected_hash, verify=False)
+        s = _open_checked(path, expected_hash, verify=False)
         a = s.attrs
         return _LazyGraspTable(s, Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {}, dict(a))
-    with open_store(path, format=FORMAT, format_version=FORMAT_VERSION, robot_hash=expected_hash, verify=verify) as s:
+    with _open_checked(path, expected_hash, verify=verify) as s:
         a = s.attrs
         return GraspTable(Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {},
                           *(s[k] for k in GRASP_DATASETS + ("object_vertices", "object_faces")), attrs=dict(a))
 
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "GRASP_DATASETS", "path", "find", "gripper_object_hash", "expected_hash",
+def _open_checked(path, expected_hash, *, verify: bool):
+    """The store opened and checked (:func:`~cocoa_db.stores.hdf5.open_store`), of a format
+    version this module reads (:data:`READ_VERSIONS`): another one is
+    :class:`~cocoa_db.errors.StaleDatabase` naming the store's rebuild command."""
+    s = open_store(path, format=FORMAT, robot_hash=expected_hash, verify=verify)
+    version = s.attrs.get("format_version")
+    if version not in READ_VERSIONS:
+        s.close()
+        cmd = s.attrs.get("rebuild_command") or rebuild_command(Path(path).stem.split(".")[-1], Path(path).parent)
+        raise StaleDatabase(f"{path} has format version {version} of {FORMAT!r}; this cocoa-db reads versions "
+                            f"{list(READ_VERSIONS)}; rebuild with: {cmd}")
+    return s
+
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "READ_VERSIONS", "GRASP_DATASETS", "QUERY_TABLE", "QUERY_COLUMNS",
+           "pack_query_table", "query_table_columns", "path", "find", "gripper_object_hash", "expected_hash",
            "rebuild_command", "GraspTable", "open"]

@@ -165,7 +165,8 @@ class _Hasher:
         self.h.update(_canonical_json([np.dtype(dtype).str, list(shape)]).encode())
 
     def update(self, block: np.ndarray) -> None:
-        self.h.update(np.require(block, requirements="C").tobytes())
+        # the array's own buffer (C order: the bytes tobytes() would copy; a 1 MB BVH in ~0.5 ms, not ~0.8)
+        self.h.update(np.require(block, requirements="C").reshape(-1).view(np.uint8))
 
     def hexdigest(self) -> str:
         return self.h.hexdigest()
@@ -270,6 +271,25 @@ def _decode_root(attrs) -> dict:
         elif isinstance(v, bytes):
             v = v.decode("utf-8")
         out[k] = v
+    return out
+
+
+def _read_root(f) -> dict:
+    """:func:`_decode_root` of the open file ``f``, read through h5py's low-level calls (one
+    open and read per attribute: ~25 us each against ~45 us through ``f.attrs``); the same values.
+    Any attribute that is not a scalar is left to :func:`_decode_root`."""
+    h5a = _h5py().h5a
+    out = {}
+    for i in range(h5a.get_num_attrs(f.id)):
+        a = h5a.open(f.id, index=i)
+        if a.shape != ():
+            return _decode_root(f.attrs)
+        arr = np.empty((), dtype=a.dtype)
+        a.read(arr)
+        v = arr[()]
+        if isinstance(v, np.generic):
+            v = v.item()
+        out[a.name.decode("utf-8")] = v.decode("utf-8") if isinstance(v, bytes) else v
     return out
 
 
@@ -499,13 +519,17 @@ class StoreWriter:
         return set(self._segments)
 
     # --- data ----------------------------------------------------------------------------
-    def write(self, name: str, array, *, units=None, columns=None) -> None:
-        """Write (or replace) a whole dataset ``name`` (e.g. ``"density"`` or ``"classes/offsets"``)."""
+    def write(self, name: str, array, *, units=None, columns=None, compress: bool = True) -> None:
+        """Write (or replace) a whole dataset ``name`` (e.g. ``"density"`` or ``"classes/offsets"``).
+        ``compress=False``: stored contiguous, without gzip (a dataset a query reads whole on its
+        first call, where inflating it would cost more than the bytes saved)."""
         self._require_open()
         name = _check_name(name)
         text = np.asarray(array).dtype.kind == "U"
         arr = _prepare_array(name, array)
         meta = {"units": _units_value(name, units), "columns": _columns_value(name, columns, arr.shape), "text": text}
+        if not compress:
+            meta["compress"] = False
         if name in self._schema and name not in self._gone:
             raise InvalidInput(f"dataset {name!r} is appended chunk by chunk; it cannot also be written whole")
         target = _whole_file(self.segments_dir, name)
@@ -677,7 +701,8 @@ class StoreWriter:
             for name in sorted(set(self._whole) - self._gone):
                 e = _read_segment_header(self._whole[name])[0][0]
                 arr = _load_segment(self._whole[name])[name]
-                ds = _new_dataset(f, name, arr.dtype, arr.shape[1:], appendable=False, rows=None, data=arr)
+                ds = _new_dataset(f, name, arr.dtype, arr.shape[1:], appendable=False, rows=None, data=arr,
+                                  compress=e.get("compress", True))
                 _write_dataset_attrs(ds, e["units"], e["columns"])
                 if e.get("text"):
                     ds.attrs["encoding"] = "utf-8"
@@ -724,13 +749,14 @@ class StoreWriter:
         return False
 
 
-def _new_dataset(f, name: str, dtype: np.dtype, row_shape: tuple, *, appendable: bool, rows, data=None):
+def _new_dataset(f, name: str, dtype: np.dtype, row_shape: tuple, *, appendable: bool, rows, data=None,
+                 compress: bool = True):
     """A dataset laid out as every store's: chunked, shuffle + gzip + Fletcher-32 when appended or
-    of at least ``_COMPRESS_MIN`` elements."""
+    of at least ``_COMPRESS_MIN`` elements (and ``compress``: else contiguous)."""
     shape = (rows,) + tuple(row_shape) if data is None else data.shape
     size = int(np.prod(shape, dtype=np.int64))
     kwargs = {}
-    if appendable or (size >= _COMPRESS_MIN and len(shape) >= 1 and 0 not in shape[1:]):
+    if appendable or (compress and size >= _COMPRESS_MIN and len(shape) >= 1 and 0 not in shape[1:]):
         row_bytes = max(1, int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize)
         n = max(1, _CHUNK_BYTES // row_bytes)
         if not appendable:
@@ -1154,8 +1180,7 @@ def _open_checked(path, *, memo: bool = True):
         return f, _decoded_attrs(hit.raw), hit.manifest, hit.deferred, hit
     ok = False
     try:
-        raw, manifest, deferred = _check_header(path, f)
-        attrs = _decoded_attrs(raw)
+        raw, manifest, deferred, attrs = _check_header(path, f)
         checked = None
         if ident is not None:
             checked = _CHECKED[ident] = _Checked(raw, manifest, deferred)
@@ -1169,8 +1194,8 @@ def _open_checked(path, *, memo: bool = True):
 
 
 def _check_header(path: Path, f) -> tuple:
-    """``(raw, manifest, deferred)`` of the open store ``f``: its root attributes as read (their
-    JSON ones parse: :func:`_decoded_attrs`), the store checksum matching; raises
+    """``(raw, manifest, deferred, attrs)`` of the open store ``f``: its root attributes as read,
+    and decoded (their JSON ones parsed: :func:`_decoded_attrs`), the store checksum matching; raises
     :class:`CorruptDatabase`. The manifest (every dataset's
     dtype, shape, units, columns and sha256) is the root attribute ``manifest`` when the store
     has one (``deferred``: each dataset's layout is checked against it when the dataset is first
@@ -1178,8 +1203,8 @@ def _check_header(path: Path, f) -> tuple:
     read from the datasets, every listed one present."""
     h5py = _h5py()
     try:
-        raw = _decode_root(f.attrs)
-    except (OSError, RuntimeError, ValueError, TypeError) as exc:
+        raw = _read_root(f)
+    except (OSError, RuntimeError, ValueError, TypeError, KeyError) as exc:
         raise CorruptDatabase(f"{path}: root attributes cannot be read ({exc}); rebuild it") from None
     missing = [k for k in ROOT_ATTRS + ("datasets", "checksum", "user_attrs") if k not in raw]
     if missing:
@@ -1188,7 +1213,8 @@ def _check_header(path: Path, f) -> tuple:
             + _rebuild_hint(raw, None)
         )
     try:
-        names = _decoded_attrs(raw)["datasets"]
+        attrs = _decoded_attrs(raw)
+        names = attrs["datasets"]
     except (TypeError, ValueError, AttributeError) as exc:
         raise CorruptDatabase(f"{path}: a JSON root attribute cannot be parsed ({exc})" + _rebuild_hint(raw, None)) from None
     deferred = "manifest" in raw
@@ -1210,7 +1236,7 @@ def _check_header(path: Path, f) -> tuple:
             f"{path}: attributes or dataset layout fail the store checksum (the file was modified or damaged)"
             + _rebuild_hint(raw, None)
         )
-    return raw, manifest, deferred
+    return raw, manifest, deferred, attrs
 
 
 def _decoded_attrs(raw: dict) -> dict:
