@@ -248,3 +248,51 @@ def _links(robot, arm):
     from cocoa_db.query.grasps import _gripper_links
 
     return _gripper_links(robot, arm)
+
+
+def test_query_table_holds_the_stored_datasets(db):
+    """Format 2: a query's first call reads the packed query table once (not the 8 datasets);
+    its transforms are rows_to_transforms of the stored rows, bit for bit, and its columns the
+    stored datasets."""
+    from cocoa_db import stores
+    from cocoa_db.spatial import rows_to_transforms
+
+    path = db / "grasp.left_gripper.mug.h5"
+    eager = stores.grasp.open(path)
+    lazy = stores.grasp.open(path, lazy=True)
+    assert eager.attrs["format_version"] == 2 and stores.grasp.QUERY_TABLE in lazy._store.names()
+    assert len(lazy) == len(eager) > 0
+    assert {"Ts_object_gripper", "preshape", "finger_values", "standoff"} <= set(vars(lazy))   # one read gave all
+    assert "T_object_gripper" not in vars(lazy)
+    np.testing.assert_array_equal(lazy.Ts_object_gripper, rows_to_transforms(eager.T_object_gripper))
+    for name in ("finger_values",) + stores.grasp.QUERY_COLUMNS:
+        assert np.array_equal(getattr(lazy, name), getattr(eager, name), equal_nan=True), name
+        assert getattr(lazy, name).flags.c_contiguous
+
+
+def test_format_1_store_answers_the_same(db, robot, tmp_path, monkeypatch):
+    """A store written before format 2 (no query table) is still read, dataset by dataset, and
+    gives the same grasps; a format this cocoa-db does not know is refused with the rebuild."""
+    from cocoa_db import stores
+    from cocoa_db.errors import StaleDatabase
+    from cocoa_db.generators import grasp as gen
+    from cocoa_db.generators.grasp import GraspConfig, build
+    from cocoa_db.objects import load_object
+
+    old = tmp_path / "old"
+    old.mkdir()
+    with monkeypatch.context() as m:      # the format 1 writer: no query table
+        m.setattr(stores.grasp, "FORMAT_VERSION", 1)
+        m.setattr(gen, "_write_query_table", lambda w, F: None)
+        build(GraspConfig(**COARSE), old, obj=load_object("can"), robot=robot, executor="serial", progress=False)
+    table = stores.grasp.open(old / "grasp.left_gripper.can.h5", lazy=True)
+    assert table.attrs["format_version"] == 1 and not table._packed
+    a, b = Planner(robot, db, "shelf").grasps("can"), Planner(robot, old, "shelf").grasps("can")
+    assert [g.index for g in a] == [g.index for g in b] and len(a) > 0
+    for g, h in zip(a, b):
+        np.testing.assert_array_equal(g.q, h.q)
+        np.testing.assert_array_equal(g.T_object_tool, h.T_object_tool)
+        assert (g.epsilon, g.standoff, g.preshape) == (h.epsilon, h.standoff, h.preshape)
+    monkeypatch.setattr(stores.grasp, "READ_VERSIONS", (1,))
+    with pytest.raises(StaleDatabase, match="format version 2.*rebuild with: cocoa-db build grasp"):
+        stores.grasp.open(db / "grasp.left_gripper.mug.h5", lazy=True)

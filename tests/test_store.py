@@ -486,3 +486,13 @@ def test_planners_of_one_robot_share_opened_stores_and_see_rebuilds(robot, knife
     with pytest.raises(CorruptDatabase, match="query_table.*rebuild"):
         p4.grasps("knife")
     assert p1.grasp_table("left_arm", "knife") is t1     # a Planner keeps what it opened
+
+
+def test_root_read_through_the_low_level_calls_is_the_attribute_read(built):
+    """An open reads the root attributes through h5py's low-level calls (issue 20: a cheaper
+    first open): the same names, values and types as through ``f.attrs``."""
+    from cocoa_db.stores import hdf5
+
+    with h5py.File(built, "r") as f:
+        a, b = hdf5._decode_root(f.attrs), hdf5._read_root(f)
+    assert a == b and [type(v) for v in a.values()] == [type(v) for v in b.values()] and "manifest" in b
