@@ -71,6 +71,51 @@ def canonical_quaternions(qs: np.ndarray) -> np.ndarray:
     return qs
 
 
+_I3, _J, _K = np.arange(3), np.array([2, 0, 1]), np.array([1, 2, 0])
+
+
+def matrices_to_quaternions(Rs) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` -> unit quaternions ``(..., 4)`` ``[qx qy qz qw]`` with
+    ``qw >= 0``: :func:`transforms_to_rows`' quaternions within rounding (1e-15), in one numpy
+    pass without its checks or scipy's set-up (~15 us for ten, against ~90 us), for rotations the
+    code computed itself (a query's answer). Unchecked: a matrix that is not a rotation gives a
+    meaningless quaternion.
+
+    Markley's method, as scipy's ``from_matrix``: row ``argmax(R00, R11, R22, trace)`` of the
+    symmetric ``(4, 4)`` matrix below is ``q`` up to its norm (the largest pivot is well conditioned).
+    """
+    R = np.asarray(Rs, dtype=float)
+    batch = R.shape[:-2]
+    R = R.reshape(-1, 3, 3)
+    diag = R[:, _I3, _I3]
+    tr = diag[:, 0] + diag[:, 1] + diag[:, 2]
+    M = np.empty((len(R), 4, 4))
+    M[:, :3, :3] = R + R.transpose(0, 2, 1)
+    M[:, _I3, _I3] += (1.0 - tr)[:, None]           # 1 - tr + 2 R_ii
+    M[:, :3, 3] = M[:, 3, :3] = R[:, _J, _K] - R[:, _K, _J]   # R21 - R12, R02 - R20, R10 - R01
+    M[:, 3, 3] = 1.0 + tr
+    q = M[np.arange(len(R)), np.argmax(np.concatenate([diag, tr[:, None]], axis=1), axis=1)]
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    q[q[:, 3] < 0] *= -1.0
+    return q.reshape(batch + (4,))
+
+
+def quaternions_to_matrices(qs) -> np.ndarray:
+    """Quaternions ``(..., 4)`` ``[qx qy qz qw]`` (normalised here) -> rotation matrices
+    ``(..., 3, 3)``: :func:`rows_to_transforms`' rotations within rounding, in one numpy pass
+    without its checks or scipy's set-up, for quaternions the code wrote itself (an answer read back)."""
+    q = np.asarray(qs, dtype=float)
+    q = q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz, ww = x * x, y * y, z * z, w * w
+    xy, xz, xw, yz, yw, zw = x * y, x * z, x * w, y * z, y * w, z * w
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = xx - yy - zz + ww, 2 * (xy - zw), 2 * (xz + yw)
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = 2 * (xy + zw), -xx + yy - zz + ww, 2 * (yz - xw)
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = 2 * (xz - yw), 2 * (yz + xw), -xx - yy + zz + ww
+    return R
+
+
 def quaternion_distances(q1, q2) -> np.ndarray:
     """Rotation angle (rad) between unit quaternions ``(..., 4)``; ``q`` and ``-q`` are equal."""
     q1 = check_quaternions("q1", q1)
