@@ -14,6 +14,7 @@ the same queries. ``--soak S`` then runs 16 clients for S seconds and reports me
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import socket
@@ -329,6 +330,8 @@ def main(argv=None) -> None:
               f"database {db}, {load()}")
         work = Workload(url, scene_id, place, ik_rows)
         run_level(work, 4, 40, 60)       # warm every worker's stores
+        gc.collect()
+        gc.freeze()     # this process's Planner and robot: no full collection of them stalls the client threads
         if args.overhead_only:
             warm_overhead(url, planner, place, scene_id, args.pairs)
             return

@@ -37,6 +37,69 @@ def test_encode_decode_both_ways():
         wire.decode(evil, wire.MSGPACK)
 
 
+def test_pose_rows_match_the_checked_conversions():
+    """The answers' unchecked pose conversions (spatial.matrices_to_quaternions and back) equal
+    transforms_to_rows / rows_to_transforms within rounding, half turns and the identity included."""
+    from scipy.spatial.transform import Rotation
+
+    from cocoa_db.spatial import make_transforms, matrices_to_quaternions, rows_to_transforms, transforms_to_rows
+
+    rng = np.random.default_rng(5)
+    axes = rng.normal(size=(300, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    R = np.concatenate([Rotation.random(3000, random_state=6).as_matrix(), Rotation.from_rotvec(axes * np.pi).as_matrix(),
+                        Rotation.from_rotvec(axes * (np.pi - 1e-7)).as_matrix(), np.eye(3)[None],
+                        Rotation.from_rotvec(axes * 1e-9).as_matrix()])
+    T = make_transforms(R, rng.normal(size=(len(R), 3)))
+    ref = transforms_to_rows(T)
+    rows = wire._row_array(T)
+    assert rows.shape == ref.shape and np.abs(rows - ref).max() < 1e-15
+    assert np.all(rows[:, 6] >= 0)
+    assert np.abs(wire._Ts_of(ref) - rows_to_transforms(ref)).max() < 1e-15
+    batch = ref[:3900].reshape(10, -1, 7)
+    assert np.abs(wire._T(batch) - rows_to_transforms(batch)).max() < 1e-15
+    assert matrices_to_quaternions(np.zeros((0, 3, 3))).shape == (0, 4)
+    assert matrices_to_quaternions(np.tile(np.eye(3), (2, 3, 1, 1))).shape == (2, 3, 4)
+
+
+def test_connection_slots_balance(tmp_path):
+    """Two workers' slots (query/service/balance.py): the crowded one retires a connection until it
+    is at most one above the other, a dead worker's slot is freed and taken over."""
+    import os
+    import subprocess
+    import sys
+
+    from cocoa_db.query.service import balance
+
+    a, b = balance.ConnectionSlots(tmp_path), balance.ConnectionSlots(tmp_path)
+    assert a.index == b.index            # the same process claims its own slot again
+    b.index = a.index + 1                # as a second worker of the same service
+    b._write()
+    for _ in range(5):
+        a.opened()
+    b.opened()
+    a._read_at = b._read_at = -1.0
+    assert a.crowded() and not b.crowded()
+    a.retiring += 1
+    assert a.crowded()                   # 5 - 1 > 1 + 1
+    a.retiring += 2
+    assert not a.crowded()               # 5 - 3 = 1 + 1
+    a.closed(retired=True)
+    assert a.count == 4 and a.retiring == 2
+    # a dead worker's slot: freed when it looks least loaded, then taken over by a new worker
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)
+    balance._SLOT.pack_into(a._map, (a.index + 2) * balance._SLOT.size, pid, a.parent, 0)
+    a._read_at = -1.0
+    assert a._least_other()[1] == pid
+    assert not a.crowded()               # 4 - 2 > 0 + 1 against the dead one, but not against b (1 + 1)
+    assert a._least[1] == os.getpid()    # b, once the dead worker's slot is freed
+    a.retiring = 0
+    assert a.crowded()                   # 4 > 1 + 1
+    assert balance._SLOT.unpack_from(a._map, (a.index + 2) * balance._SLOT.size)[0] == 0
+    assert os.path.getsize(tmp_path / balance._FILE) == balance.SLOTS * balance._SLOT.size
+
+
 def test_table_reads_rows_like_numpy():
     rows = np.random.default_rng(0).normal(size=(7, 3)).tolist()
     assert np.array_equal(wire._table(rows), np.array(rows))

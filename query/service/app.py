@@ -9,6 +9,7 @@ with one JSON body skip FastAPI's request handling (:mod:`.fastpath`).
 from __future__ import annotations
 
 import asyncio
+import gc
 import threading
 import time
 
@@ -29,6 +30,9 @@ from cocoa_db.query.service.state import SharedState, new_id
 NPY = "application/x-npy"
 ERRORS = {s: {"model": m.ErrorBody} for s in (401, 404, 409, 413, 422, 500, 503, 504)}
 _spans = threading.local()   # the planner thread's phases of the running request (:func:`mark`)
+#: the worker's requests after which everything alive is collected and frozen out of the garbage
+#: collector's reach (:meth:`Worker.settle`): by then the stores, tables and checkers are built
+FREEZE_AFTER = frozenset(2 ** k for k in range(9))
 
 
 def mark(phase: str) -> None:
@@ -51,6 +55,24 @@ class Worker:
         self.planners = WorkerPlanners(config, self.robot)
         self.state = SharedState(config.state_dir, config.max_entries, config.max_age_s)
         self.executions = Executions(self.state, load)
+        self.served = 0       #: requests run (:meth:`run`)
+        self.settle()
+
+    @staticmethod
+    def settle() -> None:
+        """Collect, then freeze what is alive (``gc.freeze``): the robot, the open stores, their
+        tables and checkers stay for the worker's life, and without this every full collection
+        walked them all (~140k objects: 40-160 ms each, 48 times in 400 requests at 16 clients,
+        a fifth of the worker's time and its p99). Called at the start and after the worker's
+        1st, 2nd, 4th ... 256th request (:data:`FREEZE_AFTER`: the caches the first queries build),
+        just after the answer is sent; a frozen object is still freed when its count drops to 0."""
+        gc.collect()
+        gc.freeze()
+
+    def _count(self) -> None:
+        self.served += 1
+        if self.served in FREEZE_AFTER:    # after the answer: the loop's next step
+            asyncio.get_running_loop().call_soon(self.settle)
 
     async def run(self, fn, timeout_s: float | None):
         """``fn()``, the worker's only user of its Planners, within ``timeout_s`` (default: the
@@ -95,6 +117,8 @@ class Worker:
         except asyncio.TimeoutError:
             fut.cancel()
             raise late from None
+        finally:
+            self._count()
         if isinstance(out, Response) and spans:
             wait, run, phases = spans[0]
             out.headers["server-timing"] = ", ".join(f"{name};dur={1e3 * dt:.2f}" for name, dt in

@@ -19,6 +19,8 @@ import socket
 
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
+from cocoa_db.query.service.balance import worker_slots
+
 class _CorkedTransport:
     """``transport`` whose writes within one event-loop step leave together (module docstring);
     everything else is the transport's own."""
@@ -53,14 +55,37 @@ class _CorkedTransport:
 
 class CorkedHttpTools(HttpToolsProtocol):
     """:class:`~uvicorn.protocols.http.httptools_impl.HttpToolsProtocol` over a
-    :class:`_CorkedTransport` (TCP sockets on Linux; any other transport as it is)."""
+    :class:`_CorkedTransport` (TCP sockets on Linux; any other transport as it is). With several
+    workers it also keeps their connections even (:mod:`.balance`): a crowded worker's request is
+    answered with ``Connection: close``."""
+
+    _retired = False
+    _slots = None
 
     def connection_made(self, transport) -> None:
         super().connection_made(transport)
+        self._slots = worker_slots()
+        if self._slots is not None:
+            self._slots.opened()
         sock = transport.get_extra_info("socket")
         if (hasattr(socket, "TCP_CORK") and sock is not None
                 and getattr(sock, "family", None) in (socket.AF_INET, socket.AF_INET6)):
             self.transport = _CorkedTransport(transport, sock, self.loop)
+
+    def connection_lost(self, exc) -> None:
+        super().connection_lost(exc)
+        if self._slots is not None:
+            self._slots.closed(self._retired)
+            self._slots = None
+
+    def on_headers_complete(self) -> None:
+        """A crowded worker retires this connection: its answer closes it (uvicorn's ``deadline``)."""
+        slots = self._slots
+        if slots is not None and not self._retired and slots.crowded():
+            self._retired = True
+            slots.retiring += 1
+            self.deadline = 0.0
+        super().on_headers_complete()
 
     def on_response_complete(self) -> None:
         """The answer's last byte is written: send it now, not at the loop's next iteration (the
