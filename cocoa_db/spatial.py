@@ -77,12 +77,13 @@ _I3, _J, _K = np.arange(3), np.array([2, 0, 1]), np.array([1, 2, 0])
 def matrices_to_quaternions(Rs) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` -> unit quaternions ``(..., 4)`` ``[qx qy qz qw]`` with
     ``qw >= 0``: :func:`transforms_to_rows`' quaternions within rounding (1e-15), in one numpy
-    pass without its checks or scipy's set-up (~15 us for ten, against ~90 us), for rotations the
+    pass without its checks or scipy's set-up (~25 us for ten, against ~90 us), for rotations the
     code computed itself (a query's answer). Unchecked: a matrix that is not a rotation gives a
     meaningless quaternion.
 
-    Markley's method, as scipy's ``from_matrix``: row ``argmax(R00, R11, R22, trace)`` of the
-    symmetric ``(4, 4)`` matrix below is ``q`` up to its norm (the largest pivot is well conditioned).
+    Markley's method, as scipy's ``from_matrix``: each row of the symmetric ``(4, 4)`` matrix ``M``
+    built here is ``q`` up to its norm; row ``argmax(R00, R11, R22, trace)`` has the largest pivot
+    (well conditioned).
     """
     R = np.asarray(Rs, dtype=float)
     batch = R.shape[:-2]
