@@ -39,6 +39,16 @@ class Obstacle:
             raise InvalidInput(f"Obstacle {self.name!r}: kind 'mesh' needs mesh=trimesh.Trimesh")
         object.__setattr__(self, "T_world_obstacle", check_transforms("T_world_obstacle", self.T_world_obstacle))
 
+    @classmethod
+    def of_checked(cls, name: str, kind: str, size: tuple, T_world_obstacle, mesh=None) -> "Obstacle":
+        """An obstacle of fields checked where they come from (a scene object's pose, checked
+        when the scene was made), not checked again: a query's first call makes one per scene
+        object, and each check costs ~30 us."""
+        out = object.__new__(cls)
+        for k, v in (("name", name), ("kind", kind), ("size", size), ("T_world_obstacle", T_world_obstacle), ("mesh", mesh)):
+            object.__setattr__(out, k, v)
+        return out
+
     def coal_shape(self):
         return make_shape(self.kind, self.size, self.mesh)
 

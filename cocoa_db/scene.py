@@ -211,8 +211,8 @@ class Scene:
 
     def object_obstacle(self, name: str) -> Obstacle:
         """The object ``name`` as a mesh :class:`Obstacle` at its pose."""
-        o = self.object(name)
-        return Obstacle(o.name, "mesh", (), o.T_world_object, mesh=object_mesh(o.kind))
+        o = self.object(name)   # its pose checked when the scene was made (SceneObject)
+        return Obstacle.of_checked(o.name, "mesh", (), o.T_world_object, mesh=object_mesh(o.kind))
 
     def collision_obstacles(self, exclude=(), include_objects: bool = True) -> tuple:
         """Obstacles ``(Obstacle, ...)`` for a :class:`~cocoa_db.collision.CollisionChecker`:
@@ -275,13 +275,15 @@ class Scene:
         return [o.name for o in obs], np.array([obstacle_aabb(o) for o in obs]).reshape(-1, 2, 3)
 
 
+_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])   # (8, 3) of a unit box
+
+
 def obstacle_aabb(o: Obstacle) -> np.ndarray:
     """World axis-aligned bounding box ``(2, 3)`` of an obstacle."""
     if o.kind == "mesh":
         v = np.asarray(o.mesh.vertices, dtype=float)
     elif o.kind == "box":
-        h = np.asarray(o.size, dtype=float) / 2
-        v = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+        v = _BOX_CORNERS * (np.asarray(o.size, dtype=float) / 2)
     elif o.kind == "cylinder":
         r, L = o.size
         a = np.linspace(0, 2 * np.pi, 33)
@@ -290,8 +292,8 @@ def obstacle_aabb(o: Obstacle) -> np.ndarray:
     else:  # sphere
         r = o.size[0]
         return np.array([o.T_world_obstacle[:3, 3] - r, o.T_world_obstacle[:3, 3] + r])
-    w = v @ o.T_world_obstacle[:3, :3].T + o.T_world_obstacle[:3, 3]
-    return np.array([w.min(axis=0), w.max(axis=0)])
+    w = np.ascontiguousarray((v @ o.T_world_obstacle[:3, :3].T + o.T_world_obstacle[:3, 3]).T)   # (3, V): rows
+    return np.array([w.min(axis=1), w.max(axis=1)])   # reduced along rows: ~4 us, not ~30 us down the columns
 
 
 def _rest_on(z_surface: float, kind: str, xy, rpy) -> np.ndarray:
