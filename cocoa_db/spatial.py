@@ -106,15 +106,16 @@ def quaternions_to_matrices(qs) -> np.ndarray:
     ``(..., 3, 3)``: :func:`rows_to_transforms`' rotations within rounding, in one numpy pass
     without its checks or scipy's set-up, for quaternions the code wrote itself (an answer read back)."""
     q = np.asarray(qs, dtype=float)
-    q = q / np.sqrt(np.einsum("...i,...i->...", q, q))[..., None]
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    xx, yy, zz, ww = x * x, y * y, z * z, w * w
-    xy, xz, xw, yz, yw, zw = x * y, x * z, x * w, y * z, y * w, z * w
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = xx - yy - zz + ww, 2 * (xy - zw), 2 * (xz + yw)
-    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = 2 * (xy + zw), -xx + yy - zz + ww, 2 * (yz - xw)
-    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = 2 * (xz - yw), 2 * (yz + xw), -xx - yy + zz + ww
-    return R
+    batch = q.shape[:-1]
+    q = q.reshape(-1, 4)
+    q = q / np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    v, w = q[:, :3], q[:, 3]
+    R = 2.0 * v[:, :, None] * v[:, None, :]                  # (w^2 - |v|^2) I + 2 v v^T + 2 w [v]x
+    R[:, _I3, _I3] += (w * w - np.einsum("ij,ij->i", v, v))[:, None]
+    wv = 2.0 * w[:, None] * v
+    R[:, _J, _K] += wv                                       # R21, R02, R10
+    R[:, _K, _J] -= wv                                       # R12, R20, R01
+    return R.reshape(batch + (3, 3))
 
 
 def quaternion_distances(q1, q2) -> np.ndarray:
