@@ -54,7 +54,8 @@ def _raise_for(resp) -> None:
 
 class Reply:
     """One answer of :class:`_Connections`: ``status_code``, ``headers`` (lower-case names),
-    ``content`` (bytes); the part of an ``httpx.Response`` the client reads."""
+    ``content`` (bytes, or the bytearray the body was read into); the part of an
+    ``httpx.Response`` the client reads."""
 
     def __init__(self, status_code: int, headers: dict, content: bytes):
         self.status_code, self.headers, self.content = status_code, headers, content
@@ -79,6 +80,7 @@ class _Stale(Exception):
 #: errors of a keep-alive connection the service closed meanwhile
 _STALE = (_Stale, ConnectionResetError, BrokenPipeError)
 _NO_BODY = (204, 304)
+_RX = 262144          # bytes a connection reads at once
 
 
 class _Conn:
@@ -102,6 +104,7 @@ class _Conn:
             raise
         self.sock = sock
         self._buf = bytearray()
+        self._rx = memoryview(bytearray(_RX))   # every recv lands here (no new 256 KB object per read)
 
     def close(self) -> None:
         if self.sock is not None:
@@ -113,16 +116,37 @@ class _Conn:
         return bool(self._buf) or bool(select.select([self.sock], [], [], 0)[0])
 
     def _more(self) -> None:
-        chunk = self.sock.recv(262144)
-        if not chunk:
+        n = self.sock.recv_into(self._rx)
+        if not n:
             raise http.client.IncompleteRead(bytes(self._buf))
-        self._buf += chunk
+        self._buf += self._rx[:n]
 
     def _take(self, n: int) -> bytes:
         while len(self._buf) < n:
             self._more()
         out = bytes(self._buf[:n])
         del self._buf[:n]
+        return out
+
+    def _body(self, n: int) -> bytearray:
+        """The next ``n`` bytes, read straight into their own buffer (an answer's body: one copy)."""
+        have = len(self._buf)
+        if have >= n:
+            if have == n:
+                out, self._buf = self._buf, bytearray()
+                return out
+            out = self._buf[:n]
+            del self._buf[:n]
+            return out
+        out = bytearray(n)
+        out[:have] = self._buf
+        self._buf.clear()
+        view = memoryview(out)[have:]
+        while len(view):
+            k = self.sock.recv_into(view)
+            if not k:
+                raise http.client.IncompleteRead(bytes(out[:n - len(view)]))
+            view = view[k:]
         return out
 
     def _line(self) -> bytes:
@@ -156,7 +180,7 @@ class _Conn:
         elif "chunked" in headers.get("transfer-encoding", "").lower():
             body = self._chunked()
         elif "content-length" in headers:
-            body = self._take(int(headers["content-length"]))
+            body = self._body(int(headers["content-length"]))
         else:                              # until the server closes
             will_close = True
             try:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import http.server
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -124,6 +125,12 @@ class _Shapes(http.server.BaseHTTPRequestHandler):
         elif self.path == "/until-close":
             w(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\n\r\n{\"c\": 3}")
             self.close_connection = True
+        elif self.path == "/large":     # a body over several reads, larger than one read's buffer
+            body = b"[" + b",".join(b"%d" % k for k in range(120_000)) + b"]"
+            w(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\ncontent-length: %d\r\n\r\n" % len(body) + body[:1000])
+            self.wfile.flush()
+            time.sleep(0.05)
+            w(body[1000:])
         elif self.path == "/truncated":
             w(b"HTTP/1.1 200 OK\r\ncontent-length: 100\r\n\r\n{\"d\"")
             self.close_connection = True
@@ -155,6 +162,8 @@ def test_client_reads_every_answer_shape(shapes):
             assert r.status_code == 204 and r.content == b""
             r = c.request("GET", "/continue", None)
             assert r.status_code == 200 and r.json() == {"b": 2}
+            r = c.request("GET", "/large", None)
+            assert r.status_code == 200 and r.json() == list(range(120_000))
         conn = c._local.conn
         assert c.request("GET", "/until-close", None).json() == {"c": 3}
         assert c._local.conn is None and conn.sock is None          # not reused after a close-delimited body
