@@ -162,16 +162,17 @@ def bench_grasps(robot, db, runs: int) -> dict:
         w = stats(times)
         out[mug] = {"cold_s": cold, "warm": w, "cold_over_warm": cold / w["median"], "valid": len(r), "tested": r.tested,
                     "stored": r.stored, "success": 1.0, "stages_warm": _mean_stages(rs), "stages_cold": cold_stages,
-                    "root_manifest": _has_root_manifest(r.database)}
+                    **_store_layout(r.database)}
     return out
 
 
-def _has_root_manifest(path) -> bool:
-    """Whether the store was written with the root manifest (issue 20: a faster first open; a rebuild adds it)."""
+def _store_layout(path) -> dict:
+    """Whether the grasp store was written with the root manifest (issue 20: a faster first
+    open) and its format version (2: the query table, one read in a first call); a rebuild adds both."""
     import h5py
 
     with h5py.File(path, "r", locking=False) as f:
-        return "manifest" in f.attrs
+        return {"root_manifest": "manifest" in f.attrs, "format_version": int(f.attrs["format_version"])}
 
 
 def _targets() -> dict:
@@ -252,6 +253,8 @@ def print_grasps(gr: dict, profile: bool) -> None:
               f"{v['valid']} valid of {v['tested']} tested ({v['stored']} stored), success {100 * v['success']:.0f}%")
         if not v.get("root_manifest", True):
             print("    (its grasp store predates the root manifest: its first open reads every dataset's attributes)")
+        if v.get("format_version", 2) < 2:
+            print("    (its grasp store is of format 1: a first call reads 8 datasets, not the query table; rebuild it)")
         if profile:
             print(f"    warm stages: {_stage_line(v['stages_warm'])}")
             print(f"    cold stages: {_stage_line(v['stages_cold'])} (checkers built inside the stages that first use them)")

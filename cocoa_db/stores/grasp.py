@@ -11,6 +11,9 @@ name holds the rows and ``Ts_object_gripper`` (G, 4, 4) the transforms, so that
 ``T_world_tool = T_world_object @ Ts_object_gripper[i]`` is the tool pose to give to IK. A single
 grasp elsewhere (:class:`cocoa_db.query.grasps.Grasp`, the gripper simulation) calls the same
 transform ``T_object_tool``.
+
+Format 2 adds :data:`QUERY_TABLE`, what a query reads of every grasp in one contiguous dataset
+(the lazy table a Planner opens reads it instead of 8 datasets); format 1 stores are still read.
 """
 
 from __future__ import annotations

@@ -165,7 +165,7 @@ class _Hasher:
         self.h.update(_canonical_json([np.dtype(dtype).str, list(shape)]).encode())
 
     def update(self, block: np.ndarray) -> None:
-        # the array's own buffer (C order: the bytes tobytes() would copy; a 1 MB BVH in ~0.5 ms, not ~0.8)
+        # the array's own buffer (C order: the bytes tobytes() would copy; 1 MB in ~0.5 ms, not ~0.8)
         self.h.update(np.require(block, requirements="C").reshape(-1).view(np.uint8))
 
     def hexdigest(self) -> str:
