@@ -137,7 +137,11 @@ class Worker:
         does not change under it: the query's result and the Planner it ran on (a scene copy's
         Planner is per version, the service's is replaced, not changed, when a store changes)."""
         plan_id = new_id("plan")
-        return plan_id, BackgroundTask(lambda: self.state.put("plans", plan_id, *make()))
+
+        async def store():   # on the loop (~60 us): a thread of starlette's pool cost two hand-offs more
+            self.state.put("plans", plan_id, *make())
+
+        return plan_id, BackgroundTask(store)
 
 
 class Answer(Response):
