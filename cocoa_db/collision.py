@@ -252,7 +252,7 @@ class ArmPairs:
         robot_boxes = self._memo["local", self._n_robot]
         self._local = robot_boxes + [_local_box(gobjs[g].geometry) for g in range(self._n_robot, len(gobjs))]
         # the active pairs, in their order: moving against moving, moving against static
-        ab = np.array([(cp.first, cp.second) for cp in geom_model.collisionPairs], dtype=int).reshape(-1, 2)
+        ab = pair_geometries(geom_model)
         k = np.flatnonzero(np.array(geom_data.activeCollisionPairs, dtype=bool).reshape(-1))
         a, b = ab[k, 0], ab[k, 1]
         ma, mb = moving_g[a], moving_g[b]
@@ -385,6 +385,27 @@ class ArmPairs:
         a, b = self._mm[:, 0], self._mm[:, 1]
         hit_mm = np.all((lo[a] <= hi[b]) & (hi[a] >= lo[b]), axis=2)                           # (L2, K)
         return np.concatenate([rows[:, 2], self._mm[:, 2]]), np.ascontiguousarray(np.concatenate([hit_ms, hit_mm]).T)
+
+
+def pair_geometries(geom_model) -> np.ndarray:
+    """``(P, 2)`` the two geometries of each collision pair of a pinocchio ``GeometryModel``, in
+    the pairs' order, each as (lower, higher) index: from its pair mapping in one array read
+    (~3 us, against ~0.2 ms reading 280 pairs one by one, a query's first call). A pair added
+    as (higher, lower), such as a held object's with an obstacle, comes out turned: the box
+    tests (:class:`ArmPairs`) are symmetric. Read pair by pair when the mapping is missing or
+    does not hold each pair once."""
+    P = len(geom_model.collisionPairs)
+    M = getattr(geom_model, "collisionPairMapping", None)
+    if M is not None:
+        M = np.asarray(M)
+        i, j = np.nonzero(np.triu(M >= 0, 1))
+        k = M[i, j]
+        if len(k) == P and np.array_equal(np.sort(k), np.arange(P)):
+            out = np.empty((P, 2), dtype=int)
+            out[k, 0], out[k, 1] = i, j
+            return out
+    ab = np.array([(cp.first, cp.second) for cp in geom_model.collisionPairs], dtype=int).reshape(-1, 2)
+    return np.sort(ab, axis=1)
 
 
 def _local_box(shape) -> np.ndarray:

@@ -117,3 +117,23 @@ def test_tuck_pose_keeps_a_margin_for_tracking_errors(robot):
                 moved = q.copy()
                 moved[k] += dq
                 assert clearance(moved) >= 0.008, (side, robot.active_joint_names[k], dq)
+
+
+def test_pair_geometries_from_the_mapping_are_the_pairs(robot):
+    """ArmPairs reads the pairs' geometries from pinocchio's pair mapping (one array): the pairs
+    read one by one, each as (lower, higher), with obstacles and a held object's pairs too."""
+    import pinocchio as pin
+
+    from cocoa_db.collision import pair_geometries
+    from cocoa_db.query import Planner
+
+    planner = Planner(robot, None, "table_mugs")
+    T_tool_object = np.eye(4)
+    T_tool_object[0, 3] = 0.1
+    for checker in (planner.arm_checker("left_arm", touching="mug_1"), planner.arm_checker("left_arm", held=("can", T_tool_object))):
+        gm = checker.geom_model
+        ab = np.array([(cp.first, cp.second) for cp in gm.collisionPairs])
+        assert len(ab) > 200 and (ab[:, 0] > ab[:, 1]).any() == (checker.held is not None)
+        np.testing.assert_array_equal(pair_geometries(gm), np.sort(ab, axis=1))
+    gm = pin.GeometryModel()   # no pairs
+    assert pair_geometries(gm).shape == (0, 2)
