@@ -435,7 +435,7 @@ class AnalyticIK(SolverBase):
             out, hb = np.empty((12, 4 * E * F)), np.empty((E * F, 2), dtype=np.int64)
             fok = np.ones(F, dtype=bool) if free.ok is None else free.ok
             S, nhb = solve_grid(C, K, elbow.pose, pE, np.stack(W, axis=1), np.stack(elbow.dW, axis=1), elbow.cos,
-                                elbow.sin, free.cos, free.sin, fok, g, h, out, hb)
+                                elbow.sin, free.cos, free.sin, fok, g, h, out, hb, np.zeros((self.n, 2)))
             back = (hb[:nhb, 0], hb[:nhb, 1])
         else:
             cand = self._shoulder_candidates(W, elbow, free)
@@ -444,7 +444,8 @@ class AnalyticIK(SolverBase):
             c_e, c_pose, c_key, p, qv = cand
             flat = [np.ascontiguousarray(x, dtype=float) for x in (*p, *qv)]
             out, handback = np.empty((12, 4 * len(c_e))), np.zeros(len(c_e), dtype=bool)
-            S = solve(C, K, c_pose, c_key, c_e, *flat, free.cos, free.sin, elbow.cos, elbow.sin, g, h, out, handback)
+            S = solve(C, K, c_pose, c_key, c_e, *flat, free.cos, free.sin, elbow.cos, elbow.sin, g, h, out, handback,
+                      np.zeros((self.n, 2)))
             back = (c_e[handback], c_key[handback])
         counts = self._count_accepted(sc, need, out, S, elbow, free, n_p)
         if len(back[0]):

@@ -32,6 +32,7 @@ solver's first such count. Without numba :func:`kernel` returns None and the num
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -327,14 +328,14 @@ def _candidate(C, K, cs, X, Y, Z, U, V, W, g, h, p, out, cnt):
     return cnt
 
 
-def _solve(C, K, c_pose, c_key, c_e, px, py, pz, qx, qy, qz, fcos, fsin, ecos, esin, g, h, out, handback):
+def _solve(C, K, c_pose, c_key, c_e, px, py, pz, qx, qy, qz, fcos, fsin, ecos, esin, g, h, out, handback, cs):
     """:func:`_candidate` for each shoulder candidate ``r`` (pose ``c_pose[r]``, free value
     ``c_key[r]``, elbow row ``c_e[r]``; ``p``, ``q`` from ``_shoulder_vectors``). Each solution
     is a column of ``out (12, 4 M)``: :func:`_candidate`'s rows, then its elbow row and free
     value's index (rows 10, 11). Returns the number of columns; a candidate on a self-motion
-    writes none and is flagged in ``handback``."""
+    writes none and is flagged in ``handback``. ``cs (n, 2)``: scratch for the joints' cosines
+    and sines."""
     f, e = K[KF], K[KE]
-    cs = np.zeros((K[KN], 2))
     cnt = 0
     for r in range(c_pose.shape[0]):
         if f >= 0:
@@ -350,14 +351,15 @@ def _solve(C, K, c_pose, c_key, c_e, px, py, pz, qx, qy, qz, fcos, fsin, ecos, e
     return cnt
 
 
-def _solve_grid(C, K, e_pose, pE, Wp, dW, ecos, esin, fcos, fsin, fok, g, h, out, hb):
+def _solve_grid(C, K, e_pose, pE, Wp, dW, ecos, esin, fcos, fsin, fok, g, h, out, hb, cs):
     """As :func:`_solve` for a free joint before the shoulder pair on one grid of free values
     (``fcos``, ``fsin`` ``(F,)``, ``fok`` within its limits) shared by every pose, the
     candidates made here: each elbow row ``i`` (pose ``e_pose[i]``, ``pE[i]`` = x_e - N) x free
     value, screened as ``AnalyticIK._shoulder_exists`` (a superset with a margin: the exact
     test is subproblem 2's), its vector ``q`` = ``Rot(w_f)^T (W - p_f) + p_f - N`` as
     ``_shoulder_vectors``'. Returns ``(columns, handed-back candidates)``, those as rows
-    ``(elbow row, free index)`` of ``hb``. ``Wp``, ``dW`` ``(P, 3)``: the wrist centre W and W - N."""
+    ``(elbow row, free index)`` of ``hb``. ``Wp``, ``dW`` ``(P, 3)``: the wrist centre W and W - N;
+    ``cs (n, 2)`` scratch as :func:`_solve`'s."""
     f, e = K[KF], K[KE]
     o = J0 + JW * f
     nn, w12 = C[SH + 17], C[SH + 15]
@@ -366,7 +368,6 @@ def _solve_grid(C, K, e_pose, pE, Wp, dW, ecos, esin, fcos, fsin, fok, g, h, out
     # w1 x wf, for the screen's sinusoid
     cx0, cx1, cx2 = w11 * wf2 - w12_ * wf1, w12_ * wf0 - w10 * wf2, w10 * wf1 - w11 * wf0
     pf0, pf1, pf2, pn0, pn1, pn2 = C[PF], C[PF + 1], C[PF + 2], C[PFN], C[PFN + 1], C[PFN + 2]
-    cs = np.zeros((K[KN], 2))
     cnt, nhb = 0, 0
     for i in range(e_pose.shape[0]):
         p = e_pose[i]
@@ -408,14 +409,29 @@ _NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_back", "_inside", "
 _loaded = False
 
 
+_LOCK = threading.Lock()
+
+
 def kernel():
     """``(_solve, _solve_grid)`` compiled (or loaded from numba's cache) at the first call, the
     helpers first and the module's names bound to them (the loops call them as globals); or
-    None without numba (``COCOA_DB_NUMBA=0``): the caller uses numpy."""
+    None without numba (``COCOA_DB_NUMBA=0``): the caller uses numpy.
+
+    Compiled without numba's reference counting (``_nrt=False``; nothing here allocates: the
+    callers pass every array, the scratch ``cs`` too). With it, each call of a helper that takes
+    arrays (``_candidate``'s six, ``_wrist_row``'s four, ``_sp2_args``' one), inlined or not,
+    paid an atomic increment and decrement per array: ~half the loop's time (CoCoA's 0.04 m
+    build: the loop 0.565 -> 0.288 s on 8 chunks, the same columns bit for bit)."""
     global _loaded
     if not accel.ENABLED:
         return None
-    if not _loaded:
-        accel.compile_functions(globals(), _NAMES, inline=_NAMES[:8])
-        _loaded = True
+    with _LOCK:
+        if not _loaded:
+            # accel.compile_functions' loop, with the option it does not take (see the docstring)
+            space = globals()
+            for name in _NAMES:
+                if not hasattr(space[name], "py_func"):
+                    opts = {"_nrt": False, **({"inline": "always"} if name in _NAMES[:8] else {})}
+                    space[name] = accel.Kernel(space[name], None, opts)._compile()
+            _loaded = True
     return _solve, _solve_grid
