@@ -223,28 +223,47 @@ def install_error_handlers(app: FastAPI) -> None:
         return error_response(exc)
 
 
-def create_app(config) -> FastAPI:
-    """The FastAPI application of one worker process for ``config`` (a ServiceConfig)."""
+class ServiceApp:
+    """What uvicorn serves: the Guard (token, body limit), CORS when asked and the JSON-body fast
+    path (:mod:`.fastpath`) in front of the FastAPI application ``api``, whose own stack (its error
+    middleware, exception handlers and router) answers everything the fast path does not. Outside
+    that stack, a query passes through none of its five layers (~6 us back to back, several times
+    that after an idle). Every other attribute is the FastAPI application's (``routes``, ``state``,
+    ``openapi()``, ...)."""
+
+    def __init__(self, api: FastAPI, config):
+        self.api = api
+        inner = JSONBodyRoutes(api, routes=lambda: api.routes)
+        if config.cors:
+            from fastapi.middleware.cors import CORSMiddleware
+
+            inner = CORSMiddleware(inner, allow_origins=[config.cors], allow_methods=["*"], allow_headers=["*"])
+        self._entry = Guard(inner, token=config.token, max_body_bytes=config.max_body_bytes)
+
+    async def __call__(self, scope, receive, send):
+        await self._entry(scope, receive, send)
+
+    def __getattr__(self, name):
+        return getattr(self.api, name)
+
+
+def create_app(config) -> ServiceApp:
+    """The application of one worker process for ``config`` (a ServiceConfig): the FastAPI
+    application of every route behind the Guard (:class:`ServiceApp`)."""
     app = FastAPI(title="cocoa-db", version="1", description="Grasp, base-pose, navigation, arm-motion and IK queries "
                   "over the cocoa-db databases, and plans executed on the simulated controller (docs/service.md).")
     app.state.worker = Worker(config)
     install_error_handlers(app)
-    app.add_middleware(JSONBodyRoutes, routes=lambda: app.routes)   # inside the Guard and CORS
-    if config.cors:
-        from fastapi.middleware.cors import CORSMiddleware
-
-        app.add_middleware(CORSMiddleware, allow_origins=[config.cors], allow_methods=["*"], allow_headers=["*"])
-    app.add_middleware(Guard, token=config.token, max_body_bytes=config.max_body_bytes)
     from cocoa_db.query.service import routes
 
     routes.add_info_routes(app, app.state.worker)
     routes.add_query_routes(app, app.state.worker)
     routes.add_scene_routes(app, app.state.worker)
     routes.add_execution_routes(app, app.state.worker)
-    return app
+    return ServiceApp(app, config)
 
 
-def app_from_env() -> FastAPI:
+def app_from_env() -> ServiceApp:
     """uvicorn's factory for worker processes: the config from :data:`~.config.CONFIG_ENV`."""
     from cocoa_db.query.service.config import ServiceConfig
 

@@ -5,7 +5,8 @@ A route whose one parameter is a pydantic body model (``POST /v1/grasps``, ``/v1
 validated by the model in pydantic's JSON mode (one pass in Rust, no ``json.loads`` first) and
 handed to the route's own endpoint function, whose Response is sent as it is. FastAPI still
 declares the routes, so ``/openapi.json`` and ``/docs`` are unchanged, and everything else
-(other methods and paths, a body that is not ``application/json``) goes on to FastAPI.
+(other methods and paths, a body that is not ``application/json``) goes on to FastAPI's own
+stack (its error middleware, exception handlers and router).
 
 Why: a warm query waits ~10 ms between requests, and after that idle the worker's code runs
 3-4x slower than back to back (cold caches; an empty 404 costs 0.8-1.3 ms then, against 0.3-0.4
@@ -57,9 +58,9 @@ def _is_json(headers) -> bool:
 
 
 class JSONBodyRoutes:
-    """ASGI middleware in front of FastAPI's router (inside the Guard: the token and the body
-    limit are checked first). ``routes``: a callable giving the application's routes, read at the
-    first request (they are added after the middleware)."""
+    """ASGI middleware in front of the FastAPI application ``app`` (inside the Guard: the token
+    and the body limit are checked first; :class:`~.app.ServiceApp`). ``routes``: a callable
+    giving the application's routes, read at the first request (they are added after it)."""
 
     def __init__(self, app, routes):
         self.app = app
