@@ -230,3 +230,33 @@ def test_shared_state_doc_follows_its_file(tmp_path):
     a.delete("scenes", "scene-1")
     with pytest.raises(NotFound):
         b.get("scenes", "scene-1", shared=True)
+
+
+def test_store_watcher_sees_a_replaced_store(tmp_path):
+    """``StoreWatcher.current`` (one stat of the folder per request): a rebuild's rename, a new
+    and a removed store are seen at once, a store rewritten in place within ``RESCAN_S``."""
+    import os
+
+    from cocoa_db.query.service import planners
+
+    store = tmp_path / "reachability.left_arm.h5"
+    store.write_bytes(b"a" * 100)
+    w = planners.StoreWatcher(tmp_path)
+    first = w.current()
+    assert first == w.signature() and set(first) == {store.name}
+    tmp = tmp_path / (store.name + ".partial")
+    tmp.write_bytes(b"b" * 100)
+    os.replace(tmp, store)                         # what a rebuild does
+    assert w.current() != first and w.current() == w.signature()
+    (tmp_path / "grasp.left_gripper.knife.h5").write_bytes(b"c")
+    assert "grasp.left_gripper.knife.h5" in w.current()
+    (tmp_path / "grasp.left_gripper.knife.h5").unlink()
+    assert set(w.current()) == {store.name}
+    time.sleep(planners.COARSE_S + 0.05)          # the folder's change is no longer recent
+    before = w.current()
+    with open(store, "r+b") as f:                 # rewritten in place: the folder's stat is the same
+        f.seek(0, 2)
+        f.write(b"x")
+    assert w.current() == before                  # not yet: the folder alone was looked at
+    w._scanned -= planners.RESCAN_S + 0.01
+    assert w.current() != before and w.current() == w.signature()

@@ -2,10 +2,10 @@
 reopened when a rebuild replaces them.
 
 A rebuild writes ``NAME.h5.partial`` and renames it to ``NAME.h5``: the file's inode and
-modification time change. :class:`StoreWatcher` stats the database folder on every request
-(a few ``stat`` calls, microseconds) and, when anything changed, the next request gets a new
-:class:`~cocoa_db.query.Planner`, which opens the stores again on first use. A request already
-running keeps the Planner (and the tables) it started with.
+modification time change, and the folder's. :class:`StoreWatcher` stats the database folder on
+every request (one ``stat``; the stores' own when it changed) and, when anything changed, the
+next request gets a new :class:`~cocoa_db.query.Planner`, which opens the stores again on first
+use. A request already running keeps the Planner (and the tables) it started with.
 
 Every Planner of a worker is used from one thread (:attr:`WorkerPlanners.executor`): the
 Planner caches collision checkers and OMPL seeds a process-wide generator, so two queries at
@@ -16,6 +16,7 @@ worker processes (``--workers N``) answer in parallel.
 from __future__ import annotations
 
 import os
+import time
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -26,6 +27,10 @@ from cocoa_db.spatial import rows_to_transforms
 
 #: scene-copy Planners a worker keeps built (each holds its scene's collision checkers)
 MAX_SCENE_PLANNERS = 16
+#: the store folder's files are stat-ed again at least this often, s (:meth:`StoreWatcher.current`)
+RESCAN_S = 1.0
+#: ... and on every request while the folder changed within this, s (file times tick coarsely)
+COARSE_S = 0.1
 
 
 class StoreWatcher:
@@ -35,6 +40,24 @@ class StoreWatcher:
         self.db_dir = None if db_dir is None else Path(db_dir)
         self.required = tuple(sorted(self.signature()))       #: the stores present at start
         self._health: dict = {}                                 # name -> (stat key, "ok" or error text)
+        self._folder = None                                     # the folder's stat key at the last scan
+        self._scanned = -RESCAN_S                               # time.monotonic() of the last scan
+        self._last: dict = {}                                   # the last scan's signature
+
+    def current(self) -> dict:
+        """:meth:`signature`, scanned again only when it may have changed: a rename into the
+        folder (a rebuild's) or a store added or removed changes the folder's own stat, one
+        ``stat`` instead of one per store (~1 us against ~7, several times that after an idle).
+        File times tick coarsely, so while the folder changed within :data:`COARSE_S` every call
+        scans; and every :data:`RESCAN_S` at the latest (a store rewritten in place)."""
+        if self.db_dir is None:
+            return {}
+        st = os.stat(self.db_dir)
+        folder = (st.st_ino, st.st_mtime_ns, st.st_ctime_ns)
+        now = time.monotonic()
+        if folder != self._folder or now - self._scanned > RESCAN_S or time.time() - st.st_ctime < COARSE_S:
+            self._last, self._folder, self._scanned = self.signature(), folder, now
+        return self._last
 
     def signature(self) -> dict:
         """``{file name: (inode, mtime_ns, size)}`` of every store in the folder."""
@@ -104,7 +127,7 @@ class WorkerPlanners:
 
     def base(self):
         """The Planner of the service's scene, new when a store changed since the last request."""
-        sig = self.watcher.signature()
+        sig = self.watcher.current()
         if self._base is None or sig != self._signature:
             self._base = self._fresh()
             self._signature = sig
