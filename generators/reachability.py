@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cocoa_db import jobs, stores
+from cocoa_db import accel, jobs, stores
 from cocoa_db.errors import InvalidInput
 from cocoa_db.generators.inputs import build_robot, store_file
 from cocoa_db.generators.report import BuildReport
@@ -232,7 +232,116 @@ def in_sphere_count(grid: Grid) -> int:
 
 
 def manipulability(chain, qs: np.ndarray) -> np.ndarray:
-    """Yoshikawa's measure ``sqrt(det(J J^T))`` ``(N,)`` of the 6 x n geometric Jacobian at ``qs (N, n)``."""
+    """Yoshikawa's measure ``sqrt(det(J J^T))`` ``(N,)`` of the 6 x n geometric Jacobian at
+    ``qs (N, n)``: the compiled loop (:func:`_yoshikawa`), without numba the numpy reference
+    (:func:`manipulability_numpy`); the two agree to rounding (a different elimination order
+    for the determinant: tests/test_reachability.py)."""
+    qs = np.asarray(qs, dtype=float)
+    if len(qs) == 0:
+        return np.zeros(0)
+    if _YOSHIKAWA is None:
+        return manipulability_numpy(chain, qs)
+    out = np.empty(len(qs))
+    _YOSHIKAWA(np.ascontiguousarray(qs), np.ascontiguousarray(chain.T_parent_joint, dtype=float),
+               np.ascontiguousarray(chain.axes, dtype=float), np.ascontiguousarray(chain.prismatic, dtype=np.bool_),
+               np.ascontiguousarray(chain.T_last_tool, dtype=float), out)
+    return out
+
+
+def _yoshikawa(qs, T_parent_joint, axes, prismatic, T_last_tool, out):
+    """:func:`manipulability_numpy` per configuration ``qs[i]`` into ``out[i]``, as one compiled
+    loop (the numpy version spends ~5 us per configuration in ~40 array operations): the joint
+    frames in the chain's order, the Jacobian's columns, ``J J^T`` and its determinant by
+    Gaussian elimination with partial pivoting."""
+    N, n = qs.shape
+    T = np.empty((4, 4))
+    Tn = np.empty((4, 4))
+    w = np.empty((n, 3))
+    p = np.empty((n, 3))
+    J = np.empty((6, n))
+    A = np.empty((6, 6))
+    for i in range(N):
+        for r in range(4):
+            for c in range(4):
+                T[r, c] = 1.0 if r == c else 0.0
+        for j in range(n):
+            Tn[:, :] = 0.0
+            for r in range(4):                         # T @ T_parent_joint[j]
+                for c in range(4):
+                    acc = 0.0
+                    for k in range(4):
+                        acc += T[r, k] * T_parent_joint[j, k, c]
+                    Tn[r, c] = acc
+            kx, ky, kz = axes[j, 0], axes[j, 1], axes[j, 2]
+            if prismatic[j]:
+                for r in range(3):
+                    Tn[r, 3] += qs[i, j] * (Tn[r, 0] * kx + Tn[r, 1] * ky + Tn[r, 2] * kz)
+                T[:, :] = Tn
+            else:                                      # @ Rot(axis, q): Rodrigues
+                c_, s_ = np.cos(qs[i, j]), np.sin(qs[i, j])
+                v = 1.0 - c_
+                R = ((c_ + kx * kx * v, kx * ky * v - kz * s_, kx * kz * v + ky * s_),
+                     (ky * kx * v + kz * s_, c_ + ky * ky * v, ky * kz * v - kx * s_),
+                     (kz * kx * v - ky * s_, kz * ky * v + kx * s_, c_ + kz * kz * v))
+                for r in range(4):
+                    for c in range(3):
+                        T[r, c] = Tn[r, 0] * R[0][c] + Tn[r, 1] * R[1][c] + Tn[r, 2] * R[2][c]
+                    T[r, 3] = Tn[r, 3]
+            for r in range(3):
+                w[j, r] = T[r, 0] * kx + T[r, 1] * ky + T[r, 2] * kz
+                p[j, r] = T[r, 3]
+        pt = np.empty(3)
+        for r in range(3):
+            pt[r] = T[r, 0] * T_last_tool[0, 3] + T[r, 1] * T_last_tool[1, 3] + T[r, 2] * T_last_tool[2, 3] + T[r, 3]
+        for j in range(n):
+            if prismatic[j]:
+                for r in range(3):
+                    J[r, j], J[3 + r, j] = w[j, r], 0.0
+            else:
+                d0, d1, d2 = pt[0] - p[j, 0], pt[1] - p[j, 1], pt[2] - p[j, 2]
+                J[0, j] = w[j, 1] * d2 - w[j, 2] * d1
+                J[1, j] = w[j, 2] * d0 - w[j, 0] * d2
+                J[2, j] = w[j, 0] * d1 - w[j, 1] * d0
+                for r in range(3):
+                    J[3 + r, j] = w[j, r]
+        for r in range(6):
+            for c in range(6):
+                acc = 0.0
+                for k in range(n):
+                    acc += J[r, k] * J[c, k]
+                A[r, c] = acc
+        det = 1.0
+        for c in range(6):                             # LU with partial pivoting
+            piv = c
+            for r in range(c + 1, 6):
+                if abs(A[r, c]) > abs(A[piv, c]):
+                    piv = r
+            if A[piv, c] == 0.0:
+                det = 0.0
+                break
+            if piv != c:
+                for k in range(6):
+                    A[c, k], A[piv, k] = A[piv, k], A[c, k]
+                det = -det
+            det *= A[c, c]
+            for r in range(c + 1, 6):
+                f = A[r, c] / A[c, c]
+                for k in range(c + 1, 6):
+                    A[r, k] -= f * A[c, k]
+        out[i] = np.sqrt(max(det, 0.0))
+
+
+def _yoshikawa_example():
+    qs = np.zeros((1, 2))
+    T = np.broadcast_to(np.eye(4), (2, 4, 4)).copy()
+    return qs, T, np.array([[0.0, 0.0, 1.0]] * 2), np.zeros(2, dtype=np.bool_), np.eye(4), np.empty(1)
+
+
+_YOSHIKAWA = accel.njit(_yoshikawa, _yoshikawa_example)
+
+
+def manipulability_numpy(chain, qs: np.ndarray) -> np.ndarray:
+    """:func:`manipulability` in numpy (the reference of the compiled loop)."""
     qs = np.asarray(qs, dtype=float)
     if len(qs) == 0:
         return np.zeros(0)

@@ -122,6 +122,22 @@ def test_manipulability_matches_pinocchio(robot, left_arm):
         assert w == pytest.approx(np.sqrt(np.linalg.det(Jb @ Jb.T)), rel=1e-8, abs=1e-12)
 
 
+
+def test_manipulability_kernel_equals_numpy(left_arm, small_robot):
+    """The compiled Yoshikawa loop against the numpy reference, on random configurations and on
+    singular ones (straight elbow, wrist axes in line: both are rounding noise near 0 there),
+    for CoCoA's arm and a second chain."""
+    if gen._YOSHIKAWA is None:
+        pytest.skip("numba is off (COCOA_DB_NUMBA=0) or missing: manipulability runs the numpy path")
+    rng = np.random.default_rng(3)
+    for arm in (left_arm, small_robot.manipulator(small_robot.manipulator_names[0])):
+        qs = rng.uniform(np.maximum(arm.lower, -np.pi), np.minimum(arm.upper, np.pi), size=(400, arm.dof))
+        qs[:20, min(3, arm.dof - 1)] = 0.0
+        qs[20:40, arm.dof - 2] = 0.0
+        ours, ref = gen.manipulability(arm.chain, qs), gen.manipulability_numpy(arm.chain, qs)
+        assert ref.max() > 1e-3
+        np.testing.assert_allclose(ours, ref, rtol=1e-7, atol=1e-8)
+
 # --- the database -------------------------------------------------------------------------
 def test_datasets_are_consistent(medium, left_arm):
     d = _datasets(medium)
