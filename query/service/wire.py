@@ -302,11 +302,15 @@ def arm_motion_from_wire(d: dict):
 def ik_to_wire(res) -> dict:
     """An :class:`~cocoa_db.ik.result.IKResult` as JSON: per pose its valid ``solutions (k, n)``,
     their ``free_values (k,)`` and ``singular (k,)``."""
+    # the valid slots of every pose at once, split into per-pose views left for the encoder (a
+    # list per pose and a Python float per number cost 26 ms for 1,000 poses, 28k solutions; 3 ms now)
+    valid = np.asarray(res.valid, dtype=bool)
+    bounds = np.cumsum(valid.sum(axis=1))[:-1]
     return {"solver": res.solver, "ik_type": res.ik_type, "free_index": res.free_index,
             "num_solutions": res.num_solutions.tolist(),
-            "solutions": [res.q[i][res.valid[i]].tolist() for i in range(len(res.q))],
-            "free_values": [res.free_values[i][res.valid[i]].tolist() for i in range(len(res.q))],
-            "singular": [res.singular[i][res.valid[i]].tolist() for i in range(len(res.q))]}
+            "solutions": np.split(_arr(res.q[valid]), bounds),
+            "free_values": np.split(_arr(res.free_values[valid]), bounds),
+            "singular": np.split(np.ascontiguousarray(res.singular[valid], dtype=bool), bounds)}
 
 
 def ik_to_rows(res) -> np.ndarray:
@@ -369,7 +373,10 @@ def ik_from_wire(d: dict, dof: int):
 
     counts = np.array(d["num_solutions"], dtype=np.int64)
     idx = np.repeat(np.arange(len(counts)), counts)
-    flat = lambda key, shape: np.array([v for per in d[key] for v in per], dtype=float).reshape(shape)  # noqa: E731
+
+    def flat(key, shape):   # per-pose lists (JSON) or arrays (msgpack), in one array
+        parts = [np.asarray(per, dtype=float).reshape(shape) for per in d[key]]
+        return np.concatenate(parts) if parts else np.zeros((0,) + shape[1:])
     q, v, fv, sg = pack_solutions(len(counts), idx, flat("solutions", (-1, dof)), flat("free_values", (-1,)),
                                   flat("singular", (-1,)).astype(bool), dof)
     return ik_from_parts(q, v, fv, sg, d["solver"], d["ik_type"], d["free_index"])
