@@ -264,16 +264,16 @@ def open(path, *, expected_hash: str | None = None, verify: bool = True, lazy: b
     open and read each dataset on first use, checked against its checksum then (for queries:
     the first one reads a few of the 18 datasets)."""
     if lazy:
-        s = _open_checked(path, expected_hash, verify=False)
+        s = _open_readable(path, expected_hash, verify=False)
         a = s.attrs
         return _LazyGraspTable(s, Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {}, dict(a))
-    with _open_checked(path, expected_hash, verify=verify) as s:
+    with _open_readable(path, expected_hash, verify=verify) as s:
         a = s.attrs
         return GraspTable(Path(path), a.get("object", {}) or {}, a.get("gripper", {}) or {},
                           *(s[k] for k in GRASP_DATASETS + ("object_vertices", "object_faces")), attrs=dict(a))
 
 
-def _open_checked(path, expected_hash, *, verify: bool):
+def _open_readable(path, expected_hash, *, verify: bool):
     """The store opened and checked (:func:`~cocoa_db.stores.hdf5.open_store`), of a format
     version this module reads (:data:`READ_VERSIONS`): another one is
     :class:`~cocoa_db.errors.StaleDatabase` naming the store's rebuild command."""
