@@ -689,14 +689,24 @@ class StoreWriter:
                 f.attrs[k] = v
             f.attrs["rebuild_command"] = self._rebuild
             f.attrs["user_attrs"] = _canonical_json(self._user)
+            # numeric datasets are hashed from the blocks as they are written (the bytes the file
+            # holds: same dtype, no conversion), not read back and inflated a second time
+            shas = {}
             for name in sorted(set(self._schema) - self._gone - set(self._whole)):
                 s = self._schema[name]
                 ds = _new_dataset(f, name, np.dtype(s["dtype"]), tuple(s["row_shape"]), appendable=True,
                                   rows=self._appended_rows(name))
+                h = _Hasher(ds.dtype, ds.shape) if ds.dtype.kind in "biuf" and not s["text"] else None
                 n = 0
                 for block in self._appended(name):
                     ds[n:n + len(block)] = block
                     n += len(block)
+                    if h is not None and block.dtype == ds.dtype:
+                        h.update(block)
+                    else:
+                        h = None
+                if h is not None and n == ds.shape[0]:
+                    shas[name] = h.hexdigest()
                 _write_dataset_attrs(ds, s["units"], s["columns"])
             for name in sorted(set(self._whole) - self._gone):
                 e = _read_segment_header(self._whole[name])[0][0]
@@ -706,11 +716,13 @@ class StoreWriter:
                 _write_dataset_attrs(ds, e["units"], e["columns"])
                 if e.get("text"):
                     ds.attrs["encoding"] = "utf-8"
+                elif arr.dtype.kind in "biuf" and arr.dtype == ds.dtype and arr.shape == ds.shape:
+                    shas[name] = array_checksum(arr)
             names = _walk_datasets(f)
             manifest = {}
             for name in names:
                 ds = f[name]
-                sha = _dataset_checksum(ds)
+                sha = shas.get(name) or _dataset_checksum(ds)
                 ds.attrs["sha256"] = sha
                 manifest[name] = _manifest_entry(ds, sha)
             f.attrs["datasets"] = _canonical_json(names)
