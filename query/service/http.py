@@ -1,13 +1,14 @@
-"""uvicorn's httptools protocol with each answer leaving in one TCP segment.
+"""uvicorn's httptools protocol with each answer leaving in one write (and one TCP segment).
 
 uvicorn writes an answer's head (status line and headers) and its body in two ``transport.write``
 calls, and with ``TCP_NODELAY`` each is a segment of its own: the client wakes for the head,
 finds no body yet and sleeps again (the Client's ``recv`` calls per answer: 2 for 40-60% of
-the base-pose and navigation answers and for every 404). A worker here sets
-``TCP_CORK`` at the first write of an event-loop step and clears it when the answer is complete
-(or, for a stream, from a callback of the loop's next iteration), so the head and the body of an
-answer go out together (the kernel sends a corked socket's full segments as they fill, and
-everything within 200 ms at the latest).
+the base-pose and navigation answers and for every 404). Here a worker's transport holds a
+head back until the next write, its body's, and hands both to the transport's ``writelines``
+(one ``writev``, no copy); a head alone (a HEAD answer, an event stream's start, a 100 Continue)
+leaves at the event loop's next iteration or when the answer completes. Session 5 did this with
+``TCP_CORK`` set at the first write and cleared at the answer's end: two ``setsockopt`` calls
+more per answer, and the answer left only at the clearing, after uvicorn's completion steps.
 
 ``cocoa-db serve --http auto`` (the default, with httptools installed) and ``--http httptools``
 use :class:`CorkedHttpTools`; ``--http h11`` is uvicorn's own, for comparison.
@@ -15,39 +16,50 @@ use :class:`CorkedHttpTools`; ``--http h11`` is uvicorn's own, for comparison.
 
 from __future__ import annotations
 
-import socket
-
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
 from cocoa_db.query.service.balance import worker_slots
 
-class _CorkedTransport:
-    """``transport`` whose writes within one event-loop step leave together (module docstring);
-    everything else is the transport's own."""
+_HEAD = b"HTTP/1."     # how uvicorn's answer heads (and 100 Continue) start
 
-    __slots__ = ("_transport", "_sock", "_loop", "_corked")
 
-    def __init__(self, transport, sock, loop):
-        self._transport, self._sock, self._loop, self._corked = transport, sock, loop, False
+class _JoinedTransport:
+    """``transport`` whose answer heads wait for the next write (module docstring); everything
+    else is the transport's own (closing sends what is held first)."""
+
+    __slots__ = ("_transport", "_loop", "_held")
+
+    def __init__(self, transport, loop):
+        self._transport, self._loop, self._held = transport, loop, None
 
     def write(self, data) -> None:
-        if not self._corked:
-            try:
-                self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 1)
-            except OSError:
-                return self._transport.write(data)
-            self._corked = True
-            self._loop.call_soon(self._uncork)
-        self._transport.write(data)
+        held = self._held
+        if held is not None:
+            self._held = None
+            self._transport.writelines((held, data))
+        elif data[:7] == _HEAD:
+            self._held = data
+            self._loop.call_soon(self.flush)
+        else:
+            self._transport.write(data)
 
-    def _uncork(self) -> None:
-        if not self._corked:
-            return        # sent already (:meth:`CorkedHttpTools.on_response_complete`)
-        self._corked = False
-        try:
-            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 0)
-        except OSError:
-            pass          # closed meanwhile: closing sent what was corked
+    def writelines(self, chunks) -> None:
+        self.flush()
+        self._transport.writelines(chunks)
+
+    def flush(self) -> None:
+        """Send what is held (a head whose body did not follow in this step)."""
+        held, self._held = self._held, None
+        if held is not None and not self._transport.is_closing():
+            self._transport.write(held)
+
+    def close(self) -> None:
+        self.flush()
+        self._transport.close()
+
+    def write_eof(self) -> None:
+        self.flush()
+        self._transport.write_eof()
 
     def __getattr__(self, name):
         return getattr(self._transport, name)
@@ -55,7 +67,7 @@ class _CorkedTransport:
 
 class CorkedHttpTools(HttpToolsProtocol):
     """:class:`~uvicorn.protocols.http.httptools_impl.HttpToolsProtocol` over a
-    :class:`_CorkedTransport` (TCP sockets on Linux; any other transport as it is). With several
+    :class:`_JoinedTransport`. With several
     workers it also keeps their connections even (:mod:`.balance`): a crowded worker's request is
     answered with ``Connection: close``."""
 
@@ -67,10 +79,7 @@ class CorkedHttpTools(HttpToolsProtocol):
         self._slots = worker_slots()
         if self._slots is not None:
             self._slots.opened()
-        sock = transport.get_extra_info("socket")
-        if (hasattr(socket, "TCP_CORK") and sock is not None
-                and getattr(sock, "family", None) in (socket.AF_INET, socket.AF_INET6)):
-            self.transport = _CorkedTransport(transport, sock, self.loop)
+        self.transport = _JoinedTransport(transport, self.loop)
 
     def connection_lost(self, exc) -> None:
         super().connection_lost(exc)
@@ -88,8 +97,6 @@ class CorkedHttpTools(HttpToolsProtocol):
         super().on_headers_complete()
 
     def on_response_complete(self) -> None:
-        """The answer's last byte is written: send it now, not at the loop's next iteration (the
-        route's background task, its plan record, starts before that)."""
-        if isinstance(self.transport, _CorkedTransport):
-            self.transport._uncork()
+        """The answer is written: what is still held (a head without body) leaves now."""
+        self.transport.flush()
         super().on_response_complete()
