@@ -82,22 +82,28 @@ def test_connection_slots_balance(tmp_path):
     a._read_at = b._read_at = -1.0
     assert a.crowded() and not b.crowded()
     a.retiring += 1
-    assert a.crowded()                   # 5 - 1 > 1 + 1
-    a.retiring += 2
-    assert not a.crowded()               # 5 - 3 = 1 + 1
+    assert a.crowded()                   # (5 - 1) - (1 + 1) > 1: the retiring ones count as moved
+    a.retiring += 1
+    assert not a.crowded()               # (5 - 2) - (1 + 2) = 0: 15/1 retires 7, not 13
     a.closed(retired=True)
-    assert a.count == 4 and a.retiring == 2
+    assert a.count == 4 and a.retiring == 1
     # a dead worker's slot: freed when it looks least loaded, then taken over by a new worker
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     pid = int(dead.stdout)
     balance._SLOT.pack_into(a._map, (a.index + 2) * balance._SLOT.size, pid, a.parent, 0)
     a._read_at = -1.0
-    assert a._least_other()[1] == pid
-    assert not a.crowded()               # 4 - 2 > 0 + 1 against the dead one, but not against b (1 + 1)
-    assert a._least[1] == os.getpid()    # b, once the dead worker's slot is freed
     a.retiring = 0
-    assert a.crowded()                   # 4 > 1 + 1
+    assert a._least_other()[1] == pid
+    assert a.crowded()                   # 4 against b's 1, once the dead worker's 0 is seen dead
+    assert a._least[1] == os.getpid() and a._least[0] == 1
     assert balance._SLOT.unpack_from(a._map, (a.index + 2) * balance._SLOT.size)[0] == 0
+    other = tmp_path / "other"                     # a new worker takes the first slot not held by a live process
+    other.mkdir()
+    seed = balance.ConnectionSlots(other)
+    balance._SLOT.pack_into(seed._map, 0, os.getppid(), 1, 3)      # live (this test's parent)
+    balance._SLOT.pack_into(seed._map, balance._SLOT.size, pid, 1, 5)   # dead
+    c = balance.ConnectionSlots(other)
+    assert c.index == 1 and balance._SLOT.unpack_from(c._map, balance._SLOT.size) == (os.getpid(), os.getppid(), 0)
     assert os.path.getsize(tmp_path / balance._FILE) == balance.SLOTS * balance._SLOT.size
 
 

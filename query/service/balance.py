@@ -88,13 +88,17 @@ class ConnectionSlots:
 
     def crowded(self) -> bool:
         """True when this worker keeps more than one connection above the least loaded live
-        worker of its service (the connections already retiring not counted): retire one (the
-        caller counts it in :attr:`retiring`). The others' counts are read at most every
+        worker of its service (:meth:`_excess`): retire one (the caller counts it in :attr:`retiring`). The others' counts are read at most every
         :data:`REFRESH_S` (one read of the file, ~5 us), so a request pays a comparison."""
         now = time.monotonic()
         if now - self._read_at > REFRESH_S:
             self._read_at, self._least = now, self._least_other()
-        return self._least is not None and self.count - self.retiring > self._least[0] + 1 and self._confirm()
+        return self._least is not None and self._excess(self._least[0]) and self._confirm()
+
+    def _excess(self, least: int) -> bool:
+        """More than one connection above ``least`` once the retiring ones are counted as moved
+        there (so that 15/1 retires 7, not 13: the retired ones reconnect, mostly to the other)."""
+        return (self.count - self.retiring) - (least + self.retiring) > 1
 
     def _least_other(self):
         """``(count, pid, slot)`` of the least loaded other worker of this service, or None."""
@@ -108,7 +112,7 @@ class ConnectionSlots:
         while self._least is not None and not _alive(self._least[1]):
             _SLOT.pack_into(self._map, self._least[2] * _SLOT.size, 0, 0, 0)   # a dead worker's slot: free it
             self._least = self._least_other()
-        return self._least is not None and self.count - self.retiring > self._least[0] + 1
+        return self._least is not None and self._excess(self._least[0])
 
 
 _slots: ConnectionSlots | None = None
