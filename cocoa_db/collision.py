@@ -49,12 +49,32 @@ class Obstacle:
             object.__setattr__(out, k, v)
         return out
 
-    def coal_shape(self):
-        return make_shape(self.kind, self.size, self.mesh)
+    def coal_shape(self, bv: str = "OBBRSS"):
+        """The obstacle's coal geometry; ``bv``: a mesh's bounding volumes (:data:`BV_TYPES`)."""
+        return make_shape(self.kind, self.size, self.mesh, bv)
 
 
-def make_shape(kind: str, size: Sequence[float], mesh=None):
-    """A coal collision geometry for a primitive (sizes as in :class:`Obstacle`)."""
+#: the bounding volumes of a mesh's BVH: "OBBRSS" answers distances and collisions (the base's
+#: clearance, grasp generation), "OBB" collisions only, built in ~60% of the time and checked
+#: ~25% faster with the same verdicts (tests/test_collision.py): the arm's and the gripper's checks
+BV_TYPES = ("OBBRSS", "OBB")
+
+
+def collision_bv(shapes) -> str:
+    """The bounding volumes for meshes checked (collisions only) against ``shapes`` (coal
+    geometries, a robot's): "OBB", or the BV type of a BVH among them (coal collides two BVHs
+    only of one type; pinocchio loads a robot's meshes as OBBRSS)."""
+    import coal
+
+    for shape in shapes:
+        if isinstance(shape, coal.BVHModelBase):
+            return "OBB" if shape.getNodeType() == coal.NODE_TYPE.BV_OBB else "OBBRSS"
+    return "OBB"
+
+
+def make_shape(kind: str, size: Sequence[float], mesh=None, bv: str = "OBBRSS"):
+    """A coal collision geometry for a primitive (sizes as in :class:`Obstacle`); a mesh's BVH
+    of bounding volumes ``bv`` (:data:`BV_TYPES`)."""
     import coal
 
     if kind == "box":
@@ -64,13 +84,76 @@ def make_shape(kind: str, size: Sequence[float], mesh=None):
     if kind == "sphere":
         return coal.Sphere(float(size[0]))
     if kind == "mesh":
-        model = coal.BVHModelOBBRSS()
-        model.beginModel(len(mesh.faces), len(mesh.vertices))
-        model.addVertices(np.asarray(mesh.vertices, dtype=float))
-        model.addTriangles(np.asarray(mesh.faces, dtype=np.int64))
-        model.endModel()
-        return model
+        return mesh_bvh(mesh.vertices, mesh.faces, bv)
     raise InvalidInput(f"kind must be one of ['box', 'cylinder', 'sphere', 'mesh'], got {kind!r}")
+
+
+def mesh_bvh(vertices, faces, bv: str = "OBBRSS"):
+    """coal's BVH of the triangles ``faces (F, 3)`` of ``vertices (V, 3)`` m, bounding volumes ``bv``."""
+    import coal
+
+    if bv not in BV_TYPES:
+        raise InvalidInput(f"bv must be one of {list(BV_TYPES)}, got {bv!r}")
+    model = coal.BVHModelOBB() if bv == "OBB" else coal.BVHModelOBBRSS()
+    model.beginModel(len(faces), len(vertices))
+    model.addVertices(np.asarray(vertices, dtype=float))
+    model.addTriangles(np.asarray(faces, dtype=np.int64))
+    model.endModel()
+    return model
+
+
+#: what depends on a mesh's vertices alone: id(mesh) -> (mesh, (2, 3) its local box, bv -> stand-in
+#: or None, solid bound or None); the entry holds the mesh, so its id is not reused
+_MESH_BOXES: dict = {}
+
+
+def _mesh_entry(mesh) -> list:
+    hit = _MESH_BOXES.get(id(mesh))
+    if hit is None or hit[0] is not mesh:
+        V = np.asarray(mesh.vertices, dtype=float)
+        if len(_MESH_BOXES) >= 64:
+            _MESH_BOXES.pop(next(iter(_MESH_BOXES)))
+        hit = _MESH_BOXES[id(mesh)] = [mesh, np.array([V.min(axis=0), V.max(axis=0)]), None, None]
+    return hit
+
+
+def mesh_stand_in(mesh, bv: str = "OBB"):
+    """A (memoised) BVH of bounding volumes ``bv`` of the 12 triangles of ``mesh``'s box in its
+    own frame: the local box (coal's ``aabb_local``) and the node type of the mesh's BVH, built in
+    ~20 us. It holds a mesh's place in a pinocchio model until a narrowphase needs the mesh
+    (:class:`~cocoa_db.query.arm_motion.ArmCollisionModel`): pinocchio re-reads a geometry
+    object's shape at each check, so the BVH can replace it in place (the same type)."""
+    import coal
+
+    entry = _mesh_entry(mesh)
+    if entry[2] is None:
+        entry[2] = {}
+    if bv not in entry[2]:
+        lo, hi = entry[1]
+        corners = np.array([[(lo, hi)[(k >> a) & 1][a] for a in range(3)] for k in range(8)])
+        entry[2][bv] = mesh_bvh(corners, _BOX_FACES, bv)
+    return entry[2][bv]
+
+
+def mesh_bound(mesh, margin: float = 1e-4):
+    """``(coal.Box, T_mesh_box (4, 4))``, memoised: a solid box holding ``mesh`` (its local box
+    ``margin`` m wider on each side). A shape clear of it is clear of the mesh, so a check can
+    test it first and build the mesh's BVH only for a shape that reaches it (the margin: no
+    rounding of the box test can clear what touches the mesh)."""
+    import coal
+
+    entry = _mesh_entry(mesh)
+    if entry[3] is None or entry[3][2] != margin:
+        lo, hi = entry[1]
+        T = np.eye(4)
+        T[:3, 3] = (lo + hi) / 2
+        entry[3] = (coal.Box(*(hi - lo + 2 * margin)), T, margin)
+    return entry[3][:2]
+
+
+#: the box's 12 triangles over corners k = x + 2 y + 4 z (bit a of k: the upper bound on axis a)
+_BOX_FACES = ((0, 2, 1), (1, 2, 3), (4, 5, 6), (5, 7, 6), (0, 1, 4), (1, 5, 4),
+              (2, 6, 3), (3, 6, 7), (0, 4, 2), (2, 4, 6), (1, 3, 5), (3, 7, 5))
 
 
 def coal_transform(T):

@@ -156,6 +156,8 @@ class ArmTemplate:
     def __init__(self, robot, arm):
         import pinocchio as pin
 
+        from cocoa_db.collision import collision_bv
+
         model = robot.model
         self.robot, self.arm_name = robot, arm.name
         gm = robot.collision_model.copy()
@@ -178,6 +180,8 @@ class ArmTemplate:
                 gm.removeCollisionPair(pin.CollisionPair(cp.first, cp.second))
         self.geom_model = gm
         self.n_robot = len(gm.geometryObjects)
+        # the scene's and a held object's meshes: BVHs the robot's own can be checked against
+        self.bv = collision_bv([g.geometry for g in gm.geometryObjects])
         self.link_of = [model.frames[g.parentFrame].name for g in gm.geometryObjects]
         self.slots = []
         for j in arm.joint_names:
@@ -212,7 +216,7 @@ class ArmCollisionModel:
                  aabbs=None):
         import pinocchio as pin
 
-        from cocoa_db.collision import make_geometry_data
+        from cocoa_db.collision import make_geometry_data, mesh_stand_in, pair_geometries
         from cocoa_db.scene import obstacle_aabb
         from cocoa_db.spatial import invert_transforms
 
@@ -244,13 +248,18 @@ class ArmCollisionModel:
         link_of = t.link_of
         self.obstacles = []
         self._obstacle_ids = []
+        self._lazy = []   # (geometry id, obstacle): a mesh's stand-in, its BVH built when a check needs it
         obstacles = list(obstacles)
         aabbs = [obstacle_aabb(o) for o in obstacles] if aabbs is None else check_array("aabbs", aabbs, (len(obstacles), 2, 3))
         for o, (lo, hi) in zip(obstacles, aabbs):
             if reach_filter and np.linalg.norm(np.maximum(np.maximum(lo - anchor, anchor - hi), 0.0)) > reach + margin:
                 continue
-            gobj = pin.GeometryObject(f"obstacle:{o.name}", 0, 0, pin.SE3(T_base_world @ o.T_world_obstacle), o.coal_shape())
-            gid = gm.addGeometryObject(gobj)
+            # a mesh's stand-in until a narrowphase needs it (_materialise); collisions only: t.bv
+            shape = mesh_stand_in(o.mesh, t.bv) if o.kind == "mesh" else o.coal_shape(t.bv)
+            gid = gm.addGeometryObject(pin.GeometryObject(f"obstacle:{o.name}", 0, 0, pin.SE3(T_base_world @ o.T_world_obstacle),
+                                                          shape))
+            if o.kind == "mesh":
+                self._lazy.append((gid, o))
             skip = allowed.get(o.name, set())
             for rid in np.flatnonzero(moving):
                 if link_of[rid] not in skip:
@@ -264,6 +273,8 @@ class ArmCollisionModel:
         self.geom_model = gm
         self.geom_data = make_geometry_data(gm)
         self.n_pairs = len(gm.collisionPairs)
+        # (P,) bool: the pairs with a stand-in (a screen's narrowphase on one builds the BVHs first)
+        self._lazy_pairs = (np.isin(pair_geometries(gm), [g for g, _ in self._lazy]).any(axis=1) if self._lazy else None)
         # a dynamic AABB tree culls the far pairs (same verdicts as the pairwise loop, ~4x faster)
         self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(model, gm, self.geom_data)
         self._q_pin = q_pin.copy()
@@ -272,6 +283,16 @@ class ArmCollisionModel:
         self._pin = pin
         self._pairs = None             # the batched checks' cull (:class:`~cocoa_db.collision.ArmPairs`), built when first used
         self.roadmap_memo: dict = {}   #: the roadmap nodes and edges found clear here (:func:`roadmap_path`)
+
+    def _materialise(self) -> None:
+        """Put the meshes' BVHs in place of their stand-ins (:func:`~cocoa_db.collision.mesh_stand_in`:
+        the same type and local box, so the cull's boxes and pinocchio's pair functors hold):
+        before the first check that could reach a stand-in's narrowphase."""
+        for gid, o in self._lazy:
+            shape = o.coal_shape(self.template.bv)
+            shape.computeLocalAABB()   # the broadphase reads it (its update does not compute it)
+            self.geom_model.geometryObjects[gid].geometry = shape
+        self._lazy, self._lazy_pairs = [], None
 
     def _attach(self, pin, gm, model, arm, held, link_of, robot) -> None:
         """Add the held object as a geometry of the tool's parent joint, paired with every
@@ -284,7 +305,7 @@ class ArmCollisionModel:
         T_tool_object = check_transforms("held T_tool_object", T_tool_object)
         fr = model.frames[model.getFrameId(arm.tool_frame)]
         T_joint_object = fr.placement.homogeneous @ T_tool_object
-        shape = Obstacle(f"held:{kind}", "mesh", (), np.eye(4), mesh=object_mesh(kind)).coal_shape()
+        shape = Obstacle(f"held:{kind}", "mesh", (), np.eye(4), mesh=object_mesh(kind)).coal_shape(self.template.bv)
         gid = gm.addGeometryObject(pin.GeometryObject(f"held:{kind}", fr.parentJoint, model.getFrameId(arm.tool_frame),
                                                       pin.SE3(T_joint_object), shape))
         grip = set(_gripper_links(robot, arm))
@@ -330,6 +351,8 @@ class ArmCollisionModel:
     def in_collision(self, q_arm) -> bool:
         """Whether arm configuration ``q_arm (n,)`` touches the robot or the scene."""
         self.n_checks += 1
+        if self._lazy:
+            self._materialise()
         return bool(self._pin.computeCollisions(self.model, self.data, self._broadphase, self._q(q_arm), True))
 
     def in_collision_batch(self, qs_arm) -> np.ndarray:
@@ -388,6 +411,8 @@ class ArmCollisionModel:
             if part is None:
                 ids, hit = self._pairs.live(*self._pairs.boxes(qs[b * _SCREEN_BLOCK:(b + 1) * _SCREEN_BLOCK]))
                 part = parts[b] = (ids, hit, hit.any(axis=1).tolist())
+                if self._lazy and self._lazy_pairs[ids[hit.any(axis=0)]].any():
+                    self._materialise()
             if not part[2][r]:
                 return False
             pin.updateGeometryPlacements(model, data, gm, gd, self._q(qs[i]))
@@ -401,6 +426,8 @@ class ArmCollisionModel:
     def colliding_pairs(self, q_arm) -> list[tuple[str, str]]:
         """Names of the colliding pairs at ``q_arm (n,)`` (for messages)."""
         pin = self._pin
+        if self._lazy:
+            self._materialise()
         pin.computeCollisions(self.model, self.data, self.geom_model, self.geom_data, self._q(q_arm), False)
         out = []
         g = self.geom_model.geometryObjects

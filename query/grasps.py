@@ -176,7 +176,7 @@ class GripperParts:
     Planners); a :class:`GripperChecker` adds a scene's obstacles."""
 
     def __init__(self, robot, arm, preshape: float, robot_checker=None):
-        from cocoa_db.collision import CollisionChecker
+        from cocoa_db.collision import CollisionChecker, collision_bv
 
         self.robot, self.arm_name, self.preshape = robot, arm.name, float(preshape)
         links = set(_gripper_links(robot, arm))
@@ -197,6 +197,7 @@ class GripperParts:
                 self.radius.append(float(np.linalg.norm(np.abs(np.c_[a.min_, a.max_]).max(axis=1))) + float(np.linalg.norm(Tt[:3, 3])))
         self.reach = max(self.radius) if self.radius else 0.0
         self.sweeps: dict = {}
+        self.bv = collision_bv(self.shapes)   #: the BV type of the scene's meshes checked against these (collisions only)
 
 
 class GripperChecker:
@@ -227,24 +228,44 @@ class GripperChecker:
         self._res = coal.CollisionResult()
         self._sweep = parts.sweeps   # (axis, distance) -> the parts' sweeps (:meth:`_sweeps`)
 
-    def _obstacle(self, k: int):
+    def _obstacle(self, k: int) -> list:
+        """``[shape or None, tf, bound]`` of obstacle ``k``: its coal shape (a mesh's BVH,
+        built when a part first reaches the mesh's bound), its coal transform, and a mesh's
+        solid bound (:func:`~cocoa_db.collision.mesh_bound`, placed) or None."""
         if self._obs[k] is None:
+            from cocoa_db.collision import mesh_bound
+
             o = self.obstacles[k]
-            self._obs[k] = (o.coal_shape(), coal_transform(o.T_world_obstacle))
+            bound = None
+            if o.kind == "mesh":
+                box, T_mesh_box = mesh_bound(o.mesh)
+                bound = (box, coal_transform(o.T_world_obstacle @ T_mesh_box))
+            self._obs[k] = [None if bound else o.coal_shape(), coal_transform(o.T_world_obstacle), bound]
         return self._obs[k]
+
+    def _collides(self, shape, tf, k: int) -> bool:
+        """Whether ``shape`` at the coal transform ``tf`` touches obstacle ``k`` (a mesh: its
+        bound first, clear of which the mesh is; collisions only: a BVH of the parts' ``bv``)."""
+        coal, entry = self._coal, self._obstacle(k)
+        if entry[2] is not None:
+            self._res.clear()
+            if not coal.collide(shape, tf, entry[2][0], entry[2][1], self._req, self._res):
+                return False
+            if entry[0] is None:
+                entry[0] = self.obstacles[k].coal_shape(self.parts.bv)
+        self._res.clear()
+        return bool(coal.collide(shape, tf, entry[0], entry[1], self._req, self._res))
 
     def in_collision(self, T_world_tool) -> bool:
         """Whether the gripper at ``T_world_tool (4, 4)`` touches an obstacle."""
         near = self._near(T_world_tool[:3, 3])
         if len(near) == 0:
             return False
-        coal = self._coal
-        obs = [self._obstacle(int(k)) for k in near]
+        near = near.tolist()
         for shape, T in zip(self.shapes, self.T_tool_geom):
             tf = coal_transform(T_world_tool @ T)
-            for o_shape, o_tf in obs:
-                self._res.clear()
-                if coal.collide(shape, tf, o_shape, o_tf, self._req, self._res):
+            for k in near:
+                if self._collides(shape, tf, k):
                     return True
         return False
 
@@ -280,12 +301,9 @@ class GripperChecker:
 
     def _touches(self, shapes, tf, near) -> bool:
         """Whether one of ``shapes`` (placed by the coal transform ``tf``) touches an obstacle of ``near``."""
-        coal = self._coal
-        for k in near:
-            o_shape, o_tf = self._obstacle(int(k))
+        for k in near.tolist():
             for shape in shapes:
-                self._res.clear()
-                if coal.collide(shape, tf, o_shape, o_tf, self._req, self._res):
+                if self._collides(shape, tf, k):
                     return True
         return False
 

@@ -62,11 +62,11 @@ class _SharedShapeObstacle(Obstacle):
 
     memo: dict = field(default=None, compare=False, repr=False)
 
-    def coal_shape(self):
-        key = (self.kind, tuple(float(v) for v in self.size), id(self.mesh))
+    def coal_shape(self, bv: str = "OBBRSS"):
+        key = (self.kind, tuple(float(v) for v in self.size), id(self.mesh), bv if self.kind == "mesh" else None)
         hit = self.memo.get(key)
         if hit is None or hit[0] is not self.mesh:
-            hit = self.memo[key] = (self.mesh, super().coal_shape())
+            hit = self.memo[key] = (self.mesh, super().coal_shape(bv))
         return hit[1]
 
 
@@ -80,8 +80,8 @@ def _shares_shape(o: Obstacle, memo) -> _SharedShapeObstacle:
     return out
 
 
-#: coal shapes of obstacle geometry shared by every Planner of the process: (kind, size, id(mesh))
-#: -> (mesh, shape); the entry holds the mesh, so its id is not reused while it is kept
+#: coal shapes of obstacle geometry shared by every Planner of the process: (kind, size, id(mesh),
+#: a mesh's bounding volumes or None) -> (mesh, shape); the entry holds the mesh, so its id is not reused while it is kept
 _SHAPES: OrderedDict = OrderedDict()
 _MAX_SHAPES = 64           # a long-lived process (the service) keeps at most this many beyond its Planners
 
@@ -231,7 +231,7 @@ class Planner:
         self._irm: dict = {}
         self._ik: dict = {}
         self._reach: dict = {}
-        self._shapes = _ShapeMemo()       # (kind, size, id(mesh)) -> (mesh, coal shape), process-wide: _SHAPES
+        self._shapes = _ShapeMemo()       # (kind, size, id(mesh), bv) -> (mesh, coal shape), process-wide: _SHAPES
         self._obstacle_lists: dict = {}   # sorted excluded names -> the obstacles (_obstacles), this scene version
         self._obstacle_boxes: dict = {}   # obstacle name -> (2, 3) its world box (_aabbs), this scene version
         self._placement_cache: dict = {}   # grasp targets, candidate lists, clear fractions (scene-versioned keys)
