@@ -182,6 +182,7 @@ class ArmTemplate:
         self.n_robot = len(gm.geometryObjects)
         # the scene's and a held object's meshes: BVHs the robot's own can be checked against
         self.bv = collision_bv([g.geometry for g in gm.geometryObjects])
+        self.chain_length = arm.chain_length()   #: m (:meth:`~cocoa_db.robot.Manipulator.chain_length`: an FK)
         self.link_of = [model.frames[g.parentFrame].name for g in gm.geometryObjects]
         self.slots = []
         for j in arm.joint_names:
@@ -216,7 +217,7 @@ class ArmCollisionModel:
                  aabbs=None):
         import pinocchio as pin
 
-        from cocoa_db.collision import make_geometry_data, mesh_stand_in, pair_geometries
+        from cocoa_db.collision import make_geometry_data, mesh_stand_in
         from cocoa_db.scene import obstacle_aabb
         from cocoa_db.spatial import invert_transforms
 
@@ -241,7 +242,7 @@ class ArmCollisionModel:
         pin.framesForwardKinematics(model, self.data, q_pin)
         T_base_mount = self.data.oMf[model.getFrameId(arm.base_frame)].homogeneous
         anchor = (self.T_world_base @ T_base_mount)[:3, 3]
-        reach = arm.chain_length() + 0.3  # tool and gripper beyond the last anchor
+        reach = t.chain_length + 0.3  # tool and gripper beyond the last anchor
         allowed = {}
         for link, obstacle in allowed_contacts:
             allowed.setdefault(obstacle, set()).add(link)
@@ -274,7 +275,12 @@ class ArmCollisionModel:
         self.geom_data = make_geometry_data(gm)
         self.n_pairs = len(gm.collisionPairs)
         # (P,) bool: the pairs with a stand-in (a screen's narrowphase on one builds the BVHs first)
-        self._lazy_pairs = (np.isin(pair_geometries(gm), [g for g, _ in self._lazy]).any(axis=1) if self._lazy else None)
+        self._lazy_pairs = None
+        if self._lazy:
+            M = np.asarray(gm.collisionPairMapping)   # geometry x geometry -> pair id, -1 when none (both ways)
+            k = M[:, [g for g, _ in self._lazy]]
+            self._lazy_pairs = np.zeros(self.n_pairs, dtype=bool)
+            self._lazy_pairs[k[k >= 0]] = True
         # a dynamic AABB tree culls the far pairs (same verdicts as the pairwise loop, ~4x faster)
         self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(model, gm, self.geom_data)
         self._q_pin = q_pin.copy()
