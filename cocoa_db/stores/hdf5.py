@@ -275,22 +275,32 @@ def _decode_root(attrs) -> dict:
 
 
 def _read_root(f) -> dict:
-    """:func:`_decode_root` of the open file ``f``, read through h5py's low-level calls (one
-    open and read per attribute: ~25 us each against ~45 us through ``f.attrs``); the same values.
-    Any attribute that is not a scalar is left to :func:`_decode_root`."""
-    h5a = _h5py().h5a
+    """:func:`_decode_root` of the open file ``f``, read through h5py's low-level calls (the
+    names in one iteration, then one open and read per attribute, a variable-length string
+    read without building its numpy type: ~20 us each against ~45 us through ``f.attrs``); the
+    same values in the same order. Any attribute that is not a scalar is left to :func:`_decode_root`."""
+    h5py = _h5py()
+    h5a, h5s, h5t = h5py.h5a, h5py.h5s, h5py.h5t
+    names: list = []
+    h5a.iterate(f.id, names.append)
     out = {}
-    for i in range(h5a.get_num_attrs(f.id)):
-        a = h5a.open(f.id, index=i)
-        if a.shape != ():
+    for name in names:
+        a = h5a.open(f.id, name)
+        if a.get_space().get_simple_extent_type() != h5s.SCALAR:
             return _decode_root(f.attrs)
-        arr = np.empty((), dtype=a.dtype)
+        tid = a.get_type()
+        vlen_str = tid.get_class() == h5t.STRING and tid.is_variable_str()
+        arr = np.empty((), dtype=_VLEN_STR if vlen_str else tid.dtype)
         a.read(arr)
         v = arr[()]
         if isinstance(v, np.generic):
             v = v.item()
-        out[a.name.decode("utf-8")] = v.decode("utf-8") if isinstance(v, bytes) else v
+        out[name.decode("utf-8")] = v.decode("utf-8") if isinstance(v, bytes) else v
     return out
+
+
+#: numpy's type of an HDF5 variable-length string (h5py reads one into an object array)
+_VLEN_STR = np.dtype("O")
 
 
 def _walk_datasets(group, prefix: str = "") -> list:
@@ -1004,20 +1014,25 @@ class Store:
             raise DatabaseError(f"store {self.path} is closed")
         if name not in self._manifest:
             raise InvalidInput(f"dataset {name!r} is not in {self.path}; it has {self.names()}")
-        ds = self._dataset(name)
-        try:
-            arr = ds[()]
-        except (OSError, RuntimeError, ValueError) as exc:
-            raise self._corrupt(name, f"cannot be read ({exc})") from None
-        arr = np.asarray(arr)
+        arr, decode = None, False
+        if self._deferred and name not in self._laid_out:   # a first read: the layout checked as it is read
+            arr = _read_direct(self._f, self.path, name, self._manifest[name], self.attrs)
+            if arr is not None:
+                self._laid_out.add(name)
+        if arr is None:
+            ds = self._dataset(name)
+            try:
+                arr = ds[()]
+            except (OSError, RuntimeError, ValueError) as exc:
+                raise self._corrupt(name, f"cannot be read ({exc})") from None
+            arr = np.asarray(arr)
+            decode = arr.dtype.kind == "S" and _attr_str(ds.attrs.get("encoding", "")) == "utf-8"
         if not self._verified and not (self._checked is not None and name in self._checked.datasets):
             if array_checksum(arr) != self._manifest[name]["sha256"]:
                 raise self._corrupt(name, "fails its checksum")
             if self._checked is not None:
                 self._checked.datasets.add(name)
-        if arr.dtype.kind == "S" and _attr_str(ds.attrs.get("encoding", "")) == "utf-8":
-            arr = np.char.decode(arr, "utf-8")
-        return arr
+        return np.char.decode(arr, "utf-8") if decode else arr
 
     def rows(self, name) -> "RowReader":
         """Dataset ``name`` read by rows on demand (:class:`RowReader`), for look-ups that touch a
@@ -1297,6 +1312,38 @@ def _check_layout(f, path: Path, name: str, entry: dict, attrs: dict, *, full: b
         raise CorruptDatabase(f"{path}: dataset {name!r} does not match the store's manifest (stored, manifest: "
                               f"{diff}): the file was modified or damaged{hint}")
     return ds
+
+
+def _read_direct(f, path: Path, name: str, entry: dict, attrs: dict):
+    """The numeric dataset ``name`` of a store with a root manifest, read whole through h5py's
+    low-level calls, its dtype and shape checked against its manifest ``entry`` as
+    :func:`_check_layout` checks them (without building an h5py Dataset: ~0.1-0.2 ms less in a
+    query's first read); None for a dataset of another kind (the caller's path reads it).
+    Raises :class:`CorruptDatabase`."""
+    h5py = _h5py()
+    try:
+        dt = np.dtype(entry.get("dtype"))
+    except TypeError:
+        return None
+    if dt.kind not in "biuf" or name.split("/")[0] == _INTERNAL:
+        return None
+    hint = _rebuild_hint(attrs, None)
+    try:
+        dsid = h5py.h5d.open(f.id, name.encode("utf-8"))
+    except (KeyError, OSError, RuntimeError, ValueError, TypeError):
+        return None   # missing or not a dataset: _check_layout says which
+    try:
+        now = {"dtype": dsid.dtype.str, "shape": list(dsid.shape)}
+        if any(now[k] != entry.get(k) for k in now):
+            diff = {k: (now[k], entry.get(k)) for k in now if now[k] != entry.get(k)}
+            raise CorruptDatabase(f"{path}: dataset {name!r} does not match the store's manifest (stored, manifest: "
+                                  f"{diff}): the file was modified or damaged{hint}")
+        arr = np.empty(dsid.shape, dtype=dsid.dtype)
+        if arr.size:
+            dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, arr)
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+        raise CorruptDatabase(f"{path}: dataset {name!r} cannot be read ({exc}){hint}") from None
+    return arr
 
 
 def open_store(path, *, format: str | None = None, format_version: int | None = None,
