@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -191,6 +192,16 @@ class ArmTemplate:
         self.simple = all(nq == 1 for _, nq in self.slots)
         self.idx = np.array([iq for iq, _ in self.slots])
         self.pairs_memo: dict = {}
+        self._per_thread = threading.local()
+
+    def data(self):
+        """A pinocchio ``Data`` of the robot for the calling thread: the scratch of one pinocchio
+        call at a time (forward kinematics, geometry placements), shared by the thread's models
+        of this arm (a model's own cost ~0.2-0.3 ms in a query's first call), never by two threads."""
+        d = getattr(self._per_thread, "data", None)
+        if d is None:
+            d = self._per_thread.data = self.robot.model.createData()
+        return d
 
 
 class ArmCollisionModel:
@@ -227,7 +238,6 @@ class ArmCollisionModel:
         self.T_world_base = check_transforms("T_world_base", T_world_base)
         model = robot.model
         self.model = model
-        self.data = model.createData()
         t = template if template is not None else ArmTemplate(robot, arm)
         if t.robot is not robot or t.arm_name != arm.name:
             raise InvalidInput(f"template must be the ArmTemplate of this robot and {arm.name!r}, got one of {t.arm_name!r}")
@@ -239,8 +249,9 @@ class ArmCollisionModel:
         # obstacles near the arm, placed in the robot's root frame
         T_base_world = invert_transforms(self.T_world_base)
         q_pin = robot.to_pinocchio(self.q_rest)
-        pin.framesForwardKinematics(model, self.data, q_pin)
-        T_base_mount = self.data.oMf[model.getFrameId(arm.base_frame)].homogeneous
+        data = t.data()
+        pin.framesForwardKinematics(model, data, q_pin)
+        T_base_mount = data.oMf[model.getFrameId(arm.base_frame)].homogeneous
         anchor = (self.T_world_base @ T_base_mount)[:3, 3]
         reach = t.chain_length + 0.3  # tool and gripper beyond the last anchor
         allowed = {}
@@ -251,9 +262,11 @@ class ArmCollisionModel:
         self._obstacle_ids = []
         self._lazy = []   # (geometry id, obstacle): a mesh's stand-in, its BVH built when a check needs it
         obstacles = list(obstacles)
-        aabbs = [obstacle_aabb(o) for o in obstacles] if aabbs is None else check_array("aabbs", aabbs, (len(obstacles), 2, 3))
-        for o, (lo, hi) in zip(obstacles, aabbs):
-            if reach_filter and np.linalg.norm(np.maximum(np.maximum(lo - anchor, anchor - hi), 0.0)) > reach + margin:
+        aabbs = (np.array([obstacle_aabb(o) for o in obstacles]).reshape(-1, 2, 3) if aabbs is None else
+                 check_array("aabbs", aabbs, (len(obstacles), 2, 3)))
+        gap = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - anchor, anchor - aabbs[:, 1]), 0.0), axis=1)
+        for o, far in zip(obstacles, (gap > reach + margin).tolist()):
+            if reach_filter and far:
                 continue
             # a mesh's stand-in until a narrowphase needs it (_materialise); collisions only: t.bv
             shape = mesh_stand_in(o.mesh, t.bv) if o.kind == "mesh" else o.coal_shape(t.bv)
@@ -289,6 +302,12 @@ class ArmCollisionModel:
         self._pin = pin
         self._pairs = None             # the batched checks' cull (:class:`~cocoa_db.collision.ArmPairs`), built when first used
         self.roadmap_memo: dict = {}   #: the roadmap nodes and edges found clear here (:func:`roadmap_path`)
+
+    @property
+    def data(self):
+        """The pinocchio ``Data`` of the calling thread (:meth:`ArmTemplate.data`): scratch, valid
+        until this thread's next check of this arm."""
+        return self.template.data()
 
     def _materialise(self) -> None:
         """Put the meshes' BVHs in place of their stand-ins (:func:`~cocoa_db.collision.mesh_stand_in`:
@@ -407,7 +426,7 @@ class ArmCollisionModel:
             self._pairs = ap if ap.supported else False
         if not self._pairs or len(qs) < _SCREEN_MIN:
             return lambda i: self.in_collision(qs[i])
-        pin, model, data, gm, gd = self._pin, self.model, self.data, self.geom_model, self.geom_data
+        pin, model, gm, gd, data_of = self._pin, self.model, self.geom_model, self.geom_data, self.template.data
         parts: dict = {}   # block of _SCREEN_BLOCK configurations -> (pair ids, (B, L) live, (B,) any live)
 
         def verdict(i: int) -> bool:
@@ -421,7 +440,7 @@ class ArmCollisionModel:
                     self._materialise()
             if not part[2][r]:
                 return False
-            pin.updateGeometryPlacements(model, data, gm, gd, self._q(qs[i]))
+            pin.updateGeometryPlacements(model, data_of(), gm, gd, self._q(qs[i]))
             for k in part[0][part[1][r]].tolist():
                 if pin.computeCollision(gm, gd, k):
                     return True
