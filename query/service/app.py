@@ -9,6 +9,7 @@ with one JSON body skip FastAPI's request handling (:mod:`.fastpath`).
 from __future__ import annotations
 
 import asyncio
+import collections
 import gc
 import threading
 import time
@@ -43,6 +44,48 @@ def mark(phase: str) -> None:
         marks.append((phase, time.perf_counter()))
 
 
+class QueryTurns:
+    """A worker's queries on its event loop, one at a time in arrival order, with the loop's I/O
+    between them. Without it the loop ran every ready query back to back in one iteration before
+    it looked at its sockets again, and a new connection (accepted, then read, then queried: three
+    iterations) waited three rounds of every other client's query: at 64 clients its first answer
+    took 5-15 s against ~1 s for the others (p99/p50 10-18). An idle worker runs a query at once."""
+
+    def __init__(self):
+        self._busy = False
+        self._waiting: collections.deque = collections.deque()
+
+    async def acquire(self) -> None:
+        if self._busy or self._waiting:
+            fut = asyncio.get_running_loop().create_future()
+            self._waiting.append(fut)
+            try:
+                await fut
+            except BaseException:
+                if fut.done() and not fut.cancelled():
+                    self.release()          # the turn was handed to this request: pass it on
+                elif fut in self._waiting:
+                    self._waiting.remove(fut)
+                raise
+        self._busy = True
+
+    def release(self) -> None:
+        """The query ended: the next one gets its turn at the loop's next iteration, after the
+        loop has read its sockets (requests that arrived meanwhile queue behind)."""
+        self._busy = False
+        if self._waiting:
+            self._busy = True               # held for the next, so that no newcomer overtakes it
+            asyncio.get_running_loop().call_soon(self._hand_over)
+
+    def _hand_over(self) -> None:
+        while self._waiting:
+            fut = self._waiting.popleft()
+            if not fut.done():
+                fut.set_result(None)
+                return
+        self._busy = False
+
+
 class Worker:
     """What one worker process holds: the robot, its Planners, the shared state, its executions."""
 
@@ -56,6 +99,7 @@ class Worker:
         self.state = SharedState(config.state_dir, config.max_entries, config.max_age_s)
         self.executions = Executions(self.state, load)
         self.served = 0       #: requests run (:meth:`run`)
+        self.turns = QueryTurns()
         self.settle()
 
     @staticmethod
@@ -78,9 +122,10 @@ class Worker:
         """``fn()``, the worker's only user of its Planners, within ``timeout_s`` (default: the
         service's); past it PlanningFailed 'timeout' (504).
 
-        ``run_on="loop"`` (the default) calls it on the event loop: no thread hops, which cost
-        0.5-5 ms a request on a loaded 2-core machine (two wake-ups and the GIL passed back and
-        forth), but the loop waits for it, so a query past its budget answers 504 when it ends.
+        ``run_on="loop"`` (the default) calls it on the event loop, in its turn (:class:`QueryTurns`):
+        no thread hops, which cost 0.5-5 ms a request on a loaded 2-core machine (two wake-ups
+        and the GIL passed back and forth), but the loop waits for it, so a query past its budget
+        answers 504 when it ends.
         ``run_on="thread"`` runs it on the planner thread and answers 504 at the budget (the query
         still finishes there). A Response gets the header ``server-timing: wait;dur=MS, run;dur=MS,
         PHASE;dur=MS...`` (queued for the thread, running: the query, its wire form, its plan,
@@ -104,7 +149,11 @@ class Worker:
         fut = None
         try:
             if self.config.run_on == "loop":
-                out = timed()
+                await self.turns.acquire()
+                try:
+                    out = timed()
+                finally:
+                    self.turns.release()
                 if spans[0][1] > budget:
                     raise late
             else:
