@@ -146,6 +146,43 @@ class ArmPlan:
         }
 
 
+def _geometry_reach(model, gm, moving, j0: int) -> np.ndarray:
+    """``(G,)`` m, for each moving geometry a bound on the distance of any of its points from the
+    origin of the arm's first joint ``j0``, over every configuration: the joint offsets on its
+    path up to ``j0`` (a revolute or spherical joint's origin keeps its distance from its
+    parent's; a prismatic joint's adds its travel) plus its box's farthest corner from its
+    joint. Inf for a geometry under another kind of joint or not under ``j0``, and for the
+    static ones (they are not filtered)."""
+    from cocoa_db.collision import _local_box
+
+    out = np.full(len(moving), np.inf)
+    lower, upper = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    offset = {}
+    for jid in range(1, model.njoints):
+        jm = model.joints[jid]
+        kind = jm.shortname()
+        d = float(np.linalg.norm(model.jointPlacements[jid].translation))
+        if kind.startswith("JointModelR") or kind == "JointModelSpherical":
+            offset[jid] = d
+        elif kind.startswith("JointModelP") and jm.nq == 1:
+            offset[jid] = d + float(max(abs(lower[jm.idx_q]), abs(upper[jm.idx_q])))
+        else:
+            offset[jid] = np.inf
+    corners = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)], dtype=bool)
+    for g in np.flatnonzero(moving):
+        go = gm.geometryObjects[int(g)]
+        jid, total = go.parentJoint, 0.0
+        while jid not in (j0, 0):
+            total += offset[jid]
+            jid = model.parents[jid]
+        if jid != j0:
+            continue
+        box, P = _local_box(go.geometry), go.placement.homogeneous
+        pts = np.where(corners, box[1], box[0]) @ P[:3, :3].T + P[:3, 3]
+        out[g] = total + float(np.linalg.norm(pts, axis=1).max())
+    return out
+
+
 class ArmTemplate:
     """What an :class:`ArmCollisionModel` of one arm takes from the robot alone, built once per
     robot model and arm (the Planner shares it between its Planners): the robot's geometry with
@@ -193,6 +230,8 @@ class ArmTemplate:
         self.idx = np.array([iq for iq, _ in self.slots])
         self.pairs_memo: dict = {}
         self._per_thread = threading.local()
+        self.first_joint = model.getJointId(arm.joint_names[0])
+        self.reach_of = _geometry_reach(model, gm, moving, self.first_joint)
 
     def data(self):
         """A pinocchio ``Data`` of the robot for the calling thread: the scratch of one pinocchio
@@ -253,6 +292,7 @@ class ArmCollisionModel:
         pin.framesForwardKinematics(model, data, q_pin)
         T_base_mount = data.oMf[model.getFrameId(arm.base_frame)].homogeneous
         anchor = (self.T_world_base @ T_base_mount)[:3, 3]
+        origin = self.T_world_base[:3, :3] @ data.oMi[t.first_joint].translation + self.T_world_base[:3, 3]
         reach = t.chain_length + 0.3  # tool and gripper beyond the last anchor
         allowed = {}
         for link, obstacle in allowed_contacts:
@@ -265,7 +305,11 @@ class ArmCollisionModel:
         aabbs = (np.array([obstacle_aabb(o) for o in obstacles]).reshape(-1, 2, 3) if aabbs is None else
                  check_array("aabbs", aabbs, (len(obstacles), 2, 3)))
         gap = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - anchor, anchor - aabbs[:, 1]), 0.0), axis=1)
-        for o, far in zip(obstacles, (gap > reach + margin).tolist()):
+        # a pair only when the obstacle's box is within the geometry's reach of the first joint (+1 mm):
+        # the others cannot touch in any configuration (_geometry_reach)
+        gap0 = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - origin, origin - aabbs[:, 1]), 0.0), axis=1)
+        movers = np.flatnonzero(moving)
+        for o, far, g0 in zip(obstacles, (gap > reach + margin).tolist(), gap0):
             if reach_filter and far:
                 continue
             # a mesh's stand-in until a narrowphase needs it (_materialise); collisions only: t.bv
@@ -275,9 +319,9 @@ class ArmCollisionModel:
             if o.kind == "mesh":
                 self._lazy.append((gid, o))
             skip = allowed.get(o.name, set())
-            for rid in np.flatnonzero(moving):
+            for rid in (movers[t.reach_of[movers] + 1e-3 >= g0] if reach_filter else movers).tolist():
                 if link_of[rid] not in skip:
-                    gm.addCollisionPair(pin.CollisionPair(int(rid), gid))
+                    gm.addCollisionPair(pin.CollisionPair(rid, gid))
             self.obstacles.append(o)
             self._obstacle_ids.append(gid)
         self.allowed_contacts = tuple(allowed_contacts)
