@@ -266,3 +266,48 @@ def test_store_watcher_sees_a_replaced_store(tmp_path):
     assert w.current() == before                  # not yet: the folder alone was looked at
     w._scanned -= planners.RESCAN_S + 0.01
     assert w.current() != before and w.current() == w.signature()
+
+
+def test_query_turns_in_arrival_order():
+    """``QueryTurns``: an idle worker runs at once; queries that arrive while one runs take their
+    turns in arrival order; a request cancelled while it waits, or after its turn came, blocks no one."""
+    import asyncio
+
+    from cocoa_db.query.service.app import QueryTurns
+
+    async def main():
+        turns, order = QueryTurns(), []
+
+        async def query(name, hold=0.0):
+            await turns.acquire()
+            try:
+                order.append(name)
+                if hold:
+                    await asyncio.sleep(hold)    # a query that yields (the loop's others queue meanwhile)
+            finally:
+                turns.release()
+
+        await query("alone")                     # no waiting
+        first = asyncio.create_task(query("a", 0.05))
+        await asyncio.sleep(0)
+        rest = [asyncio.create_task(query(n)) for n in "bcd"]
+        doomed = asyncio.create_task(query("cancelled"))
+        await asyncio.sleep(0.01)
+        doomed.cancel()                          # while it waits
+        late = asyncio.create_task(query("e"))
+        await asyncio.gather(first, *rest, late)
+        assert order == ["alone", "a", "b", "c", "d", "e"]
+        assert doomed.cancelled()
+        for cancel_after_hand_over in (False, True):
+            del order[:]
+            await turns.acquire()                # this test holds the turn
+            y, z = asyncio.create_task(query("y")), asyncio.create_task(query("z"))
+            await asyncio.sleep(0)               # both wait
+            turns.release()                      # y's turn is handed over at the next iteration ...
+            if cancel_after_hand_over:
+                await asyncio.sleep(0)           # ... which has run: y has its turn but has not run
+            y.cancel()
+            await z
+            assert order == ["z"] and y.cancelled() and not turns._busy and not turns._waiting
+
+    asyncio.run(main())
