@@ -338,8 +338,7 @@ class ArmCollisionModel:
             k = M[:, [g for g, _ in self._lazy]]
             self._lazy_pairs = np.zeros(self.n_pairs, dtype=bool)
             self._lazy_pairs[k[k >= 0]] = True
-        # a dynamic AABB tree culls the far pairs (same verdicts as the pairwise loop, ~4x faster)
-        self._broadphase = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(model, gm, self.geom_data)
+        self._broadphase = None   # built at the first whole-model check (in_collision): a screen does not use it
         self._q_pin = q_pin.copy()
         self._slots, self._simple, self._idx = t.slots, t.simple, t.idx
         self.n_checks = 0
@@ -422,6 +421,9 @@ class ArmCollisionModel:
         self.n_checks += 1
         if self._lazy:
             self._materialise()
+        if self._broadphase is None:   # a dynamic AABB tree culls the far pairs (the pairwise loop's verdicts, ~4x faster)
+            self._broadphase = self._pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, self.geom_model,
+                                                                                          self.geom_data)
         return bool(self._pin.computeCollisions(self.model, self.data, self._broadphase, self._q(q_arm), True))
 
     def in_collision_batch(self, qs_arm) -> np.ndarray:

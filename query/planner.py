@@ -409,7 +409,8 @@ class Planner:
         table = stores.grasp.open(path, lazy=True)   # a query reads a few of its datasets
         # the geometry decides, not the name: another robot's "left_gripper" is refused
         gripper = _shared(self.robot, ("gripper", arm), _NO_FILE, lambda: Gripper.from_robot(self.robot, arm.name))
-        table.check_gripper(gripper, robot=self.robot)
+        digest = _shared(self.robot, ("gripper_hash", arm), _NO_FILE, gripper.geometry_hash)   # ~0.1 ms each
+        table.check_gripper(gripper, robot=self.robot, geometry_hash=digest)
         return table
 
 

@@ -189,13 +189,14 @@ class GraspTable:
                                 f"object library's {name!r} (mesh hash {self.mesh_hash}, the library's is {now}); "
                                 f"rebuild it with `{self._rebuild_hint(name)}`")
 
-    def check_gripper(self, gripper, robot=None) -> None:
+    def check_gripper(self, gripper, robot=None, geometry_hash: str | None = None) -> None:
         """Raise :class:`~cocoa_db.errors.StaleDatabase` when ``gripper`` (a
         :class:`~cocoa_db.gripper.Gripper`) is not the one these grasps were computed for: the
         geometry hash decides, not the name (CoCoA's and a user SRDF's ``left_gripper`` differ).
-        ``robot`` puts its options into the rebuild command."""
+        ``robot`` puts its options into the rebuild command; ``geometry_hash``: the gripper's
+        :meth:`~cocoa_db.gripper.Gripper.geometry_hash` when the caller keeps it (None: computed)."""
         stored = str(self.gripper.get("geometry_hash", ""))
-        now = gripper.geometry_hash()
+        now = gripper.geometry_hash() if geometry_hash is None else str(geometry_hash)
         if stored != now:
             cmd = self._rebuild_hint(self.object_name, gripper=gripper.name, robot=robot)
             raise StaleDatabase(f"{self.path} holds grasps computed for another gripper than {gripper.name!r} "
