@@ -137,3 +137,112 @@ def test_pair_geometries_from_the_mapping_are_the_pairs(robot):
         np.testing.assert_array_equal(pair_geometries(gm), np.sort(ab, axis=1))
     gm = pin.GeometryModel()   # no pairs
     assert pair_geometries(gm).shape == (0, 2)
+
+
+def _robot_link_shapes(robot):
+    """The robot's collision primitives (one of each link), in their own frames."""
+    return [g.geometry for g in robot.collision_model.geometryObjects]
+
+
+def test_obb_and_obbrss_bvhs_give_the_same_verdicts_as_python_fcl(robot):
+    """A mesh's OBB BVH (the collision-only users' since issue 20) and its OBBRSS BVH (the
+    distance users') answer the same for every robot link shape at random poses about the mug,
+    with the project's request (enable_contact); python-fcl agrees where the shape is clear of
+    the shallow-contact band."""
+    import coal
+    import fcl
+
+    from cocoa_db.collision import coal_transform, make_shape
+    from cocoa_db.scene import object_mesh
+    from cocoa_db.spatial import axis_angle_rotations
+
+    mesh = object_mesh("mug")
+    obb, obbrss = make_shape("mesh", (), mesh, "OBB"), make_shape("mesh", (), mesh, "OBBRSS")
+    assert obb.getNodeType() == coal.NODE_TYPE.BV_OBB and obbrss.getNodeType() == coal.NODE_TYPE.BV_OBBRSS
+    g = fcl.BVHModel()
+    g.beginModel(len(mesh.vertices), len(mesh.faces))
+    g.addSubModel(np.asarray(mesh.vertices, dtype=float), np.asarray(mesh.faces, dtype=np.int32))
+    g.endModel()
+    fcl_mesh = fcl.CollisionObject(g, fcl.Transform())
+    req, res, I = coal.CollisionRequest(), coal.CollisionResult(), coal.Transform3s()
+    req.enable_contact = True
+    rng = np.random.default_rng(3)
+    hits = agree = 0
+    for shape in _robot_link_shapes(robot):
+        axes = rng.normal(size=(30, 3))
+        R = axis_angle_rotations(axes / np.linalg.norm(axes, axis=1, keepdims=True), rng.uniform(0, np.pi, 30))
+        for k in range(30):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R[k], rng.uniform([-0.12, -0.12, -0.05], [0.15, 0.12, 0.15])
+            verdicts = []
+            for bvh in (obb, obbrss):
+                res.clear()
+                verdicts.append(bool(coal.collide(shape, coal_transform(T), bvh, I, req, res)))
+            assert verdicts[0] == verdicts[1]
+            hits += verdicts[0]
+            f = fcl.collide(_fcl_object(shape, T), fcl_mesh, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+            agree += f == verdicts[0]
+    n = 30 * len(_robot_link_shapes(robot))
+    assert 0.1 * n < hits < 0.9 * n        # both outcomes well represented
+    assert agree >= 0.99 * n, (agree, n, hits)   # a second library (shallow contacts aside)
+
+
+def test_mesh_stand_in_and_bound(robot):
+    """A mesh's stand-in has its BVH's local box and node type (what a pinocchio model's cull and
+    pair functors read); its solid bound is conservative: whatever touches the mesh touches it."""
+    import coal
+
+    from cocoa_db.collision import coal_transform, mesh_bound, mesh_bvh, mesh_stand_in
+    from cocoa_db.scene import object_mesh
+
+    mesh = object_mesh("mug")
+    for bv in ("OBB", "OBBRSS"):
+        real, stand_in = mesh_bvh(mesh.vertices, mesh.faces, bv), mesh_stand_in(mesh, bv)
+        assert stand_in is mesh_stand_in(mesh, bv) and stand_in.getNodeType() == real.getNodeType()
+        for s in (real, stand_in):
+            s.computeLocalAABB()
+        np.testing.assert_array_equal(stand_in.aabb_local.min_, real.aabb_local.min_)
+        np.testing.assert_array_equal(stand_in.aabb_local.max_, real.aabb_local.max_)
+    box, T_mesh_box = mesh_bound(mesh)
+    bvh = mesh_bvh(mesh.vertices, mesh.faces, "OBB")
+    req, res = coal.CollisionRequest(), coal.CollisionResult()
+    req.enable_contact = True
+    rng = np.random.default_rng(5)
+    touching = outside_box = 0
+    for k in range(600):
+        T = np.eye(4)
+        T[:3, 3] = rng.uniform(-0.1, 0.14, 3)
+        shape = coal.Box(*rng.uniform(0.005, 0.05, 3))
+        res.clear()
+        on_mesh = coal.collide(shape, coal_transform(T), bvh, coal.Transform3s(), req, res)
+        res.clear()
+        on_bound = coal.collide(shape, coal_transform(T), box, coal_transform(T_mesh_box), req, res)
+        assert on_bound or not on_mesh
+        touching += bool(on_mesh)
+        outside_box += not on_bound
+    assert touching > 50 and outside_box > 50
+
+
+def test_arm_model_builds_a_mesh_bvh_only_when_a_check_needs_it(robot):
+    """The arm model holds the mugs' stand-ins until a check can reach one (the cull's live pairs
+    or a whole-model check); its verdicts are those of the model with the BVHs in place and of
+    the model with every pair (no per-geometry reach filter), on random configurations."""
+    from cocoa_db.query import Planner
+
+    planner = Planner(robot, None, "table_mugs")
+    arm = planner._arm(None)
+    lazy = planner.arm_checker(arm, touching="mug_1")
+    assert lazy._lazy and lazy._lazy_pairs.sum() > 0
+    eager = planner.arm_checker(arm, touching="mug_1", reach_filter=False)
+    eager._materialise()
+    assert not eager._lazy and len(eager.geom_model.collisionPairs) > len(lazy.geom_model.collisionPairs)
+    qs = np.random.default_rng(11).uniform(arm.lower, arm.upper, (600, len(arm.lower)))
+    verdict_lazy, verdict_eager = lazy.screen(qs), eager.screen(qs)
+    got = np.array([verdict_lazy(i) for i in range(len(qs))])
+    np.testing.assert_array_equal(got, [verdict_eager(i) for i in range(len(qs))])
+    assert 0 < got.sum() < len(qs)
+    assert not lazy._lazy                     # some configuration reached a mug: the BVHs are in place
+    np.testing.assert_array_equal(eager.in_collision_batch(qs[:200]), got[:200])
+    fresh = planner.arm_checker(arm, touching="mug_2")
+    assert fresh._lazy
+    assert fresh.in_collision(qs[0]) == eager.in_collision(qs[0]) and not fresh._lazy

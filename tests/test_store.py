@@ -496,3 +496,36 @@ def test_root_read_through_the_low_level_calls_is_the_attribute_read(built):
     with h5py.File(built, "r") as f:
         a, b = hdf5._decode_root(f.attrs), hdf5._read_root(f)
     assert a == b and [type(v) for v in a.values()] == [type(v) for v in b.values()] and "manifest" in b
+
+
+def test_first_read_through_the_low_level_calls_checks_the_layout(built, tmp_path):
+    """A dataset's first read goes through h5py's low-level calls (issue 20): the values and
+    dtypes of the h5py read, strings and scalars included; a dataset rewritten in place with
+    another shape or dtype is refused at that read, one whose values changed by its checksum."""
+    with h5py.File(built, "r") as f:
+        want = {k: f[k][()] for k in ("stats", "ids", "grid/delta", "grid/reachability", "small")}
+    with stores.open_store(built, verify=False) as s:
+        for k, v in want.items():
+            got = s[k]
+            assert got.dtype == v.dtype and got.shape == v.shape
+            np.testing.assert_array_equal(got, v)
+        assert list(s["names"]) == ["left_arm", "ré"]
+    for name, value, match in (("small", np.zeros((3, 2)), "'small' does not match the store's manifest"),
+                               ("ids", np.arange(30, dtype=np.int64), "'ids' does not match the store's manifest"),
+                               ("small", np.ones((2, 3)), "'small' fails its checksum")):
+        path = _build(tmp_path / f"{name}_{value.dtype}_{value.shape}.h5")
+        with h5py.File(path, "r+") as f:
+            attrs = dict(f[name].attrs)
+            del f[name]
+            f[name] = value
+            f[name].attrs.update(attrs)
+        with stores.open_store(path, verify=False) as s:
+            assert s["stats"].shape == (153, 8)
+            with pytest.raises(CorruptDatabase, match=match):
+                s[name]
+    path = tmp_path / "empty.h5"
+    w = stores.create(path, **HEADER)
+    w.write("none", np.zeros((0, 4)), units="m")
+    w.commit()
+    with stores.open_store(path, verify=False) as s:
+        assert s["none"].shape == (0, 4) and s["none"].dtype == np.float64
