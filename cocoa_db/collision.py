@@ -175,9 +175,40 @@ def make_geometry_data(geom_model):
     import pinocchio as pin
 
     geom_data = pin.GeometryData(geom_model)
-    for req in geom_data.collisionRequests:
-        req.enable_contact = True
+    reqs = geom_data.collisionRequests
+    if len(reqs):   # the vector replaced at once (~15 us), not each request set through its proxy (~80 us for 280)
+        reqs_new = type(reqs)()
+        reqs_new.extend([_contact_request(reqs[0])] * len(reqs))
+        geom_data.collisionRequests = reqs_new
     return geom_data
+
+
+_CONTACT_REQUEST: list = []   # the memo of _contact_request
+#: a coal 3 CollisionRequest's settings; tests/test_collision.py compares every attribute with
+#: pinocchio's requests
+_REQUEST_FIELDS = ("break_distance", "cached_gjk_guess", "enable_cached_gjk_guess", "cached_support_func_guess", "distance_upper_bound",
+                   "enable_timings", "epa_max_iterations", "epa_tolerance", "gjk_convergence_criterion",
+                   "gjk_convergence_criterion_type", "gjk_initial_guess", "gjk_max_iterations", "gjk_tolerance",
+                   "gjk_variant", "num_max_contacts", "security_margin")
+
+
+def _contact_request(pinocchio_request):
+    """A ``coal.CollisionRequest`` with the settings of ``pinocchio_request`` (pinocchio's
+    default for a pair, the same for every pair) and ``enable_contact``; made once (the vector
+    holds copies)."""
+    import coal
+
+    if not _CONTACT_REQUEST:
+        import warnings
+
+        req = coal.CollisionRequest()
+        with warnings.catch_warnings():   # enable_cached_gjk_guess: deprecated in coal 3, still a field of its own
+            warnings.simplefilter("ignore", DeprecationWarning)
+            for name in _REQUEST_FIELDS:
+                setattr(req, name, getattr(pinocchio_request, name))
+        req.enable_contact = True
+        _CONTACT_REQUEST.append(req)
+    return _CONTACT_REQUEST[0]
 
 
 class CollisionChecker:

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cocoa_db.collision import coal_transform
+from cocoa_db.collision import coal_transform, mesh_bvh
 from cocoa_db.errors import InvalidInput, RobotModelError
 from cocoa_db.spatial import axis_angle_rotations, cross
 from cocoa_db.validate import check_array, check_int, check_number, check_transforms
@@ -460,12 +460,7 @@ class ObjectGeometry:
         self.tri_hi = self.triangles.max(axis=1)                  #: (F, 3)
         self.center = 0.5 * (self.vertices.min(0) + self.vertices.max(0))
         self.radius = float(np.max(np.linalg.norm(self.vertices - self.center, axis=1)))
-        bvh = coal.BVHModelOBBRSS()
-        bvh.beginModel(len(self.faces), len(self.vertices))
-        bvh.addVertices(self.vertices)
-        bvh.addTriangles(self.faces)
-        bvh.endModel()
-        self.bvh = bvh
+        self.bvh = mesh_bvh(self.vertices, self.faces, "OBBRSS")   # distances too (the closing fingers' advancement)
         self.identity = coal.Transform3s()
 
 

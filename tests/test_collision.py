@@ -246,3 +246,32 @@ def test_arm_model_builds_a_mesh_bvh_only_when_a_check_needs_it(robot):
     fresh = planner.arm_checker(arm, touching="mug_2")
     assert fresh._lazy
     assert fresh.in_collision(qs[0]) == eager.in_collision(qs[0]) and not fresh._lazy
+
+
+def test_geometry_data_requests_are_pinocchios_with_the_contact(robot):
+    """make_geometry_data replaces the requests at once: each one has every setting of
+    pinocchio's own request for its pair, enable_contact on, and is a copy of its own."""
+    import warnings
+
+    import pinocchio as pin
+
+    from cocoa_db.collision import make_geometry_data
+
+    gm = robot.collision_model
+    ref = pin.GeometryData(gm)
+    for r in ref.collisionRequests:
+        r.enable_contact = True
+    got = make_geometry_data(gm)
+
+    def settings(r):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            vals = {a: getattr(r, a) for a in dir(r) if not a.startswith("_")}
+        return {a: (v if isinstance(v, (bool, int, float, str)) else str(np.asarray(v).tolist()))
+                for a, v in vals.items() if not callable(v)}
+
+    assert len(got.collisionRequests) == len(ref.collisionRequests) > 100
+    assert [settings(r) for r in got.collisionRequests] == [settings(r) for r in ref.collisionRequests]
+    assert all(r.enable_contact for r in got.collisionRequests)
+    got.collisionRequests[0].security_margin = 0.25
+    assert got.collisionRequests[1].security_margin == 0.0
