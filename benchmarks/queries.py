@@ -143,24 +143,29 @@ def _mean_stages(results) -> dict:
 
 def bench_grasps(robot, db, runs: int) -> dict:
     """Cold: the first call of a fresh Planner (the modules imported and a Planner of another
-    scene used first, so the figure is the query's, not the imports'); warm: ``runs`` repeats."""
+    scene used first, so the figure is the query's, not the imports'); warm: ``runs`` repeats.
+    Each also in this thread's CPU time (``*_cpu``): one cold call on a loaded machine may wait
+    for a core, a median of warm ones does not."""
     from cocoa_db.query import Planner
 
     Planner(robot, db, "shelf").grasps("can")   # imports (h5py, coal, the IK), not this query's stores
     out = {}
     for mug in ("mug_1", "mug_3"):
         p = Planner(robot, db, "table_mugs")
-        t = time.perf_counter()
+        c, t = time.thread_time(), time.perf_counter()
         r = p.grasps(mug)
-        cold = time.perf_counter() - t
+        cold, cold_cpu = time.perf_counter() - t, time.thread_time() - c
         cold_stages = dict(r.stages)
-        times, rs = [], []
+        times, cpu, rs = [], [], []
         for _ in range(runs):
-            t = time.perf_counter()
+            c, t = time.thread_time(), time.perf_counter()
             rs.append(p.grasps(mug))
             times.append(time.perf_counter() - t)
+            cpu.append(time.thread_time() - c)
         w = stats(times)
-        out[mug] = {"cold_s": cold, "warm": w, "cold_over_warm": cold / w["median"], "valid": len(r), "tested": r.tested,
+        w_cpu = float(np.median(cpu))
+        out[mug] = {"cold_s": cold, "warm": w, "cold_over_warm": cold / w["median"], "cold_cpu_s": cold_cpu,
+                    "warm_cpu_median_s": w_cpu, "cold_over_warm_cpu": cold_cpu / w_cpu, "valid": len(r), "tested": r.tested,
                     "stored": r.stored, "success": 1.0, "stages_warm": _mean_stages(rs), "stages_cold": cold_stages,
                     **_store_layout(r.database)}
     return out
@@ -251,6 +256,9 @@ def print_grasps(gr: dict, profile: bool) -> None:
     for k, v in gr.items():
         print(f"  {k}: cold {1e3 * v['cold_s']:.1f} ms; warm {ms(v['warm'])}; cold/warm {v['cold_over_warm']:.2f}x; "
               f"{v['valid']} valid of {v['tested']} tested ({v['stored']} stored), success {100 * v['success']:.0f}%")
+        if "cold_cpu_s" in v:
+            print(f"    in CPU time: cold {1e3 * v['cold_cpu_s']:.1f} ms; warm median {1e3 * v['warm_cpu_median_s']:.1f} ms; "
+                  f"cold/warm {v['cold_over_warm_cpu']:.2f}x")
         if not v.get("root_manifest", True):
             print("    (its grasp store predates the root manifest: its first open reads every dataset's attributes)")
         if v.get("format_version", 2) < 2:
