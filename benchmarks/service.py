@@ -107,38 +107,77 @@ class Workload:
         return kind, c.post(f"/v1/{kind}", json=body)
 
 
-def run_level(work: Workload, clients: int, requests: int, max_seconds: float) -> dict:
+def _client_loop(work: Workload, next_k, end: float, record) -> None:
+    """One client: its own connection, requests ``next_k()`` (None: done) until ``end`` (monotonic)."""
+    with httpx.Client(base_url=work.url, timeout=60.0) as c:
+        while time.monotonic() < end:
+            k = next_k()
+            if k is None:
+                return
+            t0 = time.perf_counter()
+            try:
+                kind, r = work.request(c, k)
+                ok = r.status_code == 200
+            except httpx.HTTPError:
+                kind, ok = "transport", False
+            record(kind, time.perf_counter() - t0, ok)
+
+
+def _process_client(work, counter, requests, end, out) -> None:
+    recs = []
+
+    def next_k():
+        with counter.get_lock():
+            if counter.value >= requests:
+                return None
+            counter.value += 1
+            return counter.value - 1
+
+    _client_loop(work, next_k, end, lambda kind, dt, ok: recs.append((kind, dt, ok)))
+    out.put(recs)
+
+
+def run_level(work: Workload, clients: int, requests: int, max_seconds: float, procs: bool = False) -> dict:
+    """``clients`` concurrent clients (threads of this process, or with ``procs`` processes of
+    their own: no GIL shared by the clients, whose hand-offs otherwise add to the measured tail)
+    sharing ``requests`` requests, for at most ``max_seconds``."""
     lat: dict = {}
     errors: dict = {}
     lock = threading.Lock()
-    counter = iter(range(requests))
     end = time.monotonic() + max_seconds
 
-    def client():
-        with httpx.Client(base_url=work.url, timeout=60.0) as c:
-            while time.monotonic() < end:
-                with lock:
-                    k = next(counter, None)
-                if k is None:
-                    return
-                t0 = time.perf_counter()
-                try:
-                    kind, r = work.request(c, k)
-                    ok = r.status_code == 200
-                except httpx.HTTPError:
-                    kind, ok = "transport", False
-                dt = time.perf_counter() - t0
-                with lock:
-                    lat.setdefault(kind, []).append(dt)
-                    if not ok:
-                        errors[kind] = errors.get(kind, 0) + 1
+    def record(kind, dt, ok):
+        with lock:
+            lat.setdefault(kind, []).append(dt)
+            if not ok:
+                errors[kind] = errors.get(kind, 0) + 1
 
     t0 = time.perf_counter()
-    threads = [threading.Thread(target=client) for _ in range(clients)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    if procs:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        counter, out = ctx.Value("q", 0), ctx.Queue()
+        ps = [ctx.Process(target=_process_client, args=(work, counter, requests, end, out)) for _ in range(clients)]
+        for p in ps:
+            p.start()
+        for _ in ps:
+            for rec in out.get():
+                record(*rec)
+        for p in ps:
+            p.join()
+    else:
+        counter = iter(range(requests))
+
+        def next_k():
+            with lock:
+                return next(counter, None)
+
+        threads = [threading.Thread(target=_client_loop, args=(work, next_k, end, record)) for _ in range(clients)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
     wall = time.perf_counter() - t0
     return {"lat": lat, "errors": errors, "wall": wall}
 
@@ -297,6 +336,8 @@ def main(argv=None) -> None:
     ap.add_argument("--run-on", default="loop", choices=["loop", "thread"], help="where the service runs queries")
     ap.add_argument("--pairs", type=int, default=40, help="interleaved pairs per query in the overhead table")
     ap.add_argument("--levels", default="1,16,64", help="concurrent clients of the load test, comma-separated")
+    ap.add_argument("--client-procs", action="store_true",
+                    help="the load test's clients as processes (default: threads of this process, sharing its GIL)")
     ap.add_argument("--load-only", action="store_true",
                     help="only the load test's levels (no overhead table, IK batches or one-shot CLI)")
     args = ap.parse_args(argv)
@@ -337,7 +378,7 @@ def main(argv=None) -> None:
             return
         before = {p: rss_mib(p) for p in pids}
         for clients in (int(v) for v in args.levels.split(",")):
-            print_level(clients, run_level(work, clients, args.requests, args.max_seconds))
+            print_level(clients, run_level(work, clients, args.requests, args.max_seconds, args.client_procs))
         after = {p: rss_mib(p) for p in pids}
         print("\nworker memory (RSS, MiB) before -> after the load test: "
               + ", ".join(f"[{p}] {before[p]:.0f} -> {after[p]:.0f}" for p in pids))
@@ -348,7 +389,7 @@ def main(argv=None) -> None:
         one_shot_cli(db, place)
         if args.soak > 0:
             start = {p: rss_mib(p) for p in pids}
-            res = run_level(work, 16, 10 ** 9, args.soak)
+            res = run_level(work, 16, 10 ** 9, args.soak, args.client_procs)
             end = {p: rss_mib(p) for p in pids}
             print_level(16, res)
             print(f"\nsoak {args.soak:.0f} s: worker memory " + ", ".join(
