@@ -60,19 +60,20 @@ def njit(fn, example=None) -> Kernel | None:
     return kernel
 
 
-def compile_functions(namespace: dict, names, inline=()) -> None:
+def compile_functions(namespace: dict, names, inline=(), options=None) -> None:
     """Compile the functions ``namespace[name]`` (a module's ``globals()``) in the order given,
     helpers first, and bind each name to its numba dispatcher: compiled functions call each other
     through their module's globals, so the helpers must be dispatchers before their callers
     compile. Those named in ``inline`` are compiled into their callers (numba's
-    ``inline="always"``: no call per use, at the price of a longer first compile). Needs
+    ``inline="always"``: no call per use, at the price of a longer first compile). ``options``:
+    further ``numba.njit`` options for every one of them (e.g. ``{"_nrt": False}``). Needs
     :data:`ENABLED`. Thread-safe and idempotent: a name already bound to a dispatcher (another
     thread compiled it first) is left as it is, since numba refuses to compile a dispatcher."""
     with _COMPILING:
         for name in names:
             if not hasattr(namespace[name], "py_func"):
-                options = {"inline": "always"} if name in inline else None
-                namespace[name] = Kernel(namespace[name], None, options)._compile()
+                each = {**(options or {}), **({"inline": "always"} if name in inline else {})}
+                namespace[name] = Kernel(namespace[name], None, each)._compile()
 
 
 def warm_up() -> None:

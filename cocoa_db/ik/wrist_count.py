@@ -32,7 +32,6 @@ solver's first such count. Without numba :func:`kernel` returns None and the num
 from __future__ import annotations
 
 import math
-import threading
 
 import numpy as np
 
@@ -409,9 +408,6 @@ _NAMES = ("_scaled", "_lin", "_dot", "_perp2", "_rot_inv", "_back", "_inside", "
 _loaded = False
 
 
-_LOCK = threading.Lock()
-
-
 def kernel():
     """``(_solve, _solve_grid)`` compiled (or loaded from numba's cache) at the first call, the
     helpers first and the module's names bound to them (the loops call them as globals); or
@@ -425,13 +421,7 @@ def kernel():
     global _loaded
     if not accel.ENABLED:
         return None
-    with _LOCK:
-        if not _loaded:
-            # accel.compile_functions' loop, with the option it does not take (see the docstring)
-            space = globals()
-            for name in _NAMES:
-                if not hasattr(space[name], "py_func"):
-                    opts = {"_nrt": False, **({"inline": "always"} if name in _NAMES[:8] else {})}
-                    space[name] = accel.Kernel(space[name], None, opts)._compile()
-            _loaded = True
+    if not _loaded:   # compile_functions holds accel's lock and skips what another thread compiled
+        accel.compile_functions(globals(), _NAMES, inline=_NAMES[:8], options={"_nrt": False})
+        _loaded = True
     return _solve, _solve_grid
