@@ -267,7 +267,7 @@ class ArmCollisionModel:
                  aabbs=None):
         import pinocchio as pin
 
-        from cocoa_db.collision import make_geometry_data, mesh_stand_in
+        from cocoa_db.collision import make_geometry_data
         from cocoa_db.scene import obstacle_aabb
         from cocoa_db.spatial import invert_transforms
 
@@ -282,7 +282,6 @@ class ArmCollisionModel:
             raise InvalidInput(f"template must be the ArmTemplate of this robot and {arm.name!r}, got one of {t.arm_name!r}")
         self.template = t
         gm = t.geom_model.copy()
-        moving = t.moving
         self.moving_geometries = t.moving_geometries
         self.n_self_pairs = len(gm.collisionPairs)
         # obstacles near the arm, placed in the robot's root frame
@@ -293,41 +292,15 @@ class ArmCollisionModel:
         T_base_mount = data.oMf[model.getFrameId(arm.base_frame)].homogeneous
         anchor = (self.T_world_base @ T_base_mount)[:3, 3]
         origin = self.T_world_base[:3, :3] @ data.oMi[t.first_joint].translation + self.T_world_base[:3, 3]
-        reach = t.chain_length + 0.3  # tool and gripper beyond the last anchor
-        allowed = {}
-        for link, obstacle in allowed_contacts:
-            allowed.setdefault(obstacle, set()).add(link)
-        link_of = t.link_of
-        self.obstacles = []
-        self._obstacle_ids = []
-        self._lazy = []   # (geometry id, obstacle): a mesh's stand-in, its BVH built when a check needs it
         obstacles = list(obstacles)
         aabbs = (np.array([obstacle_aabb(o) for o in obstacles]).reshape(-1, 2, 3) if aabbs is None else
                  check_array("aabbs", aabbs, (len(obstacles), 2, 3)))
-        gap = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - anchor, anchor - aabbs[:, 1]), 0.0), axis=1)
-        # a pair only when the obstacle's box is within the geometry's reach of the first joint (+1 mm):
-        # the others cannot touch in any configuration (_geometry_reach)
-        gap0 = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - origin, origin - aabbs[:, 1]), 0.0), axis=1)
-        movers = np.flatnonzero(moving)
-        for o, far, g0 in zip(obstacles, (gap > reach + margin).tolist(), gap0):
-            if reach_filter and far:
-                continue
-            # a mesh's stand-in until a narrowphase needs it (_materialise); collisions only: t.bv
-            shape = mesh_stand_in(o.mesh, t.bv) if o.kind == "mesh" else o.coal_shape(t.bv)
-            gid = gm.addGeometryObject(pin.GeometryObject(f"obstacle:{o.name}", 0, 0, pin.SE3(T_base_world @ o.T_world_obstacle),
-                                                          shape))
-            if o.kind == "mesh":
-                self._lazy.append((gid, o))
-            skip = allowed.get(o.name, set())
-            for rid in (movers[t.reach_of[movers] + 1e-3 >= g0] if reach_filter else movers).tolist():
-                if link_of[rid] not in skip:
-                    gm.addCollisionPair(pin.CollisionPair(rid, gid))
-            self.obstacles.append(o)
-            self._obstacle_ids.append(gid)
+        self._add_obstacles(pin, gm, obstacles, aabbs, (anchor, origin), T_base_world, margin, allowed_contacts,
+                            reach_filter)
         self.allowed_contacts = tuple(allowed_contacts)
         self.held = None
         if held is not None:
-            self._attach(pin, gm, model, arm, held, link_of, robot)
+            self._attach(pin, gm, model, arm, held, t.link_of, robot)
         self.geom_model = gm
         self.geom_data = make_geometry_data(gm)
         self.n_pairs = len(gm.collisionPairs)
@@ -345,6 +318,41 @@ class ArmCollisionModel:
         self._pin = pin
         self._pairs = None             # the batched checks' cull (:class:`~cocoa_db.collision.ArmPairs`), built when first used
         self.roadmap_memo: dict = {}   #: the roadmap nodes and edges found clear here (:func:`roadmap_path`)
+
+    def _add_obstacles(self, pin, gm, obstacles, aabbs, points, T_base_world, margin, allowed_contacts, reach_filter):
+        """Add the obstacles near the arm to ``gm`` (placed in the robot's root frame) and their
+        pairs with the moving geometries. ``points``: the arm's mount and first joint in the world;
+        with ``reach_filter`` an obstacle farther than the arm's reach from the mount is left out,
+        and a geometry is paired with an obstacle only when the obstacle's box is within that
+        geometry's reach of the first joint (+1 mm; :func:`_geometry_reach`: the others cannot touch
+        in any configuration)."""
+        from cocoa_db.collision import mesh_stand_in
+
+        t, (anchor, origin) = self.template, points
+        allowed = {}
+        for link, obstacle in allowed_contacts:
+            allowed.setdefault(obstacle, set()).add(link)
+        self.obstacles, self._obstacle_ids = [], []
+        self._lazy = []   # (geometry id, obstacle): a mesh's stand-in, its BVH built when a check needs it
+        gap = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - anchor, anchor - aabbs[:, 1]), 0.0), axis=1)
+        gap0 = np.linalg.norm(np.maximum(np.maximum(aabbs[:, 0] - origin, origin - aabbs[:, 1]), 0.0), axis=1)
+        reach = t.chain_length + 0.3  # tool and gripper beyond the last anchor
+        movers = np.flatnonzero(t.moving)
+        for o, far, g0 in zip(obstacles, (gap > reach + margin).tolist(), gap0):
+            if reach_filter and far:
+                continue
+            # a mesh's stand-in until a narrowphase needs it (_materialise); collisions only: t.bv
+            shape = mesh_stand_in(o.mesh, t.bv) if o.kind == "mesh" else o.coal_shape(t.bv)
+            gid = gm.addGeometryObject(pin.GeometryObject(f"obstacle:{o.name}", 0, 0, pin.SE3(T_base_world @ o.T_world_obstacle),
+                                                          shape))
+            if o.kind == "mesh":
+                self._lazy.append((gid, o))
+            skip = allowed.get(o.name, set())
+            for rid in (movers[t.reach_of[movers] + 1e-3 >= g0] if reach_filter else movers).tolist():
+                if t.link_of[rid] not in skip:
+                    gm.addCollisionPair(pin.CollisionPair(rid, gid))
+            self.obstacles.append(o)
+            self._obstacle_ids.append(gid)
 
     @property
     def data(self):
