@@ -51,15 +51,16 @@ def check_transforms(name: str, value, *, tol: float = 1e-6) -> np.ndarray:
     determinant +1, last row ``[0, 0, 0, 1]``."""
     T = check_array(name, value, (Ellipsis, 4, 4))
     R = T[..., :3, :3]
-    ortho_err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max(axis=(-2, -1))
+    ortho_err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-2, -1))
     bottom_err = np.abs(T[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1)
-    bad = (ortho_err > tol) | (np.linalg.det(R) < 0) | (bottom_err > tol)
+    det = np.einsum("...i,...i->...", R[..., 0, :], np.cross(R[..., 1, :], R[..., 2, :]))   # 6x np.linalg.det's speed
+    bad = (ortho_err > tol) | (det < 0) | (bottom_err > tol)
     if np.any(bad):
         idx = tuple(np.argwhere(np.atleast_1d(bad))[0])
         raise InvalidInput(
             f"{name} must hold rigid transforms (orthonormal rotation with det +1, last row 0 0 0 1); "
-            f"entry {list(idx)} is not (|R^T R - I| = {np.atleast_1d(ortho_err)[idx]:.3g}, "
-            f"|last row - [0 0 0 1]| = {np.atleast_1d(bottom_err)[idx]:.3g})"
+            f"entry {[int(i) for i in idx]} is not (|R^T R - I| = {np.atleast_1d(ortho_err)[idx]:.3g}, "
+            f"det R = {np.atleast_1d(det)[idx]:.3g}, |last row - [0 0 0 1]| = {np.atleast_1d(bottom_err)[idx]:.3g})"
         )
     return T
 

@@ -45,3 +45,26 @@ def test_check_fields_names_the_config_type_and_field():
     check_fields(Cfg(), ("a",), check_number, positive=True)
     with pytest.raises(InvalidInput, match=r"^Cfg\.n must be an integer >= 1, got 0$"):
         check_fields(Cfg(), ("n",), check_int, low=1)
+
+
+def test_check_transforms_accepts_rigid_and_names_the_first_bad_entry():
+    from scipy.spatial.transform import Rotation
+
+    from cocoa_db.validate import check_transforms
+
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, :3, :3] = Rotation.random(5, random_state=3).as_matrix()
+    T[:, :3, 3] = np.arange(15.0).reshape(5, 3)
+    assert check_transforms("T_world_tool", T) is not None
+    mirrored = T.copy()
+    mirrored[3, :3, 0] *= -1.0                        # orthonormal, det -1
+    with pytest.raises(InvalidInput, match=r"T_world_tool .*entry \[3\]"):
+        check_transforms("T_world_tool", mirrored)
+    sheared = T.copy()
+    sheared[2, 0, 1] += 1e-3
+    with pytest.raises(InvalidInput, match=r"entry \[2\]"):
+        check_transforms("T_world_tool", sheared)
+    bottom = T.copy()
+    bottom[4, 3, 2] = 1e-3
+    with pytest.raises(InvalidInput, match=r"entry \[4\]"):
+        check_transforms("T_world_tool", bottom)
