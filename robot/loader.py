@@ -274,16 +274,18 @@ class Manipulator:
         qs = rng.uniform(lo, hi, size=(samples, self.dof))
         d = dist(qs)
         best = qs[np.argsort(d)[-16:]]
+        d_best = dist(best)   # kept with ``best``: one FK per trial, not two
         step = (hi - lo) / 8
         for _ in range(60):   # coordinate steps of shrinking size, keeping improvements
             for j in range(self.dof):
                 for sign in (-1.0, 1.0):
                     trial = best.copy()
                     trial[:, j] = np.clip(trial[:, j] + sign * step[j], lo[j], hi[j])
-                    better = dist(trial) > dist(best)
-                    best[better] = trial[better]
+                    d_trial = dist(trial)
+                    better = d_trial > d_best
+                    best[better], d_best[better] = trial[better], d_trial[better]
             step = step * 0.85
-        d_max = max(float(d.max()), float(dist(best).max()))
+        d_max = max(float(d.max()), float(d_best.max()))
         return float(min(d_max * (1.0 + margin), self.chain_length()))
 
     def kinematics_hash(self) -> str:
