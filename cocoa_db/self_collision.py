@@ -86,25 +86,6 @@ class ArmSelfCollision:
         the analytic IK apply each table as soon as the table's joints are solved."""
         return self.free(q_arm)
 
-    def packed(self, tables) -> tuple:
-        """``tables`` (some of :attr:`tables`) as flat arrays for a compiled lookup: joints
-        ``(T, 2)`` (-1: none), lower ``(T, 2)``, steps ``(T, 2)``, wrap ``(T, 2)``, sizes
-        ``(T, 2)``, offsets ``(T,)`` into the C-order cells ``(sum of sizes,)`` bool."""
-        T = len(tables)
-        joints = np.full((T, 2), -1, dtype=np.int64)
-        lower, steps = np.zeros((T, 2)), np.ones((T, 2))
-        wrap, sizes = np.zeros((T, 2), dtype=bool), np.ones((T, 2), dtype=np.int64)
-        offsets = np.zeros(T, dtype=np.int64)
-        cells = []
-        for t, tab in enumerate(tables):
-            k = len(tab.joints)
-            joints[t, :k], lower[t, :k], steps[t, :k] = tab.joints, tab.lower, tab.steps
-            wrap[t, :k], sizes[t, :k] = tab.wrap, tab.colliding.shape
-            offsets[t] = sum(len(c) for c in cells)
-            cells.append(np.ascontiguousarray(tab.colliding, dtype=bool).ravel())
-        flat = np.concatenate(cells) if cells else np.zeros(0, dtype=bool)
-        return joints, lower, steps, wrap, sizes, offsets, flat
-
     def digest(self) -> str:
         """Hash of the tables (stored with a database built with them)."""
         h = hashlib.sha256(f"{self.arm}:{self.step!r}".encode())
