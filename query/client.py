@@ -103,6 +103,8 @@ class _Conn:
             sock.close()
             raise
         self.sock = sock
+        self._poll = select.poll()   # poll, not select: select refuses descriptors >= 1024
+        self._poll.register(sock, select.POLLIN | select.POLLHUP | select.POLLERR)
         self._buf = bytearray()
         self._rx = memoryview(bytearray(_RX))   # every recv lands here (no new 256 KB object per read)
 
@@ -113,7 +115,7 @@ class _Conn:
 
     def idle_readable(self) -> bool:
         """True when the server sent something (its close) while nothing was asked: not reusable."""
-        return bool(self._buf) or bool(select.select([self.sock], [], [], 0)[0])
+        return bool(self._buf) or bool(self._poll.poll(0))
 
     def _more(self) -> None:
         n = self.sock.recv_into(self._rx)
@@ -221,14 +223,19 @@ class _Connections:
         self._head = "".join(f"{k}: {v}\r\n" for k, v in fixed.items()).encode("latin-1")   # the same on every request
         self.timeout_s, self.connect_timeout_s = timeout_s, connect_timeout_s
         self._local = threading.local()
-        self._all: list = []
+        self._all: list = []       #: (thread, its connection) of every thread that made one
         self._lock = threading.Lock()
         self.hooks: list = []      #: callables of each Reply (the benchmark reads server-timing)
 
     def _new(self) -> _Conn:
+        """A new connection for this thread; the connections of threads that ended are closed
+        (a pool that recycles threads would otherwise keep one socket per thread it ever ran)."""
         conn = _Conn(self.host, self.port, self.https, self.timeout_s, self.connect_timeout_s)
         with self._lock:
-            self._all.append(conn)
+            ended = [c for t, c in self._all if not t.is_alive()]
+            self._all = [(t, c) for t, c in self._all if t.is_alive()] + [(threading.current_thread(), conn)]
+        for c in ended:
+            c.close()
         return conn
 
     def _get(self):
@@ -246,8 +253,7 @@ class _Connections:
         conn.close()
         self._local.conn = None
         with self._lock:
-            if conn in self._all:
-                self._all.remove(conn)
+            self._all = [(t, c) for t, c in self._all if c is not conn]
 
     def _message(self, method: str, path: str, body: bytes | None) -> bytes:
         line = f"{method} {self.prefix}{path} HTTP/1.1\r\n".encode("latin-1")
@@ -283,7 +289,7 @@ class _Connections:
     def close(self) -> None:
         with self._lock:
             conns, self._all = self._all, []
-        for conn in conns:
+        for _, conn in conns:
             conn.close()
 
 

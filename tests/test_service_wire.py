@@ -181,6 +181,45 @@ def test_client_reads_every_answer_shape(shapes):
         c.close()
 
 
+def test_client_reuses_a_connection_whose_descriptor_is_over_1023(shapes):
+    """select() refuses descriptors >= 1024 (a service or a notebook with many files open)."""
+    import os
+    import resource
+
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard != resource.RLIM_INFINITY and hard < 1200:
+        pytest.skip(f"the hard limit on open files is {hard}: no descriptor over 1023 to test with")
+    resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, 1200), hard))
+    held = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+    c = _Connections(shapes, {}, 10.0, 5.0)
+    try:
+        assert c.request("GET", "/empty", None).status_code == 204
+        conn = c._local.conn
+        assert conn.sock.fileno() >= 1024
+        assert c.request("GET", "/empty", None).status_code == 204
+        assert c._local.conn is conn                  # reused, not dropped as "readable while idle"
+    finally:
+        c.close()
+        for fd in held:
+            os.close(fd)
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+
+
+def test_client_closes_the_connections_of_threads_that_ended(shapes):
+    c = _Connections(shapes, {}, 10.0, 5.0)
+    try:
+        for _ in range(20):
+            t = threading.Thread(target=lambda: c.request("GET", "/empty", None))
+            t.start()
+            t.join()
+        open_conns = [conn for _, conn in c._all if conn.sock is not None]
+        assert len(open_conns) == 1                   # the last thread's; the 19 before it were closed
+        assert c.request("GET", "/empty", None).status_code == 204
+    finally:
+        c.close()
+    assert c._all == []
+
+
 def test_client_request_is_one_write():
     """Request line, headers and body leave in one send (two writes each wake the server)."""
     with socket.socket() as srv:
