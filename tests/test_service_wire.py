@@ -31,6 +31,9 @@ def test_encode_decode_both_ways():
     assert js["a"] == d["a"].tolist() and js["c"] is None and js["i"] == d["i"].tolist()
     with pytest.raises(TypeError, match="msgpack"):
         wire.encode({"x": object()}, wire.MSGPACK)
+    words = {"names": np.array(["a", "b"]), "objects": np.array([1, "x"], dtype=object)}   # not numbers: lists in both
+    assert wire.decode(wire.encode(words, wire.MSGPACK), wire.MSGPACK) == wire.decode(wire.encode(words)) == \
+        {"names": ["a", "b"], "objects": [1, "x"]}
     import msgpack
 
     evil = msgpack.packb({"x": msgpack.ExtType(wire.NDARRAY_EXT, bytes((3,)) + b"|O8" + bytes((1,)) + bytes(8))})
@@ -275,6 +278,26 @@ def test_shared_state_doc_follows_its_file(tmp_path):
     a.delete("scenes", "scene-1")
     with pytest.raises(NotFound):
         b.get("scenes", "scene-1", shared=True)
+
+
+def test_prune_passes_over_a_write_left_half_done(tmp_path):
+    """A worker killed inside atomic_write leaves ``.tmp-*.json``: pruning must not take it for
+    an entry (its name is no id), and removes it once it is older than the entries' age limit."""
+    import os
+
+    from cocoa_db.query.service.state import SharedState
+
+    st = SharedState(tmp_path)
+    st.put("plans", "plan-1", {"x": 1})
+    leftover = tmp_path / "plans" / ".tmp-abc123.json"
+    leftover.write_text("{")
+    st.prune("plans")
+    assert leftover.exists() and st.get("plans", "plan-1")["x"] == 1
+    old = __import__("time").time() - st.max_age_s - 60
+    os.utime(leftover, (old, old))
+    st.put("plans", "plan-2", {"x": 2})
+    st.prune("plans")
+    assert not leftover.exists() and st.get("plans", "plan-2")["x"] == 2
 
 
 def test_store_watcher_sees_a_replaced_store(tmp_path):

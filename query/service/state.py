@@ -162,7 +162,12 @@ class SharedState:
         entries = []
         for p in (self.root / kind).glob("*.json"):
             try:
-                entries.append((p.stat().st_mtime, p.stem))
+                mtime = p.stat().st_mtime
+                if p.name.startswith(".tmp-"):   # atomic_write's, left by a worker killed mid-write
+                    if now - mtime > self.max_age_s:
+                        p.unlink(missing_ok=True)
+                    continue
+                entries.append((mtime, p.stem))
             except FileNotFoundError:
                 continue  # another worker removed it meanwhile
         entries.sort()

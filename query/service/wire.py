@@ -106,6 +106,8 @@ def _pack_default(obj):
         import msgpack
 
         return msgpack.ExtType(NDARRAY_EXT, head + a.tobytes())
+    if isinstance(obj, np.ndarray):      # strings, booleans, objects: as lists, as the JSON answer has them
+        return obj.tolist()
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"{type(obj).__name__} has no msgpack form")
