@@ -261,15 +261,20 @@ def test_client_request_is_one_write():
     assert b"authorization: Bearer t\r\n" in sent[0] and b"content-length: 7\r\n" in sent[0]
 
 
-def test_shared_state_doc_follows_its_file(tmp_path):
-    """``get(shared=True)`` returns the doc read last while the file is the same, and the new one
-    as soon as any worker rewrites it (every write is a new file)."""
+def test_shared_state_doc_follows_its_file(tmp_path, monkeypatch):
+    """``get(shared=True)`` returns the doc read last while the file is the same and settled,
+    and the new one as soon as any worker rewrites it (every write is a new file)."""
+    from cocoa_db.query.service import state
     from cocoa_db.query.service.errors import NotFound
     from cocoa_db.query.service.state import SharedState
 
+    monkeypatch.setattr(state, "STABLE_NS", 50_000_000)      # 50 ms instead of 2 s
     a, b = SharedState(tmp_path), SharedState(tmp_path)      # two workers
     a.put("scenes", "scene-1", {"version": 0, "q": [0.0]})
-    b.get("scenes", "scene-1", shared=True)      # read, and marked used: its mtime is new, so read again once
+    just_written = b.get("scenes", "scene-1", shared=True)
+    assert b.get("scenes", "scene-1", shared=True) is not just_written   # not kept before it settled
+    time.sleep(0.1)
+    b.get("scenes", "scene-1", shared=True)      # marked used (atime, ctime): read again once
     first = b.get("scenes", "scene-1", shared=True)
     assert b.get("scenes", "scene-1", shared=True) is first and first["version"] == 0
     for v in range(1, 6):     # quick rewrites, same size: still seen at once
@@ -373,3 +378,27 @@ def test_query_turns_in_arrival_order():
             assert order == ["z"] and y.cancelled() and not turns._busy and not turns._waiting
 
     asyncio.run(main())
+
+
+def test_a_plan_that_could_not_be_stored_is_a_typed_error_for_its_execution(tmp_path):
+    """The answer with its plan_id is sent before the plan is stored: when storing fails, starting
+    the plan says so (409 plan_not_stored), not 404 "unknown" after a wait."""
+    import asyncio
+
+    from cocoa_db.errors import PlanningFailed
+    from cocoa_db.query.service.app import Worker
+    from cocoa_db.query.service.executions import Executions
+    from cocoa_db.query.service.errors import status_of
+    from cocoa_db.query.service.state import SharedState
+
+    worker = object.__new__(Worker)         # only what keep_plan uses: no robot, no Planners
+    worker.state = SharedState(tmp_path)
+    plan_id, store = worker.keep_plan(lambda: {}["no such result"])
+    asyncio.run(store())
+    executions = Executions(worker.state, robot_loader=None)
+    try:
+        with pytest.raises(PlanningFailed, match=r"could not be stored: KeyError") as exc:
+            executions.start("exec-1", plan_id)
+        assert exc.value.reason == "plan_not_stored" and status_of(exc.value) == 409
+    finally:
+        executions.pool.shutdown()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import gc
+import logging
 import threading
 import time
 
@@ -188,7 +189,11 @@ class Worker:
         plan_id = new_id("plan")
 
         async def store():   # on the loop (~60 us): a thread of starlette's pool cost two hand-offs more
-            self.state.put("plans", plan_id, *make())
+            try:
+                self.state.put("plans", plan_id, *make())
+            except Exception as exc:   # the answer is sent: leave why, for POST /v1/executions to say
+                logging.getLogger("uvicorn.error").error("storing plan %s failed", plan_id, exc_info=exc)
+                self.state.put("plans", plan_id, {"failed": f"{type(exc).__name__}: {exc}", "steps": []})
 
         return plan_id, BackgroundTask(store)
 

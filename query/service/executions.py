@@ -43,7 +43,7 @@ from cocoa_db.spatial import rows_to_transforms
 EVENT_HZ = 50.0
 FINAL = ("succeeded", "failed", "stopped")
 #: a plan asked for within this time of its answer is waited for (its files are written just after the answer), s
-PLAN_WAIT_S = 0.25
+PLAN_WAIT_S = 2.0     # the answering worker's loop may run a queued query before it stores the plan
 
 
 class _StoredTrajectory:
@@ -111,6 +111,9 @@ class Executions:
 
     def start(self, execution_id: str, plan_id: str) -> dict:
         plan = self.state.get("plans", plan_id)
+        if "failed" in plan:      # :meth:`~.app.Worker.keep_plan` could not store it
+            raise PlanningFailed(f"plan {plan_id!r} was answered but could not be stored: {plan['failed']}",
+                                 reason="plan_not_stored")
         arrays = self.state.arrays("plans", plan_id) if any(s["op"] == "arm" for s in plan["steps"]) else {}
         doc = {"execution_id": execution_id, "plan_id": plan_id, "state": "queued", "progress": 0.0, "steps": [],
                "max_tracking_error": {}, "error": None, "base_pose": None, "q": None, "pid": os.getpid(),

@@ -60,7 +60,8 @@ class StoreWatcher:
         return self._last
 
     def signature(self) -> dict:
-        """``{file name: (inode, mtime_ns, size)}`` of every store in the folder."""
+        """``{file name: (inode, size, mtime_ns, ctime_ns)}`` of every store in the folder (ctime
+        too: an in-place write whose mtime was put back still changes it)."""
         if self.db_dir is None:
             return {}
         out = {}
@@ -68,7 +69,7 @@ class StoreWatcher:
             for e in it:
                 if e.name.endswith(".h5") and e.is_file():
                     st = e.stat()
-                    out[e.name] = (st.st_ino, st.st_mtime_ns, st.st_size)
+                    out[e.name] = (st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)
         return out
 
     def health(self) -> dict:

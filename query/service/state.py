@@ -24,6 +24,7 @@ import numpy as np
 import orjson
 
 from cocoa_db.query.service.errors import NotFound
+from cocoa_db.stores.hdf5 import STABLE_NS
 
 KINDS = ("scenes", "plans", "executions")
 #: a worker prunes each kind at most this often, s
@@ -92,7 +93,10 @@ class SharedState:
         every :data:`TOUCH_EVERY_S` by this process). ``shared``: the caller does not change the
         doc, so the one this process read last is returned while the file is the same (its
         inode, size, mtime and ctime: every write is a new file, :func:`atomic_write`): one
-        ``stat`` instead of reading and parsing it."""
+        ``stat`` instead of reading and parsing it. A doc is kept only when read after its file
+        settled (written :data:`~cocoa_db.stores.hdf5.STABLE_NS` ago or more): writes within one
+        timestamp granule onto a reused inode could leave all four equal, a later write cannot
+        (:meth:`touch` leaves the write time as it is)."""
         path = self._path(kind, entry_id)
         try:
             if shared:
@@ -105,7 +109,10 @@ class SharedState:
                     doc = orjson.loads(path.read_bytes())
                     if len(self._docs) >= self.max_entries:
                         self._docs.clear()
-                    self._docs[(kind, entry_id)] = (key, doc)
+                    if time.time_ns() - st.st_mtime_ns >= STABLE_NS:
+                        self._docs[(kind, entry_id)] = (key, doc)
+                    else:
+                        self._docs.pop((kind, entry_id), None)
             else:
                 doc = orjson.loads(path.read_bytes())
         except FileNotFoundError:
@@ -130,8 +137,10 @@ class SharedState:
             raise NotFound(f"no arrays for {kind[:-1]} {entry_id!r}") from None
 
     def touch(self, kind: str, entry_id: str) -> None:
+        """Mark the entry used: its access time (the write time, mtime, stays: :meth:`get`)."""
+        path = self._path(kind, entry_id)
         try:
-            os.utime(self._path(kind, entry_id))
+            os.utime(path, ns=(time.time_ns(), os.stat(path).st_mtime_ns))
         except FileNotFoundError:
             pass
 
@@ -162,16 +171,17 @@ class SharedState:
         entries = []
         for p in (self.root / kind).glob("*.json"):
             try:
-                mtime = p.stat().st_mtime
+                st = p.stat()
+                used = max(st.st_atime, st.st_mtime)   # the last write or :meth:`touch`
                 if p.name.startswith(".tmp-"):   # atomic_write's, left by a worker killed mid-write
-                    if now - mtime > self.max_age_s:
+                    if now - used > self.max_age_s:
                         p.unlink(missing_ok=True)
                     continue
-                entries.append((mtime, p.stem))
+                entries.append((used, p.stem))
             except FileNotFoundError:
                 continue  # another worker removed it meanwhile
         entries.sort()
         excess = len(entries) - self.max_entries
-        for k, (mtime, stem) in enumerate(entries):
-            if k < excess or now - mtime > self.max_age_s:
+        for k, (used, stem) in enumerate(entries):
+            if k < excess or now - used > self.max_age_s:
                 self.delete(kind, stem)
