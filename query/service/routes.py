@@ -133,6 +133,14 @@ PACKED = {**ERRORS, 200: {"content": {wire.MSGPACK: {"schema": {"type": "string"
     "uint64 sizes, the C-order data"}}}}}
 
 
+def _with_plan(w, d: dict, make_plan):
+    """The answer ``d`` with the ``plan_id`` of the plan ``make_plan()`` gives (None: no plan),
+    that plan stored just after the answer is sent (:meth:`~.app.Worker.keep_plan`)."""
+    d["plan_id"], store = w.keep_plan(make_plan) if make_plan is not None else (None, None)
+    mark("plan")
+    return _json(d, background=store)
+
+
 def add_planner_routes(app: FastAPI, w) -> None:
     cfg = w.config
 
@@ -148,10 +156,8 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.grasps_to_wire(res)
             mark("wire")
-            d["plan_id"], store = (w.keep_plan(lambda: plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
-                                   if res.grasps else (None, None))
-            mark("plan")
-            return _json(d, background=store)
+            return _with_plan(w, d, (lambda: plans.grasp_plan(planner, res, req.scene_id, d["grasps"][0]["T_object_tool"]))
+                              if res.grasps else None)
 
         return await w.run(query, req.timeout_s)
 
@@ -167,9 +173,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.placements_to_wire(res)
             mark("wire")
-            d["plan_id"], store = w.keep_plan(lambda: plans.placement_plan(planner, res, req.scene_id))
-            mark("plan")
-            return _json(d, background=store)
+            return _with_plan(w, d, lambda: plans.placement_plan(planner, res, req.scene_id))
 
         return await w.run(query, req.timeout_s)
 
@@ -187,9 +191,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.navigation_to_wire(plan, req.rate_hz)
             mark("wire")
-            d["plan_id"], store = w.keep_plan(lambda: plans.navigation_plan(planner, plan, req.scene_id))
-            mark("plan")
-            return _json(d, background=store)
+            return _with_plan(w, d, lambda: plans.navigation_plan(planner, plan, req.scene_id))
 
         return await w.run(query, req.timeout_s)
 
@@ -211,9 +213,7 @@ def add_planner_routes(app: FastAPI, w) -> None:
             mark("query")
             d = wire.arm_motion_to_wire(plan, req.rate_hz)
             mark("wire")
-            d["plan_id"], store = w.keep_plan(lambda: plans.arm_plan(planner, plan, req.scene_id))
-            mark("plan")
-            return _json(d, background=store)
+            return _with_plan(w, d, lambda: plans.arm_plan(planner, plan, req.scene_id))
 
         return await w.run(query, req.timeout_s)
 
