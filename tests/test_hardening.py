@@ -117,7 +117,7 @@ KILL_POINTS = [
     ("os.write: the 3rd segment's header torn", lambda: _kill_self_on(os, "write", 6 * 2 + 3, tear=True)),
     ("the final phase's first dataset torn", lambda: _tear_segment(N_CHUNKS + 1)),
     ("mid-commit: 2nd HDF5 dataset", lambda: _kill_self_on(hdf5, "_new_dataset", 2)),
-    ("mid-commit: checksums", lambda: _kill_self_on(hdf5, "_dataset_checksum", 3)),
+    ("mid-commit: checksums", lambda: _kill_self_on(hdf5, "_manifest_entry", 3)),   # each dataset once its sha256 is known
     ("before the commit's rename", lambda: _kill_self_on(os, "replace", N_CHUNKS + 4)),
     ("after the commit's rename", lambda: _kill_self_on(hdf5, "_fsync_dir", N_CHUNKS + 4)),
 ]
