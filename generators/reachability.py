@@ -254,10 +254,8 @@ def _yoshikawa(qs, T_parent_joint, axes, prismatic, T_last_tool, out):
     frames in the chain's order, the Jacobian's columns, ``J J^T`` and its determinant by
     Gaussian elimination with partial pivoting."""
     N, n = qs.shape
-    T = np.empty((4, 4))
-    Tn = np.empty((4, 4))
-    w = np.empty((n, 3))
-    p = np.empty((n, 3))
+    T, Tn = np.empty((4, 4)), np.empty((4, 4))     # the frame so far, and times the next joint's origin
+    w, p = np.empty((n, 3)), np.empty((n, 3))       # each joint's axis and origin
     J = np.empty((6, n))
     A = np.empty((6, 6))
     for i in range(N):
