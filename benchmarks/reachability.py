@@ -129,6 +129,31 @@ def _store_seconds(arm, cfg, outs):
     return merge, commit
 
 
+def _timed(fn, acc):
+    """``fn`` adding its CPU seconds to ``acc[0]`` at each call."""
+    def run(*a, **k):
+        t0 = time.process_time()
+        out = fn(*a, **k)
+        acc[0] += time.process_time() - t0
+        return out
+    return run
+
+
+def _ik_poses(gen, ctx, chunk):
+    """The tool poses ``(M, 4, 4)`` the chunk gives to IK: its voxels x rotations less those the
+    wrist-distance prune drops (as the build's work does)."""
+    from cocoa_db.spatial import make_transforms
+
+    P = gen._grid_from(chunk.payload).centres(chunk.payload["voxels"])
+    pr = ctx["prune"]
+    keep = np.ones((len(P), len(ctx["Rs"])), bool)
+    if pr.wrist_in_tool is not None:
+        d = np.linalg.norm(P[:, None, :] + np.einsum("rij,j->ri", ctx["Rs"], pr.wrist_in_tool)[None] - pr.shoulder, axis=-1)
+        keep = (d >= pr.wrist_min) & (d <= pr.wrist_max)
+    vi, ri = np.nonzero(keep)
+    return make_transforms(ctx["Rs"][ri], P[vi])
+
+
 def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
     """CPU seconds of the build's work, split into IK counting as the build calls it (with the
     self-collision tables; for CoCoA: the compiled loop, the tables' lookups with the angles they
@@ -137,7 +162,6 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
     bounds the build on an idle machine)."""
     from cocoa_db import jobs
     from cocoa_db.generators import reachability as gen
-    from cocoa_db.spatial import make_transforms
 
     cfg = gen.ReachabilityConfig(manipulator=manipulator, xyz_delta=delta, rotation_level=level)
     arm = robot.manipulator(cfg.manipulator)
@@ -150,23 +174,15 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
     accept, t_accept, t_loop = ctx["accept"], [0.0], [0.0]
     solver = ctx["solver"]
 
-    def timed(fn, acc):
-        def run(*a, **k):
-            t0 = time.process_time()
-            out = fn(*a, **k)
-            acc[0] += time.process_time() - t0
-            return out
-        return run
-
     # the build's count with the tables (cocoa_db.ik.wrist_count for CoCoA): time its compiled
     # loops and its table lookups (with the angles they need); any other solver: the filter calls
     staged = getattr(solver, "_staged_cache", None)
     if staged is not None:
-        solver._staged_cache = (*staged[:3], tuple(timed(k, t_loop) for k in staged[3]))
-        solver._count_accepted = timed(solver._count_accepted, t_accept)
+        solver._staged_cache = (*staged[:3], tuple(_timed(k, t_loop) for k in staged[3]))
+        solver._count_accepted = _timed(solver._count_accepted, t_accept)
         build_accept = accept
     else:
-        build_accept = None if accept is None else timed(accept, t_accept)
+        build_accept = None if accept is None else _timed(accept, t_accept)
 
     full = no_manip = ik = loop_ik = accept_ik = 0.0
     n_ik, outs = 0, []
@@ -180,15 +196,7 @@ def cpu_profile(robot, delta, level, n_chunks, seed=0, manipulator="left_arm"):
         gen.work(c0)
         no_manip += time.process_time() - t
         # the IK calls alone, on the poses the chunk gives to IK, then with the self-collision filter
-        grid = gen._grid_from(c.payload)
-        P = grid.centres(c.payload["voxels"])
-        pr = ctx["prune"]
-        keep = np.ones((len(P), len(ctx["Rs"])), bool)
-        if pr.wrist_in_tool is not None:
-            d = np.linalg.norm(P[:, None, :] + np.einsum("rij,j->ri", ctx["Rs"], pr.wrist_in_tool)[None] - pr.shoulder, axis=-1)
-            keep = (d >= pr.wrist_min) & (d <= pr.wrist_max)
-        vi, ri = np.nonzero(keep)
-        Ts = make_transforms(ctx["Rs"][ri], P[vi])
+        Ts = _ik_poses(gen, ctx, c)
         t, l0, a0 = time.process_time(), t_loop[0], t_accept[0]
         for s0 in range(0, len(Ts), 4096):
             gen.count_solutions(solver, Ts[s0:s0 + 4096], build_accept)
@@ -348,7 +356,42 @@ def inverse(robot, reach_path, out_dir, workers, n_targets, seed=0):
     }
 
 
-def main(argv=None):  # over 80 lines: one flat script of argument parsing, measurements and printing
+def print_report(report: dict) -> None:
+    """The benchmark's report as lines: builds, the estimate, each profile, the IK check, inverse reachability."""
+    print(f"cpus {report['cpus']}, load average {report['load_at_start']} at start, {report['load_at_end']} at end")
+    for b in report["builds"]:
+        extra = f", {b['speedup_vs_thesis_12h']}x faster than the thesis's 12 h" if b["speedup_vs_thesis_12h"] else ""
+        print(f"reachability {b['xyz_delta_m']:g} m x {b['rotations']} rotations: {b['seconds']:.1f} s, "
+              f"{b['in_sphere_poses_per_second']:,} in-sphere poses/s, {b['ik_poses_per_second']:,} IK poses/s, "
+              f"{b['poses_reachable']:,} reachable, {b['file_MiB']} MiB{extra}")
+    if report["extrapolated"]:
+        e = report["extrapolated"]
+        print(f"reachability 0.03 m x 576 rotations (estimated from {e['chunks_timed']} of {e['chunks']} chunks): "
+              f"{e['estimated_build_seconds']:.0f} s, {e['estimated_in_sphere_poses_per_second']:,} in-sphere poses/s")
+    for p in report["profile"] or ():
+        print(f"what bounds {p['arm']} at 0.04 m x 72 (CPU seconds, from {p['chunks_sampled']} of {p['chunks']} chunks, "
+              f"{p['solver']}, load {p['load']}): total {p['cpu_seconds_total_est']}, IK counting "
+              f"{p['cpu_seconds_ik_count_est']} ({p['ik_us_per_pose']} us per pose over {p['free_values_per_pose']} free "
+              f"values = {p['ik_us_per_pose_x_free']} us per pose x free value; of it compiled loop "
+              f"{p['cpu_seconds_ik_compiled_loop_est']}, self-collision tables {p['cpu_seconds_self_collision_est']}, "
+              f"numpy {p['cpu_seconds_ik_numpy_est']}), manipulability {p['cpu_seconds_manipulability_est']}, rest "
+              f"{p['cpu_seconds_rest_est']}, store writes (driver) {p['cpu_seconds_store_est']}; on {report['cpus']} idle "
+              f"CPUs >= {p['ideal_wall_seconds_on_cpus']} s")
+    if report["agreement"]:
+        a = report["agreement"]
+        print(f"independent IK check ({a['checker']}): stored {a['stored_with_numeric_solution']}/{a['stored_poses']} "
+              f"solved (+{a['stored_missed_by_numeric_but_analytic_fk_exact']} misses of the numeric IK whose analytic "
+              f"solutions are FK-exact); not stored {a['not_stored_with_numeric_solution']}/{a['not_stored_poses']} "
+              f"solved ({a['not_stored_with_solution_pct']}%, bar <= 0.5%)")
+    if report["inverse_reachability"]:
+        r = report["inverse_reachability"]
+        print(f"inverse reachability: build {r['build_seconds']} s; best base pose solvable for "
+              f"{r['best_pose_solvable']}/{r['targets']} targets ({r['best_pose_solvable_pct']}%, bar >= 90%), "
+              f"top 5 {r['any_of_top5_solvable']}; query {r['query_ms_median']} ms median, {r['query_ms_p95']} ms p95 "
+              f"(bar <= 50 ms)")
+
+
+def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--configs", default="0.08:72,0.04:72", help="xyz_delta:rotations to build, comma separated")
     ap.add_argument("--full-slow", action="store_true", help="also build 0.03:576 for real (tens of minutes)")
@@ -410,37 +453,7 @@ def main(argv=None):  # over 80 lines: one flat script of argument parsing, meas
     if args.json:
         print(json.dumps(report, indent=2))
         return
-    print(f"cpus {report['cpus']}, load average {report['load_at_start']} at start, {report['load_at_end']} at end")
-    for b in report["builds"]:
-        extra = f", {b['speedup_vs_thesis_12h']}x faster than the thesis's 12 h" if b["speedup_vs_thesis_12h"] else ""
-        print(f"reachability {b['xyz_delta_m']:g} m x {b['rotations']} rotations: {b['seconds']:.1f} s, "
-              f"{b['in_sphere_poses_per_second']:,} in-sphere poses/s, {b['ik_poses_per_second']:,} IK poses/s, "
-              f"{b['poses_reachable']:,} reachable, {b['file_MiB']} MiB{extra}")
-    if report["extrapolated"]:
-        e = report["extrapolated"]
-        print(f"reachability 0.03 m x 576 rotations (estimated from {e['chunks_timed']} of {e['chunks']} chunks): "
-              f"{e['estimated_build_seconds']:.0f} s, {e['estimated_in_sphere_poses_per_second']:,} in-sphere poses/s")
-    for p in report["profile"] or ():
-        print(f"what bounds {p['arm']} at 0.04 m x 72 (CPU seconds, from {p['chunks_sampled']} of {p['chunks']} chunks, "
-              f"{p['solver']}, load {p['load']}): total {p['cpu_seconds_total_est']}, IK counting "
-              f"{p['cpu_seconds_ik_count_est']} ({p['ik_us_per_pose']} us per pose over {p['free_values_per_pose']} free "
-              f"values = {p['ik_us_per_pose_x_free']} us per pose x free value; of it compiled loop "
-              f"{p['cpu_seconds_ik_compiled_loop_est']}, self-collision tables {p['cpu_seconds_self_collision_est']}, "
-              f"numpy {p['cpu_seconds_ik_numpy_est']}), manipulability {p['cpu_seconds_manipulability_est']}, rest "
-              f"{p['cpu_seconds_rest_est']}, store writes (driver) {p['cpu_seconds_store_est']}; on {report['cpus']} idle "
-              f"CPUs >= {p['ideal_wall_seconds_on_cpus']} s")
-    if report["agreement"]:
-        a = report["agreement"]
-        print(f"independent IK check ({a['checker']}): stored {a['stored_with_numeric_solution']}/{a['stored_poses']} "
-              f"solved (+{a['stored_missed_by_numeric_but_analytic_fk_exact']} misses of the numeric IK whose analytic "
-              f"solutions are FK-exact); not stored {a['not_stored_with_numeric_solution']}/{a['not_stored_poses']} "
-              f"solved ({a['not_stored_with_solution_pct']}%, bar <= 0.5%)")
-    if report["inverse_reachability"]:
-        r = report["inverse_reachability"]
-        print(f"inverse reachability: build {r['build_seconds']} s; best base pose solvable for "
-              f"{r['best_pose_solvable']}/{r['targets']} targets ({r['best_pose_solvable_pct']}%, bar >= 90%), "
-              f"top 5 {r['any_of_top5_solvable']}; query {r['query_ms_median']} ms median, {r['query_ms_p95']} ms p95 "
-              f"(bar <= 50 ms)")
+    print_report(report)
 
 
 if __name__ == "__main__":
