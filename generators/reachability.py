@@ -256,8 +256,7 @@ def _yoshikawa(qs, T_parent_joint, axes, prismatic, T_last_tool, out):
     N, n = qs.shape
     T, Tn = np.empty((4, 4)), np.empty((4, 4))     # the frame so far, and times the next joint's origin
     w, p = np.empty((n, 3)), np.empty((n, 3))       # each joint's axis and origin
-    J = np.empty((6, n))
-    A = np.empty((6, 6))
+    J, A, pt = np.empty((6, n)), np.empty((6, 6)), np.empty(3)
     for i in range(N):
         for r in range(4):
             for c in range(4):
@@ -288,8 +287,7 @@ def _yoshikawa(qs, T_parent_joint, axes, prismatic, T_last_tool, out):
             for r in range(3):
                 w[j, r] = T[r, 0] * kx + T[r, 1] * ky + T[r, 2] * kz
                 p[j, r] = T[r, 3]
-        pt = np.empty(3)
-        for r in range(3):
+        for r in range(3):                             # the tool point
             pt[r] = T[r, 0] * T_last_tool[0, 3] + T[r, 1] * T_last_tool[1, 3] + T[r, 2] * T_last_tool[2, 3] + T[r, 3]
         for j in range(n):
             if prismatic[j]:

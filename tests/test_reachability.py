@@ -3,6 +3,7 @@ byte for byte, SIGKILL + resume, the query API, the CLI."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -137,6 +138,13 @@ def test_manipulability_kernel_equals_numpy(left_arm, small_robot):
         ours, ref = gen.manipulability(arm.chain, qs), gen.manipulability_numpy(arm.chain, qs)
         assert ref.max() > 1e-3
         np.testing.assert_allclose(ours, ref, rtol=1e-7, atol=1e-8)
+    prismatic = np.array(left_arm.chain.prismatic, dtype=bool)   # the prismatic branches (no stock arm has one)
+    prismatic[[1, 4]] = True
+    sliding = dataclasses.replace(left_arm.chain, prismatic=prismatic)
+    qs = rng.uniform(-0.5, 0.5, size=(200, left_arm.dof))
+    ours, ref = gen.manipulability(sliding, qs), gen.manipulability_numpy(sliding, qs)
+    assert ref.max() > 1e-4 and not np.allclose(ref, gen.manipulability_numpy(left_arm.chain, qs))
+    np.testing.assert_allclose(ours, ref, rtol=1e-7, atol=1e-10)
 
 # --- the database -------------------------------------------------------------------------
 def test_datasets_are_consistent(medium, left_arm):
