@@ -251,12 +251,14 @@ class ArmCollisionModel:
     ``robot``: a RobotModel; ``arm``: its Manipulator; ``obstacles``: scene
     :class:`~cocoa_db.collision.Obstacle` objects; ``q_rest (nv,)``; ``T_world_base (4, 4)``.
     Only the pairs that involve a geometry moved by the arm's joints are kept, and (with
-    ``reach_filter``) only the obstacles within ``reach + margin`` of the arm's first joint.
+    ``reach_filter``) only the obstacles within ``reach + margin`` of the arm's mount, each paired
+    only with the geometries that can reach it from this placement (:meth:`_add_obstacles`).
     ``allowed_contacts``: ``(link name, obstacle name)`` pairs that are not checked (the
     gripper's links against the object it grasps). ``held``: ``(kind, T_tool_object (4, 4))``
     an object-library object carried in the gripper: it moves with the tool and is checked
     against the scene and the robot (not against the gripper holding it).
-    :meth:`set_placement` moves the robot (base pose and rest configuration) without rebuilding.
+    :meth:`set_placement` moves the robot (base pose and rest configuration) without rebuilding
+    (a model built with ``reach_filter=False``: the filtered pairs hold for one placement only).
     ``template``: the robot's :class:`ArmTemplate` of ``arm`` (built here when not given);
     ``aabbs (K, 2, 3)``: the obstacles' world boxes (:func:`cocoa_db.scene.obstacle_aabb` of each),
     when the caller keeps them.
@@ -297,6 +299,7 @@ class ArmCollisionModel:
                  check_array("aabbs", aabbs, (len(obstacles), 2, 3)))
         self._add_obstacles(pin, gm, obstacles, aabbs, (anchor, origin), T_base_world, margin, allowed_contacts,
                             reach_filter)
+        self.reach_filter = bool(reach_filter)   #: pairs chosen for this placement (set_placement refuses)
         self.allowed_contacts = tuple(allowed_contacts)
         self.held = None
         if held is not None:
@@ -395,8 +398,11 @@ class ArmCollisionModel:
 
     def set_placement(self, T_world_base=None, q_rest=None) -> None:
         """Move the robot: a new base pose ``(4, 4)`` and/or rest configuration ``(nv,)``
-        (the arm's own joints in it are ignored). Build with ``reach_filter=False`` when the
-        base moves far, or the obstacles near the new pose may be missing."""
+        (the arm's own joints in it are ignored). Needs a model built with ``reach_filter=False``:
+        a filtered model's pairs are those that can touch from its own placement (1 mm of slack)."""
+        if self.reach_filter:
+            raise InvalidInput("set_placement needs an ArmCollisionModel built with reach_filter=False: this one "
+                               "keeps only the obstacles and pairs that can touch from the placement it was built for")
         pin = self._pin
         from cocoa_db.spatial import invert_transforms
 

@@ -154,6 +154,17 @@ def _near_contact(checker, rng, n=60):
     return np.clip(np.concatenate(out), arm.lower, arm.upper)
 
 
+def test_a_reach_filtered_model_refuses_to_move(planner, robot):
+    """Its pairs are those that can touch from the placement it was built for (1 mm of slack): a
+    move would keep stale ones, so set_placement says to build with reach_filter=False."""
+    from cocoa_db.errors import InvalidInput
+
+    checker = planner.arm_checker(robot.manipulator("left_arm"))
+    assert checker.reach_filter
+    with pytest.raises(InvalidInput, match="reach_filter=False"):
+        checker.set_placement(planner.T_world_base)
+
+
 @pytest.mark.parametrize("case", ["touching", "held", "moved"])
 def test_batched_checks_agree_with_the_whole_model(planner, robot, case):
     """The batched checks (the arm's poses in numpy, only the pairs whose boxes overlap, each by
