@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import stat
 import time
 
@@ -404,7 +405,7 @@ def test_store_without_a_root_manifest_reads_the_datasets_attributes(built):
     from cocoa_db.stores import hdf5
 
     with h5py.File(built, "r+") as f:                    # the layout of a pre-issue-20 build
-        del f.attrs["manifest"]
+        del f.attrs["manifest"], f.attrs[hdf5.PACKED_ROOT]
         names = json.loads(f.attrs["datasets"])
         manifest = {n: hdf5._stored_manifest_entry(f[n]) for n in names}
         root = {k: v for k, v in hdf5._decode_root(f.attrs).items() if k != "checksum"}
@@ -439,10 +440,14 @@ def test_root_manifest_covers_every_dataset(built):
         stores.verify(built)
     with pytest.raises(CorruptDatabase, match="small"):
         stores.info(built)
-    with h5py.File(built, "r+") as f:
-        m = json.loads(f.attrs["manifest"])
+    from cocoa_db.stores import hdf5
+
+    with h5py.File(built, "r+") as f:                    # the manifest as an open reads it: in the packed attribute
+        p = json.loads(f.attrs[hdf5.PACKED_ROOT])
+        m = json.loads(p["manifest"])
         m["stats"]["units"] = ["mm"] * 8
-        f.attrs["manifest"] = json.dumps(m)
+        p["manifest"] = f.attrs["manifest"] = json.dumps(m)
+        f.attrs[hdf5.PACKED_ROOT] = hdf5._canonical_json(p)
     with pytest.raises(CorruptDatabase, match="checksum"):
         stores.open_store(built, verify=False)
 
@@ -529,3 +534,93 @@ def test_first_read_through_the_low_level_calls_checks_the_layout(built, tmp_pat
     w.commit()
     with stores.open_store(path, verify=False) as s:
         assert s["none"].shape == (0, 4) and s["none"].dtype == np.float64
+
+
+def test_open_reads_the_packed_root_attributes(built, tmp_path, monkeypatch):
+    """A store holds its root attributes twice (issue 20): one by one, for HDF5 tools and older
+    readers (whose store checksum over every root attribute still matches), and packed in one
+    canonical JSON attribute with the checksum, what an open reads (2 attribute reads, not 12).
+    A store without the packed one is read as before, to the same attrs."""
+    from cocoa_db.stores import hdf5
+
+    with h5py.File(built, "r") as f:
+        separate = hdf5._decode_root(f.attrs)
+        packed = json.loads(f.attrs[hdf5.PACKED_ROOT])
+        manifest = json.loads(f.attrs["manifest"])
+    assert packed == {k: v for k, v in separate.items() if k not in ("checksum", hdf5.PACKED_ROOT)}
+    assert hdf5._root_checksum({k: v for k, v in separate.items() if k != "checksum"}, manifest) == separate["checksum"]
+    old = tmp_path / "old.h5"
+    shutil.copy(built, old)
+    with h5py.File(old, "r+") as f:                     # a store written before the packed attribute
+        del f.attrs[hdf5.PACKED_ROOT]
+        root = {k: v for k, v in hdf5._decode_root(f.attrs).items() if k != "checksum"}
+        f.attrs["checksum"] = hdf5._root_checksum(root, manifest)
+    with stores.open_store(old) as s:
+        old_attrs = {k: v for k, v in s.attrs.items() if k != "checksum"}
+    with monkeypatch.context() as m:
+        m.setattr(hdf5, "_read_root", lambda f: pytest.fail("the open read the root attributes one by one"))
+        with stores.open_store(built, format="cocoa-db/test", format_version=3, robot_hash="abc123", verify=False) as s:
+            assert {k: v for k, v in s.attrs.items() if k != "checksum"} == old_attrs
+            assert s.attrs["checksum"] == separate["checksum"] and hdf5.PACKED_ROOT not in s.attrs
+            assert s.config == {"xyz_delta": 0.04, "level": 0, "names": ["a", "b"]} and s.attrs["note"] == {"k": [1, 2]}
+            np.testing.assert_array_equal(s["small"], np.arange(6.0).reshape(2, 3))
+    assert stores.verify(built)["datasets"] == stores.verify(old)["datasets"] == 6
+
+
+def test_in_place_edits_of_the_packed_and_the_separate_root_attributes(built, tmp_path):
+    """What an open reads (the packed root attributes) edited in place: refused by a plain open
+    (the store checksum covers its text). One of the separate attributes edited, removed or
+    added: a plain open returns the packed values, verify (and an open with verify) refuses."""
+    from cocoa_db.stores import hdf5
+
+    def copy(name):
+        p = tmp_path / name
+        shutil.copy(built, p)
+        return p
+
+    edited = copy("edited.h5")
+    with h5py.File(edited, "r+") as f:
+        p = json.loads(f.attrs[hdf5.PACKED_ROOT])
+        p["robot_hash"] = "ffff"
+        f.attrs[hdf5.PACKED_ROOT] = hdf5._canonical_json(p)
+    with pytest.raises(CorruptDatabase, match="checksum"):
+        stores.open_store(edited, verify=False)
+    with h5py.File(edited, "r+") as f:
+        f.attrs[hdf5.PACKED_ROOT] = "[1, 2]"
+    with pytest.raises(CorruptDatabase, match="root_attrs is not a JSON object"):
+        stores.open_store(edited, verify=False)
+    for name, edit, match in (("changed.h5", lambda a: a.__setitem__("robot_hash", "ffff"), "'robot_hash' differs"),
+                              ("removed.h5", lambda a: a.__delitem__("config"), "'config' is missing"),
+                              ("added.h5", lambda a: a.__setitem__("extra", "x"), "'extra' differs")):
+        path = copy(name)
+        with h5py.File(path, "r+") as f:
+            edit(f.attrs)
+        with stores.open_store(path, verify=False) as s:
+            assert s.robot_hash == "abc123" and s.config["xyz_delta"] == 0.04
+        with pytest.raises(CorruptDatabase, match=match + ".*modified or damaged; rebuild with: cocoa-db build test"):
+            stores.verify(path)
+        with pytest.raises(CorruptDatabase, match=match):
+            stores.open_store(path)
+
+
+def test_first_read_of_a_contiguous_dataset_is_one_pread(built, monkeypatch):
+    """An uncompressed contiguous dataset's first read is one os.preadv of its bytes (issue 20),
+    the values HDF5 reads; a chunked (compressed) one is read through HDF5; a byte flipped in
+    the bytes read is refused by the dataset's checksum."""
+    from cocoa_db.stores import hdf5
+
+    with h5py.File(built, "r") as f:
+        want = {k: f[k][()] for k in ("small", "stats", "ids")}
+        assert f["small"].chunks is None and f["stats"].chunks is not None
+    took = {}
+    real = hdf5._pread_contiguous
+    monkeypatch.setattr(hdf5, "_pread_contiguous", lambda f, ds, arr: took.setdefault(arr.shape, real(f, ds, arr)))
+    with stores.open_store(built, verify=False) as s:
+        for k, v in want.items():
+            got = s[k]
+            assert got.dtype == v.dtype and got.shape == v.shape
+            np.testing.assert_array_equal(got, v)
+    assert took == {(2, 3): True, (153, 8): False, (30,): False}
+    _flip(built, _dataset_offset(built, "small"))
+    with stores.open_store(built, verify=False) as s, pytest.raises(CorruptDatabase, match="'small' fails its checksum"):
+        s["small"]

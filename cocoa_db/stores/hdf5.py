@@ -20,7 +20,8 @@ Root attributes (native HDF5 types, readable by any HDF5 tool):
 UTC), ``rebuild_command`` (str), ``user_attrs`` (JSON: what :meth:`StoreWriter.set_attr` set),
 ``datasets`` (JSON list of dataset names), ``manifest`` (JSON: each dataset's dtype, shape,
 units, columns and sha256, what an open reads instead of every dataset's attributes; stores
-written before issue 20 have none and are read the old way) and ``checksum`` (SHA-256 over all
+written before issue 20 have none and are read the old way), ``root_attrs`` (all of the above
+in one JSON object: what an open reads, :data:`PACKED_ROOT`) and ``checksum`` (SHA-256 over all
 of the above and every dataset's name, dtype, shape, units, columns and content checksum).
 
 Datasets carry ``units`` (str, or one str per column), ``columns`` (str array, may be empty) and
@@ -279,28 +280,73 @@ def _read_root(f) -> dict:
     names in one iteration, then one open and read per attribute, a variable-length string
     read without building its numpy type: ~20 us each against ~45 us through ``f.attrs``); the
     same values in the same order. Any attribute that is not a scalar is left to :func:`_decode_root`."""
-    h5py = _h5py()
-    h5a, h5s, h5t = h5py.h5a, h5py.h5s, h5py.h5t
     names: list = []
-    h5a.iterate(f.id, names.append)
+    _h5py().h5a.iterate(f.id, names.append)
     out = {}
     for name in names:
-        a = h5a.open(f.id, name)
-        if a.get_space().get_simple_extent_type() != h5s.SCALAR:
+        v = _read_scalar_attr(f, name)
+        if v is _NOT_SCALAR:
             return _decode_root(f.attrs)
-        tid = a.get_type()
-        vlen_str = tid.get_class() == h5t.STRING and tid.is_variable_str()
-        arr = np.empty((), dtype=_VLEN_STR if vlen_str else tid.dtype)
-        a.read(arr)
-        v = arr[()]
-        if isinstance(v, np.generic):
-            v = v.item()
-        out[name.decode("utf-8")] = v.decode("utf-8") if isinstance(v, bytes) else v
+        out[name.decode("utf-8")] = v
     return out
+
+
+def _read_scalar_attr(f, name: bytes):
+    """The scalar root attribute ``name`` of the open file ``f`` as a plain Python value (a
+    variable-length string read without building its numpy type), :data:`_NOT_SCALAR` for an
+    attribute that is not a scalar; KeyError when there is none."""
+    h5py = _h5py()
+    a = h5py.h5a.open(f.id, name)
+    if a.get_space().get_simple_extent_type() != h5py.h5s.SCALAR:
+        return _NOT_SCALAR
+    tid = a.get_type()
+    vlen_str = tid.get_class() == h5py.h5t.STRING and tid.is_variable_str()
+    arr = np.empty((), dtype=_VLEN_STR if vlen_str else tid.dtype)
+    a.read(arr)
+    v = arr[()]
+    if isinstance(v, np.generic):
+        v = v.item()
+    return v.decode("utf-8") if isinstance(v, bytes) else v
 
 
 #: numpy's type of an HDF5 variable-length string (h5py reads one into an object array)
 _VLEN_STR = np.dtype("O")
+_NOT_SCALAR = object()
+
+#: the root attribute holding all the others but ``checksum`` (and itself) in one canonical JSON
+#: object (issue 20: an open reads it and ``checksum``, 2 attribute reads instead of 12; the
+#: separate attributes stay for HDF5 tools and older readers). It is a root attribute like the
+#: others, so the store checksum covers its exact text; :meth:`Store.verify` checks that the
+#: separate attributes hold the same values. Stores written before it have none and are read
+#: attribute by attribute (:func:`_read_root`).
+PACKED_ROOT = "root_attrs"
+
+
+def _packed_root(values: dict) -> str:
+    """The :data:`PACKED_ROOT` text of the root attributes ``values`` (str and int values)."""
+    return _canonical_json({k: v for k, v in values.items() if k not in ("checksum", PACKED_ROOT)})
+
+
+def _read_packed(f) -> dict | None:
+    """The root attributes of the open file ``f`` from its :data:`PACKED_ROOT` attribute and
+    ``checksum`` (the same names and values :func:`_read_root` reads, the packed text itself
+    under :data:`PACKED_ROOT`); None for a store without it. Raises ValueError when the packed
+    text is not a JSON object of str and int values."""
+    key = PACKED_ROOT.encode()
+    if not _h5py().h5a.exists(f.id, key):
+        return None
+    text = _read_scalar_attr(f, key)
+    if not isinstance(text, str):
+        raise ValueError(f"{PACKED_ROOT} is not a str")
+    raw = json.loads(text)
+    ok = isinstance(raw, dict) and not ({"checksum", PACKED_ROOT} & set(raw)) and all(
+        isinstance(v, str) or (isinstance(v, int) and not isinstance(v, bool)) for v in raw.values())
+    if not ok:
+        raise ValueError(f"{PACKED_ROOT} is not a JSON object of str and int values")
+    raw[PACKED_ROOT] = text
+    if _h5py().h5a.exists(f.id, b"checksum"):  # else reported as a missing root attribute
+        raw["checksum"] = _read_scalar_attr(f, b"checksum")
+    return raw
 
 
 def _walk_datasets(group, prefix: str = "") -> list:
@@ -738,6 +784,7 @@ class StoreWriter:
             f.attrs["datasets"] = _canonical_json(names)
             f.attrs["manifest"] = _canonical_json(manifest)   # an open reads it, not 3 attributes per dataset
             f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+            f.attrs[PACKED_ROOT] = _packed_root(_decode_root(f.attrs))   # what an open reads (with checksum)
             root = {k: v for k, v in _decode_root(f.attrs).items() if k != "checksum"}
             f.attrs["checksum"] = _root_checksum(root, manifest)
 
@@ -1053,7 +1100,12 @@ class Store:
 
     def verify(self, *, recheck: bool = True) -> None:
         """Recompute every dataset's checksum (raises :class:`CorruptDatabase`). ``recheck=False``:
-        not those this process verified in this version of the file (:func:`open_store`)."""
+        not those this process verified in this version of the file (:func:`open_store`). The
+        separate root attributes are checked against the packed ones too (:func:`_check_separate_root`)."""
+        if recheck or self._checked is None or not self._checked.separate_ok:
+            _check_separate_root(self._f, self.path, self.attrs)
+            if self._checked is not None:
+                self._checked.separate_ok = True
         if not recheck and self._checked is not None and self._checked.datasets.issuperset(self._manifest):
             self._verified = True
             return
@@ -1119,6 +1171,23 @@ class RowReader:
         return self._rows[rows, cols]      # cols: a slice, or paired with rows
 
 
+def _check_separate_root(f, path: Path, attrs: dict) -> None:
+    """A store with the :data:`PACKED_ROOT` attribute: its separate root attributes (what HDF5
+    tools and older readers see) hold the packed values, none missing, none extra; raises
+    :class:`CorruptDatabase`. A store without it has nothing to compare."""
+    hint = _rebuild_hint(attrs, None)
+    try:
+        packed = _read_packed(f)
+        separate = _read_root(f) if packed is not None else {}
+    except (OSError, RuntimeError, ValueError, TypeError, KeyError) as exc:
+        raise CorruptDatabase(f"{path}: root attributes cannot be read ({exc}){hint}") from None
+    for k in sorted(set(packed or {}) | set(separate)):
+        if k not in separate or k not in packed or separate[k] != packed[k]:
+            what = "is missing" if k not in separate else f"differs from the packed {PACKED_ROOT}"
+            raise CorruptDatabase(f"{path}: root attribute {k!r} {what} (the packed attributes are what an open "
+                                  f"reads and the store checksum covers): the file was modified or damaged{hint}")
+
+
 def _rebuild_hint(attrs: dict, rebuild_command: str | None) -> str:
     cmd = rebuild_command or attrs.get("rebuild_command") or ""
     return f"; rebuild with: {cmd}" if cmd else "; rebuild it"
@@ -1133,13 +1202,15 @@ _MEMO_SIZE = 64                 # files remembered (LRU); a rebuild is a new ino
 class _Checked:
     """What this process verified of one version of a store file: the header (attributes and
     manifest, the store checksum matched) and the names of the datasets whose content checksum
-    matched. Read-only once made, except ``datasets`` (grows)."""
+    matched. Read-only once made, except ``datasets`` (grows) and ``separate_ok`` (set once
+    :meth:`Store.verify` found the separate root attributes equal to the packed ones)."""
 
-    __slots__ = ("raw", "manifest", "deferred", "datasets")
+    __slots__ = ("raw", "manifest", "deferred", "datasets", "separate_ok")
 
     def __init__(self, raw: dict, manifest: dict, deferred: bool):
         # raw: the root attributes as read (str and numbers: nothing a caller can change)
         self.raw, self.manifest, self.deferred, self.datasets = raw, manifest, deferred, set()
+        self.separate_ok = False
 
 
 _CHECKED: "OrderedDict[tuple, _Checked]" = OrderedDict()   # file identity -> _Checked
@@ -1179,6 +1250,22 @@ def forget_checked() -> None:
     _CHECKED.clear()
 
 
+_READ_FAPL: list = []          # (file-access property list, its driver is sec2) of _open_read, made once
+
+
+def _open_read(path):
+    """``h5py.File(path, "r", locking=False)``, opened through ``h5f.open`` with one file-access
+    property list for every open (HDF5's defaults, file locking off: what h5py's File builds
+    per open, with its unused creation list, ~0.1-0.2 ms of a first query's open). Raises
+    OSError as h5py.File does."""
+    h5py = _h5py()
+    if not _READ_FAPL:
+        fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+        fapl.set_file_locking(False, ignore_when_disabled=False)
+        _READ_FAPL.append((fapl, fapl.get_driver() == h5py.h5fd.SEC2))
+    return h5py.File(h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDONLY, fapl=_READ_FAPL[0][0]))
+
+
 def _open_checked(path, *, memo: bool = True):
     """Open ``path`` read-only and check its structure and header checksum.
 
@@ -1197,7 +1284,7 @@ def _open_checked(path, *, memo: bool = True):
             raise DatabaseError(f"{path} does not exist; {part} is an unfinished build: continue it with --resume")
         raise DatabaseError(f"{path} does not exist")
     try:
-        f = h5py.File(path, "r", locking=False)
+        f = _open_read(path)
     except OSError as exc:
         raise CorruptDatabase(f"{path} cannot be opened as HDF5 (truncated or damaged: {exc}); rebuild it") from None
     ident = _opened_identity(f)
@@ -1227,10 +1314,13 @@ def _check_header(path: Path, f) -> tuple:
     dtype, shape, units, columns and sha256) is the root attribute ``manifest`` when the store
     has one (``deferred``: each dataset's layout is checked against it when the dataset is first
     used, :func:`_check_layout`; one attribute read instead of three per dataset), else it is
-    read from the datasets, every listed one present."""
+    read from the datasets, every listed one present. The root attributes are those of the
+    :data:`PACKED_ROOT` attribute when the store has one (:func:`_read_packed`)."""
     h5py = _h5py()
     try:
-        raw = _read_root(f)
+        raw = _read_packed(f)
+        if raw is None:                    # written before the packed attribute: one read each
+            raw = _read_root(f)
     except (OSError, RuntimeError, ValueError, TypeError, KeyError) as exc:
         raise CorruptDatabase(f"{path}: root attributes cannot be read ({exc}); rebuild it") from None
     missing = [k for k in ROOT_ATTRS + ("datasets", "checksum", "user_attrs") if k not in raw]
@@ -1271,6 +1361,7 @@ def _decoded_attrs(raw: dict) -> dict:
     ``user_attrs``, ``datasets``), the user attributes also at top level; a new dict each call."""
     attrs = dict(raw)
     attrs.pop("manifest", None)
+    attrs.pop(PACKED_ROOT, None)
     attrs["datasets"] = json.loads(raw["datasets"])
     attrs["config"] = json.loads(raw["config"])
     user = attrs["user_attrs"] = json.loads(raw["user_attrs"])
@@ -1339,11 +1430,37 @@ def _read_direct(f, path: Path, name: str, entry: dict, attrs: dict):
             raise CorruptDatabase(f"{path}: dataset {name!r} does not match the store's manifest (stored, manifest: "
                                   f"{diff}): the file was modified or damaged{hint}")
         arr = np.empty(dsid.shape, dtype=dsid.dtype)
-        if arr.size:
+        if arr.size and not _pread_contiguous(f, dsid, arr):
             dsid.read(h5py.h5s.ALL, h5py.h5s.ALL, arr)
     except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
         raise CorruptDatabase(f"{path}: dataset {name!r} cannot be read ({exc}){hint}") from None
     return arr
+
+
+def _pread_contiguous(f, dsid, arr: np.ndarray) -> bool:
+    """Fill ``arr`` (the dtype and shape of the dataset ``dsid`` of the open file ``f``) with one
+    ``os.preadv`` of the dataset's bytes where HDF5 keeps them as they are in memory: a file of
+    the default (sec2) driver, contiguous layout, no filter or external file, exactly
+    ``arr.nbytes`` stored (a query table of 75 KB: ~0.02-0.06 ms against ~0.1-0.3 ms for HDF5's
+    first read). False when any of that does not hold (the caller reads through HDF5). The
+    caller checks what was read against the manifest's sha256 as for an HDF5 read."""
+    h5py = _h5py()
+    try:
+        dcpl = dsid.get_create_plist()
+        # f was opened by _open_read (a Store's file): its driver is that of _READ_FAPL (~50 us
+        # less than asking the file for its access list)
+        if (not _READ_FAPL or not _READ_FAPL[0][1] or dcpl.get_layout() != h5py.h5d.CONTIGUOUS
+                or dcpl.get_nfilters() or dcpl.get_external_count()):
+            return False
+        off = dsid.get_offset()
+        if off is None or dsid.get_storage_size() != arr.nbytes or not arr.flags.c_contiguous:
+            return False
+        from h5py._objects import phil
+
+        with phil:    # h5py's lock: no close of the file (its descriptor) meanwhile
+            return os.preadv(f.id.get_vfd_handle(), [arr.reshape(-1).view(np.uint8)], off) == arr.nbytes
+    except (OSError, RuntimeError, ValueError, TypeError, AttributeError):
+        return False
 
 
 def open_store(path, *, format: str | None = None, format_version: int | None = None,
