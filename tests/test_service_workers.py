@@ -8,6 +8,7 @@ import signal
 import threading
 import time
 
+import h5py
 import numpy as np
 import pytest
 
@@ -67,7 +68,10 @@ def test_store_replaced_and_corrupt(db_copy, other_grasps, tmp_path):
         assert stores.info(other_grasps)["config"]["grid_spacing"] == 0.06
         # a corrupt store: 503 with its rebuild command; endpoints that do not need it keep working
         data = bytearray(original.read_bytes())
-        data[len(data) // 2: len(data) // 2 + 4096] = np.random.default_rng(0).bytes(4096)
+        with h5py.File(original, "r") as f:   # bytes the query reads (datasets are checked as they are first read)
+            table = f["query_table"].id
+            at, n = table.get_offset(), min(table.get_storage_size(), 4096)
+        data[at: at + n] = np.random.default_rng(0).bytes(n)
         bad = tmp_path / "bad.h5"
         bad.write_bytes(bytes(data))
         replace_atomically(bad, db_copy / name)
