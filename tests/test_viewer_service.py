@@ -74,9 +74,10 @@ def test_serve_viewer_follows_an_execution_with_its_ghost(knife_db, tmp_path):
         trail = np.asarray(end["trail"])         # where the viewer drew the robot, event by event
         # the viewer draws the newest of the events it finds at each look (it may skip some), never more
         assert len(trail) == end["events"] <= sum(e["type"] == "joint_state" for e in events)
-        # live, on the way: a drawn position that is neither end. The simulation runs faster than real time (numba kernels: a 2 m drive in
-        # well under a second) and the viewer looks every 0.1 s, so the one drawn on the way may be
-        # in the final approach (2.8 cm from the goal in one CI run): more than 1 mm from both ends.
+        # live, on the way: a drawn position that is neither end. The simulation runs faster than
+        # real time (numba kernels: a 2 m drive in well under a second) and the viewer looks every
+        # 0.1 s, so the one drawn on the way may be in the final approach (2.8 cm from the goal in
+        # one CI run): more than 1 mm from both ends.
         assert any(min(np.linalg.norm(p - start), np.linalg.norm(p - goal)) > 1e-3 for p in trail), trail
         ghost = end["ghost"]
         assert ghost["visible"] and len(ghost["q"]) == len(end["robot"]["q"])
