@@ -23,6 +23,8 @@ import struct
 import time
 from pathlib import Path
 
+from cocoa_db.query.service.state import pid_alive
+
 #: worker slots in the file (``--workers`` is at most 64)
 SLOTS = 64
 _SLOT = struct.Struct("<qqq")         # pid, its parent (the service's supervisor), open connections
@@ -30,16 +32,6 @@ _ALL = struct.Struct("<" + "qqq" * SLOTS)
 _FILE = "connections.slots"
 #: how often a worker reads the other workers' counts, s
 REFRESH_S = 0.05
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class ConnectionSlots:
@@ -68,7 +60,7 @@ class ConnectionSlots:
         me = os.getpid()
         for k in range(SLOTS):
             pid, _, _ = _SLOT.unpack_from(self._map, k * _SLOT.size)
-            if pid == 0 or pid == me or not _alive(pid):
+            if pid == 0 or pid == me or not pid_alive(pid):
                 _SLOT.pack_into(self._map, k * _SLOT.size, me, self.parent, 0)
                 return k
         raise RuntimeError(f"more than {SLOTS} live workers share the state folder's connection slots")
@@ -109,7 +101,7 @@ class ConnectionSlots:
 
     def _confirm(self) -> bool:
         """The least loaded other worker is alive (else its slot is freed and the counts read again)."""
-        while self._least is not None and not _alive(self._least[1]):
+        while self._least is not None and not pid_alive(self._least[1]):
             _SLOT.pack_into(self._map, self._least[2] * _SLOT.size, 0, 0, 0)   # a dead worker's slot: free it
             self._least = self._least_other()
         return self._least is not None and self._excess(self._least[0])

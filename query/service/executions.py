@@ -37,6 +37,7 @@ from cocoa_db.query.execute import Simulation
 from cocoa_db.query.scenarios.world import World
 from cocoa_db.query.service.errors import error_body
 from cocoa_db.query.service.plans import STORED_RATE
+from cocoa_db.query.service.state import pid_alive
 from cocoa_db.spatial import rows_to_transforms
 
 #: joint-state events per second of wall time while a plan runs
@@ -68,16 +69,6 @@ class _StoredArmPlan:
     def __init__(self, joint_names, t, q):
         self.joint_names = tuple(joint_names)
         self.trajectory = _StoredTrajectory(t, q)
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def read_execution(state, execution_id: str) -> dict:

@@ -11,7 +11,7 @@ leaves at the event loop's next iteration or when the answer completes. Session 
 more per answer, and the answer left only at the clearing, after uvicorn's completion steps.
 
 ``cocoa-db serve --http auto`` (the default, with httptools installed) and ``--http httptools``
-use :class:`CorkedHttpTools`; ``--http h11`` is uvicorn's own, for comparison.
+use :class:`JoinedHttpTools`; ``--http h11`` is uvicorn's own, for comparison.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class _JoinedTransport:
         return getattr(self._transport, name)
 
 
-class CorkedHttpTools(HttpToolsProtocol):
+class JoinedHttpTools(HttpToolsProtocol):
     """:class:`~uvicorn.protocols.http.httptools_impl.HttpToolsProtocol` over a
     :class:`_JoinedTransport`. With several
     workers it also keeps their connections even (:mod:`.balance`): a crowded worker's request is

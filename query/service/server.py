@@ -34,7 +34,7 @@ def _protocol(http: str) -> str:
         if http == "httptools":
             raise
         return "h11"
-    return "cocoa_db.query.service.http:CorkedHttpTools"
+    return "cocoa_db.query.service.http:JoinedHttpTools"
 
 
 __all__ = ["create_app", "serve"]

@@ -48,6 +48,17 @@ def atomic_write(path: Path, data: bytes) -> None:
             Path(tmp).unlink(missing_ok=True)
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (another user's counts: signalling it is refused, not absent)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def new_id(prefix: str) -> str:
     """A random id such as ``plan-3f9c0a1b2c4d5e6f`` (64 random bits)."""
     return f"{prefix}-{secrets.token_hex(8)}"
